@@ -1,0 +1,261 @@
+"""The public encoder trace format (CSV), read and written in one place.
+
+A trace is a CSV file with ``#`` header comments followed by one header row
+and one row per sample tick::
+
+    # hapticbox trace v1
+    # counts_per_rev=14222.222222222223
+    # timebase_hz=80000000.0
+    # period=0.001
+    # <any other key=value settings>
+    t,count,edge_time,edge_count,monitor_count,theta_true,omega_true,alpha_true
+    0.001,0,,0,0,0.0,0.0,0.0
+
+Columns (units at the knob):
+
+* ``t`` (s) and ``count`` (position encoder, 4X) are required;
+* ``edge_time`` (s, time stamp of the latest encoder edge, empty before the
+  first) and ``edge_count`` (count just after that edge) are optional, and
+  needed only by estimators that use edge time stamps;
+* ``monitor_count`` (validation encoder) is optional;
+* ``theta_true``, ``omega_true``, ``alpha_true`` (rad, rad/s, rad/s²) are
+  optional ground truth, absent from recordings of real devices.
+
+``counts_per_rev`` is required in the header; ``timebase_hz`` defaults to
+80 MHz and ``period`` to the median spacing of ``t``. Unknown columns are
+kept in :attr:`Trace.extra`.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+import numpy.typing as npt
+from hapticbox.common import constants as C
+from hapticbox.common.errors import TraceError
+
+FORMAT_LINE = "hapticbox trace v1"
+REQUIRED = ("t", "count")
+OPTIONAL = (
+    "edge_time",
+    "edge_count",
+    "monitor_count",
+    "theta_true",
+    "omega_true",
+    "alpha_true",
+)
+COLUMNS = REQUIRED + OPTIONAL
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+
+@dataclass
+class Trace:
+    """A trace in memory. Optional columns are ``None`` when absent.
+
+    ``edge_time`` is NaN before the first edge; ``edge_count`` is then the
+    initial count.
+    """
+
+    t: FloatArray
+    count: IntArray
+    counts_per_rev: float
+    timebase_hz: float = C.COUNTER_TIMEBASE_HZ
+    period: float = C.SAMPLE_PERIOD
+    edge_time: FloatArray | None = None
+    edge_count: IntArray | None = None
+    monitor_count: IntArray | None = None
+    theta_true: FloatArray | None = None
+    omega_true: FloatArray | None = None
+    alpha_true: FloatArray | None = None
+    meta: dict[str, str] = field(default_factory=dict)
+    extra: dict[str, FloatArray] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        n = len(self.t)
+        for name in COLUMNS:
+            col = getattr(self, name)
+            if col is not None and len(col) != n:
+                raise TraceError(f"column {name!r} has {len(col)} rows, expected {n}")
+        if not (self.counts_per_rev > 0 and math.isfinite(self.counts_per_rev)):
+            raise TraceError(f"counts_per_rev must be a positive number, got {self.counts_per_rev}")
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    @property
+    def has_edges(self) -> bool:
+        return self.edge_time is not None and self.edge_count is not None
+
+    @property
+    def has_truth(self) -> bool:
+        return self.theta_true is not None and self.omega_true is not None
+
+    @property
+    def step(self) -> float:
+        """Encoder step Δ at the knob, rad."""
+        return 2.0 * math.pi / self.counts_per_rev
+
+    def edge_ticks(self) -> IntArray:
+        """Edge time stamps in timebase ticks, -1 before the first edge."""
+        if self.edge_time is None:
+            raise TraceError("trace has no edge_time column (edge time stamps)")
+        out = np.full(len(self.t), -1, dtype=np.int64)
+        ok = np.isfinite(self.edge_time)
+        out[ok] = np.rint(self.edge_time[ok] * self.timebase_hz).astype(np.int64)
+        return out
+
+
+def _fmt(x: float) -> str:
+    return "" if math.isnan(x) else repr(float(x))
+
+
+def write(trace: Trace, dest: str | Path | TextIO) -> None:
+    """Write ``trace`` in the public format (to a path or an open text file)."""
+    if isinstance(dest, (str, Path)):
+        with open(dest, "w", newline="") as f:
+            write(trace, f)
+        return
+    f = dest
+    f.write(f"# {FORMAT_LINE}\n")
+    f.write(f"# counts_per_rev={trace.counts_per_rev!r}\n")
+    f.write(f"# timebase_hz={trace.timebase_hz!r}\n")
+    f.write(f"# period={trace.period!r}\n")
+    for k, v in trace.meta.items():
+        if k in ("counts_per_rev", "timebase_hz", "period") or "\n" in f"{k}{v}":
+            continue
+        f.write(f"# {k}={v}\n")
+    names = [n for n in COLUMNS if getattr(trace, n) is not None] + list(trace.extra)
+    cols = [getattr(trace, n) if n in COLUMNS else trace.extra[n] for n in names]
+    w = csv.writer(f, lineterminator="\n")
+    w.writerow(names)
+    ints = {"count", "edge_count", "monitor_count"}
+    for i in range(len(trace)):
+        w.writerow(
+            [str(int(c[i])) if n in ints else _fmt(float(c[i])) for n, c in zip(names, cols, strict=True)]
+        )
+
+
+def _header(lines: Iterator[str]) -> tuple[dict[str, str], str]:
+    meta: dict[str, str] = {}
+    for line in lines:
+        s = line.strip()
+        if not s:
+            continue
+        if s.startswith("#"):
+            body = s[1:].strip()
+            if "=" in body:
+                k, v = body.split("=", 1)
+                meta[k.strip()] = v.strip()
+            continue
+        return meta, line
+    raise TraceError("trace has no header row (expected a row naming the columns)")
+
+
+def read(src: str | Path | TextIO) -> Trace:
+    """Read a trace; raise :class:`TraceError` naming the problem if it is malformed."""
+    if isinstance(src, (str, Path)):
+        try:
+            with open(src, newline="") as f:
+                return read(f)
+        except OSError as e:
+            raise TraceError(f"cannot read trace {str(src)!r}: {e.strerror}") from e
+    lines = iter(src)
+    meta, header_line = _header(lines)
+    names = [n.strip() for n in next(csv.reader([header_line]))]
+    for req in REQUIRED:
+        if req not in names:
+            raise TraceError(f"trace lacks the required column {req!r} (has {names})")
+    if len(set(names)) != len(names):
+        raise TraceError(f"trace has duplicate columns: {names}")
+    rows = list(csv.reader(lines))
+    rows = [r for r in rows if r and not r[0].startswith("#")]
+    data: dict[str, FloatArray] = {}
+    for j, name in enumerate(names):
+        col = np.empty(len(rows))
+        for i, r in enumerate(rows):
+            if len(r) != len(names):
+                raise TraceError(f"row {i + 1} has {len(r)} fields, expected {len(names)}")
+            cell = r[j].strip()
+            try:
+                col[i] = float(cell) if cell else math.nan
+            except ValueError:
+                raise TraceError(f"row {i + 1}, column {name!r}: {cell!r} is not a number") from None
+        data[name] = col
+    if len(rows) == 0:
+        raise TraceError("trace has no rows")
+    for name in ("t", "count"):
+        if not np.all(np.isfinite(data[name])):
+            raise TraceError(f"column {name!r} has empty or non-finite values")
+    if np.any(np.diff(data["t"]) <= 0):
+        raise TraceError("column 't' must be strictly increasing")
+    try:
+        cpr = float(meta["counts_per_rev"])
+    except KeyError:
+        raise TraceError("trace header lacks '# counts_per_rev=<number>'") from None
+    except ValueError:
+        raise TraceError(f"counts_per_rev={meta['counts_per_rev']!r} is not a number") from None
+
+    def num(key: str, default: float) -> float:
+        if key not in meta:
+            return default
+        try:
+            v = float(meta[key])
+        except ValueError:
+            raise TraceError(f"{key}={meta[key]!r} is not a number") from None
+        if not (v > 0 and math.isfinite(v)):
+            raise TraceError(f"{key} must be positive, got {v}")
+        return v
+
+    period_default = float(np.median(np.diff(data["t"]))) if len(rows) > 1 else C.SAMPLE_PERIOD
+    ints = {"count", "edge_count", "monitor_count"}
+
+    def col(name: str) -> npt.NDArray[np.float64] | npt.NDArray[np.int64] | None:
+        if name not in data:
+            return None
+        c = data[name]
+        if name in ints:
+            if not np.all(np.isfinite(c)) or np.any(c != np.rint(c)):
+                raise TraceError(f"column {name!r} must hold integers in every row")
+            return c.astype(np.int64)
+        return c
+
+    extra = {n: data[n] for n in names if n not in COLUMNS}
+    return Trace(
+        t=data["t"],
+        count=col("count"),  # type: ignore[arg-type]
+        counts_per_rev=cpr,
+        timebase_hz=num("timebase_hz", C.COUNTER_TIMEBASE_HZ),
+        period=num("period", period_default),
+        edge_time=col("edge_time"),  # type: ignore[arg-type]
+        edge_count=col("edge_count"),  # type: ignore[arg-type]
+        monitor_count=col("monitor_count"),  # type: ignore[arg-type]
+        theta_true=col("theta_true"),  # type: ignore[arg-type]
+        omega_true=col("omega_true"),  # type: ignore[arg-type]
+        alpha_true=col("alpha_true"),  # type: ignore[arg-type]
+        meta={k: v for k, v in meta.items() if k not in ("counts_per_rev", "timebase_hz", "period")},
+        extra=extra,
+    )
+
+
+def dumps(trace: Trace) -> str:
+    buf = io.StringIO()
+    write(trace, buf)
+    return buf.getvalue()
+
+
+def loads(text: str) -> Trace:
+    return read(io.StringIO(text))
+
+
+def meta_from(settings: Mapping[str, object]) -> dict[str, str]:
+    """Flatten settings into header-safe ``key=value`` strings."""
+    return {str(k): str(v).replace("\n", " ") for k, v in settings.items()}
