@@ -121,10 +121,10 @@ def _fmt(x: float) -> str:
 def write(trace: Trace, dest: str | Path | TextIO) -> None:
     """Write ``trace`` in the public format (to a path or an open text file)."""
     if isinstance(dest, (str, Path)):
-        with open(dest, "w", newline="") as f:
-            write(trace, f)
+        with open(dest, "w", newline="") as out:
+            write(trace, out)
         return
-    f = dest
+    f: TextIO = dest
     f.write(f"# {FORMAT_LINE}\n")
     f.write(f"# counts_per_rev={trace.counts_per_rev!r}\n")
     f.write(f"# timebase_hz={trace.timebase_hz!r}\n")
@@ -180,16 +180,16 @@ def read(src: str | Path | TextIO) -> Trace:
     rows = [r for r in rows if r and not r[0].startswith("#")]
     data: dict[str, FloatArray] = {}
     for j, name in enumerate(names):
-        col = np.empty(len(rows))
+        values = np.empty(len(rows))
         for i, r in enumerate(rows):
             if len(r) != len(names):
                 raise TraceError(f"row {i + 1} has {len(r)} fields, expected {len(names)}")
             cell = r[j].strip()
             try:
-                col[i] = float(cell) if cell else math.nan
+                values[i] = float(cell) if cell else math.nan
             except ValueError:
                 raise TraceError(f"row {i + 1}, column {name!r}: {cell!r} is not a number") from None
-        data[name] = col
+        data[name] = values
     if len(rows) == 0:
         raise TraceError("trace has no rows")
     for name in ("t", "count"):
@@ -216,31 +216,33 @@ def read(src: str | Path | TextIO) -> Trace:
         return v
 
     period_default = float(np.median(np.diff(data["t"]))) if len(rows) > 1 else C.SAMPLE_PERIOD
-    ints = {"count", "edge_count", "monitor_count"}
+    def floats(name: str) -> FloatArray | None:
+        return data.get(name)
 
-    def col(name: str) -> npt.NDArray[np.float64] | npt.NDArray[np.int64] | None:
+    def integers(name: str) -> IntArray | None:
         if name not in data:
             return None
         c = data[name]
-        if name in ints:
-            if not np.all(np.isfinite(c)) or np.any(c != np.rint(c)):
-                raise TraceError(f"column {name!r} must hold integers in every row")
-            return c.astype(np.int64)
-        return c
+        if not np.all(np.isfinite(c)) or np.any(c != np.rint(c)):
+            raise TraceError(f"column {name!r} must hold integers in every row")
+        return c.astype(np.int64)
 
+    count = integers("count")
+    if count is None:  # pragma: no cover - REQUIRED was checked above
+        raise TraceError("trace lacks the required column 'count'")
     extra = {n: data[n] for n in names if n not in COLUMNS}
     return Trace(
         t=data["t"],
-        count=col("count"),  # type: ignore[arg-type]
+        count=count,
         counts_per_rev=cpr,
         timebase_hz=num("timebase_hz", C.COUNTER_TIMEBASE_HZ),
         period=num("period", period_default),
-        edge_time=col("edge_time"),  # type: ignore[arg-type]
-        edge_count=col("edge_count"),  # type: ignore[arg-type]
-        monitor_count=col("monitor_count"),  # type: ignore[arg-type]
-        theta_true=col("theta_true"),  # type: ignore[arg-type]
-        omega_true=col("omega_true"),  # type: ignore[arg-type]
-        alpha_true=col("alpha_true"),  # type: ignore[arg-type]
+        edge_time=floats("edge_time"),
+        edge_count=integers("edge_count"),
+        monitor_count=integers("monitor_count"),
+        theta_true=floats("theta_true"),
+        omega_true=floats("omega_true"),
+        alpha_true=floats("alpha_true"),
         meta={k: v for k, v in meta.items() if k not in ("counts_per_rev", "timebase_hz", "period")},
         extra=extra,
     )

@@ -1,0 +1,1 @@
+"""The host: the ``hbox`` CLI, telemetry, plots and the meshcat scene."""

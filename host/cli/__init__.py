@@ -1,0 +1,1 @@
+"""The ``hbox`` command line: one module per command, registered in :mod:`.main`."""

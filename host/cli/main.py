@@ -1,0 +1,53 @@
+"""``hbox``: the host command line.
+
+Each command lives in its own module of this package and exposes
+``register(subparsers)``, which adds its parser and sets ``func`` to a callable
+``(args) -> int`` (the exit code). Expected errors are :class:`HapticBoxError`
+and end in a one-line message and exit code 2; argparse's own usage errors
+also exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from types import ModuleType
+
+from hapticbox.common import __version__
+from hapticbox.common.errors import HapticBoxError
+from hapticbox.host.cli import trace
+
+
+def _commands() -> list[ModuleType]:
+    return [trace]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="hbox",
+        description="hapticbox host: simulate, estimate, deploy, record and view a 1-DOF haptic device.",
+    )
+    parser.add_argument("--version", action="version", version=f"hbox (hapticbox) {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for module in _commands():
+        module.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        code: int = args.func(args)
+    except HapticBoxError as e:
+        print(f"hbox {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"hbox {args.command}: interrupted", file=sys.stderr)
+        return 130
+    return code
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""``hbox trace``: placeholder replaced below."""
