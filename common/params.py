@@ -1,0 +1,733 @@
+"""Parameter sets: the one description of an experiment.
+
+A set is a TOML file. It names the controller mode, the virtual environment,
+the estimator and its settings, the safety limits, the loop rate, and, when
+the device is simulated, the plant, the operator and scheduled faults::
+
+    name = "thesis-disk"
+    [controller]
+    mode = "impedance"
+    [environment]
+    kind = "disk"
+    inertia = 0.001      # I, N·m·s²/rad
+    damping = 0.05       # b, N·m·s/rad
+    stiffness = 2.0      # k, N·m/rad
+    [estimator]
+    name = "kf-ca"
+    [estimator.settings]
+    q = 1e3
+    [safety]
+    torque_limit = 2.5   # N·m at the knob
+    [sim.plant]
+    chain_compliance = true
+    [sim.operator]
+    script = "fast-sweep"
+
+Every field has a type, a unit, a default and a rule. Validation is
+field-level and exhaustive: unknown keys, wrong types (``true`` is not a
+number, ``1.5`` is not an integer), NaN/Inf, negative inertia and values out
+of range are all reported at once, as ``(field, message)`` pairs in a
+:class:`~hapticbox.common.errors.ParameterError`, each message naming the
+value and the rule. A validated :class:`ParameterSet` is immutable (frozen
+dataclasses, read-only mappings) and carries a content hash: the SHA-256 of
+its canonical form, so two files that mean the same set hash the same.
+
+Defaults marked ``[assumed]`` in a field's ``source`` are our engineering
+assumptions (see :mod:`hapticbox.common.constants`); ``[seed]`` comes from
+the thesis.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import hashlib
+import json
+import math
+import tomllib
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Any, TypeVar
+
+from hapticbox.common import constants as C
+from hapticbox.common.errors import ParameterError
+
+Scalar = float | int | bool | str
+
+#: The controller modes (thesis ch. 4 and 6.4).
+CONTROLLER_MODES = ("impedance", "impedance-ff", "admittance")
+#: The virtual environments.
+ENVIRONMENTS = ("disk", "rack", "wall")
+#: The simulated operator's scripts (see :mod:`hapticbox.target.device.operator`).
+OPERATOR_SCRIPTS = (
+    "hold",
+    "slow-sweep",
+    "fast-sweep",
+    "flick-release",
+    "release",
+    "low-velocity",
+    "high-velocity",
+    "regions",
+    "csv",
+)
+#: Faults the simulator can inject.
+FAULT_KINDS = ("encoder-glitch", "stuck-encoder", "amp-fault", "transducer-disconnect", "estop")
+
+
+def _f(
+    default: Any,
+    unit: str = "",
+    doc: str = "",
+    *,
+    ge: float | None = None,
+    gt: float | None = None,
+    le: float | None = None,
+    lt: float | None = None,
+    choices: tuple[str, ...] | None = None,
+    source: str = "",
+) -> Any:
+    """A field with its rule, unit and source, kept in dataclass metadata."""
+    meta = {"unit": unit, "doc": doc, "ge": ge, "gt": gt, "le": le, "lt": lt, "choices": choices}
+    meta["source"] = source
+    return field(default=default, metadata=meta)
+
+
+# --------------------------------------------------------------------------- sections
+@dataclass(frozen=True, slots=True)
+class LoopParams:
+    """The real-time loop."""
+
+    rate: float = _f(
+        1000.0,
+        "Hz",
+        "loop rate (every estimator and controller uses 1/rate)",
+        ge=50.0,
+        le=20000.0,
+        source="[seed] 6.1",
+    )
+    overrun_storm: int = _f(
+        10, "ticks", "this many consecutive deadline misses is a fault", ge=1, le=10000, source="[assumed]"
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class ControllerParams:
+    """How the virtual environment is rendered."""
+
+    mode: str = _f("impedance", "", "impedance | impedance-ff | admittance", choices=CONTROLLER_MODES)
+    kp_force: float = _f(
+        -0.2,
+        "1",
+        "force-feedback gain K_p in τ_cmd = τ_ref + K_p·(τ_ref − τ_meas)",
+        ge=-10.0,
+        le=10.0,
+        source="[seed] 6.4.2",
+    )
+    position_kp: float = _f(
+        20.0, "N·m/rad", "admittance mode: PD position gain", ge=0.0, le=1000.0, source="[assumed]"
+    )
+    position_kd: float = _f(
+        0.2, "N·m·s/rad", "admittance mode: PD velocity gain", ge=0.0, le=100.0, source="[assumed]"
+    )
+    switch_ramp: float = _f(
+        0.05, "s", "torque rate-limit window across a parameter switch", ge=0.0, le=5.0, source="[assumed]"
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class EnvironmentParams:
+    """The virtual environment (thesis eq. 6.11 and fig. 6.15)."""
+
+    kind: str = _f("disk", "", "disk | rack | wall", choices=ENVIRONMENTS)
+    inertia: float = _f(0.0, "N·m·s²/rad", "I, the virtual disk's inertia", ge=0.0, le=1.0)
+    damping: float = _f(0.0, "N·m·s/rad", "b, damping to ground", ge=0.0, le=100.0)
+    stiffness: float = _f(0.0, "N·m/rad", "k, spring to ground", ge=0.0, le=10000.0)
+    rest_angle: float = _f(0.0, "rad", "the spring's rest angle", ge=-1000.0, le=1000.0)
+    pinion_radius: float = _f(0.02, "m", "rack: pinion radius r", gt=0.0, le=1.0)
+    mass: float = _f(0.5, "kg", "rack: the mass on the rack", ge=0.0, le=1000.0)
+    linear_damping: float = _f(5.0, "N·s/m", "rack: damper between mass and wall", ge=0.0, le=1e5)
+    linear_stiffness: float = _f(500.0, "N/m", "rack: spring between mass and wall", ge=0.0, le=1e7)
+    wall_angle: float = _f(0.5, "rad", "wall: the wall's surface angle", ge=-1000.0, le=1000.0)
+    wall_side: str = _f(
+        "above", "", "wall: the forbidden side, above or below wall_angle", choices=("above", "below")
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class EstimatorParams:
+    """Which motion estimator runs, and its settings (checked by the estimator registry)."""
+
+    name: str = _f("kf-ca-principled", "", "estimator name; `hbox estimators` lists them")
+    settings: Mapping[str, Scalar] = field(default_factory=lambda: types.MappingProxyType({}))
+
+
+@dataclass(frozen=True, slots=True)
+class SafetyParams:
+    """Limits the safety layer enforces."""
+
+    torque_limit: float = _f(
+        2.5,
+        "N·m",
+        "|τ| at the knob never exceeds this",
+        gt=0.0,
+        le=C.KNOB_TORQUE_LIMIT,
+        source="[derived] ±10 V = ±2.74 N·m",
+    )
+    velocity_limit: float = _f(
+        30.0, "rad/s", "|ω| above this trips a fault", gt=0.0, le=C.MOTOR_MAX_SPEED_KNOB, source="[assumed]"
+    )
+    watchdog: bool = _f(True, "", "ramp to zero and idle when no host heartbeat is seen")
+    heartbeat_timeout: float = _f(
+        0.5, "s", "host silence that trips the watchdog", gt=0.0, le=60.0, source="[assumed]"
+    )
+    stop_ramp: float = _f(
+        0.1, "s", "commanded stop: torque ramps to zero over this", ge=0.0, le=5.0, source="[assumed]"
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class PassivityParams:
+    """Passivity observer/controller (Hannaford and Ryu 2002)."""
+
+    enabled: bool = _f(False, "", "observe port energy and add damping to keep it non-negative")
+    max_damping: float = _f(
+        2.0, "N·m·s/rad", "the largest damping the controller may add", ge=0.0, le=100.0, source="[assumed]"
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class PlantParams:
+    """The simulated Haptic Box (see ``shared/haptic-box.md``). Torques and inertias at the knob."""
+
+    gear_ratio: float = _f(C.GEAR_RATIO, "1", "knob : motor", gt=0.0, le=1000.0, source="[seed] ch. 3")
+    rotor_inertia: float = _f(
+        C.ROTOR_INERTIA_MOTOR, "kg·m²", "rotor inertia at the motor", ge=0.0, le=1.0, source="[seed] B.1"
+    )
+    knob_inertia: float = _f(
+        C.KNOB_SIDE_INERTIA * C.KNOB_FRONT_FRACTION,
+        "kg·m²",
+        "knob, in front of the transducer",
+        gt=0.0,
+        le=1.0,
+        source="[assumed]",
+    )
+    sprocket_inertia: float = _f(
+        C.KNOB_SIDE_INERTIA * (1 - C.KNOB_FRONT_FRACTION),
+        "kg·m²",
+        "sprocket and shaft, behind the transducer",
+        gt=0.0,
+        le=1.0,
+        source="[assumed]",
+    )
+    motor_friction: float = _f(
+        C.MOTOR_FRICTION_KNOB,
+        "N·m",
+        "motor Coulomb friction at the knob",
+        ge=0.0,
+        le=10.0,
+        source="[derived] no-load current",
+    )
+    chain_friction: float = _f(
+        C.CHAIN_COULOMB_FRICTION,
+        "N·m",
+        "chain and bearing Coulomb friction",
+        ge=0.0,
+        le=10.0,
+        source="[assumed]",
+    )
+    viscous_friction: float = _f(
+        C.CHAIN_VISCOUS_FRICTION, "N·m·s/rad", "viscous friction", ge=0.0, le=10.0, source="[assumed]"
+    )
+    stiction_ratio: float = _f(1.0, "1", "breakaway / Coulomb friction", ge=1.0, le=5.0, source="[assumed]")
+    chain_compliance: bool = _f(False, "", "model the chain as a spring: two-mass plant")
+    chain_stiffness: float = _f(
+        C.CHAIN_STIFFNESS, "N·m/rad", "chain stiffness at the knob", gt=0.0, le=1e6, source="[assumed]"
+    )
+    chain_damping: float = _f(
+        C.CHAIN_DAMPING, "N·m·s/rad", "chain damping", ge=0.0, le=100.0, source="[assumed]"
+    )
+    transducer_compliance: bool = _f(False, "", "model the transducer as a spring (knob separate)")
+    transducer_stiffness: float = _f(
+        C.TRANSDUCER_STIFFNESS, "N·m/rad", "transducer stiffness", gt=0.0, le=1e6, source="[assumed]"
+    )
+    transducer_damping: float = _f(
+        C.TRANSDUCER_DAMPING, "N·m·s/rad", "transducer damping", ge=0.0, le=100.0, source="[assumed]"
+    )
+    torque_constant: float = _f(C.MOTOR_TORQUE_CONSTANT, "N·m/A", "K_a", gt=0.0, le=10.0, source="[seed] B.1")
+    motor_resistance: float = _f(
+        C.MOTOR_RESISTANCE, "Ω", "terminal resistance", gt=0.0, le=100.0, source="[seed] B.1"
+    )
+    supply_voltage: float = _f(
+        C.SUPPLY_VOLTAGE, "V", "amplifier bus: limits current at speed", gt=0.0, le=1000.0, source="[assumed]"
+    )
+    amp_gain: float = _f(
+        C.AMP_GAIN, "A/V", "K_av (negative on the Haptic Box)", ge=-100.0, le=100.0, source="[seed] 6.3"
+    )
+    reference_limit: float = _f(
+        C.AMP_REFERENCE_LIMIT, "V", "± reference range", gt=0.0, le=100.0, source="[seed] 3.1.1"
+    )
+    dac_bits: int = _f(
+        C.DAC_BITS, "bit", "DAC resolution over ±reference_limit", ge=1, le=32, source="[seed] B.5"
+    )
+    peak_current: float = _f(
+        C.AMP_PEAK_CURRENT, "A", "amplifier peak current", gt=0.0, le=1000.0, source="[seed] C.3"
+    )
+    continuous_current: float = _f(
+        C.AMP_CONTINUOUS_CURRENT, "A", "amplifier continuous current", gt=0.0, le=1000.0, source="[seed] C.3"
+    )
+    peak_time: float = _f(
+        C.AMP_PEAK_TIME,
+        "s",
+        "time at peak current before I²t fold-back",
+        gt=0.0,
+        le=100.0,
+        source="[assumed]",
+    )
+    current_lag: float = _f(
+        C.AMP_CURRENT_LAG, "s", "current-loop first-order lag (0: none)", ge=0.0, le=1.0, source="[assumed]"
+    )
+    encoder_counts: int = _f(
+        C.ENCODER_COUNTS_PER_MOTOR_REV, "counts/rev", "at the motor, 4X", ge=4, le=10**9, source="[seed] 6.1"
+    )
+    encoder_phase: float = _f(
+        C.ENCODER_PHASE, "count", "offset from an edge at power-up", ge=0.0, lt=1.0, source="[assumed]"
+    )
+    monitor_counts: int = _f(
+        C.MONITOR_COUNTS_PER_MOTOR_REV,
+        "counts/rev",
+        "monitor, at the motor",
+        ge=4,
+        le=10**9,
+        source="[seed] 6.1",
+    )
+    timebase: float = _f(
+        C.COUNTER_TIMEBASE_HZ, "Hz", "edge time stamp clock", gt=0.0, le=1e10, source="[seed] B.6"
+    )
+    transducer_gain: float = _f(C.TRANSDUCER_GAIN, "N·m/V", "K_t", gt=0.0, le=1000.0, source="[seed] 6.3")
+    transducer_noise: float = _f(
+        C.TRANSDUCER_NOISE, "V", "white noise rms", ge=0.0, le=10.0, source="[assumed]"
+    )
+    adc_bits: int = _f(C.ADC_BITS, "bit", "ADC resolution over ±adc_range", ge=1, le=32, source="[seed] B.5")
+    adc_range: float = _f(C.ADC_RANGE, "V", "ADC ± range", gt=0.0, le=100.0, source="[seed] B.5")
+    substeps: int = _f(
+        C.SIM_SUBSTEPS,
+        "1",
+        "integration sub-steps per tick (≥ 10 kHz overall)",
+        ge=1,
+        le=1000,
+        source="[assumed]",
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class OperatorParams:
+    """The simulated hand: inertia, damping and grasp stiffness tied to an intended angle."""
+
+    script: str = _f("hold", "", "what the intended angle θ_i(t) does", choices=OPERATOR_SCRIPTS)
+    csv: str = _f("", "", "script = csv: a file with columns t, theta [, grasped]")
+    hand_inertia: float = _f(
+        C.HAND_INERTIA, "kg·m²", "hand inertia at the knob", ge=0.0, le=1.0, source="[assumed]"
+    )
+    grasp_damping: float = _f(
+        C.GRASP_DAMPING, "N·m·s/rad", "grasp damping", ge=0.0, le=100.0, source="[assumed]"
+    )
+    grasp_stiffness: float = _f(
+        C.GRASP_STIFFNESS, "N·m/rad", "grasp stiffness", ge=0.0, le=1e5, source="[assumed]"
+    )
+    scale: float = _f(1.0, "1", "multiplies the script's angles (and so its speeds)", gt=0.0, le=100.0)
+
+
+@dataclass(frozen=True, slots=True)
+class FaultParams:
+    """One scheduled fault."""
+
+    kind: str = _f("amp-fault", "", "|".join(FAULT_KINDS), choices=FAULT_KINDS)
+    at: float = _f(0.0, "s", "start time", ge=0.0, le=1e6)
+    duration: float = _f(0.0, "s", "0: until the end of the run", ge=0.0, le=1e6)
+    counts: int = _f(8, "counts", "encoder-glitch: counts added at once", ge=-(10**6), le=10**6)
+
+
+@dataclass(frozen=True, slots=True)
+class SimParams:
+    """Everything the simulated device needs."""
+
+    seed: int = _f(0, "", "seed of every noise source", ge=0, le=2**63 - 1)
+    plant: PlantParams = field(default_factory=PlantParams)
+    operator: OperatorParams = field(default_factory=OperatorParams)
+    faults: tuple[FaultParams, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class _Body:
+    name: str = _f("", "", "a short name for the set")
+    description: str = _f("", "", "what the set is for")
+    loop: LoopParams = field(default_factory=LoopParams)
+    controller: ControllerParams = field(default_factory=ControllerParams)
+    environment: EnvironmentParams = field(default_factory=EnvironmentParams)
+    estimator: EstimatorParams = field(default_factory=EstimatorParams)
+    safety: SafetyParams = field(default_factory=SafetyParams)
+    passivity: PassivityParams = field(default_factory=PassivityParams)
+    sim: SimParams = field(default_factory=SimParams)
+
+
+T = TypeVar("T")
+
+
+# --------------------------------------------------------------------------- validation
+def _rule_text(meta: Mapping[str, Any]) -> str:
+    parts = []
+    for key, sym in (("ge", "≥"), ("gt", ">"), ("le", "≤"), ("lt", "<")):
+        if meta.get(key) is not None:
+            parts.append(f"{sym} {meta[key]:g}")
+    return " and ".join(parts)
+
+
+def _check_scalar(
+    path: str, value: Any, kind: type, meta: Mapping[str, Any], errors: list[tuple[str, str]]
+) -> Any:
+    if kind is bool:
+        if not isinstance(value, bool):
+            errors.append((path, f"{value!r} is not a boolean (true or false)"))
+            return None
+        return value
+    if kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            errors.append((path, f"{value!r} is not an integer"))
+            return None
+    elif kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            errors.append((path, f"{value!r} is not a number"))
+            return None
+        value = float(value)
+        if not math.isfinite(value):
+            errors.append((path, f"{value!r} is not finite (NaN and Inf are refused)"))
+            return None
+    elif kind is str:
+        if not isinstance(value, str):
+            errors.append((path, f"{value!r} is not a string"))
+            return None
+        choices = meta.get("choices")
+        if choices and value not in choices:
+            errors.append((path, f"{value!r} is not one of {', '.join(choices)}"))
+            return None
+        return value
+    bad = (
+        (meta.get("ge") is not None and value < meta["ge"])
+        or (meta.get("gt") is not None and value <= meta["gt"])
+        or (meta.get("le") is not None and value > meta["le"])
+        or (meta.get("lt") is not None and value >= meta["lt"])
+    )
+    if bad:
+        name = path.rsplit(".", 1)[-1]
+        what = "negative inertia" if "inertia" in name and value < 0 else "out of range"
+        errors.append((path, f"{value!r} is {what}: must be {_rule_text(meta)}"))
+        return None
+    return value
+
+
+def _unknown(path: str, key: str, valid: list[str]) -> tuple[str, str]:
+    near = difflib.get_close_matches(key, valid, n=1)
+    hint = f" (did you mean {near[0]!r}?)" if near else ""
+    return (f"{path}{key}", f"unknown key{hint}; valid keys: {', '.join(sorted(valid))}")
+
+
+def _build(cls: type[T], data: Any, path: str, errors: list[tuple[str, str]]) -> T | None:
+    if not isinstance(data, Mapping):
+        errors.append((path.rstrip(".") or "<set>", f"expected a table, got {data!r}"))
+        return None
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    for key in data:
+        if key not in fields:
+            errors.append(_unknown(path, str(key), list(fields)))
+    kwargs: dict[str, Any] = {}
+    n_errors = len(errors)
+    for name, f in fields.items():
+        if name not in data:
+            continue
+        value = data[name]
+        hint = hints[name]
+        fpath = f"{path}{name}"
+        if dataclasses.is_dataclass(hint):
+            kwargs[name] = _build(hint, value, f"{fpath}.", errors)  # type: ignore[arg-type]
+        elif typing.get_origin(hint) is tuple:
+            item_cls = typing.get_args(hint)[0]
+            if not isinstance(value, list):
+                errors.append((fpath, f"expected an array of tables, got {value!r}"))
+                continue
+            kwargs[name] = tuple(
+                _build(item_cls, item, f"{fpath}[{i}].", errors) for i, item in enumerate(value)
+            )
+        elif typing.get_origin(hint) in (Mapping, dict) or hint is Mapping:
+            kwargs[name] = _settings(fpath, value, errors)
+        else:
+            kwargs[name] = _check_scalar(fpath, value, hint, f.metadata, errors)
+    if len(errors) > n_errors:
+        return None
+    return cls(**kwargs)
+
+
+def _settings(path: str, value: Any, errors: list[tuple[str, str]]) -> Mapping[str, Scalar]:
+    if not isinstance(value, Mapping):
+        errors.append((path, f"expected a table of settings, got {value!r}"))
+        return types.MappingProxyType({})
+    out: dict[str, Scalar] = {}
+    for k, v in value.items():
+        if isinstance(v, float) and not math.isfinite(v):
+            errors.append((f"{path}.{k}", f"{v!r} is not finite (NaN and Inf are refused)"))
+        elif not isinstance(v, (bool, int, float, str)):
+            errors.append((f"{path}.{k}", f"{v!r} is not a number, boolean or string"))
+        else:
+            out[str(k)] = v
+    return types.MappingProxyType(dict(sorted(out.items())))
+
+
+def _cross_checks(body: _Body, errors: list[tuple[str, str]]) -> None:
+    plant = body.sim.plant
+    if plant.continuous_current > plant.peak_current:
+        errors.append(
+            (
+                "sim.plant.continuous_current",
+                f"{plant.continuous_current!r} exceeds peak_current {plant.peak_current!r}",
+            )
+        )
+    if body.loop.rate * plant.substeps < 10000.0:
+        need = math.ceil(10000.0 / body.loop.rate)
+        errors.append(
+            (
+                "sim.plant.substeps",
+                f"{plant.substeps} at {body.loop.rate:g} Hz integrates below 10 kHz: must be ≥ {need}",
+            )
+        )
+    if body.sim.operator.script == "csv" and not body.sim.operator.csv:
+        errors.append(("sim.operator.csv", "script = 'csv' needs a file path"))
+
+
+# --------------------------------------------------------------------------- the set
+def _to_plain(obj: Any) -> Any:
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: _to_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, Mapping):
+        return {str(k): _to_plain(v) for k, v in obj.items()}
+    if isinstance(obj, tuple):
+        return [_to_plain(v) for v in obj]
+    return obj
+
+
+@dataclass(frozen=True)
+class ParameterSet:
+    """A validated, immutable parameter set. Build it with :meth:`from_toml`, :meth:`load` or
+    :meth:`from_dict`; every section is a frozen dataclass (``pset.safety.torque_limit``)."""
+
+    body: _Body = field(default_factory=_Body)
+
+    # --- construction -----------------------------------------------------
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> ParameterSet:
+        errors: list[tuple[str, str]] = []
+        body = _build(_Body, data, "", errors)
+        if body is not None:
+            _cross_checks(body, errors)
+        if errors or body is None:
+            raise ParameterError(errors or [("<set>", "invalid")])
+        return cls(body)
+
+    @classmethod
+    def from_toml(cls, text: str) -> ParameterSet:
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as e:
+            raise ParameterError([("<toml>", f"not valid TOML: {e}")]) from None
+        return cls.from_dict(data)
+
+    @classmethod
+    def load(cls, path: str | Path) -> ParameterSet:
+        try:
+            text = Path(path).read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as e:
+            raise ParameterError([("<file>", f"cannot read {str(path)!r}: {e}")]) from None
+        return cls.from_toml(text)
+
+    @classmethod
+    def default(cls) -> ParameterSet:
+        return cls.from_dict({})
+
+    # --- access -------------------------------------------------------------
+    @property
+    def name(self) -> str:
+        return self.body.name
+
+    @property
+    def loop(self) -> LoopParams:
+        return self.body.loop
+
+    @property
+    def controller(self) -> ControllerParams:
+        return self.body.controller
+
+    @property
+    def environment(self) -> EnvironmentParams:
+        return self.body.environment
+
+    @property
+    def estimator(self) -> EstimatorParams:
+        return self.body.estimator
+
+    @property
+    def safety(self) -> SafetyParams:
+        return self.body.safety
+
+    @property
+    def passivity(self) -> PassivityParams:
+        return self.body.passivity
+
+    @property
+    def sim(self) -> SimParams:
+        return self.body.sim
+
+    def to_dict(self) -> dict[str, Any]:
+        """The canonical plain form: every field, defaults filled in."""
+        plain: dict[str, Any] = _to_plain(self.body)
+        return plain
+
+    @cached_property
+    def hash(self) -> str:
+        """SHA-256 (hex) of the canonical JSON form."""
+        canon = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"), allow_nan=False)
+        return hashlib.sha256(canon.encode()).hexdigest()
+
+    def to_toml(self) -> str:
+        """The set as TOML; ``from_toml(to_toml())`` gives the same hash."""
+        return dumps_toml(self.to_dict())
+
+    def get(self, key: str) -> Any:
+        """A value by dotted path, e.g. ``"environment.stiffness"``."""
+        node: Any = self.to_dict()
+        for part in key.split("."):
+            if not isinstance(node, dict) or part not in node:
+                raise ParameterError([(key, "no such field")])
+            node = node[part]
+        return node
+
+    def with_values(self, updates: Mapping[str, Any]) -> ParameterSet:
+        """A new, revalidated set with dotted-path fields replaced (``hbox set``)."""
+        data = self.to_dict()
+        errors: list[tuple[str, str]] = []
+        for key, value in updates.items():
+            parts = key.split(".")
+            node: Any = data
+            ok = True
+            for depth, part in enumerate(parts[:-1]):
+                nxt = node.get(part) if isinstance(node, dict) else None
+                settings = depth == len(parts) - 2 and part == "settings"
+                if not isinstance(nxt, dict) and not settings:
+                    errors.append((key, f"no such section {'.'.join(parts[: depth + 1])!r}"))
+                    ok = False
+                    break
+                node = node.setdefault(part, {})
+            if ok:
+                node[parts[-1]] = value
+        if errors:
+            raise ParameterError(errors)
+        return ParameterSet.from_dict(data)
+
+    def __repr__(self) -> str:
+        return f"ParameterSet(name={self.name!r}, hash={self.hash[:12]})"
+
+
+def parse_value(text: str) -> Scalar:
+    """A CLI value: TOML syntax if it parses (``2.5``, ``true``, ``"x"``), else the bare string."""
+    try:
+        v = tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+    if isinstance(v, (bool, int, float, str)):
+        return v
+    return text
+
+
+def parse_assignments(items: list[str]) -> dict[str, Scalar]:
+    """``["a.b=1", ...]`` to ``{"a.b": 1}``; a malformed item is a :class:`ParameterError`."""
+    out: dict[str, Scalar] = {}
+    errors = []
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            errors.append((item, "expected KEY=VALUE"))
+            continue
+        out[key.strip()] = parse_value(value.strip())
+    if errors:
+        raise ParameterError(errors)
+    return out
+
+
+# --------------------------------------------------------------------------- TOML out
+def _toml_scalar(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    raise TypeError(f"cannot write {v!r} as TOML")
+
+
+def _toml_key(k: str) -> str:
+    return k if k.replace("_", "").replace("-", "").isalnum() else json.dumps(k)
+
+
+def dumps_toml(data: Mapping[str, Any], prefix: str = "") -> str:
+    """Write nested tables, arrays of tables and scalars (the subset parameter sets use)."""
+    lines: list[str] = []
+    tables: list[tuple[str, Any]] = []
+    for k, v in data.items():
+        if isinstance(v, Mapping) or (isinstance(v, list) and v and isinstance(v[0], Mapping)):
+            tables.append((k, v))
+        elif isinstance(v, list):
+            lines.append(f"{_toml_key(k)} = [{', '.join(_toml_scalar(x) for x in v)}]")
+        else:
+            lines.append(f"{_toml_key(k)} = {_toml_scalar(v)}")
+    out = "\n".join(lines) + ("\n" if lines else "")
+    for k, v in tables:
+        name = f"{prefix}{_toml_key(k)}"
+        if isinstance(v, list):
+            for item in v:
+                out += f"\n[[{name}]]\n" + dumps_toml(item, f"{name}.")
+        else:
+            scalars = {kk: vv for kk, vv in v.items() if not _is_table(vv)}
+            nested = {kk: vv for kk, vv in v.items() if _is_table(vv)}
+            out += f"\n[{name}]\n" + dumps_toml(scalars, f"{name}.")
+            if nested:
+                out += dumps_toml(nested, f"{name}.")
+    return out
+
+
+def _is_table(v: Any) -> bool:
+    return isinstance(v, Mapping) or (isinstance(v, list) and bool(v) and isinstance(v[0], Mapping))
+
+
+def describe() -> list[tuple[str, str, str, str, str]]:
+    """Every field as ``(path, default, unit, rule, source)``: for docs and ``hbox params``."""
+    rows: list[tuple[str, str, str, str, str]] = []
+
+    def walk(cls: type, path: str) -> None:
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            hint = hints[f.name]
+            if dataclasses.is_dataclass(hint):
+                walk(hint, f"{path}{f.name}.")  # type: ignore[arg-type]
+            elif typing.get_origin(hint) is tuple:
+                walk(typing.get_args(hint)[0], f"{path}{f.name}[].")
+            elif f.metadata:
+                m = f.metadata
+                rule = _rule_text(m) or ("one of " + ", ".join(m["choices"]) if m["choices"] else "")
+                rows.append((f"{path}{f.name}", repr(f.default), m["unit"], rule, m["source"]))
+
+    walk(_Body, "")
+    return rows
