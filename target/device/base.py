@@ -92,6 +92,9 @@ class Device(abc.ABC):
     def __init__(self) -> None:
         self._lifecycle = Lifecycle.INACTIVE
         self.fault_reason = ""
+        #: the last reference (V) and enable actually passed to the hardware.
+        self.output_reference = 0.0
+        self.output_enable = False
 
     # --- lifecycle ----------------------------------------------------------
     @property
@@ -145,13 +148,16 @@ class Device(abc.ABC):
         if volts != volts:  # NaN never reaches a DAC
             raise DeviceStateError("write refused: reference is NaN")
         lim = self.reference_limit
-        self._write_reference(lim if volts > lim else -lim if volts < -lim else volts)
+        volts = lim if volts > lim else -lim if volts < -lim else volts
+        self._write_reference(volts)
+        self.output_reference = volts
 
     def write_enable(self, enabled: bool) -> None:
         """Set the amplifier enable line. Refused unless ACTIVE."""
         if self._lifecycle is not Lifecycle.ACTIVE:
             raise DeviceStateError(f"write refused: device is {self._lifecycle.value}, not active")
         self._write_enable(bool(enabled))
+        self.output_enable = bool(enabled)
 
     def close(self) -> None:
         """Outputs safe and INACTIVE; release resources."""
@@ -174,3 +180,5 @@ class Device(abc.ABC):
         """Zero the reference and drop enable, bypassing the lifecycle check."""
         self._write_reference(0.0)
         self._write_enable(False)
+        self.output_reference = 0.0
+        self.output_enable = False

@@ -1,0 +1,170 @@
+"""The simulated operator: a hand gripping the knob (simulation only).
+
+The hand is modelled as in ``shared/haptic-box.md``: while it grasps, its
+inertia J_h moves with the knob, and a grasp spring K_g and damper B_g tie
+the knob to the intended angle θ_i(t) the script follows::
+
+    τ_hand = K_g·(θ_i − θ_knob) + B_g·(ω_i − ω_knob)        [N·m]
+
+Released, the hand is gone: no inertia, no torque (the worst case for
+stability). A script gives ``(θ_i [rad], ω_i [rad/s], grasped)`` at time t.
+
+Scripts (angles multiplied by ``scale``):
+
+=============  =================================================================
+hold           grasped at θ_i = 0
+release        never grasped: the knob is free
+slow-sweep     θ_i = A(1 − cos 2πft), A = 0.15 rad, f = 0.2 Hz (peak 0.19 rad/s)
+fast-sweep     θ_i = A(1 − cos 2πft), A = 1.0 rad, f = 1.5 Hz (peak 9.4 rad/s)
+low-velocity   sine of peak velocity 0.2 rad/s at 0.25 Hz, eased in over 0.5 s
+high-velocity  sine of peak velocity 8 rad/s at 1 Hz, eased in over 0.5 s
+flick-release  hold 0.5 s, ease to −0.3 rad by 1.0 s, flick towards +0.5 rad in
+               0.12 s and let go at its middle (≈ 10 rad/s); the knob coasts
+regions        the estimator bench's profile, in 10 s cycles: 1 s standstill,
+               4 s at low velocity (peak 0.2 rad/s), 1 s standstill, 3 s at high
+               velocity (peak 8 rad/s), 1 s standstill
+csv            a user file: columns t (s), theta (rad) and optionally grasped
+               (0/1), interpolated linearly; held at its last row
+=============  =================================================================
+"""
+
+from __future__ import annotations
+
+import bisect
+import csv
+import math
+from collections.abc import Callable
+from pathlib import Path
+
+from hapticbox.common.errors import ParameterError
+
+TWO_PI = 2.0 * math.pi
+
+Intent = tuple[float, float, bool]
+
+
+def _sweep(A: float, f: float) -> Callable[[float], Intent]:
+    w = TWO_PI * f
+
+    def at(t: float) -> Intent:
+        return A * (1.0 - math.cos(w * t)), A * w * math.sin(w * t), True
+
+    return at
+
+
+def _eased_sine(v_peak: float, f: float, ease: float = 0.5) -> Callable[[float], Intent]:
+    w = TWO_PI * f
+    A = v_peak / w
+
+    def at(t: float) -> Intent:
+        if t < ease:  # smoothstep envelope e(s) = 3s² − 2s³
+            s = t / ease
+            e, de = s * s * (3.0 - 2.0 * s), 6.0 * s * (1.0 - s) / ease
+        else:
+            e, de = 1.0, 0.0
+        return A * e * math.sin(w * t), A * (de * math.sin(w * t) + e * w * math.cos(w * t)), True
+
+    return at
+
+
+def _windowed(A: float, f: float, D: float, tau: float) -> tuple[float, float]:
+    """θ = A·sin²(πτ/D)·sin(2πfτ) on [0, D]: starts and ends at rest."""
+    e = math.sin(math.pi * tau / D) ** 2
+    de = math.pi / D * math.sin(TWO_PI * tau / D)
+    w = TWO_PI * f
+    return A * e * math.sin(w * tau), A * (de * math.sin(w * tau) + e * w * math.cos(w * tau))
+
+
+def _regions(t: float) -> Intent:
+    tau = t % 10.0
+    if 1.0 <= tau < 5.0:
+        th, om = _windowed(0.2 / (TWO_PI * 0.5), 0.5, 4.0, tau - 1.0)
+        return th, om, True
+    if 6.0 <= tau < 9.0:
+        th, om = _windowed(8.0 / (TWO_PI * 1.0), 1.0, 3.0, tau - 6.0)
+        return th, om, True
+    return 0.0, 0.0, True
+
+
+def _cos_move(t: float, t0: float, t1: float, a: float, b: float) -> tuple[float, float]:
+    s = (t - t0) / (t1 - t0)
+    return a + (b - a) * 0.5 * (1.0 - math.cos(math.pi * s)), (b - a) * 0.5 * math.pi / (t1 - t0) * math.sin(
+        math.pi * s
+    )
+
+
+def _flick(t: float) -> Intent:
+    if t < 0.5:
+        return 0.0, 0.0, True
+    if t < 1.0:
+        th, om = _cos_move(t, 0.5, 1.0, 0.0, -0.3)
+        return th, om, True
+    if t < 1.06:
+        th, om = _cos_move(t, 1.0, 1.12, -0.3, 0.5)
+        return th, om, True
+    return 0.5, 0.0, False
+
+
+class _CsvScript:
+    def __init__(self, path: str) -> None:
+        try:
+            with open(Path(path), newline="") as f:
+                rows = [r for r in csv.DictReader(f)]
+        except OSError as e:
+            raise ParameterError([("sim.operator.csv", f"cannot read {path!r}: {e.strerror}")]) from None
+        if not rows or "t" not in rows[0] or "theta" not in rows[0]:
+            raise ParameterError([("sim.operator.csv", f"{path!r} needs columns t and theta")])
+        try:
+            self.t = [float(r["t"]) for r in rows]
+            self.theta = [float(r["theta"]) for r in rows]
+            self.grasped = [float(r.get("grasped") or 1.0) != 0.0 for r in rows]
+        except ValueError as e:
+            raise ParameterError([("sim.operator.csv", f"{path!r}: {e}")]) from None
+        if any(b <= a for a, b in zip(self.t, self.t[1:], strict=False)) or not all(
+            math.isfinite(x) for x in self.t + self.theta
+        ):
+            raise ParameterError([("sim.operator.csv", f"{path!r}: t must increase, values finite")])
+
+    def __call__(self, t: float) -> Intent:
+        i = bisect.bisect_right(self.t, t) - 1
+        if i < 0:
+            return self.theta[0], 0.0, self.grasped[0]
+        if i >= len(self.t) - 1:
+            return self.theta[-1], 0.0, self.grasped[-1]
+        slope = (self.theta[i + 1] - self.theta[i]) / (self.t[i + 1] - self.t[i])
+        return self.theta[i] + slope * (t - self.t[i]), slope, self.grasped[i]
+
+
+_SCRIPTS: dict[str, Callable[[float], Intent]] = {
+    "hold": lambda t: (0.0, 0.0, True),
+    "release": lambda t: (0.0, 0.0, False),
+    "slow-sweep": _sweep(0.15, 0.2),
+    "fast-sweep": _sweep(1.0, 1.5),
+    "low-velocity": _eased_sine(0.2, 0.25),
+    "high-velocity": _eased_sine(8.0, 1.0),
+    "flick-release": _flick,
+    "regions": _regions,
+}
+
+
+class OperatorScript:
+    """θ_i(t), ω_i(t) and grasp state of a named script, scaled by ``scale``."""
+
+    def __init__(self, name: str, scale: float = 1.0, csv_path: str = "") -> None:
+        if name == "csv":
+            self._fn: Callable[[float], Intent] = _CsvScript(csv_path)
+        elif name in _SCRIPTS:
+            self._fn = _SCRIPTS[name]
+        else:
+            raise ParameterError([("sim.operator.script", f"{name!r} is not a known script")])
+        self.name = name
+        self.scale = scale
+
+    def __call__(self, t: float) -> Intent:
+        th, om, g = self._fn(t)
+        s = self.scale
+        return th * s, om * s, g
+
+
+def names() -> list[str]:
+    return [*_SCRIPTS, "csv"]

@@ -1,0 +1,379 @@
+"""The Haptic Box as physics: a pure, seeded step ``(state, command, model, dt) -> state``.
+
+Everything is at the knob: angles in rad, velocities in rad/s, torques in
+N·m, inertias in kg·m². The rotor's angle is its motor angle divided by the
+gear ratio N = 128/18, its inertia J_m·N².
+
+**Mechanics.** Three bodies in a chain: the rotor (reflected inertia),
+sprocket + shaft, and the knob (plus the hand's inertia while it grasps).
+The chain (rotor–sprocket) and the transducer (sprocket–knob) are rigid by
+default; either can be made a spring-damper, which splits the bodies into a
+two- or three-mass plant. Rigidly joined bodies move as one group g::
+
+    J_g·θ̈_g = τ_motor + τ_hand + τ_links − b_g·θ̇_g − τ_c,g        (rotor on group 0)
+
+Coulomb friction τ_c (motor + chain and bearings) acts as an impulse that
+cannot reverse the velocity, so a body whose driving torque is below the
+breakaway level sticks exactly (Karnopp-style stiction).
+
+**Integrator.** Velocity Verlet (kick–drift–kick) at ``substeps`` per tick
+(≥ 10 kHz), with the command held (zero-order hold) across the tick. It is
+symplectic (energy of an undamped spring-mass stays bounded) and exact for a
+constant torque.
+
+**Amplifier.** Reference u [V] → DAC (bits over ±u_max, clipped) → current
+command i* = K_av·u (K_av < 0) → limited by the peak current, by an I²t
+fold-back to the continuous current, and by the bus voltage at speed,
+``|R·i + K_a·ω_m| ≤ V_bus`` → first-order lag τ_i: di/dt = (i* − i)/τ_i.
+Disabled, faulted or e-stopped, i* = 0. Motor torque at the knob τ_m = K_a·N·i.
+
+**Sensors.** Position encoder on the motor (4X, ``encoder_counts`` per motor
+rev): count = ⌊θ_rotor·c/2π + φ⌋ with c counts per knob rev; the latest
+edge is time-stamped on the counter clock, with the crossing solved on the
+sub-step's quadratic θ(τ) = θ₀ + ω₀τ + aτ² (exact for constant acceleration)
+and floored to a clock tick. A monitor encoder (validation only) the same
+way with its own resolution. The transducer reads the torque the knob puts
+into the shaft (positive when the operator twists towards +θ), /K_t, plus
+white noise, through the ADC.
+
+**Faults.** encoder-glitch (counts added at once), stuck-encoder (no counts
+while active: counts are lost), amp-fault (fault line up, no current),
+transducer-disconnect (reads only noise), estop (line up, amplifier
+inhibited by the interlock).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+from hapticbox.common.params import FaultParams, SimParams
+from hapticbox.target.device import noise
+from hapticbox.target.device.operator import OperatorScript
+
+TWO_PI = 2.0 * math.pi
+
+# fault bits
+ENCODER_GLITCH = 1
+STUCK_ENCODER = 2
+AMP_FAULT = 4
+TRANSDUCER_DISCONNECT = 8
+ESTOP = 16
+FAULT_BITS = {
+    "encoder-glitch": ENCODER_GLITCH,
+    "stuck-encoder": STUCK_ENCODER,
+    "amp-fault": AMP_FAULT,
+    "transducer-disconnect": TRANSDUCER_DISCONNECT,
+    "estop": ESTOP,
+}
+
+_NOISE_TRANSDUCER = 1  # noise stream ids
+
+
+@dataclass(frozen=True, slots=True)
+class SimCommand:
+    """What the amplifier sees for one tick: reference (V) and enable line."""
+
+    reference: float = 0.0
+    enable: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class SimState:
+    """The whole simulated device at one tick. Immutable; ``step`` makes the next.
+
+    ``theta``/``omega`` are (rotor, sprocket, knob) at the knob, rad and rad/s.
+    ``alpha`` is the knob's acceleration over the last sub-step, rad/s².
+    Sensor fields are what a read returns; ``tau_*`` and ``theta_i`` are truth.
+    """
+
+    k: int = 0
+    t: float = 0.0
+    theta: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    omega: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    alpha: float = 0.0
+    current: float = 0.0
+    i2t: float = 0.0
+    grasped: bool = False
+    offset: int = 0
+    count: int = 0
+    edge_ticks: int = -1
+    edge_count: int = 0
+    monitor_count: int = 0
+    transducer_v: float = 0.0
+    amp_fault: bool = False
+    estop: bool = False
+    faults: int = 0
+    tau_motor: float = 0.0
+    tau_hand: float = 0.0
+    tau_transducer: float = 0.0
+    theta_i: float = 0.0
+
+
+class PlantModel:
+    """The plant compiled from :class:`~hapticbox.common.params.SimParams`. Immutable by use."""
+
+    def __init__(self, sim: SimParams) -> None:
+        p = sim.plant
+        op = sim.operator
+        N = p.gear_ratio
+        self.params = sim
+        self.seed = sim.seed
+        self.substeps = p.substeps
+        self.script = OperatorScript(op.script, op.scale, op.csv)
+        self.hand_inertia = op.hand_inertia
+        self.grasp_k = op.grasp_stiffness
+        self.grasp_b = op.grasp_damping
+        # bodies: 0 rotor, 1 sprocket+shaft, 2 knob
+        J = (p.rotor_inertia * N * N, p.sprocket_inertia, p.knob_inertia)
+        fc = (p.motor_friction, p.chain_friction, 0.0)
+        visc = (0.0, p.viscous_friction, 0.0)
+        g_s = 1 if p.chain_compliance else 0
+        g_k = g_s + 1 if p.transducer_compliance else g_s
+        self.group = (0, g_s, g_k)
+        self.n_groups = g_k + 1
+        self.g_knob = g_k
+        G = self.n_groups
+        self.J = [sum(J[b] for b in range(3) if self.group[b] == g) for g in range(G)]
+        self.J_grasped = [j + (self.hand_inertia if g == g_k else 0.0) for g, j in enumerate(self.J)]
+        self.fc = [sum(fc[b] for b in range(3) if self.group[b] == g) for g in range(G)]
+        self.fs = [f * p.stiction_ratio for f in self.fc]
+        self.visc = [sum(visc[b] for b in range(3) if self.group[b] == g) for g in range(G)]
+        # compliant links between consecutive groups: (p, q, k, c)
+        links = []
+        if p.chain_compliance:
+            links.append((0, g_s, p.chain_stiffness, p.chain_damping))
+        if p.transducer_compliance:
+            links.append((g_s, g_k, p.transducer_stiffness, p.transducer_damping))
+        self.links = tuple(links)
+        self.transducer_link = p.transducer_compliance
+        self.knob_front_inertia = p.knob_inertia
+        # amplifier and motor
+        self.torque_per_amp = p.torque_constant * N  # N·m at the knob per A
+        self.back_emf = p.torque_constant * N  # V per knob rad/s
+        self.R = p.motor_resistance
+        self.V_bus = p.supply_voltage
+        self.amp_gain = p.amp_gain
+        self.ref_limit = p.reference_limit
+        self.dac_lsb = 2.0 * p.reference_limit / (1 << p.dac_bits)
+        self.dac_code_max = (1 << (p.dac_bits - 1)) - 1
+        self.i_peak = p.peak_current
+        self.i_cont = p.continuous_current
+        self.i2t_budget = (p.peak_current**2 - p.continuous_current**2) * p.peak_time
+        self.lag = p.current_lag
+        # sensors
+        self.counts_per_rev = p.encoder_counts * N
+        self.monitor_counts_per_rev = p.monitor_counts * N
+        self.enc_scale = self.counts_per_rev / TWO_PI  # counts per knob rad
+        self.mon_scale = self.monitor_counts_per_rev / TWO_PI
+        self.phase = p.encoder_phase
+        self.timebase = p.timebase
+        self.K_t = p.transducer_gain
+        self.transducer_noise = p.transducer_noise
+        self.adc_lsb = 2.0 * p.adc_range / (1 << p.adc_bits)
+        self.adc_code_max = (1 << (p.adc_bits - 1)) - 1
+        self.faults: tuple[FaultParams, ...] = sim.faults
+
+    def torque_per_volt(self) -> float:
+        """Steady-state knob torque per reference volt, N·m/V (negative on the Haptic Box)."""
+        return self.torque_per_amp * self.amp_gain
+
+    def initial_state(self) -> SimState:
+        """At rest at θ = 0, the counters at zero, the hand as the script starts."""
+        _, _, grasped = self.script(0.0)
+        c = math.floor(self.phase)
+        return SimState(grasped=grasped, count=c, edge_count=c, monitor_count=c)
+
+    def scheduled(self, t0: float, t1: float) -> tuple[int, int, float]:
+        """Faults active during [t0, t1): bitmask, glitch counts added, time of the glitch."""
+        bits = 0
+        glitch = 0
+        t_glitch = -1.0
+        for f in self.faults:
+            if f.kind == "encoder-glitch":
+                if t0 < f.at <= t1 or (t0 == 0.0 and f.at == 0.0):
+                    glitch += f.counts
+                    t_glitch = f.at
+            elif f.at <= t0 and (f.duration == 0.0 or t0 < f.at + f.duration):
+                bits |= FAULT_BITS[f.kind]
+        return bits, glitch, t_glitch
+
+
+def _crossing(x0: float, v0: float, x1: float, h: float, xb: float) -> float:
+    """Latest τ in [0, h] where θ₀ + ω₀τ + aτ² = xb, a chosen so θ(h) = x1."""
+    a = (x1 - x0 - v0 * h) / (h * h)
+    c = x0 - xb
+    if abs(a) * h < 1e-12 * (abs(v0) + 1e-300):
+        return min(max(-c / v0, 0.0), h) if v0 != 0.0 else h
+    disc = v0 * v0 - 4.0 * a * c
+    if disc >= 0.0:
+        sq = math.sqrt(disc)
+        q = -0.5 * (v0 + math.copysign(sq, v0))
+        roots = (q / a, c / q if q != 0.0 else math.inf)
+        best = -1.0
+        tol = h * 1e-9
+        for r in roots:
+            if -tol <= r <= h + tol and r > best:
+                best = r
+        if best >= 0.0:
+            return min(max(best, 0.0), h)
+    dx = x1 - x0
+    return h * (xb - x0) / dx if dx != 0.0 else h
+
+
+def step(state: SimState, command: SimCommand, model: PlantModel, dt: float) -> SimState:
+    """Advance the device by one tick of ``dt`` seconds under ``command`` (held). Pure."""
+    m = model
+    n = max(m.substeps, math.ceil(dt * 10000.0 - 1e-9))
+    h = dt / n
+    t0 = state.t
+    k1 = state.k + 1
+    t1 = k1 * dt if abs(k1 * dt - (t0 + dt)) < 1e-9 else t0 + dt
+
+    bits, glitch, t_glitch = m.scheduled(t0, t1)
+    faults = state.faults | bits
+    stuck = bool(faults & STUCK_ENCODER)
+    amp_fault = bool(faults & AMP_FAULT)
+    estop = bool(faults & ESTOP)
+
+    # DAC: clip and quantize the held reference; the amplifier's current command
+    code = round(min(max(command.reference, -m.ref_limit), m.ref_limit) / m.dac_lsb)
+    code = min(max(code, -m.dac_code_max - 1), m.dac_code_max)
+    i_ref = m.amp_gain * code * m.dac_lsb if (command.enable and not amp_fault and not estop) else 0.0
+    decay = math.exp(-h / m.lag) if m.lag > 0.0 else 0.0
+
+    G = m.n_groups
+    grp = m.group
+    gk = m.g_knob
+    x = [state.theta[grp.index(g)] for g in range(G)]
+    v = [state.omega[grp.index(g)] for g in range(G)]
+    i = state.current
+    i2t = state.i2t
+    grasped = state.grasped
+    J = m.J_grasped if grasped else m.J
+    fc = m.fc
+    fs = m.fs
+    count_raw0 = math.floor(x[0] * m.enc_scale + m.phase)
+    offset = state.offset + glitch
+    edge_ticks = state.edge_ticks
+    edge_count = state.edge_count
+    if glitch:
+        edge_ticks = math.floor(t_glitch * m.timebase)
+        edge_count = count_raw0 + offset
+
+    def forces(x: list[float], v: list[float], t: float, i: float) -> tuple[list[float], float]:
+        F = [-m.visc[g] * v[g] for g in range(G)]
+        F[0] += m.torque_per_amp * i
+        tau_h = 0.0
+        if grasped:
+            th_i, om_i, _ = m.script(t)
+            tau_h = m.grasp_k * (th_i - x[gk]) + m.grasp_b * (om_i - v[gk])
+            F[gk] += tau_h
+        for p, q, kk, cc in m.links:
+            tl = kk * (x[p] - x[q]) + cc * (v[p] - v[q])
+            F[p] -= tl
+            F[q] += tl
+        return F, tau_h
+
+    def kick(v: list[float], F: list[float], hh: float) -> list[float]:
+        out = [0.0] * G
+        for g in range(G):
+            vg = v[g]
+            Fg = F[g]
+            if vg == 0.0:
+                if abs(Fg) <= fs[g]:
+                    continue  # stuck: static friction holds
+                out[g] = hh * (Fg - math.copysign(fc[g], Fg)) / J[g]
+            else:
+                vn = vg + hh * Fg / J[g]
+                jmp = hh * fc[g] / J[g]
+                out[g] = 0.0 if abs(vn) <= jmp else vn - math.copysign(jmp, vn)
+        return out
+
+    tau_h = 0.0
+    v_prev_knob = v[gk]
+    for j in range(n):
+        ts = t0 + j * h
+        _, om_i, g_now = m.script(ts)
+        if g_now != grasped:  # grasp (perfectly inelastic) or release
+            if g_now:
+                v[gk] = (m.J[gk] * v[gk] + m.hand_inertia * om_i) / m.J_grasped[gk]
+            grasped = g_now
+            J = m.J_grasped if grasped else m.J
+        # amplifier: I²t fold-back, bus-voltage headroom, current-loop lag
+        i_lim = m.i_cont if i2t >= m.i2t_budget else m.i_peak
+        emf = m.back_emf * v[0]
+        i_cmd = min(max(i_ref, -i_lim, (-m.V_bus - emf) / m.R), i_lim, (m.V_bus - emf) / m.R)
+        i_new = i_cmd + (i - i_cmd) * decay
+        if decay == 0.0:  # no lag: the current is the command for the whole sub-step
+            i = i_new
+        # velocity Verlet, kick-drift-kick
+        F0, _ = forces(x, v, ts, i)
+        vh = kick(v, F0, 0.5 * h)
+        x_new = [x[g] + h * vh[g] for g in range(G)]
+        F1, tau_h = forces(x_new, vh, ts + h, i_new)
+        v_new = kick(vh, F1, 0.5 * h)
+        # encoder edge on the rotor, on the sub-step's quadratic
+        raw1 = math.floor(x_new[0] * m.enc_scale + m.phase)
+        if raw1 != count_raw0:
+            if stuck:
+                offset -= raw1 - count_raw0
+            else:
+                b = raw1 if raw1 > count_raw0 else raw1 + 1
+                xb = (b - m.phase) / m.enc_scale
+                tau = _crossing(x[0], v[0], x_new[0], h, xb)
+                edge_ticks = math.floor((ts + tau) * m.timebase)
+                edge_count = raw1 + offset
+            count_raw0 = raw1
+        i2t = max(0.0, i2t + (i_new * i_new - m.i_cont * m.i_cont) * h)
+        v_prev_knob = v[gk]
+        x, v, i = x_new, v_new, i_new
+
+    alpha = (v[gk] - v_prev_knob) / h
+    theta = (x[grp[0]], x[grp[1]], x[grp[2]])
+    omega = (v[grp[0]], v[grp[1]], v[grp[2]])
+    # transducer: the torque the knob puts into the shaft, + noise, through the ADC
+    if m.transducer_link:
+        p_, q_, kk, cc = m.links[-1]
+        tau_t = kk * (x[q_] - x[p_]) + cc * (v[q_] - v[p_])
+    else:
+        tau_t = tau_h - (m.knob_front_inertia + (m.hand_inertia if grasped else 0.0)) * alpha
+    volts = 0.0 if faults & TRANSDUCER_DISCONNECT else tau_t / m.K_t
+    if m.transducer_noise > 0.0:
+        volts += m.transducer_noise * noise.gauss(m.seed, k1, _NOISE_TRANSDUCER)
+    adc = round(volts / m.adc_lsb)
+    adc = min(max(adc, -m.adc_code_max - 1), m.adc_code_max)
+    th_i, _, _ = m.script(t1)
+    return SimState(
+        k=k1,
+        t=t1,
+        theta=theta,
+        omega=omega,
+        alpha=alpha,
+        current=i,
+        i2t=i2t,
+        grasped=grasped,
+        offset=offset,
+        count=count_raw0 + offset,
+        edge_ticks=edge_ticks,
+        edge_count=edge_count,
+        monitor_count=math.floor(x[0] * m.mon_scale + m.phase),
+        transducer_v=adc * m.adc_lsb,
+        amp_fault=amp_fault,
+        estop=estop,
+        faults=state.faults,
+        tau_motor=m.torque_per_amp * i,
+        tau_hand=tau_h if grasped else 0.0,
+        tau_transducer=tau_t,
+        theta_i=th_i,
+    )
+
+
+def with_faults(state: SimState, set_bits: int = 0, clear_bits: int = 0, glitch: int = 0) -> SimState:
+    """Inject or clear runtime faults (the backend's ``inject``). Pure."""
+    return replace(
+        state,
+        faults=(state.faults | set_bits) & ~clear_bits,
+        offset=state.offset + glitch,
+        count=state.count + glitch,
+    )

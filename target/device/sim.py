@@ -1,0 +1,96 @@
+"""The simulated Haptic Box: a thin stateful backend over the pure :func:`plant.step`.
+
+Each :meth:`read` advances the plant by one period under the command written
+during the previous tick (zero-order hold) and returns the sensors at the new
+instant, so a loop of read → compute → write sees the one-sample delay a real
+DAQ loop has. Ground truth is available from :meth:`truth` for evaluation
+only; nothing on the control path may call it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+from hapticbox.common import constants as C
+from hapticbox.common.params import SimParams
+from hapticbox.target.device import plant
+from hapticbox.target.device.base import Device, DeviceReading
+from hapticbox.target.device.plant import PlantModel, SimCommand, SimState
+
+
+class SimDevice(Device):
+    """The Haptic Box simulated at ``period`` seconds per read."""
+
+    def __init__(self, sim: SimParams | None = None, period: float = C.SAMPLE_PERIOD) -> None:
+        super().__init__()
+        self.model = PlantModel(sim if sim is not None else SimParams())
+        self.period = period
+        self.counts_per_rev = self.model.counts_per_rev
+        self.monitor_counts_per_rev = self.model.monitor_counts_per_rev
+        self.timebase_hz = self.model.timebase
+        self.torque_per_volt = self.model.torque_per_volt()
+        self.transducer_gain = self.model.K_t
+        self.reference_limit = self.model.ref_limit
+        self.state: SimState = self.model.initial_state()
+        self._reference = 0.0
+        self._enable = False
+        self._command = SimCommand()
+        self._reading = DeviceReading()
+        self._fill(self._reading, self.state)
+
+    # --- hooks --------------------------------------------------------------
+    def _read(self) -> DeviceReading:
+        if self._command.reference != self._reference or self._command.enable != self._enable:
+            self._command = SimCommand(self._reference, self._enable)
+        self.state = plant.step(self.state, self._command, self.model, self.period)
+        self._fill(self._reading, self.state)
+        return self._reading
+
+    def _write_reference(self, volts: float) -> None:
+        self._reference = volts
+
+    def _write_enable(self, enabled: bool) -> None:
+        self._enable = enabled
+
+    def _fault_lines_asserted(self) -> bool:
+        return self.state.amp_fault or self.state.estop
+
+    @staticmethod
+    def _fill(r: DeviceReading, s: SimState) -> None:
+        r.t = s.t
+        r.count = s.count
+        r.edge_ticks = s.edge_ticks
+        r.edge_count = s.edge_count
+        r.transducer_v = s.transducer_v
+        r.amp_fault = s.amp_fault
+        r.estop = s.estop
+
+    # --- simulation only ----------------------------------------------------
+    @property
+    def command(self) -> SimCommand:
+        """The command the amplifier holds now (reference V, enable)."""
+        return SimCommand(self._reference, self._enable)
+
+    def truth(self) -> SimState:
+        """Ground truth (evaluation only: never on the control path)."""
+        return self.state
+
+    def inject(self, kind: str, active: bool = True, counts: int = 0) -> None:
+        """Raise or clear a fault at run time: encoder-glitch (adds ``counts``),
+        stuck-encoder, amp-fault, transducer-disconnect, estop."""
+        if kind == "encoder-glitch":
+            self.state = plant.with_faults(self.state, glitch=counts)
+            return
+        if kind not in plant.FAULT_BITS:
+            raise ValueError(f"unknown fault {kind!r}: one of {', '.join(plant.FAULT_BITS)}")
+        bit = plant.FAULT_BITS[kind]
+        self.state = plant.with_faults(
+            self.state, set_bits=bit if active else 0, clear_bits=0 if active else bit
+        )
+        if kind in ("amp-fault", "estop"):
+            # the lines follow at once, as the hardware's would
+            self.state = replace(
+                self.state,
+                amp_fault=bool(self.state.faults & plant.AMP_FAULT),
+                estop=bool(self.state.faults & plant.ESTOP),
+            )
