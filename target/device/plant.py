@@ -16,8 +16,9 @@ Coulomb friction τ_c (motor + chain and bearings) acts as an impulse that
 cannot reverse the velocity, so a body whose driving torque is below the
 breakaway level sticks exactly (Karnopp-style stiction).
 
-**Integrator.** Velocity Verlet (kick–drift–kick) at ``substeps`` per tick
-(≥ 10 kHz), with the command held (zero-order hold) across the tick. It is
+**Integrator.** Velocity Verlet (kick–drift–kick) at ``substeps`` per tick,
+at least 10 kHz and at least 63 sub-steps per period of the stiffest spring
+mode (h·ω ≤ 0.1, so a compliant plant costs more), with the command held (zero-order hold) across the tick. It is
 symplectic (energy of an undamped spring-mass stays bounded) and exact for a
 constant torque.
 
@@ -146,6 +147,11 @@ class PlantModel:
         if p.transducer_compliance:
             links.append((g_s, g_k, p.transducer_stiffness, p.transducer_damping))
         self.links = tuple(links)
+        # the stiffest spring mode, ω = sqrt(k·(1/J_p + 1/J_q)) with the lighter (hand-free) knob
+        self.omega_max = max(
+            (math.sqrt(kk * (1.0 / self.J[a] + 1.0 / self.J[b])) for a, b, kk, _ in links),
+            default=0.0,
+        )
         self.transducer_link = p.transducer_compliance
         self.knob_front_inertia = p.knob_inertia
         # amplifier and motor
@@ -221,10 +227,19 @@ def _crossing(x0: float, v0: float, x1: float, h: float, xb: float) -> float:
     return h * (xb - x0) / dx if dx != 0.0 else h
 
 
+def substeps_for(model: PlantModel, dt: float) -> int:
+    """Sub-steps per tick: ``substeps``, at least 10 kHz, and h·ω ≤ 0.1 for every spring mode."""
+    return max(
+        model.substeps,
+        math.ceil(dt * 10000.0 - 1e-9),
+        math.ceil(dt * model.omega_max / 0.1 - 1e-9),
+    )
+
+
 def step(state: SimState, command: SimCommand, model: PlantModel, dt: float) -> SimState:
     """Advance the device by one tick of ``dt`` seconds under ``command`` (held). Pure."""
     m = model
-    n = max(m.substeps, math.ceil(dt * 10000.0 - 1e-9))
+    n = substeps_for(m, dt)
     h = dt / n
     t0 = state.t
     k1 = state.k + 1
