@@ -46,13 +46,17 @@ def test_starts_inactive_and_refuses_writes(backend: Backend) -> None:
         dev.write_reference(1.0)
     with pytest.raises(DeviceStateError, match="write refused: device is inactive"):
         dev.write_enable(True)
-    assert dev.output_reference == 0.0 and dev.output_enable is False
+    assert dev.output_reference == 0.0
+    assert dev.output_enable is False
 
 
 def test_describes_itself(backend: Backend) -> None:
     dev = backend.make()
-    assert dev.counts_per_rev > 0 and dev.timebase_hz > 0 and dev.reference_limit > 0
-    assert dev.transducer_gain > 0 and dev.torque_per_volt != 0
+    assert dev.counts_per_rev > 0
+    assert dev.timebase_hz > 0
+    assert dev.reference_limit > 0
+    assert dev.transducer_gain > 0
+    assert dev.torque_per_volt != 0
 
 
 def test_active_accepts_writes_and_clips_the_reference(backend: Backend) -> None:
@@ -75,7 +79,8 @@ def test_deactivate_makes_outputs_safe(backend: Backend) -> None:
     dev.write_reference(2.0)
     dev.deactivate()
     assert dev.lifecycle is Lifecycle.INACTIVE
-    assert dev.output_reference == 0.0 and dev.output_enable is False
+    assert dev.output_reference == 0.0
+    assert dev.output_enable is False
     with pytest.raises(DeviceStateError):
         dev.write_reference(1.0)
 
@@ -85,14 +90,19 @@ def test_read_fills_one_preallocated_reading(backend: Backend) -> None:
     r1 = dev.read()
     t1 = r1.t
     r2 = dev.read()
-    assert r1 is r2 and isinstance(r2, DeviceReading)
+    assert r1 is r2
+    assert isinstance(r2, DeviceReading)
     assert r2.t > t1
-    assert isinstance(r2.count, int) and isinstance(r2.edge_count, int)
-    assert isinstance(r2.edge_ticks, int) and isinstance(r2.transducer_v, float)
-    assert r2.amp_fault is False and r2.estop is False
+    assert isinstance(r2.count, int)
+    assert isinstance(r2.edge_count, int)
+    assert isinstance(r2.edge_ticks, int)
+    assert isinstance(r2.transducer_v, float)
+    assert r2.amp_fault is False
+    assert r2.estop is False
     copy = r2.copy()
     dev.read()
-    assert copy is not r2 and copy.t < r2.t  # a copy is detached from later reads
+    assert copy is not r2
+    assert copy.t < r2.t
 
 
 @pytest.mark.parametrize("line", ["amp-fault", "estop"])
@@ -105,7 +115,8 @@ def test_a_fault_line_moves_to_fault_with_safe_outputs(backend: Backend, line: s
     r = dev.read()
     assert (r.amp_fault if line == "amp-fault" else r.estop) is True
     assert dev.lifecycle is Lifecycle.FAULT
-    assert dev.output_reference == 0.0 and dev.output_enable is False
+    assert dev.output_reference == 0.0
+    assert dev.output_enable is False
     with pytest.raises(DeviceStateError, match="write refused: device is fault"):
         dev.write_reference(1.0)
     with pytest.raises(DeviceStateError, match="cannot activate: device is in fault"):
@@ -124,7 +135,8 @@ def test_software_fault_latches_until_cleared(backend: Backend) -> None:
     dev = backend.make()
     dev.activate()
     dev.fault("test")
-    assert dev.lifecycle is Lifecycle.FAULT and dev.fault_reason == "test"
+    assert dev.lifecycle is Lifecycle.FAULT
+    assert dev.fault_reason == "test"
     dev.fault("second")
     assert dev.fault_reason == "test"
     dev.clear_fault()

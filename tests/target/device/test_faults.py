@@ -21,7 +21,8 @@ def test_stuck_encoder_loses_counts_while_the_knob_moves() -> None:
     edge = dev.read().edge_ticks
     _spin(dev, 95)
     r = dev.read()
-    assert r.count == frozen and r.edge_ticks == edge
+    assert r.count == frozen
+    assert r.edge_ticks == edge
     assert abs(dev.truth().monitor_count / 10 - frozen) > 50  # the monitor saw the motion
     _spin(dev, 20)
     assert dev.read().count != frozen  # counting again, with an offset
@@ -48,7 +49,8 @@ def test_amp_fault_cuts_the_current_and_faults_the_device() -> None:
     _spin(dev, 50)
     assert dev.truth().current < -1.0
     r = dev.read()
-    assert r.amp_fault and dev.lifecycle is Lifecycle.FAULT
+    assert r.amp_fault
+    assert dev.lifecycle is Lifecycle.FAULT
     _spin(dev, 10)
     assert abs(dev.truth().current) < 1e-9
 
@@ -74,7 +76,8 @@ def test_estop_line_inhibits_the_amplifier() -> None:
     dev.write_reference(2.0)
     _spin(dev, 10)
     r = dev.read()
-    assert r.estop and dev.lifecycle is Lifecycle.FAULT
+    assert r.estop
+    assert dev.lifecycle is Lifecycle.FAULT
     _spin(dev, 10)
     assert abs(dev.truth().current) < 1e-9
     _spin(dev, 60)

@@ -164,7 +164,9 @@ def test_a_positive_reference_gives_a_negative_knob_torque() -> None:
     for _ in range(50):
         dev.read()
     s = dev.truth()
-    assert s.current < 0.0 and s.tau_motor < 0.0 and s.omega[2] < 0.0
+    assert s.current < 0.0
+    assert s.tau_motor < 0.0
+    assert s.omega[2] < 0.0
     assert s.tau_motor / 2.0 == pytest.approx(C.KNOB_TORQUE_PER_VOLT, rel=1e-3)
     assert pytest.approx(-0.274, abs=1e-3) == C.KNOB_TORQUE_PER_VOLT
 
