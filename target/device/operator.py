@@ -16,12 +16,13 @@ hold           grasped at θ_i = 0
 release        never grasped: the knob is free
 slow-sweep     θ_i = A(1 − cos 2πft), A = 0.15 rad, f = 0.2 Hz (peak 0.19 rad/s)
 fast-sweep     θ_i = A(1 − cos 2πft), A = 1.0 rad, f = 1.5 Hz (peak 9.4 rad/s)
-low-velocity   sine of peak velocity 0.2 rad/s at 0.25 Hz, eased in over 0.5 s
+low-velocity   sine of peak velocity 0.3 rad/s at 0.1 Hz, eased in over 0.5 s
 high-velocity  sine of peak velocity 8 rad/s at 1 Hz, eased in over 0.5 s
 flick-release  hold 0.5 s, ease to −0.3 rad by 1.0 s, flick towards +0.5 rad in
                0.12 s and let go at its middle (≈ 10 rad/s); the knob coasts
 regions        the estimator bench's profile, in 10 s cycles: 1 s standstill,
-               4 s at low velocity (peak 0.2 rad/s), 1 s standstill, 3 s at high
+               4 s out and back at low velocity (peak 0.2 rad/s, 0.25 rad),
+               1 s standstill, 3 s at high
                velocity (peak 8 rad/s), 1 s standstill
 csv            a user file: columns t (s), theta (rad) and optionally grasped
                (0/1), interpolated linearly; held at its last row
@@ -77,9 +78,10 @@ def _windowed(A: float, f: float, D: float, tau: float) -> tuple[float, float]:
 
 def _regions(t: float) -> Intent:
     tau = t % 10.0
-    if 1.0 <= tau < 5.0:
-        th, om = _windowed(0.2 / (TWO_PI * 0.5), 0.5, 4.0, tau - 1.0)
-        return th, om, True
+    if 1.0 <= tau < 5.0:  # out and back, θ = (A/2)(1 − cos 2πτ/D): peak A·π/D = 0.2 rad/s
+        w = TWO_PI / 4.0
+        A = 0.2 * 4.0 / math.pi
+        return 0.5 * A * (1.0 - math.cos(w * (tau - 1.0))), 0.5 * A * w * math.sin(w * (tau - 1.0)), True
     if 6.0 <= tau < 9.0:
         th, om = _windowed(8.0 / (TWO_PI * 1.0), 1.0, 3.0, tau - 6.0)
         return th, om, True
@@ -140,7 +142,7 @@ _SCRIPTS: dict[str, Callable[[float], Intent]] = {
     "release": lambda t: (0.0, 0.0, False),
     "slow-sweep": _sweep(0.15, 0.2),
     "fast-sweep": _sweep(1.0, 1.5),
-    "low-velocity": _eased_sine(0.2, 0.25),
+    "low-velocity": _eased_sine(0.3, 0.1),
     "high-velocity": _eased_sine(8.0, 1.0),
     "flick-release": _flick,
     "regions": _regions,

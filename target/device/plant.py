@@ -18,9 +18,9 @@ breakaway level sticks exactly (Karnopp-style stiction).
 
 **Integrator.** Velocity Verlet (kick–drift–kick) at ``substeps`` per tick,
 at least 10 kHz and at least 63 sub-steps per period of the stiffest spring
-mode (h·ω ≤ 0.1, so a compliant plant costs more), with the command held (zero-order hold) across the tick. It is
-symplectic (energy of an undamped spring-mass stays bounded) and exact for a
-constant torque.
+mode (h·ω ≤ 0.1, so a compliant plant costs more), with the command held
+(zero-order hold) across the tick. It is symplectic (energy of an undamped
+spring-mass stays bounded) and exact for a constant torque.
 
 **Amplifier.** Reference u [V] → DAC (bits over ±u_max, clipped) → current
 command i* = K_av·u (K_av < 0) → limited by the peak current, by an I²t
