@@ -80,7 +80,9 @@ def validate_device_id(device_id: object) -> str:
         )
     if _ID_CHARS.fullmatch(device_id) is None:
         bad = "".join(sorted(set(_BAD_CHARS.findall(device_id))))
-        raise KeyExprError(f"invalid device id {device_id!r}: character(s) {bad!r} not allowed ({DEVICE_ID_RULE})")
+        raise KeyExprError(
+            f"invalid device id {device_id!r}: character(s) {bad!r} not allowed ({DEVICE_ID_RULE})"
+        )
     return device_id
 
 
@@ -185,7 +187,9 @@ def parse_key(key: object) -> ParsedKey:
         topic = Topic(parts[2])
     except ValueError:
         known = ", ".join(t.value for t in Topic)
-        raise KeyExprError(f"not a hapticbox key {text!r}: unknown topic {parts[2]!r} (one of {known})") from None
+        raise KeyExprError(
+            f"not a hapticbox key {text!r}: unknown topic {parts[2]!r} (one of {known})"
+        ) from None
     return ParsedKey(device_id, topic)
 
 

@@ -109,7 +109,7 @@ def _describe(value: object) -> str:
 # --- the field-spec mechanism ------------------------------------------------
 
 
-class _Invalid(Exception):
+class _RuleError(Exception):
     """Internal: a value broke a rule. Carries the reason and the path to the field.
 
     Never escapes this module: constructors and decoders turn it into a
@@ -121,7 +121,7 @@ class _Invalid(Exception):
         self.reason = reason
         self.path: list[str] = []
 
-    def under(self, segment: str) -> _Invalid:
+    def under(self, segment: str) -> _RuleError:
         """Prefix the path with ``segment`` (a field name, or ``[i]``); returns self."""
         self.path.insert(0, segment)
         return self
@@ -132,10 +132,10 @@ class _Invalid(Exception):
 
 
 def _at(segment: str, fn: Callable[[Any], Any], value: object) -> Any:
-    """``fn(value)``, with any _Invalid it raises located under ``segment``."""
+    """``fn(value)``, with any _RuleError it raises located under ``segment``."""
     try:
         return fn(value)
-    except _Invalid as exc:
+    except _RuleError as exc:
         raise exc.under(segment) from None
 
 
@@ -143,7 +143,7 @@ class _Spec:
     """The rules of one field.
 
     ``check`` takes a Python value, returns it normalized (e.g. a list to a
-    tuple, a numpy int to an int) or raises _Invalid; constructors and
+    tuple, a numpy int to an int) or raises _RuleError; constructors and
     decoders both run it. ``from_wire`` turns what msgpack gave into what
     ``check`` accepts (most specs: unchanged); ``to_wire`` is its inverse.
     """
@@ -169,7 +169,7 @@ class _Bool(_Spec):
     def check(self, value: object) -> bool:
         if isinstance(value, bool | np.bool_):
             return bool(value)
-        raise _Invalid(f"expected a bool, got {_describe(value)}")
+        raise _RuleError(f"expected a bool, got {_describe(value)}")
 
 
 class _Int(_Spec):
@@ -183,10 +183,10 @@ class _Int(_Spec):
 
     def check(self, value: object) -> int:
         if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
-            raise _Invalid(f"expected an int, got {_describe(value)}")
+            raise _RuleError(f"expected an int, got {_describe(value)}")
         v = int(value)
         if not self.lo <= v <= self.hi:
-            raise _Invalid(f"{v} is out of range [{self.lo}, {self.hi}]")
+            raise _RuleError(f"{v} is out of range [{self.lo}, {self.hi}]")
         return v
 
 
@@ -199,16 +199,18 @@ class _Float(_Spec):
         self.minimum = minimum
 
     def check(self, value: object) -> float:
-        if isinstance(value, bool | np.bool_) or not isinstance(value, int | float | np.integer | np.floating):
-            raise _Invalid(f"expected a float, got {_describe(value)}")
+        if isinstance(value, bool | np.bool_) or not isinstance(
+            value, int | float | np.integer | np.floating
+        ):
+            raise _RuleError(f"expected a float, got {_describe(value)}")
         try:
             v = float(value)
         except OverflowError:
-            raise _Invalid(f"{_describe(value)} is too large for a float") from None
+            raise _RuleError(f"{_describe(value)} is too large for a float") from None
         if not math.isfinite(v):
-            raise _Invalid(f"must be finite, got {v}")
+            raise _RuleError(f"must be finite, got {v}")
         if self.minimum is not None and v < self.minimum:
-            raise _Invalid(f"must be >= {self.minimum}, got {v}")
+            raise _RuleError(f"must be >= {self.minimum}, got {v}")
         return v
 
 
@@ -217,7 +219,9 @@ class _Str(_Spec):
 
     __slots__ = ("max_len", "min_len", "pattern", "rule")
 
-    def __init__(self, min_len: int = 0, max_len: int = MAX_MESSAGE_BYTES, pattern: str = "", rule: str = "") -> None:
+    def __init__(
+        self, min_len: int = 0, max_len: int = MAX_MESSAGE_BYTES, pattern: str = "", rule: str = ""
+    ) -> None:
         self.min_len = min_len
         self.max_len = max_len
         self.pattern = re.compile(pattern) if pattern else None
@@ -225,14 +229,16 @@ class _Str(_Spec):
 
     def check(self, value: object) -> str:
         if not isinstance(value, str):
-            raise _Invalid(f"expected a str, got {_describe(value)}")
+            raise _RuleError(f"expected a str, got {_describe(value)}")
         n = len(value)
         if n < self.min_len:
-            raise _Invalid("must not be empty" if n == 0 else f"must have at least {self.min_len} characters")
+            raise _RuleError(
+                "must not be empty" if n == 0 else f"must have at least {self.min_len} characters"
+            )
         if n > self.max_len:
-            raise _Invalid(f"{n} characters is more than {self.max_len}")
+            raise _RuleError(f"{n} characters is more than {self.max_len}")
         if self.pattern is not None and self.pattern.fullmatch(value) is None:
-            raise _Invalid(f"{_repr.repr(value)} is not {self.rule}")
+            raise _RuleError(f"{_repr.repr(value)} is not {self.rule}")
         return str.__str__(value)  # a plain str, even from a StrEnum member
 
 
@@ -245,7 +251,7 @@ class _DeviceId(_Spec):
         try:
             return str.__str__(validate_device_id(value))
         except KeyExprError as exc:
-            raise _Invalid(str(exc)) from None
+            raise _RuleError(str(exc)) from None
 
 
 _E = TypeVar("_E", bound=enum.Enum)
@@ -268,8 +274,8 @@ class _Enum(_Spec, typing.Generic[_E]):
             except ValueError:
                 pass
             known = ", ".join(repr(m.value) for m in self.enum)
-            raise _Invalid(f"unknown {self.enum.__name__} {_repr.repr(value)} (one of {known})")
-        raise _Invalid(f"expected a str, got {_describe(value)}")
+            raise _RuleError(f"unknown {self.enum.__name__} {_repr.repr(value)} (one of {known})")
+        raise _RuleError(f"expected a str, got {_describe(value)}")
 
     def to_wire(self, value: Any) -> object:
         return value.value
@@ -304,9 +310,9 @@ class _Tuple(_Spec):
 
     def check(self, value: object) -> tuple[Any, ...]:
         if not isinstance(value, list | tuple):
-            raise _Invalid(f"expected a list, got {_describe(value)}")
+            raise _RuleError(f"expected a list, got {_describe(value)}")
         if len(value) > self.max_items:
-            raise _Invalid(f"{len(value)} items is more than {self.max_items}")
+            raise _RuleError(f"{len(value)} items is more than {self.max_items}")
         return tuple(_at(f"[{i}]", self.inner.check, item) for i, item in enumerate(value))
 
     def from_wire(self, value: object) -> object:
@@ -328,8 +334,10 @@ class _Record(_Spec):
 
     def check(self, value: object) -> tuple[Any, ...]:
         if not isinstance(value, list | tuple) or len(value) != len(self.items):
-            raise _Invalid(f"expected a list of {len(self.items)} items, got {_describe(value)}")
-        return tuple(_at(f"[{i}]", s.check, v) for i, (s, v) in enumerate(zip(self.items, value, strict=True)))
+            raise _RuleError(f"expected a list of {len(self.items)} items, got {_describe(value)}")
+        return tuple(
+            _at(f"[{i}]", s.check, v) for i, (s, v) in enumerate(zip(self.items, value, strict=True))
+        )
 
     def to_wire(self, value: Any) -> object:
         return [s.to_wire(v) for s, v in zip(self.items, value, strict=True)]
@@ -345,12 +353,12 @@ class _Nested(_Spec):
 
     def check(self, value: object) -> Any:
         if not isinstance(value, self.struct):
-            raise _Invalid(f"expected a {self.struct.__name__}, got {_describe(value)}")
+            raise _RuleError(f"expected a {self.struct.__name__}, got {_describe(value)}")
         return value
 
     def from_wire(self, value: object) -> object:
         if not isinstance(value, dict):
-            raise _Invalid(f"expected a map, got {_describe(value)}")
+            raise _RuleError(f"expected a map, got {_describe(value)}")
         return self.struct._from_wire_map(value)
 
     def to_wire(self, value: Any) -> object:
@@ -373,11 +381,11 @@ class _Channels(_Spec):
         try:
             arr = np.asarray(value)
         except (TypeError, ValueError, OverflowError) as exc:
-            raise _Invalid(f"not an array of numbers ({exc})") from None
+            raise _RuleError(f"not an array of numbers ({exc})") from None
         if arr.dtype.kind not in "fiu":
-            raise _Invalid(f"expected real numbers, got dtype {arr.dtype}")
+            raise _RuleError(f"expected real numbers, got dtype {arr.dtype}")
         if arr.ndim != 1:
-            raise _Invalid(f"expected a 1-D array, got shape {arr.shape}")
+            raise _RuleError(f"expected a 1-D array, got shape {arr.shape}")
         if arr.dtype != np.float64 or arr.flags.writeable or not arr.flags.c_contiguous:
             arr = np.array(arr, dtype=np.float64, copy=True)
             arr.flags.writeable = False
@@ -385,25 +393,25 @@ class _Channels(_Spec):
 
     def check(self, value: object) -> Mapping[str, FloatArray]:
         if not isinstance(value, Mapping):
-            raise _Invalid(f"expected a mapping of name to array, got {_describe(value)}")
+            raise _RuleError(f"expected a mapping of name to array, got {_describe(value)}")
         if len(value) > MAX_CHANNELS:
-            raise _Invalid(f"{len(value)} channels is more than {MAX_CHANNELS}")
+            raise _RuleError(f"{len(value)} channels is more than {MAX_CHANNELS}")
         out: dict[str, FloatArray] = {}
         for name, column in value.items():
             if not isinstance(name, str) or self.NAME.fullmatch(name) is None:
-                raise _Invalid(f"channel name {_describe(name)} is not {self.NAME_RULE}")
+                raise _RuleError(f"channel name {_describe(name)} is not {self.NAME_RULE}")
             out[name] = _at(f"[{name!r}]", self._array, column)
         return MappingProxyType(out)
 
     def from_wire(self, value: object) -> object:
         if not isinstance(value, dict):
-            raise _Invalid(f"expected a map of name to bytes, got {_describe(value)}")
+            raise _RuleError(f"expected a map of name to bytes, got {_describe(value)}")
         out: dict[object, object] = {}
         for name, raw in value.items():
             if not isinstance(raw, bytes):
-                raise _Invalid(f"expected bytes, got {_describe(raw)}").under(f"[{name!r}]")
+                raise _RuleError(f"expected bytes, got {_describe(raw)}").under(f"[{name!r}]")
             if len(raw) % 8:
-                raise _Invalid(f"{len(raw)} bytes is not a whole number of float64").under(f"[{name!r}]")
+                raise _RuleError(f"{len(raw)} bytes is not a whole number of float64").under(f"[{name!r}]")
             out[name] = np.frombuffer(raw, dtype="<f8").astype(np.float64, copy=False)
         return out
 
@@ -425,6 +433,7 @@ _NAME: Final = _Str(1, 64)
 _HEX_RULE: Final = "lowercase hex digits (at most 128)"
 _HASH: Final = _Str(1, 128, "[0-9a-f]+", _HEX_RULE)
 _HASH_OR_EMPTY: Final = _Str(0, 128, "[0-9a-f]*", _HEX_RULE)
+_CHANNELS: Final = _Channels()
 
 
 class _Struct:
@@ -448,11 +457,11 @@ class _Struct:
                 if normalized is not value:
                     object.__setattr__(self, name, normalized)
             self._check()
-        except _Invalid as exc:
+        except _RuleError as exc:
             raise MessageError(exc.render(type(self).__name__)) from None
 
     def _check(self) -> None:
-        """Rules that span fields (fields are checked and normalized already); raise _Invalid."""
+        """Rules that span fields (fields are checked and normalized already); raise _RuleError."""
 
     def _to_wire_map(self) -> dict[str, object]:
         return {name: spec.to_wire(getattr(self, name)) for name, spec in self._SPECS}
@@ -461,10 +470,10 @@ class _Struct:
     def _from_wire_map(cls, body: dict[Any, Any], header: frozenset[str] = frozenset()) -> Self:
         missing = [name for name, _ in cls._SPECS if name not in body]
         if missing:
-            raise _Invalid("missing field(s) " + ", ".join(map(repr, missing)))
+            raise _RuleError("missing field(s) " + ", ".join(map(repr, missing)))
         extra = [key for key in body if key not in cls._NAMES and key not in header]
         if extra:
-            raise _Invalid("unknown field(s) " + ", ".join(_repr.repr(k) for k in extra))
+            raise _RuleError("unknown field(s) " + ", ".join(_repr.repr(k) for k in extra))
         obj = object.__new__(cls)  # every field is set below and checked once
         for name, spec in cls._SPECS:
             object.__setattr__(obj, name, _at(name, spec.decode, body[name]))
@@ -499,7 +508,7 @@ def _struct(cls: type[_S]) -> type[_S]:
 # --- messages ----------------------------------------------------------------
 
 _DECODE_ERRORS: Final = (
-    _Invalid,
+    _RuleError,
     msgpack.UnpackException,
     ValueError,  # MessageError, UnicodeDecodeError, msgpack's ExtraData/FormatError/StackError
     TypeError,
@@ -510,23 +519,31 @@ _DECODE_ERRORS: Final = (
 )
 
 
+def _exc_text(exc: BaseException) -> str:
+    """``Name: text`` of an exception, shortened; just ``Name`` when it has no text."""
+    text = str(exc)
+    if len(text) > 80:
+        text = text[:77] + "..."
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
 def _as_message_error(owner: str, exc: BaseException) -> MessageError:
     if isinstance(exc, MessageError):
         return exc
-    if isinstance(exc, _Invalid):
+    if isinstance(exc, _RuleError):
         return MessageError(exc.render(owner))
-    return MessageError(f"{owner}: undecodable payload ({type(exc).__name__}: {_repr.repr(str(exc))})")
+    return MessageError(f"{owner}: undecodable payload ({_exc_text(exc)})")
 
 
 def _unpack(data: object, cap: int) -> tuple[dict[Any, Any], int]:
-    """The payload's top-level map and its size in bytes; _Invalid if it is not one."""
+    """The payload's top-level map and its size in bytes; _RuleError if it is not one."""
     if not isinstance(data, bytes | bytearray | memoryview):
-        raise _Invalid(f"expected bytes, got {type(data).__name__}")
+        raise _RuleError(f"expected bytes, got {type(data).__name__}")
     size = memoryview(data).nbytes
     if size > cap:
-        raise _Invalid(f"payload of {size} bytes exceeds the {cap}-byte limit")
+        raise _RuleError(f"payload of {size} bytes exceeds the {cap}-byte limit")
     if size == 0:
-        raise _Invalid("empty payload")
+        raise _RuleError("empty payload")
     try:
         body = msgpack.unpackb(
             data,
@@ -540,26 +557,26 @@ def _unpack(data: object, cap: int) -> tuple[dict[Any, Any], int]:
             max_ext_len=0,
         )
     except (msgpack.UnpackException, ValueError, TypeError, OverflowError, RecursionError) as exc:
-        raise _Invalid(f"not a valid msgpack payload ({type(exc).__name__}: {_repr.repr(str(exc))})") from None
+        raise _RuleError(f"not a valid msgpack payload ({_exc_text(exc)})") from None
     if not isinstance(body, dict):
-        raise _Invalid(f"expected a msgpack map, got {_describe(body)}")
+        raise _RuleError(f"expected a msgpack map, got {_describe(body)}")
     return body, size
 
 
 def _header(body: dict[Any, Any]) -> str:
     """Check the schema version and return the type tag."""
     if "v" not in body:
-        raise _Invalid("missing field 'v' (schema version)")
+        raise _RuleError("missing field 'v' (schema version)")
     v = body["v"]
     if type(v) is not int:
-        raise _Invalid(f"expected an int, got {_describe(v)}").under("v")
+        raise _RuleError(f"expected an int, got {_describe(v)}").under("v")
     if v != SCHEMA_VERSION:
-        raise _Invalid(f"unsupported schema version {v} (expected {SCHEMA_VERSION})").under("v")
+        raise _RuleError(f"unsupported schema version {v} (expected {SCHEMA_VERSION})").under("v")
     if "type" not in body:
-        raise _Invalid("missing field 'type' (message type tag)")
+        raise _RuleError("missing field 'type' (message type tag)")
     tag = body["type"]
     if not isinstance(tag, str):
-        raise _Invalid(f"expected a str, got {_describe(tag)}").under("type")
+        raise _RuleError(f"expected a str, got {_describe(tag)}").under("type")
     return tag
 
 
@@ -582,7 +599,9 @@ class Message(_Struct):
         except (TypeError, ValueError, OverflowError) as exc:  # only if a field was forced past its check
             raise MessageError(f"{owner}: cannot encode ({exc})") from None
         if len(data) > self.MAX_BYTES:
-            raise MessageError(f"{owner}: encoded size {len(data)} bytes exceeds the {self.MAX_BYTES}-byte limit")
+            raise MessageError(
+                f"{owner}: encoded size {len(data)} bytes exceeds the {self.MAX_BYTES}-byte limit"
+            )
         return data
 
     @classmethod
@@ -592,7 +611,9 @@ class Message(_Struct):
             body, _ = _unpack(data, cls.MAX_BYTES)
             tag = _header(body)
             if tag != cls.TYPE:
-                raise _Invalid(f"wrong message type {_repr.repr(tag)} (expected {cls.TYPE!r})").under("type")
+                raise _RuleError(f"wrong message type {_repr.repr(tag)} (expected {cls.TYPE!r})").under(
+                    "type"
+                )
             return cls._from_wire_map(body, _HEADER)
         except _DECODE_ERRORS as exc:
             raise _as_message_error(cls.__name__, exc) from None
@@ -629,10 +650,10 @@ def decode_any(data: bytes) -> Message:
         cls = _REGISTRY.get(tag)
         if cls is None:
             known = ", ".join(map(repr, sorted(_REGISTRY)))
-            raise _Invalid(f"unknown message type {_repr.repr(tag)} (one of {known})").under("type")
+            raise _RuleError(f"unknown message type {_repr.repr(tag)} (one of {known})").under("type")
         owner = cls.__name__
         if size > cls.MAX_BYTES:
-            raise _Invalid(f"payload of {size} bytes exceeds the {cls.MAX_BYTES}-byte limit")
+            raise _RuleError(f"payload of {size} bytes exceeds the {cls.MAX_BYTES}-byte limit")
         return cls._from_wire_map(body, _HEADER)
     except _DECODE_ERRORS as exc:
         raise _as_message_error(owner, exc) from None
@@ -717,24 +738,28 @@ class TelemetryBatch(Message):
     device_id: Annotated[str, _DEVICE_ID]
     seq: Annotated[int, _UINT64]
     n: Annotated[int, _Int(0, MAX_BATCH_SAMPLES)]
-    channels: Annotated[Mapping[str, FloatArray], _Channels()]
+    channels: Annotated[Mapping[str, FloatArray], _CHANNELS]
 
     def _check(self) -> None:
         if self.n and self.seq + self.n - 1 > UINT64_MAX:
-            raise _Invalid(f"seq {self.seq} + n {self.n} overflows uint64").under("seq")
+            raise _RuleError(f"seq {self.seq} + n {self.n} overflows uint64").under("seq")
         for name, column in self.channels.items():
             if column.shape[0] != self.n:
-                raise _Invalid(
-                    f"{column.shape[0]} samples ({8 * column.shape[0]} bytes), expected n = {self.n} "
-                    f"({8 * self.n} bytes)"
-                ).under(f"[{name!r}]").under("channels")
+                raise (
+                    _RuleError(
+                        f"{column.shape[0]} samples ({8 * column.shape[0]} bytes), expected n = {self.n} "
+                        f"({8 * self.n} bytes)"
+                    )
+                    .under(f"[{name!r}]")
+                    .under("channels")
+                )
 
     @classmethod
     def from_arrays(cls, device_id: str, seq: int, channels: Mapping[str, npt.ArrayLike]) -> TelemetryBatch:
         """A batch of equal-length columns; ``n`` is their length (0 with no channels)."""
         try:
-            columns = _at("channels", _Channels().check, channels)
-        except _Invalid as exc:
+            columns = _at("channels", _CHANNELS.check, channels)
+        except _RuleError as exc:
             raise MessageError(exc.render(cls.__name__)) from None
         lengths = {name: len(column) for name, column in columns.items()}
         if len(set(lengths.values())) > 1:
@@ -861,14 +886,16 @@ class Reply(Message):
 
     def _check(self) -> None:
         if self.ok and self.errors:
-            raise _Invalid("an ok reply cannot carry errors").under("errors")
+            raise _RuleError("an ok reply cannot carry errors").under("errors")
 
     @classmethod
     def success(cls, revision: int | None = None, message: str = "") -> Reply:
         return cls(True, revision, message)
 
     @classmethod
-    def failure(cls, message: str, errors: tuple[tuple[str, str], ...] = (), revision: int | None = None) -> Reply:
+    def failure(
+        cls, message: str, errors: tuple[tuple[str, str], ...] = (), revision: int | None = None
+    ) -> Reply:
         return cls(False, revision, message, errors)
 
     @classmethod
