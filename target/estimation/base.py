@@ -40,6 +40,50 @@ class EncoderSpec:
         return 2.0 * math.pi / self.counts_per_rev
 
 
+#: A setting value as given by a parameter set or on the command line.
+SettingValue = int | float | str | bool
+
+
+@dataclass(frozen=True, slots=True)
+class Setting:
+    """One tunable setting of an estimator, as listed by the registry.
+
+    Attributes:
+        name: the key in ``settings`` (``make(name, spec, {key: value})``).
+        kind: ``"int"``, ``"float"``, ``"str"`` or ``"bool"``.
+        default: value used when the setting is not given.
+        unit: SI unit (or ``"counts"``, ``"samples"``, ``"1"``; ``""`` for strings and flags).
+        description: one line.
+        minimum, maximum: inclusive numeric bounds (``None``: unbounded).
+        exclusive_minimum: the minimum itself is not allowed (``value > minimum``).
+        choices: allowed values of a ``"str"`` setting.
+    """
+
+    name: str
+    kind: str
+    default: SettingValue
+    unit: str
+    description: str
+    minimum: float | None = None
+    maximum: float | None = None
+    exclusive_minimum: bool = False
+    choices: tuple[str, ...] = ()
+
+    def rule(self) -> str:
+        """The constraint in words, e.g. ``"a number > 0 and <= 1"``."""
+        if self.kind == "str":
+            return "one of " + ", ".join(repr(c) for c in self.choices) if self.choices else "a string"
+        if self.kind == "bool":
+            return "true or false"
+        what = "an integer" if self.kind == "int" else "a finite number"
+        parts = []
+        if self.minimum is not None:
+            parts.append(f"{'>' if self.exclusive_minimum else '>='} {self.minimum:g}")
+        if self.maximum is not None:
+            parts.append(f"<= {self.maximum:g}")
+        return what + (" " + " and ".join(parts) if parts else "")
+
+
 class Estimate:
     """Position (rad), velocity (rad/s) and acceleration (rad/s²) at the knob."""
 
@@ -64,6 +108,10 @@ class Estimator(abc.ABC):
     name: ClassVar[str]
     #: True if the method needs edge time stamps (``edge_ticks``).
     needs_edges: ClassVar[bool] = False
+    #: one line for ``hbox estimators`` and the registry.
+    description: ClassVar[str] = ""
+    #: the settings the constructor accepts as keyword arguments (see the registry).
+    settings: ClassVar[tuple[Setting, ...]] = ()
 
     def __init__(self, spec: EncoderSpec) -> None:
         self.spec = spec
