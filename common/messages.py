@@ -15,7 +15,7 @@ tag            class             carried on (see :mod:`hapticbox.common.keys`)
 ``telemetry``  TelemetryBatch    ``hbox/<id>/telemetry``
 ``status``     Status            ``hbox/<id>/status``
 ``command``    Command           query payload on ``hbox/<id>/command``
-``params``     ParameterSet      ``hbox/<id>/params`` reply, ``hbox/<id>/deploy`` query
+``params``     ParamsMessage      ``hbox/<id>/params`` reply, ``hbox/<id>/deploy`` query
 ``reply``      Reply             reply to deploy and command queries
 ``event``      Event             ``hbox/<id>/events``
 =============  ================  =============================================
@@ -65,7 +65,7 @@ __all__ = [
     "EventKind",
     "LoopStats",
     "Message",
-    "ParameterSet",
+    "ParamsMessage",
     "Reply",
     "Status",
     "TelemetryBatch",
@@ -852,7 +852,7 @@ class Command(Message):
 
 @_message("params")
 @dataclass(frozen=True, slots=True)
-class ParameterSet(Message):
+class ParamsMessage(Message):
     """A parameter set as TOML text (parsed and checked by :mod:`hapticbox.common.params`).
 
     Attributes:

@@ -24,7 +24,7 @@ from hapticbox.common.messages import (
     EventKind,
     LoopStats,
     Message,
-    ParameterSet,
+    ParamsMessage,
     Reply,
     Status,
     TelemetryBatch,
@@ -36,13 +36,13 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 INT64_MIN, INT64_MAX, UINT64_MAX = -(2**63), 2**63 - 1, 2**64 - 1
-ALL_TYPES: list[type[Message]] = [DeviceSample, TelemetryBatch, Status, Command, ParameterSet, Reply, Event]
+ALL_TYPES: list[type[Message]] = [DeviceSample, TelemetryBatch, Status, Command, ParamsMessage, Reply, Event]
 TAGS = {
     DeviceSample: "sample",
     TelemetryBatch: "telemetry",
     Status: "status",
     Command: "command",
-    ParameterSet: "params",
+    ParamsMessage: "params",
     Reply: "reply",
     Event: "event",
 }
@@ -92,7 +92,7 @@ statuses = st.builds(
 commands = st.builds(
     Command, kind=st.sampled_from(CommandKind), host_id=st.text(min_size=1, max_size=128), seq=uint64
 )
-param_sets = st.builds(ParameterSet, toml=st.text(max_size=300), revision=counts, hash=hexes)
+param_sets = st.builds(ParamsMessage, toml=st.text(max_size=300), revision=counts, hash=hexes)
 error_pairs = st.lists(st.tuples(st.text(max_size=20), st.text(max_size=50)), max_size=5).map(tuple)
 replies = st.one_of(
     st.builds(
@@ -158,7 +158,7 @@ STATUS = Status(
     t=12.5,
 )
 COMMAND = Command(kind=CommandKind.START, host_id="host-a", seq=7)
-PARAMS = ParameterSet(toml="[loop]\nperiod = 0.001\n", revision=2, hash="0123abcd")
+PARAMS = ParamsMessage(toml="[loop]\nperiod = 0.001\n", revision=2, hash="0123abcd")
 REPLY = Reply(ok=False, revision=None, message="refused", errors=(("loop.period", "must be > 0"),))
 EVENT = Event(device_id="box1", kind="fault", detail="amplifier fault line", t=3.0)
 BATCH = TelemetryBatch.from_arrays(
@@ -513,11 +513,15 @@ REJECTIONS: list[tuple[Message, dict[str, Any], str]] = [
     (COMMAND, {"seq": True}, r"Command\.seq: expected an int, got bool True"),
     (COMMAND, {"seq": -1}, r"Command\.seq: -1 is out of range \[0, 18446744073709551615\]"),
     (COMMAND, {"seq": 2**64}, r"Command\.seq: 18446744073709551616 is out of range"),
-    (PARAMS, {"toml": b"x = 1"}, r"ParameterSet\.toml: expected a str, got bytes"),
-    (PARAMS, {"toml": "x" * (MAX_MESSAGE_BYTES + 1)}, r"ParameterSet\.toml: 1048577 characters is more than"),
-    (PARAMS, {"hash": ""}, r"ParameterSet\.hash: must not be empty"),
-    (PARAMS, {"hash": "xyz"}, r"ParameterSet\.hash: 'xyz' is not lowercase hex digits"),
-    (PARAMS, {"revision": 1.5}, r"ParameterSet\.revision: expected an int, got float 1\.5"),
+    (PARAMS, {"toml": b"x = 1"}, r"ParamsMessage\.toml: expected a str, got bytes"),
+    (
+        PARAMS,
+        {"toml": "x" * (MAX_MESSAGE_BYTES + 1)},
+        r"ParamsMessage\.toml: 1048577 characters is more than",
+    ),
+    (PARAMS, {"hash": ""}, r"ParamsMessage\.hash: must not be empty"),
+    (PARAMS, {"hash": "xyz"}, r"ParamsMessage\.hash: 'xyz' is not lowercase hex digits"),
+    (PARAMS, {"revision": 1.5}, r"ParamsMessage\.revision: expected an int, got float 1\.5"),
     (REPLY, {"ok": 0}, r"Reply\.ok: expected a bool, got int 0"),
     (REPLY, {"ok": True}, r"Reply\.errors: an ok reply cannot carry errors"),
     (REPLY, {"revision": -3}, r"Reply\.revision: -3 is out of range"),
@@ -679,11 +683,11 @@ def test_oversized_payloads_are_refused_before_unpacking() -> None:
     big = pack({**body_of(PARAMS), "toml": "x" * MAX_MESSAGE_BYTES})
     assert len(big) > MAX_MESSAGE_BYTES
     with pytest.raises(
-        MessageError, match=r"ParameterSet: payload of \d+ bytes exceeds the 1048576-byte limit"
+        MessageError, match=r"ParamsMessage: payload of \d+ bytes exceeds the 1048576-byte limit"
     ):
-        ParameterSet.decode(big)
+        ParamsMessage.decode(big)
     with pytest.raises(
-        MessageError, match=r"ParameterSet: payload of \d+ bytes exceeds the 1048576-byte limit"
+        MessageError, match=r"ParamsMessage: payload of \d+ bytes exceeds the 1048576-byte limit"
     ):
         decode_any(big)  # the telemetry cap does not apply to other types
     with pytest.raises(MessageError, match=r"Status: payload of 1048577 bytes exceeds"):
@@ -691,13 +695,13 @@ def test_oversized_payloads_are_refused_before_unpacking() -> None:
 
 
 def test_encode_refuses_a_message_too_big_to_decode() -> None:
-    near = ParameterSet(toml="x" * (MAX_MESSAGE_BYTES - 10), revision=0, hash="00")
+    near = ParamsMessage(toml="x" * (MAX_MESSAGE_BYTES - 10), revision=0, hash="00")
     with pytest.raises(
-        MessageError, match=r"ParameterSet: encoded size \d+ bytes exceeds the 1048576-byte limit"
+        MessageError, match=r"ParamsMessage: encoded size \d+ bytes exceeds the 1048576-byte limit"
     ):
         near.encode()
-    fits = ParameterSet(toml="x" * (MAX_MESSAGE_BYTES - 100), revision=0, hash="00")
-    assert ParameterSet.decode(fits.encode()) == fits
+    fits = ParamsMessage(toml="x" * (MAX_MESSAGE_BYTES - 100), revision=0, hash="00")
+    assert ParamsMessage.decode(fits.encode()) == fits
 
 
 def test_every_truncation_of_a_valid_payload_is_refused() -> None:
