@@ -358,7 +358,7 @@ class KalmanCAThesis(KinematicKalman):
 # --- edge time-stamp filter ------------------------------------------------
 
 EDGE_Q_CV = 1e3
-EDGE_Q_CA = 1e6
+EDGE_Q_CA = 1e5
 EDGE_TIMEOUT = 0.2
 
 

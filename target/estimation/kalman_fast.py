@@ -5,8 +5,8 @@ as the filterpy reference, unrolled for three states (a CV filter runs in it
 with the third state and its covariance held at exactly zero, so the
 arithmetic is that of the 2-state filter). Vector measurements with diagonal
 R and ``H = I`` (the thesis tuning) are processed one component at a time,
-which is exactly equivalent to the joint update; P is updated as
-``P = (I − K H) P⁻``. The per-tick logic is shared with the reference
+which is exactly equivalent to the joint update; P is updated in the
+Joseph form ``P = (I − K H) P⁻ (I − K H)ᵀ + K R Kᵀ``, as filterpy does. The per-tick logic is shared with the reference
 (:class:`~hapticbox.target.estimation.kalman.KinematicKalman`,
 :class:`~hapticbox.target.estimation.kalman.EdgeKalman`), and tests require
 both to agree within 1e-9.
@@ -128,26 +128,25 @@ class PlainCore:
         self._predict(f01, f02, f12, q00, q01, q02, q11, q12, q22)
 
     def predict_dt(self, dt: float) -> None:
+        # the same floating-point expressions as filterpy's Q_continuous_white_noise
         sd = self.sd
-        dt2 = dt * dt
-        dt3 = dt2 * dt
         if self.dim == 2:
-            self._predict(dt, 0.0, 0.0, sd * dt3 / 3.0, sd * dt2 / 2.0, 0.0, sd * dt, 0.0, 0.0)
+            self._predict(dt, 0.0, 0.0, (dt**3) / 3.0 * sd, (dt**2) / 2.0 * sd, 0.0, dt * sd, 0.0, 0.0)
         else:
             self._predict(
                 dt,
-                0.5 * dt2,
+                0.5 * dt * dt,
                 dt,
-                sd * dt3 * dt2 / 20.0,
-                sd * dt2 * dt2 / 8.0,
-                sd * dt3 / 6.0,
-                sd * dt3 / 3.0,
-                sd * dt2 / 2.0,
-                sd * dt,
+                (dt**5) / 20.0 * sd,
+                (dt**4) / 8.0 * sd,
+                (dt**3) / 6.0 * sd,
+                (dt**3) / 3.0 * sd,
+                (dt**2) / 2.0 * sd,
+                dt * sd,
             )
 
     def _update(self, i: int, z: float, r: float) -> None:
-        """Scalar measurement of state i: ``S = P_ii + r``, ``K = P[:, i]/S``, ``P −= K P[i, :]``."""
+        """Scalar measurement of state i: ``S = P_ii + r``, ``K = P[:, i]/S``, Joseph-form P."""
         P = self.P
         x = self.x
         pi0 = P[3 * i]
@@ -161,12 +160,14 @@ class PlainCore:
         x[0] += k0 * y
         x[1] += k1 * y
         x[2] += k2 * y
-        n00 = P[0] - k0 * pi0
-        n01 = P[1] - k0 * pi1
-        n02 = P[2] - k0 * pi2
-        n11 = P[4] - k1 * pi1
-        n12 = P[5] - k1 * pi2
-        n22 = P[8] - k2 * pi2
+        # Joseph form, as filterpy: P = (I − K H) P⁻ (I − K H)ᵀ + K r Kᵀ
+        #   = P⁻ − K P⁻[i, :] − P⁻[:, i] Kᵀ + K Kᵀ s
+        n00 = P[0] - 2.0 * k0 * pi0 + k0 * k0 * s
+        n01 = P[1] - k0 * pi1 - pi0 * k1 + k0 * k1 * s
+        n02 = P[2] - k0 * pi2 - pi0 * k2 + k0 * k2 * s
+        n11 = P[4] - 2.0 * k1 * pi1 + k1 * k1 * s
+        n12 = P[5] - k1 * pi2 - pi1 * k2 + k1 * k2 * s
+        n22 = P[8] - 2.0 * k2 * pi2 + k2 * k2 * s
         P[0] = n00
         P[1] = P[3] = n01
         P[2] = P[6] = n02

@@ -106,7 +106,8 @@ def make_trace(
         crossing = np.ceil(hi * spec.timebase_hz - 1e-6) / spec.timebase_hz
         # latest change at or before each sample's grid index
         idx = np.searchsorted(changed + 1, np.arange(n) * substeps, side="right") - 1
-        edge_time = np.where(idx >= 0, crossing[np.maximum(idx, 0)], np.nan)
+        safe = np.append(crossing, np.nan)  # index -1: no edge yet
+        edge_time = np.where(idx >= 0, safe[idx], np.nan)
         edge_count = np.where(idx >= 0, count, count[0]).astype(np.int64)
     return Trace(
         t=t,
