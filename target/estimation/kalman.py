@@ -411,9 +411,7 @@ class EdgeKalman(Estimator):
 
     name: ClassVar[str] = "kf_edge"
     needs_edges: ClassVar[bool] = True
-    description: ClassVar[str] = (
-        "Kalman on edge time stamps (Merry et al. 2010 spirit), bounded by the count"
-    )
+    description: ClassVar[str] = "Kalman on edge time stamps (Merry et al. 2010 spirit), bounded by the count"
     settings: ClassVar[tuple[Setting, ...]] = (
         Setting("model", "str", "ca", "", "cv: [θ, ω]; ca: [θ, ω, α]", choices=("cv", "ca")),
         Setting(

@@ -163,4 +163,6 @@ def test_edge_kalman_uses_the_edge_position_convention() -> None:
         r.t, r.count, r.edge_count, r.edge_ticks = T, direction, direction, int(0.5e-3 * spec.timebase_hz)
         est.update(r)
         # the filter predicted back from T to the edge; at the edge it sat on 0.5Δ·direction
-        assert est.core.state(0) - est.core.state(1) * 0.5e-3 == pytest.approx(0.5 * spec.step * direction, abs=1e-3 * spec.step)
+        assert est.core.state(0) - est.core.state(1) * 0.5e-3 == pytest.approx(
+            0.5 * spec.step * direction, abs=1e-3 * spec.step
+        )
