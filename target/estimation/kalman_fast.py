@@ -6,7 +6,8 @@ with the third state and its covariance held at exactly zero, so the
 arithmetic is that of the 2-state filter). Vector measurements with diagonal
 R and ``H = I`` (the thesis tuning) are processed one component at a time,
 which is exactly equivalent to the joint update; P is updated in the
-Joseph form ``P = (I − K H) P⁻ (I − K H)ᵀ + K R Kᵀ``, as filterpy does. The per-tick logic is shared with the reference
+Joseph form ``P = (I − K H) P⁻ (I − K H)ᵀ + K R Kᵀ``, as filterpy does. The
+per-tick logic is shared with the reference
 (:class:`~hapticbox.target.estimation.kalman.KinematicKalman`,
 :class:`~hapticbox.target.estimation.kalman.EdgeKalman`), and tests require
 both to agree within 1e-9.

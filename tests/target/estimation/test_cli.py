@@ -96,8 +96,10 @@ def test_estimate_bad_trace_file(tmp_path: Path, capsys: pytest.CaptureFixture[s
 
 
 def test_parse_value() -> None:
-    assert parse_value("true") is True and parse_value("False") is False
-    assert parse_value("20") == 20 and isinstance(parse_value("20"), int)
+    assert parse_value("true") is True
+    assert parse_value("False") is False
+    assert parse_value("20") == 20
+    assert isinstance(parse_value("20"), int)
     assert parse_value("1e-3") == 1e-3
     assert parse_value("best") == "best"
 

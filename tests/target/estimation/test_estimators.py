@@ -71,7 +71,8 @@ def test_adaptive_window_hits_m_at_low_speed_and_not_at_high() -> None:
     slow = make_trace(constant_velocity(0.1), 0.5)
     est = registry.make("adaptive", spec_of(slow))
     replay(est, slow)
-    assert est.internals()["at_limit"] == 1.0 and est.internals()["window"] == 50
+    assert est.internals()["at_limit"] == 1.0
+    assert est.internals()["window"] == 50
     fast = make_trace(constant_velocity(5.0), 0.5)
     est = registry.make("adaptive", spec_of(fast))
     replay(est, fast)

@@ -21,10 +21,12 @@ def test_every_estimator_is_listed_with_described_settings() -> None:
     for info in infos:
         assert info.description
         for s in info.settings:
-            assert s.description and s.kind in ("int", "float", "str", "bool")
+            assert s.description
+            assert s.kind in ("int", "float", "str", "bool")
             registry.check_setting(s, s.default)  # defaults obey their own rules
         est = registry.make(info.name, EncoderSpec())
-        assert isinstance(est, Estimator) and est.name == info.name
+        assert isinstance(est, Estimator)
+        assert est.name == info.name
         assert est.needs_edges == info.needs_edges
         assert all(isinstance(v, float) for v in est.internals().values())
 

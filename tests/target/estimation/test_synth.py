@@ -20,7 +20,8 @@ def test_edge_times_match_analytic_crossings_at_constant_velocity() -> None:
     spec = EncoderSpec()
     w = 0.7
     tr = make_trace(constant_velocity(w), 0.2, spec)
-    assert tr.edge_time is not None and tr.edge_count is not None
+    assert tr.edge_time is not None
+    assert tr.edge_count is not None
     ok = np.isfinite(tr.edge_time)
     # moving up into c: θ = (c − 0.5)Δ at t = (c − 0.5)Δ/ω, latched at the next 80 MHz tick
     exact = (tr.edge_count[ok] - 0.5) * spec.step / w
@@ -34,7 +35,8 @@ def test_edge_times_match_analytic_crossings_at_constant_velocity() -> None:
 def test_edges_of_downward_motion_and_reversal() -> None:
     spec = EncoderSpec()
     tr = make_trace(HIGH_SPEED, 0.5, spec)
-    assert tr.edge_time is not None and tr.theta_true is not None
+    assert tr.edge_time is not None
+    assert tr.theta_true is not None
     ticks = tr.edge_ticks()
     # every new edge lies in (t_{k-1}, t_k]
     new = np.nonzero(np.diff(ticks) != 0)[0] + 1
