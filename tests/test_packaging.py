@@ -1,7 +1,8 @@
 """Packaging: one importable package ``hapticbox``, no top-level ``common``/``target``/``host``.
 
 Builds the wheel and installs the project, both ways, into fresh virtual
-environments (dependencies borrowed from this one, so no network is needed).
+environments (runtime dependencies borrowed from this one; the build backend comes from
+the package index through pip's build isolation, as for any user).
 """
 
 from __future__ import annotations
@@ -33,7 +34,6 @@ def test_wheel_holds_only_the_hapticbox_package(tmp_path: Path) -> None:
         "-m",
         "pip",
         "wheel",
-        "--no-deps",
         "--no-build-isolation",
         "-q",
         "-w",
@@ -71,7 +71,7 @@ def test_fresh_venv_install_gives_working_commands(tmp_path: Path, editable: boo
     # a path line in a .pth does not process that directory's own .pth files
     (site / "_borrowed_deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     args = ["-e", str(REPO)] if editable else [str(REPO)]
-    _run(vpy, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation", *args, cwd=tmp_path)
+    _run(vpy, "-m", "pip", "install", "-q", "--no-deps", *args, cwd=tmp_path)
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
     assert "hapticbox" in _run(bindir / "hbox", "--version", cwd=tmp_path, env=env)
     assert "hbox-target" in _run(bindir / "hbox-target", "--version", cwd=tmp_path, env=env)
