@@ -34,7 +34,7 @@ def test_wheel_holds_only_the_hapticbox_package(tmp_path: Path) -> None:
         "-m",
         "pip",
         "wheel",
-        "--no-build-isolation",
+        "--no-deps",
         "-q",
         "-w",
         tmp_path,
