@@ -13,7 +13,7 @@ the device is simulated, the plant, the operator and scheduled faults::
     damping = 0.05       # b, N·m·s/rad
     stiffness = 2.0      # k, N·m/rad
     [estimator]
-    name = "kf-ca"
+    name = "kf_ca"
     [estimator.settings]
     q = 1e3
     [safety]
@@ -161,7 +161,7 @@ class EnvironmentParams:
 class EstimatorParams:
     """Which motion estimator runs, and its settings (checked by the estimator registry)."""
 
-    name: str = _f("kf-ca-principled", "", "estimator name; `hbox estimators` lists them")
+    name: str = _f("kf_ca", "", "estimator name; `hbox estimators` lists them")
     settings: Mapping[str, Scalar] = field(default_factory=lambda: types.MappingProxyType({}))
 
 

@@ -147,3 +147,11 @@ def test_shipped_parameter_sets_are_valid(path: Path) -> None:
     p = ParameterSet.load(path)
     assert p.name
     assert math.isfinite(p.safety.torque_limit)
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
+def test_shipped_sets_name_a_registered_estimator(path: Path) -> None:
+    from hapticbox.target.estimation import registry
+
+    p = ParameterSet.load(path)
+    registry.make(p.estimator.name, settings=p.estimator.settings)
