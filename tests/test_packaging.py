@@ -102,3 +102,15 @@ def test_fresh_venv_install_gives_working_commands(tmp_path: Path, editable: boo
         env=env,
     )
     assert "50 samples" in out
+
+
+def test_every_package_folder_is_listed_in_pyproject() -> None:
+    import tomllib
+
+    listed = set(tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {
+        "hapticbox." + ".".join(init.parent.relative_to(REPO).parts)
+        for top in ("common", "target", "host")
+        for init in (REPO / top).rglob("__init__.py")
+    }
+    assert found == listed

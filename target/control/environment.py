@@ -1,0 +1,60 @@
+"""Virtual environments: what the operator should feel, as τ_ref(θ, θ̇, θ̈).
+
+* **disk** (thesis eq. 6.11): a disk of inertia I tied to ground by a spring k
+  and a damper b, τ_ref = I·θ̈ + b·θ̇ + k·(θ − θ₀).
+* **rack** (thesis case study, fig. 6.15): the knob drives a rack through a
+  pinion of radius r; the rack carries a mass m held to a wall by a spring K
+  and a damper c. With x = r·θ the knob feels I = m·r², b = c·r², k = K·r².
+* **wall**: a one-sided virtual wall at θ_w; inside it (θ > θ_w for
+  ``above``), τ_ref = k·p + b·θ̇ with p the penetration; outside, nothing.
+
+Units: θ rad, θ̇ rad/s, θ̈ rad/s², τ N·m, I N·m·s²/rad, b N·m·s/rad, k N·m/rad.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from hapticbox.common.params import EnvironmentParams
+
+
+@dataclass(frozen=True, slots=True)
+class Environment:
+    """A virtual environment, linear (disk, rack) or one-sided (wall)."""
+
+    kind: str
+    I: float  # N·m·s²/rad
+    b: float  # N·m·s/rad
+    k: float  # N·m/rad
+    rest: float  # θ₀ or θ_w, rad
+    sign: float = 1.0  # wall: +1 forbids θ > θ_w, −1 forbids θ < θ_w
+
+    @property
+    def linear(self) -> bool:
+        return self.kind != "wall"
+
+    def reference(self, theta: float, omega: float, alpha: float) -> float:
+        """τ_ref, N·m: the torque the operator should apply (eq. 6.11)."""
+        if self.kind == "wall":
+            p = self.sign * (theta - self.rest)  # penetration, rad
+            if p <= 0.0:
+                return 0.0
+            return self.sign * (self.k * p) + self.b * omega
+        inertial = self.I * alpha if self.I != 0.0 else 0.0  # NaN α is fine when I = 0
+        return inertial + self.b * omega + self.k * (theta - self.rest)
+
+    def x_of(self, theta: float, pinion_radius: float) -> float:
+        """Rack position, m, for knob angle θ (for the scene)."""
+        return pinion_radius * theta
+
+
+def from_params(p: EnvironmentParams) -> Environment:
+    """The environment a parameter set describes."""
+    if p.kind == "rack":
+        r2 = p.pinion_radius**2
+        return Environment("rack", p.mass * r2, p.linear_damping * r2, p.linear_stiffness * r2, 0.0)
+    if p.kind == "wall":
+        return Environment(
+            "wall", 0.0, p.damping, p.stiffness, p.wall_angle, 1.0 if p.wall_side == "above" else -1.0
+        )
+    return Environment("disk", p.inertia, p.damping, p.stiffness, p.rest_angle)

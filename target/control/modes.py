@@ -1,0 +1,159 @@
+"""The control modes: open-loop impedance, impedance with force feedback, admittance.
+
+Each controller has ``reset()``, ``update(estimate, tau_meas) -> knob torque``
+(N·m, positive towards +θ) and ``internals()``; none allocates per update.
+See :mod:`hapticbox.target.control` for the sign convention.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from hapticbox.common.errors import ParameterError
+from hapticbox.common.params import ControllerParams
+from hapticbox.target.control.environment import Environment
+from hapticbox.target.estimation.base import Estimate
+
+
+class Controller:
+    """Base: the last τ_ref and θ_ref are kept for telemetry."""
+
+    mode = ""
+
+    def __init__(self, env: Environment, period: float) -> None:
+        self.env = env
+        self.period = period
+        self.tau_ref = 0.0
+        self.theta_ref = math.nan
+
+    def reset(self) -> None:
+        self.tau_ref = 0.0
+
+    def update(self, est: Estimate, tau_meas: float) -> float:
+        raise NotImplementedError
+
+    def internals(self) -> dict[str, float]:
+        return {"tau_ref": self.tau_ref, "theta_ref": self.theta_ref}
+
+
+class OpenLoopImpedance(Controller):
+    """Thesis 6.4.1: τ_ref = I·θ̈ + b·θ̇ + k·θ from the estimates (eq. 6.11); τ_knob = −τ_ref."""
+
+    mode = "impedance"
+
+    def update(self, est: Estimate, tau_meas: float) -> float:
+        self.tau_ref = self.env.reference(est.position, est.velocity, est.acceleration)
+        return -self.tau_ref
+
+
+class ForceFeedbackImpedance(Controller):
+    """Thesis 6.4.2: τ_cmd = τ_ref + K_p·(τ_ref − τ_meas), τ_knob = −τ_cmd.
+
+    ``τ_meas`` is the filtered transducer torque (the operator's torque into
+    the shaft, positive towards +θ). With the knob's dynamics
+    J·θ̈ = τ_knob + τ_meas, this gives ``J/(1 + K_p)·θ̈ = τ_meas − τ_ref``:
+    the environment is rendered exactly and the device's own inertia (and
+    friction) is divided by 1 + K_p. K_p > 0 is the textbook force loop that
+    hides the device; the thesis' K_p = −0.2 makes it feel 1.25× heavier,
+    which scales the loop gain of the rendered impedance by 0.8: consistent
+    with the ×1.25 higher b and I limits the thesis measured (1.5 → 2,
+    0.0045 → 0.005).
+    """
+
+    mode = "impedance-ff"
+
+    def __init__(self, env: Environment, period: float, kp: float) -> None:
+        super().__init__(env, period)
+        self.kp = kp
+
+    def update(self, est: Estimate, tau_meas: float) -> float:
+        ref = self.env.reference(est.position, est.velocity, est.acceleration)
+        self.tau_ref = ref
+        return -(ref + self.kp * (ref - tau_meas))
+
+
+class Admittance(Controller):
+    """Thesis 6.4.3: the measured torque drives I·θ̈_r + b·θ̇_r + k·(θ_r − θ₀) = τ_meas
+    (eq. 6.12); a PD loop makes the knob follow, τ_knob = K_p·(θ_r − θ̂) + K_d·(θ̇_r − θ̂̇).
+
+    The virtual dynamics are discretised exactly for a zero-order-held τ
+    (x⁺ = Φ·x + Γ·τ, Φ = e^{AT}, Γ = ∫₀ᵀ e^{As} ds·B), stable for any I, b,
+    k ≥ 0 and any period. With I = 0 the first-order b·θ̇_r + k·θ_r = τ is used
+    (also exact); with I = b = 0, the static θ_r = θ₀ + τ/k.
+    """
+
+    mode = "admittance"
+
+    def __init__(self, env: Environment, period: float, kp: float, kd: float) -> None:
+        super().__init__(env, period)
+        if not env.linear:
+            raise ParameterError(
+                [("environment.kind", f"{env.kind!r} is not linear: admittance renders disk or rack")]
+            )
+        I, b, k = env.I, env.b, env.k
+        if I == 0.0 and b == 0.0 and k == 0.0:
+            raise ParameterError([("environment", "admittance needs inertia, damping or stiffness > 0")])
+        self.kp, self.kd = kp, kd
+        T = period
+        if I > 0.0:
+            from scipy.linalg import expm  # construction only, never per tick
+
+            M = np.zeros((3, 3))
+            M[0, 1] = 1.0
+            M[1, 0], M[1, 1], M[1, 2] = -k / I, -b / I, 1.0 / I
+            E = expm(M * T)
+            self._phi = (float(E[0, 0]), float(E[0, 1]), float(E[1, 0]), float(E[1, 1]))
+            self._gam = (float(E[0, 2]), float(E[1, 2]))
+            self._order = 2
+        elif b > 0.0:
+            a = math.exp(-k / b * T)  # b·θ̇ + k·θ = τ
+            g = (1.0 - a) / k if k > 0.0 else T / b
+            self._phi = (a, 0.0, 0.0, 0.0)
+            self._gam = (g, 0.0)
+            self._order = 1
+        else:
+            self._phi = (0.0, 0.0, 0.0, 0.0)
+            self._gam = (1.0 / k, 0.0)
+            self._order = 0
+        self.reset()
+
+    def reset(self) -> None:
+        super().reset()
+        self._x = 0.0  # θ_r − θ₀, rad
+        self._v = 0.0  # θ̇_r, rad/s
+        self.theta_ref = self.env.rest
+
+    def update(self, est: Estimate, tau_meas: float) -> float:
+        tau = tau_meas if tau_meas == tau_meas else 0.0
+        p00, p01, p10, p11 = self._phi
+        g0, g1 = self._gam
+        x, v = self._x, self._v
+        if self._order == 2:
+            x, v = p00 * x + p01 * v + g0 * tau, p10 * x + p11 * v + g1 * tau
+        elif self._order == 1:
+            x_new = p00 * x + g0 * tau
+            v = (x_new - x) / self.period
+            x = x_new
+        else:
+            x_new = g0 * tau
+            v = (x_new - x) / self.period
+            x = x_new
+        self._x, self._v = x, v
+        self.theta_ref = self.env.rest + x
+        self.tau_ref = tau
+        return self.kp * (self.theta_ref - est.position) + self.kd * (v - est.velocity)
+
+    def internals(self) -> dict[str, float]:
+        return {"tau_ref": self.tau_ref, "theta_ref": self.theta_ref, "omega_ref": self._v}
+
+
+def make(p: ControllerParams, env: Environment, period: float) -> Controller:
+    """The controller a parameter set's ``[controller]`` describes."""
+    if p.mode == "impedance":
+        return OpenLoopImpedance(env, period)
+    if p.mode == "impedance-ff":
+        return ForceFeedbackImpedance(env, period, p.kp_force)
+    if p.mode == "admittance":
+        return Admittance(env, period, p.position_kp, p.position_kd)
+    raise ParameterError([("controller.mode", f"{p.mode!r} is not a known mode")])

@@ -1,0 +1,323 @@
+"""The loop: one tick is read → estimate → control → safety → write, each step with one owner.
+
+* **read**: the device (:class:`~hapticbox.target.device.base.Device`);
+* **estimate**: the set's motion estimator, and the transducer's scalar Kalman filter;
+* **control**: the set's mode rendering its environment, then the passivity controller;
+* **safety → write**: :class:`~hapticbox.target.safety.SafetyLayer`, the only writer.
+
+Other threads talk to the loop only through single-slot mailboxes it reads
+at the start of a tick: a compiled parameter set waiting to be swapped in
+(built and validated by the caller, off the real-time path), a bounded deque
+of commands, a heartbeat flag and an e-stop flag. The tick itself builds no
+containers, logs nothing, does no I/O and takes no lock: its telemetry goes
+into a preallocated :class:`~hapticbox.target.loop.telemetry.TelemetryRing`.
+
+Timing: every tick records its wake lateness and body time (a task
+execution time monitor in the spirit of Simulink Real-Time). A tick late by
+more than T/2 is a deadline miss; ``loop.overrun_storm`` consecutive misses
+trip the safety layer (zero torque on that tick).
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from hapticbox.common.errors import EstimatorError, ParameterError
+from hapticbox.common.params import ParameterSet
+from hapticbox.target.control import environment as envmod
+from hapticbox.target.control import modes
+from hapticbox.target.control.passivity import PassivityController
+from hapticbox.target.device.base import Device, DeviceReading
+from hapticbox.target.device.sim import SimDevice
+from hapticbox.target.estimation import registry
+from hapticbox.target.estimation.base import EncoderSpec, Estimator
+from hapticbox.target.estimation.transducer import TransducerFilter
+from hapticbox.target.loop.clock import RealtimeClock, VirtualClock
+from hapticbox.target.loop.telemetry import INDEX, TelemetryRing
+from hapticbox.target.safety.layer import Fault, SafetyLayer, SafetyState
+
+MODE_CODES = {"impedance": 0, "impedance-ff": 1, "admittance": 2}
+
+# command codes for the mailbox
+START, STOP, RESET = 1, 2, 3
+
+_I = INDEX  # row offsets, bound once
+
+
+@dataclass
+class Bundle:
+    """A parameter set compiled for one device and period: everything a tick calls."""
+
+    pset: ParameterSet
+    revision: int
+    estimator: Estimator
+    controller: modes.Controller
+    passivity: PassivityController | None
+    tfilter: TransducerFilter
+    mode_code: float
+
+
+def compile_set(pset: ParameterSet, device: Device, revision: int, previous: Bundle | None = None) -> Bundle:
+    """Build (and so validate) what ``pset`` needs; raise ParameterError naming the field.
+
+    Runs on the caller's thread, never on the tick. If ``previous`` runs the
+    same estimator with the same settings, its (warm) instance is kept.
+    """
+    period = 1.0 / pset.loop.rate
+    if previous is not None and pset.loop.rate != previous.pset.loop.rate:
+        raise ParameterError(
+            [
+                (
+                    "loop.rate",
+                    f"{pset.loop.rate:g} Hz differs from the running "
+                    f"{previous.pset.loop.rate:g} Hz: the rate is fixed while running",
+                )
+            ]
+        )
+    spec = EncoderSpec(counts_per_rev=device.counts_per_rev, timebase_hz=device.timebase_hz, period=period)
+    same_est = previous is not None and previous.pset.estimator == pset.estimator
+    try:
+        estimator = (
+            previous.estimator
+            if same_est and previous
+            else registry.make(pset.estimator.name, spec, pset.estimator.settings)
+        )
+    except EstimatorError as e:
+        text = str(e)
+        field, _, msg = text.partition(": ")
+        raise ParameterError(
+            [(field if field.startswith("estimator") else "estimator", msg or text)]
+        ) from None
+    env = envmod.from_params(pset.environment)
+    controller = modes.make(pset.controller, env, period)
+    if (
+        pset.controller.mode != "admittance"
+        and env.I > 0.0
+        and not getattr(estimator, "gives_acceleration", True)
+    ):
+        raise ParameterError(
+            [
+                (
+                    "estimator.name",
+                    f"{pset.estimator.name!r} gives no acceleration, but environment inertia > 0 needs it",
+                )
+            ]
+        )
+    pc = PassivityController(period, pset.passivity.max_damping) if pset.passivity.enabled else None
+    return Bundle(
+        pset, revision, estimator, controller, pc, TransducerFilter(), float(MODE_CODES[pset.controller.mode])
+    )
+
+
+def _gives_acceleration(pset: ParameterSet, spec: EncoderSpec) -> bool:
+    """Feed a fresh instance a short steady motion: does it ever estimate θ̈?"""
+    probe = registry.make(pset.estimator.name, spec, pset.estimator.settings)
+    r = DeviceReading()
+    for k in range(1, 200):
+        r.t = k * spec.period
+        r.count = k // 3
+        if k % 3 == 0:
+            r.edge_count = r.count
+            r.edge_ticks = round(r.t * spec.timebase_hz)
+        if probe.update(r).acceleration == probe.estimate.acceleration and not math.isnan(
+            probe.estimate.acceleration
+        ):
+            return True
+    return False
+
+
+class Loop:
+    """The real-time loop over one device. Drive it with :meth:`run` or :meth:`tick`."""
+
+    def __init__(
+        self,
+        device: Device,
+        pset: ParameterSet,
+        *,
+        realtime: bool = False,
+        revision: int = 1,
+        ring: TelemetryRing | None = None,
+    ) -> None:
+        self.device = device
+        self.period = 1.0 / pset.loop.rate
+        self.clock: RealtimeClock | VirtualClock = (
+            RealtimeClock(self.period) if realtime else VirtualClock(self.period)
+        )
+        self.bundle = compile_set(pset, device, revision)
+        self.safety = SafetyLayer(device, pset.safety, self.period, pset.controller.switch_ramp)
+        self.ring = ring if ring is not None else TelemetryRing()
+        self.ticks = 0
+        self.misses = 0
+        self.consecutive_misses = 0
+        self.max_lateness = 0.0
+        self._truth = device.truth if isinstance(device, SimDevice) else None
+        self._kt = device.transducer_gain
+        self._pending: Bundle | None = None
+        self._commands: collections.deque[int] = collections.deque(maxlen=64)
+        self._heartbeat = False
+        self._estop = False
+        self._stop = threading.Event()
+        self._t_last = 0.0
+
+    # --- from other threads ----------------------------------------------------
+    @property
+    def pset(self) -> ParameterSet:
+        return self.bundle.pset
+
+    def deploy(self, pset: ParameterSet, revision: int) -> Bundle:
+        """Validate and compile ``pset`` now; swap it in at the next tick boundary."""
+        current = self._pending or self.bundle
+        b = compile_set(pset, self.device, revision, previous=current)
+        self._pending = b
+        return b
+
+    def start(self) -> None:
+        self._commands.append(START)
+
+    def stop(self) -> None:
+        self._commands.append(STOP)
+
+    def reset(self) -> None:
+        self._commands.append(RESET)
+
+    def estop(self) -> None:
+        self._estop = True
+
+    def heartbeat(self) -> None:
+        self._heartbeat = True
+
+    def request_exit(self) -> None:
+        self._stop.set()
+
+    # --- the tick ----------------------------------------------------------------
+    def tick(self) -> None:
+        late = self.clock.wait()
+        t_start = time.perf_counter()
+        safety = self.safety
+        pending = self._pending
+        if pending is not None:  # swap at the tick boundary: reference assignments only
+            self._pending = None
+            safety.configure(
+                pending.pset.safety,
+                pending.pset.controller.switch_ramp,
+                now=self.device.read().t if False else self._t_last,
+            )
+            if pending.estimator is not self.bundle.estimator:
+                pending.tfilter.x = self.bundle.tfilter.x
+                pending.tfilter.P = self.bundle.tfilter.P
+            self.bundle = pending
+        b = self.bundle
+        if self._estop:
+            self._estop = False
+            safety.estop()
+        while self._commands:
+            c = self._commands.popleft()
+            if c == START:
+                b.controller.reset()
+                if b.passivity is not None:
+                    b.passivity.reset()
+                safety.start(self._t_last)
+            elif c == STOP:
+                safety.stop(self._t_last)
+            elif c == RESET:
+                safety.reset()
+        if self._heartbeat:
+            self._heartbeat = False
+            safety.heartbeat(self._t_last)
+
+        r = self.device.read()  # read
+        now = r.t
+        self._t_last = now
+        est = b.estimator.update(r)  # estimate
+        tau_meas_raw = r.transducer_v * self._kt
+        tau_meas = b.tfilter.update(tau_meas_raw)
+        tau = b.controller.update(est, tau_meas)  # control
+        pc = b.passivity
+        if pc is not None:
+            tau = pc.apply(tau, est.velocity)
+        if late > 0.5 * self.period:  # deadline miss
+            self.misses += 1
+            self.consecutive_misses += 1
+            if self.consecutive_misses >= b.pset.loop.overrun_storm and safety.state in (
+                SafetyState.RUNNING,
+                SafetyState.STOPPING,
+            ):
+                safety.trip(Fault.OVERRUN)
+        else:
+            self.consecutive_misses = 0
+        if late > self.max_lateness:
+            self.max_lateness = late
+        out = safety.apply(now, tau, est.velocity, r)  # safety → write
+
+        # telemetry: one row, stored element by element into the preallocated ring
+        ring = self.ring
+        seq = ring.seq
+        f = ring.flat
+        s = ring.slot(seq)
+        f[s + _I["seq"]] = seq
+        f[s + _I["t"]] = now
+        f[s + _I["count"]] = r.count
+        f[s + _I["edge_ticks"]] = r.edge_ticks
+        f[s + _I["position"]] = est.position
+        f[s + _I["velocity"]] = est.velocity
+        f[s + _I["acceleration"]] = est.acceleration
+        f[s + _I["tau_ref"]] = b.controller.tau_ref
+        f[s + _I["tau_cmd"]] = tau
+        f[s + _I["tau_out"]] = out
+        f[s + _I["volts"]] = out / self.device.torque_per_volt
+        f[s + _I["tau_meas_raw"]] = tau_meas_raw
+        f[s + _I["tau_meas"]] = tau_meas
+        f[s + _I["theta_ref"]] = b.controller.theta_ref
+        f[s + _I["mode"]] = b.mode_code
+        f[s + _I["safety_state"]] = safety.state
+        f[s + _I["fault"]] = safety.fault
+        f[s + _I["lateness"]] = late
+        f[s + _I["pc_energy"]] = pc.energy if pc is not None else math.nan
+        f[s + _I["pc_damping"]] = pc.alpha if pc is not None else math.nan
+        f[s + _I["revision"]] = b.revision
+        truth = self._truth
+        if truth is not None:
+            st = truth()
+            f[s + _I["theta_true"]] = st.theta[2]
+            f[s + _I["omega_true"]] = st.omega[2]
+            f[s + _I["alpha_true"]] = st.alpha
+        self.ticks += 1
+        f[s + _I["body"]] = time.perf_counter() - t_start
+        ring.commit()
+
+    # --- running -------------------------------------------------------------------
+    def run(self, ticks: int | None = None, seconds: float | None = None) -> None:
+        """Tick until ``ticks``/``seconds`` are done or :meth:`request_exit`; outputs safe at the end."""
+        n = ticks if ticks is not None else (round(seconds / self.period) if seconds is not None else None)
+        self.clock.start()
+        try:
+            k = 0
+            stop = self._stop
+            while (n is None or k < n) and not stop.is_set():
+                self.tick()
+                k += 1
+        finally:
+            self.clock.stop()
+            self.safety.idle()
+
+    def stats(self, window: int = 10_000) -> dict[str, float]:
+        """Loop statistics over the last ``window`` ticks (off the real-time path)."""
+        rows = self.ring.latest(window)
+        if len(rows) == 0:
+            return {"ticks": 0.0, "misses": 0.0}
+        late = rows[:, _I["lateness"]]
+        body = rows[:, _I["body"]]
+        return {
+            "ticks": float(self.ticks),
+            "misses": float(self.misses),
+            "lateness_p50": float(np.percentile(late, 50)),
+            "lateness_p99": float(np.percentile(late, 99)),
+            "lateness_max": float(self.max_lateness),
+            "body_p50": float(np.percentile(body, 50)),
+            "body_max": float(body.max()),
+        }

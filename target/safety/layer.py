@@ -1,0 +1,200 @@
+"""The safety layer: every torque passes through here, and only here reaches the device.
+
+States::
+
+    IDLE ──start──▶ RUNNING ──stop / watchdog──▶ STOPPING ──ramp done──▶ IDLE
+      ▲                │ fault, velocity limit, overrun storm, device fault
+      │                ▼
+      └──reset── FAULT (latched)          ESTOP (latched; also the device's line)
+
+* Torque is saturated at the set's limit, never above what the device can
+  do (its reference range × |N·m per V|); the reference is clipped again by
+  the device.
+* A fault of any kind (the device's fault or e-stop line, a velocity above
+  the limit, an overrun storm, a non-finite torque) gives **zero torque on
+  the same tick**: the device is put in FAULT, which drops enable and zeroes
+  the reference. Only a commanded stop or the host watchdog ramps (over
+  ``stop_ramp``) and then goes IDLE.
+* The host-heartbeat watchdog (on by default) ramps to zero and idles the
+  loop when no host has been seen for ``heartbeat_timeout``.
+* Leaving FAULT or ESTOP takes an explicit :meth:`reset`; the torque then
+  restarts from zero in IDLE, so no stale command is ever re-sent.
+* After a parameter switch the torque is rate-limited for ``switch_ramp``:
+  at most the full-scale limit per ``switch_ramp`` (bumpless).
+
+Nothing here allocates per tick.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+
+from hapticbox.common.params import SafetyParams
+from hapticbox.target.device.base import Device, DeviceReading, Lifecycle
+
+
+class SafetyState(enum.IntEnum):
+    IDLE = 0
+    RUNNING = 1
+    STOPPING = 2
+    FAULT = 3
+    ESTOP = 4
+
+
+class Fault(enum.IntEnum):
+    """Why the layer is in FAULT or ESTOP (telemetry code)."""
+
+    NONE = 0
+    DEVICE = 1
+    ESTOP_LINE = 2
+    ESTOP_COMMAND = 3
+    VELOCITY = 4
+    OVERRUN = 5
+    NONFINITE = 6
+
+
+FAULT_TEXT = {
+    Fault.NONE: "",
+    Fault.DEVICE: "device fault",
+    Fault.ESTOP_LINE: "e-stop line",
+    Fault.ESTOP_COMMAND: "e-stop command",
+    Fault.VELOCITY: "velocity limit",
+    Fault.OVERRUN: "overrun storm",
+    Fault.NONFINITE: "non-finite torque",
+}
+
+
+class SafetyLayer:
+    """Owns the device's writes. Call :meth:`apply` once per tick."""
+
+    def __init__(
+        self, device: Device, params: SafetyParams, period: float, switch_ramp: float = 0.05
+    ) -> None:
+        self.device = device
+        self.period = period
+        self.state = SafetyState.IDLE
+        self.fault = Fault.NONE
+        self.tau_out = 0.0
+        self.watchdog_tripped = 0
+        self._stop_from = 0.0
+        self._stop_t0 = 0.0
+        self._switch_until = -1.0
+        self._last_heartbeat = -math.inf
+        self.configure(params, switch_ramp)
+
+    # --- configuration (at a tick boundary) ---------------------------------
+    def configure(self, params: SafetyParams, switch_ramp: float, now: float | None = None) -> None:
+        device_max = abs(self.device.torque_per_volt) * self.device.reference_limit
+        self.params = params
+        self.limit = min(params.torque_limit, device_max)  # N·m
+        self.switch_ramp = switch_ramp
+        self._rate = self.limit * self.period / switch_ramp if switch_ramp > 0 else math.inf
+        if now is not None and switch_ramp > 0:
+            self._switch_until = now + switch_ramp
+
+    # --- commands ------------------------------------------------------------
+    def start(self, now: float) -> bool:
+        """IDLE → RUNNING (activates and enables the device). False if not IDLE."""
+        if self.state is not SafetyState.IDLE or self.device.lifecycle is Lifecycle.FAULT:
+            return False
+        self.device.activate()
+        self.device.write_reference(0.0)
+        self.device.write_enable(True)
+        self.tau_out = 0.0
+        self._last_heartbeat = now
+        self.state = SafetyState.RUNNING
+        return True
+
+    def stop(self, now: float) -> None:
+        """A commanded stop: ramp to zero over ``stop_ramp``, then IDLE."""
+        if self.state is SafetyState.RUNNING:
+            self.state = SafetyState.STOPPING
+            self._stop_from = self.tau_out
+            self._stop_t0 = now
+
+    def estop(self) -> None:
+        """Latched e-stop: zero torque now."""
+        self._trip(SafetyState.ESTOP, Fault.ESTOP_COMMAND)
+
+    def trip(self, fault: Fault) -> None:
+        """A fault from outside the layer (e.g. the loop's overrun storm)."""
+        self._trip(SafetyState.FAULT, fault)
+
+    def reset(self) -> bool:
+        """FAULT/ESTOP → IDLE, if the device's lines allow. False if they do not."""
+        if self.state not in (SafetyState.FAULT, SafetyState.ESTOP):
+            return self.state is SafetyState.IDLE
+        try:
+            self.device.clear_fault()
+        except Exception:
+            return False
+        self.state = SafetyState.IDLE
+        self.fault = Fault.NONE
+        self.tau_out = 0.0
+        return True
+
+    def idle(self) -> None:
+        """The loop is ending: outputs safe; RUNNING or STOPPING becomes IDLE (faults stay latched)."""
+        self.device.deactivate()
+        self.tau_out = 0.0
+        if self.state in (SafetyState.RUNNING, SafetyState.STOPPING):
+            self.state = SafetyState.IDLE
+
+    def heartbeat(self, now: float) -> None:
+        self._last_heartbeat = now
+
+    # --- the tick -------------------------------------------------------------
+    def apply(self, now: float, tau: float, velocity: float, reading: DeviceReading) -> float:
+        """Bound ``tau`` (N·m at the knob), write it, return what was written."""
+        if reading.estop and self.state is not SafetyState.ESTOP:
+            self._trip(SafetyState.ESTOP, Fault.ESTOP_LINE)
+        elif (reading.amp_fault or self.device.lifecycle is Lifecycle.FAULT) and self.state in (
+            SafetyState.RUNNING,
+            SafetyState.STOPPING,
+            SafetyState.IDLE,
+        ):
+            self._trip(SafetyState.FAULT, Fault.DEVICE)
+        state = self.state
+        if state is SafetyState.FAULT or state is SafetyState.ESTOP or state is SafetyState.IDLE:
+            self.tau_out = 0.0
+            return 0.0
+        p = self.params
+        if not abs(velocity) <= p.velocity_limit:  # NaN compares false: trips too
+            self._trip(SafetyState.FAULT, Fault.VELOCITY if velocity == velocity else Fault.NONFINITE)
+            return 0.0
+        if not (tau == tau and abs(tau) != math.inf):
+            self._trip(SafetyState.FAULT, Fault.NONFINITE)
+            return 0.0
+        if state is SafetyState.RUNNING and p.watchdog and now - self._last_heartbeat > p.heartbeat_timeout:
+            self.watchdog_tripped += 1
+            self.stop(now)
+            state = self.state
+        lim = self.limit
+        if state is SafetyState.STOPPING:
+            ramp = p.stop_ramp
+            frac = 1.0 - (now - self._stop_t0) / ramp if ramp > 0.0 else 0.0
+            if frac <= 0.0:
+                self.tau_out = 0.0
+                self.device.deactivate()
+                self.state = SafetyState.IDLE
+                return 0.0
+            tau = self._stop_from * frac
+        out = lim if tau > lim else -lim if tau < -lim else tau
+        if now < self._switch_until:  # bumpless switch: rate limit
+            d = out - self.tau_out
+            r = self._rate
+            if d > r:
+                out = self.tau_out + r
+            elif d < -r:
+                out = self.tau_out - r
+        self.device.write_reference(out / self.device.torque_per_volt)
+        self.tau_out = out
+        return out
+
+    def _trip(self, state: SafetyState, fault: Fault) -> None:
+        self.device.fault(FAULT_TEXT[fault])  # zero reference, enable off, writes refused
+        self.tau_out = 0.0
+        if self.state not in (SafetyState.FAULT, SafetyState.ESTOP) or state is SafetyState.ESTOP:
+            self.fault = fault
+        self.state = state
