@@ -16,11 +16,11 @@ from types import ModuleType
 
 from hapticbox.common import __version__
 from hapticbox.common.errors import HapticBoxError
-from hapticbox.host.cli import estimate, estimators, trace
+from hapticbox.host.cli import bench, estimate, estimators, trace
 
 
 def _commands() -> list[ModuleType]:
-    return [trace, estimate, estimators]
+    return [trace, estimate, estimators, bench]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,154 @@
+"""``hbox bench``: benchmarks run from the host, one sub-command each.
+
+``hbox bench estimators`` runs every registered motion estimator over
+simulated traces (or trace files) and writes a markdown table, a CSV of all
+metrics and figures; the computation is in :mod:`hapticbox.host.bench.estimators`.
+Further benches (``hbox bench loop``) register beside it in :func:`register`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+import time
+from pathlib import Path
+
+from hapticbox.common.params import OPERATOR_SCRIPTS, ParameterSet, parse_assignments
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "bench",
+        help="benchmarks: `hbox bench estimators` (motion estimation)",
+        description="Run a benchmark; see `hbox bench BENCH --help`.",
+    )
+    benches = p.add_subparsers(dest="bench", metavar="BENCH", required=True)
+    _register_estimators(benches)
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (v > 0 and v <= 3600):
+        raise argparse.ArgumentTypeError(f"{text!r} is out of range: must be > 0 and ≤ 3600")
+    return v
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} is out of range: must be ≥ 1")
+    return v
+
+
+def _register_estimators(benches: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = benches.add_parser(
+        "estimators",
+        help="every motion estimator per region: RMS error, lag, standstill, cost",
+        description=(
+            "Run every registered estimator (or --estimators) over simulated traces (--profile, "
+            "default 'regions') or trace files (--trace), on the trace as given and on a counts-only "
+            "copy, and report per region (standstill, low, high velocity, from the ground truth) the "
+            "velocity and acceleration RMS error, lag, false motion at standstill and cost per update. "
+            "Writes DIR/results.md, DIR/metrics.csv and PNG figures. Progress goes to stderr."
+        ),
+    )
+    p.add_argument(
+        "--profile",
+        action="append",
+        choices=OPERATOR_SCRIPTS,
+        metavar="NAME",
+        help=f"operator script to simulate (repeatable; default regions unless --trace): {', '.join(OPERATOR_SCRIPTS)}",
+    )
+    p.add_argument(
+        "--trace", action="append", metavar="FILE", help="trace file in the public format (repeatable)"
+    )
+    p.add_argument("--seconds", type=_positive_float, default=20.0, help="simulated duration, s (default 20)")
+    p.add_argument("--seed", type=int, action="append", help="simulator seed (repeatable; default 0)")
+    p.add_argument("--params", metavar="FILE", help="parameter set (TOML) for the simulated plant and rate")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a parameter, e.g. sim.plant.chain_compliance=true (repeatable)",
+    )
+    p.add_argument(
+        "--estimators",
+        metavar="A,B,...",
+        help="comma-separated subset of estimators (default: all registered)",
+    )
+    p.add_argument("--repeats", type=_positive_int, default=3, help="timed replays per estimator (default 3)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    p.add_argument("-o", "--output", default="bench-estimators", metavar="DIR", help="output directory")
+    p.set_defaults(func=run_estimators)
+
+
+def _command(args: argparse.Namespace) -> str:
+    """The command line that reproduces this run, rebuilt from the parsed flags."""
+    parts = ["hbox", "bench", "estimators"]
+    for p in args.profile or []:
+        parts += ["--profile", p]
+    for f in args.trace or []:
+        parts += ["--trace", f]
+    parts += ["--seconds", f"{args.seconds:g}"]
+    for s in args.seed or [0]:
+        parts += ["--seed", str(s)]
+    if args.params:
+        parts += ["--params", args.params]
+    for o in args.overrides:
+        parts += ["--set", o]
+    if args.estimators:
+        parts += ["--estimators", args.estimators]
+    parts += ["--repeats", str(args.repeats)]
+    if args.no_plots:
+        parts.append("--no-plots")
+    parts += ["-o", args.output]
+    return " ".join(shlex.quote(p) for p in parts)
+
+
+def run_estimators(args: argparse.Namespace) -> int:
+    from hapticbox.host.bench import estimators as be
+
+    t0 = time.perf_counter()
+    names = [n.strip() for n in args.estimators.split(",") if n.strip()] if args.estimators else None
+    be.select(names)  # refuse unknown names before simulating anything
+    profiles: list[str] = list(args.profile or [])
+    files: list[str] = list(args.trace or [])
+    if not profiles and not files:
+        profiles = ["regions"]
+    seeds: list[int] = list(args.seed) if args.seed else [0]
+    base = ParameterSet.load(args.params) if args.params else ParameterSet.default()
+    if args.overrides:
+        base = base.with_values(parse_assignments(args.overrides))
+    cases = []
+    for path in files:
+        print(f"reading {path}", file=sys.stderr, flush=True)
+        cases.append(be.file_case(path))
+    for profile in profiles:
+        for seed in seeds:
+            print(f"simulating {profile}, seed {seed}, {args.seconds:g} s", file=sys.stderr, flush=True)
+            cases.append(be.simulated_case(profile, args.seconds, seed, base))
+    bench = be.run_bench(cases, names, repeats=args.repeats, command=_command(args))
+    out = Path(args.output)
+    written = be.write_all(bench, out, plots=not args.no_plots)
+    for case in cases:
+        if not case.trace.has_truth:
+            print(
+                f"{case.name}: no ground truth (theta_true/omega_true): RMS error, lag and standstill "
+                "metrics are unavailable; estimates and figures only",
+                file=sys.stderr,
+            )
+    print(
+        f"wrote {len(written)} files to {out}/ (results.md, metrics.csv, {len(written) - 2} figures) "
+        f"in {time.perf_counter() - t0:.1f} s",
+        file=sys.stderr,
+    )
+    return 0
