@@ -80,7 +80,11 @@ class Admittance(Controller):
     The virtual dynamics are discretised exactly for a zero-order-held τ
     (x⁺ = Φ·x + Γ·τ, Φ = e^{AT}, Γ = ∫₀ᵀ e^{As} ds·B), stable for any I, b,
     k ≥ 0 and any period. With I = 0 the first-order b·θ̇_r + k·θ_r = τ is used
-    (also exact); with I = b = 0, the static θ_r = θ₀ + τ/k.
+    (also exact, with θ̇_r = (τ − k·θ_r)/b); with I = b = 0, the static
+    θ_r = θ₀ + τ/k with θ̇_r = 0. θ̇_r always comes from the model, never from
+    differencing the (noisy) measured torque. In a steady state the PD leaves
+    the error τ/K_p, so the knob feels k in series with K_p:
+    1/k_felt = 1/k + 1/K_p.
     """
 
     mode = "admittance"
@@ -131,14 +135,12 @@ class Admittance(Controller):
         x, v = self._x, self._v
         if self._order == 2:
             x, v = p00 * x + p01 * v + g0 * tau, p10 * x + p11 * v + g1 * tau
-        elif self._order == 1:
-            x_new = p00 * x + g0 * tau
-            v = (x_new - x) / self.period
-            x = x_new
-        else:
-            x_new = g0 * tau
-            v = (x_new - x) / self.period
-            x = x_new
+        elif self._order == 1:  # θ̇_r from the model itself: (τ − k·x)/b, never a noisy difference
+            x = p00 * x + g0 * tau
+            v = (tau - self.env.k * x) / self.env.b
+        else:  # static spring: no velocity reference
+            x = g0 * tau
+            v = 0.0
         self._x, self._v = x, v
         self.theta_ref = self.env.rest + x
         self.tau_ref = tau

@@ -95,11 +95,7 @@ def compile_set(pset: ParameterSet, device: Device, revision: int, previous: Bun
         ) from None
     env = envmod.from_params(pset.environment)
     controller = modes.make(pset.controller, env, period)
-    if (
-        pset.controller.mode != "admittance"
-        and env.I > 0.0
-        and not getattr(estimator, "gives_acceleration", True)
-    ):
+    if pset.controller.mode != "admittance" and env.I > 0.0 and not _gives_acceleration(pset, spec):
         raise ParameterError(
             [
                 (
@@ -292,7 +288,11 @@ class Loop:
 
     # --- running -------------------------------------------------------------------
     def run(self, ticks: int | None = None, seconds: float | None = None) -> None:
-        """Tick until ``ticks``/``seconds`` are done or :meth:`request_exit`; outputs safe at the end."""
+        """Tick until ``ticks``/``seconds`` are done or :meth:`request_exit`.
+
+        The safety state carries over between calls; an exception out of a tick
+        makes the outputs safe before it propagates. :meth:`shutdown` ends a run.
+        """
         n = ticks if ticks is not None else (round(seconds / self.period) if seconds is not None else None)
         self.clock.start()
         try:
@@ -301,9 +301,15 @@ class Loop:
             while (n is None or k < n) and not stop.is_set():
                 self.tick()
                 k += 1
+        except BaseException:
+            self.safety.idle()
+            raise
         finally:
             self.clock.stop()
-            self.safety.idle()
+
+    def shutdown(self) -> None:
+        """Outputs safe, device inactive; a latched fault stays latched."""
+        self.safety.idle()
 
     def stats(self, window: int = 10_000) -> dict[str, float]:
         """Loop statistics over the last ``window`` ticks (off the real-time path)."""

@@ -1,0 +1,124 @@
+"""Each mode renders the intended impedance on the simulated Haptic Box."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hapticbox.common import constants as C
+from hapticbox.common.errors import ParameterError
+from hapticbox.common.params import ParameterSet
+from hapticbox.target.control import environment, modes
+from hapticbox.target.control.passivity import PassivityController
+from hapticbox.target.estimation.base import Estimate
+from hapticbox.target.loop.telemetry import INDEX
+
+from .conftest import hold_csv, make_loop
+
+
+def _settle(tmp_path: Path, mode: str, k: float, angle: float = 0.3, **extra: object):  # type: ignore[no-untyped-def]
+    loop = make_loop(
+        {
+            "controller.mode": mode,
+            "environment.stiffness": k,
+            "sim.operator.script": "csv",
+            "sim.operator.csv": hold_csv(tmp_path, angle),
+            "sim.operator.grasp_stiffness": 20.0,
+            "sim.operator.grasp_damping": 0.5,
+            **extra,
+        }
+    )
+    loop.start()
+    loop.run(ticks=3000)
+    rows = loop.ring.latest(500)
+    return loop, {n: rows[:, INDEX[n]] for n in INDEX}
+
+
+def test_open_loop_impedance_renders_the_spring(tmp_path: Path) -> None:
+    k = 2.0
+    _, r = _settle(tmp_path, "impedance", k)
+    theta = r["theta_true"][-1]
+    assert 0.1 < theta < 0.3  # the hand pushed into the spring and stopped
+    # the motor pushes back with k·θ̂: exact to the encoder step and the DAC
+    lsb_torque = abs(C.KNOB_TORQUE_PER_VOLT) * 20.0 / 2**16
+    assert r["tau_out"][-1] == pytest.approx(-k * theta, abs=k * C.ENCODER_STEP + lsb_torque)
+    # and the operator feels it: transducer ≈ k·θ, within friction and noise
+    assert np.mean(r["tau_meas"]) == pytest.approx(k * theta, abs=0.05)
+
+
+def test_force_feedback_renders_the_spring(tmp_path: Path) -> None:
+    k = 2.0
+    _, r = _settle(tmp_path, "impedance-ff", k, **{"controller.kp_force": 0.5})
+    theta = r["theta_true"][-1]
+    # with K_p = 0.5 the device's friction is divided by 1.5 at the operator
+    assert np.mean(r["tau_meas"]) == pytest.approx(k * theta, abs=0.04 / 1.5 + 0.01)
+
+
+def test_admittance_renders_the_spring(tmp_path: Path) -> None:
+    k = 2.0
+    _, r = _settle(tmp_path, "admittance", k)
+    theta = r["theta_true"][-1]
+    tau = np.mean(r["tau_meas"])
+    # θ_ref = τ/k, and the PD makes the knob follow it, with the static error τ/K_p
+    # of a PD: the knob feels k in series with K_p
+    kp = ParameterSet.default().controller.position_kp
+    assert np.mean(r["theta_ref"]) == pytest.approx(tau / k, rel=0.02)
+    assert theta == pytest.approx(tau / k + tau / kp, abs=0.003)
+    assert tau == pytest.approx(theta / (1 / k + 1 / kp), rel=0.03)
+    assert theta > 0.05
+
+
+def test_force_feedback_law_and_sign() -> None:
+    env = environment.Environment("disk", 0.0, 0.0, 2.0, 0.0)
+    c = modes.ForceFeedbackImpedance(env, 1e-3, kp=-0.2)
+    est = Estimate()
+    est.position, est.velocity, est.acceleration = 0.5, 0.0, 0.0
+    # τ_ref = 1, τ_meas = 0.5: τ_cmd = 1 + (−0.2)(1 − 0.5) = 0.9, knob torque −0.9
+    assert c.update(est, 0.5) == pytest.approx(-0.9)
+
+
+def test_admittance_discretisation_is_stable_and_exact() -> None:
+    env = environment.Environment("disk", 0.01, 0.05, 4.0, 0.0)
+    c = modes.Admittance(env, 1e-3, kp=0.0, kd=0.0)
+    est = Estimate()
+    est.position = est.velocity = 0.0
+    for _ in range(20000):  # 20 s of a 1 N·m step
+        c.update(est, 1.0)
+    assert c.theta_ref == pytest.approx(1.0 / 4.0, rel=1e-6)  # static: τ/k
+    # pure inertia is unstable in the thesis; here it integrates exactly: θ = τt²/2I
+    free = modes.Admittance(environment.Environment("disk", 0.01, 0.0, 0.0, 0.0), 1e-3, 0.0, 0.0)
+    for _ in range(1000):
+        free.update(est, 0.01)
+    assert free.theta_ref == pytest.approx(0.01 * 1.0**2 / (2 * 0.01), rel=1e-9)
+
+
+def test_admittance_refuses_what_it_cannot_render() -> None:
+    wall = environment.from_params(ParameterSet.from_dict({"environment": {"kind": "wall"}}).environment)
+    with pytest.raises(ParameterError, match="environment.kind: 'wall' is not linear"):
+        modes.Admittance(wall, 1e-3, 1.0, 0.1)
+    empty = environment.Environment("disk", 0.0, 0.0, 0.0, 0.0)
+    with pytest.raises(ParameterError, match="environment: admittance needs"):
+        modes.Admittance(empty, 1e-3, 1.0, 0.1)
+
+
+def test_passivity_controller_keeps_the_energy_non_negative() -> None:
+    pc = PassivityController(1e-3, max_damping=100.0)
+    rng = np.random.default_rng(1)
+    for _ in range(5000):
+        tau = float(rng.normal()) * 0.5
+        omega = float(rng.normal()) * 2.0
+        out = pc.apply(tau, omega)
+        if pc.alpha < pc.alpha_max:  # below the cap, exactly enough damping
+            assert pc.energy >= -1e-12
+        assert pc.alpha >= 0.0
+        if pc.alpha > 0.0:  # damping opposes motion
+            assert (out - tau) * omega <= 0.0
+
+
+def test_passivity_controller_damping_is_capped() -> None:
+    pc = PassivityController(1e-3, max_damping=0.5)
+    out = pc.apply(1.0, 1.0)  # generating energy at once
+    assert pc.alpha == 0.5
+    assert out == pytest.approx(0.5)
+    assert pc.energy < 0.0  # what the cap could not absorb stays observed

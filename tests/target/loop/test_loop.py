@@ -1,0 +1,160 @@
+"""The loop: tick order, determinism, deploys at tick boundaries, storms, the ring."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hapticbox.common.errors import ParameterError
+from hapticbox.common.params import ParameterSet
+from hapticbox.target.loop.telemetry import CHANNELS, INDEX, TelemetryRing
+from hapticbox.target.safety.layer import Fault, SafetyState
+
+from .conftest import make_loop
+
+
+def test_virtual_clock_is_deterministic() -> None:
+    def run() -> np.ndarray:
+        loop = make_loop(
+            {
+                "sim.operator.script": "fast-sweep",
+                "environment.stiffness": 1.0,
+                "environment.damping": 0.05,
+                "sim.seed": 5,
+            }
+        )
+        loop.start()
+        loop.run(ticks=1500)
+        rows = loop.ring.latest(1500)
+        keep = [i for n, i in INDEX.items() if n not in ("lateness", "body")]
+        return rows[:, keep]
+
+    np.testing.assert_array_equal(run(), run())
+
+
+def test_telemetry_has_every_tick_in_order() -> None:
+    loop = make_loop()
+    loop.start()
+    loop.run(ticks=500)
+    start, rows = loop.ring.drain()
+    assert start == 0
+    assert rows.shape == (500, len(CHANNELS))
+    np.testing.assert_array_equal(rows[:, INDEX["seq"]], np.arange(500))
+    np.testing.assert_allclose(rows[:, INDEX["t"]], np.arange(1, 501) * 1e-3)
+    assert np.all(rows[:, INDEX["safety_state"]] == SafetyState.RUNNING)
+
+
+def test_ring_counts_what_a_slow_reader_lost() -> None:
+    ring = TelemetryRing(capacity=8)
+    for k in range(20):
+        s = ring.slot(ring.seq)
+        ring.flat[s] = k
+        ring.commit()
+    start, rows = ring.drain()
+    assert start == 12
+    assert ring.lost == 12
+    np.testing.assert_array_equal(rows[:, 0], np.arange(12, 20))
+
+
+def test_deploy_swaps_at_a_tick_boundary_and_is_bumpless() -> None:
+    loop = make_loop({"sim.operator.script": "hold", "controller.switch_ramp": 0.1})
+    loop.start()
+    loop.run(ticks=100)
+    new = loop.pset.with_values({"environment.stiffness": 0.0, "environment.rest_angle": 1.0})
+    new = new.with_values({"environment.stiffness": 2.0})  # 2 N·m/rad, 1 rad away: 2 N·m at once
+    loop.deploy(new, revision=2)
+    assert loop.bundle.revision == 1  # not before the tick
+    loop.run(ticks=200)
+    rows = loop.ring.latest(200)
+    rev = rows[:, INDEX["revision"]]
+    assert rev[0] == 2
+    assert np.all(rev == 2)
+    out = rows[:, INDEX["tau_out"]]
+    steps = np.abs(np.diff(np.concatenate([[0.0], out])))
+    assert steps.max() <= 2.5 * 1e-3 / 0.1 + 1e-12  # rate-limited: full scale per switch_ramp
+    assert out[0] != rows[0, INDEX["tau_cmd"]]  # the first ticks were held back
+    assert out[-1] == rows[-1, INDEX["tau_cmd"]]  # and then it got there
+
+
+def test_a_bad_set_is_refused_before_it_reaches_the_loop() -> None:
+    loop = make_loop()
+    before = loop.pset.hash
+    with pytest.raises(ParameterError, match=r"estimator\.name: 'nosuch' is not a known estimator"):
+        loop.deploy(loop.pset.with_values({"estimator.name": "nosuch"}), revision=2)
+    with pytest.raises(ParameterError, match=r"estimator\.q: "):
+        loop.deploy(loop.pset.with_values({"estimator.settings.q": -1.0}), revision=2)
+    with pytest.raises(ParameterError, match="loop.rate: 500 Hz differs"):
+        loop.deploy(loop.pset.with_values({"loop.rate": 500.0, "sim.plant.substeps": 20}), revision=2)
+    with pytest.raises(ParameterError, match="environment.kind: 'wall' is not linear"):
+        loop.deploy(
+            loop.pset.with_values({"controller.mode": "admittance", "environment.kind": "wall"}), revision=2
+        )
+    with pytest.raises(ParameterError, match="estimator.name: 'lpp' gives no acceleration"):
+        loop.deploy(
+            loop.pset.with_values({"estimator.name": "lpp", "environment.inertia": 0.001}), revision=2
+        )
+    with pytest.raises(ParameterError, match="environment.stiffness"):
+        ParameterSet.default().with_values({"environment.stiffness": -1.0})
+    loop.run(ticks=10)
+    assert loop.pset.hash == before
+    assert loop.bundle.revision == 1
+
+
+def test_overrun_storm_is_a_fault_with_zero_torque() -> None:
+    loop = make_loop(
+        {"loop.overrun_storm": 3, "environment.stiffness": 2.0, "sim.operator.script": "slow-sweep"}
+    )
+    loop.start()
+    loop.run(ticks=300)
+    late = iter([0.0006, 0.0007, 0.0008] + [0.0] * 10)  # three misses in a row (> T/2)
+    loop.clock.wait = lambda: next(late)  # type: ignore[method-assign]
+    loop.run(ticks=3)
+    assert loop.safety.state is SafetyState.FAULT
+    assert loop.safety.fault is Fault.OVERRUN
+    assert loop.misses == 3
+    assert loop.ring.latest(1)[0, INDEX["tau_out"]] == 0.0
+
+
+def test_commands_reach_the_loop_through_its_mailbox() -> None:
+    loop = make_loop()
+    loop.run(ticks=5)
+    assert loop.safety.state is SafetyState.IDLE
+    loop.start()
+    loop.run(ticks=5)
+    assert loop.safety.state is SafetyState.RUNNING
+    loop.estop()
+    loop.run(ticks=1)
+    assert loop.safety.state is SafetyState.ESTOP
+    loop.reset()
+    loop.run(ticks=1)
+    assert loop.safety.state is SafetyState.IDLE
+
+
+def test_watchdog_uses_heartbeats_from_the_mailbox() -> None:
+    loop = make_loop({"safety.watchdog": True, "safety.heartbeat_timeout": 0.05, "safety.stop_ramp": 0.01})
+    loop.start()
+    for _ in range(20):
+        loop.heartbeat()
+        loop.run(ticks=10)
+    assert loop.safety.state is SafetyState.RUNNING
+    loop.run(ticks=100)
+    assert loop.safety.state is SafetyState.IDLE
+
+
+def test_realtime_clock_runs_the_same_loop() -> None:
+    loop = make_loop(realtime=True)
+    loop.start()
+    loop.run(ticks=200)
+    assert loop.ticks == 200
+    assert any("gc" in line for line in loop.clock.report)
+    assert any("scheduler" in line for line in loop.clock.report)
+    stats = loop.stats()
+    assert stats["ticks"] == 200
+    assert stats["lateness_p50"] >= 0.0
+
+
+def test_the_rate_is_configurable_and_used() -> None:
+    loop = make_loop({"loop.rate": 2000.0, "sim.plant.substeps": 5})
+    loop.run(ticks=100)
+    t = loop.ring.latest(100)[:, INDEX["t"]]
+    np.testing.assert_allclose(np.diff(t), 5e-4)
+    assert loop.bundle.estimator.spec.period == 5e-4
