@@ -180,6 +180,7 @@ class Core(Protocol):
     def predict(self) -> None: ...
     def predict_dt(self, dt: float) -> None: ...
     def update_position(self, z: float, r: float) -> None: ...
+    def update_velocity(self, z: float, r: float) -> None: ...
     def update_all(self, z: list[float]) -> None: ...
     def state(self, i: int) -> float: ...
     def covariance(self, i: int, j: int) -> float: ...
@@ -201,6 +202,8 @@ class FilterpyCore:
         self.kf.R = model.R.copy()
         self._Hpos = np.zeros((1, d))
         self._Hpos[0, 0] = 1.0
+        self._Hvel = np.zeros((1, d))
+        self._Hvel[0, 1] = 1.0
 
     def start(self, x0: list[float]) -> None:
         self.kf.x = np.array(x0[: self.model.dim], dtype=float).reshape(-1, 1)
@@ -215,6 +218,9 @@ class FilterpyCore:
 
     def update_position(self, z: float, r: float) -> None:
         self.kf.update(np.array([[z]]), R=np.array([[r]]), H=self._Hpos)
+
+    def update_velocity(self, z: float, r: float) -> None:
+        self.kf.update(np.array([[z]]), R=np.array([[r]]), H=self._Hvel)
 
     def update_all(self, z: list[float]) -> None:
         self.kf.update(np.array(z[: self.model.dim], dtype=float).reshape(-1, 1))
@@ -360,6 +366,7 @@ class KalmanCAThesis(KinematicKalman):
 EDGE_Q_CV = 1e3
 EDGE_Q_CA = 1e5
 EDGE_TIMEOUT = 0.2
+EDGE_BOUND_NOISE = 0.05
 
 
 def edge_model(dim: int, spec: EncoderSpec, phase: float) -> KinematicModel:
@@ -378,40 +385,103 @@ def edge_model(dim: int, spec: EncoderSpec, phase: float) -> KinematicModel:
     )
 
 
-class EdgeKalman(Estimator):
-    """Kalman filter on the edge time stamps (in the spirit of Merry et al. 2010).
+def truncate(mu: float, var: float, lo: float, hi: float) -> tuple[float, float] | None:
+    """The scalar pseudo-measurement ``(z, r)`` equivalent to truncating ``N(mu, var)`` to ``[lo, hi]``.
 
-    R. J. E. Merry, M. J. G. van de Molengraft, M. Steinbuch, "Velocity and
-    acceleration estimation for optical incremental encoders", Mechatronics
-    20(1), 2010: the position *at an edge instant* is known to a small fraction
-    of a count, whereas the count at a sample time only says "somewhere in this
-    count". State CV ``[θ, ω]`` or CA ``[θ, ω, α]``; Q is continuous white
-    acceleration (CV) or jerk (CA) noise of spectral density ``q``, formed for
-    each interval (``filterpy.common.Q_continuous_white_noise``). Each tick:
+    PDF truncation (D. Simon, "Kalman filtering with state constraints: a survey",
+    IET Control Theory Appl. 4(8), 2010): the truncated Gaussian's mean ``m`` and
+    variance ``v``::
+
+        α = (lo − μ)/σ,  β = (hi − μ)/σ,  Z = Φ(β) − Φ(α)
+        m = μ + σ (φ(α) − φ(β)) / Z
+        v = σ² [1 + (α φ(α) − β φ(β)) / Z − ((φ(α) − φ(β)) / Z)²]
+
+    are matched by a linear update with ``r = σ² v / (σ² − v)`` and
+    ``z = μ + (m − μ)(σ² + r)/σ²``, so the other states follow through P's
+    correlations, in either filter implementation. None if the truncation changes
+    (numerically) nothing; ``(bound, 0.0)`` if the Gaussian lies entirely outside
+    (the caller then projects onto that bound).
+    """
+    if not (var > 0.0):
+        return None
+    sd = math.sqrt(var)
+    al = (lo - mu) / sd
+    be = (hi - mu) / sd
+    if al < -8.0 and be > 8.0:
+        return None
+    r2 = math.sqrt(2.0)
+    # Φ(β) − Φ(α) without cancellation in either tail
+    if al > 0.0:
+        Z = 0.5 * (math.erfc(al / r2) - math.erfc(be / r2))
+    elif be < 0.0:
+        Z = 0.5 * (math.erfc(-be / r2) - math.erfc(-al / r2))
+    else:
+        Z = 1.0 - 0.5 * math.erfc(-al / r2) - 0.5 * math.erfc(be / r2)
+    if Z < 1e-12:
+        return (hi if be < 0.0 else lo), 0.0
+    k = 1.0 / math.sqrt(2.0 * math.pi)
+    pa = k * math.exp(-0.5 * al * al) if al > -38.0 else 0.0
+    pb = k * math.exp(-0.5 * be * be) if be < 38.0 else 0.0
+    d = (pa - pb) / Z
+    m = mu + sd * d
+    ta = al * pa if pa > 0.0 else 0.0
+    tb = be * pb if pb > 0.0 else 0.0
+    v = var * (1.0 + (ta - tb) / Z - d * d)
+    if not (v < var * (1.0 - 1e-9)):
+        return None
+    if v <= 0.0:
+        return (min(max(m, lo), hi)), 0.0
+    r = var * v / (var - v)
+    return mu + (m - mu) * (var + r) / var, r
+
+
+class EdgeKalman(Estimator):
+    """Kalman filter on the edge time stamps, constrained to the count cell between edges.
+
+    In the spirit of R. J. E. Merry, M. J. G. van de Molengraft, M. Steinbuch,
+    "Velocity and acceleration estimation for optical incremental encoders",
+    Mechatronics 20(1), 2010: the position *at an edge instant* is known to a
+    small fraction of a count, whereas the count at a sample time only says
+    "somewhere in this count" — and the *absence* of an edge since says the knob
+    stayed inside that count. State CV ``[θ, ω]`` or CA ``[θ, ω, α]``; Q is
+    continuous white acceleration (CV) or jerk (CA) noise of spectral density
+    ``q``, formed for each interval (``filterpy.common.Q_continuous_white_noise``).
+    Each tick:
 
     1. a new edge of known direction at ``t_e`` (see
        :mod:`~hapticbox.target.estimation.edges`): predict to ``t_e``, update
-       with ``z = θ_e`` (``(c − φ)Δ`` up, ``(c + 1 − φ)Δ`` down),
-       ``R_e = (edge_noise·Δ)²``;
+       with the exact measurement ``z = θ_e`` (``(c − φ)Δ`` up, ``(c + 1 − φ)Δ``
+       down), ``R_e = (edge_noise·Δ)²``;
     2. predict to the sample time t;
-    3. the count bounds the position, ``θ ∈ [(c − φ)Δ, (c + 1 − φ)Δ]``: if the
-       prediction left that interval, update with the nearest bound,
-       ``R_b = (bound_noise·Δ)²``;
-    4. with no edge for ``timeout`` s (and before the first edge) the filter
-       *coasts* until the next edge: every tick it is updated with the count as
-       the principled filter is, ``z = (c + ½ − φ)Δ``, ``R = Δ²/12``.
+    3. *no edge is information*: the knob is inside the count cell
+       ``θ ∈ [(c − φ)Δ, (c + 1 − φ)Δ]``. If the predicted mean left the cell (it
+       would have produced an edge that did not happen), the state is conditioned
+       on the constraint by PDF truncation of the position's Gaussian to the cell
+       (:func:`truncate`), applied as the equivalent scalar position update so
+       that velocity and acceleration are corrected through P's correlations
+       (a projection onto the bound, ``R_b = (bound_noise·Δ)²``, only if the
+       Gaussian lies numerically entirely outside). Not a hard projection onto the
+       bound: that pins θ̂ at the edge position, and the next edge then carries no
+       velocity information (the old filter's oscillation between count limits
+       below ≈ 0.05 rad/s);
+    4. standstill rule: with no edge for ``timeout`` s (and before the first
+       edge) the filter *stands*: it restarts at rest, ``x = [θ̂ clamped to the
+       cell, 0, 0]`` with ``P = P0``, and holds (velocity and acceleration exactly
+       0) until the next edge, from which it predicts and updates again.
 
-    At standstill 3 and 4 pin θ to the count and drive ω (and α) to 0: the
-    filter never extrapolates between edges without bound.
+    So the velocity is exactly 0 at most ``timeout`` after the last edge, and the
+    position never leaves the current count cell by more than the bound's noise.
 
     Position ``x[0]`` (rad, the filter's, not c·Δ), velocity rad/s, acceleration
-    rad/s² (CA; NaN for CV). The first sample sets ``x0 = [c_0·Δ, 0, 0]``,
-    ``P0 = diag(Δ²/12, 10², 1000²)``.
+    rad/s² (CA; NaN for CV). ``P0 = diag(Δ²/12, 10², 1000²)``. Both
+    implementations (filterpy reference, plain floats) run this same logic.
     """
 
     name: ClassVar[str] = "kf_edge"
     needs_edges: ClassVar[bool] = True
-    description: ClassVar[str] = "Kalman on edge time stamps (Merry et al. 2010 spirit), bounded by the count"
+    description: ClassVar[str] = (
+        "Kalman on edge time stamps (Merry et al. 2010 spirit), constrained to the count cell between edges"
+    )
     settings: ClassVar[tuple[Setting, ...]] = (
         Setting("model", "str", "ca", "", "cv: [θ, ω]; ca: [θ, ω, α]", choices=("cv", "ca")),
         Setting(
@@ -424,13 +494,22 @@ class EdgeKalman(Estimator):
             1e15,
         ),
         Setting("edge_noise", "float", 0.02, "counts", "std of an edge's position", 0.0, 1.0, True),
-        Setting("bound_noise", "float", 0.3, "counts", "std of the count-bound update", 0.0, 10.0, True),
+        Setting(
+            "bound_noise",
+            "float",
+            EDGE_BOUND_NOISE,
+            "counts",
+            "std of the cell-bound constraint",
+            0.0,
+            10.0,
+            True,
+        ),
         Setting(
             "timeout",
             "float",
             EDGE_TIMEOUT,
             "s",
-            "no edge for this long: coast on the count",
+            "no edge for this long: stand (velocity exactly 0) until the next edge",
             0.0,
             10.0,
             True,
@@ -446,7 +525,7 @@ class EdgeKalman(Estimator):
         model: str = "ca",
         q: float = 0.0,
         edge_noise: float = 0.02,
-        bound_noise: float = 0.3,
+        bound_noise: float = EDGE_BOUND_NOISE,
         timeout: float = EDGE_TIMEOUT,
         phase: float = C.ENCODER_PHASE,
         core_factory: Callable[[KinematicModel, float], Core] | None = None,
@@ -462,7 +541,7 @@ class EdgeKalman(Estimator):
         self._step = spec.step
         self._phase = phase
         self._r_edge = (edge_noise * spec.step) ** 2
-        self._r_count = spec.step**2 / 12.0
+        self._bound_noise = bound_noise
         self._r_bound = (bound_noise * spec.step) ** 2
         self.timeout = timeout
         self._edges = EdgeTracker(spec, phase)
@@ -473,10 +552,20 @@ class EdgeKalman(Estimator):
         self._started = False
         self._tx = math.nan
         self._t_edge = math.nan
-        self._coasting = False
-        self._coasted = 0
+        self._standing = True
+        self._stands = 0
         self._bounded = 0
         self.estimate = Estimate()
+
+    def _stand(self, c: int) -> None:
+        """Restart at rest inside count c's cell (the standstill rule)."""
+        step = self._step
+        lo = (c - self._phase) * step
+        x = self.core.state(0) if self._started else c * step
+        x = lo if x < lo else (lo + step if x > lo + step else x)
+        self.core.start([x, 0.0, 0.0])
+        self._standing = True
+        self._stands += 1
 
     def update(self, sample: DeviceReading) -> Estimate:
         core = self.core
@@ -484,34 +573,25 @@ class EdgeKalman(Estimator):
         new = edges.update(sample)
         c = sample.count
         if not self._started:
-            core.start([c * self._step, 0.0, 0.0])
-            self._tx = sample.t
+            self._stand(c)
             self._started = True
+            self._tx = sample.t
         else:
             if new and edges.time >= self._tx:
                 core.predict_dt(edges.time - self._tx)
                 core.update_position(edges.position, self._r_edge)
                 self._tx = edges.time
                 self._t_edge = edges.time
-                self._coasting = False
-            core.predict_dt(sample.t - self._tx)
-            self._tx = sample.t
-            step = self._step
-            # before the first edge (_t_edge NaN) it coasts on the count
-            if not self._coasting and not (sample.t - self._t_edge < self.timeout):
-                self._coasting = True
-            if self._coasting:
-                core.update_position((c + 0.5 - self._phase) * step, self._r_count)
-                self._coasted += 1
+                self._standing = False
+            if self._standing:
+                self._tx = sample.t  # hold at rest: no prediction until the next edge
             else:
-                lo = (c - self._phase) * step
-                x = core.state(0)
-                if x > lo + step:
-                    core.update_position(lo + step, self._r_bound)
-                    self._bounded += 1
-                elif x < lo:
-                    core.update_position(lo, self._r_bound)
-                    self._bounded += 1
+                core.predict_dt(sample.t - self._tx)
+                self._tx = sample.t
+                if not (sample.t - self._t_edge < self.timeout):
+                    self._stand(c)
+                else:
+                    self._constrain(c)
         e = self.estimate
         e.position = core.state(0)
         e.velocity = core.state(1)
@@ -519,10 +599,28 @@ class EdgeKalman(Estimator):
             e.acceleration = core.state(2)
         return e
 
+    def _constrain(self, c: int) -> None:
+        """Step 3: condition the state on "θ inside count c's cell" when its mean left it."""
+        step = self._step
+        lo = (c - self._phase) * step
+        core = self.core
+        mu = core.state(0)
+        if lo <= mu <= lo + step:
+            return  # the mean is inside the cell: the constraint is not active
+        var = core.covariance(0, 0)
+        pseudo = truncate(mu, var, lo, lo + step)
+        if pseudo is None:
+            return
+        z, r = pseudo
+        if r <= 0.0:  # the Gaussian lies (numerically) entirely outside: project on the bound
+            r = self._r_bound
+        core.update_position(z, r)
+        self._bounded += 1
+
     def internals(self) -> dict[str, float]:
         out = {
-            "coasting": 1.0 if self._coasting else 0.0,
-            "count_updates": float(self._coasted),
+            "standing": 1.0 if self._standing else 0.0,
+            "stands": float(self._stands),
             "bound_updates": float(self._bounded),
         }
         if self._started:

@@ -30,6 +30,7 @@ from hapticbox.target.estimation.kalman import (
     ACCEL_LAG,
     CA_Q,
     CV_Q,
+    EDGE_BOUND_NOISE,
     EDGE_TIMEOUT,
     PRINCIPLED_Q_CA,
     PRINCIPLED_Q_CV,
@@ -179,6 +180,9 @@ class PlainCore:
     def update_position(self, z: float, r: float) -> None:
         self._update(0, z, r)
 
+    def update_velocity(self, z: float, r: float) -> None:
+        self._update(1, z, r)
+
     def update_all(self, z: list[float]) -> None:
         R = self.R
         for i in range(self.dim):
@@ -250,7 +254,7 @@ class FastEdgeKalman(EdgeKalman):
         model: str = "ca",
         q: float = 0.0,
         edge_noise: float = 0.02,
-        bound_noise: float = 0.3,
+        bound_noise: float = EDGE_BOUND_NOISE,
         timeout: float = EDGE_TIMEOUT,
         phase: float = C.ENCODER_PHASE,
     ) -> None:

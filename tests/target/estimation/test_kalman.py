@@ -166,3 +166,58 @@ def test_edge_kalman_uses_the_edge_position_convention() -> None:
         assert est.core.state(0) - est.core.state(1) * 0.5e-3 == pytest.approx(
             0.5 * spec.step * direction, abs=1e-3 * spec.step
         )
+
+
+def test_truncate_matches_the_truncated_gaussian() -> None:
+    from hapticbox.target.estimation.kalman import truncate
+
+    # symmetric truncation to ±1σ: mean unchanged, variance 0.2911σ² (tables of the truncated normal)
+    res = truncate(0.0, 1.0, -1.0, 1.0)
+    assert res is not None
+    z, r = res
+    assert z == pytest.approx(0.0)
+    assert r / (1.0 + r) == pytest.approx(0.29112, abs=1e-4)  # posterior variance of the update
+    # half-line [0, ∞): mean sqrt(2/π), variance 1 − 2/π
+    res = truncate(0.0, 1.0, 0.0, 1e9)
+    assert res is not None
+    z, r = res
+    k = 1.0 / (1.0 + r)
+    assert z * k == pytest.approx(np.sqrt(2 / np.pi), rel=1e-9)
+    assert r * k == pytest.approx(1 - 2 / np.pi, rel=1e-9)
+    # far inside: nothing to do; entirely outside: project on the bound
+    assert truncate(0.0, 1e-6, -1.0, 1.0) is None
+    assert truncate(50.0, 1.0, -1.0, 1.0) == (1.0, 0.0)
+
+
+@pytest.mark.parametrize("omega", [0.03, 0.1])
+def test_edge_kalman_cv_does_not_oscillate_at_low_speed(omega: float) -> None:
+    """Edges 5–15 ms apart: the cell constraint (not a projection on the bound) keeps ω exact."""
+    from estimation_synth import constant_velocity
+
+    tr = make_trace(constant_velocity(omega), 2.0)
+    out = replay(registry.make("kf_edge", spec_of(tr), {"model": "cv"}), tr)
+    assert np.sqrt(np.mean((out.velocity[500:] - omega) ** 2)) < 1e-3 * omega
+
+
+@pytest.mark.parametrize("model", ["ca", "cv"])
+def test_edge_kalman_is_exactly_zero_within_timeout_of_the_last_edge(model: str) -> None:
+    tr = make_trace(move_then_stop(0.3, 0.5), 1.5)
+    out = replay(registry.make("kf_edge", spec_of(tr), {"model": model}), tr)
+    assert tr.edge_time is not None
+    last_edge = float(np.nanmax(tr.edge_time))
+    after = tr.t >= last_edge + 0.2 + 1e-3
+    assert np.all(out.velocity[after] == 0.0)
+    assert tr.theta_true is not None
+    assert np.max(np.abs(out.position[after] - tr.theta_true[after])) <= tr.step
+
+
+@pytest.mark.parametrize("omega", [0.01, 0.05])
+def test_fast_equals_filterpy_when_the_cell_constraint_acts(omega: float) -> None:
+    from estimation_synth import constant_velocity
+
+    tr = make_trace(constant_velocity(omega), 1.5)
+    for model in ("ca", "cv"):
+        a = replay(registry.make("kf_edge", spec_of(tr), {"model": model, "impl": "fast"}), tr)
+        b = replay(registry.make("kf_edge", spec_of(tr), {"model": model, "impl": "filterpy"}), tr)
+        np.testing.assert_allclose(a.position, b.position, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(a.velocity, b.velocity, rtol=0, atol=1e-9)
