@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import sys
 import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
@@ -54,6 +53,7 @@ from pathlib import Path
 from typing import TextIO
 
 import numpy as np
+import numpy.typing as npt
 from hapticbox.common import trace as trace_format
 from hapticbox.common.errors import HapticBoxError
 from hapticbox.common.params import ParameterSet
@@ -102,10 +102,7 @@ def classify(t: FloatArray, omega: FloatArray, layout: str | None) -> IntArray:
     w = np.abs(omega)
     out = np.full(len(t), STANDSTILL, dtype=np.int64)
     moving = w > REST_OMEGA
-    if layout == "regions":
-        high = np.mod(t, REGIONS_CYCLE) >= REGIONS_HIGH_FROM
-    else:
-        high = w >= LOW_HIGH_SPLIT
+    high = np.mod(t, REGIONS_CYCLE) >= REGIONS_HIGH_FROM if layout == "regions" else w >= LOW_HIGH_SPLIT
     out[moving & ~high] = LOW
     out[moving & high] = HIGH
     return out
@@ -291,7 +288,8 @@ def region_metrics(
     run: Replay, trace: Trace, regions: IntArray, *, window: FloatArray | None = None
 ) -> dict[str, float]:
     """All metrics of one replay against the trace's truth (see the module docstring)."""
-    assert trace.omega_true is not None and trace.theta_true is not None
+    assert trace.omega_true is not None
+    assert trace.theta_true is not None
     T = trace.period
     out: dict[str, float] = {}
     has_acc = bool(np.any(np.isfinite(run.acceleration)))
@@ -354,7 +352,6 @@ def update_costs(name: str, trace: Trace, repeats: int) -> float:
 def filterpy_baseline_ns(ticks: int, repeats: int) -> float:
     """Median ns of filterpy's 3-state CA ``KalmanFilter.predict() + update(z)``, position z."""
     from filterpy.kalman import KalmanFilter
-
     from hapticbox.target.estimation.kalman import PRINCIPLED_Q_CA, principled_model
 
     model = principled_model(3, EncoderSpec(), PRINCIPLED_Q_CA)
@@ -378,7 +375,7 @@ def run_bench(
     names: Sequence[str] | None = None,
     *,
     repeats: int = 3,
-    progress: TextIO | None = sys.stderr,
+    progress: TextIO | None = None,
     command: str = "",
 ) -> Bench:
     """Run every selected estimator over every case, as given and counts-only; time them."""
@@ -572,7 +569,8 @@ def checks(bench: Bench) -> list[Check]:
                         c,
                         f"edges: best velocity RMS ≤ 0.1× KF-CA at lag ≤ 1 ms ({reg})",
                         ratio <= 0.1 and abs(lag) <= 1.0,
-                        f"{be.estimator}: {_m(be, f'{reg}.vel_rms'):.4g} vs {_m(ref, f'{reg}.vel_rms'):.4g} rad/s = {ratio:.3f}×, lag {lag:.2f} ms",
+                        f"{be.estimator}: {_m(be, f'{reg}.vel_rms'):.4g} vs "
+                        f"{_m(ref, f'{reg}.vel_rms'):.4g} rad/s = {ratio:.3f}×, lag {lag:.2f} ms",
                     )
                 )
         ba = best_acc(bench, c, "edges")
@@ -585,7 +583,8 @@ def checks(bench: Bench) -> list[Check]:
                         c,
                         f"edges: best acceleration RMS ≤ {limit}× KF-CA at lag ≤ 2 ms ({reg})",
                         ratio <= limit and abs(lag) <= 2.0,
-                        f"{ba.estimator}: {_m(ba, f'{reg}.acc_rms'):.4g} vs {_m(ref, f'{reg}.acc_rms'):.4g} rad/s² = {ratio:.3f}×, lag {lag:.2f} ms",
+                        f"{ba.estimator}: {_m(ba, f'{reg}.acc_rms'):.4g} vs "
+                        f"{_m(ref, f'{reg}.acc_rms'):.4g} rad/s² = {ratio:.3f}×, lag {lag:.2f} ms",
                     )
                 )
         bc = best(bench, c, "counts")
@@ -615,7 +614,8 @@ def checks(bench: Bench) -> list[Check]:
             drift = r.metrics["standstill.pos_err_counts"]
             if not (st <= rule + 1e-6) or drift > 1.0:
                 bad.append(
-                    f"{r.estimator} settles in {st:.0f} ms (rule {rule:.0f} ms), pos. error {drift:.2f} counts"
+                    f"{r.estimator} settles in {st:.0f} ms (rule {rule:.0f} ms), pos. error "
+                    f"{drift:.2f} counts"
                 )
         out.append(
             Check(
@@ -632,8 +632,10 @@ def checks(bench: Bench) -> list[Check]:
                 "(timing)",
                 "cost: Kalman CA update ≤ 3 µs median (fast path)",
                 ca <= 3.0,
-                f"kf_ca fast {ca:.2f} µs; filterpy KalmanFilter predict+update {bench.baseline_ns / 1e3:.2f} µs "
-                f"(ratio {bench.baseline_ns / bench.cost_ns['kf_ca']:.1f}×); kf_ca impl=filterpy {bench.filterpy_kf_ca_ns / 1e3:.2f} µs",
+                f"kf_ca fast {ca:.2f} µs; filterpy KalmanFilter predict+update "
+                f"{bench.baseline_ns / 1e3:.2f} µs "
+                f"(ratio {bench.baseline_ns / bench.cost_ns['kf_ca']:.1f}×); kf_ca impl=filterpy "
+                f"{bench.filterpy_kf_ca_ns / 1e3:.2f} µs",
             )
         )
     return out
@@ -730,10 +732,12 @@ def markdown(bench: Bench, figures: Iterable[str] = ()) -> str:
         "Every number comes from the simulator (a physics model of the Haptic Box), not the real box, "
         "unless a case names a recorded file. Estimators run with their registry defaults.",
         "",
-        f"Regions from the truth: standstill |ω_true| ≤ {REST_OMEGA:g} rad/s; moving ticks are low or high by "
+        f"Regions from the truth: standstill |ω_true| ≤ {REST_OMEGA:g} rad/s; moving ticks are low "
+        f"or high by "
         f"the regions layout (t mod {REGIONS_CYCLE:g} s < {REGIONS_HIGH_FROM:g} s: low) or, without it, "
         f"|ω_true| < {LOW_HIGH_SPLIT:g} rad/s. Lag: least squares over integer shifts {LAG_MIN}..{LAG_MAX} "
-        "ticks with a parabolic refinement; positive = late. 'counts' = the trace with its edge columns removed.",
+        "ticks with a parabolic refinement; positive = late. 'counts' = the trace with its edge "
+        "columns removed.",
         "",
     ]
     for case in bench.cases:
@@ -749,7 +753,8 @@ def markdown(bench: Bench, figures: Iterable[str] = ()) -> str:
             L += [
                 f"### {reg} velocity ({n} ticks)",
                 "",
-                "| estimator | input | vel RMS rad/s | ×KF-CA | vel lag ms | acc RMS rad/s² | ×KF-CA | acc lag ms | false zeros |",
+                "| estimator | input | vel RMS rad/s | ×KF-CA | vel lag ms | acc RMS rad/s² | ×KF-CA "
+                "| acc lag ms | false zeros |",
                 "|---|---|---|---|---|---|---|---|---|",
             ]
             for r in rows:
@@ -761,15 +766,18 @@ def markdown(bench: Bench, figures: Iterable[str] = ()) -> str:
                 ar = r.metrics[f"{reg}.acc_rms"]
                 L.append(
                     f"| {r.estimator} | {r.input} | {_f(vr)} | {_f(vr / _m(ref, f'{reg}.vel_rms'), 3)} | "
-                    f"{_f(r.metrics[f'{reg}.vel_lag_ms'], 3)} | {_f(ar)} | {_f(ar / _m(ref, f'{reg}.acc_rms'), 3)} | "
-                    f"{_f(r.metrics[f'{reg}.acc_lag_ms'], 3)} | {100 * r.metrics[f'{reg}.false_zero']:.1f} % |"
+                    f"{_f(r.metrics[f'{reg}.vel_lag_ms'], 3)} | {_f(ar)} | "
+                    f"{_f(ar / _m(ref, f'{reg}.acc_rms'), 3)} | "
+                    f"{_f(r.metrics[f'{reg}.acc_lag_ms'], 3)} | "
+                    f"{100 * r.metrics[f'{reg}.false_zero']:.1f} % |"
                 )
             L.append("")
         n = int(ref.metrics.get("standstill.ticks", 0)) if ref and ref.metrics else 0
         L += [
             f"### standstill ({n} ticks)",
             "",
-            "| estimator | input | max abs v rad/s | nonzero | settle ms (worst stop) | rule ms | max pos. error counts |",
+            "| estimator | input | max abs v rad/s | nonzero | settle ms (worst stop) | rule ms | "
+            "max pos. error counts |",
             "|---|---|---|---|---|---|---|",
         ]
         for r in rows:
@@ -778,7 +786,8 @@ def markdown(bench: Bench, figures: Iterable[str] = ()) -> str:
             st = r.metrics["standstill.settle_ms"]
             L.append(
                 f"| {r.estimator} | {r.input} | {_f(r.metrics['standstill.max_v'], 3)} | "
-                f"{100 * r.metrics['standstill.nonzero']:.1f} % | {'never' if math.isnan(st) else f'{st:.0f}'} | "
+                f"{100 * r.metrics['standstill.nonzero']:.1f} % | "
+                f"{'never' if math.isnan(st) else f'{st:.0f}'} | "
                 f"{_f(_rule_ms(r.estimator), 3)} | {_f(r.metrics['standstill.pos_err_counts'], 3)} |"
             )
         skipped = [r.estimator for r in rows if r.input == "counts" and not r.metrics]
@@ -880,6 +889,7 @@ def plot(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.axes import Axes
 
     tr = case.trace
     assert result.run is not None
@@ -900,7 +910,7 @@ def plot(
         (fig.add_subplot(gs[1, 1]), _zoom(t, regions, HIGH, 0.1, case.layout), "high velocity"),
     ]
 
-    def draw(ax: plt.Axes, sel: np.ndarray) -> None:
+    def draw(ax: Axes, sel: npt.NDArray[np.bool_]) -> None:
         if mon is not None:
             ax.plot(t[sel], mon[sel], color="0.6", lw=0.8, label=mon_label)
         if truth is not None:
@@ -935,7 +945,8 @@ def plot(
     info = registry.info(result.estimator)
     defaults = ", ".join(f"{s.name}={s.default}" for s in info.settings) or "no settings"
     fig.suptitle(
-        f"{label}{result.estimator} {quantity} estimate ({result.input}; {defaults})\n{case.settings}\n{stats}",
+        f"{label}{result.estimator} {quantity} estimate ({result.input}; "
+        f"{defaults})\n{case.settings}\n{stats}",
         fontsize=9,
     )
     fig.tight_layout(rect=(0, 0, 1, 0.92))
@@ -943,7 +954,7 @@ def plot(
     plt.close(fig)
 
 
-def figures(bench: Bench, out: Path, progress: TextIO | None = sys.stderr) -> list[str]:
+def figures(bench: Bench, out: Path, progress: TextIO | None = None) -> list[str]:
     """The figures of every case with truth: key estimators, best edge-based, best counts-only."""
     written: list[str] = []
     for case in bench.cases:
@@ -980,9 +991,7 @@ def figures(bench: Bench, out: Path, progress: TextIO | None = sys.stderr) -> li
     return written
 
 
-def write_all(
-    bench: Bench, out: Path, *, plots: bool = True, progress: TextIO | None = sys.stderr
-) -> list[Path]:
+def write_all(bench: Bench, out: Path, *, plots: bool = True, progress: TextIO | None = None) -> list[Path]:
     """results.md, metrics.csv and the PNGs into ``out``; returns the paths written."""
     out.mkdir(parents=True, exist_ok=True)
     figs = figures(bench, out, progress) if plots else []

@@ -64,7 +64,8 @@ def _register_estimators(benches: argparse._SubParsersAction[argparse.ArgumentPa
         action="append",
         choices=OPERATOR_SCRIPTS,
         metavar="NAME",
-        help=f"operator script to simulate (repeatable; default regions unless --trace): {', '.join(OPERATOR_SCRIPTS)}",
+        help=f"operator script to simulate (repeatable; default regions unless --trace): "
+        f"{', '.join(OPERATOR_SCRIPTS)}",
     )
     p.add_argument(
         "--trace", action="append", metavar="FILE", help="trace file in the public format (repeatable)"
@@ -136,9 +137,9 @@ def run_estimators(args: argparse.Namespace) -> int:
         for seed in seeds:
             print(f"simulating {profile}, seed {seed}, {args.seconds:g} s", file=sys.stderr, flush=True)
             cases.append(be.simulated_case(profile, args.seconds, seed, base))
-    bench = be.run_bench(cases, names, repeats=args.repeats, command=_command(args))
+    bench = be.run_bench(cases, names, repeats=args.repeats, progress=sys.stderr, command=_command(args))
     out = Path(args.output)
-    written = be.write_all(bench, out, plots=not args.no_plots)
+    written = be.write_all(bench, out, plots=not args.no_plots, progress=sys.stderr)
     for case in cases:
         if not case.trace.has_truth:
             print(
