@@ -5,10 +5,11 @@
 * **control**: the set's mode rendering its environment, then the passivity controller;
 * **safety → write**: :class:`~hapticbox.target.safety.SafetyLayer`, the only writer.
 
-Other threads talk to the loop only through single-slot mailboxes it reads
-at the start of a tick: a compiled parameter set waiting to be swapped in
-(built and validated by the caller, off the real-time path), a bounded deque
-of commands, a heartbeat flag and an e-stop flag. The tick itself builds no
+Other threads (or, through shared memory, other processes) talk to the loop
+only through what it reads at the start of a tick: a compiled parameter set
+waiting to be swapped in (built and validated by the caller, off the
+real-time path) and the counters of a :class:`LoopControl` block (start,
+stop, reset, e-stop, heartbeat, exit). The tick itself builds no
 containers, logs nothing, does no I/O and takes no lock: its telemetry goes
 into a preallocated :class:`~hapticbox.target.loop.telemetry.TelemetryRing`.
 
@@ -20,11 +21,11 @@ trip the safety layer (zero torque on that tick).
 
 from __future__ import annotations
 
-import collections
 import math
-import threading
 import time
+from collections.abc import MutableSequence
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 from hapticbox.common.errors import EstimatorError, ParameterError
@@ -38,13 +39,54 @@ from hapticbox.target.estimation import registry
 from hapticbox.target.estimation.base import EncoderSpec, Estimator
 from hapticbox.target.estimation.transducer import TransducerFilter
 from hapticbox.target.loop.clock import RealtimeClock, VirtualClock
-from hapticbox.target.loop.telemetry import INDEX, TelemetryRing
+from hapticbox.target.loop.telemetry import INDEX, MAX_LATENESS, MISSES, TICKS, TelemetryRing
 from hapticbox.target.safety.layer import Fault, SafetyLayer, SafetyState
 
 MODE_CODES = {"impedance": 0, "impedance-ff": 1, "admittance": 2}
 
-# command codes for the mailbox
-START, STOP, RESET = 1, 2, 3
+#: control-block slots: each is a counter another thread or process increments
+CONTROL_SLOTS = 8
+HEARTBEAT, START, STOP, RESET, ESTOP, EXIT = range(6)
+
+
+class LoopControl:
+    """Commands to a loop as counters in a float64 block (local, or shared memory).
+
+    The sender increments a slot; the loop compares it with the value it saw
+    last, at the start of each tick. No lock, no queue, no allocation; one
+    sender per block (the daemon) keeps increments from racing.
+    """
+
+    def __init__(self, buffer: memoryview | None = None, attach: bool = False) -> None:
+        if buffer is None:
+            self._bytes = bytearray(8 * CONTROL_SLOTS)
+            buffer = memoryview(self._bytes)
+        self.slots = cast("MutableSequence[float]", buffer.cast("B")[: 8 * CONTROL_SLOTS].cast("d"))
+        if not attach:
+            for i in range(CONTROL_SLOTS):
+                self.slots[i] = 0.0
+
+    def bump(self, slot: int) -> None:
+        self.slots[slot] += 1.0
+
+    def heartbeat(self) -> None:
+        self.bump(HEARTBEAT)
+
+    def start(self) -> None:
+        self.bump(START)
+
+    def stop(self) -> None:
+        self.bump(STOP)
+
+    def reset(self) -> None:
+        self.bump(RESET)
+
+    def estop(self) -> None:
+        self.bump(ESTOP)
+
+    def exit(self) -> None:
+        self.bump(EXIT)
+
 
 _I = INDEX  # row offsets, bound once
 
@@ -138,6 +180,7 @@ class Loop:
         realtime: bool = False,
         revision: int = 1,
         ring: TelemetryRing | None = None,
+        control: LoopControl | None = None,
     ) -> None:
         self.device = device
         self.period = 1.0 / pset.loop.rate
@@ -154,10 +197,9 @@ class Loop:
         self._truth = device.truth if isinstance(device, SimDevice) else None
         self._kt = device.transducer_gain
         self._pending: Bundle | None = None
-        self._commands: collections.deque[int] = collections.deque(maxlen=64)
-        self._heartbeat = False
-        self._estop = False
-        self._stop = threading.Event()
+        self.control = control if control is not None else LoopControl()
+        self._ctl = self.control.slots
+        self._seen = [self._ctl[i] for i in range(CONTROL_SLOTS)]  # preallocated, updated in place
         self._t_last = 0.0
 
     # --- from other threads ----------------------------------------------------
@@ -173,22 +215,22 @@ class Loop:
         return b
 
     def start(self) -> None:
-        self._commands.append(START)
+        self.control.start()
 
     def stop(self) -> None:
-        self._commands.append(STOP)
+        self.control.stop()
 
     def reset(self) -> None:
-        self._commands.append(RESET)
+        self.control.reset()
 
     def estop(self) -> None:
-        self._estop = True
+        self.control.estop()
 
     def heartbeat(self) -> None:
-        self._heartbeat = True
+        self.control.heartbeat()
 
     def request_exit(self) -> None:
-        self._stop.set()
+        self.control.exit()
 
     # --- the tick ----------------------------------------------------------------
     def tick(self) -> None:
@@ -208,22 +250,25 @@ class Loop:
                 pending.tfilter.P = self.bundle.tfilter.P
             self.bundle = pending
         b = self.bundle
-        if self._estop:
-            self._estop = False
+        ctl = self._ctl
+        seen = self._seen
+        if ctl[ESTOP] != seen[ESTOP]:
+            seen[ESTOP] = ctl[ESTOP]
             safety.estop()
-        while self._commands:
-            c = self._commands.popleft()
-            if c == START:
-                b.controller.reset()
-                if b.passivity is not None:
-                    b.passivity.reset()
-                safety.start(self._t_last)
-            elif c == STOP:
-                safety.stop(self._t_last)
-            elif c == RESET:
-                safety.reset()
-        if self._heartbeat:
-            self._heartbeat = False
+        if ctl[RESET] != seen[RESET]:
+            seen[RESET] = ctl[RESET]
+            safety.reset()
+        if ctl[START] != seen[START]:
+            seen[START] = ctl[START]
+            b.controller.reset()
+            if b.passivity is not None:
+                b.passivity.reset()
+            safety.start(self._t_last)
+        if ctl[STOP] != seen[STOP]:
+            seen[STOP] = ctl[STOP]
+            safety.stop(self._t_last)
+        if ctl[HEARTBEAT] != seen[HEARTBEAT]:
+            seen[HEARTBEAT] = ctl[HEARTBEAT]
             safety.heartbeat(self._t_last)
 
         r = self.device.read()  # read
@@ -238,6 +283,7 @@ class Loop:
             tau = pc.apply(tau, est.velocity)
         if late > 0.5 * self.period:  # deadline miss
             self.misses += 1
+            self.ring.flat[MISSES] = self.misses
             self.consecutive_misses += 1
             if self.consecutive_misses >= b.pset.loop.overrun_storm and safety.state in (
                 SafetyState.RUNNING,
@@ -248,11 +294,12 @@ class Loop:
             self.consecutive_misses = 0
         if late > self.max_lateness:
             self.max_lateness = late
+            self.ring.flat[MAX_LATENESS] = late
         out = safety.apply(now, tau, est.velocity, r)  # safety → write
 
         # telemetry: one row, stored element by element into the preallocated ring
         ring = self.ring
-        seq = ring.seq
+        seq = ring.write_seq
         f = ring.flat
         s = ring.slot(seq)
         f[s + _I["seq"]] = seq
@@ -283,6 +330,7 @@ class Loop:
             f[s + _I["omega_true"]] = st.omega[2]
             f[s + _I["alpha_true"]] = st.alpha
         self.ticks += 1
+        f[TICKS] = self.ticks
         f[s + _I["body"]] = time.perf_counter() - t_start
         ring.commit()
 
@@ -297,8 +345,9 @@ class Loop:
         self.clock.start()
         try:
             k = 0
-            stop = self._stop
-            while (n is None or k < n) and not stop.is_set():
+            ctl = self._ctl
+            exit_seen = self._seen[EXIT]
+            while (n is None or k < n) and ctl[EXIT] == exit_seen:
                 self.tick()
                 k += 1
         except BaseException:

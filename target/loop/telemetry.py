@@ -48,31 +48,58 @@ INDEX: Final = {name: i for i, name in enumerate(CHANNELS)}
 N_CHANNELS: Final = len(CHANNELS)
 
 
-class TelemetryRing:
-    """``capacity`` rows of :data:`CHANNELS` float64, over a buffer that may be shared memory."""
+#: float64 slots before the rows: the committed row count, then loop counters.
+HEADER_SLOTS: Final = 8
+SEQ, MISSES, MAX_LATENESS, TICKS = 0, 1, 2, 3
 
-    def __init__(self, capacity: int = 1 << 14, buffer: memoryview | None = None) -> None:
+
+def ring_bytes(capacity: int) -> int:
+    """Bytes a ring of ``capacity`` rows needs (for a shared-memory segment)."""
+    return 8 * (HEADER_SLOTS + capacity * N_CHANNELS)
+
+
+class TelemetryRing:
+    """``capacity`` rows of :data:`CHANNELS` float64, over a buffer that may be shared memory.
+
+    Layout (float64): ``HEADER_SLOTS`` header slots (``[SEQ]`` = rows committed,
+    ``[MISSES]``, ``[MAX_LATENESS]``, ``[TICKS]``), then the rows. The writer
+    stores a row, then the new ``SEQ``; a reader in another thread or process
+    reads ``SEQ`` first, then the rows below it. ``attach=True`` maps an
+    existing ring without clearing it.
+    """
+
+    def __init__(
+        self, capacity: int = 1 << 14, buffer: memoryview | None = None, attach: bool = False
+    ) -> None:
         self.capacity = capacity
-        size = capacity * N_CHANNELS
+        size = HEADER_SLOTS + capacity * N_CHANNELS
         if buffer is None:
             self._array = bytearray(8 * size)
             buffer = memoryview(self._array)
-        self._mv = buffer.cast("B").cast("d")  # flat float64 view: one element store per channel
-        self.view: npt.NDArray[np.float64] = np.frombuffer(buffer, dtype=np.float64, count=size).reshape(
-            capacity, N_CHANNELS
-        )
-        self.view.fill(np.nan)
-        self.seq = 0  # rows written so far; slot of row s is s % capacity
-        self._read = 0
+        self._mv = buffer.cast("B")[: 8 * size].cast("d")  # flat float64: one store per element
+        whole = np.frombuffer(buffer, dtype=np.float64, count=size)
+        self.header = whole[:HEADER_SLOTS]
+        self.view: npt.NDArray[np.float64] = whole[HEADER_SLOTS:].reshape(capacity, N_CHANNELS)
+        if not attach:
+            self.view.fill(np.nan)
+            self.header.fill(0.0)
+        self.write_seq = int(self.header[SEQ])  # the writer's own count (no read-back per tick)
+        self._read = self.write_seq if attach else 0
         self.lost = 0
+
+    @property
+    def seq(self) -> int:
+        """Rows committed so far (as a reader sees it)."""
+        return int(self._mv[SEQ])
 
     def slot(self, seq: int) -> int:
         """Index of the first element of row ``seq`` in the flat buffer."""
-        return (seq % self.capacity) * N_CHANNELS
+        return HEADER_SLOTS + (seq % self.capacity) * N_CHANNELS
 
     def commit(self) -> None:
-        """Publish the row written at :meth:`slot` (``seq``)."""
-        self.seq += 1
+        """Publish the row written at :meth:`slot` (``write_seq``)."""
+        self.write_seq += 1
+        self._mv[SEQ] = self.write_seq
 
     @property
     def flat(self) -> MutableSequence[float]:
