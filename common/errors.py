@@ -44,3 +44,74 @@ class TraceError(HapticBoxError, ValueError):
 
 class EstimatorError(HapticBoxError, ValueError):
     """An estimator was asked for by an unknown name, with bad settings, or on unfit input."""
+
+
+class NetworkError(HapticBoxError):
+    """The Zenoh network could not be opened, or a request over it failed."""
+
+
+class NetConfigError(NetworkError, ValueError):
+    """A Zenoh configuration (file, environment variable or option) is invalid.
+
+    The text names the file (or option) and zenoh's reason.
+    """
+
+
+class TargetNotFound(NetworkError, LookupError):
+    """No target with the requested id answers (or no target at all).
+
+    ``target_id`` is the id asked for (None when any was acceptable);
+    ``available`` lists the ids that are on the network.
+    """
+
+    def __init__(self, message: str, target_id: str | None = None, available: tuple[str, ...] = ()) -> None:
+        super().__init__(message)
+        self.target_id = target_id
+        self.available = tuple(available)
+
+
+class AmbiguousTarget(NetworkError, LookupError):
+    """Several targets are on the network and none was named; ``available`` lists them."""
+
+    def __init__(self, message: str, available: tuple[str, ...] = ()) -> None:
+        super().__init__(message)
+        self.available = tuple(available)
+
+
+class RequestTimeout(NetworkError, TimeoutError):
+    """A request was sent but no answer came within its timeout."""
+
+
+class RequestRejected(NetworkError):
+    """The target answered a request with an error (malformed request, internal error).
+
+    ``message`` is the target's explanation.
+    """
+
+    def __init__(self, message: str) -> None:
+        super().__init__(message)
+        self.message = message
+
+
+class DeployRefused(HapticBoxError):
+    """A target refused a parameter set.
+
+    ``errors`` holds the target's ``(field, message)`` pairs; ``reply`` the whole
+    :class:`~hapticbox.common.messages.Reply` (typed loosely here to avoid an import cycle).
+    """
+
+    def __init__(self, message: str, errors: tuple[tuple[str, str], ...] = (), reply: object = None) -> None:
+        detail = "; ".join(f"{field}: {msg}" for field, msg in errors)
+        super().__init__(f"{message}: {detail}" if detail else message)
+        self.message = message
+        self.errors = tuple(errors)
+        self.reply = reply
+
+
+class CommandRefused(HapticBoxError):
+    """A target refused a command; ``reply`` holds its :class:`~hapticbox.common.messages.Reply`."""
+
+    def __init__(self, message: str, reply: object = None) -> None:
+        super().__init__(message)
+        self.message = message
+        self.reply = reply
