@@ -862,7 +862,7 @@ def _zoom(
     t: FloatArray, regions: IntArray | None, code: int, width: float, layout: str | None
 ) -> tuple[float, float] | None:
     if layout == "regions":
-        centre = 3.0 if code == LOW else 7.5
+        centre = 2.0 if code == LOW else 7.5  # the low and high segments peak there
         if t[-1] < centre + width / 2:
             return None
         return centre - width / 2, centre + width / 2
