@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import MutableSequence
+from collections.abc import Callable, MutableSequence
 from dataclasses import dataclass
 from typing import cast
 
@@ -335,7 +335,12 @@ class Loop:
         ring.commit()
 
     # --- running -------------------------------------------------------------------
-    def run(self, ticks: int | None = None, seconds: float | None = None) -> None:
+    def run(
+        self,
+        ticks: int | None = None,
+        seconds: float | None = None,
+        on_started: Callable[[], None] | None = None,
+    ) -> None:
         """Tick until ``ticks``/``seconds`` are done or :meth:`request_exit`.
 
         The safety state carries over between calls; an exception out of a tick
@@ -343,6 +348,8 @@ class Loop:
         """
         n = ticks if ticks is not None else (round(seconds / self.period) if seconds is not None else None)
         self.clock.start()
+        if on_started is not None:
+            on_started()
         try:
             k = 0
             ctl = self._ctl

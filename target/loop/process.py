@@ -1,0 +1,180 @@
+"""The loop in its own process, so no other Python thread can hold its GIL.
+
+CPython's GIL switch interval is 5 ms: in one process, a Zenoh callback or a
+publisher thread running bytecode can delay the loop by that much. So the
+daemon runs :class:`~hapticbox.target.loop.loop.Loop` in a child process
+(started with ``spawn``: a fresh interpreter with no Zenoh threads), and the
+two share one memory segment::
+
+    [ LoopControl: CONTROL_SLOTS float64 ] [ TelemetryRing: header + rows ]
+
+Commands (start, stop, reset, e-stop, heartbeat, exit) are counters the
+parent bumps and the loop reads at each tick; telemetry rows are written by
+the loop and drained by the parent. Only a deploy goes through a pipe, to a
+thread in the child that validates and compiles the set off the tick and
+hands it to the loop's single-slot mailbox.
+
+If the parent dies, the child gets SIGTERM (``PR_SET_PDEATHSIG``) and ends
+its loop with the outputs safe; if the child dies, the parent sees it
+(:meth:`LoopProcess.alive`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import multiprocessing
+import multiprocessing.connection
+import os
+import signal
+import threading
+from multiprocessing import shared_memory
+from typing import Any, cast
+
+from hapticbox.common.errors import HapticBoxError, ParameterError
+from hapticbox.common.params import ParameterSet
+from hapticbox.target.device.sim import SimDevice
+from hapticbox.target.loop.loop import CONTROL_SLOTS, Loop, LoopControl
+from hapticbox.target.loop.telemetry import TelemetryRing, ring_bytes
+
+_CONTROL_BYTES = 8 * CONTROL_SLOTS
+
+
+class LoopProcessError(HapticBoxError):
+    """The loop process did not start, or stopped answering."""
+
+
+def _set_pdeathsig() -> None:
+    with contextlib.suppress(OSError, AttributeError):
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
+
+
+def _child(
+    shm_name: str,
+    capacity: int,
+    toml: str,
+    revision: int,
+    realtime: bool,
+    conn: multiprocessing.connection.Connection,
+) -> None:
+    _set_pdeathsig()
+    shm = shared_memory.SharedMemory(name=shm_name)  # the parent owns and unlinks it
+    buf = cast(memoryview, shm.buf)
+    control = LoopControl(buf[:_CONTROL_BYTES], attach=True)
+    ring = TelemetryRing(capacity, buf[_CONTROL_BYTES:], attach=True)
+    pset = ParameterSet.from_toml(toml)
+    device = SimDevice(pset.sim, period=1.0 / pset.loop.rate)
+    loop = Loop(device, pset, realtime=realtime, revision=revision, ring=ring, control=control)
+    signal.signal(signal.SIGTERM, lambda *_: control.exit())
+    signal.signal(signal.SIGINT, lambda *_: control.exit())
+
+    def serve() -> None:  # deploys: validated and compiled here, off the tick
+        while True:
+            try:
+                msg = conn.recv()
+            except (EOFError, OSError):
+                control.exit()
+                return
+            if msg[0] == "deploy":
+                _, text, rev = msg
+                try:
+                    loop.deploy(ParameterSet.from_toml(text), rev)
+                    conn.send(("ok", rev, []))
+                except ParameterError as e:
+                    conn.send(("error", rev, e.errors))
+            elif msg[0] == "stats":
+                conn.send(("stats", loop.stats(), loop.safety.state.name, loop.safety.fault.name))
+
+    threading.Thread(target=serve, name="hbox-loop-deploy", daemon=True).start()
+    try:
+        loop.run(on_started=lambda: conn.send(("ready", list(loop.clock.report))))
+    finally:
+        loop.shutdown()
+        with contextlib.suppress(Exception):
+            conn.send(("exited", loop.stats()))
+        # the loop's views over the segment are still exported: skip the finalizers
+        # (nothing is left to flush; the outputs are safe and the parent unlinks)
+        os._exit(0)
+
+
+class LoopProcess:
+    """Start a simulated-device loop in a child process and talk to it."""
+
+    def __init__(
+        self, pset: ParameterSet, *, revision: int = 1, realtime: bool = True, capacity: int = 1 << 15
+    ) -> None:
+        self.capacity = capacity
+        self._shm = shared_memory.SharedMemory(create=True, size=_CONTROL_BYTES + ring_bytes(capacity))
+        buf = cast(memoryview, self._shm.buf)
+        self.control = LoopControl(buf[:_CONTROL_BYTES])
+        self.ring = TelemetryRing(capacity, buf[_CONTROL_BYTES:])
+        ctx = multiprocessing.get_context("spawn")
+        self._conn, child_conn = ctx.Pipe()
+        self._lock = threading.Lock()  # one request at a time on the pipe (never the loop's)
+        self.report: list[str] = []
+        self.pset = pset
+        self.revision = revision
+        self._proc = ctx.Process(
+            target=_child,
+            args=(self._shm.name, capacity, pset.to_toml(), revision, realtime, child_conn),
+            name="hbox-loop",
+            daemon=True,
+        )
+
+    def start(self, timeout: float = 30.0) -> None:
+        self._proc.start()
+        if not self._conn.poll(timeout):
+            self.close()
+            raise LoopProcessError(f"loop process did not start within {timeout:g} s")
+        msg = self._conn.recv()
+        if msg[0] != "ready":
+            self.close()
+            raise LoopProcessError(f"loop process failed to start: {msg!r}")
+        self.report = list(msg[1])
+
+    def alive(self) -> bool:
+        return self._proc.is_alive()
+
+    def _request(self, msg: tuple[Any, ...], timeout: float) -> tuple[Any, ...]:
+        with self._lock:
+            if not self.alive():
+                raise LoopProcessError("the loop process is not running")
+            self._conn.send(msg)
+            if not self._conn.poll(timeout):
+                raise LoopProcessError(f"the loop process did not answer {msg[0]!r} within {timeout:g} s")
+            reply: tuple[Any, ...] = self._conn.recv()
+            return reply
+
+    def deploy(self, pset: ParameterSet, revision: int, timeout: float = 10.0) -> None:
+        """Swap ``pset`` in at the loop's next tick; ParameterError if the loop refuses it."""
+        kind, rev, errors = self._request(("deploy", pset.to_toml(), revision), timeout)
+        if kind != "ok":
+            raise ParameterError([(str(f), str(m)) for f, m in errors])
+        self.pset = pset
+        self.revision = rev
+
+    def stats(self, timeout: float = 5.0) -> tuple[dict[str, float], str, str]:
+        """The loop's statistics, safety state and fault name."""
+        _, stats, state, fault = self._request(("stats",), timeout)
+        return stats, state, fault
+
+    def close(self, timeout: float = 5.0) -> None:
+        """Ask the loop to exit (outputs safe), wait, then release the shared memory."""
+        self.control.exit()
+        if self._proc.pid is not None:
+            self._proc.join(timeout)
+            if self._proc.is_alive():
+                self._proc.terminate()
+                self._proc.join(timeout)
+        with contextlib.suppress(Exception):
+            self._conn.close()
+        self.control = None  # type: ignore[assignment]
+        self.ring = None  # type: ignore[assignment]
+        import gc
+
+        gc.collect()  # drop the numpy views over the segment before closing it
+        with contextlib.suppress(BufferError, OSError):
+            self._shm.close()
+        with contextlib.suppress(FileNotFoundError):
+            self._shm.unlink()

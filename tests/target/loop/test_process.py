@@ -1,0 +1,106 @@
+"""The loop in its own process: shared-memory telemetry and commands, pipe deploys, parent death."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+from hapticbox.common.errors import ParameterError
+from hapticbox.common.params import ParameterSet
+from hapticbox.target.loop.process import LoopProcess
+from hapticbox.target.loop.telemetry import INDEX
+from hapticbox.target.safety.layer import SafetyState
+
+
+def _wait_rows(lp: LoopProcess, n: int, timeout: float = 10.0) -> np.ndarray:
+    got: list[np.ndarray] = []
+    deadline = time.monotonic() + timeout
+    count = 0
+    while count < n and time.monotonic() < deadline:
+        _, rows = lp.ring.drain()
+        got.append(rows)
+        count += len(rows)
+        if len(rows) == 0:
+            time.sleep(0.01)  # polling a ring: nothing to wait on but time
+    assert count >= n, f"only {count} telemetry rows in {timeout} s"
+    return np.concatenate(got)
+
+
+@pytest.fixture
+def lp() -> LoopProcess:
+    pset = ParameterSet.default().with_values(
+        {"safety.watchdog": False, "environment.stiffness": 2.0, "sim.operator.script": "slow-sweep"}
+    )
+    proc = LoopProcess(pset, realtime=False, capacity=1 << 16)
+    proc.start()
+    yield proc  # type: ignore[misc]
+    proc.close()
+
+
+def test_telemetry_and_commands_cross_the_process_boundary(lp: LoopProcess) -> None:
+    rows = _wait_rows(lp, 2000)
+    seq = rows[:, INDEX["seq"]]
+    np.testing.assert_array_equal(np.diff(seq), 1)  # every tick, in order
+    assert lp.ring.lost == 0
+    assert rows[-1, INDEX["safety_state"]] == SafetyState.IDLE
+    lp.control.start()
+    rows = _wait_rows(lp, 2000)
+    assert rows[-1, INDEX["safety_state"]] == SafetyState.RUNNING
+    lp.control.estop()
+    rows = _wait_rows(lp, 100)
+    assert rows[-1, INDEX["safety_state"]] == SafetyState.ESTOP
+    assert rows[-1, INDEX["tau_out"]] == 0.0
+    stats, state, fault = lp.stats()
+    assert state == "ESTOP"
+    assert fault == "ESTOP_COMMAND"
+    assert stats["ticks"] > 4000
+
+
+def test_deploy_is_validated_in_the_loop_process(lp: LoopProcess) -> None:
+    with pytest.raises(ParameterError, match="loop.rate: 2000 Hz differs"):
+        lp.deploy(lp.pset.with_values({"loop.rate": 2000.0, "sim.plant.substeps": 10}), 2)
+    lp.deploy(lp.pset.with_values({"environment.stiffness": 3.0}), 7)
+    rows = _wait_rows(lp, 200)
+    assert rows[-1, INDEX["revision"]] == 7
+
+
+def test_the_loop_process_dies_with_its_parent(tmp_path: object) -> None:
+    script = textwrap.dedent(
+        """
+        import sys
+        from hapticbox.common.params import ParameterSet
+        from hapticbox.target.loop.process import LoopProcess
+        if __name__ == "__main__":
+            lp = LoopProcess(ParameterSet.default(), realtime=False)
+            lp.start()
+            print(lp._proc.pid, flush=True)
+            sys.stdin.read()
+        """
+    )
+    parent = subprocess.Popen(
+        [sys.executable, "-c", script], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
+    assert parent.stdout is not None
+    child = int(parent.stdout.readline())
+    os.kill(child, 0)  # alive
+    parent.send_signal(signal.SIGKILL)
+    parent.wait(10)
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        try:
+            os.kill(child, 0)
+        except ProcessLookupError:
+            break
+        with contextlib.suppress(ChildProcessError):  # not ours: init reaps it
+            os.waitpid(child, os.WNOHANG)
+        time.sleep(0.02)
+    else:
+        os.kill(child, signal.SIGKILL)
+        pytest.fail("the loop process outlived its parent")
