@@ -51,9 +51,11 @@ def test_telemetry_and_commands_cross_the_process_boundary(lp: LoopProcess) -> N
     assert lp.ring.lost == 0
     assert rows[-1, INDEX["safety_state"]] == SafetyState.IDLE
     lp.control.start()
+    lp.ring.drain()
     rows = _wait_rows(lp, 2000)
     assert rows[-1, INDEX["safety_state"]] == SafetyState.RUNNING
     lp.control.estop()
+    lp.ring.drain()
     rows = _wait_rows(lp, 100)
     assert rows[-1, INDEX["safety_state"]] == SafetyState.ESTOP
     assert rows[-1, INDEX["tau_out"]] == 0.0
@@ -66,9 +68,14 @@ def test_telemetry_and_commands_cross_the_process_boundary(lp: LoopProcess) -> N
 def test_deploy_is_validated_in_the_loop_process(lp: LoopProcess) -> None:
     with pytest.raises(ParameterError, match="loop.rate: 2000 Hz differs"):
         lp.deploy(lp.pset.with_values({"loop.rate": 2000.0, "sim.plant.substeps": 10}), 2)
-    lp.deploy(lp.pset.with_values({"environment.stiffness": 3.0}), 7)
+    lp.ring.drain()
+    lp.deploy(lp.pset.with_values({"environment.stiffness": 3.0}), 7)  # returns once compiled
+    lp.ring.drain()  # rows up to now may predate the swap at the next tick
     rows = _wait_rows(lp, 200)
     assert rows[-1, INDEX["revision"]] == 7
+    rev = rows[:, INDEX["revision"]]
+    assert set(np.unique(rev)) <= {1.0, 7.0}
+    assert np.all(np.diff(rev) >= 0)  # one switch, at a tick boundary
 
 
 def test_the_loop_process_dies_with_its_parent(tmp_path: object) -> None:
