@@ -1,0 +1,417 @@
+"""The host's view of the targets on the Zenoh network.
+
+:class:`HostClient` finds targets (their liveliness tokens), queries them
+(params, deploy, command), keeps a heartbeat going, and subscribes to their
+status, events and telemetry. Every request has a timeout (s); each failure
+mode has its own exception (all :class:`~hapticbox.common.errors.HapticBoxError`):
+
+=====================  ==============================================================
+error                  when
+=====================  ==============================================================
+``NetworkError``       the session cannot be opened (nothing listens on the endpoint)
+``TargetNotFound``     no target with that id (a get matched no queryable: zenoh
+                       returns at once with no reply), or no target at all
+``AmbiguousTarget``    no id given and several targets are on the network
+``RequestTimeout``     a target matched but did not answer within the timeout
+``RequestRejected``    the target answered with an error (malformed request, its
+                       own internal error)
+``DeployRefused``      the parameter set is invalid: ``.errors`` lists (field, message)
+``CommandRefused``     the target refused a command (e.g. start while faulted)
+=====================  ==============================================================
+
+Use::
+
+    with HostClient() as client:           # client of tcp/127.0.0.1:7447
+        box = client.resolve(None)         # the only target, or an error naming them
+        client.deploy(box, Path("set.toml").read_text())
+        client.start_heartbeat(box)
+        client.subscribe_telemetry(box, on_batch)
+        client.command(box, CommandKind.START)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import logging
+import os
+import socket
+import threading
+import time
+from collections.abc import Callable
+from typing import Any, Final, TypeVar
+
+import zenoh
+from hapticbox.common.errors import (
+    AmbiguousTarget,
+    CommandRefused,
+    DeployRefused,
+    KeyExprError,
+    MessageError,
+    NetworkError,
+    RequestRejected,
+    RequestTimeout,
+    TargetNotFound,
+)
+from hapticbox.common.keys import ALL_ALIVE, DeviceKeys, device_id_from_key, validate_device_id
+from hapticbox.common.messages import (
+    ENCODING,
+    Command,
+    CommandKind,
+    Event,
+    Message,
+    ParamsMessage,
+    Reply,
+    Status,
+    TelemetryBatch,
+)
+from hapticbox.common.netconfig import endpoints_of, host_config
+
+__all__ = ["DEFAULT_TIMEOUT", "DISCOVERY_TIMEOUT", "HostClient", "Subscription"]
+
+_log = logging.getLogger(__name__)
+
+#: default timeout of a request (params, deploy, command), s.
+DEFAULT_TIMEOUT: Final = 2.0
+#: default time to wait for liveliness tokens when listing targets, s.
+DISCOVERY_TIMEOUT: Final = 0.5
+#: default heartbeat period, s.
+DEFAULT_HEARTBEAT_PERIOD: Final = 0.1
+
+_M = TypeVar("_M", bound=Message)
+
+
+def _default_host_id() -> str:
+    return f"{socket.gethostname()[:100]}-{os.getpid()}"
+
+
+class Subscription:
+    """A live subscription; :meth:`close` ends it. ``received`` and ``decode_errors`` count samples."""
+
+    def __init__(self, key: str) -> None:
+        self.key = key
+        self.received = 0
+        self.decode_errors = 0
+        self.callback_errors = 0
+        self._sub: Any = None
+
+    def close(self) -> None:
+        """Undeclare the subscriber (idempotent)."""
+        sub, self._sub = self._sub, None
+        if sub is not None:
+            try:
+                sub.undeclare()
+            except Exception:
+                _log.debug("undeclare failed", exc_info=True)
+
+
+class HostClient:
+    """The host's connection to the targets.
+
+    Args:
+        session: an open ``zenoh.Session`` (left open by :meth:`close`), a
+            ``zenoh.Config`` (opened and closed here), or None for
+            :func:`~hapticbox.common.netconfig.host_config` defaults (client of
+            ``tcp/127.0.0.1:7447``).
+        host_id: who this host is in commands (default ``<hostname>-<pid>``).
+        timeout: default request timeout, s.
+
+    Raises:
+        NetworkError: the session could not be opened, e.g. nothing listens on
+            the endpoint (a client fails at once).
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session | zenoh.Config | None = None,
+        *,
+        host_id: str | None = None,
+        timeout: float = DEFAULT_TIMEOUT,
+    ) -> None:
+        self.host_id = host_id or _default_host_id()
+        Command(CommandKind.HEARTBEAT, self.host_id, 0)  # validates host_id early
+        self.timeout = float(timeout)
+        self._seq = itertools.count(1)
+        self._lock = threading.Lock()
+        self._subs: list[Subscription] = []
+        self._hb_thread: threading.Thread | None = None
+        self._hb_stop = threading.Event()
+        #: heartbeats sent and heartbeats that failed (no target, timeout, refused).
+        self.heartbeats_sent = 0
+        self.heartbeat_failures = 0
+        self.last_heartbeat_error: BaseException | None = None
+        self._encoding = zenoh.Encoding(ENCODING)
+        self._closed = False
+        if isinstance(session, zenoh.Session):
+            self._session = session
+            self._owns_session = False
+        else:
+            config = session if session is not None else host_config()
+            _, connect = endpoints_of(config)
+            try:
+                self._session = zenoh.open(config)
+            except zenoh.ZError as exc:
+                where = ", ".join(connect) or "no endpoint"
+                raise NetworkError(
+                    f"cannot open the zenoh session (connect: {where}): {exc}. Is a target "
+                    f"(or router) running there? See --zenoh / HBOX_ZENOH_CONFIG."
+                ) from None
+            self._owns_session = True
+
+    # --- discovery ---------------------------------------------------------------
+
+    def list_targets(self, timeout: float = DISCOVERY_TIMEOUT) -> list[str]:
+        """The ids of the targets whose liveliness token is visible, sorted.
+
+        ``timeout`` (s) bounds the wait; the answer usually comes in well under 1 ms.
+        """
+        ids: set[str] = set()
+        for reply in self._session.liveliness().get(ALL_ALIVE, timeout=timeout):
+            sample = reply.ok
+            if sample is None:
+                continue
+            try:
+                ids.add(device_id_from_key(sample.key_expr))
+            except KeyExprError:
+                _log.debug("ignoring foreign token %s", sample.key_expr)
+        return sorted(ids)
+
+    def resolve(self, target_id: str | None = None, timeout: float = DISCOVERY_TIMEOUT) -> str:
+        """The target to talk to.
+
+        With ``target_id`` given, checks that it is on the network; with None,
+        picks the only target there is. Raises TargetNotFound (none, or not that
+        one: the message lists those present) or AmbiguousTarget (several, none named).
+        """
+        if target_id is not None:
+            validate_device_id(target_id)
+        found = tuple(self.list_targets(timeout))
+        if target_id is not None:
+            if target_id in found:
+                return target_id
+            raise TargetNotFound(self._not_found_text(target_id, found), target_id, found)
+        if len(found) == 1:
+            return found[0]
+        if not found:
+            raise TargetNotFound(
+                f"no target found on the zenoh network within {timeout:g} s "
+                f"(is hbox-target running? check --zenoh / HBOX_ZENOH_CONFIG)",
+                None,
+                found,
+            )
+        raise AmbiguousTarget(f"{len(found)} targets on the network, name one: {', '.join(found)}", found)
+
+    @staticmethod
+    def _not_found_text(target_id: str, found: tuple[str, ...]) -> str:
+        others = f"targets on the network: {', '.join(found)}" if found else "no target is on the network"
+        return f"no target {target_id!r} ({others})"
+
+    # --- requests ----------------------------------------------------------------
+
+    def _request(
+        self, target_id: str, key: str, payload: bytes | None, cls: type[_M], timeout: float | None
+    ) -> _M:
+        """One get on ``key``; the first reply decoded as ``cls``. See the module doc for errors."""
+        t = self.timeout if timeout is None else float(timeout)
+        kwargs: dict[str, Any] = {"timeout": t}
+        if payload is not None:
+            kwargs["payload"] = payload
+            kwargs["encoding"] = self._encoding
+        replies = list(self._session.get(key, **kwargs))
+        if not replies:
+            found = tuple(self.list_targets())
+            raise TargetNotFound(self._not_found_text(target_id, found), target_id, found)
+        errors: list[str] = []
+        for reply in replies:
+            ok = reply.ok
+            if ok is not None:
+                try:
+                    return cls.decode(ok.payload.to_bytes())
+                except MessageError as exc:
+                    errors.append(f"undecodable answer: {exc}")
+                    continue
+            err = reply.err
+            data = err.payload.to_bytes() if err is not None else b""
+            try:
+                message = Reply.decode(data).message
+            except MessageError:
+                text = data.decode("utf-8", "replace")
+                if text == "Timeout":
+                    raise RequestTimeout(
+                        f"target {target_id!r} did not answer {key} within {t:g} s"
+                    ) from None
+                message = text
+            errors.append(message)
+        raise RequestRejected(f"target {target_id!r} refused {key}: {'; '.join(errors)}")
+
+    def get_params(self, target_id: str, timeout: float | None = None) -> ParamsMessage:
+        """The parameter set in force on the target."""
+        return self._request(target_id, DeviceKeys(target_id).params, None, ParamsMessage, timeout)
+
+    def deploy(self, target_id: str, toml_text: str, timeout: float | None = None) -> Reply:
+        """Send a parameter set (TOML text); the target validates and applies it.
+
+        The request is a ParamsMessage with revision 0 (the target assigns the
+        revision) and, as ``hash``, the SHA-256 of the UTF-8 text (a transport
+        check only: the target computes the set's canonical hash itself).
+
+        Raises:
+            DeployRefused: the target refused the set; ``.errors`` holds its
+                (field, message) pairs.
+        """
+        digest = hashlib.sha256(toml_text.encode("utf-8")).hexdigest()
+        payload = ParamsMessage(toml_text, 0, digest).encode()
+        reply = self._request(target_id, DeviceKeys(target_id).deploy, payload, Reply, timeout)
+        if not reply.ok:
+            raise DeployRefused(
+                reply.message or f"target {target_id!r} refused the parameter set", reply.errors, reply
+            )
+        return reply
+
+    def command(
+        self, target_id: str, kind: CommandKind | str, timeout: float | None = None, *, check: bool = True
+    ) -> Reply:
+        """Send a command; the target's Reply.
+
+        Raises:
+            CommandRefused: the reply is not ok (unless ``check`` is False).
+        """
+        cmd = Command(CommandKind(kind), self.host_id, next(self._seq))
+        reply = self._request(target_id, DeviceKeys(target_id).command, cmd.encode(), Reply, timeout)
+        if check and not reply.ok:
+            raise CommandRefused(
+                f"target {target_id!r} refused {cmd.kind.value}: {reply.message or 'no reason given'}", reply
+            )
+        return reply
+
+    # --- heartbeat -----------------------------------------------------------------
+
+    def start_heartbeat(self, target_id: str, period: float = DEFAULT_HEARTBEAT_PERIOD) -> None:
+        """Send CommandKind.HEARTBEAT to ``target_id`` every ``period`` s from a background thread.
+
+        Failures are counted (:attr:`heartbeat_failures`, :attr:`last_heartbeat_error`),
+        never raised. Replaces a heartbeat already running.
+        """
+        if period <= 0:
+            raise ValueError(f"heartbeat period must be > 0 s, got {period}")
+        DeviceKeys(target_id)
+        self.stop_heartbeat()
+        self._hb_stop = stop = threading.Event()
+        timeout = max(min(self.timeout, 5 * period), period)
+
+        def beat() -> None:
+            next_t = time.monotonic()
+            while not stop.is_set():
+                try:
+                    self.command(target_id, CommandKind.HEARTBEAT, timeout=timeout)
+                    self.heartbeats_sent += 1
+                except Exception as exc:
+                    self.heartbeat_failures += 1
+                    self.last_heartbeat_error = exc
+                next_t += period
+                delay = next_t - time.monotonic()
+                if delay < 0:
+                    next_t = time.monotonic()
+                    delay = 0.0
+                stop.wait(delay)
+
+        self._hb_thread = threading.Thread(target=beat, name=f"hbox-heartbeat-{target_id}", daemon=True)
+        self._hb_thread.start()
+
+    def stop_heartbeat(self, timeout: float = DEFAULT_TIMEOUT) -> None:
+        """Stop the heartbeat thread (join up to ``timeout`` s). No-op if none runs."""
+        self._hb_stop.set()
+        thread, self._hb_thread = self._hb_thread, None
+        if thread is not None:
+            thread.join(timeout)
+
+    # --- subscriptions -----------------------------------------------------------------
+
+    def _subscribe(self, key: str, cls: type[_M], callback: Callable[[_M], object]) -> Subscription:
+        sub = Subscription(key)
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                msg = cls.decode(sample.payload.to_bytes())
+            except MessageError:
+                sub.decode_errors += 1
+                return
+            except Exception:
+                sub.decode_errors += 1
+                return
+            sub.received += 1
+            try:
+                callback(msg)
+            except Exception:
+                sub.callback_errors += 1
+                _log.exception("%s: callback failed", key)
+
+        sub._sub = self._session.declare_subscriber(key, on_sample)
+        with self._lock:
+            self._subs.append(sub)
+        return sub
+
+    def subscribe_status(self, target_id: str, callback: Callable[[Status], object]) -> Subscription:
+        """Call ``callback(Status)`` for each status of the target (about 10 Hz), on a zenoh thread."""
+        return self._subscribe(DeviceKeys(target_id).status, Status, callback)
+
+    def subscribe_events(self, target_id: str, callback: Callable[[Event], object]) -> Subscription:
+        """Call ``callback(Event)`` for each event of the target, in order, on a zenoh thread."""
+        return self._subscribe(DeviceKeys(target_id).events, Event, callback)
+
+    def subscribe_telemetry(
+        self, target_id: str, callback: Callable[[TelemetryBatch], object]
+    ) -> Subscription:
+        """Call ``callback(TelemetryBatch)`` for each batch, in order, on a zenoh thread.
+
+        The callback should be quick (copy and hand off): it delays later batches.
+        """
+        return self._subscribe(DeviceKeys(target_id).telemetry, TelemetryBatch, callback)
+
+    def watch_liveliness(self, target_id: str, on_gone: Callable[[str], object]) -> Subscription:
+        """Call ``on_gone(target_id)`` when the target's liveliness token goes away.
+
+        That is at once when the target closes or is killed, and after the
+        target's lease (about 2 s with the hapticbox configs) when it hangs.
+        Called once per disappearance, on a zenoh thread.
+        """
+        key = DeviceKeys(target_id).alive
+        sub = Subscription(key)
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            sub.received += 1
+            if sample.kind == zenoh.SampleKind.DELETE:
+                try:
+                    on_gone(target_id)
+                except Exception:
+                    sub.callback_errors += 1
+                    _log.exception("%s: on_gone failed", key)
+
+        sub._sub = self._session.liveliness().declare_subscriber(key, on_sample, history=True)
+        with self._lock:
+            self._subs.append(sub)
+        return sub
+
+    # --- shutdown ----------------------------------------------------------------------
+
+    def close(self) -> None:
+        """Stop the heartbeat, end every subscription, close the session if it is ours. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self.stop_heartbeat()
+        with self._lock:
+            subs, self._subs = self._subs, []
+        for sub in subs:
+            sub.close()
+        if self._owns_session:
+            try:
+                self._session.close()  # type: ignore[no-untyped-call]
+            except Exception:
+                _log.debug("session close failed", exc_info=True)
+
+    def __enter__(self) -> HostClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,443 @@
+"""The target's network face: liveliness, queryables and publishers on Zenoh.
+
+:class:`TargetNode` serves one device id (keys from :class:`~hapticbox.common.keys.DeviceKeys`):
+
+* the liveliness token ``hbox/<id>/alive``, declared *after* the queryables (so
+  a host that sees it can query at once) and undeclared first on close;
+* queryables ``params`` (no payload -> :class:`ParamsMessage`), ``deploy``
+  (:class:`ParamsMessage` -> :class:`Reply`) and ``command`` (:class:`Command`
+  -> :class:`Reply`). A request that does not decode (malformed, over the
+  1 MiB cap, wrong schema version or type) gets ``reply_err`` with an encoded
+  ``Reply(ok=False, message=...)``; so does a service that raises. The
+  service is never called with garbage, and no callback lets an exception
+  escape into zenoh;
+* publishers ``status`` (a thread calls ``service.status()`` every
+  ``status_period`` s, 0.1 s by default), ``events`` and ``telemetry``.
+
+Real-time hand-off. :meth:`publish_telemetry` and :meth:`publish_event` are
+made to be called from the 1 kHz loop thread: each is one ``qsize()`` and one
+``put_nowait()`` on a ``queue.SimpleQueue`` (C-implemented, lock-free from
+Python's point of view, never blocks), or a counted drop when the queue holds
+its bound. No lock in this module is ever taken by those calls. Publisher
+threads drain the queues; encoding and ``put`` happen there.
+
+QoS (measured, see ``tests/target/net/test_node.py`` and the report):
+
+* telemetry: reliable, ``CongestionControl.BLOCK``, express off, priority
+  DATA. Blocking only ever stalls the telemetry *publisher thread* (zenoh
+  releases the GIL while it waits), never the caller: when the link backs
+  up, the bounded queue fills and :attr:`NodeStats.telemetry_dropped` counts
+  the batches refused, so loss is visible and happens in one place. Express
+  mode is off: with express and default queues, samples were lost during VM
+  stalls (field notes);
+* events: reliable, BLOCK, priority INTERACTIVE_HIGH (rare, must not be lost);
+* status: ``CongestionControl.DROP``, priority DATA (the next one comes in 0.1 s).
+
+Thread safety of the service: queryable callbacks run on zenoh's threads and
+may overlap (an e-stop is not queued behind a slow deploy); ``status()`` runs
+on the status thread. The service must make its own methods thread-safe.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Final, Protocol, TypeVar, runtime_checkable
+
+import zenoh
+from hapticbox.common.errors import MessageError, NetworkError
+from hapticbox.common.keys import DeviceKeys
+from hapticbox.common.messages import (
+    ENCODING,
+    MAX_MESSAGE_BYTES,
+    Command,
+    Event,
+    Message,
+    ParamsMessage,
+    Reply,
+    Status,
+    TelemetryBatch,
+)
+
+__all__ = ["NodeStats", "TargetNode", "TargetService"]
+
+_log = logging.getLogger(__name__)
+
+#: default bound of the telemetry queue, batches (e.g. 2.56 s of 10-sample batches at 1 kHz).
+DEFAULT_TELEMETRY_QUEUE: Final = 256
+#: default bound of the event queue, events.
+DEFAULT_EVENT_QUEUE: Final = 1024
+#: default status period, s (10 Hz).
+DEFAULT_STATUS_PERIOD: Final = 0.1
+#: how long close() waits for each thread, s.
+JOIN_TIMEOUT: Final = 2.0
+
+_STOP: Final = object()
+_Req = TypeVar("_Req", bound=Message)
+
+
+@runtime_checkable
+class TargetService(Protocol):
+    """What the node needs from the daemon. Every method must be thread-safe."""
+
+    def params(self) -> ParamsMessage | None:
+        """The parameter set in force, or None when none is loaded."""
+        ...
+
+    def deploy(self, toml_text: str) -> Reply:
+        """Validate and (if valid) apply a parameter set given as TOML text.
+
+        A refused set is ``Reply(ok=False, errors=((field, message), ...))``.
+        """
+        ...
+
+    def command(self, command: Command) -> Reply:
+        """Carry out a command (start, stop, estop, reset, heartbeat)."""
+        ...
+
+    def status(self) -> Status:
+        """The daemon's current status (called about every 0.1 s)."""
+        ...
+
+
+@dataclass
+class NodeStats:
+    """Counters of a :class:`TargetNode` (counts; single writers, read anywhere).
+
+    The ``*_dropped`` counters are written by the producers and may undercount
+    by a few if several threads drop at the same instant.
+    """
+
+    telemetry_sent: int = 0
+    telemetry_dropped: int = 0
+    events_sent: int = 0
+    events_dropped: int = 0
+    status_sent: int = 0
+    requests: int = 0
+    bad_requests: int = 0
+    service_errors: int = 0
+    publish_errors: int = 0
+
+
+def _payload_bytes(query: zenoh.Query) -> bytes | None:
+    """The query's payload as bytes, or None if it is absent or over the size cap."""
+    payload = query.payload
+    if payload is None:
+        return b""
+    if len(payload) > MAX_MESSAGE_BYTES:
+        return None
+    return payload.to_bytes()
+
+
+class TargetNode:
+    """The network face of one target device.
+
+    Args:
+        session: an open ``zenoh.Session`` (not closed by :meth:`close`), or a
+            ``zenoh.Config`` (a session is opened and closed by the node), or
+            None for :func:`~hapticbox.common.netconfig.target_config` defaults.
+        device_id: the device's id (KeyExprError if invalid).
+        service: the daemon side, see :class:`TargetService`.
+        status_period: seconds between status publications.
+        telemetry_queue: bound of the telemetry queue, batches.
+        event_queue: bound of the event queue, events.
+
+    Raises:
+        NetworkError: the session could not be opened (e.g. the port is taken).
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session | zenoh.Config | None,
+        device_id: str,
+        service: TargetService,
+        *,
+        status_period: float = DEFAULT_STATUS_PERIOD,
+        telemetry_queue: int = DEFAULT_TELEMETRY_QUEUE,
+        event_queue: int = DEFAULT_EVENT_QUEUE,
+    ) -> None:
+        if status_period <= 0:
+            raise ValueError(f"status_period must be > 0 s, got {status_period}")
+        if telemetry_queue < 1 or event_queue < 1:
+            raise ValueError("queue bounds must be >= 1")
+        self.keys = DeviceKeys(device_id)
+        self.device_id = device_id
+        self.stats = NodeStats()
+        self._service = service
+        self._status_period = float(status_period)
+        self._tq_max = int(telemetry_queue)
+        self._eq_max = int(event_queue)
+        self._tq: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._eq: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._closed = False
+        self._close_lock = threading.Lock()  # taken by close() only
+        self._encoding = zenoh.Encoding(ENCODING)
+
+        if isinstance(session, zenoh.Session):
+            self._session = session
+            self._owns_session = False
+        else:
+            if session is None:
+                from hapticbox.common.netconfig import target_config
+
+                session = target_config()
+            try:
+                self._session = zenoh.open(session)
+            except zenoh.ZError as exc:
+                raise NetworkError(f"target {device_id!r}: cannot open the zenoh session: {exc}") from None
+            self._owns_session = True
+
+        s = self._session
+        self._declared: list[Any] = []
+        try:
+            self._status_pub = s.declare_publisher(
+                self.keys.status,
+                encoding=self._encoding,
+                congestion_control=zenoh.CongestionControl.DROP,
+                priority=zenoh.Priority.DATA,
+                express=False,
+            )
+            self._event_pub = s.declare_publisher(
+                self.keys.events,
+                encoding=self._encoding,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                priority=zenoh.Priority.INTERACTIVE_HIGH,
+                reliability=zenoh.Reliability.RELIABLE,
+                express=False,
+            )
+            self._telemetry_pub = s.declare_publisher(
+                self.keys.telemetry,
+                encoding=self._encoding,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                priority=zenoh.Priority.DATA,
+                reliability=zenoh.Reliability.RELIABLE,
+                express=False,
+            )
+            self._declared += [self._status_pub, self._event_pub, self._telemetry_pub]
+            for key, handler in (
+                (self.keys.params, self._on_params),
+                (self.keys.deploy, self._on_deploy),
+                (self.keys.command, self._on_command),
+            ):
+                self._declared.append(s.declare_queryable(key, self._guard(key, handler), complete=True))
+            self._token: Any = s.liveliness().declare_token(self.keys.alive)
+        except BaseException:
+            self._undeclare_all()
+            if self._owns_session:
+                self._session.close()  # type: ignore[no-untyped-call]
+            raise
+
+        self._stop = threading.Event()
+        self._threads = [
+            threading.Thread(
+                target=self._telemetry_worker, name=f"hbox-net-telemetry-{device_id}", daemon=True
+            ),
+            threading.Thread(target=self._status_worker, name=f"hbox-net-status-{device_id}", daemon=True),
+        ]
+        for t in self._threads:
+            t.start()
+
+    # --- real-time hand-off ---------------------------------------------------
+
+    def publish_telemetry(self, batch: TelemetryBatch) -> bool:
+        """Queue a batch for publication; never blocks, takes no lock.
+
+        Returns False (and counts a drop) when the queue is full or the node is closed.
+        """
+        if self._closed or self._tq.qsize() >= self._tq_max:
+            self.stats.telemetry_dropped += 1
+            return False
+        self._tq.put_nowait(batch)
+        return True
+
+    def publish_event(self, event: Event) -> bool:
+        """Queue an event for publication; callable from any thread, never blocks, takes no lock.
+
+        Returns False (and counts a drop) when the queue is full or the node is closed.
+        """
+        if self._closed or self._eq.qsize() >= self._eq_max:
+            self.stats.events_dropped += 1
+            return False
+        self._eq.put_nowait(event)
+        return True
+
+    @property
+    def closed(self) -> bool:
+        """True once :meth:`close` has begun."""
+        return self._closed
+
+    # --- queryables -------------------------------------------------------------
+
+    def _guard(self, key: str, handler: Callable[[zenoh.Query], Message]) -> Callable[[zenoh.Query], None]:
+        """Wrap a handler: reply with its answer, or reply_err; always finalize the query."""
+
+        def callback(query: zenoh.Query) -> None:
+            try:
+                with query:
+                    self.stats.requests += 1
+                    try:
+                        answer = handler(query)
+                        payload = answer.encode()
+                    except _BadRequestError as exc:
+                        self.stats.bad_requests += 1
+                        self._reply_err(query, str(exc))
+                        return
+                    except Exception as exc:
+                        self.stats.service_errors += 1
+                        _log.exception("%s: request failed", key)
+                        self._reply_err(
+                            query, f"internal error on {self.device_id!r}: {type(exc).__name__}: {exc}"
+                        )
+                        return
+                    query.reply(key, payload, encoding=self._encoding)
+            except Exception:  # never into zenoh
+                _log.exception("%s: cannot reply", key)
+
+        return callback
+
+    def _reply_err(self, query: zenoh.Query, message: str) -> None:
+        query.reply_err(Reply.failure(message[:4000]).encode(), encoding=self._encoding)
+
+    @staticmethod
+    def _decode(query: zenoh.Query, cls: type[_Req], what: str) -> _Req:
+        data = _payload_bytes(query)
+        if data is None:
+            raise _BadRequestError(f"bad {what} request: payload exceeds the {MAX_MESSAGE_BYTES}-byte limit")
+        try:
+            return cls.decode(data)
+        except MessageError as exc:
+            raise _BadRequestError(f"bad {what} request: {exc}") from None
+
+    def _on_params(self, query: zenoh.Query) -> ParamsMessage:
+        params = self._service.params()
+        if params is None:
+            raise _BadRequestError(f"{self.device_id!r} has no parameter set loaded")
+        if not isinstance(params, ParamsMessage):
+            raise TypeError(f"service.params() returned {type(params).__name__}, not ParamsMessage")
+        return params
+
+    def _on_deploy(self, query: zenoh.Query) -> Reply:
+        msg = self._decode(query, ParamsMessage, "deploy")
+        return self._checked(self._service.deploy(msg.toml), "deploy")
+
+    def _on_command(self, query: zenoh.Query) -> Reply:
+        msg = self._decode(query, Command, "command")
+        return self._checked(self._service.command(msg), "command")
+
+    @staticmethod
+    def _checked(reply: object, what: str) -> Reply:
+        if not isinstance(reply, Reply):
+            raise TypeError(f"service.{what}() returned {type(reply).__name__}, not Reply")
+        return reply
+
+    # --- publisher threads --------------------------------------------------------
+
+    def _telemetry_worker(self) -> None:
+        """Drain the telemetry queue in order: encode and put each batch."""
+        q, pub = self._tq, self._telemetry_pub
+        while True:
+            item = q.get()
+            if item is _STOP:
+                return
+            try:
+                pub.put(item.encode())
+                self.stats.telemetry_sent += 1
+            except Exception:
+                self.stats.publish_errors += 1
+                _log.exception("telemetry: cannot publish batch")
+
+    def _status_worker(self) -> None:
+        """Publish status every period; publish events as they come, in order."""
+        q = self._eq
+        next_status = time.monotonic()
+        while True:
+            timeout = next_status - time.monotonic()
+            if timeout <= 0:
+                if self._stop.is_set():
+                    return
+                self._publish_status()
+                next_status += self._status_period
+                now = time.monotonic()
+                if next_status < now:  # fell behind (stall): do not burst
+                    next_status = now + self._status_period
+                continue
+            try:
+                item = q.get(timeout=timeout)
+            except queue.Empty:
+                continue
+            if item is _STOP:
+                return
+            try:
+                self._event_pub.put(item.encode())
+                self.stats.events_sent += 1
+            except Exception:
+                self.stats.publish_errors += 1
+                _log.exception("events: cannot publish event")
+
+    def _publish_status(self) -> None:
+        try:
+            status = self._service.status()
+            self._status_pub.put(status.encode())
+            self.stats.status_sent += 1
+        except Exception:
+            self.stats.publish_errors += 1
+            _log.exception("status: cannot publish")
+
+    # --- shutdown -------------------------------------------------------------------
+
+    def _undeclare_all(self) -> None:
+        token = getattr(self, "_token", None)
+        for obj in [token, *reversed(self._declared)]:
+            if obj is None:
+                continue
+            try:
+                obj.undeclare()
+            except Exception:  # the session may already be closed
+                _log.debug("undeclare failed", exc_info=True)
+        self._declared.clear()
+        self._token = None
+
+    def close(self, timeout: float = JOIN_TIMEOUT) -> None:
+        """Withdraw the token, stop the threads (join up to ``timeout`` s each), undeclare all.
+
+        Events and telemetry still queued are published before the threads stop
+        (within the timeout). Idempotent.
+        """
+        with self._close_lock:
+            if self._closed:
+                return
+            self._closed = True
+        token = self._token
+        self._token = None
+        if token is not None:
+            try:
+                token.undeclare()
+            except Exception:
+                _log.debug("token undeclare failed", exc_info=True)
+        self._stop.set()
+        self._tq.put(_STOP)
+        self._eq.put(_STOP)
+        for t in self._threads:
+            t.join(timeout)
+            if t.is_alive():
+                _log.warning("%s did not stop within %.1f s", t.name, timeout)
+        self._undeclare_all()
+        if self._owns_session:
+            try:
+                self._session.close()  # type: ignore[no-untyped-call]
+            except Exception:
+                _log.debug("session close failed", exc_info=True)
+
+    def __enter__(self) -> TargetNode:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class _BadRequestError(Exception):
+    """Internal: the request cannot be served; its text goes back in a reply_err."""
