@@ -1,0 +1,316 @@
+"""The loop's tick over G grid points: read → estimate → control → passivity → safety → write.
+
+:class:`BatchLoop` is :class:`~hapticbox.target.loop.loop.Loop` on a
+:class:`~hapticbox.target.device.sim.SimDevice` with a virtual clock, started
+on its first tick and never stopped, for G points at once:
+
+* **read**: :class:`~hapticbox.target.batch.plant.BatchPlant` advances one
+  period under the command written on the previous tick (zero-order hold,
+  the one-sample delay of a DAQ loop); the first tick runs under 0 V, enabled,
+  as after ``SafetyLayer.start``;
+* **estimate**: :mod:`hapticbox.target.batch.estimators` (the motion
+  estimator and the transducer's Kalman filter on K_t·V);
+* **control**: the modes of :mod:`hapticbox.target.control.modes` on arrays —
+  open-loop impedance ``−τ_ref``, force feedback ``−(τ_ref + K_p(τ_ref −
+  τ_meas))``, admittance (exact ZOH discretisation of I·θ̈_r + b·θ̇_r +
+  k·θ_r = τ_meas per point, then PD) — rendering a disk (``rack`` is mapped
+  to its disk, I = m·r², b = c·r², k = K·r²; the one-sided wall is refused);
+* **passivity**: :class:`~hapticbox.target.control.passivity.PassivityController`
+  on arrays, if the set enables it;
+* **safety → write**: as :class:`~hapticbox.target.safety.layer.SafetyLayer`
+  in RUNNING: a velocity estimate above the limit (or NaN) or a non-finite
+  torque trips the point (latched: zero torque from that tick, enable off);
+  otherwise the torque is saturated at min(torque limit, device maximum) and
+  written as ``τ/(N·m per V)``, clipped to the reference range. The host
+  watchdog, stops, switches and e-stops do not exist in a batch.
+
+The grid's arrays (``inertia``, ``damping``, ``stiffness`` and the hand's
+``hand_inertia``, ``grasp_damping``, ``grasp_stiffness``) override the set's
+scalars per point. ``record`` names channels kept for every tick (for tests
+and experiments; a 100×100 sweep records none and summarises through
+``on_tick``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import numpy.typing as npt
+from hapticbox.common.params import ParameterSet
+from hapticbox.target.batch import estimators as best
+from hapticbox.target.batch.plant import Array, BatchPlant, Script
+from hapticbox.target.estimation.base import EncoderSpec
+
+#: channels :class:`BatchLoop` can record per tick
+CHANNELS = (
+    "t",
+    "count",
+    "position",
+    "velocity",
+    "acceleration",
+    "tau_ref",
+    "tau_cmd",
+    "tau_out",
+    "tau_meas",
+    "theta_ref",
+    "tripped",
+    "theta_true",
+    "omega_true",
+    "tau_motor",
+    "tau_transducer",
+    "tau_hand",
+)
+
+Number = float | npt.NDArray[np.float64]
+
+
+def _arr(v: Number | None, default: float, n: int) -> Array:
+    if v is None:
+        return np.full(n, float(default))
+    a = np.asarray(v, dtype=float)
+    if a.ndim == 0:
+        return np.full(n, float(a))
+    if a.shape != (n,):
+        raise ValueError(f"expected a scalar or shape ({n},), got {a.shape}")
+    return a.astype(float, copy=True)
+
+
+class _Admittance:
+    """:class:`~hapticbox.target.control.modes.Admittance` per point (its order chosen per point)."""
+
+    def __init__(self, I: Array, b: Array, k: Array, rest: float, T: float, kp: float, kd: float) -> None:
+        n = I.shape[0]
+        self.valid = (I > 0) | (b > 0) | (k > 0)
+        self.o2 = I > 0.0
+        self.o1 = ~self.o2 & (b > 0.0)
+        self.o0 = ~self.o2 & ~self.o1 & (k > 0.0)
+        self.k, self.b, self.rest, self.kp, self.kd = k, b, rest, kp, kd
+        self.p00 = np.zeros(n)
+        self.p01 = np.zeros(n)
+        self.p10 = np.zeros(n)
+        self.p11 = np.zeros(n)
+        self.g0 = np.zeros(n)
+        self.g1 = np.zeros(n)
+        if self.o2.any():
+            from scipy.linalg import expm
+
+            idx = np.flatnonzero(self.o2)
+            M = np.zeros((idx.size, 3, 3))
+            M[:, 0, 1] = 1.0
+            M[:, 1, 0] = -k[idx] / I[idx]
+            M[:, 1, 1] = -b[idx] / I[idx]
+            M[:, 1, 2] = 1.0 / I[idx]
+            E = expm(M * T)
+            self.p00[idx], self.p01[idx] = E[:, 0, 0], E[:, 0, 1]
+            self.p10[idx], self.p11[idx] = E[:, 1, 0], E[:, 1, 1]
+            self.g0[idx], self.g1[idx] = E[:, 0, 2], E[:, 1, 2]
+        if self.o1.any():
+            idx = np.flatnonzero(self.o1)
+            kk, bb = k[idx], b[idx]
+            a = np.exp(-kk / bb * T)
+            self.p00[idx] = a
+            safe_k = np.where(kk > 0.0, kk, 1.0)
+            self.g0[idx] = np.where(kk > 0.0, (1.0 - a) / safe_k, T / bb)
+        if self.o0.any():
+            idx = np.flatnonzero(self.o0)
+            self.g0[idx] = 1.0 / k[idx]
+        self._b_safe = np.where(self.o1, b, 1.0)
+        self.x = np.zeros(n)
+        self.v = np.zeros(n)
+        self.theta_ref = np.full(n, rest)
+
+    def update(self, pos: Array, vel: Array, tau_meas: Array) -> Array:
+        tau = np.where(tau_meas == tau_meas, tau_meas, 0.0)
+        x, v = self.x, self.v
+        x2 = self.p00 * x + self.p01 * v + self.g0 * tau
+        v2 = self.p10 * x + self.p11 * v + self.g1 * tau
+        x1 = self.p00 * x + self.g0 * tau
+        v1 = (tau - self.k * x1) / self._b_safe
+        x0 = self.g0 * tau
+        x = np.where(self.o2, x2, np.where(self.o1, x1, x0))
+        v = np.where(self.o2, v2, np.where(self.o1, v1, 0.0))
+        x = np.where(self.valid, x, 0.0)
+        v = np.where(self.valid, v, 0.0)
+        self.x, self.v = x, v
+        self.theta_ref = self.rest + x
+        out: Array = self.kp * (self.theta_ref - pos) + self.kd * (v - vel)
+        return np.where(self.valid, out, 0.0)
+
+
+class BatchLoop:
+    """G copies of the loop on the simulated device (module doc). Drive it with :meth:`run`."""
+
+    def __init__(
+        self,
+        pset: ParameterSet,
+        n: int,
+        *,
+        inertia: Number | None = None,
+        damping: Number | None = None,
+        stiffness: Number | None = None,
+        hand_inertia: Number | None = None,
+        grasp_damping: Number | None = None,
+        grasp_stiffness: Number | None = None,
+        script: Script | None = None,
+        record: Sequence[str] = (),
+    ) -> None:
+        self.pset = pset
+        self.n = n
+        period = 1.0 / pset.loop.rate
+        self.period = period
+        env = pset.environment
+        if env.kind == "wall":
+            raise ValueError("the batch renders linear environments: environment.kind 'wall' is refused")
+        if env.kind == "rack":
+            r2 = env.pinion_radius**2
+            I0, b0, k0, rest = env.mass * r2, env.linear_damping * r2, env.linear_stiffness * r2, 0.0
+        else:
+            I0, b0, k0, rest = env.inertia, env.damping, env.stiffness, env.rest_angle
+        self.I = _arr(inertia, I0, n)
+        self.b = _arr(damping, b0, n)
+        self.k = _arr(stiffness, k0, n)
+        self.rest = rest
+        if (self.I < 0).any() or (self.b < 0).any() or (self.k < 0).any():
+            raise ValueError("environment inertia, damping and stiffness must be ≥ 0")
+        self.plant = BatchPlant(
+            pset.sim,
+            n,
+            period,
+            script=script,
+            hand_inertia=None if hand_inertia is None else _arr(hand_inertia, 0.0, n),
+            grasp_damping=None if grasp_damping is None else _arr(grasp_damping, 0.0, n),
+            grasp_stiffness=None if grasp_stiffness is None else _arr(grasp_stiffness, 0.0, n),
+        )
+        m = self.plant.model
+        spec = EncoderSpec(counts_per_rev=m.counts_per_rev, timebase_hz=m.timebase, period=period)
+        self.estimator = best.make(pset.estimator.name, spec, n, pset.estimator.settings)
+        self.mode = pset.controller.mode
+        if self.mode != "admittance" and (self.I > 0).any() and not self.estimator.gives_acceleration:
+            raise ValueError(
+                f"estimator {pset.estimator.name!r} gives no acceleration, but environment inertia > 0 needs it"
+            )
+        self.tfilter = best.BatchTransducerFilter(n)
+        self.kp_force = pset.controller.kp_force
+        self.admittance = (
+            _Admittance(
+                self.I,
+                self.b,
+                self.k,
+                rest,
+                period,
+                pset.controller.position_kp,
+                pset.controller.position_kd,
+            )
+            if self.mode == "admittance"
+            else None
+        )
+        self.passivity = pset.passivity.enabled
+        self.pc_max = pset.passivity.max_damping
+        self.energy = np.zeros(n)
+        self.pc_damping = np.zeros(n)
+        tpv = m.torque_per_volt()
+        self.torque_per_volt = tpv
+        self.limit = min(pset.safety.torque_limit, abs(tpv) * m.ref_limit)
+        self.velocity_limit = pset.safety.velocity_limit
+        self.tripped = np.zeros(n, dtype=bool)
+        self.trip_tick = np.full(n, -1)
+        self.reference = np.zeros(n)
+        self.enable = np.ones(n, dtype=bool)
+        self.tau_ref: Array = np.zeros(n)
+        self.tau_cmd: Array = np.zeros(n)
+        self.tau_out: Array = np.zeros(n)
+        self.tau_meas: Array = np.zeros(n)
+        self.theta_ref: Array = np.full(n, math.nan)
+        self.ticks = 0
+        for c in record:
+            if c not in CHANNELS:
+                raise ValueError(f"unknown channel {c!r}: channels are {', '.join(CHANNELS)}")
+        self.record = tuple(record)
+        self.trace: dict[str, list[Array]] = {c: [] for c in self.record}
+
+    # --- one tick ------------------------------------------------------------------
+    def tick(self) -> None:
+        pl = self.plant
+        pl.step(self.reference, self.enable)  # read
+        est = self.estimator
+        est.update(pl.count, pl.t)  # estimate
+        tau_meas = self.tfilter.update(pl.transducer_v * pl.model.K_t)
+        self.tau_meas = tau_meas
+        pos, vel, acc = est.position, est.velocity, est.acceleration
+        if self.admittance is not None:  # control
+            tau = self.admittance.update(pos, vel, tau_meas)
+            self.tau_ref = np.where(tau_meas == tau_meas, tau_meas, 0.0)
+            self.theta_ref = self.admittance.theta_ref
+        else:
+            ref = self.b * vel + self.k * (pos - self.rest)
+            if est.gives_acceleration:
+                ref = np.where(self.I != 0.0, self.I * acc, 0.0) + self.b * vel + self.k * (pos - self.rest)
+            self.tau_ref = ref
+            tau = -ref if self.mode == "impedance" else -(ref + self.kp_force * (ref - tau_meas))
+        if self.passivity:  # passivity observer and controller
+            T = self.period
+            e = self.energy - T * tau * vel
+            w2 = vel * vel
+            need = (e < 0.0) & (w2 > 0.0)
+            alpha = np.zeros(self.n)
+            if need.any():
+                alpha = np.minimum(np.divide(-e, T * w2, out=np.zeros(self.n), where=need), self.pc_max)
+                alpha = np.where(need, alpha, 0.0)
+                tau = np.where(need, tau - alpha * vel, tau)
+                e = np.where(need, e + T * alpha * w2, e)
+            self.energy = e
+            self.pc_damping = alpha
+        self.tau_cmd = tau
+        # safety: trip on the velocity limit (NaN too) or a non-finite torque; saturate; write
+        bad = ~(np.abs(vel) <= self.velocity_limit) | ~np.isfinite(tau)
+        new = bad & ~self.tripped
+        if new.any():
+            self.trip_tick[new] = self.ticks + 1
+            self.tripped |= new
+            self.enable = ~self.tripped
+        lim = self.limit
+        out = np.where(self.tripped, 0.0, np.clip(np.nan_to_num(tau), -lim, lim))
+        self.tau_out = out
+        ref_lim = pl.model.ref_limit
+        self.reference = np.clip(out / self.torque_per_volt, -ref_lim, ref_lim)
+        self.ticks += 1
+        if self.record:
+            self._record()
+
+    def _record(self) -> None:
+        pl = self.plant
+        est = self.estimator
+        n = self.n
+        values: dict[str, Callable[[], Array]] = {
+            "t": lambda: np.full(n, pl.t),
+            "count": lambda: pl.count,
+            "position": lambda: est.position,
+            "velocity": lambda: est.velocity,
+            "acceleration": lambda: est.acceleration,
+            "tau_ref": lambda: self.tau_ref,
+            "tau_cmd": lambda: self.tau_cmd,
+            "tau_out": lambda: self.tau_out,
+            "tau_meas": lambda: self.tau_meas,
+            "theta_ref": lambda: self.theta_ref,
+            "tripped": lambda: self.tripped.astype(float),
+            "theta_true": lambda: pl.theta_knob,
+            "omega_true": lambda: pl.omega_knob,
+            "tau_motor": lambda: pl.model.torque_per_amp * pl.current,
+            "tau_transducer": lambda: pl.tau_transducer,
+            "tau_hand": lambda: pl.tau_hand,
+        }
+        for c in self.record:
+            self.trace[c].append(np.array(values[c](), dtype=float))
+
+    def run(self, ticks: int, on_tick: Callable[[BatchLoop], None] | None = None) -> None:
+        """Tick ``ticks`` times, calling ``on_tick(self)`` after each."""
+        for _ in range(ticks):
+            self.tick()
+            if on_tick is not None:
+                on_tick(self)
+
+    def traces(self) -> dict[str, Array]:
+        """Recorded channels, each of shape (ticks, G)."""
+        return {c: np.array(v) for c, v in self.trace.items()}

@@ -1,0 +1,257 @@
+"""The Haptic Box's physics over G grid points at once: :func:`hapticbox.target.device.plant.step` in numpy.
+
+Every per-point quantity is an array of shape ``(G,)``; the physics, the
+integrator and the sub-steps are those of the sequential step (see
+:mod:`hapticbox.target.device.plant`): the same groups of rigidly joined
+bodies and compliant links, velocity Verlet (kick–drift–kick) at
+:func:`~hapticbox.target.device.plant.substeps_for` sub-steps per tick, the
+Karnopp-style Coulomb impulse (``np.where`` instead of ``if``), the amplifier
+(DAC, current command K_av·u, peak current with I²t fold-back, bus voltage,
+first-order lag), the encoder count ⌊θ_rotor·c/2π + φ⌋ and the transducer
+(the knob's torque into the shaft, /K_t, noise, ADC).
+
+Documented equivalences (not bit-identical, equal up to rounding):
+
+* With breakaway = Coulomb friction (``stiction_ratio = 1``, the default) the
+  two branches of the friction kick are one soft threshold,
+  ``v⁺ = sign(v̂)·max(|v̂| − h·f_c/J, 0)`` with ``v̂ = v + h·F/J``: from rest,
+  ``|F| ≤ f_c`` ⇔ ``|v̂| ≤ h·f_c/J``. Otherwise the two branches are kept.
+* The current limits are evaluated only when they can bind: when the largest
+  current the DAC can command, |K_av|·u_max, is within the continuous current
+  (so I²t never accrues: it stays exactly 0) and the bus voltage leaves room
+  for it at the tick's largest rotor speed, the current command is the
+  reference exactly, which is what the clip would return.
+* Transducer noise comes from the same counter-based generator
+  (:mod:`hapticbox.target.device.noise`): one seed per batch, so every point
+  sees the noise the sequential simulator with that seed sees.
+
+Not carried over (the Z-width sweeps need none of them): encoder edge time
+stamps and the monitor encoder (no batch estimator reads them), scheduled and
+injected faults (refused), and the hand's grasp script per point (one script
+per batch; the hand's inertia, damping and stiffness are per point).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+import numpy.typing as npt
+from hapticbox.common.params import SimParams
+from hapticbox.target.device import noise
+from hapticbox.target.device.plant import PlantModel, substeps_for
+
+Array = npt.NDArray[np.float64]
+Script = Callable[[float], tuple[float, float, bool]]
+
+_NOISE_TRANSDUCER = 1  # as plant._NOISE_TRANSDUCER
+
+
+def _as_array(v: float | Array, n: int) -> Array:
+    a = np.asarray(v, dtype=float)
+    if a.ndim == 0:
+        return np.full(n, float(a))
+    if a.shape != (n,):
+        raise ValueError(f"expected a scalar or shape ({n},), got {a.shape}")
+    return a.astype(float, copy=True)
+
+
+class BatchPlant:
+    """G simulated Haptic Boxes sharing a plant and an operator script.
+
+    ``hand_inertia``, ``grasp_damping`` and ``grasp_stiffness`` may be arrays
+    (one hand per point); everything else comes from ``sim``. ``script`` gives
+    ``(θ_i, ω_i, grasped)`` at t for every point (default: the one ``sim``
+    names). State after :meth:`step`: ``x``, ``v`` (per group), ``current``,
+    ``count``, ``transducer_v``, ``alpha`` (knob), ``omega_knob``,
+    ``theta_knob``, ``tau_hand`` and ``t``.
+    """
+
+    def __init__(
+        self,
+        sim: SimParams,
+        n: int,
+        period: float,
+        *,
+        script: Script | None = None,
+        hand_inertia: float | Array | None = None,
+        grasp_damping: float | Array | None = None,
+        grasp_stiffness: float | Array | None = None,
+    ) -> None:
+        if sim.faults:
+            raise ValueError("the batch plant runs no scheduled faults: sim.faults must be empty")
+        m = PlantModel(sim)
+        self.model = m
+        self.n = n
+        self.dt = period
+        self.n_sub = substeps_for(m, period)
+        self.h = period / self.n_sub
+        self.script: Script = script if script is not None else m.script
+        op = sim.operator
+        self.hand_J = _as_array(op.hand_inertia if hand_inertia is None else hand_inertia, n)
+        self.grasp_b = _as_array(op.grasp_damping if grasp_damping is None else grasp_damping, n)
+        self.grasp_k = _as_array(op.grasp_stiffness if grasp_stiffness is None else grasp_stiffness, n)
+        G = m.n_groups
+        gk = m.g_knob
+        self.J_free = [np.full(n, m.J[g]) for g in range(G)]
+        self.J_grasp = [self.J_free[g] + (self.hand_J if g == gk else 0.0) for g in range(G)]
+        h = self.h
+        hh = 0.5 * h
+        # per-group half-kick factors for both grasp states: h/2·1/J and the Coulomb jump h/2·f_c/J
+        self._soft = [m.fs[g] == m.fc[g] for g in range(G)]
+        self._kick: dict[bool, list[tuple[Array, Array]]] = {
+            g_state: [(hh / Jg, hh * m.fc[g] / Jg) for g, Jg in enumerate(J)]
+            for g_state, J in ((False, self.J_free), (True, self.J_grasp))
+        }
+        self.front_J = m.knob_front_inertia
+        # the current limits can bind only above this rotor speed (see module doc)
+        i_max_ref = abs(m.amp_gain) * m.ref_limit
+        self._limits_idle = i_max_ref <= m.i_cont
+        self._v_safe = (m.V_bus - m.R * i_max_ref) / m.back_emf if m.back_emf > 0 else math.inf
+        self.decay = math.exp(-h / m.lag) if m.lag > 0.0 else 0.0
+        self.reset()
+
+    def reset(self) -> None:
+        m = self.model
+        n = self.n
+        G = m.n_groups
+        self.k = 0
+        self.t = 0.0
+        self.x = [np.zeros(n) for _ in range(G)]
+        self.v = [np.zeros(n) for _ in range(G)]
+        self.current = np.zeros(n)
+        self.i2t = np.zeros(n)
+        _, _, g0 = self.script(0.0)
+        self.grasped = g0
+        self.count = np.full(n, float(math.floor(m.phase)))
+        self.transducer_v = np.zeros(n)
+        self.alpha = np.zeros(n)
+        self.tau_hand = np.zeros(n)
+        self.tau_transducer = np.zeros(n)
+
+    @property
+    def theta_knob(self) -> Array:
+        return self.x[self.model.g_knob]
+
+    @property
+    def omega_knob(self) -> Array:
+        return self.v[self.model.g_knob]
+
+    # --- one tick ------------------------------------------------------------------
+    def step(self, reference: Array, enable: Array) -> None:
+        """Advance every point by one period under ``reference`` [V] (held) and ``enable`` (bool)."""
+        m = self.model
+        n_sub = self.n_sub
+        h = self.h
+        dt = self.dt
+        t0 = self.t
+        k1 = self.k + 1
+        t1 = k1 * dt if abs(k1 * dt - (t0 + dt)) < 1e-9 else t0 + dt
+        # DAC: clip and quantize the held reference (round half to even, as Python's round)
+        code = np.round(np.clip(reference, -m.ref_limit, m.ref_limit) / m.dac_lsb)
+        np.clip(code, -m.dac_code_max - 1, m.dac_code_max, out=code)
+        i_ref = np.where(enable, m.amp_gain * code * m.dac_lsb, 0.0)
+        decay = self.decay
+        G = m.n_groups
+        gk = m.g_knob
+        x = self.x
+        v = self.v
+        i = self.current
+        grasped = self.grasped
+        kick = self._kick[grasped]
+        # the limits cannot bind this tick: the command is the reference (module doc)
+        fast_amp = self._limits_idle and float(np.max(np.abs(v[0]))) < self._v_safe * 0.999
+        tau_h = self.tau_hand
+        v_prev_knob = v[gk]
+        tpa = m.torque_per_amp
+        links = m.links
+
+        def forces(x: list[Array], v: list[Array], t: float, i: Array) -> tuple[list[Array], Array | None]:
+            F = [v[g] * (-m.visc[g]) if m.visc[g] != 0.0 else np.zeros(self.n) for g in range(G)]
+            F[0] += tpa * i
+            th = None
+            if grasped:
+                th_i, om_i, _ = self.script(t)
+                th = self.grasp_k * (th_i - x[gk]) + self.grasp_b * (om_i - v[gk])
+                F[gk] += th
+            for p, q, kk, cc in links:
+                tl = kk * (x[p] - x[q]) + cc * (v[p] - v[q])
+                F[p] -= tl
+                F[q] += tl
+            return F, th
+
+        def kick_(v: list[Array], F: list[Array]) -> list[Array]:
+            out = []
+            for g in range(G):
+                a, jmp = kick[g]
+                vn = v[g] + F[g] * a
+                if m.fc[g] == 0.0:
+                    out.append(vn)
+                elif self._soft[g]:
+                    mag = np.abs(vn)
+                    mag -= jmp
+                    np.maximum(mag, 0.0, out=mag)
+                    out.append(np.copysign(mag, vn))
+                else:  # the two branches of plant.step
+                    hh = 0.5 * h
+                    Fg = F[g]
+                    Jg = (self.J_grasp if grasped else self.J_free)[g]
+                    from_rest = np.where(
+                        np.abs(Fg) <= m.fs[g], 0.0, hh * (Fg - np.copysign(m.fc[g], Fg)) / Jg
+                    )
+                    moving = np.where(np.abs(vn) <= jmp, 0.0, vn - np.copysign(jmp, vn))
+                    out.append(np.where(v[g] == 0.0, from_rest, moving))
+            return out
+
+        for j in range(n_sub):
+            ts = t0 + j * h
+            _, om_i, g_now = self.script(ts)
+            if g_now != grasped:  # grasp (perfectly inelastic) or release
+                if g_now:
+                    v[gk] = (m.J[gk] * v[gk] + self.hand_J * om_i) / self.J_grasp[gk]
+                grasped = g_now
+                kick = self._kick[grasped]
+            if fast_amp:
+                i_cmd = i_ref
+            else:
+                i_lim = np.where(self.i2t >= m.i2t_budget, m.i_cont, m.i_peak)
+                emf = m.back_emf * v[0]
+                lo = np.maximum(np.maximum(i_ref, -i_lim), (-m.V_bus - emf) / m.R)
+                i_cmd = np.minimum(np.minimum(lo, i_lim), (m.V_bus - emf) / m.R)
+            i_new = i_cmd + (i - i_cmd) * decay
+            if decay == 0.0:
+                i = i_new
+            F0, _ = forces(x, v, ts, i)
+            vh = kick_(v, F0)
+            x_new = [x[g] + h * vh[g] for g in range(G)]
+            F1, th = forces(x_new, vh, ts + h, i_new)
+            if th is not None:
+                tau_h = th
+            v_new = kick_(vh, F1)
+            if not fast_amp:
+                self.i2t = np.maximum(0.0, self.i2t + (i_new * i_new - m.i_cont * m.i_cont) * h)
+            v_prev_knob = v[gk]
+            x, v, i = x_new, v_new, i_new
+        self.grasped = grasped
+        self.x, self.v, self.current = x, v, i
+        self.alpha = (v[gk] - v_prev_knob) / h
+        if not grasped:
+            tau_h = np.zeros(self.n)
+        self.tau_hand = tau_h
+        # transducer: the torque the knob puts into the shaft, + noise, through the ADC
+        if m.transducer_link:
+            p_, q_, kk, cc = links[-1]
+            tau_t = kk * (x[q_] - x[p_]) + cc * (v[q_] - v[p_])
+        else:
+            J_front = self.front_J + (self.hand_J if grasped else 0.0)
+            tau_t = tau_h - J_front * self.alpha
+        self.tau_transducer = tau_t
+        volts = tau_t / m.K_t
+        if m.transducer_noise > 0.0:
+            volts = volts + m.transducer_noise * noise.gauss(m.seed, k1, _NOISE_TRANSDUCER)
+        adc = np.clip(np.round(volts / m.adc_lsb), -m.adc_code_max - 1, m.adc_code_max)
+        self.transducer_v = adc * m.adc_lsb
+        self.count = np.floor(x[0] * m.enc_scale + m.phase)
+        self.k = k1
+        self.t = t1
