@@ -110,6 +110,21 @@ class BatchPlant:
         self._limits_idle = i_max_ref <= m.i_cont
         self._v_safe = (m.V_bus - m.R * i_max_ref) / m.back_emf if m.back_emf > 0 else math.inf
         self.decay = math.exp(-h / m.lag) if m.lag > 0.0 else 0.0
+        self._dec = [self.decay ** (j + 1) for j in range(self.n_sub)]  # current lag after j + 1 sub-steps
+        # the fast path: a rigid plant (one group) with breakaway = Coulomb friction (see _step_rigid)
+        self._rigid = G == 1 and self._soft[0] and m.lag > 0.0
+        self._uniform_hand = all(float(a.min()) == float(a.max()) for a in (self.hand_J, self.grasp_b, self.grasp_k))
+        self._rigid_coef: dict[bool, tuple[float | Array, ...]] = {}
+        if self._rigid:
+            for g_state in (False, True):
+                J = self.J_grasp[0] if g_state else self.J_free[0]
+                Kg = self.grasp_k if g_state else np.zeros(n)
+                Bg = self.grasp_b if g_state else np.zeros(n)
+                a = hh / J
+                coef = (a, 1.0 - a * (m.visc[0] + Bg), a * Kg, a * Bg, hh * m.fc[0] / J)
+                if self._uniform_hand:
+                    coef = tuple(float(np.asarray(c).ravel()[0]) for c in coef)
+                self._rigid_coef[g_state] = coef
         self.reset()
 
     def reset(self) -> None:
@@ -162,6 +177,14 @@ class BatchPlant:
         kick = self._kick[grasped]
         # the limits cannot bind this tick: the command is the reference (module doc)
         fast_amp = self._limits_idle and float(np.max(np.abs(v[0]))) < self._v_safe * 0.999
+        if fast_amp and self._rigid:
+            times = [t0 + j * h for j in range(n_sub)]
+            at_start = [self.script(ts) for ts in times]
+            at_end = [self.script(ts + h) for ts in times]
+            if all(sc[2] == grasped for sc in at_start):
+                self._step_rigid(i_ref, at_start, at_end)
+                self._finish(k1, t1)
+                return
         tau_h = self.tau_hand
         v_prev_knob = v[gk]
         tpa = m.torque_per_amp
@@ -239,6 +262,77 @@ class BatchPlant:
         if not grasped:
             tau_h = np.zeros(self.n)
         self.tau_hand = tau_h
+        self._finish(k1, t1)
+
+    def _step_rigid(
+        self,
+        i_ref: Array,
+        at_start: list[tuple[float, float, bool]],
+        at_end: list[tuple[float, float, bool]],
+    ) -> None:
+        """The sub-steps of a rigid plant with no grasp change and no binding current limit.
+
+        The same velocity Verlet as the general path, rearranged: with
+        ``F = P(x, t, i) − D·v`` (P the motor, the hand's spring and its ω_i
+        term; D viscous plus grasp damping) a half kick is
+        ``v̂ = v·(1 − a·D) + a·P`` with a = (h/2)/J, and the Coulomb impulse
+        ``v⁺ = v̂ − clip(v̂, −j, j)`` with j = (h/2)·f_c/J. a·P at the end of one
+        sub-step is the force at the start of the next (same x, i and t), so it
+        is formed once. The current follows the lag in closed form,
+        ``i_j = i* + (i₀ − i*)·e^{−jh/τ}``.
+        """
+        m = self.model
+        h = self.h
+        a, E, aK, aB, jmp = self._rigid_coef[self.grasped]
+        tpa = m.torque_per_amp
+        x = self.x[0]
+        v = self.v[0]
+        i0 = self.current
+        aA = (a * tpa) * i_ref
+        aDm = (a * tpa) * (i0 - i_ref)
+        lo = -jmp
+        Kg, Bg = (self.grasp_k, self.grasp_b) if self.grasped else (0.0, 0.0)
+
+        def scaled_force(x: Array, sc: tuple[float, float, bool], dec: float) -> Array:
+            q: Array = aA + aDm * dec
+            if self.grasped:
+                q += aK * sc[0] + aB * sc[1]
+                q -= aK * x
+            return q
+
+        Q = scaled_force(x, at_start[0], 1.0)
+        vh = v
+        v_prev = v
+        dec = self._dec
+        n_sub = self.n_sub
+        for j in range(n_sub):
+            if j > 0 and at_start[j] != at_end[j - 1]:
+                Q = scaled_force(x, at_start[j], dec[j - 1])
+            vn = v * E
+            vn += Q
+            vh = vn - np.clip(vn, lo, jmp)
+            x = x + h * vh
+            Q = scaled_force(x, at_end[j], dec[j])
+            vn = vh * E
+            vn += Q
+            v_prev = v
+            v = vn - np.clip(vn, lo, jmp)
+        th_i, om_i, _ = at_end[-1]
+        self.x = [x]
+        self.v = [v]
+        self.current = i_ref + (i0 - i_ref) * dec[-1]
+        self.alpha = (v - v_prev) / h
+        if self.grasped:
+            self.tau_hand = Kg * (th_i - x) + Bg * (om_i - vh)
+        else:
+            self.tau_hand = np.zeros(self.n)
+
+    def _finish(self, k1: int, t1: float) -> None:
+        m = self.model
+        x, v = self.x, self.v
+        links = m.links
+        grasped = self.grasped
+        tau_h = self.tau_hand
         # transducer: the torque the knob puts into the shaft, + noise, through the ADC
         if m.transducer_link:
             p_, q_, kk, cc = links[-1]

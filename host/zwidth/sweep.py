@@ -1,0 +1,208 @@
+"""Z-width sweeps: every cell of a grid on the batch loop, classified by :mod:`~hapticbox.host.zwidth.criterion`.
+
+A sweep is one configuration (:class:`Config`: mode, estimator and its
+settings, force-feedback gain, passivity controller, operator case, run
+length, noise seed) over the cells of a :class:`~hapticbox.host.zwidth.grid.Grid`.
+The plant is the parameter set's ``sim.plant`` (the default rigid Haptic Box
+unless ``overrides`` change it); the safety layer runs with its defaults
+(torque limit 2.5 N·m, velocity limit 30 rad/s) and without the host
+watchdog. The cells are split over ``workers`` processes (fork), each
+running one :class:`~hapticbox.target.batch.loop.BatchLoop`.
+
+:func:`run_sequential` runs one cell on the real-time
+:class:`~hapticbox.target.loop.loop.Loop` over a
+:class:`~hapticbox.target.device.sim.SimDevice` (virtual clock), with the
+same script (written as a ``csv`` operator file) and the same metrics: the
+reference the batch is tested against, and the timing baseline.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import os
+import sys
+import tempfile
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from hapticbox.common.params import ParameterSet, Scalar
+from hapticbox.host.zwidth import cases as casemod
+from hapticbox.host.zwidth.criterion import Accumulator, Metrics
+from hapticbox.target.batch.loop import BatchLoop
+
+Array = npt.NDArray[np.float64]
+Progress = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class Config:
+    """One rendering configuration, as swept."""
+
+    mode: str = "impedance"
+    estimator: str = "kf_ca_thesis"
+    settings: Mapping[str, Scalar] = field(default_factory=dict)
+    kp_force: float | None = None  # None: the set's default (thesis −0.2)
+    passivity: bool = False
+    case: str = "firm"
+    seconds: float = 2.0
+    seed: int = 0
+    overrides: Mapping[str, Scalar] = field(default_factory=dict)
+
+    def pset(self, cell: Mapping[str, float] | None = None, script_csv: str | None = None) -> ParameterSet:
+        """The parameter set of this configuration (and of one cell, if given)."""
+        case = casemod.get(self.case)
+        values: dict[str, Any] = {
+            "controller.mode": self.mode,
+            "estimator.name": self.estimator,
+            "passivity.enabled": self.passivity,
+            "safety.watchdog": False,
+            "sim.seed": self.seed,
+        }
+        values.update(case.settings())
+        if self.kp_force is not None:
+            values["controller.kp_force"] = self.kp_force
+        for key, v in self.settings.items():
+            values[f"estimator.settings.{key}"] = v
+        if cell is not None:
+            values["environment.stiffness"] = float(cell["k"])
+            values["environment.damping"] = float(cell["b"])
+            values["environment.inertia"] = float(cell["I"])
+        if script_csv is not None:
+            values["sim.operator.script"] = "csv"
+            values["sim.operator.csv"] = script_csv
+        values.update(self.overrides)
+        return ParameterSet.default().with_values(values)
+
+    def describe(self) -> str:
+        est = self.estimator + (
+            "(" + ", ".join(f"{k}={v}" for k, v in sorted(self.settings.items())) + ")" if self.settings else ""
+        )
+        kp = f", K_p={self.kp_force:g}" if self.mode == "impedance-ff" and self.kp_force is not None else ""
+        pc = ", passivity on" if self.passivity else ""
+        return f"{self.mode}{kp}, {est}{pc}, operator {self.case}"
+
+
+@dataclass
+class Result:
+    """A sweep's cells (k, b, I arrays), metrics and verdicts."""
+
+    config: Config
+    cells: dict[str, Array]
+    metrics: Metrics
+    valid: npt.NDArray[np.bool_]  # False: nothing to render (admittance with k = b = I = 0)
+
+    @property
+    def stable(self) -> npt.NDArray[np.bool_]:
+        return self.metrics.stable | ~self.valid
+
+
+def _run_chunk(args: tuple[Config, dict[str, Array], int]) -> tuple[Metrics, npt.NDArray[np.bool_]]:
+    cfg, cells, report_every = args
+    n = cells["k"].size
+    pset = cfg.pset()
+    case = casemod.get(cfg.case)
+    period = 1.0 / pset.loop.rate
+    ticks = round(cfg.seconds / period)
+    loop = BatchLoop(
+        pset,
+        n,
+        inertia=cells["I"],
+        damping=cells["b"],
+        stiffness=cells["k"],
+        hand_inertia=case.hand_inertia,
+        grasp_damping=case.grasp_damping,
+        grasp_stiffness=case.grasp_stiffness,
+        script=case.script(),
+    )
+    acc = Accumulator(n, cfg.seconds, period, loop.limit)
+
+    def observe(lp: BatchLoop) -> None:
+        acc.observe(lp.plant.t, lp.plant.omega_knob, lp.tau_cmd, lp.tripped)
+        if report_every and lp.ticks % report_every == 0:
+            print(f"  {lp.ticks}/{ticks} ticks", file=sys.stderr, flush=True)
+
+    loop.run(ticks, observe)
+    valid = loop.admittance.valid.copy() if loop.admittance is not None else np.ones(n, dtype=bool)
+    return acc.metrics(), valid
+
+
+def _concat(parts: list[Metrics]) -> Metrics:
+    return Metrics(
+        excitation_rms=np.concatenate([p.excitation_rms for p in parts]),
+        tail_rms=np.concatenate([p.tail_rms for p in parts]),
+        peak_velocity=np.concatenate([p.peak_velocity for p in parts]),
+        saturated=np.concatenate([p.saturated for p in parts]),
+        tripped=np.concatenate([p.tripped for p in parts]),
+    )
+
+
+def default_workers(n_cells: int) -> int:
+    return max(1, min(os.cpu_count() or 1, math.ceil(n_cells / 1000)))
+
+
+def run(
+    cfg: Config,
+    cells: Mapping[str, Array],
+    workers: int | None = None,
+    progress: Progress | None = None,
+) -> Result:
+    """Every cell of ``cells`` (arrays k, b, I) under ``cfg``, on the batch loop."""
+    n = int(np.asarray(cells["k"]).size)
+    cells_ = {name: np.asarray(cells[name], dtype=float).ravel() for name in ("k", "b", "I")}
+    cfg.pset()  # validate before forking
+    w = default_workers(n) if workers is None else max(1, min(workers, n))
+    bounds = np.linspace(0, n, w + 1).astype(int)
+    chunks = [
+        (cfg, {name: a[bounds[i] : bounds[i + 1]] for name, a in cells_.items()}, 0)
+        for i in range(w)
+        if bounds[i + 1] > bounds[i]
+    ]
+    if progress is not None:
+        progress(f"{n} cells × {cfg.seconds:g} s on {len(chunks)} process(es): {cfg.describe()}")
+    if len(chunks) == 1:
+        parts = [_run_chunk(chunks[0])]
+    else:
+        ctx = multiprocessing.get_context("fork")
+        with ctx.Pool(len(chunks)) as pool:
+            parts = []
+            for i, part in enumerate(pool.imap(_run_chunk, chunks)):
+                parts.append(part)
+                if progress is not None:
+                    progress(f"  chunk {i + 1}/{len(chunks)} done")
+    metrics = _concat([p[0] for p in parts])
+    valid = np.concatenate([p[1] for p in parts])
+    return Result(cfg, cells_, metrics, valid)
+
+
+def run_sequential(cfg: Config, cell: Mapping[str, float], record: bool = False) -> tuple[Metrics, Array | None]:
+    """One cell on the real-time Loop over SimDevice (virtual clock); optionally its telemetry rows."""
+    from hapticbox.target.device.sim import SimDevice
+    from hapticbox.target.loop.loop import Loop
+    from hapticbox.target.loop.telemetry import INDEX, TelemetryRing
+    from hapticbox.target.safety.layer import SafetyState
+
+    case = casemod.get(cfg.case)
+    with tempfile.TemporaryDirectory() as d:
+        path = case.script().write_csv(Path(d) / "script.csv")
+        pset = cfg.pset(cell, str(path))
+        period = 1.0 / pset.loop.rate
+        ticks = round(cfg.seconds / period)
+        dev = SimDevice(pset.sim, period=period)
+        loop = Loop(dev, pset, ring=TelemetryRing(capacity=ticks + 1))
+        loop.start()
+        loop.run(ticks=ticks)
+    rows = loop.ring.latest(ticks)
+    acc = Accumulator(1, cfg.seconds, period, loop.safety.limit)
+    for r in rows:
+        acc.observe(
+            float(r[INDEX["t"]]),
+            np.array([r[INDEX["omega_true"]]]),
+            np.array([r[INDEX["tau_cmd"]]]),
+            np.array([r[INDEX["safety_state"]] == SafetyState.FAULT]),
+        )
+    return acc.metrics(), (rows if record else None)
