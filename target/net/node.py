@@ -50,7 +50,7 @@ from typing import Any, Final, Protocol, TypeVar, runtime_checkable
 
 import zenoh
 from hapticbox.common.errors import MessageError, NetworkError
-from hapticbox.common.keys import DeviceKeys
+from hapticbox.common.keys import DeviceKeys, Topic
 from hapticbox.common.messages import (
     ENCODING,
     MAX_MESSAGE_BYTES,
@@ -145,6 +145,8 @@ class TargetNode:
         status_period: seconds between status publications.
         telemetry_queue: bound of the telemetry queue, batches.
         event_queue: bound of the event queue, events.
+        telemetry_congestion: congestion control of telemetry (default BLOCK, see the module doc).
+        telemetry_express: express mode for telemetry (default off, see the module doc).
 
     Raises:
         NetworkError: the session could not be opened (e.g. the port is taken).
@@ -159,6 +161,8 @@ class TargetNode:
         status_period: float = DEFAULT_STATUS_PERIOD,
         telemetry_queue: int = DEFAULT_TELEMETRY_QUEUE,
         event_queue: int = DEFAULT_EVENT_QUEUE,
+        telemetry_congestion: zenoh.CongestionControl | None = None,
+        telemetry_express: bool = False,
     ) -> None:
         if status_period <= 0:
             raise ValueError(f"status_period must be > 0 s, got {status_period}")
@@ -212,10 +216,10 @@ class TargetNode:
             self._telemetry_pub = s.declare_publisher(
                 self.keys.telemetry,
                 encoding=self._encoding,
-                congestion_control=zenoh.CongestionControl.BLOCK,
+                congestion_control=telemetry_congestion or zenoh.CongestionControl.BLOCK,
                 priority=zenoh.Priority.DATA,
                 reliability=zenoh.Reliability.RELIABLE,
-                express=False,
+                express=telemetry_express,
             )
             self._declared += [self._status_pub, self._event_pub, self._telemetry_pub]
             for key, handler in (
@@ -264,6 +268,27 @@ class TargetNode:
             return False
         self._eq.put_nowait(event)
         return True
+
+    def has_subscribers(self, topic: Topic = Topic.TELEMETRY) -> bool:
+        """Whether anyone subscribes to this device's ``topic`` (status, events or telemetry).
+
+        Cheap (no network round trip): the loop may skip building telemetry
+        batches nobody listens to. False once closed.
+        """
+        pubs = {
+            Topic.STATUS: self._status_pub,
+            Topic.EVENTS: self._event_pub,
+            Topic.TELEMETRY: self._telemetry_pub,
+        }
+        if topic not in pubs:
+            raise ValueError(f"{topic!r} is not a published topic (one of {', '.join(map(str, pubs))})")
+        if self._closed:
+            return False
+        try:
+            status = pubs[Topic(topic)].matching_status
+        except Exception:
+            return False
+        return bool(getattr(status, "matching", status))
 
     @property
     def closed(self) -> bool:
