@@ -56,7 +56,6 @@ from pathlib import Path
 from typing import Final
 
 import zenoh
-
 from hapticbox.common.errors import NetConfigError
 
 __all__ = [
@@ -91,14 +90,19 @@ def _reason(exc: BaseException) -> str:
 
 
 def _as_list(endpoints: Endpoints, what: str) -> list[str]:
-    items = [endpoints] if isinstance(endpoints, str) else list(endpoints)
+    if isinstance(endpoints, str):
+        items: list[object] = [endpoints]
+    elif isinstance(endpoints, Sequence):
+        items = list(endpoints)
+    else:
+        raise NetConfigError(f"{what}: expected an endpoint or a list of them, got {endpoints!r}")
     for item in items:
         if not isinstance(item, str) or "/" not in item:
             raise NetConfigError(
                 f"{what}: invalid endpoint {item!r} (expected <protocol>/<address>, "
                 f"e.g. {DEFAULT_ENDPOINT!r})"
             )
-    return items
+    return [str(item) for item in items]
 
 
 def _insert(config: zenoh.Config, key: str, value: object, source: str) -> None:
@@ -142,7 +146,9 @@ def load_config(path: str | os.PathLike[str]) -> zenoh.Config:
     return config
 
 
-def _base(path: str | os.PathLike[str] | None, defaults: Mapping[str, object], role: str) -> tuple[zenoh.Config, str, bool]:
+def _base(
+    path: str | os.PathLike[str] | None, defaults: Mapping[str, object], role: str
+) -> tuple[zenoh.Config, str, bool]:
     """The file's config (or the defaults), a name for error messages, and whether a file was used."""
     source = config_source(path)
     if source is not None:

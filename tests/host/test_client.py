@@ -1,0 +1,357 @@
+"""HostClient against real TargetNodes on loopback zenoh: discovery, requests, heartbeat, subscriptions."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+import pytest
+import zenoh
+from hapticbox.common.errors import (
+    AmbiguousTarget,
+    CommandRefused,
+    DeployRefused,
+    NetworkError,
+    RequestRejected,
+    RequestTimeout,
+    TargetNotFound,
+)
+from hapticbox.common.keys import DeviceKeys, Topic
+from hapticbox.common.messages import CommandKind, Event, LoopStats, Status, TelemetryBatch
+from hapticbox.common.netconfig import host_config, router_config, target_config
+from hapticbox.host.client import HostClient
+from hapticbox.target.net import TargetNode
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _load_net_helpers() -> ModuleType:
+    """The fake service and port helpers of the TargetNode tests (one copy of them)."""
+    path = REPO / "tests" / "target" / "net" / "conftest.py"
+    spec = importlib.util.spec_from_file_location("hbox_net_test_helpers", path)
+    assert spec is not None
+    assert spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+H = _load_net_helpers()
+FakeService = H.FakeService
+free_port, endpoint, wait_until = H.free_port, H.endpoint, H.wait_until
+
+
+class Target:
+    """A target session and node on its own loopback port."""
+
+    def __init__(self, device_id: str, connect: str | None = None) -> None:
+        self.port = free_port()
+        self.session = zenoh.open(target_config(listen=endpoint(self.port), connect=connect))
+        self.service = FakeService(device_id)
+        self.node = TargetNode(self.session, device_id, self.service)
+
+    def close(self) -> None:
+        self.node.close()
+        self.session.close()  # type: ignore[no-untyped-call]
+
+
+@pytest.fixture
+def target() -> Iterator[Target]:
+    t = Target("box1")
+    yield t
+    t.close()
+
+
+@pytest.fixture
+def client(target: Target) -> Iterator[HostClient]:
+    c = HostClient(host_config(connect=endpoint(target.port)), host_id="test-host", timeout=2.0)
+    yield c
+    c.close()
+
+
+# --- discovery -------------------------------------------------------------------------
+
+
+def test_list_targets_and_resolve_with_one_target(client: HostClient) -> None:
+    assert client.list_targets() == ["box1"]
+    assert client.resolve(None) == "box1"
+    assert client.resolve("box1") == "box1"
+
+
+def test_resolve_an_absent_id_names_the_targets_present(client: HostClient) -> None:
+    with pytest.raises(TargetNotFound, match=r"no target 'box9' \(targets on the network: box1\)") as info:
+        client.resolve("box9")
+    assert info.value.available == ("box1",)
+
+
+def test_resolve_with_no_target_is_a_clear_error() -> None:
+    router_port = free_port()
+    with zenoh.open(router_config(endpoint(router_port))):
+        c = HostClient(host_config(connect=endpoint(router_port)))
+        try:
+            assert c.list_targets(timeout=0.2) == []
+            t0 = time.monotonic()
+            with pytest.raises(TargetNotFound, match="no target found"):
+                c.resolve(None, timeout=0.2)
+            assert time.monotonic() - t0 < 1.0
+        finally:
+            c.close()
+
+
+def test_two_targets_behind_a_router_are_listed_and_ambiguous() -> None:
+    router_port = free_port()
+    with zenoh.open(router_config(endpoint(router_port))):
+        a = Target("box-a", connect=endpoint(router_port))
+        b = Target("box-b", connect=endpoint(router_port))
+        c = HostClient(host_config(connect=endpoint(router_port)))
+        try:
+            assert wait_until(lambda: c.list_targets() == ["box-a", "box-b"])
+            with pytest.raises(AmbiguousTarget, match="2 targets on the network, name one: box-a, box-b"):
+                c.resolve(None)
+            assert c.resolve("box-b") == "box-b"
+            assert c.get_params("box-a").hash == a.service.current.hash
+            assert c.command("box-b", CommandKind.START).message == "active"
+            assert b.service.state == "active"
+            assert a.service.state == "inactive"
+        finally:
+            c.close()
+            a.close()
+            b.close()
+
+
+def test_nothing_listening_is_a_network_error_at_once() -> None:
+    t0 = time.monotonic()
+    with pytest.raises(NetworkError, match=r"tcp/127\.0\.0\.1:\d+"):
+        HostClient(host_config(connect=endpoint(free_port())))
+    assert time.monotonic() - t0 < 2.0
+
+
+# --- requests ------------------------------------------------------------------------------
+
+
+def test_get_params(client: HostClient, target: Target) -> None:
+    msg = client.get_params("box1")
+    assert msg.hash == target.service.current.hash
+    assert msg.toml == target.service.current.to_toml()
+
+
+def test_request_to_an_unknown_target_fails_at_once(client: HostClient) -> None:
+    t0 = time.monotonic()
+    with pytest.raises(TargetNotFound, match="no target 'ghost'.*box1"):
+        client.get_params("ghost")
+    assert time.monotonic() - t0 < 1.0
+
+
+def test_deploy_accepted(client: HostClient, target: Target) -> None:
+    reply = client.deploy("box1", "[safety]\ntorque_limit = 1.5\n")
+    assert reply.ok
+    assert reply.revision == 2
+    assert client.get_params("box1").revision == 2
+    assert target.service.current.get("safety.torque_limit") == 1.5
+
+
+def test_deploy_refused_carries_the_field_errors(client: HostClient, target: Target) -> None:
+    with pytest.raises(DeployRefused) as info:
+        client.deploy("box1", "[safety]\ntorque_limit = -1\nbogus = 2\n")
+    fields = [f for f, _ in info.value.errors]
+    assert fields == ["safety.bogus", "safety.torque_limit"]
+    assert "safety.torque_limit" in str(info.value)
+    assert target.service.revision == 1
+
+
+def test_commands_and_refusals(client: HostClient, target: Target) -> None:
+    assert client.command("box1", CommandKind.START).message == "active"
+    assert client.command("box1", "estop").message == "fault"
+    with pytest.raises(CommandRefused, match="refused start: cannot start: faulted"):
+        client.command("box1", CommandKind.START)
+    assert not client.command("box1", CommandKind.START, check=False).ok
+    seqs = [c.seq for kind, c in target.service.request_calls() if kind == "command"]
+    assert seqs == sorted(seqs)
+    assert len(set(seqs)) == len(seqs)
+
+
+def test_service_crash_is_a_rejected_request(client: HostClient, target: Target) -> None:
+    target.service.fail_with = RuntimeError("boom")
+    with pytest.raises(RequestRejected, match="RuntimeError: boom"):
+        client.command("box1", CommandKind.STOP)
+
+
+def test_slow_target_times_out(client: HostClient, target: Target) -> None:
+    target.service.block = threading.Event()
+    try:
+        t0 = time.monotonic()
+        with pytest.raises(RequestTimeout, match="did not answer"):
+            client.command("box1", CommandKind.STOP, timeout=0.2)
+        assert time.monotonic() - t0 < 1.5
+    finally:
+        target.service.block.set()
+
+
+# --- heartbeat --------------------------------------------------------------------------------
+
+
+def test_heartbeat_arrives_and_stops(client: HostClient, target: Target) -> None:
+    client.start_heartbeat("box1", period=0.02)
+    assert wait_until(lambda: target.service.heartbeats >= 5, timeout=2.0)
+    client.stop_heartbeat()
+    assert client._hb_thread is None
+    count = target.service.heartbeats
+    assert client.heartbeat_failures == 0
+    assert client.heartbeats_sent >= 5
+    assert count >= client.heartbeats_sent
+
+
+def test_heartbeat_failures_are_counted_not_raised(client: HostClient) -> None:
+    client.start_heartbeat("nobody", period=0.02)
+    assert wait_until(lambda: client.heartbeat_failures >= 3, timeout=2.0)
+    client.stop_heartbeat()
+    assert isinstance(client.last_heartbeat_error, TargetNotFound)
+
+
+# --- subscriptions ----------------------------------------------------------------------------
+
+
+def test_subscribe_status(client: HostClient) -> None:
+    got: list[Status] = []
+    enough = threading.Event()
+
+    def on_status(s: Status) -> None:
+        got.append(s)
+        if len(got) >= 5:
+            enough.set()
+
+    client.subscribe_status("box1", on_status)
+    assert enough.wait(1.5), f"{len(got)} status messages"
+    assert {s.device_id for s in got} == {"box1"}
+
+
+def test_subscribe_events_and_telemetry_in_order(client: HostClient, target: Target) -> None:
+    n = 2000
+    events: list[Event] = []
+    batches: list[int] = []
+    done = threading.Event()
+
+    def on_batch(b: TelemetryBatch) -> None:
+        batches.append(b.seq)
+        if len(batches) == n:
+            done.set()
+
+    ev_sub = client.subscribe_events("box1", events.append)
+    tm_sub = client.subscribe_telemetry("box1", on_batch)
+    assert wait_until(lambda: target.node.has_subscribers(Topic.TELEMETRY))
+    assert wait_until(lambda: target.node.has_subscribers(Topic.EVENTS))
+    for i in range(n):
+        batch = TelemetryBatch.from_arrays("box1", i, {"x": np.array([float(i)])})
+        while not target.node.publish_telemetry(batch):  # the default queue is 256: wait for room
+            threading.Event().wait(0.001)
+        if i % 100 == 0:
+            target.node.publish_event(Event("box1", "deploy", str(i), 0.0))
+    assert done.wait(10.0), f"{len(batches)} of {n} batches"
+    assert batches == list(range(n))
+    assert wait_until(lambda: len(events) == n // 100)
+    assert [e.detail for e in events] == [str(i) for i in range(0, n, 100)]
+    assert tm_sub.decode_errors == 0
+    assert ev_sub.received == n // 100
+
+
+def test_undecodable_samples_are_counted_not_raised(client: HostClient, target: Target) -> None:
+    got: list[Event] = []
+    arrived = threading.Event()
+
+    def on_event(e: Event) -> None:
+        got.append(e)
+        arrived.set()
+
+    sub = client.subscribe_events("box1", on_event)
+    assert wait_until(lambda: target.node.has_subscribers(Topic.EVENTS))
+    key = DeviceKeys("box1").events
+    target.session.put(key, b"\xc1 not msgpack")
+    target.session.put(key, Status("box1", "x", 0, "", (), LoopStats(), 0.0).encode())
+    target.session.put(key, Event("box1", "fault", "ok", 0.0).encode())
+    assert arrived.wait(2.0)
+    assert sub.decode_errors == 2
+    assert [e.detail for e in got] == ["ok"]
+
+
+def test_callback_exceptions_are_counted(client: HostClient, target: Target) -> None:
+    calls = threading.Event()
+
+    def bad(_: Any) -> None:
+        calls.set()
+        raise RuntimeError("callback bug")
+
+    sub = client.subscribe_status("box1", bad)
+    assert calls.wait(1.0)
+    assert wait_until(lambda: sub.callback_errors >= 1)
+
+
+# --- liveliness ---------------------------------------------------------------------------------
+
+
+def test_watch_liveliness_sees_the_target_close(client: HostClient, target: Target) -> None:
+    gone = threading.Event()
+    who: list[str] = []
+
+    def on_gone(device_id: str) -> None:
+        who.append(device_id)
+        gone.set()
+
+    sub = client.watch_liveliness("box1", on_gone)
+    assert wait_until(lambda: sub.received >= 1)  # the token's PUT (history)
+    target.node.close()
+    assert gone.wait(2.0), "no DELETE after the node closed"
+    assert who == ["box1"]
+    assert client.list_targets(timeout=0.2) == []
+
+
+_TARGET_SCRIPT = textwrap.dedent(
+    """
+    import sys, threading
+    from hapticbox.common.netconfig import target_config
+    from hapticbox.target.net import TargetNode
+    sys.path.insert(0, sys.argv[2])
+    from conftest import FakeService
+    node = TargetNode(target_config(listen=sys.argv[1]), "hung", FakeService("hung"))
+    print("ready", flush=True)
+    threading.Event().wait(30)
+    """
+)
+
+
+def test_a_hung_target_is_noticed_within_the_lease() -> None:
+    port = free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _TARGET_SCRIPT, endpoint(port), str(REPO / "tests" / "target" / "net")],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        assert proc.stdout.readline().strip() == "ready"
+        c = HostClient(host_config(connect=endpoint(port)))
+        try:
+            gone = threading.Event()
+            sub = c.watch_liveliness("hung", lambda _: gone.set())
+            assert wait_until(lambda: sub.received >= 1)
+            os.kill(proc.pid, signal.SIGSTOP)
+            t0 = time.monotonic()
+            assert gone.wait(4.0), "hung target not noticed within 4 s"
+            detected = time.monotonic() - t0
+            assert 0.5 < detected < 3.0, f"noticed after {detected:.2f} s"
+        finally:
+            c.close()
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(5)
