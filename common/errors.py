@@ -57,7 +57,7 @@ class NetConfigError(NetworkError, ValueError):
     """
 
 
-class TargetNotFound(NetworkError, LookupError):
+class TargetNotFoundError(NetworkError, LookupError):
     """No target with the requested id answers (or no target at all).
 
     ``target_id`` is the id asked for (None when any was acceptable);
@@ -70,7 +70,7 @@ class TargetNotFound(NetworkError, LookupError):
         self.available = tuple(available)
 
 
-class AmbiguousTarget(NetworkError, LookupError):
+class AmbiguousTargetError(NetworkError, LookupError):
     """Several targets are on the network and none was named; ``available`` lists them."""
 
     def __init__(self, message: str, available: tuple[str, ...] = ()) -> None:
@@ -78,11 +78,11 @@ class AmbiguousTarget(NetworkError, LookupError):
         self.available = tuple(available)
 
 
-class RequestTimeout(NetworkError, TimeoutError):
+class RequestTimeoutError(NetworkError, TimeoutError):
     """A request was sent but no answer came within its timeout."""
 
 
-class RequestRejected(NetworkError):
+class RequestRejectedError(NetworkError):
     """The target answered a request with an error (malformed request, internal error).
 
     ``message`` is the target's explanation.
@@ -93,7 +93,7 @@ class RequestRejected(NetworkError):
         self.message = message
 
 
-class DeployRefused(HapticBoxError):
+class DeployRefusedError(HapticBoxError):
     """A target refused a parameter set.
 
     ``errors`` holds the target's ``(field, message)`` pairs; ``reply`` the whole
@@ -108,7 +108,7 @@ class DeployRefused(HapticBoxError):
         self.reply = reply
 
 
-class CommandRefused(HapticBoxError):
+class CommandRefusedError(HapticBoxError):
     """A target refused a command; ``reply`` holds its :class:`~hapticbox.common.messages.Reply`."""
 
     def __init__(self, message: str, reply: object = None) -> None:

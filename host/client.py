@@ -5,19 +5,19 @@
 status, events and telemetry. Every request has a timeout (s); each failure
 mode has its own exception (all :class:`~hapticbox.common.errors.HapticBoxError`):
 
-=====================  ==============================================================
-error                  when
-=====================  ==============================================================
-``NetworkError``       the session cannot be opened (nothing listens on the endpoint)
-``TargetNotFound``     no target with that id (a get matched no queryable: zenoh
-                       returns at once with no reply), or no target at all
-``AmbiguousTarget``    no id given and several targets are on the network
-``RequestTimeout``     a target matched but did not answer within the timeout
-``RequestRejected``    the target answered with an error (malformed request, its
-                       own internal error)
-``DeployRefused``      the parameter set is invalid: ``.errors`` lists (field, message)
-``CommandRefused``     the target refused a command (e.g. start while faulted)
-=====================  ==============================================================
+==========================  ================================================================
+error                       when
+==========================  ================================================================
+``NetworkError``            the session cannot be opened (nothing listens on the endpoint)
+``TargetNotFoundError``     no target with that id (a get matched no queryable: zenoh
+                            returns at once with no reply), or no target at all
+``AmbiguousTargetError``    no id given and several targets are on the network
+``RequestTimeoutError``     a target matched but did not answer within the timeout
+``RequestRejectedError``    the target answered with an error (malformed request, its
+                            own internal error)
+``DeployRefusedError``      the parameter set is invalid: ``.errors`` lists (field, message)
+``CommandRefusedError``     the target refused a command (e.g. start while faulted)
+==========================  ================================================================
 
 Use::
 
@@ -43,15 +43,15 @@ from typing import Any, Final, TypeVar
 
 import zenoh
 from hapticbox.common.errors import (
-    AmbiguousTarget,
-    CommandRefused,
-    DeployRefused,
+    AmbiguousTargetError,
+    CommandRefusedError,
+    DeployRefusedError,
     KeyExprError,
     MessageError,
     NetworkError,
-    RequestRejected,
-    RequestTimeout,
-    TargetNotFound,
+    RequestRejectedError,
+    RequestTimeoutError,
+    TargetNotFoundError,
 )
 from hapticbox.common.keys import ALL_ALIVE, DeviceKeys, device_id_from_key, validate_device_id
 from hapticbox.common.messages import (
@@ -180,8 +180,8 @@ class HostClient:
         """The target to talk to.
 
         With ``target_id`` given, checks that it is on the network; with None,
-        picks the only target there is. Raises TargetNotFound (none, or not that
-        one: the message lists those present) or AmbiguousTarget (several, none named).
+        picks the only target there is. Raises TargetNotFoundError (none, or not that
+        one: the message lists those present) or AmbiguousTargetError (several, none named).
         """
         if target_id is not None:
             validate_device_id(target_id)
@@ -189,17 +189,19 @@ class HostClient:
         if target_id is not None:
             if target_id in found:
                 return target_id
-            raise TargetNotFound(self._not_found_text(target_id, found), target_id, found)
+            raise TargetNotFoundError(self._not_found_text(target_id, found), target_id, found)
         if len(found) == 1:
             return found[0]
         if not found:
-            raise TargetNotFound(
+            raise TargetNotFoundError(
                 f"no target found on the zenoh network within {timeout:g} s "
                 f"(is hbox-target running? check --zenoh / HBOX_ZENOH_CONFIG)",
                 None,
                 found,
             )
-        raise AmbiguousTarget(f"{len(found)} targets on the network, name one: {', '.join(found)}", found)
+        raise AmbiguousTargetError(
+            f"{len(found)} targets on the network, name one: {', '.join(found)}", found
+        )
 
     @staticmethod
     def _not_found_text(target_id: str, found: tuple[str, ...]) -> str:
@@ -220,7 +222,7 @@ class HostClient:
         replies = list(self._session.get(key, **kwargs))
         if not replies:
             found = tuple(self.list_targets())
-            raise TargetNotFound(self._not_found_text(target_id, found), target_id, found)
+            raise TargetNotFoundError(self._not_found_text(target_id, found), target_id, found)
         errors: list[str] = []
         for reply in replies:
             ok = reply.ok
@@ -237,12 +239,12 @@ class HostClient:
             except MessageError:
                 text = data.decode("utf-8", "replace")
                 if text == "Timeout":
-                    raise RequestTimeout(
+                    raise RequestTimeoutError(
                         f"target {target_id!r} did not answer {key} within {t:g} s"
                     ) from None
                 message = text
             errors.append(message)
-        raise RequestRejected(f"target {target_id!r} refused {key}: {'; '.join(errors)}")
+        raise RequestRejectedError(f"target {target_id!r} refused {key}: {'; '.join(errors)}")
 
     def get_params(self, target_id: str, timeout: float | None = None) -> ParamsMessage:
         """The parameter set in force on the target."""
@@ -256,14 +258,14 @@ class HostClient:
         check only: the target computes the set's canonical hash itself).
 
         Raises:
-            DeployRefused: the target refused the set; ``.errors`` holds its
+            DeployRefusedError: the target refused the set; ``.errors`` holds its
                 (field, message) pairs.
         """
         digest = hashlib.sha256(toml_text.encode("utf-8")).hexdigest()
         payload = ParamsMessage(toml_text, 0, digest).encode()
         reply = self._request(target_id, DeviceKeys(target_id).deploy, payload, Reply, timeout)
         if not reply.ok:
-            raise DeployRefused(
+            raise DeployRefusedError(
                 reply.message or f"target {target_id!r} refused the parameter set", reply.errors, reply
             )
         return reply
@@ -274,12 +276,12 @@ class HostClient:
         """Send a command; the target's Reply.
 
         Raises:
-            CommandRefused: the reply is not ok (unless ``check`` is False).
+            CommandRefusedError: the reply is not ok (unless ``check`` is False).
         """
         cmd = Command(CommandKind(kind), self.host_id, next(self._seq))
         reply = self._request(target_id, DeviceKeys(target_id).command, cmd.encode(), Reply, timeout)
         if check and not reply.ok:
-            raise CommandRefused(
+            raise CommandRefusedError(
                 f"target {target_id!r} refused {cmd.kind.value}: {reply.message or 'no reason given'}", reply
             )
         return reply

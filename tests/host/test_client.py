@@ -19,13 +19,13 @@ import numpy as np
 import pytest
 import zenoh
 from hapticbox.common.errors import (
-    AmbiguousTarget,
-    CommandRefused,
-    DeployRefused,
+    AmbiguousTargetError,
+    CommandRefusedError,
+    DeployRefusedError,
     NetworkError,
-    RequestRejected,
-    RequestTimeout,
-    TargetNotFound,
+    RequestRejectedError,
+    RequestTimeoutError,
+    TargetNotFoundError,
 )
 from hapticbox.common.keys import DeviceKeys, Topic
 from hapticbox.common.messages import CommandKind, Event, LoopStats, Status, TelemetryBatch
@@ -91,7 +91,9 @@ def test_list_targets_and_resolve_with_one_target(client: HostClient) -> None:
 
 
 def test_resolve_an_absent_id_names_the_targets_present(client: HostClient) -> None:
-    with pytest.raises(TargetNotFound, match=r"no target 'box9' \(targets on the network: box1\)") as info:
+    with pytest.raises(
+        TargetNotFoundError, match=r"no target 'box9' \(targets on the network: box1\)"
+    ) as info:
         client.resolve("box9")
     assert info.value.available == ("box1",)
 
@@ -103,7 +105,7 @@ def test_resolve_with_no_target_is_a_clear_error() -> None:
         try:
             assert c.list_targets(timeout=0.2) == []
             t0 = time.monotonic()
-            with pytest.raises(TargetNotFound, match="no target found"):
+            with pytest.raises(TargetNotFoundError, match="no target found"):
                 c.resolve(None, timeout=0.2)
             assert time.monotonic() - t0 < 1.0
         finally:
@@ -118,7 +120,9 @@ def test_two_targets_behind_a_router_are_listed_and_ambiguous() -> None:
         c = HostClient(host_config(connect=endpoint(router_port)))
         try:
             assert wait_until(lambda: c.list_targets() == ["box-a", "box-b"])
-            with pytest.raises(AmbiguousTarget, match="2 targets on the network, name one: box-a, box-b"):
+            with pytest.raises(
+                AmbiguousTargetError, match="2 targets on the network, name one: box-a, box-b"
+            ):
                 c.resolve(None)
             assert c.resolve("box-b") == "box-b"
             assert c.get_params("box-a").hash == a.service.current.hash
@@ -149,7 +153,7 @@ def test_get_params(client: HostClient, target: Target) -> None:
 
 def test_request_to_an_unknown_target_fails_at_once(client: HostClient) -> None:
     t0 = time.monotonic()
-    with pytest.raises(TargetNotFound, match="no target 'ghost'.*box1"):
+    with pytest.raises(TargetNotFoundError, match="no target 'ghost'.*box1"):
         client.get_params("ghost")
     assert time.monotonic() - t0 < 1.0
 
@@ -163,7 +167,7 @@ def test_deploy_accepted(client: HostClient, target: Target) -> None:
 
 
 def test_deploy_refused_carries_the_field_errors(client: HostClient, target: Target) -> None:
-    with pytest.raises(DeployRefused) as info:
+    with pytest.raises(DeployRefusedError) as info:
         client.deploy("box1", "[safety]\ntorque_limit = -1\nbogus = 2\n")
     fields = [f for f, _ in info.value.errors]
     assert fields == ["safety.bogus", "safety.torque_limit"]
@@ -174,7 +178,7 @@ def test_deploy_refused_carries_the_field_errors(client: HostClient, target: Tar
 def test_commands_and_refusals(client: HostClient, target: Target) -> None:
     assert client.command("box1", CommandKind.START).message == "active"
     assert client.command("box1", "estop").message == "fault"
-    with pytest.raises(CommandRefused, match="refused start: cannot start: faulted"):
+    with pytest.raises(CommandRefusedError, match="refused start: cannot start: faulted"):
         client.command("box1", CommandKind.START)
     assert not client.command("box1", CommandKind.START, check=False).ok
     seqs = [c.seq for kind, c in target.service.request_calls() if kind == "command"]
@@ -184,7 +188,7 @@ def test_commands_and_refusals(client: HostClient, target: Target) -> None:
 
 def test_service_crash_is_a_rejected_request(client: HostClient, target: Target) -> None:
     target.service.fail_with = RuntimeError("boom")
-    with pytest.raises(RequestRejected, match="RuntimeError: boom"):
+    with pytest.raises(RequestRejectedError, match="RuntimeError: boom"):
         client.command("box1", CommandKind.STOP)
 
 
@@ -192,7 +196,7 @@ def test_slow_target_times_out(client: HostClient, target: Target) -> None:
     target.service.block = threading.Event()
     try:
         t0 = time.monotonic()
-        with pytest.raises(RequestTimeout, match="did not answer"):
+        with pytest.raises(RequestTimeoutError, match="did not answer"):
             client.command("box1", CommandKind.STOP, timeout=0.2)
         assert time.monotonic() - t0 < 1.5
     finally:
@@ -217,7 +221,7 @@ def test_heartbeat_failures_are_counted_not_raised(client: HostClient) -> None:
     client.start_heartbeat("nobody", period=0.02)
     assert wait_until(lambda: client.heartbeat_failures >= 3, timeout=2.0)
     client.stop_heartbeat()
-    assert isinstance(client.last_heartbeat_error, TargetNotFound)
+    assert isinstance(client.last_heartbeat_error, TargetNotFoundError)
 
 
 # --- subscriptions ----------------------------------------------------------------------------
