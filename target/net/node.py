@@ -21,15 +21,23 @@ Python's point of view, never blocks), or a counted drop when the queue holds
 its bound. No lock in this module is ever taken by those calls. Publisher
 threads drain the queues; encoding and ``put`` happen there.
 
-QoS (measured, see ``tests/target/net/test_node.py`` and the report):
+QoS, chosen by measurement (a subscriber in another process on loopback, 21
+float64 channels, this 2-vCPU VM; numbers in the module's commit report):
 
 * telemetry: reliable, ``CongestionControl.BLOCK``, express off, priority
-  DATA. Blocking only ever stalls the telemetry *publisher thread* (zenoh
-  releases the GIL while it waits), never the caller: when the link backs
-  up, the bounded queue fills and :attr:`NodeStats.telemetry_dropped` counts
-  the batches refused, so loss is visible and happens in one place. Express
-  mode is off: with express and default queues, samples were lost during VM
-  stalls (field notes);
+  DATA. Paced at 1 kHz (2000 one-sample batches) every mode delivered all
+  2000 in order, latency p50 0.25 ms / p99 0.7-1.9 ms; express only added
+  latency (p50 0.30-0.36 ms). With the subscriber SIGSTOPped for 1.5 s at a
+  17 MB/s stress load, BLOCK lost nothing inside zenoh (the bounded queue
+  here refused 150 batches, counted in :attr:`NodeStats.telemetry_dropped`),
+  whereas DROP lost 331 of 3000 *silently*. Blocking stalls only the
+  telemetry publisher thread (zenoh releases the GIL while it waits; the
+  caller's ``publish_telemetry`` stayed under 3 ms worst case, 0.2 ms p99),
+  never the caller. So loss happens in one place and is counted; the host
+  also sees it as a gap in ``TelemetryBatch.seq``. Express stays off: with
+  express and default queues samples were lost during VM stalls (field
+  notes). A subscriber hung longer than the lease (2 s) is disconnected, and
+  what was in flight to it is lost;
 * events: reliable, BLOCK, priority INTERACTIVE_HIGH (rare, must not be lost);
 * status: ``CongestionControl.DROP``, priority DATA (the next one comes in 0.1 s).
 
