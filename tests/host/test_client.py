@@ -355,7 +355,12 @@ def test_a_hung_target_is_noticed_within_the_lease() -> None:
             detected = time.monotonic() - t0
             assert 0.5 < detected < 3.0, f"noticed after {detected:.2f} s"
         finally:
+            # kill first: a client reconnecting to a stopped process would hang close() for
+            # zenoh's 10 s open timeout
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(5)
             c.close()
     finally:
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.wait(5)
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(5)
