@@ -52,10 +52,19 @@ class Config:
     seconds: float = 2.0
     seed: int = 0
     overrides: Mapping[str, Scalar] = field(default_factory=dict)
+    #: (J_h, B_g, K_g) in place of the case's hand (the calibration varies it)
+    hand: tuple[float, float, float] | None = None
+
+    def operator(self) -> casemod.OperatorCase:
+        case = casemod.get(self.case)
+        if self.hand is None:
+            return case
+        J, B, K = self.hand
+        return casemod.OperatorCase(case.name, f"{case.name} with J_h={J:g}, B_g={B:g}, K_g={K:g}", J, B, K, case.release)
 
     def pset(self, cell: Mapping[str, float] | None = None, script_csv: str | None = None) -> ParameterSet:
         """The parameter set of this configuration (and of one cell, if given)."""
-        case = casemod.get(self.case)
+        case = self.operator()
         values: dict[str, Any] = {
             "controller.mode": self.mode,
             "estimator.name": self.estimator,
@@ -105,7 +114,7 @@ def _run_chunk(args: tuple[Config, dict[str, Array], int]) -> tuple[Metrics, npt
     cfg, cells, report_every = args
     n = cells["k"].size
     pset = cfg.pset()
-    case = casemod.get(cfg.case)
+    case = cfg.operator()
     period = 1.0 / pset.loop.rate
     ticks = round(cfg.seconds / period)
     loop = BatchLoop(
@@ -186,7 +195,7 @@ def run_sequential(cfg: Config, cell: Mapping[str, float], record: bool = False)
     from hapticbox.target.loop.telemetry import INDEX, TelemetryRing
     from hapticbox.target.safety.layer import SafetyState
 
-    case = casemod.get(cfg.case)
+    case = cfg.operator()
     with tempfile.TemporaryDirectory() as d:
         path = case.script().write_csv(Path(d) / "script.csv")
         pset = cfg.pset(cell, str(path))
