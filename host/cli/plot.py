@@ -1,0 +1,38 @@
+"""``hbox plot``: figures of a recording (PNG)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "plot",
+        help="draw a recording's figures (motion, torques, safety, timing) as PNG",
+        description=(
+            "Read a telemetry recording (HDF5, also one cut short by a killed writer) and write "
+            "four PNGs into DIR: position/velocity/acceleration estimated vs truth (or the monitor "
+            "encoder), reference/commanded/output/measured torque, safety state and passivity "
+            "energy/damping, and the loop-timing histograms with deadline misses marked."
+        ),
+    )
+    p.add_argument("recording", metavar="RUN.h5", help="recording to plot")
+    p.add_argument("-o", "--output", default=".", metavar="DIR", help="output folder (default: .)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from hapticbox.host.plots import plot_recording
+    from hapticbox.host.recording import load
+
+    rec = load(args.recording)
+    paths = plot_recording(rec, Path(args.output))
+    note = "" if rec.complete else " (recording incomplete: writer did not close it)"
+    print(
+        f"{args.recording}: {rec.n} samples, {rec.lost} lost in {len(rec.gaps)} gaps{note}", file=sys.stderr
+    )
+    for path in paths:
+        print(path)
+    return 0

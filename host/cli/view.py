@@ -1,0 +1,136 @@
+"""``hbox view``: the case-study scene in a browser (meshcat), live or as a replay page."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from pathlib import Path
+from types import FrameType
+
+from hapticbox.common.errors import HapticBoxError
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "view",
+        help="show the virtual environment (knob, rack and pinion, mass, spring, damper) in meshcat",
+        description=(
+            "Draw the thesis' case-study scene (fig. 6.15) with meshcat. --local runs the simulated "
+            "Haptic Box in this process (real-time loop, watchdog off, the set's operator script) and "
+            "drives the live scene from its telemetry; the URL is printed. --replay writes a "
+            "self-contained HTML animation of a recording, which opens offline. The meshcat server "
+            "listens on 127.0.0.1 only unless --listen says otherwise, and dies with this command."
+        ),
+    )
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("device", nargs="?", metavar="ID", help="a device over Zenoh (not available yet)")
+    what.add_argument("--local", action="store_true", help="simulate the device in this process")
+    what.add_argument("--replay", metavar="RUN.h5", help="write an HTML animation of a recording")
+    p.add_argument("-o", "--output", metavar="run.html", help="--replay: output page (default RUN.html)")
+    p.add_argument("--fps", type=float, default=30.0, help="--replay: animation frames per second (30)")
+    p.add_argument("--repeat", type=int, default=1, help="--replay: times the animation plays (1)")
+    p.add_argument("--seconds", type=float, default=None, help="--local: run this long (default: until ^C)")
+    p.add_argument("--params", metavar="FILE", help="--local: parameter set (default: the case study)")
+    p.add_argument("--listen", default="127.0.0.1", metavar="HOST", help="web server address (127.0.0.1)")
+    p.add_argument("--port", type=int, default=None, help="web server port (default 7000 or next free)")
+    p.add_argument("--rate", type=float, default=60.0, help="scene refresh rate, Hz, ≥ 30 (default 60)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.replay:
+        return _replay(args)
+    if args.local:
+        return _local(args)
+    raise HapticBoxError(
+        f"viewing device {args.device!r} over Zenoh is not available yet: use --local or --replay"
+    )
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from hapticbox.host.scene.builder import write_static_html
+
+    if args.fps <= 0 or args.fps > 240:
+        raise HapticBoxError(f"--fps {args.fps:g}: must be in (0, 240]")
+    out = Path(args.output) if args.output else Path(args.replay).with_suffix(".html")
+    write_static_html(args.replay, out, fps=args.fps, repetitions=max(args.repeat, 1))
+    print(f"wrote {out}", file=sys.stderr)
+    return 0
+
+
+def _terminate(signum: int, frame: FrameType | None) -> None:
+    raise SystemExit(128 + signum)
+
+
+def _local(args: argparse.Namespace) -> int:
+    from hapticbox.common.params import ParameterSet
+    from hapticbox.host.scene.builder import Scene, case_study_set
+    from hapticbox.host.scene.driver import RingFeeder, SceneDriver
+    from hapticbox.host.scene.server import MeshcatServer
+    from hapticbox.target.device.sim import SimDevice
+    from hapticbox.target.loop.loop import Loop
+
+    if args.rate < 30:
+        raise HapticBoxError(f"--rate {args.rate:g}: the scene refreshes at 30 Hz or more")
+    if args.seconds is not None and args.seconds <= 0:
+        raise HapticBoxError(f"--seconds {args.seconds:g}: must be > 0")
+    pset = ParameterSet.load(args.params) if args.params else case_study_set()
+    pset = pset.with_values({"safety.watchdog": False})
+    device = SimDevice(pset.sim, 1.0 / pset.loop.rate)
+    loop = Loop(device, pset, realtime=True)
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _terminate)  # finally-blocks run: the server is stopped
+    sys.setswitchinterval(0.001)  # the host threads hand the GIL back to the loop quickly
+    server = MeshcatServer(listen=args.listen, port=args.port).start()
+    feeder: RingFeeder | None = None
+    driver: SceneDriver | None = None
+    failure: list[BaseException] = []
+
+    def body() -> None:
+        try:
+            loop.run(seconds=args.seconds)
+        except BaseException as e:
+            failure.append(e)
+
+    thread = threading.Thread(target=body, name="loop", daemon=True)
+    try:
+        scene = Scene(server.visualizer(), pset)
+        scene.build()
+        print(f"meshcat: {server.web_url}", flush=True)
+        print(
+            f"hbox view: {pset.name or 'unnamed set'} ({pset.hash[:8]}), {pset.environment.kind}, "
+            f"operator {pset.sim.operator.script}, listening on {args.listen} (server pid {server.pid})",
+            file=sys.stderr,
+            flush=True,
+        )
+        driver = SceneDriver(scene, rate=args.rate).start()
+        feeder = RingFeeder(loop.ring, driver).start()
+        loop.start()
+        thread.start()
+        while thread.is_alive():
+            thread.join(0.2)
+            if driver.error is not None:
+                raise HapticBoxError(f"scene update failed: {driver.error!r}")
+        if failure:
+            raise failure[0]
+    finally:
+        loop.request_exit()
+        if thread.is_alive():
+            thread.join(2.0)
+        loop.shutdown()
+        if feeder is not None:
+            feeder.stop()
+        if driver is not None:
+            driver.stop()
+        server.close()
+        stats = loop.stats()
+        frames = driver.frames if driver is not None else 0
+        print(
+            f"hbox view: {loop.ticks} ticks, {loop.misses} deadline misses, "
+            f"max lateness {stats.get('lateness_max', 0.0) * 1e6:.0f} µs, {frames} scene frames",
+            file=sys.stderr,
+        )
+    return 0

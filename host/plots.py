@@ -1,0 +1,271 @@
+"""Figures of a recording: motion, torques, safety and passivity, loop timing (PNG, matplotlib Agg).
+
+:func:`plot_recording` writes four PNGs into a folder and returns their paths:
+
+* ``<stem>-motion.png``: position, velocity and acceleration, estimated vs
+  the simulator's truth (or vs the monitor encoder when there is no truth);
+* ``<stem>-torque.png``: reference, commanded, output and measured torque;
+* ``<stem>-safety.png``: safety state and fault code, passivity observer
+  energy and added damping;
+* ``<stem>-timing.png``: histograms of wake lateness and body time (log
+  count scale), the deadline-miss threshold T/2 drawn and the misses counted.
+
+Every title names the run: file name, parameter set name, hash prefix.
+Sequence gaps are marked on the time plots. Matplotlib is imported inside
+the functions, with the Agg backend, so importing this module is cheap.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import numpy.typing as npt
+from hapticbox.host.recording import Recording, RecordingError, load
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+FloatArray = npt.NDArray[np.float64]
+
+SAFETY_STATES = ("IDLE", "RUNNING", "STOPPING", "FAULT", "ESTOP")
+FAULTS = ("NONE", "DEVICE", "ESTOP_LINE", "ESTOP_CMD", "VELOCITY", "OVERRUN", "NONFINITE")
+
+_FIGSIZE = (11.0, 7.5)
+_DPI = 110
+
+
+def _pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _time(rec: Recording) -> tuple[FloatArray, str]:
+    t = rec.channels.get("t")
+    if t is not None and len(t) and np.isfinite(t).all():
+        return t - t[0], "time since the first sample, s"
+    rate = float(rec.attrs.get("telemetry_rate", math.nan))
+    if not math.isfinite(rate) or rate <= 0:
+        rate = 1000.0
+    return (rec.seq - (rec.seq[0] if len(rec.seq) else 0)) / rate, "time from seq, s"
+
+
+def _mark_gaps(ax: Axes, rec: Recording, t: FloatArray, *, label: bool) -> None:
+    first = True
+    for index in rec.gaps[:, 0].tolist():
+        if 0 <= index < len(t):
+            ax.axvline(
+                float(t[index]),
+                color="tab:red",
+                lw=0.8,
+                ls=":",
+                label=(f"sequence gap ({rec.lost} samples lost in all)" if first and label else None),
+            )
+            first = False
+
+
+def _finish(fig: Figure, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=_DPI)
+    return path
+
+
+def _channel(rec: Recording, name: str) -> FloatArray | None:
+    return rec.channels[name] if rec.has(name) else None
+
+
+def plot_motion(rec: Recording, out: Path) -> Path:
+    """Position, velocity, acceleration: estimate vs truth (or vs the monitor encoder)."""
+    plt = _pyplot()
+    t, tlabel = _time(rec)
+    fig, axes = plt.subplots(3, 1, figsize=_FIGSIZE, sharex=True)
+    ref_name = "truth (simulator)"
+    refs: list[FloatArray | None] = [
+        _channel(rec, "theta_true"),
+        _channel(rec, "omega_true"),
+        _channel(rec, "alpha_true"),
+    ]
+    if refs[0] is None:
+        mon = _channel(rec, "theta_monitor")
+        cpr = float(rec.attrs.get("monitor_counts_per_rev", math.nan))
+        if mon is None and rec.has("monitor_count") and math.isfinite(cpr) and cpr > 0:
+            mon = rec.channels["monitor_count"] * (2 * math.pi / cpr)
+        refs = [mon, None, None]
+        ref_name = "monitor encoder"
+    rows = (
+        ("position", "θ, rad", "position"),
+        ("velocity", "θ̇, rad/s", "velocity"),
+        ("acceleration", "θ̈, rad/s²", "acceleration"),
+    )
+    for ax, (name, ylabel, what), ref in zip(axes, rows, refs, strict=True):
+        if ref is not None:
+            ax.plot(t, ref, color="0.2", lw=1.6, label=f"{what}, {ref_name}")
+        est = _channel(rec, name)
+        if est is not None:
+            ax.plot(t, est, color="tab:blue", lw=0.9, label=f"{what}, estimated")
+        else:
+            ax.text(0.5, 0.5, f"no {what} estimate in this recording", transform=ax.transAxes, ha="center")
+        if ref is None and name == "position":
+            ax.text(0.01, 0.9, "no reference (truth or monitor)", transform=ax.transAxes, fontsize=8)
+        _mark_gaps(ax, rec, t, label=name == "position")
+        ax.set_ylabel(ylabel)
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel(tlabel)
+    fig.suptitle(f"Motion: estimated vs {ref_name} — {rec.title}")
+    return _finish(fig, out)
+
+
+def plot_torque(rec: Recording, out: Path) -> Path:
+    """τ_ref, τ_cmd, τ_out and the transducer (raw and filtered), N·m."""
+    plt = _pyplot()
+    t, tlabel = _time(rec)
+    fig, (ax, ax2) = plt.subplots(2, 1, figsize=_FIGSIZE, sharex=True, height_ratios=(3, 1))
+    series = (
+        ("tau_meas_raw", "measured, raw transducer", "0.75", 0.7),
+        ("tau_meas", "measured, filtered", "tab:green", 1.0),
+        ("tau_ref", "reference τ_ref", "0.1", 1.6),
+        ("tau_cmd", "commanded τ_cmd", "tab:orange", 1.0),
+        ("tau_out", "output τ_out (after safety)", "tab:blue", 1.0),
+    )
+    for name, label, color, lw in series:
+        y = _channel(rec, name)
+        if y is not None:
+            ax.plot(t, y, color=color, lw=lw, label=label)
+    _mark_gaps(ax, rec, t, label=True)
+    ax.set_ylabel("knob torque, N·m")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper right", fontsize=8, ncol=2)
+    ref = _channel(rec, "tau_ref")
+    outc = _channel(rec, "tau_out")
+    if ref is not None and outc is not None:
+        ax2.plot(t, outc - ref, color="tab:purple", lw=0.8, label="τ_out − τ_ref")
+        ax2.legend(loc="upper right", fontsize=8)
+    ax2.set_ylabel("difference, N·m")
+    ax2.set_xlabel(tlabel)
+    ax2.grid(True, alpha=0.3)
+    fig.suptitle(f"Torques — {rec.title}")
+    return _finish(fig, out)
+
+
+def plot_safety(rec: Recording, out: Path) -> Path:
+    """Safety state and fault (codes, named), passivity energy (J) and added damping (N·m·s/rad)."""
+    plt = _pyplot()
+    t, tlabel = _time(rec)
+    fig, axes = plt.subplots(3, 1, figsize=_FIGSIZE, sharex=True)
+    ax = axes[0]
+    st = _channel(rec, "safety_state")
+    if st is not None:
+        ax.step(t, st, where="post", color="tab:blue", lw=1.2, label="safety state")
+    flt = _channel(rec, "fault")
+    if flt is not None:
+        ax.step(t, flt, where="post", color="tab:red", lw=1.0, ls="--", label="fault code")
+    ax.set_yticks(range(len(SAFETY_STATES)))
+    ax.set_yticklabels([f"{i} {s}" for i, s in enumerate(SAFETY_STATES)], fontsize=8)
+    ax.set_ylim(-0.5, max(len(SAFETY_STATES), len(FAULTS)) - 0.5)
+    ax.set_ylabel("state / fault code")
+    if flt is not None and np.nanmax(flt) > 0:
+        codes = sorted({int(c) for c in flt[np.isfinite(flt)] if c > 0})
+        ax.text(
+            0.01,
+            0.85,
+            "faults: " + ", ".join(FAULTS[c] if c < len(FAULTS) else str(c) for c in codes),
+            transform=ax.transAxes,
+            fontsize=8,
+            color="tab:red",
+        )
+    _mark_gaps(ax, rec, t, label=True)
+    ax.legend(loc="upper right", fontsize=8)
+    ax.grid(True, alpha=0.3)
+    for ax, name, label, unit in (
+        (axes[1], "pc_energy", "passivity observer energy", "energy, J"),
+        (axes[2], "pc_damping", "damping added by the passivity controller", "damping, N·m·s/rad"),
+    ):
+        y = _channel(rec, name)
+        if y is not None:
+            ax.plot(t, y, color="tab:green" if name == "pc_energy" else "tab:orange", lw=1.0, label=label)
+            ax.legend(loc="upper right", fontsize=8)
+        else:
+            ax.text(0.5, 0.5, "passivity controller off in this run", transform=ax.transAxes, ha="center")
+        if name == "pc_energy":
+            ax.axhline(0.0, color="0.4", lw=0.6)
+        ax.set_ylabel(unit)
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel(tlabel)
+    fig.suptitle(f"Safety and passivity — {rec.title}")
+    return _finish(fig, out)
+
+
+def plot_timing(rec: Recording, out: Path) -> Path:
+    """Histograms of lateness and body time, µs, log count scale; deadline misses (> T/2) marked."""
+    plt = _pyplot()
+    rate = float(rec.attrs.get("loop_rate", math.nan))
+    period = 1.0 / rate if math.isfinite(rate) and rate > 0 else 1e-3
+    fig, axes = plt.subplots(1, 2, figsize=(_FIGSIZE[0], 5.0))
+    for ax, name, what in (
+        (axes[0], "lateness", "wake-up lateness"),
+        (axes[1], "body", "body (work) time"),
+    ):
+        y = _channel(rec, name)
+        ax.set_yscale("log")
+        ax.set_xlabel(f"{what}, µs")
+        ax.set_ylabel("ticks")
+        ax.grid(True, alpha=0.3, which="both")
+        if y is None:
+            ax.text(0.5, 0.5, f"no {name} channel", transform=ax.transAxes, ha="center")
+            continue
+        us = y[np.isfinite(y)] * 1e6
+        limit = 0.5 * period * 1e6
+        hi = max(float(us.max()) if len(us) else 1.0, limit * 1.1)
+        bins = np.linspace(0.0, hi, 80)
+        ax.hist(us, bins=bins, color="tab:blue", alpha=0.8, label=f"{what} ({len(us)} ticks)")
+        if name == "lateness":
+            misses = us[us > limit]
+            ax.axvline(limit, color="tab:red", lw=1.2, ls="--", label=f"deadline miss > T/2 = {limit:.0f} µs")
+            if len(misses):
+                ax.hist(misses, bins=bins, color="tab:red", label=f"misses: {len(misses)}")
+                ax.plot(misses, np.ones_like(misses), "v", color="tab:red", ms=6)
+            ax.set_title(f"misses: {len(misses)}, max {us.max() if len(us) else 0:.0f} µs", fontsize=10)
+        else:
+            ax.axvline(period * 1e6, color="0.3", lw=1.0, ls=":", label=f"period T = {period * 1e6:.0f} µs")
+            p99 = float(np.percentile(us, 99)) if len(us) else 0.0
+            ax.set_title(f"p99 {p99:.0f} µs, max {us.max() if len(us) else 0:.0f} µs", fontsize=10)
+        ax.legend(loc="upper right", fontsize=8)
+    fig.suptitle(f"Loop timing at {1 / period:g} Hz — {rec.title}")
+    return _finish(fig, out)
+
+
+def plot_recording(rec_or_path: Recording | str | Path, out_dir: str | Path) -> list[Path]:
+    """Write the four figures of a recording into ``out_dir``; return their paths."""
+    rec = rec_or_path if isinstance(rec_or_path, Recording) else load(rec_or_path)
+    if rec.n == 0:
+        raise RecordingError(f"{rec.path.name} holds no samples: nothing to plot")
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise RecordingError(f"cannot create {str(out)!r}: {e}") from None
+    plt = _pyplot()
+    stem = rec.path.stem
+    paths: list[Path] = []
+    makers: Sequence[tuple[str, Any]] = (
+        ("motion", plot_motion),
+        ("torque", plot_torque),
+        ("safety", plot_safety),
+        ("timing", plot_timing),
+    )
+    try:
+        for suffix, fn in makers:
+            paths.append(fn(rec, out / f"{stem}-{suffix}.png"))
+            plt.close("all")
+    finally:
+        plt.close("all")
+    return paths
