@@ -16,11 +16,11 @@ from types import ModuleType
 
 from hapticbox.common import __version__
 from hapticbox.common.errors import HapticBoxError
-from hapticbox.host.cli import bench, estimate, estimators, export, plot, trace, view
+from hapticbox.host.cli import bench, estimate, estimators, export, plot, stability, trace, view, zwidth
 
 
 def _commands() -> list[ModuleType]:
-    return [trace, estimate, estimators, bench, plot, export, view]
+    return [trace, estimate, estimators, bench, plot, export, view, zwidth, stability]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -58,7 +58,9 @@ def main() -> int:
             best = (s, hand, L.b_max, L.I_max)
     assert best is not None
     s, hand, b, I = best
-    print(f"chosen: J_h={hand[0]:g} B_g={hand[1]:g} K_g={hand[2]:g}: b_max={b:.2f} I_max={I:.5f} score={s:.3f}")
+    print(
+        f"chosen: J_h={hand[0]:g} B_g={hand[1]:g} K_g={hand[2]:g}: b_max={b:.2f} I_max={I:.5f} score={s:.3f}"
+    )
     return 0
 
 

@@ -75,10 +75,17 @@ class OperatorCase:
 
 def cases() -> dict[str, OperatorCase]:
     J, B, K = HAND_INERTIA, GRASP_DAMPING, GRASP_STIFFNESS
-    flick = f"flick of {FLICK_ANGLE:g} rad in {1e3 * (EXCITATION_END - FLICK_START):g} ms at {FLICK_START:g} s"
+    flick = (
+        f"flick of {FLICK_ANGLE:g} rad in {1e3 * (EXCITATION_END - FLICK_START):g} ms at {FLICK_START:g} s"
+    )
     return {
         "firm": OperatorCase(
-            "firm", f"calibrated hand (J_h={J:g}, B_g={B:g}, K_g={K:g}) holding; {flick}, held", J, B, K, False
+            "firm",
+            f"calibrated hand (J_h={J:g}, B_g={B:g}, K_g={K:g}) holding; {flick}, held",
+            J,
+            B,
+            K,
+            False,
         ),
         "light": OperatorCase(
             "light",

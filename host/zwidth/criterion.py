@@ -70,7 +70,9 @@ class Metrics:
 
     @property
     def stable(self) -> npt.NDArray[np.bool_]:
-        oscillating = (self.tail_rms >= OSCILLATION_FLOOR) & (self.tail_rms >= DECAY_RATIO * self.excitation_rms)
+        oscillating = (self.tail_rms >= OSCILLATION_FLOOR) & (
+            self.tail_rms >= DECAY_RATIO * self.excitation_rms
+        )
         return ~(self.tripped.astype(bool) | (self.saturated >= SATURATION_TIME - 1e-9) | oscillating)
 
 

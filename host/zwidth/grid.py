@@ -113,7 +113,9 @@ def parse(spec: str, flag: str = "--grid") -> Grid:
         except ValueError:
             raise ParameterError([(flag, f"{item!r}: COUNT {parts[2]!r} is not an integer")]) from None
         if not 1 <= count <= MAX_COUNT:
-            raise ParameterError([(flag, f"{item!r}: COUNT {count} is out of range: must be 1 to {MAX_COUNT}")])
+            raise ParameterError(
+                [(flag, f"{item!r}: COUNT {count} is out of range: must be 1 to {MAX_COUNT}")]
+            )
         if stop < start:
             raise ParameterError([(flag, f"{item!r}: STOP {stop:g} is below START {start:g}")])
         if count > 1 and stop == start:
@@ -122,5 +124,7 @@ def parse(spec: str, flag: str = "--grid") -> Grid:
         axes.append(Axis(name, vals))
     g = Grid(tuple(axes))
     if len(g.swept) > 2:
-        raise ParameterError([(flag, f"{spec!r} sweeps {len(g.swept)} names: at most two (a map) may have COUNT > 1")])
+        raise ParameterError(
+            [(flag, f"{spec!r} sweeps {len(g.swept)} names: at most two (a map) may have COUNT > 1")]
+        )
     return g

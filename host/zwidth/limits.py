@@ -22,7 +22,9 @@ Array = npt.NDArray[np.float64]
 
 B_VALUES: Array = np.round(np.arange(0.0, 8.0 + 1e-9, 0.05), 10)  # N·m·s/rad
 I_VALUES: Array = np.round(np.arange(0.0, 0.03 + 1e-12, 0.00025), 10)  # N·m·s²/rad
-K_VALUES: Array = np.round(np.concatenate([np.arange(0.0, 50.0, 1.0), np.arange(50.0, 500.0 + 1e-9, 10.0)]), 10)
+K_VALUES: Array = np.round(
+    np.concatenate([np.arange(0.0, 50.0, 1.0), np.arange(50.0, 500.0 + 1e-9, 10.0)]), 10
+)
 
 
 @dataclass(frozen=True)

@@ -60,7 +60,9 @@ class Config:
         if self.hand is None:
             return case
         J, B, K = self.hand
-        return casemod.OperatorCase(case.name, f"{case.name} with J_h={J:g}, B_g={B:g}, K_g={K:g}", J, B, K, case.release)
+        return casemod.OperatorCase(
+            case.name, f"{case.name} with J_h={J:g}, B_g={B:g}, K_g={K:g}", J, B, K, case.release
+        )
 
     def pset(self, cell: Mapping[str, float] | None = None, script_csv: str | None = None) -> ParameterSet:
         """The parameter set of this configuration (and of one cell, if given)."""
@@ -89,7 +91,9 @@ class Config:
 
     def describe(self) -> str:
         est = self.estimator + (
-            "(" + ", ".join(f"{k}={v}" for k, v in sorted(self.settings.items())) + ")" if self.settings else ""
+            "(" + ", ".join(f"{k}={v}" for k, v in sorted(self.settings.items())) + ")"
+            if self.settings
+            else ""
         )
         kp = f", K_p={self.kp_force:g}" if self.mode == "impedance-ff" and self.kp_force is not None else ""
         pc = ", passivity on" if self.passivity else ""
@@ -188,7 +192,9 @@ def run(
     return Result(cfg, cells_, metrics, valid)
 
 
-def run_sequential(cfg: Config, cell: Mapping[str, float], record: bool = False) -> tuple[Metrics, Array | None]:
+def run_sequential(
+    cfg: Config, cell: Mapping[str, float], record: bool = False
+) -> tuple[Metrics, Array | None]:
     """One cell on the real-time Loop over SimDevice (virtual clock); optionally its telemetry rows."""
     from hapticbox.target.device.sim import SimDevice
     from hapticbox.target.loop.loop import Loop

@@ -141,7 +141,9 @@ class BatchLinesPerPeriod(BatchEstimator):
         self.position = count * self._step
 
 
-def make(name: str, spec: EncoderSpec, n: int, settings: Mapping[str, SettingValue] | None = None) -> BatchEstimator:
+def make(
+    name: str, spec: EncoderSpec, n: int, settings: Mapping[str, SettingValue] | None = None
+) -> BatchEstimator:
     """The batch version of the registry's estimator ``name`` (one of :data:`NAMES`)."""
     if name == "lpp":
         registry.make(name, spec, dict(settings or {}))  # the same checks
@@ -157,7 +159,9 @@ def make(name: str, spec: EncoderSpec, n: int, settings: Mapping[str, SettingVal
 class BatchTransducerFilter:
     """The transducer's scalar Kalman filter (thesis Q = 0.0005, R = 0.1, H = 1) on (G,) arrays."""
 
-    def __init__(self, n: int, q: float = C.TRANSDUCER_KF_Q, r: float = C.TRANSDUCER_KF_R, h: float = 1.0) -> None:
+    def __init__(
+        self, n: int, q: float = C.TRANSDUCER_KF_Q, r: float = C.TRANSDUCER_KF_R, h: float = 1.0
+    ) -> None:
         self.n = n
         self.Q, self.R, self.H = float(q), float(r), float(h)
         self.x: Array | None = None

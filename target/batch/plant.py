@@ -113,7 +113,9 @@ class BatchPlant:
         self._dec = [self.decay ** (j + 1) for j in range(self.n_sub)]  # current lag after j + 1 sub-steps
         # the fast path: a rigid plant (one group) with breakaway = Coulomb friction (see _step_rigid)
         self._rigid = G == 1 and self._soft[0] and m.lag > 0.0
-        self._uniform_hand = all(float(a.min()) == float(a.max()) for a in (self.hand_J, self.grasp_b, self.grasp_k))
+        self._uniform_hand = all(
+            float(a.min()) == float(a.max()) for a in (self.hand_J, self.grasp_b, self.grasp_k)
+        )
         self._rigid_coef: dict[bool, tuple[float | Array, ...]] = {}
         if self._rigid:
             for g_state in (False, True):

@@ -1,0 +1,40 @@
+"""``hbox stability``: the thesis' stability table beside the simulator's b_max, I_max and k_max.
+
+The computation is in :mod:`hapticbox.host.zwidth.table`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from hapticbox.host.zwidth import cases, criterion, table
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "stability",
+        help="the thesis' stability table (sec. 6.4) beside the simulator's limits",
+        description=(
+            "Print the thesis' results for open-loop impedance, impedance with force feedback and "
+            "admittance beside the simulator's b_max, I_max and k_max for the same modes, with and without "
+            "the passivity controller, for the thesis settings (kf_ca_thesis, K_p = -0.2) and for our best "
+            "estimator. " + table.SETTINGS_TEXT + " Criterion: " + criterion.CRITERION_TEXT + "."
+        ),
+    )
+    p.add_argument(
+        "--operator", default="firm", metavar="CASE", help=f"operator case: {', '.join(cases.cases())}"
+    )
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    cases.get(args.operator)
+    t0 = time.perf_counter()
+    rows = table.compute(case=args.operator, progress=lambda m: print(m, file=sys.stderr, flush=True))
+    print(table.render(rows))
+    print()
+    print(table.SETTINGS_TEXT.replace("'firm'", repr(args.operator)))
+    print(f"({time.perf_counter() - t0:.1f} s)")
+    return 0

@@ -1,0 +1,183 @@
+"""``hbox zwidth``: sweep rendered (k, b, I) on the batch loop and map where the rendering is stable.
+
+The computation is in :mod:`hapticbox.host.zwidth`; this module parses and
+validates the command line, runs the sweep and writes DIR/zwidth.csv and
+DIR/zwidth.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import shlex
+import sys
+import time
+from pathlib import Path
+
+from hapticbox.common.errors import ParameterError
+from hapticbox.common.params import parse_assignments
+from hapticbox.host.zwidth import cases, criterion, grid, plot, sweep
+from hapticbox.target.batch.estimators import NAMES as BATCH_ESTIMATORS
+
+MODES = ("impedance", "impedance-ff", "admittance")
+
+
+def _seconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    lo = criterion.min_seconds()
+    if not (lo <= v <= 60.0):
+        raise argparse.ArgumentTypeError(f"{text!r} is out of range: must be ≥ {lo:g} and ≤ 60 s")
+    return v
+
+
+def _workers(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if not 1 <= v <= 256:
+        raise argparse.ArgumentTypeError(f"{text!r} is out of range: must be 1 to 256")
+    return v
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "zwidth",
+        help="Z-width sweep: which rendered k, b, I are stable (CSV + PNG map)",
+        description=(
+            "Sweep the rendered environment (a disk: tau_ref = I*acc + b*vel + k*theta) over a grid on the "
+            "batch loop (the real-time loop vectorised over the grid, on the simulated Haptic Box) and "
+            "classify every cell. Criterion: "
+            + criterion.CRITERION_TEXT
+            + ". Operator cases: "
+            + "; ".join(f"{c.name}: {c.description}" for c in cases.cases().values())
+            + ". Writes DIR/zwidth.csv (one row per cell: parameters, stable flag, metrics) and "
+            "DIR/zwidth.png. Progress goes to stderr."
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("--mode", choices=MODES, default="impedance", help="control mode")
+    p.add_argument(
+        "--estimator",
+        choices=BATCH_ESTIMATORS,
+        default="kf_ca_thesis",
+        help="motion estimator (batch versions)",
+    )
+    p.add_argument(
+        "--estimator-setting",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="an estimator setting, e.g. q=1.0 (repeatable)",
+    )
+    p.add_argument(
+        "--operator", default="firm", metavar="CASE", help=f"operator case: {', '.join(cases.cases())}"
+    )
+    p.add_argument(
+        "--grid",
+        required=True,
+        metavar="SPEC",
+        help="NAME=START:STOP:COUNT or NAME=VALUE, comma-separated, NAME in k (N·m/rad), b (N·m·s/rad), "
+        "I (N·m·s²/rad); one or two swept, e.g. b=0:3:100,I=0:0.01:100",
+    )
+    p.add_argument("--seconds", type=_seconds, default=2.0, help="simulated seconds per cell")
+    p.add_argument("--passivity", action="store_true", help="enable the passivity controller")
+    p.add_argument(
+        "--kp", type=float, default=None, help="force-feedback gain K_p (default: the set's, -0.2)"
+    )
+    p.add_argument("--seed", type=int, default=0, help="noise seed")
+    p.add_argument("--workers", type=_workers, default=None, help="processes (default: up to the CPU count)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="any other parameter, e.g. sim.plant.chain_compliance=true",
+    )
+    p.add_argument("-o", "--output", required=True, metavar="DIR", help="output directory")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    g = grid.parse(args.grid, "--grid")
+    cases.get(args.operator)
+    settings = parse_assignments(args.estimator_setting)
+    overrides = parse_assignments(args.set)
+    if args.kp is not None and not -10.0 <= args.kp <= 10.0:
+        raise ParameterError([("--kp", f"{args.kp!r} is out of range: must be ≥ -10 and ≤ 10")])
+    cfg = sweep.Config(
+        mode=args.mode,
+        estimator=args.estimator,
+        settings=settings,
+        kp_force=args.kp,
+        passivity=args.passivity,
+        case=args.operator,
+        seconds=args.seconds,
+        seed=args.seed,
+        overrides=overrides,
+    )
+    try:
+        cfg.pset()
+    except ParameterError:
+        raise
+    except Exception as e:  # an estimator setting the registry refuses
+        raise ParameterError([("--estimator-setting", str(e))]) from None
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    cells = g.cells()
+
+    def progress(msg: str) -> None:
+        print(msg, file=sys.stderr, flush=True)
+
+    t0 = time.perf_counter()
+    try:
+        res = sweep.run(cfg, cells, workers=args.workers, progress=progress)
+    except ValueError as e:
+        raise ParameterError([("--estimator", str(e))]) from None
+    wall = time.perf_counter() - t0
+    m = res.metrics
+    command = "hbox " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else "hbox zwidth"
+    csv_path = out / "zwidth.csv"
+    with open(csv_path, "w", newline="") as f:
+        f.write("# hapticbox zwidth v1\n")
+        f.write(f"# config={cfg.describe()}\n")
+        f.write(f"# operator={cases.get(cfg.case).description}\n")
+        f.write(f"# seconds={cfg.seconds}\n# criterion={criterion.CRITERION_TEXT}\n")
+        f.write(f"# wall_s={wall:.3f}\n# command={command}\n")
+        w = csv.writer(f)
+        w.writerow(
+            [
+                "k",
+                "b",
+                "I",
+                "stable",
+                "valid",
+                "excitation_rms",
+                "tail_rms",
+                "peak_velocity",
+                "saturated_s",
+                "tripped",
+            ]
+        )
+        for i in range(res.cells["k"].size):
+            w.writerow(
+                [
+                    repr(float(res.cells["k"][i])),
+                    repr(float(res.cells["b"][i])),
+                    repr(float(res.cells["I"][i])),
+                    int(res.stable[i]),
+                    int(res.valid[i]),
+                    f"{m.excitation_rms[i]:.6g}",
+                    f"{m.tail_rms[i]:.6g}",
+                    f"{m.peak_velocity[i]:.6g}",
+                    f"{m.saturated[i]:.4g}",
+                    int(m.tripped[i]),
+                ]
+            )
+    png = plot.stability_map(res, g, out / "zwidth.png")
+    n_st = int(res.stable.sum())
+    progress(f"{n_st}/{res.stable.size} cells stable; {wall:.2f} s wall; wrote {csv_path} and {png}")
+    return 0

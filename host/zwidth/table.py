@@ -1,0 +1,108 @@
+"""The thesis' stability table (sec. 6.4) beside the simulator's limits.
+
+Every simulator row is :func:`hapticbox.host.zwidth.limits.limits` of one
+configuration: the default rigid plant (``sim.plant`` defaults: no chain or
+transducer compliance, transducer noise 0.02 V, seed 0), the ``firm``
+operator case (the calibrated hand; flick of 0.2 rad, then hold), 2 s per
+cell, safety torque limit 2.5 N·m, criterion of
+:mod:`hapticbox.host.zwidth.criterion`. b_max sweeps b alone (k = I = 0),
+I_max sweeps I alone, k_max sweeps k alone. Two estimator settings:
+
+* **thesis**: ``kf_ca_thesis`` (Q = diag(0.1²), R = diag(0.01, 0.1, 1), n = 20),
+  K_p = −0.2 for force feedback;
+* **ours**: :data:`BEST` (the estimator and settings that rendered the
+  widest range on this plant), the same K_p.
+
+Each with and without the passivity controller (max damping 2 N·m·s/rad).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+from hapticbox.common.params import Scalar
+from hapticbox.host.zwidth import limits, sweep
+
+THESIS_KP = -0.2
+THESIS_ESTIMATOR: tuple[str, Mapping[str, Scalar]] = ("kf_ca_thesis", {})
+#: our best estimator on this plant (see BENCHMARKS.md, "Stability (Z-width)")
+BEST: tuple[str, Mapping[str, Scalar]] = ("kf_ca_thesis", {"q": 1.0})
+
+THESIS_ROWS = {
+    "impedance": "oscillation from b ≈ 1.5, I ≈ 0.0045; no stiffness limit found (6.4.1)",
+    "impedance-ff": "K_p = −0.2: stable up to b = 2, I = 0.005 (6.4.2)",
+    "admittance": "spring works; damping and inertia unstable (6.4.3)",
+}
+
+
+@dataclass(frozen=True)
+class Row:
+    mode: str
+    label: str
+    config: sweep.Config
+    limits: limits.Limits
+
+
+def configurations(seconds: float = 2.0, case: str = "firm") -> list[tuple[str, sweep.Config]]:
+    out = []
+    for label, (est, settings) in (("thesis", THESIS_ESTIMATOR), ("ours", BEST)):
+        for mode in ("impedance", "impedance-ff", "admittance"):
+            for pc in (False, True):
+                cfg = sweep.Config(
+                    mode=mode,
+                    estimator=est,
+                    settings=dict(settings),
+                    kp_force=THESIS_KP if mode == "impedance-ff" else None,
+                    passivity=pc,
+                    case=case,
+                    seconds=seconds,
+                )
+                out.append((label, cfg))
+    return out
+
+
+def compute(
+    seconds: float = 2.0, case: str = "firm", progress: Callable[[str], None] | None = None
+) -> list[Row]:
+    rows = []
+    for label, cfg in configurations(seconds, case):
+        if progress is not None:
+            progress(f"{label}: {cfg.describe()}")
+        rows.append(Row(cfg.mode, label, cfg, limits.limits(cfg)))
+    return rows
+
+
+def _fmt(v: float, top: float, digits: int) -> str:
+    return f"≥ {top:.{digits}f}" if math.isinf(v) else f"{v:.{digits}f}"
+
+
+def render(rows: list[Row]) -> str:
+    """The table as markdown."""
+    lines = [
+        "| mode | thesis (sec. 6.4) | estimator | passivity | b_max [N·m·s/rad] | I_max [N·m·s²/rad] | k_max [N·m/rad] |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        c = r.config
+        est = c.estimator + (
+            "(" + ", ".join(f"{k}={v}" for k, v in c.settings.items()) + ")" if c.settings else ""
+        )
+        mode = c.mode + (f" K_p={c.kp_force:g}" if c.kp_force is not None else "")
+        L = r.limits
+        lines.append(
+            f"| {mode} | {THESIS_ROWS[c.mode]} | {r.label}: {est} | {'on' if c.passivity else 'off'} | "
+            f"{_fmt(L.b_max, L.b_top, 2)} | {_fmt(L.I_max, L.I_top, 5)} | {_fmt(L.k_max, L.k_top, 0)} |"
+        )
+    return "\n".join(lines)
+
+
+SETTINGS_TEXT = (
+    "Simulator: default rigid plant (no chain/transducer compliance, transducer noise 0.02 V rms, seed 0), "
+    "operator case 'firm' (calibrated hand J_h=4e-4 kg·m², B_g=0.04 N·m·s/rad, K_g=0.5 N·m/rad; flick of "
+    "0.2 rad in 50 ms at 0.10 s, then hold), 2 s per cell, 1 kHz, safety torque limit 2.5 N·m, velocity "
+    "limit 30 rad/s; b_max with k = I = 0 on b = 0:0.05:8, I_max with b = k = 0 on I = 0:0.00025:0.03, "
+    "k_max with b = I = 0 on k = 0..500; limit = last value before the first unstable cell; "
+    "admittance PD K_p = 20 N·m/rad, K_d = 0.2 N·m·s/rad; passivity max damping 2 N·m·s/rad."
+)
