@@ -20,7 +20,15 @@ from dataclasses import dataclass
 from typing import Any
 
 from hapticbox.common.errors import EstimatorError
-from hapticbox.target.estimation import adaptive, cet, fixed_position, fixed_time, kalman, kalman_fast
+from hapticbox.target.estimation import (
+    adaptive,
+    cet,
+    edge_fit,
+    fixed_position,
+    fixed_time,
+    kalman,
+    kalman_fast,
+)
 from hapticbox.target.estimation.base import EncoderSpec, Estimator, Setting, SettingValue
 
 IMPL = Setting(
@@ -69,6 +77,7 @@ def _entries() -> dict[str, _Entry]:
         cet.VariableElapsedTime,
         adaptive.AdaptiveWindow,
         adaptive.FirstOrderAdaptiveWindow,
+        edge_fit.EdgeFit,
     ]
     dual: list[tuple[type[Estimator], type[Estimator]]] = [
         (kalman_fast.FastKalmanCV, kalman.KalmanCV),
