@@ -72,9 +72,16 @@ def _mark_gaps(ax: Axes, rec: Recording, t: FloatArray, *, label: bool) -> None:
             first = False
 
 
-def _finish(fig: Figure, path: Path) -> Path:
+def _legend(ax: Axes, **kwargs: Any) -> None:
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(**kwargs)
+
+
+def _finish(fig: Figure, path: Path, title: str) -> Path:
+    """Title the figure, lay it out and save it; the title also goes in the PNG's ``Title`` text."""
+    fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=_DPI)
+    fig.savefig(path, dpi=_DPI, metadata={"Title": title, "Software": "hapticbox"})
     return path
 
 
@@ -118,10 +125,9 @@ def plot_motion(rec: Recording, out: Path) -> Path:
         _mark_gaps(ax, rec, t, label=name == "position")
         ax.set_ylabel(ylabel)
         ax.grid(True, alpha=0.3)
-        ax.legend(loc="upper right", fontsize=8)
+        _legend(ax, loc="upper right", fontsize=8)
     axes[-1].set_xlabel(tlabel)
-    fig.suptitle(f"Motion: estimated vs {ref_name} — {rec.title}")
-    return _finish(fig, out)
+    return _finish(fig, out, f"Motion: estimated vs {ref_name} — {rec.title}")
 
 
 def plot_torque(rec: Recording, out: Path) -> Path:
@@ -143,17 +149,16 @@ def plot_torque(rec: Recording, out: Path) -> Path:
     _mark_gaps(ax, rec, t, label=True)
     ax.set_ylabel("knob torque, N·m")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper right", fontsize=8, ncol=2)
+    _legend(ax, loc="upper right", fontsize=8, ncol=2)
     ref = _channel(rec, "tau_ref")
     outc = _channel(rec, "tau_out")
     if ref is not None and outc is not None:
         ax2.plot(t, outc - ref, color="tab:purple", lw=0.8, label="τ_out − τ_ref")
-        ax2.legend(loc="upper right", fontsize=8)
+        _legend(ax2, loc="upper right", fontsize=8)
     ax2.set_ylabel("difference, N·m")
     ax2.set_xlabel(tlabel)
     ax2.grid(True, alpha=0.3)
-    fig.suptitle(f"Torques — {rec.title}")
-    return _finish(fig, out)
+    return _finish(fig, out, f"Torques — {rec.title}")
 
 
 def plot_safety(rec: Recording, out: Path) -> Path:
@@ -183,7 +188,7 @@ def plot_safety(rec: Recording, out: Path) -> Path:
             color="tab:red",
         )
     _mark_gaps(ax, rec, t, label=True)
-    ax.legend(loc="upper right", fontsize=8)
+    _legend(ax, loc="upper right", fontsize=8)
     ax.grid(True, alpha=0.3)
     for ax, name, label, unit in (
         (axes[1], "pc_energy", "passivity observer energy", "energy, J"),
@@ -192,7 +197,7 @@ def plot_safety(rec: Recording, out: Path) -> Path:
         y = _channel(rec, name)
         if y is not None:
             ax.plot(t, y, color="tab:green" if name == "pc_energy" else "tab:orange", lw=1.0, label=label)
-            ax.legend(loc="upper right", fontsize=8)
+            _legend(ax, loc="upper right", fontsize=8)
         else:
             ax.text(0.5, 0.5, "passivity controller off in this run", transform=ax.transAxes, ha="center")
         if name == "pc_energy":
@@ -200,8 +205,7 @@ def plot_safety(rec: Recording, out: Path) -> Path:
         ax.set_ylabel(unit)
         ax.grid(True, alpha=0.3)
     axes[-1].set_xlabel(tlabel)
-    fig.suptitle(f"Safety and passivity — {rec.title}")
-    return _finish(fig, out)
+    return _finish(fig, out, f"Safety and passivity — {rec.title}")
 
 
 def plot_timing(rec: Recording, out: Path) -> Path:
@@ -238,9 +242,8 @@ def plot_timing(rec: Recording, out: Path) -> Path:
             ax.axvline(period * 1e6, color="0.3", lw=1.0, ls=":", label=f"period T = {period * 1e6:.0f} µs")
             p99 = float(np.percentile(us, 99)) if len(us) else 0.0
             ax.set_title(f"p99 {p99:.0f} µs, max {us.max() if len(us) else 0:.0f} µs", fontsize=10)
-        ax.legend(loc="upper right", fontsize=8)
-    fig.suptitle(f"Loop timing at {1 / period:g} Hz — {rec.title}")
-    return _finish(fig, out)
+        _legend(ax, loc="upper right", fontsize=8)
+    return _finish(fig, out, f"Loop timing at {1 / period:g} Hz — {rec.title}")
 
 
 def plot_recording(rec_or_path: Recording | str | Path, out_dir: str | Path) -> list[Path]:

@@ -352,9 +352,10 @@ def static_html(
     ``pset``, or the case study); the knob follows channel ``angle`` and the
     torque arrow ``torque``. The page works offline.
     """
-    import meshcat
     from hapticbox.host.recording import Recording, RecordingError, load
-    from hapticbox.host.scene.offline import OfflineWindow
+    from hapticbox.host.scene.offline import OfflineWindow, import_meshcat
+
+    meshcat = import_meshcat()
 
     rec: Recording = run if isinstance(run, Recording) else load(run)
     if rec.n == 0:

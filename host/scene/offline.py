@@ -11,11 +11,24 @@ socket, no process: a replay file is written offline.
 from __future__ import annotations
 
 import base64
+import warnings
 from pathlib import Path
 from typing import Any
 
 import umsgpack
-from meshcat.servers.tree import SceneTree, find_node, walk
+
+with warnings.catch_warnings():  # meshcat's package import loads its server, which warns about pyzmq
+    warnings.filterwarnings("ignore", category=DeprecationWarning, message=".*ioloop.*")
+    from meshcat.servers.tree import SceneTree, find_node, walk
+
+
+def import_meshcat() -> Any:
+    """``meshcat`` with its visualizer loaded, without pyzmq's deprecation warning about its ioloop."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", category=DeprecationWarning, message=".*ioloop.*")
+        import meshcat
+        import meshcat.visualizer  # loads meshcat.servers.zmqserver under the filter
+    return meshcat
 
 
 def _viewer_js_path() -> Path:

@@ -232,9 +232,11 @@ class MeshcatServer:
         """A ``meshcat.Visualizer`` connected to this server (commands time out after ``timeout``)."""
         if not self.alive():
             raise SceneError("meshcat server is not running")
-        import meshcat
         import zmq
-        from meshcat.visualizer import ViewerWindow
+        from hapticbox.host.scene.offline import import_meshcat
+
+        meshcat = import_meshcat()
+        ViewerWindow = meshcat.visualizer.ViewerWindow
 
         with contextlib.redirect_stdout(io.StringIO()):  # ViewerWindow prints the URL itself
             window = ViewerWindow(zmq_url=self.zmq_url, start_server=False, server_args=[])
@@ -268,7 +270,11 @@ def _exit_on_eof() -> None:
 
 
 def _serve(listen: str, port: int | None) -> None:
-    from meshcat.servers import zmqserver
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", category=DeprecationWarning)
+        from meshcat.servers import zmqserver
 
     class Bridge(zmqserver.ZMQWebSocketBridge):  # type: ignore[misc]
         def make_app(self) -> Any:
