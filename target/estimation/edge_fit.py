@@ -193,6 +193,7 @@ class EdgeFit(Estimator):
         self._s = 1.0
         self._v_e = 0.0
         self._used = 0
+        self._span = 0.0
         self._resid = 0.0
         self._a_break = 0.0  # |α| of the last start from rest (two-edge solution), rad/s²
         self._a1 = 0.0
@@ -288,6 +289,7 @@ class EdgeFit(Estimator):
             if n <= self.min_edges or ok:
                 found = True
                 self._used = n
+                self._span = -x * s
                 self._resid = math.sqrt(max(rss, 0.0) / dof) if dof > 0 else 0.0
                 for k in range(4):
                     c[k] = xs[k] if k < d else 0.0
@@ -297,6 +299,7 @@ class EdgeFit(Estimator):
             for k in range(4):
                 c[k] = 0.0
             self._used = 1
+            self._span = 0.0
         return True
 
     # --- per tick --------------------------------------------------------------
@@ -439,14 +442,20 @@ class EdgeFit(Estimator):
         c[3] = 0.0
         self._s = s
         self._used = 2
+        self._span = dt
         self._v_e = c[1] * D / s
         self._a_break = 2.0 * K * D / (s * s)
         return True
 
     def internals(self) -> dict[str, float]:
+        """Telemetry: ``edges_used`` and ``window`` (s) of the current fit (0 at rest);
+        ``stage`` 0 rest, 1/2 one/two edges from rest, 3–6 edges since rest (capped);
+        ``fit_residual`` (counts RMS), ``since_edge`` (s), ``breakaway_accel`` (α_b,
+        rad/s²), ``resting`` (1 at rest)."""
         return {
             "edges_used": float(self._used if self._mode == _MOVING else 0),
-            "phase": 0.0 if self._mode == _REST else float(self._kind if self._kind < 3 else min(self._n, 6)),
+            "stage": 0.0 if self._mode == _REST else float(self._kind if self._kind < 3 else min(self._n, 6)),
+            "window": self._span if self._mode == _MOVING else 0.0,
             "fit_residual": self._resid,
             "since_edge": self._since,
             "breakaway_accel": self._a_break,

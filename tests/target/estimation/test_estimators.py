@@ -26,6 +26,7 @@ TOLERANCE = {
     "kf_cv_thesis": 0.1,
     "kf_ca_thesis": 0.1,
     "kf_edge": 1e-4,
+    "edge_fit": 1e-4,
     "kf_cv_ss": 0.1,
     "kf_ca_ss": 0.1,
 }

@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 
 def test_every_estimator_is_listed_with_described_settings() -> None:
     infos = registry.available()
-    assert len(infos) == 16
+    assert len(infos) == 17
     for info in infos:
         assert info.description
         for s in info.settings:
