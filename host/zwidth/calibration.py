@@ -1,8 +1,9 @@
 """The one-time calibration of the simulated operator's hand against the thesis (sec. 6.4.1).
 
 The operator model has no measured data. Its hand (J_h, B_g, K_g, the
-``firm`` case of :mod:`hapticbox.host.zwidth.cases`) was set **once** so that the thesis configuration lands near the thesis' observed
-limits, b ≈ 1.5 N·m·s/rad and I ≈ 0.0045 N·m·s²/rad, and are never tuned
+``firm`` case of :mod:`hapticbox.host.zwidth.cases`) was set **once** so
+that the thesis configuration lands near the thesis' observed limits,
+b ≈ 1.5 N·m·s/rad and I ≈ 0.0045 N·m·s²/rad, and is never tuned
 afterwards to make other configurations look better. The plant is not tuned.
 
 * configuration: open-loop impedance, ``kf_ca_thesis`` (thesis Q, R, n = 20),

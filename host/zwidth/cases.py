@@ -7,7 +7,8 @@ intended angle θ_i (:class:`~hapticbox.target.batch.script.PiecewiseScript`):
 =========  ===================================================================
 firm       the calibrated hand (:data:`HAND_INERTIA`, :data:`GRASP_DAMPING`,
            :data:`GRASP_STIFFNESS`: 4e-4 kg·m², 0.04 N·m·s/rad, 0.5 N·m/rad,
-           see :mod:`hapticbox.host.zwidth.calibration`), holding the knob; at 0.10 s the intended angle moves 0.2 rad in 50 ms
+           see :mod:`hapticbox.host.zwidth.calibration`), holding the knob;
+           at 0.10 s the intended angle moves 0.2 rad in 50 ms
            (a flick at 4 rad/s, enough to break the 40 mN·m of friction in
            every case) and is held there. This is the case that
            represents the thesis' experiments (an experimenter holding the

@@ -1,4 +1,4 @@
-"""Z-width sweeps: every cell of a grid on the batch loop, classified by :mod:`~hapticbox.host.zwidth.criterion`.
+"""Z-width sweeps: every cell of a grid on the batch loop, classified by the criterion.
 
 A sweep is one configuration (:class:`Config`: mode, estimator and its
 settings, force-feedback gain, passivity controller, operator case, run

@@ -28,7 +28,7 @@ from hapticbox.host.zwidth import limits, sweep
 THESIS_KP = -0.2
 THESIS_ESTIMATOR: tuple[str, Mapping[str, Scalar]] = ("kf_ca_thesis", {})
 #: our best estimator on this plant (see BENCHMARKS.md, "Stability (Z-width)")
-BEST: tuple[str, Mapping[str, Scalar]] = ("kf_ca_thesis", {"q": 1.0})
+BEST: tuple[str, Mapping[str, Scalar]] = ("kf_ca_thesis", {"q": 0.01})
 
 THESIS_ROWS = {
     "impedance": "oscillation from b ≈ 1.5, I ≈ 0.0045; no stiffness limit found (6.4.1)",
@@ -81,7 +81,8 @@ def _fmt(v: float, top: float, digits: int) -> str:
 def render(rows: list[Row]) -> str:
     """The table as markdown."""
     lines = [
-        "| mode | thesis (sec. 6.4) | estimator | passivity | b_max [N·m·s/rad] | I_max [N·m·s²/rad] | k_max [N·m/rad] |",
+        "| mode | thesis (sec. 6.4) | estimator | passivity "
+        "| b_max [N·m·s/rad] | I_max [N·m·s²/rad] | k_max [N·m/rad] |",
         "|---|---|---|---|---|---|---|",
     ]
     for r in rows:

@@ -80,7 +80,7 @@ class BatchKalman(BatchEstimator):
         self._started = False
 
     def update(self, count: Array, t: float) -> None:
-        core = self.core
+        core: Any = self.core  # PlainCore with arrays in place of floats (module doc)
         x: list[Any] = core.x  # arrays in place of floats: the same recursions element-wise
         if self._thesis:
             c = count.astype(float)

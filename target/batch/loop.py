@@ -189,7 +189,8 @@ class BatchLoop:
         self.mode = pset.controller.mode
         if self.mode != "admittance" and (self.I > 0).any() and not self.estimator.gives_acceleration:
             raise ValueError(
-                f"estimator {pset.estimator.name!r} gives no acceleration, but environment inertia > 0 needs it"
+                f"estimator {pset.estimator.name!r} gives no acceleration, "
+                "but environment inertia > 0 needs it"
             )
         self.tfilter = best.BatchTransducerFilter(n)
         self.kp_force = pset.controller.kp_force

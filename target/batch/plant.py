@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -123,7 +124,7 @@ class BatchPlant:
                 Kg = self.grasp_k if g_state else np.zeros(n)
                 Bg = self.grasp_b if g_state else np.zeros(n)
                 a = hh / J
-                coef = (a, 1.0 - a * (m.visc[0] + Bg), a * Kg, a * Bg, hh * m.fc[0] / J)
+                coef: tuple[Any, ...] = (a, 1.0 - a * (m.visc[0] + Bg), a * Kg, a * Bg, hh * m.fc[0] / J)
                 if self._uniform_hand:
                     coef = tuple(float(np.asarray(c).ravel()[0]) for c in coef)
                 self._rigid_coef[g_state] = coef

@@ -1,0 +1,91 @@
+"""The batch loop against the sequential Loop on SimDevice: trajectories and verdicts."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hapticbox.common.params import ParameterSet
+from hapticbox.host.zwidth import sweep
+from hapticbox.target.batch.loop import BatchLoop
+from hapticbox.target.batch.script import PiecewiseScript
+from hapticbox.target.device.operator import OperatorScript
+from hapticbox.target.loop.telemetry import INDEX
+
+SECONDS = 1.0
+
+
+def test_piecewise_script_matches_the_simulators_csv_script(tmp_path: object) -> None:
+    from pathlib import Path
+
+    sc = PiecewiseScript([(0.0, 0.0, True), (0.1, 0.0, True), (0.15, 0.2, False), (5.0, 0.2, False)])
+    path = sc.write_csv(Path(str(tmp_path)) / "s.csv")
+    ref = OperatorScript("csv", 1.0, str(path))
+    for t in np.linspace(0.0, 0.3, 301):
+        assert sc(float(t)) == ref(float(t))
+
+
+@pytest.mark.parametrize("mode", ["impedance", "impedance-ff", "admittance"])
+def test_batch_trajectory_follows_the_sequential_loop(mode: str) -> None:
+    cfg = sweep.Config(mode=mode, estimator="kf_ca_thesis", seconds=0.5)
+    cell = {"k": 2.0, "b": 0.3, "I": 0.001}
+    _, rows = sweep.run_sequential(cfg, cell, record=True)
+    assert rows is not None
+    case = cfg.operator()
+    loop = BatchLoop(
+        cfg.pset(),
+        1,
+        stiffness=cell["k"],
+        damping=cell["b"],
+        inertia=cell["I"],
+        hand_inertia=case.hand_inertia,
+        grasp_damping=case.grasp_damping,
+        grasp_stiffness=case.grasp_stiffness,
+        script=case.script(),
+        record=("omega_true", "tau_out", "count"),
+    )
+    loop.run(500)
+    tr = loop.traces()
+    np.testing.assert_array_equal(tr["count"][:, 0], rows[:, INDEX["count"]])
+    np.testing.assert_allclose(tr["omega_true"][:, 0], rows[:, INDEX["omega_true"]], atol=1e-9)
+    np.testing.assert_allclose(tr["tau_out"][:, 0], rows[:, INDEX["tau_out"]], atol=1e-9)
+    assert np.abs(rows[:, INDEX["omega_true"]]).max() > 0.2  # the flick really moved the knob
+
+
+@pytest.mark.parametrize(("mode", "passivity"), [("impedance", False), ("impedance-ff", True)])
+def test_batch_and_sequential_classify_a_grid_identically(mode: str, passivity: bool) -> None:
+    b = np.array([0.0, 1.0, 2.5, 4.0])
+    I = np.array([0.0, 0.003, 0.007, 0.012])
+    bb, II = np.meshgrid(b, I)
+    cells = {"k": np.full(bb.size, 1.0), "b": bb.ravel(), "I": II.ravel()}
+    cfg = sweep.Config(mode=mode, estimator="kf_ca_thesis", passivity=passivity, seconds=SECONDS)
+    res = sweep.run(cfg, cells, workers=1)
+    seq = np.array(
+        [
+            bool(sweep.run_sequential(cfg, {"k": 1.0, "b": float(bi), "I": float(Ii)})[0].stable[0])
+            for bi, Ii in zip(cells["b"], cells["I"], strict=True)
+        ]
+    )
+    np.testing.assert_array_equal(res.stable, seq)
+    assert seq.any()
+    assert not seq.all()  # the grid spans the boundary: the comparison can fail
+
+
+def test_grid_arrays_are_per_point() -> None:
+    pset = ParameterSet.default().with_values({"safety.watchdog": False, "estimator.name": "kf_ca"})
+    loop = BatchLoop(pset, 3, damping=np.array([0.0, 0.1, 0.2]), hand_inertia=np.array([1e-4, 2e-4, 3e-4]))
+    np.testing.assert_array_equal(loop.b, [0.0, 0.1, 0.2])
+    np.testing.assert_array_equal(loop.plant.hand_J, [1e-4, 2e-4, 3e-4])
+    with pytest.raises(ValueError, match="shape"):
+        BatchLoop(pset, 3, damping=np.zeros(4))
+
+
+def test_refusals() -> None:
+    pset = ParameterSet.default().with_values({"safety.watchdog": False, "estimator.name": "lpp"})
+    with pytest.raises(ValueError, match="acceleration"):
+        BatchLoop(pset, 2, inertia=0.001)
+    wall = pset.with_values({"environment.kind": "wall"})
+    with pytest.raises(ValueError, match="wall"):
+        BatchLoop(wall, 2)
+    edge = pset.with_values({"estimator.name": "kf_edge"})
+    with pytest.raises(ValueError, match="batch"):
+        BatchLoop(edge, 2)
