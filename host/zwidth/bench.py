@@ -39,11 +39,11 @@ def main(repeats: int = 3, sample: int = 10) -> int:
     batch = statistics.median(walls)
     per_cell = statistics.median(seq)
     seq_total = per_cell * g.size()
+    runs = ", ".join(f"{w:.3f}" for w in walls)
+    print(f"batch 100x100 x 2 s: median {batch:.3f} s over {repeats} runs ({runs})")
     print(
-        f"batch 100x100 x 2 s: median {batch:.3f} s over {repeats} runs ({', '.join(f'{w:.3f}' for w in walls)})"
-    )
-    print(
-        f"sequential: median {per_cell:.4f} s per cell over {sample} cells -> {seq_total:.0f} s for 10000 (extrapolated)"
+        f"sequential: median {per_cell:.4f} s per cell over {sample} cells "
+        f"-> {seq_total:.0f} s for 10000 (extrapolated)"
     )
     print(f"speed-up: {seq_total / batch:.0f}x")
     return 0
