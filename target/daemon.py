@@ -1,41 +1,107 @@
-"""``hbox-target``: the target daemon's command line.
+"""``hbox-target``: the target daemon.
 
-The daemon (real-time loop, Zenoh queryables and telemetry) arrives with the
-target-daemon issue; today this entry point parses its documented options,
-answers ``--help`` and ``--version``, and refuses to run.
+It owns the device and the real-time loop (in its own process, see
+:mod:`hapticbox.target.loop.process`) and serves them on Zenoh: a
+liveliness token, queryables for the parameter set, deploys and commands,
+and publications of telemetry, status and events (see
+:mod:`hapticbox.target.net.node`). It runs until SIGINT or SIGTERM, then
+stops the loop with the outputs safe and withdraws its token.
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 
 from hapticbox.common import __version__
+from hapticbox.common.errors import HapticBoxError
+from hapticbox.common.params import ParameterSet
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="hbox-target",
-        description="hapticbox target daemon: owns the device and the real-time loop.",
+        description="hapticbox target daemon: owns the device and the real-time loop, serves them on Zenoh.",
     )
     p.add_argument("--version", action="version", version=f"hbox-target (hapticbox) {__version__}")
     p.add_argument("--id", default="sim", help="device id (default: sim)")
-    p.add_argument("--device", default="sim", choices=["sim"], help="device backend")
-    p.add_argument("--set", dest="params", metavar="FILE", help="parameter set (TOML)")
+    p.add_argument("--device", default="sim", choices=["sim"], help="device backend (default: sim)")
+    p.add_argument("--set", dest="params", metavar="FILE", help="parameter set (TOML) to start with")
     p.add_argument("--rate", type=float, help="loop rate, Hz (default: the set's loop.rate)")
-    p.add_argument("--clock", choices=["realtime", "virtual"], default="realtime")
-    p.add_argument("--zenoh", metavar="FILE", help="Zenoh JSON5 config")
+    p.add_argument(
+        "--clock",
+        choices=["realtime", "virtual"],
+        default="realtime",
+        help="realtime (default) or virtual: as fast as possible, deterministic",
+    )
+    p.add_argument(
+        "--zenoh",
+        metavar="FILE",
+        help="Zenoh JSON5 config (default: $HBOX_ZENOH_CONFIG, else listen on tcp/127.0.0.1:7447 only)",
+    )
+    p.add_argument(
+        "--listen",
+        metavar="ENDPOINT",
+        action="append",
+        help="Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    build_parser().parse_args(argv)
+    args = build_parser().parse_args(argv)
+    try:
+        return _run(args)
+    except HapticBoxError as e:
+        print(f"hbox-target: error: {e}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace) -> int:
+    from hapticbox.common.keys import DeviceKeys
+    from hapticbox.common.netconfig import endpoints_of, target_config
+    from hapticbox.target.net.node import TargetNode
+    from hapticbox.target.service import TargetDaemon
+
+    DeviceKeys(args.id)  # validates the id before anything starts
+    pset = ParameterSet.load(args.params) if args.params else ParameterSet.default()
+    if args.rate is not None:
+        pset = pset.with_values({"loop.rate": args.rate})
+    config = target_config(args.zenoh, listen=args.listen)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    daemon = TargetDaemon(args.id, pset, realtime=args.clock == "realtime")
+    daemon.start()
+    try:
+        node = TargetNode(config, args.id, daemon)
+    except BaseException:
+        daemon.close()
+        raise
+    daemon.publish_telemetry = node.publish_telemetry
+    daemon.publish_event = node.publish_event
+    listen, _ = endpoints_of(config)
     print(
-        "hbox-target: the daemon is not available in this version yet (only --help and --version)",
-        file=sys.stderr,
+        f"hbox-target {args.id}: ready at {pset.loop.rate:g} Hz, {args.clock} clock, "
+        f"listening on {', '.join(listen) or '(nothing)'}; set {pset.name or '(default)'} "
+        f"{pset.hash[:12]}",
+        flush=True,
     )
-    return 2
+    for line in daemon.report:
+        print(f"hbox-target {args.id}: {line}", flush=True)
+    try:
+        while not stop.wait(0.5):
+            if not daemon.loop.alive():
+                print(f"hbox-target {args.id}: error: the loop process died", file=sys.stderr)
+                return 1
+    finally:
+        node.close()
+        daemon.close()
+        print(f"hbox-target {args.id}: stopped", flush=True)
+    return 0
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,0 +1,209 @@
+"""The target daemon's core: a loop process, its parameter sets, and what the network asks of it.
+
+:class:`TargetDaemon` implements :class:`~hapticbox.target.net.node.TargetService`
+for a :class:`~hapticbox.target.net.node.TargetNode`:
+
+* ``params()``: the set in force, its revision and hash;
+* ``deploy(toml)``: validated here (field errors come back in the reply),
+  compiled in the loop process off the tick, swapped in at a tick boundary;
+  the reply carries the new revision. The running set is untouched by a
+  refused one;
+* ``command(cmd)``: start, stop, e-stop, reset and heartbeat become counter
+  bumps in the loop's shared control block (no wait on the loop);
+* ``status()``: safety state, revision, hash, faults and loop statistics.
+
+A pump thread (in this process, never the loop's) drains the loop's
+telemetry ring every ``batch_period`` seconds into
+:class:`~hapticbox.common.messages.TelemetryBatch` messages, watches the
+safety state for transitions and publishes them as events.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+from hapticbox.common import __version__
+from hapticbox.common.errors import HapticBoxError, ParameterError
+from hapticbox.common.messages import (
+    Command,
+    CommandKind,
+    Event,
+    LoopStats,
+    ParamsMessage,
+    Reply,
+    Status,
+    TelemetryBatch,
+)
+from hapticbox.common.params import ParameterSet
+from hapticbox.target.loop.process import LoopProcess
+from hapticbox.target.loop.telemetry import CHANNELS, INDEX, MAX_LATENESS, MISSES, TICKS
+from hapticbox.target.safety.layer import Fault, SafetyState
+
+#: telemetry channels published (all of them).
+PUBLISHED = CHANNELS
+_STATS_WINDOW = 10_000  # ticks kept for the status percentiles
+
+
+class TargetDaemon:
+    """A simulated-device target: the loop in its own process, served to the network."""
+
+    def __init__(
+        self,
+        device_id: str,
+        pset: ParameterSet,
+        *,
+        realtime: bool = True,
+        batch_period: float = 0.01,
+        capacity: int = 1 << 15,
+    ) -> None:
+        self.device_id = device_id
+        self.version = __version__
+        self._lock = threading.Lock()  # deploys and commands; the loop never takes it
+        self._pset = pset
+        self._revision = 1
+        self.loop = LoopProcess(pset, revision=1, realtime=realtime, capacity=capacity)
+        self.batch_period = batch_period
+        self.publish_telemetry: Callable[[TelemetryBatch], object] = lambda batch: None
+        self.publish_event: Callable[[Event], object] = lambda event: None
+        self._late = np.zeros(_STATS_WINDOW)
+        self._body = np.zeros(_STATS_WINDOW)
+        self._n_stats = 0
+        self._state = SafetyState.IDLE
+        self._fault = Fault.NONE
+        self._t = 0.0
+        self._stop = threading.Event()
+        self._pump = threading.Thread(target=self._pump_loop, name="hbox-telemetry-pump", daemon=True)
+        self.batches = 0
+        self.rows = 0
+
+    # --- lifecycle ---------------------------------------------------------------
+    def start(self) -> None:
+        self.loop.start()
+        self._pump.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._pump.is_alive():
+            self._pump.join(2.0)
+        self.loop.close()
+
+    @property
+    def report(self) -> list[str]:
+        """What the real-time clock could and could not set up."""
+        return self.loop.report
+
+    # --- TargetService -------------------------------------------------------------
+    def params(self) -> ParamsMessage | None:
+        with self._lock:
+            return ParamsMessage(self._pset.to_toml(), self._revision, self._pset.hash)
+
+    def deploy(self, toml_text: str) -> Reply:
+        with self._lock:
+            try:
+                pset = ParameterSet.from_toml(toml_text)
+                self.loop.deploy(pset, self._revision + 1)
+            except ParameterError as e:
+                return Reply.from_parameter_error(e, revision=self._revision)
+            except HapticBoxError as e:
+                return Reply.failure(str(e), revision=self._revision)
+            self._revision += 1
+            self._pset = pset
+            rev = self._revision
+        self.publish_event(
+            Event(self.device_id, "deploy", f"revision {rev} {pset.name} {pset.hash[:12]}", self._t)
+        )
+        return Reply.success(rev, f"deployed revision {rev}")
+
+    def command(self, command: Command) -> Reply:
+        kind = command.kind
+        if not self.loop.alive():
+            return Reply.failure("the loop process is not running", revision=self._revision)
+        with self._lock:
+            c = self.loop.control
+            if kind is CommandKind.HEARTBEAT:
+                c.heartbeat()
+            elif kind is CommandKind.START:
+                c.heartbeat()
+                c.start()
+            elif kind is CommandKind.STOP:
+                c.stop()
+            elif kind is CommandKind.ESTOP:
+                c.estop()
+            elif kind is CommandKind.RESET:
+                c.reset()
+            rev = self._revision
+        if kind is not CommandKind.HEARTBEAT:
+            self.publish_event(Event(self.device_id, str(kind), f"from {command.host_id}", self._t))
+        return Reply.success(rev, f"{kind} sent")
+
+    def status(self) -> Status:
+        n = min(self._n_stats, _STATS_WINDOW)
+        late = self._late[:n]
+        body = self._body[:n]
+        h = self.loop.ring.header if self.loop.ring is not None else np.zeros(8)
+        stats = LoopStats(
+            ticks=int(h[TICKS]),
+            misses=int(h[MISSES]),
+            lateness_p50=float(np.percentile(late, 50)) if n else 0.0,
+            lateness_p99=float(np.percentile(late, 99)) if n else 0.0,
+            lateness_max=float(h[MAX_LATENESS]),
+            body_p50=float(np.percentile(body, 50)) if n else 0.0,
+            body_max=float(body.max()) if n else 0.0,
+        )
+        faults: tuple[str, ...] = ()
+        if self._fault is not Fault.NONE:
+            faults = (self._fault.name.lower(),)
+        if not self.loop.alive():
+            faults += ("loop process not running",)
+        with self._lock:
+            rev, digest = self._revision, self._pset.hash
+        return Status(self.device_id, self._state.name.lower(), rev, digest, faults, stats, self._t)
+
+    # --- telemetry pump ----------------------------------------------------------------
+    def _pump_loop(self) -> None:
+        ring = self.loop.ring
+        i_state, i_fault, i_t = INDEX["safety_state"], INDEX["fault"], INDEX["t"]
+        i_late, i_body = INDEX["lateness"], INDEX["body"]
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            next_t += self.batch_period
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
+            else:
+                next_t = time.monotonic()
+            start, rows = ring.drain(max_rows=4096)
+            n = len(rows)
+            if n == 0:
+                continue
+            recent = rows[-_STATS_WINDOW:]
+            idx = (np.arange(len(recent)) + self._n_stats) % _STATS_WINDOW
+            self._late[idx] = recent[:, i_late]
+            self._body[idx] = recent[:, i_body]
+            self._n_stats += len(recent)
+            self._t = float(rows[-1, i_t])
+            self._events(rows[:, i_state], rows[:, i_fault], rows[:, i_t])
+            batch = TelemetryBatch.from_arrays(
+                self.device_id, start, {name: rows[:, j] for j, name in enumerate(PUBLISHED)}
+            )
+            self.publish_telemetry(batch)
+            self.batches += 1
+            self.rows += n
+
+    def _events(self, states: np.ndarray, faults: np.ndarray, ts: np.ndarray) -> None:
+        changes = np.flatnonzero(np.diff(np.concatenate([[float(self._state)], states])) != 0)
+        for j in changes:
+            state = SafetyState(int(states[j]))
+            fault = Fault(int(faults[j])) if math.isfinite(faults[j]) else Fault.NONE
+            if state in (SafetyState.FAULT, SafetyState.ESTOP):
+                kind = "estop" if state is SafetyState.ESTOP else "fault"
+                self.publish_event(Event(self.device_id, kind, fault.name.lower(), float(ts[j])))
+            self._state = state
+            self._fault = fault
+        if len(states):
+            self._state = SafetyState(int(states[-1]))
+            self._fault = Fault(int(faults[-1])) if math.isfinite(faults[-1]) else Fault.NONE
