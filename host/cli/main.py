@@ -16,11 +16,39 @@ from types import ModuleType
 
 from hapticbox.common import __version__
 from hapticbox.common.errors import HapticBoxError
-from hapticbox.host.cli import bench, estimate, estimators, export, plot, stability, trace, view, zwidth
+from hapticbox.host.cli import (
+    bench,
+    estimate,
+    estimators,
+    export,
+    plot,
+    record,
+    router,
+    scope,
+    stability,
+    targets,
+    trace,
+    view,
+    zwidth,
+)
 
 
 def _commands() -> list[ModuleType]:
-    return [trace, estimate, estimators, bench, plot, export, view, zwidth, stability]
+    return [
+        trace,
+        estimate,
+        estimators,
+        bench,
+        zwidth,
+        stability,
+        targets,
+        record,
+        scope,
+        plot,
+        export,
+        view,
+        router,
+    ]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,55 @@
+"""What every networked ``hbox`` command shares: the Zenoh options and the client."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+from collections.abc import Iterator
+
+from hapticbox.common.netconfig import host_config
+from hapticbox.host.client import HostClient
+
+
+def add_network_options(p: argparse.ArgumentParser, *, target: str = "positional") -> None:
+    """``--zenoh FILE``, ``--connect ENDPOINT``, ``--timeout S``, and the target id."""
+    if target == "positional":
+        p.add_argument(
+            "target",
+            nargs="?",
+            metavar="ID",
+            help="target id (may be omitted when exactly one target is on the network)",
+        )
+    elif target == "option":
+        p.add_argument(
+            "--target",
+            metavar="ID",
+            help="target id (may be omitted when exactly one target is on the network)",
+        )
+    p.add_argument(
+        "--zenoh",
+        metavar="FILE",
+        help="Zenoh JSON5 config (default: $HBOX_ZENOH_CONFIG, else tcp/127.0.0.1:7447)",
+    )
+    p.add_argument(
+        "--connect",
+        metavar="ENDPOINT",
+        action="append",
+        help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    p.add_argument(
+        "--timeout", type=float, default=2.0, metavar="S", help="request and discovery timeout, s (default 2)"
+    )
+
+
+@contextlib.contextmanager
+def client(args: argparse.Namespace) -> Iterator[HostClient]:
+    c = HostClient(host_config(args.zenoh, connect=args.connect), timeout=args.timeout)
+    try:
+        yield c
+    finally:
+        c.close()
+
+
+def target_of(c: HostClient, args: argparse.Namespace) -> str:
+    """The target named on the command line, or the only one on the network."""
+    return c.resolve(getattr(args, "target", None), timeout=min(args.timeout, 2.0))

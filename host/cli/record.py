@@ -1,0 +1,85 @@
+"""``hbox record``: a target's telemetry into an HDF5 file (SWMR, flushed every 100 ms)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+import sys
+import time
+
+from hapticbox.common.errors import ParameterError
+from hapticbox.common.messages import CommandKind, TelemetryBatch
+from hapticbox.common.netconfig import config_source, host_config
+from hapticbox.common.params import ParameterSet
+from hapticbox.host.cli.connect import add_network_options, client, target_of
+from hapticbox.host.recording import Recorder, RunInfo
+from hapticbox.target.loop.telemetry import CHANNELS
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "record",
+        help="record a target's telemetry to HDF5 (every tick; gaps counted and stored)",
+        description="Subscribe to a target's telemetry and write every sample to an HDF5 file in "
+        "SWMR mode, flushed at least every 100 ms, so a killed recording stays readable up to "
+        "its last flush. Sequence gaps are counted, stored and reported.",
+    )
+    add_network_options(p)
+    p.add_argument("--seconds", type=float, required=True, help="how long to record, s")
+    p.add_argument("-o", "--output", required=True, metavar="RUN.h5")
+    p.add_argument(
+        "--start",
+        action="store_true",
+        help="also start the target and send heartbeats while recording; stop at the end",
+    )
+    p.set_defaults(func=run)
+
+
+def _zenoh_text(args: argparse.Namespace) -> str:
+    src = config_source(args.zenoh)
+    if src is not None:
+        return src.read_text(encoding="utf-8", errors="replace")
+    return json.dumps({"defaults": "hapticbox host_config", "connect": args.connect or []})
+
+
+def run(args: argparse.Namespace) -> int:
+    if not (args.seconds > 0):
+        raise ParameterError([("--seconds", f"{args.seconds!r} must be > 0")])
+    host_config(args.zenoh, connect=args.connect)  # a bad config fails before the file is created
+    with client(args) as c:
+        target = target_of(c, args)
+        params = c.get_params(target)
+        pset = ParameterSet.from_toml(params.toml)
+        info = RunInfo.from_params(
+            pset, device_id=target, revision=params.revision, zenoh_config=_zenoh_text(args)
+        )
+        batches: queue.SimpleQueue[TelemetryBatch] = queue.SimpleQueue()
+        with Recorder(args.output, CHANNELS, info) as rec:
+            sub = c.subscribe_telemetry(target, batches.put)
+            if args.start:
+                c.command(target, CommandKind.START)
+                c.start_heartbeat(target)
+            print(f"recording {target} to {args.output} for {args.seconds:g} s", file=sys.stderr)
+            end = time.monotonic() + args.seconds
+            try:
+                while (left := end - time.monotonic()) > 0:
+                    try:
+                        rec.append_batch(batches.get(timeout=min(left, 0.1)))
+                    except queue.Empty:
+                        continue
+            except KeyboardInterrupt:
+                pass
+            finally:
+                sub.close()
+                if args.start:
+                    c.stop_heartbeat()
+                    c.command(target, CommandKind.STOP, check=False)
+                while not batches.empty():
+                    rec.append_batch(batches.get_nowait())
+            n, lost, gaps = rec.n, rec.lost, rec.n_gaps
+    print(
+        f"{args.output}: {n} samples, {lost} lost in {gaps} gaps"
+        + ("" if n else " (no telemetry arrived: is the target running?)")
+    )
+    return 0 if n else 1

@@ -1,0 +1,74 @@
+"""``hbox scope``: a live terminal view of chosen telemetry channels."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+import time
+
+import numpy as np
+from hapticbox.common.errors import ParameterError
+from hapticbox.common.messages import TelemetryBatch
+from hapticbox.host.cli.connect import add_network_options, client, target_of
+from hapticbox.target.loop.telemetry import CHANNELS
+
+DEFAULT = "t,position,velocity,tau_ref,tau_out,tau_meas,safety_state"
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser("scope", help="live terminal view of a target's telemetry channels")
+    add_network_options(p)
+    p.add_argument(
+        "--channels",
+        default=DEFAULT,
+        help=f"comma-separated channels (default {DEFAULT}); any of: {', '.join(CHANNELS)}",
+    )
+    p.add_argument("--rate", type=float, default=10.0, help="refreshes per second (default 10)")
+    p.add_argument("--seconds", type=float, help="stop after this long (default: Ctrl-C)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    names = [n.strip() for n in args.channels.split(",") if n.strip()]
+    bad = [n for n in names if n not in CHANNELS]
+    if bad or not names:
+        raise ParameterError(
+            [("--channels", f"unknown channel(s) {', '.join(bad) or '(none)'}; known: {', '.join(CHANNELS)}")]
+        )
+    if not (0.5 <= args.rate <= 60.0):
+        raise ParameterError([("--rate", f"{args.rate!r} must be between 0.5 and 60")])
+    latest: dict[str, float] = {}
+    span: dict[str, tuple[float, float]] = {}
+    lock = threading.Lock()
+    count = [0]
+
+    def on(batch: TelemetryBatch) -> None:
+        with lock:
+            for n in names:
+                col = batch.channels.get(n)
+                if col is not None and len(col):
+                    latest[n] = float(col[-1])
+                    span[n] = (float(np.nanmin(col)), float(np.nanmax(col)))
+            count[0] += batch.n
+
+    tty = sys.stdout.isatty()
+    with client(args) as c:
+        target = target_of(c, args)
+        sub = c.subscribe_telemetry(target, on)
+        end = None if args.seconds is None else time.monotonic() + args.seconds
+        try:
+            while end is None or time.monotonic() < end:
+                time.sleep(1.0 / args.rate)
+                with lock:
+                    line = "  ".join(f"{n}={latest.get(n, float('nan')):+.4g}" for n in names)
+                    n = count[0]
+                out = f"{target} [{n} samples] {line}"
+                print(("\r" + out + "\x1b[K") if tty else out, end="" if tty else "\n", flush=True)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            sub.close()
+    if tty:
+        print()
+    return 0 if count[0] else 1

@@ -1,0 +1,171 @@
+"""``hbox list|status|params|deploy|set|start|stop|estop|reset``: drive targets over Zenoh."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+import time
+
+from hapticbox.common.errors import ParameterError, RequestTimeoutError
+from hapticbox.common.messages import CommandKind, Status
+from hapticbox.common.params import ParameterSet, parse_assignments
+from hapticbox.host.cli.connect import add_network_options, client, target_of
+from hapticbox.host.client import HostClient
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser("list", help="list the targets on the Zenoh network")
+    add_network_options(p, target="none")
+    p.set_defaults(func=run_list)
+
+    p = sub.add_parser("status", help="a target's state, parameter revision and loop statistics")
+    add_network_options(p)
+    p.set_defaults(func=run_status)
+
+    p = sub.add_parser("params", help="print the target's active parameter set as TOML")
+    add_network_options(p)
+    p.set_defaults(func=run_params)
+
+    p = sub.add_parser("deploy", help="validate a parameter set (TOML) and deploy it to a target")
+    p.add_argument("file", metavar="FILE", help="parameter set, TOML")
+    add_network_options(p, target="option")
+    p.set_defaults(func=run_deploy)
+
+    p = sub.add_parser(
+        "set", help="live tuning: change fields of the active set, e.g. environment.stiffness=2"
+    )
+    p.add_argument("assignments", nargs="+", metavar="KEY=VALUE")
+    add_network_options(p, target="option")
+    p.set_defaults(func=run_set)
+
+    p = sub.add_parser(
+        "start",
+        help="start rendering and keep the target's watchdog fed until Ctrl-C (or --seconds)",
+        description="Send start, then heartbeats every 0.1 s while this command runs; on exit "
+        "send stop (torque ramps to zero). With --detach, return at once: the target's "
+        "watchdog will then stop it unless its set has safety.watchdog = false.",
+    )
+    add_network_options(p)
+    p.add_argument("--seconds", type=float, help="run this long, then stop (default: until Ctrl-C)")
+    p.add_argument("--detach", action="store_true", help="send start and return")
+    p.set_defaults(func=run_start)
+
+    for name, text in (
+        ("stop", "ramp the torque to zero and idle"),
+        ("estop", "e-stop: zero torque now, latched until reset"),
+        ("reset", "clear a latched fault or e-stop (the target stays idle)"),
+    ):
+        p = sub.add_parser(name, help=text)
+        add_network_options(p)
+        p.set_defaults(func=run_command, kind=CommandKind(name))
+
+
+def run_list(args: argparse.Namespace) -> int:
+    with client(args) as c:
+        found = c.list_targets(timeout=min(args.timeout, 2.0))
+    if not found:
+        print("no target found on the zenoh network", file=sys.stderr)
+        return 1
+    print("\n".join(found))
+    return 0
+
+
+def format_status(s: Status) -> str:
+    lp = s.loop
+    faults = ", ".join(s.faults) or "none"
+    return (
+        f"{s.device_id}: {s.state}, revision {s.revision} ({s.param_hash[:12]}), faults: {faults}\n"
+        f"  loop: {lp.ticks} ticks, {lp.misses} misses (> T/2 late); lateness p50 "
+        f"{lp.lateness_p50 * 1e6:.1f} µs, p99 {lp.lateness_p99 * 1e6:.1f} µs, max "
+        f"{lp.lateness_max * 1e6:.1f} µs; body p50 {lp.body_p50 * 1e6:.1f} µs, max "
+        f"{lp.body_max * 1e6:.1f} µs"
+    )
+
+
+def _one_status(c: HostClient, target: str, timeout: float) -> Status:
+    got: list[Status] = []
+    done = threading.Event()
+
+    def on(s: Status) -> None:
+        got.append(s)
+        done.set()
+
+    sub = c.subscribe_status(target, on)
+    try:
+        if not done.wait(timeout):
+            raise RequestTimeoutError(f"no status from {target!r} within {timeout:g} s")
+    finally:
+        sub.close()
+    return got[0]
+
+
+def run_status(args: argparse.Namespace) -> int:
+    with client(args) as c:
+        target = target_of(c, args)
+        print(format_status(_one_status(c, target, args.timeout)))
+    return 0
+
+
+def run_params(args: argparse.Namespace) -> int:
+    with client(args) as c:
+        msg = c.get_params(target_of(c, args))
+    print(f"# revision {msg.revision}, hash {msg.hash}")
+    print(msg.toml, end="" if msg.toml.endswith("\n") else "\n")
+    return 0
+
+
+def _deploy(args: argparse.Namespace, pset: ParameterSet) -> int:
+    with client(args) as c:
+        target = target_of(c, args)
+        reply = c.deploy(target, pset.to_toml())
+    print(f"{target}: deployed revision {reply.revision} ({pset.hash[:12]})")
+    return 0
+
+
+def run_deploy(args: argparse.Namespace) -> int:
+    return _deploy(args, ParameterSet.load(args.file))  # validated here first, and again there
+
+
+def run_set(args: argparse.Namespace) -> int:
+    updates = parse_assignments(args.assignments)
+    with client(args) as c:
+        target = target_of(c, args)
+        current = ParameterSet.from_toml(c.get_params(target).toml)
+        pset = current.with_values(updates)  # same validation as a file
+        reply = c.deploy(target, pset.to_toml())
+    changed = ", ".join(f"{k}={pset.get(k)!r}" for k in updates)
+    print(f"{target}: revision {reply.revision}: {changed}")
+    return 0
+
+
+def run_command(args: argparse.Namespace) -> int:
+    with client(args) as c:
+        target = target_of(c, args)
+        reply = c.command(target, args.kind)
+    print(f"{target}: {reply.message or args.kind.value}")
+    return 0
+
+
+def run_start(args: argparse.Namespace) -> int:
+    if args.seconds is not None and not args.seconds > 0:
+        raise ParameterError([("--seconds", f"{args.seconds!r} must be > 0")])
+    with client(args) as c:
+        target = target_of(c, args)
+        c.command(target, CommandKind.START)
+        if args.detach:
+            print(f"{target}: started (detached: its watchdog stops it unless disabled)")
+            return 0
+        c.start_heartbeat(target)
+        print(f"{target}: started; heartbeats every 0.1 s; Ctrl-C to stop", flush=True)
+        end = None if args.seconds is None else time.monotonic() + args.seconds
+        try:
+            while end is None or time.monotonic() < end:
+                time.sleep(0.1 if end is None else max(0.0, min(0.1, end - time.monotonic())))
+        except KeyboardInterrupt:
+            pass
+        finally:
+            c.stop_heartbeat()
+            c.command(target, CommandKind.STOP, check=False)
+        print(f"{target}: stopped ({c.heartbeats_sent} heartbeats, {c.heartbeat_failures} failed)")
+    return 0
