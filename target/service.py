@@ -12,7 +12,8 @@ for a :class:`~hapticbox.target.net.node.TargetNode`:
   bumps in the loop's shared control block (no wait on the loop);
 * ``status()``: safety state, revision, hash, faults and loop statistics.
 
-A pump thread (in this process, never the loop's) drains the loop's
+The loop runs in its own process by default (``in_process=True`` puts it
+on a thread, for tests and notebooks). A pump thread (never the loop's) drains the loop's
 telemetry ring every ``batch_period`` seconds into
 :class:`~hapticbox.common.messages.TelemetryBatch` messages, watches the
 safety state for transitions and publishes them as events.
@@ -41,6 +42,7 @@ from hapticbox.common.messages import (
 from hapticbox.common.params import ParameterSet
 from hapticbox.target.loop.process import LoopProcess
 from hapticbox.target.loop.telemetry import CHANNELS, INDEX, MAX_LATENESS, MISSES, TICKS
+from hapticbox.target.loop.thread import LoopThread
 from hapticbox.target.safety.layer import Fault, SafetyState
 
 #: telemetry channels published (all of them).
@@ -59,13 +61,18 @@ class TargetDaemon:
         realtime: bool = True,
         batch_period: float = 0.01,
         capacity: int = 1 << 15,
+        in_process: bool = False,
     ) -> None:
         self.device_id = device_id
         self.version = __version__
         self._lock = threading.Lock()  # deploys and commands; the loop never takes it
         self._pset = pset
         self._revision = 1
-        self.loop = LoopProcess(pset, revision=1, realtime=realtime, capacity=capacity)
+        self.loop: LoopProcess | LoopThread = (
+            LoopThread(pset, revision=1, realtime=realtime, capacity=capacity)
+            if in_process
+            else LoopProcess(pset, revision=1, realtime=realtime, capacity=capacity)
+        )
         self.batch_period = batch_period
         self.publish_telemetry: Callable[[TelemetryBatch], object] = lambda batch: None
         self.publish_event: Callable[[Event], object] = lambda event: None

@@ -1,0 +1,66 @@
+"""The loop in a thread of this process: for tests, notebooks and the in-process rig.
+
+Same interface as :class:`~hapticbox.target.loop.process.LoopProcess`, with
+the same control block and ring, but no process boundary: other Python
+threads share its GIL, so use it with the virtual clock, or accept the
+extra lateness (CPython's switch interval is 5 ms).
+"""
+
+from __future__ import annotations
+
+import threading
+
+from hapticbox.common.params import ParameterSet
+from hapticbox.target.device.sim import SimDevice
+from hapticbox.target.loop.loop import Loop
+from hapticbox.target.loop.process import LoopProcessError
+from hapticbox.target.loop.telemetry import TelemetryRing
+
+
+class LoopThread:
+    """A simulated-device loop on a thread."""
+
+    def __init__(
+        self, pset: ParameterSet, *, revision: int = 1, realtime: bool = False, capacity: int = 1 << 15
+    ) -> None:
+        self.pset = pset
+        self.revision = revision
+        self.ring = TelemetryRing(capacity)
+        device = SimDevice(pset.sim, period=1.0 / pset.loop.rate)
+        self.loop = Loop(device, pset, realtime=realtime, revision=revision, ring=self.ring)
+        self.control = self.loop.control
+        self.report: list[str] = []
+        self._started = threading.Event()
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._main, name="hbox-loop", daemon=True)
+
+    def _main(self) -> None:
+        try:
+            self.loop.run(on_started=self._started.set)
+        except BaseException as e:  # the loop made its outputs safe before this
+            self._error = e
+            self._started.set()
+        finally:
+            self.loop.shutdown()
+
+    def start(self, timeout: float = 10.0) -> None:
+        self._thread.start()
+        if not self._started.wait(timeout) or self._error is not None:
+            raise LoopProcessError(f"loop thread did not start: {self._error!r}")
+        self.report = list(self.loop.clock.report)
+
+    def alive(self) -> bool:
+        return self._thread.is_alive()
+
+    def deploy(self, pset: ParameterSet, revision: int, timeout: float = 10.0) -> None:
+        self.loop.deploy(pset, revision)  # validates and compiles here; swapped at a tick
+        self.pset = pset
+        self.revision = revision
+
+    def stats(self, timeout: float = 5.0) -> tuple[dict[str, float], str, str]:
+        return self.loop.stats(), self.loop.safety.state.name, self.loop.safety.fault.name
+
+    def close(self, timeout: float = 5.0) -> None:
+        self.control.exit()
+        if self._thread.is_alive():
+            self._thread.join(timeout)
