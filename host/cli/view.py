@@ -24,8 +24,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             "listens on 127.0.0.1 only unless --listen says otherwise, and dies with this command."
         ),
     )
-    what = p.add_mutually_exclusive_group(required=True)
-    what.add_argument("device", nargs="?", metavar="ID", help="a device over Zenoh (not available yet)")
+    what = p.add_mutually_exclusive_group()
+    what.add_argument(
+        "device",
+        nargs="?",
+        metavar="ID",
+        help="a target over Zenoh (may be omitted when exactly one is on the network)",
+    )
     what.add_argument("--local", action="store_true", help="simulate the device in this process")
     what.add_argument("--replay", metavar="RUN.h5", help="write an HTML animation of a recording")
     p.add_argument("-o", "--output", metavar="run.html", help="--replay: output page (default RUN.html)")
@@ -36,6 +41,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--listen", default="127.0.0.1", metavar="HOST", help="web server address (127.0.0.1)")
     p.add_argument("--port", type=int, default=None, help="web server port (default 7000 or next free)")
     p.add_argument("--rate", type=float, default=60.0, help="scene refresh rate, Hz, ≥ 30 (default 60)")
+    p.add_argument(
+        "--zenoh",
+        metavar="FILE",
+        help="Zenoh JSON5 config for a target (default: $HBOX_ZENOH_CONFIG, else tcp/127.0.0.1:7447)",
+    )
+    p.add_argument("--connect", metavar="ENDPOINT", action="append", help="Zenoh endpoint (repeatable)")
+    p.add_argument("--timeout", type=float, default=2.0, help="request timeout, s (default 2)")
     p.set_defaults(func=run)
 
 
@@ -44,9 +56,53 @@ def run(args: argparse.Namespace) -> int:
         return _replay(args)
     if args.local:
         return _local(args)
-    raise HapticBoxError(
-        f"viewing device {args.device!r} over Zenoh is not available yet: use --local or --replay"
-    )
+    return _remote(args)
+
+
+def _remote(args: argparse.Namespace) -> int:
+    import time
+
+    from hapticbox.host.cli.connect import client
+    from hapticbox.host.scene.live import LiveView
+
+    if args.rate < 30:
+        raise HapticBoxError(f"--rate {args.rate:g}: the scene refreshes at 30 Hz or more")
+    if args.seconds is not None and args.seconds <= 0:
+        raise HapticBoxError(f"--seconds {args.seconds:g}: must be > 0")
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _terminate)
+    with client(args) as c:
+        target = c.resolve(args.device, timeout=min(args.timeout, 2.0))
+        view = LiveView(c, target, listen=args.listen, port=args.port, rate=args.rate)
+        try:
+            print(f"meshcat: {view.url}", flush=True)
+            print(
+                f"hbox view: {target}, set {view.pset.name or '(unnamed)'} revision {view.revision}; "
+                "Ctrl-C to stop",
+                file=sys.stderr,
+                flush=True,
+            )
+            end = None if args.seconds is None else time.monotonic() + args.seconds
+            shown = 0
+            try:
+                while end is None or time.monotonic() < end:
+                    time.sleep(0.1)
+                    if view.rebuilds != shown:
+                        shown = view.rebuilds
+                        print(
+                            f"hbox view: revision {view.revision} applied to the scene",
+                            file=sys.stderr,
+                            flush=True,
+                        )
+                    if view.driver.error is not None:
+                        raise HapticBoxError(f"scene update failed: {view.driver.error!r}")
+            except KeyboardInterrupt:
+                pass
+        finally:
+            frames = view.driver.frames
+            view.close()
+    print(f"hbox view: {frames} scene frames, {view.rebuilds} rebuilds after deploys", file=sys.stderr)
+    return 0
 
 
 def _replay(args: argparse.Namespace) -> int:

@@ -25,7 +25,8 @@ import numpy as np
 import pytest
 from hapticbox.host.cli.main import main as hbox
 from hapticbox.host.recording import Recorder, RunInfo
-from hapticbox.host.scene.builder import case_study_set
+from hapticbox.host.rig import free_port
+from hapticbox.host.scene.builder import CASE_STUDY_TOML, case_study_set
 from hapticbox.target.device.sim import SimDevice
 from hapticbox.target.loop.loop import Loop
 from hapticbox.target.loop.telemetry import CHANNELS
@@ -178,10 +179,85 @@ def test_replay_page_renders_offline(chromium: str, tmp_path: Path) -> None:
 def test_view_usage_errors_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert hbox(["view", "--replay", str(tmp_path / "none.h5")]) == 2
     assert "does not exist" in capsys.readouterr().err
-    assert hbox(["view", "dev-1"]) == 2
-    assert "not available yet" in capsys.readouterr().err
+    nobody = f"tcp/127.0.0.1:{free_port()}"
+    assert hbox(["view", "dev-1", "--connect", nobody]) == 2
+    assert "cannot open the zenoh session" in capsys.readouterr().err
     assert hbox(["view", "--local", "--rate", "10"]) == 2
     assert "30 Hz" in capsys.readouterr().err
     with pytest.raises(SystemExit) as e:
-        hbox(["view"])
+        hbox(["view", "--local", "--replay", "x.h5"])
     assert e.value.code == 2
+
+
+def test_remote_scene_of_a_running_target(chromium: str, tmp_path: Path, procs: Any) -> None:
+    """`hbox view ID` on an hbox-target process: drawn, moving, reshaped by a deploy."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    set_file = tmp_path / "case.toml"
+    set_file.write_text(CASE_STUDY_TOML)
+    exe = Path(sys.executable).parent / "hbox-target"
+    target = subprocess.Popen(
+        [str(exe), "--id", "scene", "--listen", endpoint, "--set", str(set_file)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    view = None
+    try:
+        assert target.stdout is not None
+        procs.read_line_with(target.stdout, "ready", 30.0)
+        assert hbox(["start", "scene", "--detach", "--connect", endpoint]) == 0  # watchdog off in the set
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        view = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "hapticbox.host.cli.main",
+                "view",
+                "scene",
+                "--connect",
+                endpoint,
+                "--seconds",
+                "90",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+        assert view.stdout is not None
+        url = procs.read_line_with(view.stdout, "meshcat: ", 30.0).split("meshcat: ", 1)[1].strip()
+        assert url.startswith("http://127.0.0.1:")
+        _wait_http(url, 10.0)
+        shots = []
+        for i in range(3):
+            c = classify(screenshot(chromium, url, tmp_path / f"remote{i}.png"))
+            _assert_drawn(c, f"remote shot {i}")
+            shots.append(c)
+            if i == 1 and abs(shots[1]["centroid"][0] - shots[0]["centroid"][0]) > 4.0:
+                break
+        xs = [c["centroid"][0] for c in shots]
+        assert max(xs) - min(xs) > 4.0, f"the mass did not move between shots: {shots}"
+        # a deploy with a larger pinion and a stiffer spring reshapes the scene
+        assert (
+            hbox(
+                [
+                    "set",
+                    "environment.pinion_radius=0.04",
+                    "environment.linear_stiffness=2000",
+                    "--connect",
+                    endpoint,
+                ]
+            )
+            == 0
+        )
+        assert view.stderr is not None
+        procs.read_line_with(view.stderr, "applied to the scene", 10.0)
+        assert view.poll() is None
+        view.send_signal(signal.SIGINT)
+        _, err = view.communicate(timeout=20)
+        assert "1 rebuilds after deploys" in err, err
+    finally:
+        if view is not None and view.poll() is None:
+            view.kill()
+        target.send_signal(signal.SIGTERM)
+        target.communicate(timeout=20)
