@@ -3,7 +3,9 @@
 ``hbox bench estimators`` runs every registered motion estimator over
 simulated traces (or trace files) and writes a markdown table, a CSV of all
 metrics and figures; the computation is in :mod:`hapticbox.host.bench.estimators`.
-Further benches (``hbox bench loop``) register beside it in :func:`register`.
+``hbox bench loop`` runs the daemon's real-time loop (``hbox-target`` as a child,
+recorded by ``hbox record`` in another process) against same-run baselines; the
+computation is in :mod:`hapticbox.host.bench.loop`.
 """
 
 from __future__ import annotations
@@ -20,11 +22,12 @@ from hapticbox.common.params import OPERATOR_SCRIPTS, ParameterSet, parse_assign
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "bench",
-        help="benchmarks: `hbox bench estimators` (motion estimation)",
+        help="benchmarks: `hbox bench estimators` (motion estimation), `hbox bench loop` (real-time loop)",
         description="Run a benchmark; see `hbox bench BENCH --help`.",
     )
     benches = p.add_subparsers(dest="bench", metavar="BENCH", required=True)
     _register_estimators(benches)
+    _register_loop(benches)
 
 
 def _positive_float(text: str) -> float:
@@ -150,6 +153,97 @@ def run_estimators(args: argparse.Namespace) -> int:
     print(
         f"wrote {len(written)} files to {out}/ (results.md, metrics.csv, {len(written) - 2} figures) "
         f"in {time.perf_counter() - t0:.1f} s",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def _rate(text: str) -> float:
+    v = _positive_float(text)
+    if v > 20_000:
+        raise argparse.ArgumentTypeError(f"{text!r} is out of range: must be ≤ 20000 Hz")
+    return v
+
+
+_BASELINES = {"both": ("loop", "sleep"), "loop": ("loop",), "sleep": ("sleep",), "none": ()}
+
+
+def _register_loop(benches: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = benches.add_parser(
+        "loop",
+        help="the real-time loop as deployed: misses, lateness, body time, lost samples, vs baselines",
+        description=(
+            "Start hbox-target as a child process on a free loopback port (simulated device, watchdog "
+            "on), start it with heartbeats from the bench, record its published telemetry with "
+            "`hbox record` in another process, and report deadline misses (late > T/2), wake lateness "
+            "p50/p99/p99.9/max, body time, samples lost in the recording, the machine's load and what "
+            "the clock could set up. Then, for the same duration each, the baselines: the same loop "
+            "process alone (no daemon, no Zenoh, no recorder) and a plain time.sleep loop, side by side "
+            "as ratios. Writes DIR/results.md, DIR/results.json, DIR/lateness.png (and DIR/run.h5). "
+            "Progress goes to stderr."
+        ),
+    )
+    p.add_argument("--rate", type=_rate, default=1000.0, help="loop rate, Hz (default 1000)")
+    p.add_argument(
+        "--seconds", type=_positive_float, default=60.0, help="duration of each phase, s (default 60)"
+    )
+    p.add_argument(
+        "--no-record",
+        action="store_true",
+        help="no `hbox record` process: the bench subscribes to the telemetry itself",
+    )
+    p.add_argument(
+        "--clock",
+        choices=["realtime", "virtual"],
+        default="realtime",
+        help="the loop's clock (default realtime)",
+    )
+    p.add_argument(
+        "--baseline",
+        choices=list(_BASELINES),
+        default="both",
+        help="same-run baselines: both (default), loop (the loop process alone), sleep (a time.sleep "
+        "loop), none",
+    )
+    p.add_argument("--no-plots", action="store_true", help="skip the histogram PNG")
+    p.add_argument("-o", "--output", default="bench-loop", metavar="DIR", help="output directory")
+    p.set_defaults(func=run_loop)
+
+
+def _loop_command(args: argparse.Namespace) -> str:
+    parts = ["hbox", "bench", "loop", "--rate", f"{args.rate:g}", "--seconds", f"{args.seconds:g}"]
+    if args.no_record:
+        parts.append("--no-record")
+    if args.clock != "realtime":
+        parts += ["--clock", args.clock]
+    if args.baseline != "both":
+        parts += ["--baseline", args.baseline]
+    if args.no_plots:
+        parts.append("--no-plots")
+    parts += ["-o", args.output]
+    return " ".join(shlex.quote(p) for p in parts)
+
+
+def run_loop(args: argparse.Namespace) -> int:
+    from hapticbox.host.bench import loop as bl
+
+    out = Path(args.output)
+    bench = bl.run_bench(
+        args.rate,
+        args.seconds,
+        out,
+        record=not args.no_record,
+        clock=args.clock,
+        baselines=_BASELINES[args.baseline],
+        command=_loop_command(args),
+        progress=sys.stderr,
+    )
+    written = bl.write_all(bench, out, plots=not args.no_plots)
+    target = bench.phase("target")
+    met = target is not None and bl.goal_met(target.stats)
+    print(
+        f"wrote {', '.join(p.name for p in written)} to {out}/ in {bench.wall:.1f} s; goal (0 misses, "
+        f"p99.9 ≤ 50 µs) {'met' if met else 'NOT met'} by the target",
         file=sys.stderr,
     )
     return 0
