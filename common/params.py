@@ -72,6 +72,7 @@ OPERATOR_SCRIPTS = (
     "low-velocity",
     "high-velocity",
     "regions",
+    "demo",
     "csv",
 )
 #: Faults the simulator can inject.
@@ -194,6 +195,13 @@ class PassivityParams:
     """Passivity observer/controller (Hannaford and Ryu 2002)."""
 
     enabled: bool = _f(False, "", "observe port energy and add damping to keep it non-negative")
+    port: str = _f(
+        "motor",
+        "",
+        "motor | transducer: the port observed, τ_out·Δθ (motor, needs no operator) or "
+        "τ_meas·Δθ (the operator's port through the transducer); Δθ from encoder counts",
+        choices=("motor", "transducer"),
+    )
     max_damping: float = _f(
         2.0, "N·m·s/rad", "the largest damping the controller may add", ge=0.0, le=100.0, source="[assumed]"
     )

@@ -18,6 +18,7 @@ from hapticbox.common import __version__
 from hapticbox.common.errors import HapticBoxError
 from hapticbox.host.cli import (
     bench,
+    demo,
     estimate,
     estimators,
     export,
@@ -35,6 +36,7 @@ from hapticbox.host.cli import (
 
 def _commands() -> list[ModuleType]:
     return [
+        demo,
         trace,
         estimate,
         estimators,

@@ -20,6 +20,9 @@ low-velocity   sine of peak velocity 0.3 rad/s at 0.1 Hz, eased in over 0.5 s
 high-velocity  sine of peak velocity 8 rad/s at 1 Hz, eased in over 0.5 s
 flick-release  hold 0.5 s, ease to −0.3 rad by 1.0 s, flick towards +0.5 rad in
                0.12 s and let go at its middle (≈ 10 rad/s); the knob coasts
+demo           5 s cycles for ``hbox demo``: grasp at rest, turn to +0.6 rad, turn
+               back to −0.4 rad, flick towards +0.6 rad and let go at the flick's
+               middle (≈ 7.9 rad/s), leave the knob free for 2.6 s, grasp again
 regions        the estimator bench's profile, in 10 s cycles: 1 s standstill,
                4 s out and back at low velocity (peak 0.2 rad/s, 0.25 rad),
                1 s standstill, 3 s at high
@@ -107,6 +110,22 @@ def _flick(t: float) -> Intent:
     return 0.5, 0.0, False
 
 
+def _demo(t: float) -> Intent:
+    tau = t % 5.0
+    if tau < 0.5:
+        return 0.0, 0.0, True
+    if tau < 1.5:
+        th, om = _cos_move(tau, 0.5, 1.5, 0.0, 0.6)
+        return th, om, True
+    if tau < 2.3:
+        th, om = _cos_move(tau, 1.5, 2.3, 0.6, -0.4)
+        return th, om, True
+    if tau < 2.4:
+        th, om = _cos_move(tau, 2.3, 2.5, -0.4, 0.6)
+        return th, om, True
+    return 0.0, 0.0, False
+
+
 class _CsvScript:
     def __init__(self, path: str) -> None:
         try:
@@ -146,6 +165,7 @@ _SCRIPTS: dict[str, Callable[[float], Intent]] = {
     "high-velocity": _eased_sine(8.0, 1.0),
     "flick-release": _flick,
     "regions": _regions,
+    "demo": _demo,
 }
 
 

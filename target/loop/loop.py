@@ -2,7 +2,8 @@
 
 * **read**: the device (:class:`~hapticbox.target.device.base.Device`);
 * **estimate**: the set's motion estimator, and the transducer's scalar Kalman filter;
-* **control**: the set's mode rendering its environment, then the passivity controller;
+* **control**: the set's mode rendering its environment, then the passivity controller
+  (observing the encoder's count and the raw transducer torque, told what was written);
 * **safety → write**: :class:`~hapticbox.target.safety.SafetyLayer`, the only writer.
 
 Other threads (or, through shared memory, other processes) talk to the loop
@@ -34,6 +35,7 @@ from hapticbox.target.control import environment as envmod
 from hapticbox.target.control import modes
 from hapticbox.target.control.passivity import PassivityController
 from hapticbox.target.device.base import Device, DeviceReading
+from hapticbox.target.device.plant import PlantModel
 from hapticbox.target.device.sim import SimDevice
 from hapticbox.target.estimation import registry
 from hapticbox.target.estimation.base import EncoderSpec, Estimator
@@ -102,6 +104,7 @@ class Bundle:
     passivity: PassivityController | None
     tfilter: TransducerFilter
     mode_code: float
+    plant: PlantModel | None = None  # a simulated device's new operator/faults/seed, if changed
 
 
 def compile_set(pset: ParameterSet, device: Device, revision: int, previous: Bundle | None = None) -> Bundle:
@@ -121,6 +124,19 @@ def compile_set(pset: ParameterSet, device: Device, revision: int, previous: Bun
                 )
             ]
         )
+    plant = None
+    if isinstance(device, SimDevice) and previous is not None and pset.sim != previous.pset.sim:
+        if pset.sim.plant != previous.pset.sim.plant:
+            raise ParameterError(
+                [
+                    (
+                        "sim.plant",
+                        "the simulated plant is fixed while the target runs: "
+                        "restart hbox-target with --set to change it",
+                    )
+                ]
+            )
+        plant = PlantModel(pset.sim)  # operator script, faults or seed: swapped at the tick
     spec = EncoderSpec(counts_per_rev=device.counts_per_rev, timebase_hz=device.timebase_hz, period=period)
     same_est = previous is not None and previous.pset.estimator == pset.estimator
     try:
@@ -146,9 +162,20 @@ def compile_set(pset: ParameterSet, device: Device, revision: int, previous: Bun
                 )
             ]
         )
-    pc = PassivityController(period, pset.passivity.max_damping) if pset.passivity.enabled else None
+    pc = (
+        PassivityController(period, pset.passivity.max_damping, spec.step, pset.passivity.port)
+        if pset.passivity.enabled
+        else None
+    )
     return Bundle(
-        pset, revision, estimator, controller, pc, TransducerFilter(), float(MODE_CODES[pset.controller.mode])
+        pset,
+        revision,
+        estimator,
+        controller,
+        pc,
+        TransducerFilter(),
+        float(MODE_CODES[pset.controller.mode]),
+        plant,
     )
 
 
@@ -243,11 +270,13 @@ class Loop:
             safety.configure(
                 pending.pset.safety,
                 pending.pset.controller.switch_ramp,
-                now=self.device.read().t if False else self._t_last,
+                now=self._t_last,
             )
             if pending.estimator is not self.bundle.estimator:
                 pending.tfilter.x = self.bundle.tfilter.x
                 pending.tfilter.P = self.bundle.tfilter.P
+            if pending.plant is not None and isinstance(self.device, SimDevice):
+                self.device.model = pending.plant
             self.bundle = pending
         b = self.bundle
         ctl = self._ctl
@@ -280,7 +309,7 @@ class Loop:
         tau = b.controller.update(est, tau_meas)  # control
         pc = b.passivity
         if pc is not None:
-            tau = pc.apply(tau, est.velocity)
+            tau = pc.apply(tau, r.count, tau_meas_raw)
         if late > 0.5 * self.period:  # deadline miss
             self.misses += 1
             self.ring.flat[MISSES] = self.misses
@@ -296,6 +325,8 @@ class Loop:
             self.max_lateness = late
             self.ring.flat[MAX_LATENESS] = late
         out = safety.apply(now, tau, est.velocity, r)  # safety → write
+        if pc is not None:
+            pc.written(out)  # the torque held until the next tick: the motor port's τ_out
 
         # telemetry: one row, stored element by element into the preallocated ring
         ring = self.ring

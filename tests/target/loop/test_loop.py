@@ -158,3 +158,15 @@ def test_the_rate_is_configurable_and_used() -> None:
     t = loop.ring.latest(100)[:, INDEX["t"]]
     np.testing.assert_allclose(np.diff(t), 5e-4)
     assert loop.bundle.estimator.spec.period == 5e-4
+
+
+def test_a_deploy_can_change_the_simulated_operator_but_not_the_plant() -> None:
+    loop = make_loop({"sim.operator.script": "hold"})
+    loop.start()
+    loop.run(ticks=100)
+    assert loop.device.truth().omega[2] == 0.0  # type: ignore[attr-defined]
+    loop.deploy(loop.pset.with_values({"sim.operator.script": "fast-sweep"}), revision=2)
+    loop.run(ticks=300)
+    assert abs(loop.device.truth().omega[2]) > 0.1  # type: ignore[attr-defined]
+    with pytest.raises(ParameterError, match="sim.plant: the simulated plant is fixed"):
+        loop.deploy(loop.pset.with_values({"sim.plant.chain_compliance": True}), revision=3)

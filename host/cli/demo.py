@@ -1,0 +1,62 @@
+"""``hbox demo``: the whole system on the simulated device (see :mod:`hapticbox.host.demo`)."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from types import FrameType
+
+from hapticbox.host.demo import DEMO_SETS
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "demo",
+        help="run the whole system on the simulated Haptic Box: target, scene, recording, plots",
+        description="Start a simulated target, deploy the thesis' disk set, let the simulated "
+        "operator grasp, turn, flick and release the knob, show the meshcat scene, record the run, "
+        "write plots and print a summary. Ctrl-C stops everything cleanly.",
+    )
+    p.add_argument(
+        "--mode",
+        choices=list(DEMO_SETS),
+        default="impedance",
+        help="control mode (default impedance): the matching set of deploy/params/",
+    )
+    p.add_argument("--seconds", type=float, default=10.0, help="how long to run, s (default 10)")
+    p.add_argument(
+        "-o",
+        "--output",
+        default="demo-out",
+        metavar="DIR",
+        help="where the recording and plots go (default demo-out)",
+    )
+    p.add_argument("--no-browser", action="store_true", help="print the scene's URL, open nothing")
+    p.add_argument(
+        "--listen",
+        default="127.0.0.1",
+        metavar="HOST",
+        help="the scene's web server address (default 127.0.0.1)",
+    )
+    p.set_defaults(func=run)
+
+
+def _terminate(signum: int, frame: FrameType | None) -> None:
+    raise KeyboardInterrupt
+
+
+def run(args: argparse.Namespace) -> int:
+    from hapticbox.host.demo import run_demo
+
+    signal.signal(signal.SIGTERM, _terminate)  # cleanup runs as for Ctrl-C
+    result = run_demo(
+        args.mode, args.seconds, args.output, open_browser=not args.no_browser, listen=args.listen
+    )
+    print(result.summary)
+    print("plots: " + ", ".join(str(p) for p in result.plots))
+    return 0 if result.samples and not result.faults else 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(run(argparse.Namespace()))
