@@ -48,6 +48,8 @@ class Config:
     settings: Mapping[str, Scalar] = field(default_factory=dict)
     kp_force: float | None = None  # None: the set's default (thesis −0.2)
     passivity: bool = False
+    #: the port the passivity observer watches (``passivity.port``), if ``passivity``
+    passivity_port: str = "motor"
     case: str = "firm"
     seconds: float = 2.0
     seed: int = 0
@@ -71,6 +73,7 @@ class Config:
             "controller.mode": self.mode,
             "estimator.name": self.estimator,
             "passivity.enabled": self.passivity,
+            "passivity.port": self.passivity_port,
             "safety.watchdog": False,
             "sim.seed": self.seed,
         }
@@ -96,7 +99,7 @@ class Config:
             else ""
         )
         kp = f", K_p={self.kp_force:g}" if self.mode == "impedance-ff" and self.kp_force is not None else ""
-        pc = ", passivity on" if self.passivity else ""
+        pc = f", passivity on ({self.passivity_port} port)" if self.passivity else ""
         return f"{self.mode}{kp}, {est}{pc}, operator {self.case}"
 
 

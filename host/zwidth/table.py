@@ -13,7 +13,9 @@ I_max sweeps I alone, k_max sweeps k alone. Two estimator settings:
 * **ours**: :data:`BEST` (the estimator and settings that rendered the
   widest range on this plant), the same K_p.
 
-Each with and without the passivity controller (max damping 2 N·m·s/rad).
+Each without the passivity controller, and with it (max damping 2 N·m·s/rad)
+observing the motor port and the transducer port
+(:mod:`hapticbox.target.control.passivity`).
 """
 
 from __future__ import annotations
@@ -29,6 +31,9 @@ THESIS_KP = -0.2
 THESIS_ESTIMATOR: tuple[str, Mapping[str, Scalar]] = ("kf_ca_thesis", {})
 #: our best estimator on this plant (see BENCHMARKS.md, "Stability (Z-width)")
 BEST: tuple[str, Mapping[str, Scalar]] = ("kf_ca_thesis", {"q": 0.01})
+
+#: the passivity controller's rows: off, then each port
+PC_VARIANTS: tuple[str | None, ...] = (None, "motor", "transducer")
 
 THESIS_ROWS = {
     "impedance": "oscillation from b ≈ 1.5, I ≈ 0.0045; no stiffness limit found (6.4.1)",
@@ -49,13 +54,14 @@ def configurations(seconds: float = 2.0, case: str = "firm") -> list[tuple[str, 
     out = []
     for label, (est, settings) in (("thesis", THESIS_ESTIMATOR), ("ours", BEST)):
         for mode in ("impedance", "impedance-ff", "admittance"):
-            for pc in (False, True):
+            for pc in PC_VARIANTS:
                 cfg = sweep.Config(
                     mode=mode,
                     estimator=est,
                     settings=dict(settings),
                     kp_force=THESIS_KP if mode == "impedance-ff" else None,
-                    passivity=pc,
+                    passivity=pc is not None,
+                    passivity_port=pc or "motor",
                     case=case,
                     seconds=seconds,
                 )
@@ -92,8 +98,9 @@ def render(rows: list[Row]) -> str:
         )
         mode = c.mode + (f" K_p={c.kp_force:g}" if c.kp_force is not None else "")
         L = r.limits
+        pc = c.passivity_port if c.passivity else "off"
         lines.append(
-            f"| {mode} | {THESIS_ROWS[c.mode]} | {r.label}: {est} | {'on' if c.passivity else 'off'} | "
+            f"| {mode} | {THESIS_ROWS[c.mode]} | {r.label}: {est} | {pc} | "
             f"{_fmt(L.b_max, L.b_top, 2)} | {_fmt(L.I_max, L.I_top, 5)} | {_fmt(L.k_max, L.k_top, 0)} |"
         )
     return "\n".join(lines)

@@ -16,7 +16,8 @@ on its first tick and never stopped, for G points at once:
   k·θ_r = τ_meas per point, then PD) — rendering a disk (``rack`` is mapped
   to its disk, I = m·r², b = c·r², k = K·r²; the one-sided wall is refused);
 * **passivity**: :class:`~hapticbox.target.control.passivity.PassivityController`
-  on arrays, if the set enables it;
+  on arrays, if the set enables it (either port: the count increment and the raw
+  transducer torque, the motor port with the torque written on the previous tick);
 * **safety → write**: as :class:`~hapticbox.target.safety.layer.SafetyLayer`
   in RUNNING: a velocity estimate above the limit (or NaN) or a non-finite
   torque trips the point (latched: zero torque from that tick, enable off);
@@ -61,6 +62,8 @@ CHANNELS = (
     "tau_motor",
     "tau_transducer",
     "tau_hand",
+    "pc_energy",
+    "pc_damping",
 )
 
 Number = float | npt.NDArray[np.float64]
@@ -209,8 +212,12 @@ class BatchLoop:
         )
         self.passivity = pset.passivity.enabled
         self.pc_max = pset.passivity.max_damping
+        self.pc_motor = pset.passivity.port == "motor"
+        self.step = spec.step
         self.energy = np.zeros(n)
         self.pc_damping = np.zeros(n)
+        self._pc_count: Array | None = None  # c(n−1); None: no tick yet
+        self._pc_meas = np.zeros(n)  # τ_m(n−1), N·m
         tpv = m.torque_per_volt()
         self.torque_per_volt = tpv
         self.limit = min(pset.safety.torque_limit, abs(tpv) * m.ref_limit)
@@ -237,7 +244,8 @@ class BatchLoop:
         pl.step(self.reference, self.enable)  # read
         est = self.estimator
         est.update(pl.count, pl.t)  # estimate
-        tau_meas = self.tfilter.update(pl.transducer_v * pl.model.K_t)
+        tau_meas_raw = pl.transducer_v * pl.model.K_t
+        tau_meas = self.tfilter.update(tau_meas_raw)
         self.tau_meas = tau_meas
         pos, vel, acc = est.position, est.velocity, est.acceleration
         if self.admittance is not None:  # control
@@ -251,18 +259,7 @@ class BatchLoop:
             self.tau_ref = ref
             tau = -ref if self.mode == "impedance" else -(ref + self.kp_force * (ref - tau_meas))
         if self.passivity:  # passivity observer and controller
-            T = self.period
-            e = self.energy - T * tau * vel
-            w2 = vel * vel
-            need = (e < 0.0) & (w2 > 0.0)
-            alpha = np.zeros(self.n)
-            if need.any():
-                alpha = np.minimum(np.divide(-e, T * w2, out=np.zeros(self.n), where=need), self.pc_max)
-                alpha = np.where(need, alpha, 0.0)
-                tau = np.where(need, tau - alpha * vel, tau)
-                e = np.where(need, e + T * alpha * w2, e)
-            self.energy = e
-            self.pc_damping = alpha
+            tau = self._passivity(tau, pl.count, tau_meas_raw)
         self.tau_cmd = tau
         # safety: trip on the velocity limit (NaN too) or a non-finite torque; saturate; write
         bad = ~(np.abs(vel) <= self.velocity_limit) | ~np.isfinite(tau)
@@ -279,6 +276,33 @@ class BatchLoop:
         self.ticks += 1
         if self.record:
             self._record()
+
+    def _passivity(self, tau: Array, count: Array, tau_meas_raw: Array) -> Array:
+        """:meth:`PassivityController.apply <hapticbox.target.control.passivity.PassivityController.apply>`
+        on arrays, the same expressions element by element; ``self.tau_out`` is still the
+        torque written on the previous tick."""
+        prev = self._pc_count
+        self._pc_count = count.copy()
+        d = (count - prev) * self.step if prev is not None else np.zeros(self.n)
+        e = self.energy
+        if self.pc_motor:
+            e = e - self.tau_out * d
+            e_next = e - tau * d
+        else:
+            m = np.where(tau_meas_raw == tau_meas_raw, tau_meas_raw, 0.0)
+            e = e + 0.5 * (self._pc_meas + m) * d
+            self._pc_meas = m
+            e_next = e
+        self.energy = e
+        need = (e_next < 0.0) & (d != 0.0)
+        alpha = np.zeros(self.n)
+        if need.any():
+            T = self.period
+            v = np.where(need, d, 1.0) / T
+            alpha = np.where(need, np.minimum(-e_next / (T * v * v), self.pc_max), 0.0)
+            tau = np.where(need, tau - alpha * v, tau)
+        self.pc_damping = alpha
+        return tau
 
     def _record(self) -> None:
         pl = self.plant
@@ -301,6 +325,8 @@ class BatchLoop:
             "tau_motor": lambda: pl.model.torque_per_amp * pl.current,
             "tau_transducer": lambda: pl.tau_transducer,
             "tau_hand": lambda: pl.tau_hand,
+            "pc_energy": lambda: self.energy,
+            "pc_damping": lambda: self.pc_damping,
         }
         for c in self.record:
             self.trace[c].append(np.array(values[c](), dtype=float))

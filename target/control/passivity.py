@@ -1,48 +1,138 @@
 """Passivity observer and controller (Hannaford and Ryu 2002), on top of any mode.
 
-The observer integrates the energy that flows *into* the device port from
-the operator, with the knob torque τ_knob the device applies and the knob
-velocity θ̇::
+The observer (PO) integrates the energy that flows *into* the device through
+one port; a passive device never gives back more than it received, so that
+energy stays ≥ 0. The controller (PC) adds just enough damping to bring it
+back when it does not.
 
-    E(n) = −T·Σ_{j≤n} τ_knob(j)·θ̇(j)           [J]
+**What is measured.** Both ports pair a torque with the knob's displacement
+over one period, from the encoder:
 
-A passive rendering never gives back more than it received, so E ≥ 0. When
-a tick would make E negative, the controller adds just enough damping::
+    Δθ(n) = Δ·(c(n) − c(n−1))              [rad]   (Δ = 2π/counts per rev)
 
-    α(n) = −E(n)/(T·θ̇(n)²),  capped at α_max,   τ_knob ← τ_knob − α·θ̇
+The torque the loop wrote at tick n−1 is held (zero-order hold) over
+[t(n−1), t(n)], so Δθ(n) is exactly the displacement during which that torque
+acted, and the work it did is τ·Δθ(n) up to one count of quantisation: no
+velocity estimate, and so none of the rendering estimator's lag, enters the
+observer. (An observer that integrates τ_knob·ω̂ with the estimate ω̂ the
+rendering uses cannot see the estimator's lag: a damper τ = −b·ω̂ gives
+−τ·ω̂ = b·ω̂² ≥ 0 whatever the lag, while the true port is active.)
 
-and credits the energy it dissipated, E(n) += T·α·θ̇². Energy (J) and the
-damping (N·m·s/rad) are kept for telemetry. θ̇ is the estimate: the device
-has no other.
+``port = "motor"`` (the default), the port between the rendering and the
+mechanism, with τ_out the knob torque the safety layer wrote::
+
+    E(n) = E(n−1) − τ_out(n−1)·Δθ(n)                                [J]
+
+E ≥ 0 says the controller (estimator, virtual environment, ZOH) is passive
+as a map from the knob's motion to the motor torque; with the passive
+mechanism and a passive operator the loop is then stable. It needs no
+transducer and holds with the knob released. It credits none of the
+mechanism's own friction, so it is conservative.
+
+``port = "transducer"``, the operator port, with τ_m = K_t·V the transducer's
+*raw* reading (the torque the operator puts into the shaft, positive
+towards +θ; raw because the Kalman-filtered τ_meas lags by ~15 ms, which
+would shift the power's phase)::
+
+    E(n) = E(n−1) + ½·(τ_m(n−1) + τ_m(n))·Δθ(n)                     [J]
+
+the energy the operator put into the device behind the transducer (sprocket,
+chain, motor, friction and the rendering): the mechanism's friction and
+stored kinetic energy count in the device's favour, so this observer is less
+conservative. Without an operator it sees nothing to observe: with the knob
+released, τ_m is only the knob's inertia torque (the observer sees the
+knob's kinetic energy leave the device, so it still damps a free
+oscillation, but through a port that carries no operator power), and with
+the transducer absent or disconnected (τ_m NaN or noise) the operator port
+is unobservable: a NaN reading is integrated as zero power. Use the motor
+port then.
+
+**Controller.** With the port velocity of the last period v(n) = Δθ(n)/T
+(the encoder's mean velocity over it: half a period of lag, far less than the
+rendering estimator's) and the energy the next period is predicted to end
+with,
+
+    motor:       Ê = E(n) − τ(n)·Δθ(n)   (the command about to be written, if
+                                          the knob moves as it just did)
+    transducer:  Ê = E(n)                (the operator's next torque is unknown)
+
+the PC adds, when Ê < 0 and v(n) ≠ 0,
+
+    α(n) = min(−Ê/(T·v(n)²), α_max)     [N·m·s/rad]
+    τ(n) ← τ(n) − α(n)·v(n)             [N·m]
+
+which would dissipate the deficit in one period. The observer credits
+nothing itself: the damping torque is part of the written τ_out (motor port)
+or of what the operator feels (transducer port), so its dissipation is
+*measured* on the next ticks like any other torque's. Energy E (J) and the
+added damping α (N·m·s/rad) are kept for telemetry.
 """
 
 from __future__ import annotations
 
+import math
+
+#: the ports the observer can watch (``passivity.port``)
+PORTS = ("motor", "transducer")
+
 
 class PassivityController:
-    __slots__ = ("T", "alpha", "alpha_max", "energy")
+    __slots__ = (
+        "T",
+        "_count",
+        "_meas",
+        "_motor",
+        "_tau_out",
+        "alpha",
+        "alpha_max",
+        "energy",
+        "port",
+        "step",
+    )
 
-    def __init__(self, period: float, max_damping: float) -> None:
+    def __init__(self, period: float, max_damping: float, step: float, port: str = "motor") -> None:
+        if port not in PORTS:
+            raise ValueError(f"passivity port {port!r}: one of {', '.join(PORTS)}")
         self.T = period
         self.alpha_max = max_damping
+        self.step = step  # Δ, rad/count
+        self.port = port
+        self._motor = port == "motor"
         self.reset()
 
     def reset(self) -> None:
         self.energy = 0.0  # E, J
         self.alpha = 0.0  # added damping, N·m·s/rad
+        self._count = math.nan  # c(n−1); NaN: no tick yet
+        self._tau_out = 0.0  # τ_out(n−1), N·m
+        self._meas = 0.0  # τ_m(n−1), N·m
 
-    def apply(self, tau_knob: float, omega: float) -> float:
-        """The knob torque after the PC, N·m."""
-        T = self.T
-        e = self.energy - T * tau_knob * omega
+    def apply(self, tau_knob: float, count: float, tau_meas_raw: float) -> float:
+        """Observe tick n's count (and raw transducer torque); return the knob torque after the PC, N·m."""
+        prev = self._count
+        self._count = count
+        d = (count - prev) * self.step if prev == prev else 0.0  # Δθ(n), rad
+        e = self.energy
+        if self._motor:
+            e -= self._tau_out * d
+            e_next = e - tau_knob * d
+        else:
+            m = tau_meas_raw if tau_meas_raw == tau_meas_raw else 0.0
+            e += 0.5 * (self._meas + m) * d
+            self._meas = m
+            e_next = e
+        self.energy = e
         alpha = 0.0
-        w2 = omega * omega
-        if e < 0.0 and w2 > 0.0:
-            alpha = -e / (T * w2)
+        if e_next < 0.0 and d != 0.0:
+            T = self.T
+            v = d / T
+            alpha = -e_next / (T * v * v)
             if alpha > self.alpha_max:
                 alpha = self.alpha_max
-            tau_knob -= alpha * omega
-            e += T * alpha * w2
-        self.energy = e
+            tau_knob -= alpha * v
         self.alpha = alpha
         return tau_knob
+
+    def written(self, tau_out: float) -> None:
+        """The knob torque the safety layer wrote on this tick, N·m (held until the next)."""
+        self._tau_out = tau_out

@@ -51,13 +51,18 @@ def test_batch_trajectory_follows_the_sequential_loop(mode: str) -> None:
     assert np.abs(rows[:, INDEX["omega_true"]]).max() > 0.2  # the flick really moved the knob
 
 
-@pytest.mark.parametrize(("mode", "passivity"), [("impedance", False), ("impedance-ff", True)])
-def test_batch_and_sequential_classify_a_grid_identically(mode: str, passivity: bool) -> None:
+@pytest.mark.parametrize(
+    ("mode", "passivity", "port"),
+    [("impedance", False, "motor"), ("impedance-ff", True, "motor"), ("impedance", True, "transducer")],
+)
+def test_batch_and_sequential_classify_a_grid_identically(mode: str, passivity: bool, port: str) -> None:
     b = np.array([0.0, 1.0, 2.5, 4.0])
     I = np.array([0.0, 0.003, 0.007, 0.012])
     bb, II = np.meshgrid(b, I)
     cells = {"k": np.full(bb.size, 1.0), "b": bb.ravel(), "I": II.ravel()}
-    cfg = sweep.Config(mode=mode, estimator="kf_ca_thesis", passivity=passivity, seconds=SECONDS)
+    cfg = sweep.Config(
+        mode=mode, estimator="kf_ca_thesis", passivity=passivity, passivity_port=port, seconds=SECONDS
+    )
     res = sweep.run(cfg, cells, workers=1)
     seq = np.array(
         [
@@ -68,6 +73,35 @@ def test_batch_and_sequential_classify_a_grid_identically(mode: str, passivity: 
     np.testing.assert_array_equal(res.stable, seq)
     assert seq.any()
     assert not seq.all()  # the grid spans the boundary: the comparison can fail
+
+
+@pytest.mark.parametrize("port", ["motor", "transducer"])
+@pytest.mark.parametrize("mode", ["impedance", "impedance-ff", "admittance"])
+def test_batch_passivity_controller_follows_the_sequential_one(mode: str, port: str) -> None:
+    """A damper the PC acts on: torque, observed energy and added damping tick by tick."""
+    cfg = sweep.Config(mode=mode, estimator="kf_ca_thesis", passivity=True, passivity_port=port, seconds=0.5)
+    cell = {"k": 1.0, "b": 2.0, "I": 0.001}
+    _, rows = sweep.run_sequential(cfg, cell, record=True)
+    assert rows is not None
+    case = cfg.operator()
+    loop = BatchLoop(
+        cfg.pset(),
+        1,
+        stiffness=cell["k"],
+        damping=cell["b"],
+        inertia=cell["I"],
+        hand_inertia=case.hand_inertia,
+        grasp_damping=case.grasp_damping,
+        grasp_stiffness=case.grasp_stiffness,
+        script=case.script(),
+        record=("tau_out", "pc_energy", "pc_damping"),
+    )
+    loop.run(500)
+    tr = loop.traces()
+    np.testing.assert_allclose(tr["tau_out"][:, 0], rows[:, INDEX["tau_out"]], atol=1e-9)
+    np.testing.assert_allclose(tr["pc_energy"][:, 0], rows[:, INDEX["pc_energy"]], atol=1e-12)
+    np.testing.assert_allclose(tr["pc_damping"][:, 0], rows[:, INDEX["pc_damping"]], atol=1e-9)
+    assert np.abs(rows[:, INDEX["pc_energy"]]).max() > 0.0  # the observer saw the port
 
 
 def test_grid_arrays_are_per_point() -> None:

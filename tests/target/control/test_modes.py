@@ -10,7 +10,6 @@ from hapticbox.common import constants as C
 from hapticbox.common.errors import ParameterError
 from hapticbox.common.params import ParameterSet
 from hapticbox.target.control import environment, modes
-from hapticbox.target.control.passivity import PassivityController
 from hapticbox.target.estimation.base import Estimate
 from hapticbox.target.loop.telemetry import INDEX
 
@@ -102,23 +101,4 @@ def test_admittance_refuses_what_it_cannot_render() -> None:
         modes.Admittance(empty, 1e-3, 1.0, 0.1)
 
 
-def test_passivity_controller_keeps_the_energy_non_negative() -> None:
-    pc = PassivityController(1e-3, max_damping=100.0)
-    rng = np.random.default_rng(1)
-    for _ in range(5000):
-        tau = float(rng.normal()) * 0.5
-        omega = float(rng.normal()) * 2.0
-        out = pc.apply(tau, omega)
-        if pc.alpha < pc.alpha_max:  # below the cap, exactly enough damping
-            assert pc.energy >= -1e-12
-        assert pc.alpha >= 0.0
-        if pc.alpha > 0.0:  # damping opposes motion
-            assert (out - tau) * omega <= 0.0
-
-
-def test_passivity_controller_damping_is_capped() -> None:
-    pc = PassivityController(1e-3, max_damping=0.5)
-    out = pc.apply(1.0, 1.0)  # generating energy at once
-    assert pc.alpha == 0.5
-    assert out == pytest.approx(0.5)
-    assert pc.energy < 0.0  # what the cap could not absorb stays observed
+# the passivity controller's tests are in test_passivity.py
