@@ -24,7 +24,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         default="impedance",
         help="control mode (default impedance): the matching set of deploy/params/",
     )
-    p.add_argument("--seconds", type=float, default=10.0, help="how long to run, s (default 10)")
+    p.add_argument("--seconds", type=float, default=30.0, help="how long to run, s (default 30)")
     p.add_argument(
         "-o",
         "--output",
