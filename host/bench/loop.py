@@ -13,7 +13,12 @@ phases, one after the other, each lasting ``seconds``:
 2. **loop baseline**: the same loop (:class:`~hapticbox.target.loop.process.LoopProcess`,
    same set, same clock) with no daemon, no Zenoh, no telemetry publishing and
    no recorder: the bench drains the ring itself.
-3. **sleep baseline**: a plain ``time.sleep`` pacing loop in a fresh process
+3. **clock baseline**: the real-time clock alone
+   (:class:`~hapticbox.target.loop.clock.RealtimeClock`: sleep, spin, gc frozen,
+   pinned, SCHED_FIFO) in a fresh process with no loop body at all: what the
+   machine gives the best pacing the project has. Stalls seen here are not the
+   loop's doing.
+4. **sleep baseline**: a plain ``time.sleep`` pacing loop in a fresh process
    (no spin, no pinning, no SCHED_FIFO): what the machine gives a naive loop.
 
 The machine is shared and noisy, so the baselines are measured in the same run
@@ -59,7 +64,7 @@ THRESHOLDS = (50e-6, 100e-6, 0.5e-3, 1e-3, 5e-3)
 #: the goal this bench is judged against
 GOAL_MISSES = 0
 GOAL_P999 = 50e-6
-PHASES = ("target", "loop", "sleep")
+PHASES = ("target", "loop", "clock", "sleep")
 
 
 class LoopBenchError(HapticBoxError):
@@ -585,7 +590,57 @@ def run_loop_phase(
     )
 
 
-# --------------------------------------------------------------------------- phase 3: a plain sleep loop
+# --------------------------------------------------------------------------- phase 3: the clock alone
+def _clock_child(period: float, n: int, conn: multiprocessing.connection.Connection) -> None:
+    from hapticbox.target.loop.clock import RealtimeClock
+
+    late = np.empty(n)
+    clock = RealtimeClock(period)
+    clock.start()
+    try:
+        for i in range(n):
+            late[i] = clock.wait()
+    finally:
+        clock.stop()
+    conn.send((list(clock.report), late.tobytes()))
+    conn.close()
+
+
+def run_clock_phase(rate: float, seconds: float, *, progress: TextIO | None = None) -> Phase:
+    """The real-time clock with no loop body, in a fresh process: the machine's floor."""
+    n = round(seconds * rate)
+    load_before = loadavg()
+    cpu0 = cpu_times()
+    _say(progress, f"[clock] the real-time clock alone (no body) for {seconds:g} s")
+    ctx = multiprocessing.get_context("spawn")
+    parent, child = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_clock_child, args=(1.0 / rate, n, child), name="hbox-bench-clock", daemon=True)
+    proc.start()
+    child.close()
+    try:
+        if not parent.poll(seconds + 60.0):
+            raise LoopBenchError("the clock baseline did not finish")
+        report, data = parent.recv()
+        late = np.frombuffer(data, dtype=np.float64).copy()
+    finally:
+        proc.join(5.0)
+        if proc.is_alive():
+            proc.terminate()
+    return Phase(
+        "clock",
+        "the real-time clock alone (sleep + spin, gc frozen, pinned, FIFO) in its own process, no loop body",
+        1.0 / rate,
+        seconds,
+        late,
+        None,
+        report,
+        load_before,
+        loadavg(),
+        {"cpu_ms": cpu_delta(cpu0, cpu_times())},
+    )
+
+
+# --------------------------------------------------------------------------- phase 4: a plain sleep loop
 def _sleep_child(period: float, n: int, conn: multiprocessing.connection.Connection) -> None:
     late = np.empty(n)
     perf = time.perf_counter
@@ -645,7 +700,7 @@ def run_bench(
     *,
     record: bool = True,
     clock: str = "realtime",
-    baselines: Sequence[str] = ("loop", "sleep"),
+    baselines: Sequence[str] = ("loop", "clock", "sleep"),
     command: str = "",
     progress: TextIO | None = None,
 ) -> LoopBench:
@@ -656,6 +711,9 @@ def run_bench(
     if "loop" in baselines:
         phases.append(run_loop_phase(rate, seconds, clock=clock, progress=progress))
         _say(progress, "[loop] " + _one_line(phases[-1]))
+    if "clock" in baselines and clock == "realtime":
+        phases.append(run_clock_phase(rate, seconds, progress=progress))
+        _say(progress, "[clock] " + _one_line(phases[-1]))
     if "sleep" in baselines:
         phases.append(run_sleep_phase(rate, seconds, progress=progress))
         _say(progress, "[sleep] " + _one_line(phases[-1]))

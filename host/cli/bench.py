@@ -165,7 +165,13 @@ def _rate(text: str) -> float:
     return v
 
 
-_BASELINES = {"both": ("loop", "sleep"), "loop": ("loop",), "sleep": ("sleep",), "none": ()}
+_BASELINES = {
+    "all": ("loop", "clock", "sleep"),
+    "loop": ("loop",),
+    "clock": ("clock",),
+    "sleep": ("sleep",),
+    "none": (),
+}
 
 
 def _register_loop(benches: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -178,7 +184,8 @@ def _register_loop(benches: argparse._SubParsersAction[argparse.ArgumentParser])
             "`hbox record` in another process, and report deadline misses (late > T/2), wake lateness "
             "p50/p99/p99.9/max, body time, samples lost in the recording, the machine's load and what "
             "the clock could set up. Then, for the same duration each, the baselines: the same loop "
-            "process alone (no daemon, no Zenoh, no recorder) and a plain time.sleep loop, side by side "
+            "process alone (no daemon, no Zenoh, no recorder), the real-time clock alone (no body) and a "
+            "plain time.sleep loop, side by side "
             "as ratios. Writes DIR/results.md, DIR/results.json, DIR/lateness.png (and DIR/run.h5). "
             "Progress goes to stderr."
         ),
@@ -201,9 +208,9 @@ def _register_loop(benches: argparse._SubParsersAction[argparse.ArgumentParser])
     p.add_argument(
         "--baseline",
         choices=list(_BASELINES),
-        default="both",
-        help="same-run baselines: both (default), loop (the loop process alone), sleep (a time.sleep "
-        "loop), none",
+        default="all",
+        help="same-run baselines: all (default), loop (the loop process alone), clock (the real-time "
+        "clock alone, no body), sleep (a time.sleep loop), none",
     )
     p.add_argument("--no-plots", action="store_true", help="skip the histogram PNG")
     p.add_argument("-o", "--output", default="bench-loop", metavar="DIR", help="output directory")
@@ -216,7 +223,7 @@ def _loop_command(args: argparse.Namespace) -> str:
         parts.append("--no-record")
     if args.clock != "realtime":
         parts += ["--clock", args.clock]
-    if args.baseline != "both":
+    if args.baseline != "all":
         parts += ["--baseline", args.baseline]
     if args.no_plots:
         parts.append("--no-plots")

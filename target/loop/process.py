@@ -14,6 +14,13 @@ the loop and drained by the parent. Only a deploy goes through a pipe, to a
 thread in the child that validates and compiles the set off the tick and
 hands it to the loop's single-slot mailbox.
 
+In the child, before the loop starts: the GIL switch interval drops from
+CPython's 5 ms to :data:`SWITCH_INTERVAL` (100 µs), so a deploy being
+compiled on the second thread delays a tick by about that much at most
+instead of up to 5 ms; and the process's memory is locked (``mlockall``
+current and future), so no tick waits on a page brought back from disk.
+Both are reported with the clock's settings.
+
 If the parent dies, the child gets SIGTERM (``PR_SET_PDEATHSIG``) and ends
 its loop with the outputs safe; if the child dies, the parent sees it
 (:meth:`LoopProcess.alive`).
@@ -27,6 +34,7 @@ import multiprocessing
 import multiprocessing.connection
 import os
 import signal
+import sys
 import threading
 from multiprocessing import shared_memory
 from typing import Any, cast
@@ -38,6 +46,9 @@ from hapticbox.target.loop.loop import CONTROL_SLOTS, Loop, LoopControl
 from hapticbox.target.loop.telemetry import TelemetryRing, ring_bytes
 
 _CONTROL_BYTES = 8 * CONTROL_SLOTS
+#: the loop process's GIL switch interval, s (CPython's default is 5 ms)
+SWITCH_INTERVAL = 100e-6
+_MCL_CURRENT, _MCL_FUTURE = 1, 2
 
 
 class LoopProcessError(HapticBoxError):
@@ -48,6 +59,23 @@ def _set_pdeathsig() -> None:
     with contextlib.suppress(OSError, AttributeError):
         libc = ctypes.CDLL("libc.so.6", use_errno=True)
         libc.prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
+
+
+def _lock_memory() -> str:
+    """mlockall(MCL_CURRENT | MCL_FUTURE); what happened, for the clock's report."""
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:
+            return "memory: locked (mlockall current and future)"
+        return f"memory: not locked ({os.strerror(ctypes.get_errno())})"
+    except (OSError, AttributeError) as e:
+        return f"memory: not locked ({e})"
+
+
+def _realtime_process_settings() -> list[str]:
+    """Settings of the whole loop process (the clock sets those of the loop thread)."""
+    sys.setswitchinterval(SWITCH_INTERVAL)
+    return [f"switch interval: {sys.getswitchinterval() * 1e6:.0f} µs", _lock_memory()]
 
 
 def _child(
@@ -86,9 +114,10 @@ def _child(
             elif msg[0] == "stats":
                 conn.send(("stats", loop.stats(), loop.safety.state.name, loop.safety.fault.name))
 
+    extra = _realtime_process_settings() if realtime else []
     threading.Thread(target=serve, name="hbox-loop-deploy", daemon=True).start()
     try:
-        loop.run(on_started=lambda: conn.send(("ready", list(loop.clock.report))))
+        loop.run(on_started=lambda: conn.send(("ready", [*loop.clock.report, *extra])))
     finally:
         loop.shutdown()
         with contextlib.suppress(Exception):
