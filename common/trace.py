@@ -216,6 +216,7 @@ def read(src: str | Path | TextIO) -> Trace:
         return v
 
     period_default = float(np.median(np.diff(data["t"]))) if len(rows) > 1 else C.SAMPLE_PERIOD
+
     def floats(name: str) -> FloatArray | None:
         return data.get(name)
 
