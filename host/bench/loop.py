@@ -860,7 +860,9 @@ def histogram(bench: LoopBench, path: Path) -> Path:
     for p in bench.phases:
         v = p.late[np.isfinite(p.late)]
         v = np.clip(v, lo, None)
-        ax.hist(v * 1e6, bins=bins * 1e6, histtype="step", label=f"{p.name}: {_one_line(p)}", linewidth=1.2)
+        ax.hist(
+            v * 1e6, bins=list(bins * 1e6), histtype="step", label=f"{p.name}: {_one_line(p)}", linewidth=1.2
+        )
     ax.axvline(GOAL_P999 * 1e6, color="k", linestyle="--", linewidth=0.8, label="goal p99.9 50 µs")
     ax.axvline(0.5 / bench.rate * 1e6, color="r", linestyle=":", linewidth=0.8, label="deadline miss T/2")
     ax.set_xscale("log")

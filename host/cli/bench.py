@@ -231,9 +231,16 @@ def _loop_command(args: argparse.Namespace) -> str:
     return " ".join(shlex.quote(p) for p in parts)
 
 
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
 def run_loop(args: argparse.Namespace) -> int:
+    import signal
+
     from hapticbox.host.bench import loop as bl
 
+    signal.signal(signal.SIGTERM, _interrupt)  # stop the children (target, recorder) on the way out
     out = Path(args.output)
     bench = bl.run_bench(
         args.rate,
