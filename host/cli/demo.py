@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import signal
-import sys
 from types import FrameType
 
 from hapticbox.host.demo import DEMO_SETS
@@ -56,7 +55,3 @@ def run(args: argparse.Namespace) -> int:
     print(result.summary)
     print("plots: " + ", ".join(str(p) for p in result.plots))
     return 0 if result.samples and not result.faults else 1
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(run(argparse.Namespace()))
