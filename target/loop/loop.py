@@ -314,9 +314,9 @@ class Loop:
             self.misses += 1
             self.ring.flat[MISSES] = self.misses
             self.consecutive_misses += 1
-            if self.consecutive_misses >= b.pset.loop.overrun_storm and safety.state in (
-                SafetyState.RUNNING,
-                SafetyState.STOPPING,
+            st = safety.state
+            if self.consecutive_misses >= b.pset.loop.overrun_storm and (
+                st is SafetyState.RUNNING or st is SafetyState.STOPPING
             ):
                 safety.trip(Fault.OVERRUN)
         else:
