@@ -56,13 +56,26 @@ def chromium() -> str:
     pytest.fail("headless Chromium is required for the scene tests: apt-get install -y chromium")
 
 
-def screenshot(chromium: str, url: str, out: Path) -> Path:
-    profile = out.with_suffix(".profile")
-    cmd = [chromium, *FLAGS, f"--user-data-dir={profile}", f"--screenshot={out}", url]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60, check=False)
-    shutil.rmtree(profile, ignore_errors=True)
-    assert out.exists(), f"chromium wrote no screenshot ({proc.returncode}): {proc.stderr[-2000:]}"
-    return out
+def screenshot(chromium: str, url: str, out: Path, attempts: int = 3) -> Path:
+    """One headless screenshot. Headless Chromium now and then hangs at start-up on a loaded
+    machine (seen once in CI on the offline page, which renders in ~1 s otherwise): a hung
+    browser is killed and started afresh, up to ``attempts`` times; what it draws is still
+    checked by the caller."""
+    errors = []
+    for attempt in range(attempts):
+        profile = out.with_suffix(f".profile{attempt}")
+        cmd = [chromium, *FLAGS, f"--user-data-dir={profile}", f"--screenshot={out}", url]
+        try:
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=40, check=False)
+        except subprocess.TimeoutExpired:
+            errors.append(f"attempt {attempt + 1}: chromium hung for 40 s")
+            continue
+        finally:
+            shutil.rmtree(profile, ignore_errors=True)
+        if out.exists():
+            return out
+        errors.append(f"attempt {attempt + 1}: no screenshot ({proc.returncode}): {proc.stderr[-1000:]}")
+    pytest.fail("chromium wrote no screenshot: " + "; ".join(errors))
 
 
 def classify(png: Path) -> dict[str, Any]:
