@@ -68,8 +68,13 @@ def _run(args: argparse.Namespace) -> int:
 
     DeviceKeys(args.id)  # validates the id before anything starts
     pset = ParameterSet.load(args.params) if args.params else ParameterSet.default()
-    if args.rate is not None:
-        pset = pset.with_values({"loop.rate": args.rate})
+    if args.rate is not None:  # keep the simulator at ≥ 10 kHz whatever the rate
+        import math
+
+        substeps = pset.sim.plant.substeps
+        if math.isfinite(args.rate) and args.rate > 0:
+            substeps = max(substeps, math.ceil(10000.0 / args.rate))
+        pset = pset.with_values({"loop.rate": args.rate, "sim.plant.substeps": substeps})
     config = target_config(args.zenoh, listen=args.listen)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
