@@ -314,9 +314,9 @@ class Loop:
             self.misses += 1
             self.ring.flat[MISSES] = self.misses
             self.consecutive_misses += 1
-            st = safety.state
+            state = safety.state
             if self.consecutive_misses >= b.pset.loop.overrun_storm and (
-                st is SafetyState.RUNNING or st is SafetyState.STOPPING
+                state is SafetyState.RUNNING or state is SafetyState.STOPPING
             ):
                 safety.trip(Fault.OVERRUN)
         else:
