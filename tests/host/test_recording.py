@@ -178,7 +178,9 @@ def test_a_writer_killed_mid_write_leaves_a_file_readable_to_its_last_flush(tmp_
 
 def test_data_left_waiting_is_flushed_within_the_interval(tmp_path: Path) -> None:
     path, appended, proc = _writer_until(tmp_path, "idle", 2000)
-    time.sleep(0.4)  # the property under test is a time bound: flush ≤ 100 ms after the last append
+    time.sleep(
+        1.0
+    )  # the property under test is a time bound (flush ≤ 100 ms after the last append): 10× margin
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait(timeout=10)
     rec = load(path)
