@@ -314,17 +314,27 @@ ACCEL_LAG = Setting("accel_lag", "int", 20, "samples", "n of the second-differen
 class KalmanCV(KinematicKalman):
     """Constant-velocity KF, position-only measurement, ``R = Δ²/12`` (principled; filterpy)."""
 
+    @staticmethod
+    def make_core(model: KinematicModel) -> Core:
+        """The arithmetic: filterpy here; the fast path swaps in plain floats."""
+        return FilterpyCore(model)
+
     name: ClassVar[str] = "kf_cv"
     description: ClassVar[str] = "Kalman CV, position only, R = Δ²/12, white-acceleration Q (principled)"
     settings: ClassVar[tuple[Setting, ...]] = (CV_Q,)
 
     def __init__(self, spec: EncoderSpec, q: float = PRINCIPLED_Q_CV) -> None:
         model = principled_model(2, spec, q)
-        super().__init__(spec, model, FilterpyCore(model))
+        super().__init__(spec, model, self.make_core(model))
 
 
 class KalmanCA(KinematicKalman):
     """Constant-acceleration KF, position-only measurement, ``R = Δ²/12`` (principled; filterpy)."""
+
+    @staticmethod
+    def make_core(model: KinematicModel) -> Core:
+        """The arithmetic: filterpy here; the fast path swaps in plain floats."""
+        return FilterpyCore(model)
 
     name: ClassVar[str] = "kf_ca"
     description: ClassVar[str] = "Kalman CA, position only, R = Δ²/12, white-jerk Q (principled)"
@@ -332,11 +342,16 @@ class KalmanCA(KinematicKalman):
 
     def __init__(self, spec: EncoderSpec, q: float = PRINCIPLED_Q_CA) -> None:
         model = principled_model(3, spec, q)
-        super().__init__(spec, model, FilterpyCore(model))
+        super().__init__(spec, model, self.make_core(model))
 
 
 class KalmanCVThesis(KinematicKalman):
     """Constant-velocity KF with the thesis' measurements and Q, R (appendix A; filterpy)."""
+
+    @staticmethod
+    def make_core(model: KinematicModel) -> Core:
+        """The arithmetic: filterpy here; the fast path swaps in plain floats."""
+        return FilterpyCore(model)
 
     name: ClassVar[str] = "kf_cv_thesis"
     description: ClassVar[str] = "Kalman CV as the thesis: z = [θ, Δθ/T], Q = diag(0.1²), R = diag(0.01, 0.1)"
@@ -344,11 +359,16 @@ class KalmanCVThesis(KinematicKalman):
 
     def __init__(self, spec: EncoderSpec, q: float = 0.1, square_q: bool = True) -> None:
         model = thesis_model(2, spec, q, square_q, 1)
-        super().__init__(spec, model, FilterpyCore(model))
+        super().__init__(spec, model, self.make_core(model))
 
 
 class KalmanCAThesis(KinematicKalman):
     """Constant-acceleration KF with the thesis' measurements and Q, R (sec. 6.2.2; filterpy)."""
+
+    @staticmethod
+    def make_core(model: KinematicModel) -> Core:
+        """The arithmetic: filterpy here; the fast path swaps in plain floats."""
+        return FilterpyCore(model)
 
     name: ClassVar[str] = "kf_ca_thesis"
     description: ClassVar[str] = (
@@ -358,7 +378,7 @@ class KalmanCAThesis(KinematicKalman):
 
     def __init__(self, spec: EncoderSpec, q: float = 0.1, square_q: bool = True, accel_lag: int = 20) -> None:
         model = thesis_model(3, spec, q, square_q, accel_lag)
-        super().__init__(spec, model, FilterpyCore(model))
+        super().__init__(spec, model, self.make_core(model))
 
 
 # --- edge time-stamp filter ------------------------------------------------

@@ -27,19 +27,19 @@ from hapticbox.common import constants as C
 from hapticbox.target.device.base import DeviceReading
 from hapticbox.target.estimation.base import EncoderSpec, Estimate, Estimator, Setting
 from hapticbox.target.estimation.kalman import (
-    ACCEL_LAG,
     CA_Q,
     CV_Q,
     EDGE_BOUND_NOISE,
     EDGE_TIMEOUT,
     PRINCIPLED_Q_CA,
     PRINCIPLED_Q_CV,
-    THESIS_SETTINGS,
     EdgeKalman,
-    KinematicKalman,
+    KalmanCA,
+    KalmanCAThesis,
+    KalmanCV,
+    KalmanCVThesis,
     KinematicModel,
     principled_model,
-    thesis_model,
 )
 
 
@@ -195,54 +195,36 @@ class PlainCore:
         return self.P[3 * i + j]
 
 
-class FastKalmanCV(KinematicKalman):
+class FastKalmanCV(KalmanCV):
     """As :class:`~hapticbox.target.estimation.kalman.KalmanCV`, in plain floats."""
 
-    name: ClassVar[str] = "kf_cv"
-    description: ClassVar[str] = "Kalman CV, position only, R = Δ²/12, white-acceleration Q (principled)"
-    settings: ClassVar[tuple[Setting, ...]] = (CV_Q,)
-
-    def __init__(self, spec: EncoderSpec, q: float = PRINCIPLED_Q_CV) -> None:
-        model = principled_model(2, spec, q)
-        super().__init__(spec, model, PlainCore(model))
+    @staticmethod
+    def make_core(model: KinematicModel) -> PlainCore:
+        return PlainCore(model)
 
 
-class FastKalmanCA(KinematicKalman):
+class FastKalmanCA(KalmanCA):
     """As :class:`~hapticbox.target.estimation.kalman.KalmanCA`, in plain floats."""
 
-    name: ClassVar[str] = "kf_ca"
-    description: ClassVar[str] = "Kalman CA, position only, R = Δ²/12, white-jerk Q (principled)"
-    settings: ClassVar[tuple[Setting, ...]] = (CA_Q,)
-
-    def __init__(self, spec: EncoderSpec, q: float = PRINCIPLED_Q_CA) -> None:
-        model = principled_model(3, spec, q)
-        super().__init__(spec, model, PlainCore(model))
+    @staticmethod
+    def make_core(model: KinematicModel) -> PlainCore:
+        return PlainCore(model)
 
 
-class FastKalmanCVThesis(KinematicKalman):
+class FastKalmanCVThesis(KalmanCVThesis):
     """As :class:`~hapticbox.target.estimation.kalman.KalmanCVThesis`, in plain floats."""
 
-    name: ClassVar[str] = "kf_cv_thesis"
-    description: ClassVar[str] = "Kalman CV as the thesis: z = [θ, Δθ/T], Q = diag(0.1²), R = diag(0.01, 0.1)"
-    settings: ClassVar[tuple[Setting, ...]] = THESIS_SETTINGS
-
-    def __init__(self, spec: EncoderSpec, q: float = 0.1, square_q: bool = True) -> None:
-        model = thesis_model(2, spec, q, square_q, 1)
-        super().__init__(spec, model, PlainCore(model))
+    @staticmethod
+    def make_core(model: KinematicModel) -> PlainCore:
+        return PlainCore(model)
 
 
-class FastKalmanCAThesis(KinematicKalman):
+class FastKalmanCAThesis(KalmanCAThesis):
     """As :class:`~hapticbox.target.estimation.kalman.KalmanCAThesis`, in plain floats."""
 
-    name: ClassVar[str] = "kf_ca_thesis"
-    description: ClassVar[str] = (
-        "Kalman CA as the thesis: z = [θ, Δθ/T, 20-back 2nd difference], R = diag(0.01, 0.1, 1)"
-    )
-    settings: ClassVar[tuple[Setting, ...]] = (*THESIS_SETTINGS, ACCEL_LAG)
-
-    def __init__(self, spec: EncoderSpec, q: float = 0.1, square_q: bool = True, accel_lag: int = 20) -> None:
-        model = thesis_model(3, spec, q, square_q, accel_lag)
-        super().__init__(spec, model, PlainCore(model))
+    @staticmethod
+    def make_core(model: KinematicModel) -> PlainCore:
+        return PlainCore(model)
 
 
 class FastEdgeKalman(EdgeKalman):
