@@ -239,6 +239,11 @@ class KinematicKalman(Estimator):
     (rad/s², CA only; NaN for CV). The first sample only initialises x.
     """
 
+    @staticmethod
+    def make_core(model: KinematicModel) -> Core:
+        """The arithmetic of a subclass's filter: filterpy here; the fast path swaps in plain floats."""
+        return FilterpyCore(model)
+
     def __init__(self, spec: EncoderSpec, model: KinematicModel, core: Core) -> None:
         super().__init__(spec)
         self.model = model
@@ -314,11 +319,6 @@ ACCEL_LAG = Setting("accel_lag", "int", 20, "samples", "n of the second-differen
 class KalmanCV(KinematicKalman):
     """Constant-velocity KF, position-only measurement, ``R = Δ²/12`` (principled; filterpy)."""
 
-    @staticmethod
-    def make_core(model: KinematicModel) -> Core:
-        """The arithmetic: filterpy here; the fast path swaps in plain floats."""
-        return FilterpyCore(model)
-
     name: ClassVar[str] = "kf_cv"
     description: ClassVar[str] = "Kalman CV, position only, R = Δ²/12, white-acceleration Q (principled)"
     settings: ClassVar[tuple[Setting, ...]] = (CV_Q,)
@@ -330,11 +330,6 @@ class KalmanCV(KinematicKalman):
 
 class KalmanCA(KinematicKalman):
     """Constant-acceleration KF, position-only measurement, ``R = Δ²/12`` (principled; filterpy)."""
-
-    @staticmethod
-    def make_core(model: KinematicModel) -> Core:
-        """The arithmetic: filterpy here; the fast path swaps in plain floats."""
-        return FilterpyCore(model)
 
     name: ClassVar[str] = "kf_ca"
     description: ClassVar[str] = "Kalman CA, position only, R = Δ²/12, white-jerk Q (principled)"
@@ -348,11 +343,6 @@ class KalmanCA(KinematicKalman):
 class KalmanCVThesis(KinematicKalman):
     """Constant-velocity KF with the thesis' measurements and Q, R (appendix A; filterpy)."""
 
-    @staticmethod
-    def make_core(model: KinematicModel) -> Core:
-        """The arithmetic: filterpy here; the fast path swaps in plain floats."""
-        return FilterpyCore(model)
-
     name: ClassVar[str] = "kf_cv_thesis"
     description: ClassVar[str] = "Kalman CV as the thesis: z = [θ, Δθ/T], Q = diag(0.1²), R = diag(0.01, 0.1)"
     settings: ClassVar[tuple[Setting, ...]] = THESIS_SETTINGS
@@ -364,11 +354,6 @@ class KalmanCVThesis(KinematicKalman):
 
 class KalmanCAThesis(KinematicKalman):
     """Constant-acceleration KF with the thesis' measurements and Q, R (sec. 6.2.2; filterpy)."""
-
-    @staticmethod
-    def make_core(model: KinematicModel) -> Core:
-        """The arithmetic: filterpy here; the fast path swaps in plain floats."""
-        return FilterpyCore(model)
 
     name: ClassVar[str] = "kf_ca_thesis"
     description: ClassVar[str] = (

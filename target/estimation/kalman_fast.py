@@ -195,36 +195,28 @@ class PlainCore:
         return self.P[3 * i + j]
 
 
-class FastKalmanCV(KalmanCV):
+class PlainArithmetic:
+    """Mixin: a kinematic filter computed with :class:`PlainCore` instead of filterpy."""
+
+    @staticmethod
+    def make_core(model: KinematicModel) -> PlainCore:
+        return PlainCore(model)
+
+
+class FastKalmanCV(PlainArithmetic, KalmanCV):
     """As :class:`~hapticbox.target.estimation.kalman.KalmanCV`, in plain floats."""
 
-    @staticmethod
-    def make_core(model: KinematicModel) -> PlainCore:
-        return PlainCore(model)
 
-
-class FastKalmanCA(KalmanCA):
+class FastKalmanCA(PlainArithmetic, KalmanCA):
     """As :class:`~hapticbox.target.estimation.kalman.KalmanCA`, in plain floats."""
 
-    @staticmethod
-    def make_core(model: KinematicModel) -> PlainCore:
-        return PlainCore(model)
 
-
-class FastKalmanCVThesis(KalmanCVThesis):
+class FastKalmanCVThesis(PlainArithmetic, KalmanCVThesis):
     """As :class:`~hapticbox.target.estimation.kalman.KalmanCVThesis`, in plain floats."""
 
-    @staticmethod
-    def make_core(model: KinematicModel) -> PlainCore:
-        return PlainCore(model)
 
-
-class FastKalmanCAThesis(KalmanCAThesis):
+class FastKalmanCAThesis(PlainArithmetic, KalmanCAThesis):
     """As :class:`~hapticbox.target.estimation.kalman.KalmanCAThesis`, in plain floats."""
-
-    @staticmethod
-    def make_core(model: KinematicModel) -> PlainCore:
-        return PlainCore(model)
 
 
 class FastEdgeKalman(EdgeKalman):

@@ -34,6 +34,11 @@ def test_every_estimator_is_listed_with_described_settings() -> None:
 def test_impl_selects_the_implementation() -> None:
     assert isinstance(registry.make("kf_ca"), FastKalmanCA)
     assert isinstance(registry.make("kf_ca", settings={"impl": "filterpy"}), KalmanCA)
+    # the fast path really computes in plain floats, the reference with filterpy
+    for name in ("kf_cv", "kf_ca", "kf_cv_thesis", "kf_ca_thesis"):
+        assert type(registry.make(name).core).__name__ == "PlainCore"  # type: ignore[attr-defined]
+        ref = registry.make(name, settings={"impl": "filterpy"})
+        assert type(ref.core).__name__ == "FilterpyCore"  # type: ignore[attr-defined]
 
 
 @pytest.mark.parametrize(
