@@ -42,7 +42,17 @@ smallest acceleration consistent with a start at or after t_s; α_b
 (``learn_breakaway``, else 0) is the acceleration measured at the previous
 start. Two edges give the uniform acceleration from rest at θ_r with the
 start time t₀ solved (``√(|θ_i − θ_r|/Δ) = k·(t_i − t₀)``, α = 2Δk², two
-equations; α_b is this α); from three edges on, the polynomial fit. Before
+equations; α_b is this α). From three edges on, while no more than
+``anchor_edges`` edges have come since the rest and they span at most
+``window``, the *start fit*: the knob left θ_r at rest at t₀, so
+
+    θ(t) = θ_r + d·Δ·(a₂·τ² + a₃·τ³),    τ = t − t₀ ≥ 0,
+
+(zero velocity at t₀; a₂, a₃ in counts/s², counts/s³) is fitted to all edges since
+the rest by Gauss–Newton on (t₀, a₂, a₃), started from the previous t₀ (four
+iterations, one 3×3 solve each). It is kept if its RMS residual is at most
+2·``tolerance`` counts, else (and after ``anchor_edges`` edges) the polynomial fit,
+which knows nothing of the rest and needs more edges to be as good. Before
 the first edge after a stop nothing can be known of the motion (the knob
 moves inside a count): the estimate stays exactly 0 — that blind interval
 is the floor of any encoder-only estimator at stick-slip starts.
@@ -71,6 +81,9 @@ MIN_EDGES = 3
 WINDOW = 0.05
 TOLERANCE = 0.02
 TIMEOUT = 0.05
+ANCHOR_EDGES = 8
+#: Gauss–Newton iterations of the start fit
+_GN_ITERATIONS = 4
 
 _REST, _MOVING = 0, 1
 
@@ -136,6 +149,15 @@ class EdgeFit(Estimator):
             "phase", "float", C.ENCODER_PHASE, "counts", "encoder phase φ of count = floor(θ/Δ + φ)", 0, 1
         ),
         Setting(
+            "anchor_edges",
+            "int",
+            ANCHOR_EDGES,
+            "1",
+            "edges since a rest fitted with the start-from-rest model (0: off)",
+            0,
+            64,
+        ),
+        Setting(
             "learn_breakaway",
             "bool",
             True,
@@ -155,6 +177,7 @@ class EdgeFit(Estimator):
         timeout: float = TIMEOUT,
         phase: float = C.ENCODER_PHASE,
         learn_breakaway: bool = True,
+        anchor_edges: int = ANCHOR_EDGES,
     ) -> None:
         super().__init__(spec)
         if min_edges > max_edges:
@@ -162,6 +185,7 @@ class EdgeFit(Estimator):
                 f"estimator.min_edges: {min_edges!r} is not allowed: must be <= max_edges ({max_edges})"
             )
         self.learn_breakaway = learn_breakaway
+        self.anchor_edges = anchor_edges
         self.order = order
         self.max_edges = max_edges
         self.min_edges = min_edges
@@ -197,6 +221,8 @@ class EdgeFit(Estimator):
         self._resid = 0.0
         self._a_break = 0.0  # |α| of the last start from rest (two-edge solution), rad/s²
         self._a1 = 0.0
+        self._t0 = math.nan  # start time of the current start fit, s (NaN: none)
+        self._anchored_fit = False
         self._m = 0
         self._last_pos = 0.0
         self._since = math.inf
@@ -353,7 +379,10 @@ class EdgeFit(Estimator):
                 self._kind = 2
             else:
                 self._kind = 3
-                self._fit()
+                self._anchored_fit = 3 <= n <= self.anchor_edges and n < N and self._start_fit()
+                if not self._anchored_fit:
+                    self._t0 = math.nan
+                    self._fit()
                 self._v_e = self._c[1] * D / self._s
         elif edges.new:
             # an edge went out and back within the tick: a reversal, the knob is at
@@ -445,13 +474,102 @@ class EdgeFit(Estimator):
         self._span = dt
         self._v_e = c[1] * D / s
         self._a_break = 2.0 * K * D / (s * s)
+        self._t0 = t0
+        return True
+
+    def _start_fit(self) -> bool:
+        """All edges since rest: θ = θ_r + d·Δ·(a₂τ² + a₃τ³), τ = t − t₀; Gauss–Newton on (t₀, a₂, a₃).
+
+        Sets ``_c``/``_s`` (the same polynomial about the latest edge as the free fit)
+        and returns True if the fit converged inside the window with an RMS residual
+        ≤ 2·tolerance counts; False leaves them for the free fit.
+        """
+        N = self.max_edges
+        h = self._head
+        D = self._step
+        d = self._d
+        ts, ps = self._ts, self._ps
+        n = self._n
+        pr = self._p_rest
+        inv_d = 1.0 / D
+        t1 = ts[(h - n + 1) % N]
+        te = self._t_e
+        if te - t1 > self.window:
+            return False
+        t0 = self._t0
+        if not (t0 < t1):  # NaN too: no start time from two edges
+            t0 = t1 - 1e-3
+        A, b = self._A, self._x
+        a2 = a3 = 0.0
+        for it in range(_GN_ITERATIONS + 1):
+            # residual r_i = y_i − a₂τ_i² − a₃τ_i³ and its Jacobian row (∂/∂t₀, ∂/∂a₂, ∂/∂a₃)
+            g00 = g01 = g02 = g11 = g12 = g22 = r0 = r1 = r2 = 0.0
+            i = h
+            for _ in range(n):
+                tau = ts[i] - t0
+                if tau <= 0.0:
+                    return False
+                t2 = tau * tau
+                t3 = t2 * tau
+                r = d * (ps[i] - pr) * inv_d - a2 * t2 - a3 * t3
+                j0 = -(2.0 * a2 * tau + 3.0 * a3 * t2)
+                i = i - 1 if i > 0 else N - 1
+                g00 += j0 * j0
+                g01 += j0 * t2
+                g02 += j0 * t3
+                g11 += t2 * t2
+                g12 += t2 * t3
+                g22 += t3 * t3
+                r0 += j0 * r
+                r1 += t2 * r
+                r2 += t3 * r
+            if it == 0:  # linear least squares for (a₂, a₃) at the starting t₀
+                det = g11 * g22 - g12 * g12
+                if not det > 0.0:
+                    return False
+                a2 = (g22 * r1 - g12 * r2) / det
+                a3 = (g11 * r2 - g12 * r1) / det
+                continue
+            A[0], A[1], A[2] = g00, g01, g02
+            A[3], A[4], A[5] = g01, g11, g12
+            A[6], A[7], A[8] = g02, g12, g22
+            b[0], b[1], b[2] = r0, r1, r2
+            if not _solve(A, b, 3):
+                return False
+            t0 += b[0]
+            a2 += b[1]
+            a3 += b[2]
+            if t0 >= t1:
+                t0 = t1 - 1e-6
+        rss = 0.0
+        i = h
+        for _ in range(n):
+            tau = ts[i] - t0
+            r = d * (ps[i] - pr) * inv_d - tau * tau * (a2 + a3 * tau)
+            i = i - 1 if i > 0 else N - 1
+            rss += r * r
+        tol = 2.0 * self.tolerance
+        if not (rss <= tol * tol * n):  # NaN fails too
+            return False
+        s = te - t1
+        T = te - t0
+        c = self._c
+        c[0] = d * T * T * (a2 + a3 * T) - (self._p_e - pr) * inv_d
+        c[1] = d * s * T * (2.0 * a2 + 3.0 * a3 * T)
+        c[2] = d * s * s * (a2 + 3.0 * a3 * T)
+        c[3] = d * s * s * s * a3
+        self._s = s
+        self._t0 = t0
+        self._used = n
+        self._span = s
+        self._resid = math.sqrt(rss / n)
         return True
 
     def internals(self) -> dict[str, float]:
         """Telemetry: ``edges_used`` and ``window`` (s) of the current fit (0 at rest);
         ``stage`` 0 rest, 1/2 one/two edges from rest, 3–6 edges since rest (capped);
         ``fit_residual`` (counts RMS), ``since_edge`` (s), ``breakaway_accel`` (α_b,
-        rad/s²), ``resting`` (1 at rest)."""
+        rad/s²), ``resting`` (1 at rest), ``start_fit`` (1 while the start fit is used)."""
         return {
             "edges_used": float(self._used if self._mode == _MOVING else 0),
             "stage": 0.0 if self._mode == _REST else float(self._kind if self._kind < 3 else min(self._n, 6)),
@@ -460,4 +578,5 @@ class EdgeFit(Estimator):
             "since_edge": self._since,
             "breakaway_accel": self._a_break,
             "resting": 1.0 if self._mode == _REST else 0.0,
+            "start_fit": 1.0 if self._mode == _MOVING and self._kind == 3 and self._anchored_fit else 0.0,
         }

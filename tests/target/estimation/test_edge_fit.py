@@ -106,6 +106,42 @@ def test_two_edges_from_rest_solve_uniform_acceleration() -> None:
     assert np.max(np.abs(out.acceleration[sel] - a)) < 0.05
 
 
+def _ramp_from_rest(j: float, t0: float) -> Motion:
+    """At rest at θ = 0 until t0, then α rising at the jerk j (a stick-slip start: θ = j·τ³/6)."""
+    return Motion(
+        theta=lambda t: j * np.maximum(t - t0, 0.0) ** 3 / 6.0,
+        omega=lambda t: 0.5 * j * np.maximum(t - t0, 0.0) ** 2,
+        alpha=lambda t: j * np.maximum(t - t0, 0.0),
+        label=f"rest, then jerk {j:g} rad/s³ from {t0:g} s",
+    )
+
+
+@pytest.mark.parametrize("j", [400.0, -3000.0])
+def test_start_fit_follows_a_start_from_rest_from_the_third_edge(j: float) -> None:
+    tr = make_trace(_ramp_from_rest(j, 0.2), 0.3)
+    assert tr.edge_time is not None
+    assert tr.omega_true is not None
+    assert tr.alpha_true is not None
+    times = np.unique(tr.edge_time[np.isfinite(tr.edge_time)])
+    # from the 3rd to the 8th edge since the rest: the start fit's stretch
+    sel = (tr.t >= times[2]) & (tr.t < times[7])
+    assert np.count_nonzero(sel) >= 3
+    errs = {}
+    for anchor in (8, 0):
+        est = registry.make("edge_fit", spec_of(tr), {"anchor_edges": anchor})
+        stages = []
+        vel = np.empty(len(tr))
+        for k, r in enumerate(readings(tr)):
+            vel[k] = est.update(r).velocity
+            stages.append(est.internals()["start_fit"])
+        errs[anchor] = np.max(np.abs(vel[sel] - tr.omega_true[sel]) / np.abs(tr.omega_true[sel]))
+        assert (max(np.array(stages)[sel]) == 1.0) == (anchor > 0)
+    # the rest position (count centre) is exact: the model is the motion, to the 12.5 ns stamps
+    assert errs[8] < 1e-3
+    # the free polynomial through the same 3–7 edges knows nothing of the rest
+    assert errs[0] > 20 * errs[8]
+
+
 @pytest.mark.parametrize(("max_edges", "min_edges", "window"), [(16, 3, 0.05), (6, 2, 0.01), (32, 8, 0.2)])
 def test_window_bounds_are_respected(max_edges: int, min_edges: int, window: float) -> None:
     tr = make_trace(sine(0.05, 0.5), 2.0)  # 0 … 0.16 rad/s: edges 3 ms … seconds apart
