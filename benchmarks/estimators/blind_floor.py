@@ -5,6 +5,13 @@ encoder until its first edge. This "oracle" estimate equals the truth everywhere
 in those blind intervals, where it is 0; its RMS error and lag (the bench's metrics, on
 the bench's regions) bound every causal estimator from the encoder alone.
 
+Then edge_fit's squared error is split by what the estimator knew at each tick
+(``stage`` in its internals): at rest (this holds the blind intervals), one edge since
+the rest, two edges, and the fits; in % of the thesis KF-CA's mean squared error on the
+same region (the targets are 0.1² = 1 % for velocity, 0.5² = 25 % for acceleration at
+low velocity). Last, edge_fit with the truth pasted in from the first edge after each
+rest to the second: what a perfect guess of each start's motion from one edge would give.
+
     .venv/bin/python benchmarks/estimators/blind_floor.py
 """
 
@@ -13,6 +20,10 @@ from __future__ import annotations
 import numpy as np
 from hapticbox.common.params import ParameterSet
 from hapticbox.host.bench.estimators import REST_OMEGA, best_lag, classify, simulated_case
+from hapticbox.target.estimation import registry
+from hapticbox.target.estimation.replay import readings, replay, spec_of
+
+STAGES = ("rest", "1 edge", "2 edges", "3+ edges")
 
 for chain in (False, True):
     base = ParameterSet.default().with_values({"sim.plant.chain_compliance": chain})
@@ -35,11 +46,37 @@ for chain in (False, True):
             oa[k:f] = 0.0
             k = f
         k += 1
+    kf = replay(registry.make("kf_ca_thesis", spec_of(tr)), tr)
+    est = registry.make("edge_fit", spec_of(tr))
+    ev, ea, stage = np.empty(n), np.empty(n), np.empty(n, dtype=np.int64)
+    for i, r in enumerate(readings(tr)):
+        e = est.update(r)
+        ev[i], ea[i] = e.velocity, e.acceleration
+        stage[i] = min(int(est.internals()["stage"]), 3)
+    # the truth pasted in while exactly one edge has come since the rest
+    pv, pa = ev.copy(), ea.copy()
+    pv[stage == 1] = w[stage == 1]
+    pa[stage == 1] = a[stage == 1]
     for code, name in ((1, "low"), (2, "high")):
         m = reg == code
+        kv2 = np.mean((kf.velocity - w)[m] ** 2)
+        ka2 = np.mean((kf.acceleration - a)[m] ** 2)
         print(
-            f"{case.name} {name}: velocity RMS {np.sqrt(np.mean((ow - w)[m] ** 2)):.4g} rad/s, "
+            f"{case.name} {name}: floor velocity RMS {np.sqrt(np.mean((ow - w)[m] ** 2)):.4g} rad/s "
+            f"= {np.sqrt(np.mean((ow - w)[m] ** 2) / kv2):.3f}× KF-CA, "
             f"lag {1e3 * best_lag(ow, w, m, tr.period):.2f} ms; acceleration RMS "
-            f"{np.sqrt(np.mean((oa - a)[m] ** 2)):.3g} rad/s², "
+            f"{np.sqrt(np.mean((oa - a)[m] ** 2)):.3g} rad/s² = {np.sqrt(np.mean((oa - a)[m] ** 2) / ka2):.3f}×, "
             f"lag {1e3 * best_lag(oa, a, m, tr.period):.2f} ms"
+        )
+        for label, err, ref in (("velocity", ev - w, kv2), ("acceleration", ea - a, ka2)):
+            parts = ", ".join(
+                f"{s} {100 * np.sum(err[m & (stage == j)] ** 2) / np.count_nonzero(m) / ref:.2f} %"
+                for j, s in enumerate(STAGES)
+            )
+            print(f"  edge_fit {label} MSE in % of KF-CA's: {100 * np.mean(err[m] ** 2) / ref:.2f} % = {parts}")
+        print(
+            f"  edge_fit with the truth between the 1st and 2nd edge: velocity "
+            f"{np.sqrt(np.mean((pv - w)[m] ** 2) / kv2):.3f}× (lag {1e3 * best_lag(pv, w, m, tr.period):.2f} ms), "
+            f"acceleration {np.sqrt(np.mean((pa - a)[m] ** 2) / ka2):.3f}× "
+            f"(lag {1e3 * best_lag(pa, a, m, tr.period):.2f} ms)"
         )
