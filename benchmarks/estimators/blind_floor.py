@@ -57,26 +57,32 @@ for chain in (False, True):
     pv, pa = ev.copy(), ea.copy()
     pv[stage == 1] = w[stage == 1]
     pa[stage == 1] = a[stage == 1]
+
+    def ratio(err: np.ndarray, m: np.ndarray, ref2: float) -> float:
+        return float(np.sqrt(np.mean(err[m] ** 2) / ref2))
+
+    def lag_ms(est: np.ndarray, truth: np.ndarray, m: np.ndarray, period: float = tr.period) -> float:
+        return 1e3 * best_lag(est, truth, m, period)
+
     for code, name in ((1, "low"), (2, "high")):
         m = reg == code
         kv2 = np.mean((kf.velocity - w)[m] ** 2)
         ka2 = np.mean((kf.acceleration - a)[m] ** 2)
         print(
             f"{case.name} {name}: floor velocity RMS {np.sqrt(np.mean((ow - w)[m] ** 2)):.4g} rad/s "
-            f"= {np.sqrt(np.mean((ow - w)[m] ** 2) / kv2):.3f}× KF-CA, "
-            f"lag {1e3 * best_lag(ow, w, m, tr.period):.2f} ms; acceleration RMS "
-            f"{np.sqrt(np.mean((oa - a)[m] ** 2)):.3g} rad/s² = {np.sqrt(np.mean((oa - a)[m] ** 2) / ka2):.3f}×, "
-            f"lag {1e3 * best_lag(oa, a, m, tr.period):.2f} ms"
+            f"= {ratio(ow - w, m, kv2):.3f}× KF-CA, lag {lag_ms(ow, w, m):.2f} ms; acceleration RMS "
+            f"{np.sqrt(np.mean((oa - a)[m] ** 2)):.3g} rad/s² = {ratio(oa - a, m, ka2):.3f}×, "
+            f"lag {lag_ms(oa, a, m):.2f} ms"
         )
         for label, err, ref in (("velocity", ev - w, kv2), ("acceleration", ea - a, ka2)):
             parts = ", ".join(
                 f"{s} {100 * np.sum(err[m & (stage == j)] ** 2) / np.count_nonzero(m) / ref:.2f} %"
                 for j, s in enumerate(STAGES)
             )
-            print(f"  edge_fit {label} MSE in % of KF-CA's: {100 * np.mean(err[m] ** 2) / ref:.2f} % = {parts}")
+            total = 100 * np.mean(err[m] ** 2) / ref
+            print(f"  edge_fit {label} MSE in % of KF-CA's: {total:.2f} % = {parts}")
         print(
             f"  edge_fit with the truth between the 1st and 2nd edge: velocity "
-            f"{np.sqrt(np.mean((pv - w)[m] ** 2) / kv2):.3f}× (lag {1e3 * best_lag(pv, w, m, tr.period):.2f} ms), "
-            f"acceleration {np.sqrt(np.mean((pa - a)[m] ** 2) / ka2):.3f}× "
-            f"(lag {1e3 * best_lag(pa, a, m, tr.period):.2f} ms)"
+            f"{ratio(pv - w, m, kv2):.3f}× (lag {lag_ms(pv, w, m):.2f} ms), "
+            f"acceleration {ratio(pa - a, m, ka2):.3f}× (lag {lag_ms(pa, a, m):.2f} ms)"
         )
