@@ -142,6 +142,38 @@ def test_start_fit_follows_a_start_from_rest_from_the_third_edge(j: float) -> No
     assert errs[0] > 20 * errs[8]
 
 
+def _stick_slip(seed: int) -> Motion:
+    """Random clipped sines: rests at the clip levels, starts with a step in acceleration."""
+    rng = np.random.default_rng(seed)
+    amp = rng.uniform(0.005, 0.5, 3)
+    freq = rng.uniform(0.3, 6.0, 3)
+    phase = rng.uniform(0.0, 2 * math.pi, 3)
+    clip = 0.7 * float(np.sum(amp))
+
+    def theta(t: np.ndarray) -> np.ndarray:
+        raw = np.sum(amp[:, None] * np.sin(2 * math.pi * freq[:, None] * t[None, :] + phase[:, None]), axis=0)
+        out: np.ndarray = np.clip(raw, -clip, clip)
+        return out
+
+    return Motion(theta=theta, omega=lambda t: np.zeros_like(t), alpha=lambda t: np.zeros_like(t))
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("anchor", [8, 0])
+def test_stops_and_starts_never_give_a_non_finite_or_runaway_estimate(seed: int, anchor: int) -> None:
+    tr = make_trace(_stick_slip(seed), 3.0)
+    out = replay(registry.make("edge_fit", spec_of(tr), {"anchor_edges": anchor}), tr)
+    assert np.all(np.isfinite(out.position))
+    assert np.all(np.isfinite(out.velocity))
+    assert np.all(np.isfinite(out.acceleration))
+    assert tr.theta_true is not None
+    # the position estimate is held inside the count cell: never a step or more off
+    assert np.max(np.abs(out.position - tr.theta_true)) < tr.step
+    # velocity: never far beyond the motion's peak (the clip stops the knob dead: a brief overshoot)
+    peak = float(np.max(np.abs(np.diff(tr.theta_true)))) / tr.period
+    assert np.max(np.abs(out.velocity)) <= 1.5 * peak
+
+
 @pytest.mark.parametrize(("max_edges", "min_edges", "window"), [(16, 3, 0.05), (6, 2, 0.01), (32, 8, 0.2)])
 def test_window_bounds_are_respected(max_edges: int, min_edges: int, window: float) -> None:
     tr = make_trace(sine(0.05, 0.5), 2.0)  # 0 … 0.16 rad/s: edges 3 ms … seconds apart
