@@ -25,6 +25,7 @@ import sys
 import threading
 import time
 import webbrowser
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Final
@@ -38,7 +39,7 @@ from hapticbox.host.client import HostClient
 from hapticbox.host.recording import Recorder, RunInfo, load
 from hapticbox.host.rig import free_port
 from hapticbox.target.loop.telemetry import CHANNELS
-from hapticbox.target.safety.layer import SafetyState
+from hapticbox.target.safety.layer import FAULT_TEXT, Fault, SafetyState
 
 DEVICE_ID: Final = "demo"
 
@@ -140,6 +141,28 @@ def _read_until(stream: IO[str], marker: str, timeout: float, lines: list[str]) 
     return found.wait(timeout) and any(marker in x for x in lines)
 
 
+def describe_faults(channels: Mapping[str, np.ndarray]) -> list[str]:
+    """Each entry into FAULT or ESTOP (or change of reason there): state, reason and time, in order.
+
+    ``channels`` needs ``t`` (s), ``safety_state`` and ``fault`` (the safety
+    layer's codes, :class:`~hapticbox.target.safety.layer.Fault`).
+    """
+    states = np.asarray(channels["safety_state"])
+    codes = np.asarray(channels["fault"])
+    t = np.asarray(channels["t"])
+    bad = (states == SafetyState.FAULT) | (states == SafetyState.ESTOP)
+    changed = np.concatenate(([True], (states[1:] != states[:-1]) | (codes[1:] != codes[:-1])))
+    entries = np.flatnonzero(bad & changed)
+    out = []
+    known = {int(f) for f in Fault}
+    for k in entries:
+        code = int(codes[k])
+        reason = FAULT_TEXT[Fault(code)] if code in known else f"fault code {code}"
+        state = SafetyState(int(states[k])).name.lower()
+        out.append(f"{state} ({reason or 'no reason recorded'}) at {t[k]:.2f} s")
+    return out
+
+
 def _summary(
     path: Path, status: Status | None, mode: str, pset: ParameterSet
 ) -> tuple[str, int, int, list[str]]:
@@ -150,13 +173,7 @@ def _summary(
     states = ch["safety_state"]
     t = ch["t"]
     running = states == SafetyState.RUNNING
-    faults = sorted(
-        {
-            SafetyState(int(s)).name.lower()
-            for s in np.unique(states)
-            if s in (SafetyState.FAULT, SafetyState.ESTOP)
-        }
-    )
+    faults = describe_faults(ch)
     end = t[-1] if len(t) else 0.0
     tail = (t > end - 0.5) & running
     rest = float(np.sqrt(np.mean(vel[tail] ** 2))) if tail.any() else math.nan
@@ -168,6 +185,15 @@ def _summary(
         f"rms {np.sqrt(np.mean(tau**2)) if len(tau) else 0:.3f} N·m (limit {pset.safety.torque_limit:g})",
         f"  stability: {'no fault' if not faults else 'FAULTS: ' + ', '.join(faults)}; "
         f"rms velocity over the last 0.5 s {rest:.3f} rad/s",
+        *(
+            [
+                f"  (overrun storm: {pset.loop.overrun_storm} deadlines missed in a row, the torque went to "
+                "zero; this machine did not hold the loop rate then. `hbox bench loop` measures it; "
+                "`loop.overrun_storm` in the set is the threshold.)"
+            ]
+            if any(FAULT_TEXT[Fault.OVERRUN] in f for f in faults)
+            else []
+        ),
         f"  loop: {misses} deadline misses"
         + (
             f", lateness p99 {status.loop.lateness_p99 * 1e6:.1f} µs, max "
