@@ -32,6 +32,7 @@ from hapticbox.common.messages import CommandKind, Event, LoopStats, Status, Tel
 from hapticbox.common.netconfig import host_config, router_config, target_config
 from hapticbox.host.client import HostClient
 from hapticbox.target.net import TargetNode
+from hbox_test_io import read_line_with
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -258,7 +259,10 @@ def test_subscribe_events_and_telemetry_in_order(client: HostClient, target: Tar
     assert wait_until(lambda: target.node.has_subscribers(Topic.EVENTS))
     for i in range(n):
         batch = TelemetryBatch.from_arrays("box1", i, {"x": np.array([float(i)])})
+        deadline = time.monotonic() + 10.0
         while not target.node.publish_telemetry(batch):  # the default queue is 256: wait for room
+            if time.monotonic() > deadline:
+                pytest.fail(f"no room in the telemetry queue for 10 s (batch {i})")
             threading.Event().wait(0.001)
         if i % 100 == 0:
             target.node.publish_event(Event("box1", "deploy", str(i), 0.0))
@@ -343,7 +347,7 @@ def test_a_hung_target_is_noticed_within_the_lease() -> None:
     )
     try:
         assert proc.stdout is not None
-        assert proc.stdout.readline().strip() == "ready"
+        assert read_line_with(proc.stdout, "ready", 20.0).strip() == "ready"
         c = HostClient(host_config(connect=endpoint(port)))
         try:
             gone = threading.Event()

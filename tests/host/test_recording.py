@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import math
 import os
@@ -10,6 +11,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -26,8 +28,11 @@ from hapticbox.target.loop.telemetry import CHANNELS
 THESIS_SET = Path(__file__).resolve().parents[2] / "deploy" / "params" / "thesis-disk-impedance.toml"
 
 
-def _loop_recording(path: Path, *, drop: tuple[int, int] | None = None) -> tuple[ParameterSet, int]:
-    """Record 1.5 s of the simulated loop (virtual clock); ``drop`` = (batch, rows) loses rows."""
+def _loop_recording(
+    path: Path, *, drop: tuple[int, int] | None = None, kept: list[np.ndarray] | None = None
+) -> tuple[ParameterSet, int]:
+    """Record 1.5 s of the simulated loop (virtual clock); ``drop`` = (batch, rows) loses rows;
+    ``kept`` receives every batch of ring rows that was stored."""
     pset = ParameterSet.load(THESIS_SET).with_values({"safety.watchdog": False})
     loop = Loop(SimDevice(pset.sim, 1.0 / pset.loop.rate), pset)
     loop.start()
@@ -41,17 +46,23 @@ def _loop_recording(path: Path, *, drop: tuple[int, int] | None = None) -> tuple
             if drop is not None and k == drop[0]:
                 first, rows = first + drop[1], rows[drop[1] :]
             stored += r.append_rows(first, rows, CHANNELS)
+            if kept is not None:
+                kept.append(rows)
     return pset, stored
 
 
 def test_round_trip_keeps_every_channel_and_the_run_attributes(tmp_path: Path) -> None:
     path = tmp_path / "run.h5"
-    pset, stored = _loop_recording(path)
+    kept: list[np.ndarray] = []
+    pset, stored = _loop_recording(path, kept=kept)
     rec = load(path)
     assert rec.n == stored == 1500
     assert list(rec.channels) == [c for c in CHANNELS if c != "seq"]
     np.testing.assert_array_equal(rec.seq, np.arange(1500))
-    np.testing.assert_array_equal(rec.channels["position"][:3], rec.channels["position"][:3])
+    ring = np.concatenate(kept)  # what the loop wrote, bit for bit, channel by channel
+    for name, values in rec.channels.items():
+        np.testing.assert_array_equal(values, ring[:, CHANNELS.index(name)], err_msg=name)
+    assert np.ptp(rec.channels["tau_out"]) > 0  # a real run, not a constant
     assert rec.units["velocity"] == "rad/s"
     assert rec.units["tau_out"] == "N·m"
     assert rec.complete
@@ -178,9 +189,14 @@ def test_a_writer_killed_mid_write_leaves_a_file_readable_to_its_last_flush(tmp_
 
 def test_data_left_waiting_is_flushed_within_the_interval(tmp_path: Path) -> None:
     path, appended, proc = _writer_until(tmp_path, "idle", 2000)
-    time.sleep(
-        1.0
-    )  # the property under test is a time bound (flush ≤ 100 ms after the last append): 10× margin
+    # the writer appends nothing more and never calls flush(): only its background flusher
+    # (interval 0.1 s) can make the last rows visible; wait for that (bounded: 10× the interval)
+    deadline = time.monotonic() + 1.0
+    seen = 0
+    while seen < appended and time.monotonic() < deadline:
+        with contextlib.suppress(RecordingError, OSError):
+            seen = load(path).n
+        threading.Event().wait(0.01)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait(timeout=10)
     rec = load(path)

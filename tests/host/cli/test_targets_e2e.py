@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 from hapticbox.host.cli.main import main
 from hapticbox.host.recording import load
+from hbox_test_io import read_line_with
 
 REPO = Path(__file__).resolve().parents[3]
 
@@ -47,12 +48,7 @@ def target() -> Iterator[str]:
         text=True,
     )
     assert proc.stdout is not None
-    lines = []
-    for line in proc.stdout:  # bounded by the daemon: it prints ready or exits
-        lines.append(line)
-        if "ready" in line or len(lines) > 50:
-            break
-    assert any("ready" in x for x in lines), "".join(lines)
+    read_line_with(proc.stdout, "ready", 60.0)  # fails with what the daemon printed instead
     yield endpoint
     proc.send_signal(signal.SIGTERM)
     out, _ = proc.communicate(timeout=20)

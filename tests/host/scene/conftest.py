@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import os
-import selectors
 import socket
 import struct
 import time
-from typing import IO
 
 import pytest
+from hbox_test_io import read_line_with
 
 
 def _decode(hexaddr: str) -> tuple[str, int]:
@@ -43,22 +42,6 @@ def listening(pid: int) -> list[tuple[str, int]]:
                 if parts[3] == "0A" and parts[9] in inodes:  # 0A: LISTEN
                     out.append(_decode(parts[1]))
     return out
-
-
-def read_line_with(stream: IO[str], marker: str, timeout: float) -> str:
-    """The first line of ``stream`` containing ``marker``, within ``timeout`` s (else fail)."""
-    deadline = time.monotonic() + timeout
-    with selectors.DefaultSelector() as sel:
-        sel.register(stream, selectors.EVENT_READ)
-        while True:
-            left = deadline - time.monotonic()
-            if left <= 0 or not sel.select(timeout=left):
-                pytest.fail(f"no line with {marker!r} within {timeout:g} s")
-            line = stream.readline()
-            if not line:
-                pytest.fail(f"stream ended before a line with {marker!r}")
-            if marker in line:
-                return line
 
 
 def wait_gone(pid: int, timeout: float) -> bool:

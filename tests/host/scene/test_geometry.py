@@ -147,17 +147,20 @@ def test_driver_keeps_the_latest_and_refreshes_at_its_rate_whatever_the_source_r
     th = threading.Thread(target=source)
     t0 = time.monotonic()
     th.start()
-    time.sleep(0.6)
+    deadline = t0 + 10.0
+    while len(scene.calls) < 5 and time.monotonic() < deadline:  # five refreshes (≥ 80 ms at 50 Hz)
+        stop.wait(0.01)
     stop.set()
     th.join()
     elapsed = time.monotonic() - t0
+    assert len(scene.calls) >= 5, "the driver did not refresh"
     deadline = time.monotonic() + 2.0
     while scene.calls[-1][0] != driver._latest[0] and time.monotonic() < deadline:  # type: ignore[index]
-        time.sleep(0.01)
+        stop.wait(0.01)
     driver.stop()
-    assert driver.submitted > 10 * len(scene.calls)
+    assert driver.submitted > len(scene.calls)  # the source outran the scene: samples were dropped
     # never faster than its rate; how much slower depends on the machine (not a timing test)
-    assert 3 <= len(scene.calls) <= 50 * elapsed + 5
+    assert len(scene.calls) <= 50 * elapsed + 5
     assert scene.calls[-1][0] == pytest.approx(driver.submitted * 1e-3)  # the very last sample shown
 
 

@@ -17,6 +17,7 @@ from hapticbox.common.params import ParameterSet
 from hapticbox.target.loop.process import LoopProcess
 from hapticbox.target.loop.telemetry import INDEX
 from hapticbox.target.safety.layer import SafetyState
+from hbox_test_io import read_line_with
 
 
 def _wait_rows(lp: LoopProcess, n: int, timeout: float = 10.0) -> np.ndarray:
@@ -95,7 +96,7 @@ def test_the_loop_process_dies_with_its_parent(tmp_path: object) -> None:
         [sys.executable, "-c", script], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
     )
     assert parent.stdout is not None
-    child = int(parent.stdout.readline())
+    child = int(read_line_with(parent.stdout, "", 30.0))
     os.kill(child, 0)  # alive
     parent.send_signal(signal.SIGKILL)
     parent.wait(10)
