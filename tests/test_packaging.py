@@ -47,7 +47,6 @@ def test_wheel_holds_only_the_hapticbox_package(tmp_path: Path) -> None:
     dist_info = {t for t in tops if t.endswith(".dist-info")}
     assert len(dist_info) == 1
     assert tops - dist_info == {"hapticbox"}
-    assert not any(n.startswith(("common/", "target/", "host/", "tests/")) for n in names)
     for sub in ("common", "target", "host"):
         assert f"hapticbox/{sub}/py.typed" in names
     assert "hapticbox/target/device/plant.py" in names

@@ -165,7 +165,7 @@ def test_invalid_ids_name_the_id_and_the_rule(bad: str, why: str) -> None:
 def test_non_str_ids_are_refused(bad: object) -> None:
     with pytest.raises(KeyExprError, match=rf"must be a str .*got {type(bad).__name__}"):
         validate_device_id(bad)
-    with pytest.raises(KeyExprError):
+    with pytest.raises(KeyExprError, match="must be a str"):
         DeviceKeys(bad)  # type: ignore[arg-type]
 
 
@@ -175,7 +175,7 @@ def test_any_text_is_accepted_exactly_when_it_obeys_the_rule(text: str) -> None:
     if obeys:
         assert validate_device_id(text) == text
     else:
-        with pytest.raises(KeyExprError):
+        with pytest.raises(KeyExprError, match="device id"):
             validate_device_id(text)
 
 

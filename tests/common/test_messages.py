@@ -707,10 +707,11 @@ def test_encode_refuses_a_message_too_big_to_decode() -> None:
 def test_every_truncation_of_a_valid_payload_is_refused() -> None:
     for msg in EXAMPLES:
         data = msg.encode()
+        name = type(msg).__name__
         for cut in range(len(data)):
-            with pytest.raises(MessageError):
+            with pytest.raises(MessageError, match=r"^Message: (empty payload|not a valid)"):
                 decode_any(data[:cut])
-            with pytest.raises(MessageError):
+            with pytest.raises(MessageError, match=rf"^{name}: (empty payload|not a valid)"):
                 type(msg).decode(data[:cut])
 
 

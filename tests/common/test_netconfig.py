@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -100,9 +101,8 @@ def test_a_file_silent_on_multicast_gets_it_off(tmp_path: Path) -> None:
 )
 def test_bad_file_names_the_file_and_the_reason(tmp_path: Path, name: str, text: str, reason: str) -> None:
     path = _write(tmp_path, name, text)
-    with pytest.raises(NetConfigError) as info:
+    with pytest.raises(NetConfigError, match=re.escape(str(path))) as info:
         target_config(path)
-    assert str(path) in str(info.value)
     assert reason in str(info.value)
     assert "/root/.cargo" not in str(info.value)
     assert isinstance(info.value, HapticBoxError)

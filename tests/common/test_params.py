@@ -59,7 +59,7 @@ def test_bad_fields_are_rejected_by_name_value_and_rule(toml: str, field: str, r
 
 
 def test_all_errors_are_reported_at_once() -> None:
-    with pytest.raises(ParameterError) as info:
+    with pytest.raises(ParameterError, match=r"environment\.inertia") as info:
         ParameterSet.from_toml("[environment]\ninertia = -1\nbogus = 2\n[safety]\nvelocity_limit = 0")
     fields = sorted(f for f, _ in info.value.errors)
     assert fields == ["environment.bogus", "environment.inertia", "safety.velocity_limit"]

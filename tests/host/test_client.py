@@ -168,7 +168,7 @@ def test_deploy_accepted(client: HostClient, target: Target) -> None:
 
 
 def test_deploy_refused_carries_the_field_errors(client: HostClient, target: Target) -> None:
-    with pytest.raises(DeployRefusedError) as info:
+    with pytest.raises(DeployRefusedError, match=r"safety\.torque_limit") as info:
         client.deploy("box1", "[safety]\ntorque_limit = -1\nbogus = 2\n")
     fields = [f for f, _ in info.value.errors]
     assert fields == ["safety.bogus", "safety.torque_limit"]

@@ -50,7 +50,7 @@ def test_rig_round_trip(clock: str, in_process: bool) -> None:
         assert enough.wait(10)
         seqs = [b.seq for b in batches]
         assert all(a.seq + a.n == b.seq for a, b in itertools.pairwise(batches)), seqs[:5]
-        with pytest.raises(DeployRefusedError) as info:
+        with pytest.raises(DeployRefusedError, match=r"environment\.inertia") as info:
             c.deploy(dev, "[environment]\ninertia = -1.0\n")
         assert info.value.errors[0][0] == "environment.inertia"
         reply = c.deploy(dev, pset.with_values({"environment.stiffness": 2.0}).to_toml())

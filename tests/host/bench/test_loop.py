@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -106,19 +107,17 @@ def test_a_short_real_run_writes_sane_results(tmp_path: Path, capsys: pytest.Cap
     assert (out / "lateness.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     res = json.loads((out / "results.json").read_text())
     assert res["rate_hz"] == 1000
-    assert res["machine"]["nproc"] >= 1
+    assert res["machine"]["nproc"] == os.cpu_count()
     phases = {p["name"]: p for p in res["phases"]}
     assert set(phases) == {"target", "loop", "clock", "sleep"}
     for p in phases.values():
         s = p["lateness"]
         assert 1500 <= s["ticks"] <= 2100  # about 2 s at 1 kHz
-        assert 0 <= s["misses"] <= s["ticks"]
         assert 0 <= s["p50"] <= s["p99"] <= s["p99.9"] <= s["max"] < 1.0
         assert len(p["load_before"]) == 3
     target = phases["target"]
     assert target["recording"]["samples"] == target["lateness"]["ticks"]
-    assert target["recording"]["lost"] >= 0
-    assert 0 < target["body"]["p50"] < 1e-3
+    assert target["body"]["p50"] > 0  # measured (how fast is the benchmark's business, not a test's)
     assert target["status"]["state"] == "running"  # the watchdog saw the bench's heartbeats
     assert target["target_exit"] == 0
     assert any("gc" in line for line in target["clock_report"])

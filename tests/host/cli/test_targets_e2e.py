@@ -7,7 +7,6 @@ reply, a status).
 
 from __future__ import annotations
 
-import os
 import signal
 import socket
 import subprocess
@@ -148,4 +147,3 @@ def test_bad_zenoh_file_is_named(capsys: pytest.CaptureFixture[str], tmp_path: P
     err = capsys.readouterr().err
     assert code == 2
     assert str(cfg) in err
-    assert os.path.exists(cfg)

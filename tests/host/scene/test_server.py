@@ -43,7 +43,8 @@ def test_listen_host_is_honoured(procs: Any) -> None:
 def test_a_listen_host_that_is_not_ours_is_refused(capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SceneError, match="not an address of this host"):
         MeshcatServer(listen="203.0.113.7")
-    assert hbox(["view", "--local", "--seconds", "1", "--listen", "no-such-host.invalid"]) == 2
+    # TEST-NET-3 addresses: refused without a DNS query
+    assert hbox(["view", "--local", "--seconds", "1", "--listen", "203.0.113.8"]) == 2
     assert "not an address of this host" in capsys.readouterr().err
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -47,10 +48,8 @@ def test_grid_parses_and_orders_cells() -> None:
     ],
 )
 def test_grid_errors_name_the_flag(spec: str, words: str) -> None:
-    with pytest.raises(ParameterError) as e:
+    with pytest.raises(ParameterError, match=rf"--grid.*{re.escape(words)}"):
         grid.parse(spec)
-    assert "--grid" in str(e.value)
-    assert words in str(e.value)
 
 
 def test_cli_writes_csv_and_png(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

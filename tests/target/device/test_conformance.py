@@ -81,7 +81,7 @@ def test_deactivate_makes_outputs_safe(backend: Backend) -> None:
     assert dev.lifecycle is Lifecycle.INACTIVE
     assert dev.output_reference == 0.0
     assert dev.output_enable is False
-    with pytest.raises(DeviceStateError):
+    with pytest.raises(DeviceStateError, match="inactive"):
         dev.write_reference(1.0)
 
 

@@ -281,9 +281,21 @@ def test_same_seed_is_bit_identical_and_other_seeds_differ() -> None:
 
 
 def test_sub_steps_reach_10_khz_whatever_the_rate() -> None:
-    s = sim_params(FRICTIONLESS)
+    # a stiff chain (500 N·m/rad between rotor and sprocket: a ≈ 3.1 ms oscillation), released
+    s = sim_params({**FRICTIONLESS, "chain_compliance": True, "chain_damping": 0.0}, {"script": "release"})
     m = PlantModel(s)
-    st = replace(m.initial_state(), omega=(1.0, 1.0, 1.0))
-    # a 4 ms tick is integrated in ≥ 40 sub-steps; frictionless motion is exact either way
-    st = plant.step(st, SimCommand(), m, 4e-3)
-    assert st.theta[0] == pytest.approx(4e-3, rel=1e-12)
+    assert plant.substeps_for(m, 4e-3) >= 40
+    assert plant.substeps_for(m, 1e-4) >= m.substeps
+    assert plant.substeps_for(m, 4e-3) * 0.1 >= 4e-3 * m.omega_max  # h·ω ≤ 0.1
+    q0 = 1e-3  # chain deflection θ_rotor − θ_sprocket, rad; the centre of mass at rest
+    J0, J1 = m.J[0], m.J[1]
+    st0 = replace(m.initial_state(), theta=(q0 * J1 / (J0 + J1), -q0 * J0 / (J0 + J1), -q0 * J0 / (J0 + J1)))
+    w = math.sqrt(C.CHAIN_STIFFNESS * (1.0 / J0 + 1.0 / J1))  # two-mass mode, rad/s
+    for dt in (1e-3, 4e-3):  # a 1 kHz and a 250 Hz loop
+        st = plant.step(st0, SimCommand(), m, dt)
+        q = st.theta[0] - st.theta[1]
+        # exact: q(t) = q0·cos(ω t). Velocity Verlet's phase error is ≈ (h·ω)²/24 per radian:
+        # with h·ω ≤ 0.1 it is < 0.4 % of q0 here; with only 10 kHz sub-steps (h·ω ≈ 0.2) it
+        # would be ≈ 1–2 % at 4 ms, and one 4 ms step is unstable (h·ω ≈ 8)
+        assert q == pytest.approx(q0 * math.cos(w * dt), abs=1e-2 * q0), dt
+        assert J0 * st.theta[0] + J1 * st.theta[1] == pytest.approx(0.0, abs=1e-15)

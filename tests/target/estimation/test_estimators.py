@@ -156,4 +156,4 @@ def test_acceleration_of_quadratic_motion() -> None:
     for name, tol in (("lsf", 15.0), ("kf_ca", 15.0), ("kf_edge", 1.0)):
         out = replay(registry.make(name, spec_of(tr)), tr)
         assert abs(np.mean(out.acceleration[500:]) - a) < tol / 5, name
-        assert np.max(np.abs(out.acceleration[500:] - a)) < tol * 10, name
+        assert np.max(np.abs(out.acceleration[500:] - a)) < min(tol * 10, 0.8 * a), name

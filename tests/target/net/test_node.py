@@ -205,11 +205,19 @@ def test_publish_telemetry_never_blocks_and_counts_drops(rig: Rig) -> None:
     node = TargetNode(rig.target, "box2", FakeService("box2"), telemetry_queue=64)
     batch = TelemetryBatch.from_arrays("box2", 0, {"x": np.zeros(10)})
     n = 100_000
+    results: list[int] = []
+
+    def publish_all() -> None:
+        results.append(sum(node.publish_telemetry(batch) for _ in range(n)))
+
     try:
-        t0 = time.perf_counter()
-        accepted = sum(node.publish_telemetry(batch) for _ in range(n))
-        elapsed = time.perf_counter() - t0
-        assert elapsed < 2.0, f"{n} calls took {elapsed:.2f} s"
+        # far more than the queue and the sender can take: a blocking publish would hang
+        # here (the guard is a deadline, not a speed: 100 000 calls, 60 s)
+        th = threading.Thread(target=publish_all, daemon=True)
+        th.start()
+        th.join(60.0)
+        assert not th.is_alive(), "publish_telemetry blocked"
+        (accepted,) = results
         assert node.stats.telemetry_dropped == n - accepted
         assert node.stats.telemetry_dropped > 0
         assert accepted >= 64
