@@ -21,6 +21,10 @@ class ParameterError(HapticBoxError, ValueError):
         self.errors = list(errors)
         super().__init__("; ".join(f"{field}: {msg}" for field, msg in self.errors))
 
+    def __reduce__(self) -> tuple[type[ParameterError], tuple[list[tuple[str, str]]]]:
+        # across processes (worker pools) with its field list intact
+        return (type(self), (self.errors,))
+
 
 class MessageError(HapticBoxError, ValueError):
     """A wire message could not be decoded or does not match its schema."""
@@ -115,3 +119,23 @@ class CommandRefusedError(HapticBoxError):
         super().__init__(message)
         self.message = message
         self.reply = reply
+
+
+class LoopProcessError(HapticBoxError):
+    """The loop process did not start, or stopped answering."""
+
+
+class RecordingError(HapticBoxError, ValueError):
+    """A recording cannot be written, opened or read."""
+
+
+class SceneError(HapticBoxError):
+    """The meshcat server could not be started or reached."""
+
+
+class BenchError(HapticBoxError):
+    """A bench run cannot go ahead (bad estimator list, no trace, unreadable file)."""
+
+
+class LoopBenchError(HapticBoxError):
+    """The loop bench could not run a phase (the target did not start, the recording is empty, ...)."""

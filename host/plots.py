@@ -24,7 +24,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
-from hapticbox.host.recording import Recording, RecordingError, load
+from hapticbox.common.errors import RecordingError
+from hapticbox.host.recording import Recording, load
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes

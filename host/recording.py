@@ -42,7 +42,7 @@ import h5py
 import numpy as np
 import numpy.typing as npt
 from hapticbox.common import __version__
-from hapticbox.common.errors import HapticBoxError
+from hapticbox.common.errors import RecordingError
 from hapticbox.common.params import ParameterSet
 
 FORMAT: Final = "hapticbox recording v1"
@@ -81,10 +81,6 @@ UNITS: Final[Mapping[str, str]] = {
 }
 
 GAP_COLUMNS: Final = ("index", "expected_seq", "got_seq", "lost")
-
-
-class RecordingError(HapticBoxError, ValueError):
-    """A recording cannot be written, opened or read."""
 
 
 def software_versions() -> dict[str, str]:

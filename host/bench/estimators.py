@@ -55,7 +55,7 @@ from typing import TextIO
 import numpy as np
 import numpy.typing as npt
 from hapticbox.common import trace as trace_format
-from hapticbox.common.errors import HapticBoxError
+from hapticbox.common.errors import BenchError
 from hapticbox.common.params import ParameterSet
 from hapticbox.common.trace import FloatArray, IntArray, Trace
 from hapticbox.target.estimation import registry
@@ -84,10 +84,6 @@ INPUTS = ("edges", "counts")
 REFERENCE = "kf_ca_thesis"
 #: estimators drawn in a figure each (plus the best edge-based and best counts-only).
 KEY_ESTIMATORS = ("lpp", "adaptive", "kf_cv_thesis", "kf_ca_thesis")
-
-
-class BenchError(HapticBoxError):
-    """A bench run cannot go ahead (bad estimator list, no trace, unreadable file)."""
 
 
 # --- metrics on arrays -------------------------------------------------------

@@ -52,7 +52,7 @@ from typing import Any, TextIO
 
 import numpy as np
 import numpy.typing as npt
-from hapticbox.common.errors import HapticBoxError
+from hapticbox.common.errors import LoopBenchError
 from hapticbox.common.params import ParameterSet
 
 FloatArray = npt.NDArray[np.float64]
@@ -65,10 +65,6 @@ THRESHOLDS = (50e-6, 100e-6, 0.5e-3, 1e-3, 5e-3)
 GOAL_MISSES = 0
 GOAL_P999 = 50e-6
 PHASES = ("target", "loop", "clock", "sleep")
-
-
-class LoopBenchError(HapticBoxError):
-    """The bench could not run a phase (the target did not start, the recording is empty, ...)."""
 
 
 # --------------------------------------------------------------------------- statistics

@@ -352,7 +352,8 @@ def static_html(
     ``pset``, or the case study); the knob follows channel ``angle`` and the
     torque arrow ``torque``. The page works offline.
     """
-    from hapticbox.host.recording import Recording, RecordingError, load
+    from hapticbox.common.errors import RecordingError
+    from hapticbox.host.recording import Recording, load
     from hapticbox.host.scene.offline import OfflineWindow, import_meshcat
 
     meshcat = import_meshcat()
@@ -382,7 +383,7 @@ def static_html(
 
 
 def write_static_html(run: Any, out: str | Path, **kwargs: Any) -> Path:
-    from hapticbox.host.recording import RecordingError
+    from hapticbox.common.errors import RecordingError
 
     html = static_html(run, **kwargs)
     path = Path(out)

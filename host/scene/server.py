@@ -41,14 +41,10 @@ import time
 from collections.abc import Sequence
 from typing import IO, Any
 
-from hapticbox.common.errors import HapticBoxError
+from hapticbox.common.errors import SceneError
 
 LOOPBACK = "127.0.0.1"
 _PR_SET_PDEATHSIG = 1
-
-
-class SceneError(HapticBoxError):
-    """The meshcat server could not be started or reached."""
 
 
 def url_host(host: str) -> str:

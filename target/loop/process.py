@@ -39,7 +39,7 @@ import threading
 from multiprocessing import shared_memory
 from typing import Any, cast
 
-from hapticbox.common.errors import HapticBoxError, ParameterError
+from hapticbox.common.errors import LoopProcessError, ParameterError
 from hapticbox.common.params import ParameterSet
 from hapticbox.target.device.sim import SimDevice
 from hapticbox.target.loop.loop import CONTROL_SLOTS, Loop, LoopControl
@@ -49,10 +49,6 @@ _CONTROL_BYTES = 8 * CONTROL_SLOTS
 #: the loop process's GIL switch interval, s (CPython's default is 5 ms)
 SWITCH_INTERVAL = 100e-6
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
-
-
-class LoopProcessError(HapticBoxError):
-    """The loop process did not start, or stopped answering."""
 
 
 def _set_pdeathsig() -> None:

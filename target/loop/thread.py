@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import threading
 
+from hapticbox.common.errors import LoopProcessError
 from hapticbox.common.params import ParameterSet
 from hapticbox.target.device.sim import SimDevice
 from hapticbox.target.loop.loop import Loop
-from hapticbox.target.loop.process import LoopProcessError
 from hapticbox.target.loop.telemetry import TelemetryRing
 
 

@@ -6,10 +6,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hapticbox.common.errors import RecordingError
 from hapticbox.common.params import ParameterSet
 from hapticbox.host.cli.main import main as hbox
 from hapticbox.host.plots import plot_recording
-from hapticbox.host.recording import Recorder, RecordingError, RunInfo, load
+from hapticbox.host.recording import Recorder, RunInfo, load
 from hapticbox.target.device.sim import SimDevice
 from hapticbox.target.loop.loop import Loop
 from hapticbox.target.loop.telemetry import CHANNELS

@@ -18,9 +18,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from hapticbox.common.errors import RecordingError
 from hapticbox.common.params import ParameterSet
 from hapticbox.host.cli.main import main as hbox
-from hapticbox.host.recording import Recorder, RecordingError, RunInfo, export_csv, load
+from hapticbox.host.recording import Recorder, RunInfo, export_csv, load
 from hapticbox.target.device.sim import SimDevice
 from hapticbox.target.loop.loop import Loop
 from hapticbox.target.loop.telemetry import CHANNELS

@@ -12,8 +12,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from hapticbox.common.errors import SceneError
 from hapticbox.host.cli.main import main as hbox
-from hapticbox.host.scene.server import MeshcatServer, SceneError
+from hapticbox.host.scene.server import MeshcatServer
 
 
 def test_server_listens_on_loopback_only_and_serves_the_viewer(procs: Any) -> None:
