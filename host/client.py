@@ -49,6 +49,7 @@ from hapticbox.common.errors import (
     KeyExprError,
     MessageError,
     NetworkError,
+    ParameterError,
     RequestRejectedError,
     RequestTimeoutError,
     TargetNotFoundError,
@@ -295,7 +296,7 @@ class HostClient:
         never raised. Replaces a heartbeat already running.
         """
         if period <= 0:
-            raise ValueError(f"heartbeat period must be > 0 s, got {period}")
+            raise ParameterError([("heartbeat period", f"{period!r} s: must be > 0")])
         DeviceKeys(target_id)
         self.stop_heartbeat()
         self._hb_stop = stop = threading.Event()

@@ -25,6 +25,7 @@ from __future__ import annotations
 import socket
 from types import TracebackType
 
+from hapticbox.common.errors import ParameterError
 from hapticbox.common.netconfig import host_config, target_config
 from hapticbox.common.params import ParameterSet
 from hapticbox.host.client import HostClient
@@ -52,7 +53,7 @@ class Rig:
         port: int | None = None,
     ) -> None:
         if clock not in ("realtime", "virtual"):
-            raise ValueError(f"clock must be 'realtime' or 'virtual', got {clock!r}")
+            raise ParameterError([("clock", f"{clock!r}: must be 'realtime' or 'virtual'")])
         self.device_id = device_id
         self.pset = pset or ParameterSet.default()
         self.endpoint = f"tcp/127.0.0.1:{port or free_port()}"

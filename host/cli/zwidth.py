@@ -119,12 +119,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         overrides=overrides,
     )
-    try:
-        cfg.pset()
-    except ParameterError:
-        raise
-    except Exception as e:  # an estimator setting the registry refuses
-        raise ParameterError([("--estimator-setting", str(e))]) from None
+    cfg.pset()  # refuses a bad set here, naming the field
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
     cells = g.cells()
@@ -133,10 +128,7 @@ def run(args: argparse.Namespace) -> int:
         print(msg, file=sys.stderr, flush=True)
 
     t0 = time.perf_counter()
-    try:
-        res = sweep.run(cfg, cells, workers=args.workers, progress=progress)
-    except ValueError as e:
-        raise ParameterError([("--estimator", str(e))]) from None
+    res = sweep.run(cfg, cells, workers=args.workers, progress=progress)  # errors name their field
     wall = time.perf_counter() - t0
     m = res.metrics
     command = "hbox " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else "hbox zwidth"

@@ -22,6 +22,7 @@ from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
+from hapticbox.common.errors import ParameterError
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -48,7 +49,7 @@ class SceneDriver:
         on_error: Callable[[BaseException], None] | None = None,
     ) -> None:
         if not rate >= 30.0:
-            raise ValueError(f"scene rate {rate!r} Hz: must be ≥ 30 Hz")
+            raise ParameterError([("scene rate", f"{rate!r} Hz: must be ≥ 30 Hz")])
         self.scene = scene
         self.rate = rate
         self.angle = angle

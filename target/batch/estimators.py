@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 from hapticbox.common import constants as C
+from hapticbox.common.errors import ParameterError
 from hapticbox.target.estimation import registry
 from hapticbox.target.estimation.base import EncoderSpec, SettingValue
 from hapticbox.target.estimation.kalman import KinematicKalman
@@ -62,7 +63,7 @@ class BatchKalman(BatchEstimator):
         super().__init__(spec, n)
         ref = registry.make(name, spec, dict(settings))  # validates the settings, builds the model
         if not isinstance(ref, KinematicKalman) or not isinstance(ref.core, PlainCore):
-            raise ValueError(f"{name!r} has no batch version")
+            raise ParameterError([("estimator.name", f"{name!r} has no batch version")])
         self.name = name
         model = ref.model
         self.model = model
@@ -151,9 +152,13 @@ def make(
     if name in NAMES:
         s = dict(settings or {})
         if s.get("impl", "fast") != "fast":
-            raise ValueError("the batch runs the fast implementation: estimator.settings.impl must be 'fast'")
+            raise ParameterError(
+                [("estimator.impl", "must be 'fast': the batch runs the fast implementation")]
+            )
         return BatchKalman(name, spec, n, s)
-    raise ValueError(f"estimator {name!r} has no batch version: batch estimators are {', '.join(NAMES)}")
+    raise ParameterError(
+        [("estimator.name", f"{name!r} has no batch version: batch estimators are {', '.join(NAMES)}")]
+    )
 
 
 class BatchTransducerFilter:

@@ -39,6 +39,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 import numpy.typing as npt
+from hapticbox.common.errors import ParameterError
 from hapticbox.common.params import ParameterSet
 from hapticbox.target.batch import estimators as best
 from hapticbox.target.batch.plant import Array, BatchPlant, Script
@@ -165,7 +166,9 @@ class BatchLoop:
         self.period = period
         env = pset.environment
         if env.kind == "wall":
-            raise ValueError("the batch renders linear environments: environment.kind 'wall' is refused")
+            raise ParameterError(
+                [("environment.kind", "'wall' is refused: the batch renders linear environments")]
+            )
         if env.kind == "rack":
             r2 = env.pinion_radius**2
             I0, b0, k0, rest = env.mass * r2, env.linear_damping * r2, env.linear_stiffness * r2, 0.0
@@ -176,7 +179,9 @@ class BatchLoop:
         self.k = _arr(stiffness, k0, n)
         self.rest = rest
         if (self.I < 0).any() or (self.b < 0).any() or (self.k < 0).any():
-            raise ValueError("environment inertia, damping and stiffness must be ≥ 0")
+            raise ParameterError(
+                [("environment", "inertia, damping and stiffness must be ≥ 0 in every cell of the grid")]
+            )
         self.plant = BatchPlant(
             pset.sim,
             n,
@@ -191,9 +196,14 @@ class BatchLoop:
         self.estimator = best.make(pset.estimator.name, spec, n, pset.estimator.settings)
         self.mode = pset.controller.mode
         if self.mode != "admittance" and (self.I > 0).any() and not self.estimator.gives_acceleration:
-            raise ValueError(
-                f"estimator {pset.estimator.name!r} gives no acceleration, "
-                "but environment inertia > 0 needs it"
+            raise ParameterError(
+                [
+                    (
+                        "estimator.name",
+                        f"{pset.estimator.name!r} gives no acceleration, "
+                        "but environment inertia > 0 needs it",
+                    )
+                ]
             )
         self.tfilter = best.BatchTransducerFilter(n)
         self.kp_force = pset.controller.kp_force

@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from hapticbox.common.errors import ParameterError
 from hapticbox.common.params import SimParams
 from hapticbox.target.device import noise
 from hapticbox.target.device.plant import PlantModel, substeps_for
@@ -81,7 +82,7 @@ class BatchPlant:
         grasp_stiffness: float | Array | None = None,
     ) -> None:
         if sim.faults:
-            raise ValueError("the batch plant runs no scheduled faults: sim.faults must be empty")
+            raise ParameterError([("sim.faults", "must be empty: the batch plant runs no scheduled faults")])
         m = PlantModel(sim)
         self.model = m
         self.n = n

@@ -72,6 +72,8 @@ from __future__ import annotations
 
 import math
 
+from hapticbox.common.errors import ParameterError
+
 #: the ports the observer can watch (``passivity.port``)
 PORTS = ("motor", "transducer")
 
@@ -92,7 +94,7 @@ class PassivityController:
 
     def __init__(self, period: float, max_damping: float, step: float, port: str = "motor") -> None:
         if port not in PORTS:
-            raise ValueError(f"passivity port {port!r}: one of {', '.join(PORTS)}")
+            raise ParameterError([("passivity.port", f"{port!r}: one of {', '.join(PORTS)}")])
         self.T = period
         self.alpha_max = max_damping
         self.step = step  # Δ, rad/count

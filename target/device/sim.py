@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 from hapticbox.common import constants as C
+from hapticbox.common.errors import DeviceError
 from hapticbox.common.params import SimParams
 from hapticbox.target.device import plant
 from hapticbox.target.device.base import Device, DeviceReading
@@ -82,7 +83,7 @@ class SimDevice(Device):
             self.state = plant.with_faults(self.state, glitch=counts)
             return
         if kind not in plant.FAULT_BITS:
-            raise ValueError(f"unknown fault {kind!r}: one of {', '.join(plant.FAULT_BITS)}")
+            raise DeviceError(f"unknown fault {kind!r}: one of {', '.join(plant.FAULT_BITS)}")
         bit = plant.FAULT_BITS[kind]
         self.state = plant.with_faults(
             self.state, set_bits=bit if active else 0, clear_bits=0 if active else bit

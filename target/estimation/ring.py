@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from hapticbox.common.errors import EstimatorError
+
 
 class Ring:
     """The last ``size`` values pushed; ``back(j)`` is the value ``j`` pushes ago.
@@ -14,7 +16,7 @@ class Ring:
 
     def __init__(self, size: int) -> None:
         if size < 1:
-            raise ValueError(f"ring size must be >= 1, got {size}")
+            raise EstimatorError(f"ring size must be >= 1, got {size}")
         self.size = size
         self.buf = [0.0] * size
         self.head = -1

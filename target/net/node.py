@@ -57,7 +57,7 @@ from dataclasses import dataclass
 from typing import Any, Final, Protocol, TypeVar, runtime_checkable
 
 import zenoh
-from hapticbox.common.errors import MessageError, NetworkError
+from hapticbox.common.errors import MessageError, NetworkError, ParameterError
 from hapticbox.common.keys import DeviceKeys, Topic
 from hapticbox.common.messages import (
     ENCODING,
@@ -173,9 +173,9 @@ class TargetNode:
         telemetry_express: bool = False,
     ) -> None:
         if status_period <= 0:
-            raise ValueError(f"status_period must be > 0 s, got {status_period}")
+            raise ParameterError([("status_period", f"{status_period!r} s: must be > 0")])
         if telemetry_queue < 1 or event_queue < 1:
-            raise ValueError("queue bounds must be >= 1")
+            raise ParameterError([("telemetry_queue/event_queue", "queue bounds must be >= 1")])
         self.keys = DeviceKeys(device_id)
         self.device_id = device_id
         self.stats = NodeStats()
@@ -289,7 +289,7 @@ class TargetNode:
             Topic.TELEMETRY: self._telemetry_pub,
         }
         if topic not in pubs:
-            raise ValueError(f"{topic!r} is not a published topic (one of {', '.join(map(str, pubs))})")
+            raise NetworkError(f"{topic!r} is not a published topic (one of {', '.join(map(str, pubs))})")
         if self._closed:
             return False
         try:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import pickle
 from pathlib import Path
 
 import pytest
@@ -155,3 +156,11 @@ def test_shipped_sets_name_a_registered_estimator(path: Path) -> None:
 
     p = ParameterSet.load(path)
     registry.make(p.estimator.name, settings=p.estimator.settings)
+
+
+def test_a_parameter_error_crosses_processes_with_its_fields() -> None:
+    err = ParameterError([("environment.kind", "'wall' is refused"), ("safety.torque_limit", "must be > 0")])
+    back = pickle.loads(pickle.dumps(err))
+    assert type(back) is ParameterError
+    assert back.errors == err.errors
+    assert str(back) == str(err)

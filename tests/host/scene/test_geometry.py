@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hapticbox.common.errors import ParameterError
 from hapticbox.common.params import ParameterSet
 from hapticbox.host.recording import Recorder, RunInfo, load
 from hapticbox.host.scene import geometry as g
@@ -165,7 +166,7 @@ def test_driver_keeps_the_latest_and_refreshes_at_its_rate_whatever_the_source_r
 
 
 def test_driver_refuses_a_rate_below_30_hz_and_reports_scene_errors() -> None:
-    with pytest.raises(ValueError, match="≥ 30 Hz"):
+    with pytest.raises(ParameterError, match="scene rate: .*≥ 30 Hz"):
         SceneDriver(_Counter(), rate=20.0)
 
     class Broken:

@@ -76,6 +76,15 @@ def test_cli_writes_csv_and_png(tmp_path: Path, capsys: pytest.CaptureFixture[st
         (["--grid", "q=0:1:3"], "--grid"),
         (["--grid", "b=0:1:3", "--operator", "nobody"], "--operator"),
         (["--grid", "b=0:1:3", "--estimator-setting", "bogus=1"], "bogus"),
+        # refused inside the worker processes: the field survives the trip back
+        (
+            ["--grid", "b=0:1:2", "--workers", "2", "--set", "environment.kind=wall"],
+            "environment.kind: 'wall'",
+        ),
+        (
+            ["--grid", "b=0:1:2", "--estimator", "kf_ca", "--estimator-setting", "impl=filterpy"],
+            "estimator.impl",
+        ),
     ],
 )
 def test_cli_usage_errors(

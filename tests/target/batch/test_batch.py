@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hapticbox.common.errors import ParameterError
 from hapticbox.common.params import ParameterSet
 from hapticbox.host.zwidth import sweep
 from hapticbox.target.batch.loop import BatchLoop
@@ -115,11 +116,11 @@ def test_grid_arrays_are_per_point() -> None:
 
 def test_refusals() -> None:
     pset = ParameterSet.default().with_values({"safety.watchdog": False, "estimator.name": "lpp"})
-    with pytest.raises(ValueError, match="acceleration"):
+    with pytest.raises(ParameterError, match=r"estimator\.name: .*acceleration"):
         BatchLoop(pset, 2, inertia=0.001)
     wall = pset.with_values({"environment.kind": "wall"})
-    with pytest.raises(ValueError, match="wall"):
+    with pytest.raises(ParameterError, match=r"environment\.kind: 'wall'"):
         BatchLoop(wall, 2)
     edge = pset.with_values({"estimator.name": "kf_edge"})
-    with pytest.raises(ValueError, match="batch"):
+    with pytest.raises(ParameterError, match="batch"):
         BatchLoop(edge, 2)

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from hapticbox.common.errors import ParameterError
 from hapticbox.host.zwidth import sweep
 from hapticbox.target.control.passivity import PassivityController
 
@@ -82,7 +83,7 @@ def test_transducer_port_at_rest_integrates_no_noise() -> None:
 
 
 def test_unknown_port_is_refused() -> None:
-    with pytest.raises(ValueError, match="port"):
+    with pytest.raises(ParameterError, match=r"passivity\.port"):
         PassivityController(T, 1.0, STEP, port="estimate")
 
 

@@ -261,5 +261,5 @@ def test_node_opens_and_closes_its_own_session_and_reports_a_taken_port() -> Non
 
 
 def test_has_subscribers_rejects_unpublished_topics(rig: Rig) -> None:
-    with pytest.raises(ValueError, match="not a published topic"):
+    with pytest.raises(NetworkError, match="not a published topic"):
         rig.node.has_subscribers(Topic.ALIVE)
