@@ -4,10 +4,31 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 from collections.abc import Iterator
 
+from hapticbox.common.errors import ParameterError
 from hapticbox.common.netconfig import host_config
 from hapticbox.host.client import HostClient
+
+
+def positive_float(text: str) -> float:
+    """argparse ``type=``: a finite number > 0 (NaN, infinities, zero and negatives are refused)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"{text!r} is out of range: must be > 0")
+    return v
+
+
+def check_positive(flag: str, value: float | None) -> None:
+    """Refuse ``value`` for ``flag`` unless it is finite and > 0; None (the flag not given) passes."""
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise ParameterError([(flag, f"{value!r} must be a finite number > 0")])
 
 
 def add_network_options(p: argparse.ArgumentParser, *, target: str = "positional") -> None:
@@ -37,7 +58,11 @@ def add_network_options(p: argparse.ArgumentParser, *, target: str = "positional
         help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
     )
     p.add_argument(
-        "--timeout", type=float, default=2.0, metavar="S", help="request and discovery timeout, s (default 2)"
+        "--timeout",
+        type=positive_float,
+        default=2.0,
+        metavar="S",
+        help="request and discovery timeout, s (default 2)",
     )
 
 

@@ -8,11 +8,10 @@ import queue
 import sys
 import time
 
-from hapticbox.common.errors import ParameterError
 from hapticbox.common.messages import CommandKind, TelemetryBatch
 from hapticbox.common.netconfig import config_source, host_config
 from hapticbox.common.params import ParameterSet
-from hapticbox.host.cli.connect import add_network_options, client, target_of
+from hapticbox.host.cli.connect import add_network_options, check_positive, client, target_of
 from hapticbox.host.recording import Recorder, RunInfo
 from hapticbox.target.loop.telemetry import CHANNELS
 
@@ -44,8 +43,7 @@ def _zenoh_text(args: argparse.Namespace) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    if not (args.seconds > 0):
-        raise ParameterError([("--seconds", f"{args.seconds!r} must be > 0")])
+    check_positive("--seconds", args.seconds)
     host_config(args.zenoh, connect=args.connect)  # a bad config fails before the file is created
     with client(args) as c:
         target = target_of(c, args)

@@ -9,6 +9,7 @@ import threading
 import zenoh
 from hapticbox.common.errors import NetworkError
 from hapticbox.common.netconfig import endpoints_of, router_config
+from hapticbox.host.cli.connect import check_positive
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -25,6 +26,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_positive("--seconds", args.seconds)  # None: until Ctrl-C
     config = router_config(args.listen)
     try:
         session = zenoh.open(config)

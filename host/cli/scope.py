@@ -10,7 +10,7 @@ import time
 import numpy as np
 from hapticbox.common.errors import ParameterError
 from hapticbox.common.messages import TelemetryBatch
-from hapticbox.host.cli.connect import add_network_options, client, target_of
+from hapticbox.host.cli.connect import add_network_options, check_positive, client, target_of
 from hapticbox.target.loop.telemetry import CHANNELS
 
 DEFAULT = "t,position,velocity,tau_ref,tau_out,tau_meas,safety_state"
@@ -38,6 +38,7 @@ def run(args: argparse.Namespace) -> int:
         )
     if not (0.5 <= args.rate <= 60.0):
         raise ParameterError([("--rate", f"{args.rate!r} must be between 0.5 and 60")])
+    check_positive("--seconds", args.seconds)  # None: until Ctrl-C
     latest: dict[str, float] = {}
     span: dict[str, tuple[float, float]] = {}
     lock = threading.Lock()

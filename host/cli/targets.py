@@ -10,7 +10,7 @@ import time
 from hapticbox.common.errors import ParameterError, RequestTimeoutError
 from hapticbox.common.messages import CommandKind, Status
 from hapticbox.common.params import ParameterSet, parse_assignments
-from hapticbox.host.cli.connect import add_network_options, client, target_of
+from hapticbox.host.cli.connect import add_network_options, check_positive, client, target_of
 from hapticbox.host.client import HostClient
 
 
@@ -148,8 +148,11 @@ def run_command(args: argparse.Namespace) -> int:
 
 
 def run_start(args: argparse.Namespace) -> int:
-    if args.seconds is not None and not args.seconds > 0:
-        raise ParameterError([("--seconds", f"{args.seconds!r} must be > 0")])
+    check_positive("--seconds", args.seconds)  # None: until Ctrl-C
+    if args.detach and args.seconds is not None:
+        raise ParameterError(
+            [("--seconds", "cannot be used with --detach (start returns at once and sends no stop)")]
+        )
     with client(args) as c:
         target = target_of(c, args)
         c.command(target, CommandKind.START)

@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 import threading
 from pathlib import Path
 from types import FrameType
 
-from hapticbox.common.errors import HapticBoxError
+from hapticbox.common.errors import HapticBoxError, ParameterError
+from hapticbox.host.cli.connect import check_positive, client, positive_float
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -47,7 +49,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="Zenoh JSON5 config for a target (default: $HBOX_ZENOH_CONFIG, else tcp/127.0.0.1:7447)",
     )
     p.add_argument("--connect", metavar="ENDPOINT", action="append", help="Zenoh endpoint (repeatable)")
-    p.add_argument("--timeout", type=float, default=2.0, help="request timeout, s (default 2)")
+    p.add_argument("--timeout", type=positive_float, default=2.0, help="request timeout, s (default 2)")
     p.set_defaults(func=run)
 
 
@@ -59,16 +61,21 @@ def run(args: argparse.Namespace) -> int:
     return _remote(args)
 
 
+def _check_rate_and_seconds(args: argparse.Namespace) -> None:
+    """--local and a target: a finite --rate ≥ 30 Hz, a finite --seconds > 0 when given."""
+    if not (math.isfinite(args.rate) and args.rate >= 30):
+        raise ParameterError(
+            [("--rate", f"{args.rate!r} must be a finite number ≥ 30 (the scene refreshes at 30 Hz or more)")]
+        )
+    check_positive("--seconds", args.seconds)
+
+
 def _remote(args: argparse.Namespace) -> int:
     import time
 
-    from hapticbox.host.cli.connect import client
     from hapticbox.host.scene.live import LiveView
 
-    if args.rate < 30:
-        raise HapticBoxError(f"--rate {args.rate:g}: the scene refreshes at 30 Hz or more")
-    if args.seconds is not None and args.seconds <= 0:
-        raise HapticBoxError(f"--seconds {args.seconds:g}: must be > 0")
+    _check_rate_and_seconds(args)
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _terminate)
     with client(args) as c:
@@ -108,10 +115,12 @@ def _remote(args: argparse.Namespace) -> int:
 def _replay(args: argparse.Namespace) -> int:
     from hapticbox.host.scene.builder import write_static_html
 
-    if args.fps <= 0 or args.fps > 240:
-        raise HapticBoxError(f"--fps {args.fps:g}: must be in (0, 240]")
+    if not (math.isfinite(args.fps) and 0 < args.fps <= 240):
+        raise ParameterError([("--fps", f"{args.fps!r} must be a finite number > 0 and ≤ 240")])
+    if args.repeat < 1:
+        raise ParameterError([("--repeat", f"{args.repeat!r} must be ≥ 1")])
     out = Path(args.output) if args.output else Path(args.replay).with_suffix(".html")
-    write_static_html(args.replay, out, fps=args.fps, repetitions=max(args.repeat, 1))
+    write_static_html(args.replay, out, fps=args.fps, repetitions=args.repeat)
     print(f"wrote {out}", file=sys.stderr)
     return 0
 
@@ -128,10 +137,7 @@ def _local(args: argparse.Namespace) -> int:
     from hapticbox.target.device.sim import SimDevice
     from hapticbox.target.loop.loop import Loop
 
-    if args.rate < 30:
-        raise HapticBoxError(f"--rate {args.rate:g}: the scene refreshes at 30 Hz or more")
-    if args.seconds is not None and args.seconds <= 0:
-        raise HapticBoxError(f"--seconds {args.seconds:g}: must be > 0")
+    _check_rate_and_seconds(args)
     pset = ParameterSet.load(args.params) if args.params else case_study_set()
     pset = pset.with_values({"safety.watchdog": False})
     device = SimDevice(pset.sim, 1.0 / pset.loop.rate)

@@ -1,0 +1,165 @@
+"""Bad numeric flags of the networked and scene commands are refused, named, before anything runs.
+
+No target, router or browser is needed: every test first makes connecting,
+starting a router, serving a scene and writing a page fail the test, so a
+refusal that came too late would show.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import zenoh
+from hapticbox.host.cli import connect
+from hapticbox.host.cli.main import build_parser, main
+from hapticbox.host.scene import builder, server
+
+NOBODY = "tcp/127.0.0.1:9"  # never reached: validation comes first
+
+
+@pytest.fixture(autouse=True)
+def _nothing_may_start(monkeypatch: pytest.MonkeyPatch) -> None:
+    def refuse(*args: object, **kwargs: object) -> None:
+        pytest.fail("a bad flag got past validation")
+
+    monkeypatch.setattr(connect, "HostClient", refuse)
+    monkeypatch.setattr(zenoh, "open", refuse)
+    monkeypatch.setattr(server.MeshcatServer, "start", refuse)
+    monkeypatch.setattr(builder, "write_static_html", refuse)
+
+
+def _error(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:
+    """Run ``hbox argv``, which must fail with exit code 2 and print nothing on stdout; its stderr."""
+    assert main(argv) == 2
+    out, err = capsys.readouterr()
+    assert out == ""
+    return err
+
+
+def _usage_error(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:
+    """Run ``hbox argv``, which argparse must refuse (SystemExit 2); its stderr."""
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2
+    out, err = capsys.readouterr()
+    assert out == ""
+    return err
+
+
+# --timeout: every networked command, refused by argparse
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["list"],
+        ["status"],
+        ["params"],
+        ["deploy", "p.toml"],
+        ["set", "environment.stiffness=2"],
+        ["start"],
+        ["stop"],
+        ["estop"],
+        ["reset"],
+        ["record", "-o", "{tmp}/run.h5", "--seconds", "1"],
+        ["scope"],
+        ["view"],
+    ],
+    ids=lambda argv: argv[0],
+)
+@pytest.mark.parametrize(
+    ("value", "reason"),
+    [
+        ("0", "'0' is out of range: must be > 0"),
+        ("-1", "'-1' is out of range: must be > 0"),
+        ("nan", "'nan' is not a finite number"),
+        ("inf", "'inf' is not a finite number"),
+        ("soon", "'soon' is not a number"),
+    ],
+)
+def test_timeout_must_be_finite_and_positive(
+    argv: list[str], value: str, reason: str, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
+    err = _usage_error(capsys, [*argv, f"--timeout={value}", "--connect", NOBODY])
+    assert f"error: argument --timeout: {reason}" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_good_timeout_is_taken() -> None:
+    args = build_parser().parse_args(["status", "--timeout", "0.25"])
+    assert args.timeout == 0.25
+
+
+# --seconds: router, scope, start, record, view (a target and --local)
+
+BAD_SECONDS = ["nan", "inf", "-inf", "0", "-2"]
+
+SECONDS_COMMANDS = [
+    ["router", "--listen", NOBODY],
+    ["scope", "--connect", NOBODY],
+    ["start", "--connect", NOBODY],
+    ["record", "--connect", NOBODY, "-o", "never-written.h5"],
+    ["view", "dev-1", "--connect", NOBODY],
+    ["view", "--local"],
+]
+
+
+@pytest.mark.parametrize("argv", SECONDS_COMMANDS, ids=lambda argv: " ".join(argv[:2]))
+@pytest.mark.parametrize("value", BAD_SECONDS)
+def test_seconds_must_be_finite_and_positive(
+    argv: list[str], value: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    err = _error(capsys, [*argv, f"--seconds={value}"])
+    assert f"error: --seconds: {float(value)!r} must be a finite number > 0" in err
+
+
+def test_start_detach_refuses_seconds(capsys: pytest.CaptureFixture[str]) -> None:
+    err = _error(capsys, ["start", "--detach", "--seconds", "5", "--connect", NOBODY])
+    assert "hbox start: error: --seconds: cannot be used with --detach" in err
+
+
+# view: --rate (a target and --local), --fps and --repeat (--replay)
+
+
+@pytest.mark.parametrize("where", [["dev-1", "--connect", NOBODY], ["--local"]], ids=["target", "local"])
+@pytest.mark.parametrize("value", ["nan", "inf", "-inf", "29.9", "-60"])
+def test_view_rate_must_be_finite_and_at_least_30(
+    where: list[str], value: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    err = _error(capsys, ["view", *where, f"--rate={value}"])
+    assert f"hbox view: error: --rate: {float(value)!r} must be a finite number ≥ 30" in err
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "0", "-30", "240.5"])
+def test_view_fps_must_be_finite_in_0_240(
+    value: str, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    page = tmp_path / "run.html"
+    err = _error(capsys, ["view", "--replay", str(tmp_path / "run.h5"), "-o", str(page), f"--fps={value}"])
+    assert f"hbox view: error: --fps: {float(value)!r} must be a finite number > 0 and ≤ 240" in err
+    assert not page.exists()
+
+
+@pytest.mark.parametrize("value", ["0", "-5"])
+def test_view_repeat_must_be_at_least_1(
+    value: str, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    page = tmp_path / "run.html"
+    err = _error(capsys, ["view", "--replay", str(tmp_path / "run.h5"), "-o", str(page), f"--repeat={value}"])
+    assert f"hbox view: error: --repeat: {value} must be ≥ 1" in err
+    assert not page.exists()
+
+
+def test_view_replay_edges_are_accepted(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """fps 240 and --repeat 1 reach the page writer as given (no silent clamping)."""
+    got: dict[str, object] = {}
+
+    def write(run: object, out: object, *, fps: float, repetitions: int) -> None:
+        got.update(fps=fps, repetitions=repetitions)
+
+    monkeypatch.setattr(builder, "write_static_html", write)
+    run = str(tmp_path / "run.h5")
+    assert main(["view", "--replay", run, "--fps", "240", "--repeat", "3"]) == 0
+    assert got == {"fps": 240.0, "repetitions": 3}
