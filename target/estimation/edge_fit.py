@@ -268,6 +268,7 @@ class EdgeFit(Estimator):
         inv_s = 1.0 / s
         inv_d = 1.0 / self._step
         A, xs, c = self._A, self._x, self._c
+        S, B = self._S, self._B
         tol2 = self.tolerance * self.tolerance
         order = self.order
         s0 = s1 = s2 = s3 = s4 = s5 = s6 = 0.0
@@ -297,8 +298,18 @@ class EdgeFit(Estimator):
                 continue
             m = order if order < n - 1 else n - 1
             d = m + 1
-            S = (s0, s1, s2, s3, s4, s5, s6)
-            B = (b0, b1, b2, b3)
+            # the sums into the preallocated buffers, element by element (no tuple per window)
+            S[0] = s0
+            S[1] = s1
+            S[2] = s2
+            S[3] = s3
+            S[4] = s4
+            S[5] = s5
+            S[6] = s6
+            B[0] = b0
+            B[1] = b1
+            B[2] = b2
+            B[3] = b3
             for r in range(d):
                 for q in range(d):
                     A[r * d + q] = S[r + q]
@@ -316,7 +327,7 @@ class EdgeFit(Estimator):
                 found = True
                 self._used = n
                 self._span = -x * s
-                self._resid = math.sqrt(max(rss, 0.0) / dof) if dof > 0 else 0.0
+                self._resid = math.sqrt(rss / dof) if dof > 0 and rss > 0.0 else 0.0
                 for k in range(4):
                     c[k] = xs[k] if k < d else 0.0
             else:
@@ -419,7 +430,7 @@ class EdgeFit(Estimator):
         vd = d * v
         if vd <= 0.0 and kind != 1:
             # the fit stops (and would reverse) without an edge: friction holds the knob
-            self._to_rest(t, self._p_e + d * min(max(u, 0.0), D))
+            self._to_rest(t, self._p_e + d * (0.0 if u < 0.0 else D if u > D else u))
             e.position = self._p_rest
             e.velocity = 0.0
             e.acceleration = 0.0
@@ -428,7 +439,7 @@ class EdgeFit(Estimator):
             vmax = 2.0 * D / tau - d * self._v_e
             if vd > vmax:
                 if vmax <= 0.0:
-                    self._to_rest(t, self._p_e + d * min(max(u, 0.0), D))
+                    self._to_rest(t, self._p_e + d * (0.0 if u < 0.0 else D if u > D else u))
                     e.position = self._p_rest
                     e.velocity = 0.0
                     e.acceleration = 0.0

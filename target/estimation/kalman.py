@@ -177,6 +177,7 @@ class Core(Protocol):
     """What the per-tick logic needs of a filter implementation (filterpy or plain floats)."""
 
     def start(self, x0: list[float]) -> None: ...
+    def start3(self, x0: float, x1: float, x2: float) -> None: ...
     def predict(self) -> None: ...
     def predict_dt(self, dt: float) -> None: ...
     def update_position(self, z: float, r: float) -> None: ...
@@ -208,6 +209,9 @@ class FilterpyCore:
     def start(self, x0: list[float]) -> None:
         self.kf.x = np.array(x0[: self.model.dim], dtype=float).reshape(-1, 1)
         self.kf.P = self.model.P0.copy()
+
+    def start3(self, x0: float, x1: float, x2: float) -> None:
+        self.start([x0, x1, x2])
 
     def predict(self) -> None:
         self.kf.predict()
@@ -266,7 +270,7 @@ class KinematicKalman(Estimator):
         if th is not None:
             z = th.update(sample.count)
             if not self._started:
-                core.start([z[0], 0.0, 0.0])
+                core.start3(z[0], 0.0, 0.0)
                 self._started = True
             else:
                 core.predict()
@@ -274,7 +278,7 @@ class KinematicKalman(Estimator):
         else:
             zp = sample.count * self._step
             if not self._started:
-                core.start([zp, 0.0, 0.0])
+                core.start3(zp, 0.0, 0.0)
                 self._started = True
             else:
                 core.predict()
@@ -406,38 +410,69 @@ def truncate(mu: float, var: float, lo: float, hi: float) -> tuple[float, float]
     correlations, in either filter implementation. None if the truncation changes
     (numerically) nothing; ``(bound, 0.0)`` if the Gaussian lies entirely outside
     (the caller then projects onto that bound).
+
+    Builds the tuple it returns: the real-time path uses :meth:`Truncation.apply`.
     """
-    if not (var > 0.0):
+    t = Truncation()
+    if not t.apply(mu, var, lo, hi):
         return None
-    sd = math.sqrt(var)
-    al = (lo - mu) / sd
-    be = (hi - mu) / sd
-    if al < -8.0 and be > 8.0:
-        return None
-    r2 = math.sqrt(2.0)
-    # Φ(β) − Φ(α) without cancellation in either tail
-    if al > 0.0:
-        Z = 0.5 * (math.erfc(al / r2) - math.erfc(be / r2))
-    elif be < 0.0:
-        Z = 0.5 * (math.erfc(-be / r2) - math.erfc(-al / r2))
-    else:
-        Z = 1.0 - 0.5 * math.erfc(-al / r2) - 0.5 * math.erfc(be / r2)
-    if Z < 1e-12:
-        return (hi if be < 0.0 else lo), 0.0
-    k = 1.0 / math.sqrt(2.0 * math.pi)
-    pa = k * math.exp(-0.5 * al * al) if al > -38.0 else 0.0
-    pb = k * math.exp(-0.5 * be * be) if be < 38.0 else 0.0
-    d = (pa - pb) / Z
-    m = mu + sd * d
-    ta = al * pa if pa > 0.0 else 0.0
-    tb = be * pb if pb > 0.0 else 0.0
-    v = var * (1.0 + (ta - tb) / Z - d * d)
-    if not (v < var * (1.0 - 1e-9)):
-        return None
-    if v <= 0.0:
-        return (min(max(m, lo), hi)), 0.0
-    r = var * v / (var - v)
-    return mu + (m - mu) * (var + r) / var, r
+    return t.z, t.r
+
+
+class Truncation:
+    """:func:`truncate` without a tuple: :meth:`apply` leaves ``z`` and ``r`` in attributes.
+
+    One instance per filter, allocated at construction; the arithmetic is
+    :func:`truncate`'s (which calls this).
+    """
+
+    __slots__ = ("r", "z")
+
+    def __init__(self) -> None:
+        self.z = math.nan
+        self.r = math.nan
+
+    def apply(self, mu: float, var: float, lo: float, hi: float) -> bool:
+        """Set ``z``, ``r`` as :func:`truncate` would return them and give True; False where it gives None."""
+        if not (var > 0.0):
+            return False
+        sd = math.sqrt(var)
+        al = (lo - mu) / sd
+        be = (hi - mu) / sd
+        if al < -8.0 and be > 8.0:
+            return False
+        r2 = math.sqrt(2.0)
+        # Φ(β) − Φ(α) without cancellation in either tail
+        if al > 0.0:
+            Z = 0.5 * (math.erfc(al / r2) - math.erfc(be / r2))
+        elif be < 0.0:
+            Z = 0.5 * (math.erfc(-be / r2) - math.erfc(-al / r2))
+        else:
+            Z = 1.0 - 0.5 * math.erfc(-al / r2) - 0.5 * math.erfc(be / r2)
+        if Z < 1e-12:
+            self.z = hi if be < 0.0 else lo
+            self.r = 0.0
+            return True
+        k = 1.0 / math.sqrt(2.0 * math.pi)
+        pa = k * math.exp(-0.5 * al * al) if al > -38.0 else 0.0
+        pb = k * math.exp(-0.5 * be * be) if be < 38.0 else 0.0
+        d = (pa - pb) / Z
+        m = mu + sd * d
+        ta = al * pa if pa > 0.0 else 0.0
+        tb = be * pb if pb > 0.0 else 0.0
+        v = var * (1.0 + (ta - tb) / Z - d * d)
+        if not (v < var * (1.0 - 1e-9)):
+            return False
+        if v <= 0.0:
+            # min(max(m, lo), hi), without the argument tuples of min() and max()
+            m = lo if lo > m else m
+            self.z = hi if hi < m else m
+            self.r = 0.0
+            return True
+        r = var * v / (var - v)
+        self.z = mu + (m - mu) * (var + r) / var
+        self.r = r
+        return True
 
 
 class EdgeKalman(Estimator):
@@ -550,6 +585,7 @@ class EdgeKalman(Estimator):
         self._r_bound = (bound_noise * spec.step) ** 2
         self.timeout = timeout
         self._edges = EdgeTracker(spec, phase)
+        self._pseudo = Truncation()  # the cell constraint's pseudo-measurement, reused every tick
         self.reset()
 
     def reset(self) -> None:
@@ -568,7 +604,7 @@ class EdgeKalman(Estimator):
         lo = (c - self._phase) * step
         x = self.core.state(0) if self._started else c * step
         x = lo if x < lo else (lo + step if x > lo + step else x)
-        self.core.start([x, 0.0, 0.0])
+        self.core.start3(x, 0.0, 0.0)
         self._standing = True
         self._stands += 1
 
@@ -613,10 +649,11 @@ class EdgeKalman(Estimator):
         if lo <= mu <= lo + step:
             return  # the mean is inside the cell: the constraint is not active
         var = core.covariance(0, 0)
-        pseudo = truncate(mu, var, lo, lo + step)
-        if pseudo is None:
+        pseudo = self._pseudo
+        if not pseudo.apply(mu, var, lo, lo + step):
             return
-        z, r = pseudo
+        z = pseudo.z
+        r = pseudo.r
         if r <= 0.0:  # the Gaussian lies (numerically) entirely outside: project on the bound
             r = self._r_bound
         core.update_position(z, r)

@@ -78,10 +78,14 @@ class PlainCore:
         self.P = [0.0] * 9
 
     def start(self, x0: list[float]) -> None:
+        self.start3(x0[0], x0[1], x0[2] if self.dim == 3 else 0.0)
+
+    def start3(self, x0: float, x1: float, x2: float) -> None:
+        """As :meth:`start` from three scalars (no list on the tick); x2 is ignored for CV."""
         x = self.x
-        x[0] = x0[0]
-        x[1] = x0[1]
-        x[2] = x0[2] if self.dim == 3 else 0.0
+        x[0] = x0
+        x[1] = x1
+        x[2] = x2 if self.dim == 3 else 0.0
         P = self.P
         for i in range(9):
             P[i] = self.P0[i]
@@ -103,7 +107,13 @@ class PlainCore:
         x[0] = x[0] + f01 * x[1] + f02 * x2
         x[1] = x[1] + f12 * x2
         P = self.P
-        p00, p01, p02, p11, p12, p22 = P[0], P[1], P[2], P[4], P[5], P[8]
+        # one name at a time: a multiple assignment of more than three names builds a tuple
+        p00 = P[0]
+        p01 = P[1]
+        p02 = P[2]
+        p11 = P[4]
+        p12 = P[5]
+        p22 = P[8]
         # A = Φ P (rows 0, 1; row 2 is P's)
         a00 = p00 + f01 * p01 + f02 * p02
         a01 = p01 + f01 * p11 + f02 * p12

@@ -111,7 +111,9 @@ def compile_set(pset: ParameterSet, device: Device, revision: int, previous: Bun
     """Build (and so validate) what ``pset`` needs; raise ParameterError naming the field.
 
     Runs on the caller's thread, never on the tick. If ``previous`` runs the
-    same estimator with the same settings, its (warm) instance is kept.
+    same estimator with the same settings, its (warm) instance is kept. The
+    filterpy reference of the Kalman filters (``estimator.settings.impl =
+    "filterpy"``) is refused: it allocates on every tick.
     """
     period = 1.0 / pset.loop.rate
     if previous is not None and pset.loop.rate != previous.pset.loop.rate:
@@ -151,6 +153,17 @@ def compile_set(pset: ParameterSet, device: Device, revision: int, previous: Bun
         raise ParameterError(
             [(field if field.startswith("estimator") else "estimator", msg or text)]
         ) from None
+    impl = pset.estimator.settings.get("impl", "fast")
+    if impl != "fast":  # the registry has checked it: "filterpy", the allocating reference
+        raise ParameterError(
+            [
+                (
+                    "estimator.impl",
+                    f"{impl!r} is not allowed in the loop: it runs the fast path only "
+                    "(filterpy allocates on every tick); filterpy is for offline use (`hbox estimate`)",
+                )
+            ]
+        )
     env = envmod.from_params(pset.environment)
     controller = modes.make(pset.controller, env, period)
     if pset.controller.mode != "admittance" and env.I > 0.0 and not _gives_acceleration(pset, spec):

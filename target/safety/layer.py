@@ -123,8 +123,9 @@ class SafetyLayer:
 
     def reset(self) -> bool:
         """FAULT/ESTOP → IDLE, if the device's lines allow. False if they do not."""
-        if self.state not in (SafetyState.FAULT, SafetyState.ESTOP):
-            return self.state is SafetyState.IDLE
+        state = self.state
+        if state is not SafetyState.FAULT and state is not SafetyState.ESTOP:
+            return state is SafetyState.IDLE
         try:
             self.device.clear_fault()
         except Exception:
@@ -138,7 +139,8 @@ class SafetyLayer:
         """The loop is ending: outputs safe; RUNNING or STOPPING becomes IDLE (faults stay latched)."""
         self.device.deactivate()
         self.tau_out = 0.0
-        if self.state in (SafetyState.RUNNING, SafetyState.STOPPING):
+        state = self.state
+        if state is SafetyState.RUNNING or state is SafetyState.STOPPING:
             self.state = SafetyState.IDLE
 
     def heartbeat(self, now: float) -> None:
@@ -149,10 +151,11 @@ class SafetyLayer:
         """Bound ``tau`` (N·m at the knob), write it, return what was written."""
         if reading.estop and self.state is not SafetyState.ESTOP:
             self._trip(SafetyState.ESTOP, Fault.ESTOP_LINE)
-        elif (reading.amp_fault or self.device.lifecycle is Lifecycle.FAULT) and self.state in (
-            SafetyState.RUNNING,
-            SafetyState.STOPPING,
-            SafetyState.IDLE,
+        elif (reading.amp_fault or self.device.lifecycle is Lifecycle.FAULT) and (
+            # `is`, not `in (...)`: no tuple per tick while the device's fault line stays up
+            self.state is SafetyState.RUNNING
+            or self.state is SafetyState.STOPPING
+            or self.state is SafetyState.IDLE
         ):
             self._trip(SafetyState.FAULT, Fault.DEVICE)
         state = self.state
@@ -195,6 +198,8 @@ class SafetyLayer:
     def _trip(self, state: SafetyState, fault: Fault) -> None:
         self.device.fault(FAULT_TEXT[fault])  # zero reference, enable off, writes refused
         self.tau_out = 0.0
-        if self.state not in (SafetyState.FAULT, SafetyState.ESTOP) or state is SafetyState.ESTOP:
+        was = self.state
+        latched = was is SafetyState.FAULT or was is SafetyState.ESTOP
+        if not latched or state is SafetyState.ESTOP:
             self.fault = fault
         self.state = state

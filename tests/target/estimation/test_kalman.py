@@ -189,6 +189,69 @@ def test_truncate_matches_the_truncated_gaussian() -> None:
     assert truncate(50.0, 1.0, -1.0, 1.0) == (1.0, 0.0)
 
 
+@pytest.mark.parametrize(
+    ("mu", "var", "lo", "hi"),
+    [
+        (0.0, 1.0, -1.0, 1.0),  # both bounds active
+        (0.0, 1.0, 0.0, 1e9),  # half-line
+        (1.3, 0.04, 0.0, 1.0),  # the mean just above the cell, as in EdgeKalman's constraint
+        (-0.2, 0.5, 0.0, 1.0),  # just below
+        (0.0, 1e-6, -1.0, 1.0),  # far inside: None
+        (0.0, 0.0, -1.0, 1.0),  # no variance: None
+        (50.0, 1.0, -1.0, 1.0),  # entirely above: (hi, 0)
+        (-50.0, 1.0, -1.0, 1.0),  # entirely below: (lo, 0)
+    ],
+)
+def test_truncation_apply_is_truncate_without_the_tuple(mu: float, var: float, lo: float, hi: float) -> None:
+    from hapticbox.target.estimation.kalman import Truncation, truncate
+
+    t = Truncation()
+    t.z = t.r = -123.0
+    expected = truncate(mu, var, lo, hi)
+    assert t.apply(mu, var, lo, hi) is (expected is not None)
+    if expected is None:
+        assert (t.z, t.r) == (-123.0, -123.0)  # left alone
+    else:
+        assert (t.z, t.r) == expected  # exactly: one arithmetic
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_start3_is_start_from_three_scalars(dim: int) -> None:
+    from hapticbox.target.estimation.kalman import FilterpyCore, edge_model
+    from hapticbox.target.estimation.kalman_fast import PlainCore
+
+    model = edge_model(dim, EncoderSpec(), 0.5)
+    for core_type in (PlainCore, FilterpyCore):
+        a, b = core_type(model, 1e3), core_type(model, 1e3)
+        a.predict_dt(1e-3)  # start overwrites whatever was there
+        a.start([0.25, -3.0, 7.0])
+        b.start3(0.25, -3.0, 7.0)
+        for i in range(dim):
+            assert a.state(i) == b.state(i)
+            for j in range(dim):
+                assert a.covariance(i, j) == b.covariance(i, j)
+        assert b.state(0) == 0.25
+        assert b.state(1) == -3.0
+        if dim == 3:
+            assert b.state(2) == 7.0
+
+
+def test_edge_kalman_constrains_without_the_tuple_returning_truncate(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The cell constraint runs on the tick: it uses its preallocated Truncation, never truncate()."""
+    from estimation_synth import constant_velocity
+    from hapticbox.target.estimation import kalman
+
+    def refuse(*args: object) -> None:
+        raise AssertionError("truncate() builds a tuple: not on the tick")
+
+    monkeypatch.setattr(kalman, "truncate", refuse)
+    tr = make_trace(constant_velocity(0.01), 1.5)
+    for impl in ("fast", "filterpy"):
+        est = registry.make("kf_edge", spec_of(tr), {"model": "cv", "impl": impl})
+        replay(est, tr)
+        assert est.internals()["bound_updates"] > 0  # the constraint did act
+
+
 @pytest.mark.parametrize("omega", [0.03, 0.1])
 def test_edge_kalman_cv_does_not_oscillate_at_low_speed(omega: float) -> None:
     """Edges 5–15 ms apart: the cell constraint (not a projection on the bound) keeps ω exact."""

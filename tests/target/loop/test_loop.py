@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hapticbox.common.errors import ParameterError
 from hapticbox.common.params import ParameterSet
+from hapticbox.target.estimation.kalman_fast import FastKalmanCA
 from hapticbox.target.loop.telemetry import CHANNELS, INDEX, TelemetryRing
 from hapticbox.target.safety.layer import Fault, SafetyState
 
@@ -97,6 +98,33 @@ def test_a_bad_set_is_refused_before_it_reaches_the_loop() -> None:
     loop.run(ticks=10)
     assert loop.pset.hash == before
     assert loop.bundle.revision == 1
+
+
+def test_the_loop_refuses_the_filterpy_reference() -> None:
+    """impl = filterpy allocates on every tick: offline only (``hbox estimate``), never in the loop."""
+    refusal = (
+        r"^estimator\.impl: 'filterpy' is not allowed in the loop: it runs the fast path only .*hbox estimate"
+    )
+    with pytest.raises(ParameterError, match=refusal):
+        make_loop({"estimator.name": "kf_edge", "estimator.settings.impl": "filterpy"})
+    loop = make_loop()
+    before = loop.pset.hash
+    estimator = loop.bundle.estimator
+    for name in ("kf_ca", "kf_edge"):
+        with pytest.raises(ParameterError, match=refusal):
+            loop.deploy(
+                loop.pset.with_values({"estimator.name": name, "estimator.settings.impl": "filterpy"}),
+                revision=2,
+            )
+    loop.run(ticks=10)
+    assert loop.pset.hash == before
+    assert loop.bundle.revision == 1
+    assert loop.bundle.estimator is estimator
+    # the fast path, named or by default, is accepted
+    loop.deploy(loop.pset.with_values({"estimator.settings.impl": "fast"}), revision=3)
+    loop.run(ticks=1)
+    assert loop.bundle.revision == 3
+    assert isinstance(loop.bundle.estimator, FastKalmanCA)
 
 
 def test_overrun_storm_is_a_fault_with_zero_torque() -> None:

@@ -1,0 +1,105 @@
+"""The tick builds no containers: no list/tuple/dict/set displays or comprehensions in its code.
+
+Read from the bytecode of every function the loop calls per tick (the fast
+estimators, the safety layer, the tick itself). A multiple assignment of more
+than three names (``a, b, c, d = ...``) builds a tuple and is caught too; the
+compiler turns two or three into stack swaps.
+"""
+
+from __future__ import annotations
+
+import dis
+import types
+from collections.abc import Callable
+
+import pytest
+from hapticbox.target.estimation import edge_fit, kalman, kalman_fast
+from hapticbox.target.loop.loop import Loop
+from hapticbox.target.safety.layer import SafetyLayer
+
+#: opcodes that build a container (or a function, for a comprehension or lambda)
+BUILDS = frozenset(
+    {
+        "BUILD_TUPLE",
+        "BUILD_LIST",
+        "BUILD_SET",
+        "BUILD_MAP",
+        "BUILD_CONST_KEY_MAP",
+        "BUILD_SLICE",
+        "LIST_APPEND",
+        "LIST_EXTEND",
+        "SET_ADD",
+        "SET_UPDATE",
+        "MAP_ADD",
+        "DICT_UPDATE",
+        "DICT_MERGE",
+        "MAKE_FUNCTION",
+        "CALL_FUNCTION_EX",
+    }
+)
+
+TICK_PATH: list[Callable[..., object]] = [
+    Loop.tick,
+    SafetyLayer.apply,
+    SafetyLayer._trip,
+    SafetyLayer.reset,
+    SafetyLayer.start,
+    SafetyLayer.stop,
+    SafetyLayer.estop,
+    SafetyLayer.trip,
+    kalman.KinematicKalman.update,
+    kalman.ThesisMeasurement.update,
+    kalman.EdgeKalman.update,
+    kalman.EdgeKalman._stand,
+    kalman.EdgeKalman._constrain,
+    kalman.Truncation.apply,
+    kalman_fast.PlainCore.start3,
+    kalman_fast.PlainCore._predict,
+    kalman_fast.PlainCore.predict,
+    kalman_fast.PlainCore.predict_dt,
+    kalman_fast.PlainCore._update,
+    kalman_fast.PlainCore.update_position,
+    kalman_fast.PlainCore.update_velocity,
+    kalman_fast.PlainCore.update_all,
+    kalman_fast.PlainCore.state,
+    kalman_fast.PlainCore.covariance,
+    kalman_fast.SteadyStateKalman.update,
+    edge_fit.EdgeFit.update,
+    edge_fit.EdgeFit._fit,
+    edge_fit.EdgeFit._fit_n,
+    edge_fit.EdgeFit._from_rest2,
+    edge_fit.EdgeFit._start_fit,
+    edge_fit.EdgeFit._to_rest,
+    edge_fit._solve,
+]
+
+
+def _builds(code: types.CodeType) -> list[str]:
+    found = [
+        f"line {i.positions.lineno if i.positions else None}: {i.opname}"
+        for i in dis.get_instructions(code)
+        if i.opname in BUILDS
+    ]
+    for const in code.co_consts:  # nested code (a comprehension on older Pythons, a closure)
+        if isinstance(const, types.CodeType):
+            found.extend(_builds(const))
+    return found
+
+
+@pytest.mark.parametrize("fn", TICK_PATH, ids=lambda f: f.__qualname__)
+def test_builds_no_container_per_tick(fn: Callable[..., object]) -> None:
+    code = fn.__code__
+    assert _builds(code) == [], f"{fn.__qualname__} ({code.co_filename}) builds per tick"
+
+
+def test_the_scan_sees_a_built_tuple() -> None:
+    def four(p: list[float]) -> float:
+        a, b, c, d = p[0], p[1], p[2], p[3]
+        return a + b + c + d
+
+    def three(p: list[float]) -> float:
+        a, b, c = p[0], p[1], p[2]
+        return a + b + c
+
+    assert _builds(four.__code__) == [f"line {four.__code__.co_firstlineno + 1}: BUILD_TUPLE"]
+    assert _builds(three.__code__) == []
