@@ -272,8 +272,9 @@ def run_demo(
                         rec.append_batch(batches.get(timeout=min(left, 0.1)))
                     if time.monotonic() >= next_report and statuses:
                         s = statuses[-1]
+                        why = f" ({', '.join(s.faults)})" if s.faults else ""
                         print(
-                            f"demo: {time.monotonic() - t0:4.1f} s, {s.state}, {rec.n} samples, "
+                            f"demo: {time.monotonic() - t0:4.1f} s, {s.state}{why}, {rec.n} samples, "
                             f"{s.loop.misses} misses",
                             file=log,
                             flush=True,
