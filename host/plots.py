@@ -24,7 +24,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
-from hapticbox.common.errors import RecordingError
+from hapticbox.common.errors import HapticBoxError, RecordingError
+from hapticbox.common.params import ParameterSet
 from hapticbox.host.recording import Recording, load
 
 if TYPE_CHECKING:
@@ -78,11 +79,49 @@ def _legend(ax: Axes, **kwargs: Any) -> None:
         ax.legend(**kwargs)
 
 
-def _finish(fig: Figure, path: Path, title: str) -> Path:
-    """Title the figure, lay it out and save it; the title also goes in the PNG's ``Title`` text."""
+def settings_caption(rec: Recording) -> str:
+    """What produced a recording, for a figure's foot: for the simulator, the plant, the
+    operator and the settings (from the set stored in the file); else the set's summary.
+
+    Empty when the file carries no readable set.
+    """
+    text = str(rec.attrs.get("params_toml", ""))
+    if not text:
+        return ""
+    try:
+        ps = ParameterSet.from_toml(text)
+    except HapticBoxError:
+        return ""
+    env = ps.environment
+    pc = "on" if ps.passivity.enabled else "off"
+    render = (
+        f"{ps.controller.mode}, estimator {ps.estimator.name}, "
+        f"environment {env.kind} (I {env.inertia:g} N·m·s²/rad, b {env.damping:g} N·m·s/rad, "
+        f"k {env.stiffness:g} N·m/rad), passivity {pc}, {ps.loop.rate:g} Hz"
+    )
+    if not rec.has("theta_true"):  # a real device: no plant or operator to name
+        return render
+    pl, op = ps.sim.plant, ps.sim.operator
+    links = [n for n, on in (("chain", pl.chain_compliance), ("transducer", pl.transducer_compliance)) if on]
+    plant = "compliant " + " and ".join(links) if links else "rigid"
+    return (
+        f"simulator: {plant} plant, operator '{op.script}' (hand {op.hand_inertia:g} kg·m², grasp "
+        f"{op.grasp_damping:g} N·m·s/rad, {op.grasp_stiffness:g} N·m/rad), seed {ps.sim.seed}; " + render
+    )
+
+
+def _finish(fig: Figure, path: Path, title: str, caption: str = "") -> Path:
+    """Title the figure, lay it out and save it; the title also goes in the PNG's ``Title`` text,
+    the caption (what produced the data) at the foot and in ``Description``."""
     fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=_DPI, metadata={"Title": title, "Software": "hapticbox"})
+    if caption:
+        foot = caption.replace("; ", "\n", 1)  # the plant and operator, then the rendering
+        fig.text(0.5, 0.005, foot, ha="center", va="bottom", fontsize=7, color="0.3")
+        fig.tight_layout(rect=(0.0, 0.04, 1.0, 1.0))
+    else:
+        fig.tight_layout()
+    meta = {"Title": title, "Software": "hapticbox", "Description": caption}
+    fig.savefig(path, dpi=_DPI, metadata=meta)
     return path
 
 
@@ -128,7 +167,30 @@ def plot_motion(rec: Recording, out: Path) -> Path:
         ax.grid(True, alpha=0.3)
         _legend(ax, loc="upper right", fontsize=8)
     axes[-1].set_xlabel(tlabel)
-    return _finish(fig, out, f"Motion: estimated vs {ref_name} — {rec.title}")
+    return _finish(fig, out, f"Motion: estimated vs {ref_name} — {rec.title}", settings_caption(rec))
+
+
+def torque_differences(rec: Recording) -> dict[str, FloatArray]:
+    """The torque panel's errors, N·m, by label.
+
+    Signs (README, units and sign conventions): τ_ref is what the operator should
+    feel, i.e. what a perfect rendering makes the transducer read; τ_cmd and τ_out
+    are knob torques the motor applies, so open-loop impedance writes −τ_ref.
+    *rendering*: τ_meas − τ_ref (the filtered transducer against the reference);
+    *motor*: −τ_out − τ_ref (zero for open loop where the safety layer does not act;
+    force feedback, the passivity controller, saturation and ramps show here).
+    """
+    ref = _channel(rec, "tau_ref")
+    out: dict[str, FloatArray] = {}
+    if ref is None:
+        return out
+    meas = _channel(rec, "tau_meas")
+    if meas is not None:
+        out["rendering: τ_meas − τ_ref"] = meas - ref
+    tau_out = _channel(rec, "tau_out")
+    if tau_out is not None:
+        out["motor: −τ_out − τ_ref"] = -tau_out - ref
+    return out
 
 
 def plot_torque(rec: Recording, out: Path) -> Path:
@@ -140,8 +202,8 @@ def plot_torque(rec: Recording, out: Path) -> Path:
         ("tau_meas_raw", "measured, raw transducer", "0.75", 0.7),
         ("tau_meas", "measured, filtered", "tab:green", 1.0),
         ("tau_ref", "reference τ_ref", "0.1", 1.6),
-        ("tau_cmd", "commanded τ_cmd", "tab:orange", 1.0),
-        ("tau_out", "output τ_out (after safety)", "tab:blue", 1.0),
+        ("tau_cmd", "motor, commanded τ_cmd", "tab:orange", 1.0),
+        ("tau_out", "motor, written τ_out (after safety; −τ_ref open loop)", "tab:blue", 1.0),
     )
     for name, label, color, lw in series:
         y = _channel(rec, name)
@@ -151,15 +213,13 @@ def plot_torque(rec: Recording, out: Path) -> Path:
     ax.set_ylabel("knob torque, N·m")
     ax.grid(True, alpha=0.3)
     _legend(ax, loc="upper right", fontsize=8, ncol=2)
-    ref = _channel(rec, "tau_ref")
-    outc = _channel(rec, "tau_out")
-    if ref is not None and outc is not None:
-        ax2.plot(t, outc - ref, color="tab:purple", lw=0.8, label="τ_out − τ_ref")
-        _legend(ax2, loc="upper right", fontsize=8)
-    ax2.set_ylabel("difference, N·m")
+    for (label, diff), color in zip(torque_differences(rec).items(), ("tab:purple", "tab:red"), strict=False):
+        ax2.plot(t, diff, color=color, lw=0.8, label=label)
+    _legend(ax2, loc="upper right", fontsize=8)
+    ax2.set_ylabel("error, N·m")
     ax2.set_xlabel(tlabel)
     ax2.grid(True, alpha=0.3)
-    return _finish(fig, out, f"Torques — {rec.title}")
+    return _finish(fig, out, f"Torques — {rec.title}", settings_caption(rec))
 
 
 def plot_safety(rec: Recording, out: Path) -> Path:
@@ -206,7 +266,7 @@ def plot_safety(rec: Recording, out: Path) -> Path:
         ax.set_ylabel(unit)
         ax.grid(True, alpha=0.3)
     axes[-1].set_xlabel(tlabel)
-    return _finish(fig, out, f"Safety and passivity — {rec.title}")
+    return _finish(fig, out, f"Safety and passivity — {rec.title}", settings_caption(rec))
 
 
 def plot_timing(rec: Recording, out: Path) -> Path:
@@ -244,7 +304,7 @@ def plot_timing(rec: Recording, out: Path) -> Path:
             p99 = float(np.percentile(us, 99)) if len(us) else 0.0
             ax.set_title(f"p99 {p99:.0f} µs, max {us.max() if len(us) else 0:.0f} µs", fontsize=10)
         _legend(ax, loc="upper right", fontsize=8)
-    return _finish(fig, out, f"Loop timing at {1 / period:g} Hz — {rec.title}")
+    return _finish(fig, out, f"Loop timing at {1 / period:g} Hz — {rec.title}", settings_caption(rec))
 
 
 def plot_recording(rec_or_path: Recording | str | Path, out_dir: str | Path) -> list[Path]:

@@ -9,7 +9,7 @@ import pytest
 from hapticbox.common.errors import RecordingError
 from hapticbox.common.params import ParameterSet
 from hapticbox.host.cli.main import main as hbox
-from hapticbox.host.plots import plot_recording
+from hapticbox.host.plots import plot_recording, settings_caption, torque_differences
 from hapticbox.host.recording import Recorder, RunInfo, load
 from hapticbox.target.device.sim import SimDevice
 from hapticbox.target.loop.loop import Loop
@@ -57,6 +57,49 @@ def test_four_titled_pngs(run_file: tuple[Path, ParameterSet], tmp_path: Path) -
         assert "thesis-disk-impedance" in title
         assert pset.hash[:8] in title
     assert "estimated vs truth" in _title(paths[0])
+
+
+def _description(png: Path) -> str:
+    with Image.open(png) as im:
+        return str(im.text["Description"])  # type: ignore[attr-defined]
+
+
+def test_every_figure_says_which_plant_operator_and_settings_made_it(
+    run_file: tuple[Path, ParameterSet], tmp_path: Path
+) -> None:
+    path, pset = run_file
+    caption = settings_caption(load(path))
+    op = pset.sim.operator
+    assert caption.startswith("simulator: rigid plant, operator ")
+    assert f"'{op.script}'" in caption
+    assert f"hand {op.hand_inertia:g} kg·m²" in caption
+    assert f"seed {pset.sim.seed}" in caption
+    assert f"estimator {pset.estimator.name}" in caption
+    assert f"k {pset.environment.stiffness:g} N·m/rad" in caption
+    assert "passivity on" in caption
+    for p in plot_recording(path, tmp_path / "cap"):
+        assert _description(p) == caption
+    chain = pset.with_values({"sim.plant.chain_compliance": True})
+    other = tmp_path / "chain.h5"
+    cols = {"t": np.arange(10) * 1e-3, "theta_true": np.zeros(10)}
+    with Recorder(other, list(cols), RunInfo.from_params(chain, device_id="sim")) as r:
+        r.append(0, cols)
+    assert settings_caption(load(other)).startswith("simulator: compliant chain plant")
+
+
+def test_the_torque_errors_follow_the_sign_convention(run_file: tuple[Path, ParameterSet]) -> None:
+    path, _ = run_file
+    rec = load(path)
+    diffs = torque_differences(rec)
+    assert set(diffs) == {"rendering: τ_meas − τ_ref", "motor: −τ_out − τ_ref"}
+    ref, out = rec.channels["tau_ref"], rec.channels["tau_out"]
+    assert np.max(np.abs(ref)) > 0.05  # the operator moved it: something was rendered
+    # open-loop impedance: the motor writes −τ_ref except where the safety layer or the
+    # passivity controller act, so the motor error is small next to the torque itself
+    motor = diffs["motor: −τ_out − τ_ref"]
+    np.testing.assert_allclose(motor, -out - ref)
+    assert np.median(np.abs(motor)) < 0.1 * np.median(np.abs(ref))
+    np.testing.assert_allclose(diffs["rendering: τ_meas − τ_ref"], rec.channels["tau_meas"] - ref)
 
 
 def test_without_truth_the_monitor_encoder_is_the_reference(tmp_path: Path) -> None:
