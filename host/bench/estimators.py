@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import textwrap
 import time
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
@@ -940,12 +941,9 @@ def plot(
         )
     info = registry.info(result.estimator)
     defaults = ", ".join(f"{s.name}={s.default}" for s in info.settings) or "no settings"
-    fig.suptitle(
-        f"{label}{result.estimator} {quantity} estimate ({result.input}; "
-        f"{defaults})\n{case.settings}\n{stats}",
-        fontsize=9,
-    )
-    fig.tight_layout(rect=(0, 0, 1, 0.92))
+    head = textwrap.fill(f"{label}{result.estimator} {quantity} estimate ({result.input}; {defaults})", 150)
+    fig.suptitle(f"{head}\n{case.settings}\n{stats}", fontsize=9)
+    fig.tight_layout(rect=(0, 0, 1, 0.92 - 0.02 * head.count("\n")))
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
