@@ -132,23 +132,22 @@ def test_view_rate_must_be_finite_and_at_least_30(
     assert f"hbox view: error: --rate: {float(value)!r} must be a finite number ≥ 30" in err
 
 
-@pytest.mark.parametrize("value", ["nan", "inf", "0", "-30", "240.5"])
-def test_view_fps_must_be_finite_in_0_240(
-    value: str, capsys: pytest.CaptureFixture[str], tmp_path: Path
+@pytest.mark.parametrize(
+    ("flag", "value", "why"),
+    [
+        *(
+            ("--fps", v, f"{float(v)!r} must be a finite number > 0 and ≤ 240")
+            for v in ("nan", "inf", "0", "-30", "240.5")
+        ),
+        *(("--repeat", v, f"{v} must be ≥ 1") for v in ("0", "-5")),
+    ],
+)
+def test_view_replay_fps_and_repeat_are_checked(
+    flag: str, value: str, why: str, capsys: pytest.CaptureFixture[str], tmp_path: Path
 ) -> None:
     page = tmp_path / "run.html"
-    err = _error(capsys, ["view", "--replay", str(tmp_path / "run.h5"), "-o", str(page), f"--fps={value}"])
-    assert f"hbox view: error: --fps: {float(value)!r} must be a finite number > 0 and ≤ 240" in err
-    assert not page.exists()
-
-
-@pytest.mark.parametrize("value", ["0", "-5"])
-def test_view_repeat_must_be_at_least_1(
-    value: str, capsys: pytest.CaptureFixture[str], tmp_path: Path
-) -> None:
-    page = tmp_path / "run.html"
-    err = _error(capsys, ["view", "--replay", str(tmp_path / "run.h5"), "-o", str(page), f"--repeat={value}"])
-    assert f"hbox view: error: --repeat: {value} must be ≥ 1" in err
+    err = _error(capsys, ["view", "--replay", str(tmp_path / "run.h5"), "-o", str(page), f"{flag}={value}"])
+    assert f"hbox view: error: {flag}: {why}" in err
     assert not page.exists()
 
 
