@@ -127,8 +127,18 @@ class Admittance(Controller):
         self._x = 0.0  # θ_r − θ₀, rad
         self._v = 0.0  # θ̇_r, rad/s
         self.theta_ref = self.env.rest
+        self._fresh = True  # the first update starts the reference where the knob is
 
     def update(self, est: Estimate, tau_meas: float) -> float:
+        if self._fresh:
+            # bumpless start: θ_r(0) = θ̂, θ̇_r(0) = 0, not the rest angle (a reference
+            # away from the knob would make the position controller jump by kp·(θ₀ − θ̂))
+            self._fresh = False
+            if est.position == est.position:
+                self._x = est.position - self.env.rest
+        return self._step(est, tau_meas)
+
+    def _step(self, est: Estimate, tau_meas: float) -> float:
         tau = tau_meas if tau_meas == tau_meas else 0.0
         p00, p01, p10, p11 = self._phi
         g0, g1 = self._gam

@@ -285,9 +285,9 @@ class Loop:
                 pending.pset.controller.switch_ramp,
                 now=self._t_last,
             )
-            if pending.estimator is not self.bundle.estimator:
-                pending.tfilter.x = self.bundle.tfilter.x
-                pending.tfilter.P = self.bundle.tfilter.P
+            # the transducer filter's state carries over (same Q, R): no raw sample leaks through
+            pending.tfilter.x = self.bundle.tfilter.x
+            pending.tfilter.P = self.bundle.tfilter.P
             if pending.plant is not None and isinstance(self.device, SimDevice):
                 self.device.model = pending.plant
             self.bundle = pending
@@ -295,17 +295,22 @@ class Loop:
         ctl = self._ctl
         seen = self._seen
         if ctl[ESTOP] != seen[ESTOP]:
+            # an e-stop wins: a reset or start that arrived in the same tick is dropped
             seen[ESTOP] = ctl[ESTOP]
+            seen[RESET] = ctl[RESET]
+            seen[START] = ctl[START]
             safety.estop()
         if ctl[RESET] != seen[RESET]:
             seen[RESET] = ctl[RESET]
             safety.reset()
         if ctl[START] != seen[START]:
             seen[START] = ctl[START]
-            b.controller.reset()
-            if b.passivity is not None:
-                b.passivity.reset()
-            safety.start(self._t_last)
+            # only a real IDLE → RUNNING starts the controllers afresh (a repeated START
+            # while running must not reset an admittance reference under the operator's hand)
+            if safety.start(self._t_last):
+                b.controller.reset()
+                if b.passivity is not None:
+                    b.passivity.reset()
         if ctl[STOP] != seen[STOP]:
             seen[STOP] = ctl[STOP]
             safety.stop(self._t_last)
@@ -328,7 +333,10 @@ class Loop:
             self.ring.flat[MISSES] = self.misses
             self.consecutive_misses += 1
             state = safety.state
-            if self.consecutive_misses >= b.pset.loop.overrun_storm and (
+            storm = b.pset.loop.overrun_storm
+            # a storm: that many misses in a row, or one stall as long as that many periods
+            # (the clock re-anchors after a stall, so a long one is a single late tick)
+            if (self.consecutive_misses >= storm or late >= storm * self.period) and (
                 state is SafetyState.RUNNING or state is SafetyState.STOPPING
             ):
                 safety.trip(Fault.OVERRUN)

@@ -79,6 +79,7 @@ class SafetyLayer:
         self.watchdog_tripped = 0
         self._stop_from = 0.0
         self._stop_t0 = 0.0
+        self._stop_ramp = 0.0
         self._switch_until = -1.0
         self._last_heartbeat = -math.inf
         self.configure(params, switch_ramp)
@@ -104,6 +105,8 @@ class SafetyLayer:
         self.tau_out = 0.0
         self._last_heartbeat = now
         self.state = SafetyState.RUNNING
+        if self.switch_ramp > 0:  # soft start: the torque rises from 0 at most at the switch rate
+            self._switch_until = now + self.switch_ramp
         return True
 
     def stop(self, now: float) -> None:
@@ -112,6 +115,7 @@ class SafetyLayer:
             self.state = SafetyState.STOPPING
             self._stop_from = self.tau_out
             self._stop_t0 = now
+            self._stop_ramp = self.params.stop_ramp  # fixed now: a deploy cannot stretch it
 
     def estop(self) -> None:
         """Latched e-stop: zero torque now."""
@@ -175,7 +179,7 @@ class SafetyLayer:
             state = self.state
         lim = self.limit
         if state is SafetyState.STOPPING:
-            ramp = p.stop_ramp
+            ramp = self._stop_ramp
             frac = 1.0 - (now - self._stop_t0) / ramp if ramp > 0.0 else 0.0
             if frac <= 0.0:
                 self.tau_out = 0.0
@@ -191,6 +195,8 @@ class SafetyLayer:
                 out = self.tau_out + r
             elif d < -r:
                 out = self.tau_out - r
+            # from above a lowered limit the rate limit must not hold the torque over it
+            out = lim if out > lim else -lim if out < -lim else out
         self.device.write_reference(out / self.device.torque_per_volt)
         self.tau_out = out
         return out

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hapticbox.common.errors import ParameterError
@@ -10,7 +12,7 @@ from hapticbox.target.estimation.kalman_fast import FastKalmanCA
 from hapticbox.target.loop.telemetry import CHANNELS, INDEX, TelemetryRing
 from hapticbox.target.safety.layer import Fault, SafetyState
 
-from .conftest import make_loop
+from .conftest import hold_csv, make_loop
 
 
 def test_virtual_clock_is_deterministic() -> None:
@@ -140,6 +142,96 @@ def test_overrun_storm_is_a_fault_with_zero_torque() -> None:
     assert loop.safety.fault is Fault.OVERRUN
     assert loop.misses == 3
     assert loop.ring.latest(1)[0, INDEX["tau_out"]] == 0.0
+
+
+def test_one_stall_as_long_as_the_storm_is_a_fault() -> None:
+    # the clock re-anchors after a stall, so a 20 ms stall is one late tick, not 20 misses
+    loop = make_loop(
+        {"loop.overrun_storm": 10, "environment.stiffness": 2.0, "sim.operator.script": "slow-sweep"}
+    )
+    loop.start()
+    loop.run(ticks=300)
+    late = iter([0.0009, 0.0, 0.0095, 0.0, 0.020] + [0.0] * 10)
+    loop.clock.wait = lambda: next(late)  # type: ignore[method-assign]
+    loop.run(ticks=4)
+    assert loop.safety.state is SafetyState.RUNNING  # single misses shorter than 10 periods
+    loop.run(ticks=1)
+    assert loop.safety.state is SafetyState.FAULT
+    assert loop.safety.fault is Fault.OVERRUN
+    assert loop.ring.latest(1)[0, INDEX["tau_out"]] == 0.0
+
+
+def test_an_estop_wins_over_a_reset_and_start_in_the_same_tick() -> None:
+    loop = make_loop({"environment.stiffness": 2.0, "sim.operator.script": "slow-sweep"})
+    loop.start()
+    loop.run(ticks=200)
+    loop.estop()
+    loop.run(ticks=1)
+    assert loop.safety.state is SafetyState.ESTOP
+    # another host resets and starts while a third presses e-stop, all before one tick
+    loop.control.reset()
+    loop.control.start()
+    loop.estop()
+    loop.run(ticks=5)
+    assert loop.safety.state is SafetyState.ESTOP
+    assert np.all(loop.ring.latest(5)[:, INDEX["tau_out"]] == 0.0)
+
+
+def test_a_second_start_while_running_leaves_the_controller_alone(tmp_path: Path) -> None:
+    loop = make_loop(
+        {
+            "controller.mode": "admittance",
+            "environment.stiffness": 2.0,
+            "environment.damping": 0.05,
+            "environment.inertia": 0.001,
+            "sim.operator.script": "csv",
+            "sim.operator.csv": hold_csv(tmp_path, 0.2),
+        }
+    )
+    loop.start()
+    loop.run(ticks=1500)
+    before = loop.ring.latest(1)[0, INDEX["tau_out"]]
+    loop.start()  # a double click, or a second host
+    loop.run(ticks=1)
+    after = loop.ring.latest(1)[0, INDEX["tau_out"]]
+    assert loop.safety.state is SafetyState.RUNNING
+    assert abs(after - before) < 0.02
+
+
+def test_admittance_starts_bumpless_with_the_knob_away_from_rest(tmp_path: Path) -> None:
+    loop = make_loop(
+        {
+            "controller.mode": "admittance",
+            "environment.stiffness": 2.0,
+            "environment.damping": 0.05,
+            "environment.inertia": 0.001,
+            "sim.operator.script": "csv",
+            "sim.operator.csv": hold_csv(tmp_path, 0.5),  # the hand holds the knob at 0.5 rad
+        }
+    )
+    loop.run(ticks=1000)  # IDLE: the hand has brought the knob to 0.5 rad
+    assert loop.ring.latest(1)[0, INDEX["position"]] > 0.4
+    loop.start()
+    loop.run(ticks=5)
+    first = np.abs(loop.ring.latest(5)[:, INDEX["tau_out"]])
+    # the reference starts at the knob, and the start is soft: no kp·0.5 rad jump
+    assert first.max() < 0.3
+    assert loop.safety.state is SafetyState.RUNNING
+
+
+def test_the_transducer_filter_carries_over_a_deploy() -> None:
+    loop = make_loop({"environment.stiffness": 2.0, "sim.operator.script": "slow-sweep"})
+    loop.start()
+    loop.run(ticks=500)
+    old = loop.bundle.tfilter
+    loop.deploy(loop.bundle.pset.with_values({"environment.stiffness": 3.0}), revision=2)
+    loop.run(ticks=1)
+    assert loop.bundle.revision == 2
+    new = loop.bundle.tfilter
+    assert new is not old
+    assert abs(new.P - old.P) <= 1e-3 * abs(old.P)  # converged, not a fresh filter's first sample
+    rows = loop.ring.latest(3)
+    assert abs(rows[-1, INDEX["tau_meas"]] - rows[-2, INDEX["tau_meas"]]) < 0.01
 
 
 def test_commands_reach_the_loop_through_its_mailbox() -> None:

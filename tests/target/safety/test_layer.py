@@ -43,7 +43,45 @@ def test_the_limit_never_exceeds_what_the_device_can_do() -> None:
     device_max = abs(dev.torque_per_volt) * dev.reference_limit
     assert s.limit == device_max
     s.start(0.0)
-    assert s.apply(0.0, 10.0, 0.0, dev.read()) == device_max
+    r = dev.read()
+    assert s.apply(1.0, 10.0, 0.0, r) == device_max  # after the soft start
+
+
+def test_start_is_soft_the_torque_rises_at_the_switch_rate() -> None:
+    p = ParameterSet.from_dict({"safety": {"watchdog": False, "torque_limit": 2.0}})
+    dev = SimDevice(p.sim)
+    s = SafetyLayer(dev, p.safety, T, switch_ramp=0.05)
+    assert s.start(0.0)
+    r = dev.read()
+    outs = [s.apply(k * T, 2.0, 0.0, r) for k in range(1, 61)]
+    step = 2.0 * T / 0.05  # full scale per switch_ramp
+    assert outs[0] == pytest.approx(step)
+    assert all(b - a <= step + 1e-12 for a, b in itertools.pairwise(outs))
+    assert outs[-1] == 2.0  # after the ramp: what the controller asks
+
+
+def test_a_lowered_limit_holds_on_the_tick_it_is_deployed() -> None:
+    dev, s = _running(torque_limit=2.0)
+    r = dev.read()
+    assert s.apply(0.0, 1.8, 0.0, r) == 1.8
+    lower = ParameterSet.from_dict({"safety": {"watchdog": False, "torque_limit": 0.5}}).safety
+    s.configure(lower, switch_ramp=0.05, now=T)  # a deploy: the bumpless rate limit is on
+    outs = [s.apply(T * k, 1.8, 0.0, r) for k in range(1, 60)]
+    assert max(abs(o) for o in outs) <= 0.5
+    assert outs[0] == 0.5
+
+
+def test_a_deploy_while_stopping_cannot_stretch_the_stop_ramp() -> None:
+    dev, s = _running(stop_ramp=0.1)
+    r = dev.read()
+    s.apply(0.0, 1.0, 0.0, r)
+    s.stop(0.0)
+    assert s.apply(0.09, 1.0, 0.0, r) == pytest.approx(0.1)
+    longer = ParameterSet.from_dict({"safety": {"watchdog": False, "stop_ramp": 5.0}}).safety
+    s.configure(longer, switch_ramp=0.0, now=0.09)
+    assert s.apply(0.095, 1.0, 0.0, r) == pytest.approx(0.05)  # still the ramp begun at stop
+    assert s.apply(0.1, 1.0, 0.0, r) == 0.0
+    assert s.state is SafetyState.IDLE
 
 
 @pytest.mark.parametrize(
