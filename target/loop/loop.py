@@ -107,6 +107,27 @@ class Bundle:
     plant: PlantModel | None = None  # a simulated device's new operator/faults/seed, if changed
 
 
+def _refuse_relaxing(old: ParameterSet, new: ParameterSet) -> None:
+    """ParameterError for each safeguard ``new`` weakens relative to ``old`` (see Loop.deploy)."""
+    errors: list[tuple[str, str]] = []
+    why = "cannot be relaxed while the loop is running: stop it first"
+    if old.safety.watchdog and not new.safety.watchdog:
+        errors.append(("safety.watchdog", f"{why} (true → false)"))
+    if new.safety.heartbeat_timeout > old.safety.heartbeat_timeout:
+        errors.append(
+            (
+                "safety.heartbeat_timeout",
+                f"{why} ({old.safety.heartbeat_timeout:g} → {new.safety.heartbeat_timeout:g} s)",
+            )
+        )
+    if new.loop.overrun_storm > old.loop.overrun_storm:
+        errors.append(
+            ("loop.overrun_storm", f"{why} ({old.loop.overrun_storm} → {new.loop.overrun_storm} ticks)")
+        )
+    if errors:
+        raise ParameterError(errors)
+
+
 def compile_set(pset: ParameterSet, device: Device, revision: int, previous: Bundle | None = None) -> Bundle:
     """Build (and so validate) what ``pset`` needs; raise ParameterError naming the field.
 
@@ -248,8 +269,16 @@ class Loop:
         return self.bundle.pset
 
     def deploy(self, pset: ParameterSet, revision: int) -> Bundle:
-        """Validate and compile ``pset`` now; swap it in at the next tick boundary."""
+        """Validate and compile ``pset`` now; swap it in at the next tick boundary.
+
+        While the loop runs (RUNNING or STOPPING) a set that weakens the protection
+        against a lost host or a stalled machine is refused: the watchdog turned off,
+        a longer heartbeat timeout, a larger overrun storm. Stop first.
+        """
         current = self._pending or self.bundle
+        state = self.safety.state
+        if state is SafetyState.RUNNING or state is SafetyState.STOPPING:
+            _refuse_relaxing(current.pset, pset)
         b = compile_set(pset, self.device, revision, previous=current)
         self._pending = b
         return b

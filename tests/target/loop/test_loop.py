@@ -234,6 +234,34 @@ def test_the_transducer_filter_carries_over_a_deploy() -> None:
     assert abs(rows[-1, INDEX["tau_meas"]] - rows[-2, INDEX["tau_meas"]]) < 0.01
 
 
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [
+        ({"safety.watchdog": False}, "safety.watchdog"),
+        ({"safety.heartbeat_timeout": 30.0}, "safety.heartbeat_timeout"),
+        ({"loop.overrun_storm": 1000}, "loop.overrun_storm"),
+    ],
+)
+def test_a_running_loop_refuses_a_set_that_weakens_its_safeguards(
+    change: dict[str, object], field: str
+) -> None:
+    loop = make_loop({"safety.watchdog": True, "safety.heartbeat_timeout": 0.5})
+    loop.start()
+    loop.run(ticks=10)
+    running = loop.bundle
+    with pytest.raises(ParameterError, match=rf"{field}: cannot be relaxed while the loop is running"):
+        loop.deploy(running.pset.with_values(change), revision=2)
+    loop.run(ticks=1)
+    assert loop.bundle is running  # untouched
+    assert loop.deploy(
+        running.pset.with_values({"safety.heartbeat_timeout": 0.2}), revision=3
+    )  # tighter: fine
+    loop.stop()
+    loop.run(ticks=200)
+    assert loop.safety.state is SafetyState.IDLE
+    loop.deploy(running.pset.with_values(change), revision=4)  # stopped: the user's choice
+
+
 def test_commands_reach_the_loop_through_its_mailbox() -> None:
     loop = make_loop()
     loop.run(ticks=5)
