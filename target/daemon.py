@@ -100,7 +100,12 @@ def _run(args: argparse.Namespace) -> int:
     try:
         while not stop.wait(0.5):
             if not daemon.loop.alive():
-                print(f"hbox-target {args.id}: error: the loop process died", file=sys.stderr)
+                why = (
+                    f"stalled (no tick for {daemon.stall_timeout:g} s) and was killed"
+                    if daemon.stalled
+                    else "died"
+                )
+                print(f"hbox-target {args.id}: error: the loop process {why}", file=sys.stderr)
                 return 1
     finally:
         node.close()

@@ -48,6 +48,8 @@ from hapticbox.target.safety.layer import Fault, SafetyState
 #: telemetry channels published (all of them).
 PUBLISHED = CHANNELS
 _STATS_WINDOW = 10_000  # ticks kept for the status percentiles
+#: no telemetry row for this long (s) while the loop process lives: it is stuck, and killed
+STALL_TIMEOUT = 1.5
 
 
 class TargetDaemon:
@@ -62,6 +64,7 @@ class TargetDaemon:
         batch_period: float = 0.01,
         capacity: int = 1 << 15,
         in_process: bool = False,
+        stall_timeout: float = STALL_TIMEOUT,
     ) -> None:
         self.device_id = device_id
         self.version = __version__
@@ -74,6 +77,8 @@ class TargetDaemon:
             else LoopProcess(pset, revision=1, realtime=realtime, capacity=capacity)
         )
         self.batch_period = batch_period
+        self.stall_timeout = stall_timeout
+        self.stalled = False
         self.publish_telemetry: Callable[[TelemetryBatch], object] = lambda batch: None
         self.publish_event: Callable[[Event], object] = lambda event: None
         self._late = np.zeros(_STATS_WINDOW)
@@ -164,6 +169,8 @@ class TargetDaemon:
         faults: tuple[str, ...] = ()
         if self._fault is not Fault.NONE:
             faults = (self._fault.name.lower(),)
+        if self.stalled:
+            faults += ("loop process stalled",)
         if not self.loop.alive():
             faults += ("loop process not running",)
         with self._lock:
@@ -176,6 +183,7 @@ class TargetDaemon:
         i_state, i_fault, i_t = INDEX["safety_state"], INDEX["fault"], INDEX["t"]
         i_late, i_body = INDEX["lateness"], INDEX["body"]
         next_t = time.monotonic()
+        last_rows = next_t
         while not self._stop.is_set():
             next_t += self.batch_period
             delay = next_t - time.monotonic()
@@ -186,7 +194,18 @@ class TargetDaemon:
             start, rows = ring.drain(max_rows=4096)
             n = len(rows)
             if n == 0:
+                # the loop writes a row every tick, running or not: none for stall_timeout
+                # means a stuck tick; kill it (the daemon then exits, its supervisor restarts)
+                if (
+                    not self.stalled
+                    and time.monotonic() - last_rows > self.stall_timeout
+                    and self.loop.alive()
+                ):
+                    self.stalled = True
+                    self.loop.kill()
+                    self.publish_event(Event(self.device_id, "fault", "loop process stalled", self._t))
                 continue
+            last_rows = time.monotonic()
             recent = rows[-_STATS_WINDOW:]
             idx = (np.arange(len(recent)) + self._n_stats) % _STATS_WINDOW
             self._late[idx] = recent[:, i_late]

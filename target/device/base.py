@@ -14,6 +14,14 @@ amplifier enable line, and refuses both unless it is ACTIVE. Leaving ACTIVE
 One :meth:`Device.read` per tick fills the backend's own preallocated
 :class:`DeviceReading` and returns it; the object is overwritten by the next
 read, so nothing is allocated on the real-time path.
+
+What software cannot cover: a process that is killed (SIGKILL) or stuck in a tick
+never runs its zeroing path. The target daemon notices a loop that stops ticking
+and kills it (``TargetDaemon.stall_timeout``), but on hardware the amplifier would
+hold the last reference. A hardware backend must therefore arm a watchdog in the
+device itself, e.g. an enable line driven by a counter output that the tick
+refreshes (the PCI-6602 has counters to spare), so that no refresh for a few
+periods drops the enable. The simulator has nothing to protect and needs none.
 """
 
 from __future__ import annotations

@@ -161,6 +161,12 @@ class LoopProcess:
     def alive(self) -> bool:
         return self._proc.is_alive()
 
+    def kill(self) -> None:
+        """SIGKILL the loop process (it stopped ticking: it cannot be asked to stop)."""
+        if self._proc.pid is not None and self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join(5.0)
+
     def _request(self, msg: tuple[Any, ...], timeout: float) -> tuple[Any, ...]:
         with self._lock:
             if not self.alive():
@@ -191,6 +197,9 @@ class LoopProcess:
             self._proc.join(timeout)
             if self._proc.is_alive():
                 self._proc.terminate()
+                self._proc.join(timeout)
+            if self._proc.is_alive():  # a stuck tick ignores SIGTERM: no process is left behind
+                self._proc.kill()
                 self._proc.join(timeout)
         with contextlib.suppress(Exception):
             self._conn.close()

@@ -52,6 +52,10 @@ class LoopThread:
     def alive(self) -> bool:
         return self._thread.is_alive()
 
+    def kill(self) -> None:
+        """A thread cannot be killed: ask it to exit (it ends at its next tick boundary)."""
+        self.control.exit()
+
     def deploy(self, pset: ParameterSet, revision: int, timeout: float = 10.0) -> None:
         self.loop.deploy(pset, revision)  # validates and compiles here; swapped at a tick
         self.pset = pset
