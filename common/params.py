@@ -111,7 +111,12 @@ class LoopParams:
         source="[seed] 6.1",
     )
     overrun_storm: int = _f(
-        10, "ticks", "this many consecutive deadline misses is a fault", ge=1, le=10000, source="[assumed]"
+        10,
+        "ticks",
+        "this many consecutive deadline misses, or one stall this many periods long, is a fault",
+        ge=1,
+        le=10000,
+        source="[assumed]",
     )
 
 

@@ -425,7 +425,10 @@ class Loop:
         """Tick until ``ticks``/``seconds`` are done or :meth:`request_exit`.
 
         The safety state carries over between calls; an exception out of a tick
-        makes the outputs safe before it propagates. :meth:`shutdown` ends a run.
+        makes the outputs safe before it propagates. A normal return leaves the
+        device as the last tick left it (running, if it was: that is how a run is
+        continued in steps); call :meth:`shutdown` to end a run with zero torque,
+        as the loop process and thread do.
         """
         n = ticks if ticks is not None else (round(seconds / self.period) if seconds is not None else None)
         self.clock.start()
