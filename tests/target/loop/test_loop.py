@@ -9,6 +9,7 @@ import pytest
 from hapticbox.common.errors import ParameterError
 from hapticbox.common.params import ParameterSet
 from hapticbox.target.estimation.kalman_fast import FastKalmanCA
+from hapticbox.target.loop.loop import Loop
 from hapticbox.target.loop.telemetry import CHANNELS, INDEX, TelemetryRing
 from hapticbox.target.safety.layer import Fault, SafetyState
 
@@ -177,17 +178,22 @@ def test_an_estop_wins_over_a_reset_and_start_in_the_same_tick() -> None:
     assert np.all(loop.ring.latest(5)[:, INDEX["tau_out"]] == 0.0)
 
 
-def test_a_second_start_while_running_leaves_the_controller_alone(tmp_path: Path) -> None:
-    loop = make_loop(
+def _admittance_held(tmp_path: Path, angle: float) -> Loop:
+    """Admittance rendering of a disk (I 0.001, b 0.05, k 2), the hand holding the knob at ``angle``."""
+    return make_loop(
         {
             "controller.mode": "admittance",
             "environment.stiffness": 2.0,
             "environment.damping": 0.05,
             "environment.inertia": 0.001,
             "sim.operator.script": "csv",
-            "sim.operator.csv": hold_csv(tmp_path, 0.2),
+            "sim.operator.csv": hold_csv(tmp_path, angle),
         }
     )
+
+
+def test_a_second_start_while_running_leaves_the_controller_alone(tmp_path: Path) -> None:
+    loop = _admittance_held(tmp_path, 0.2)
     loop.start()
     loop.run(ticks=1500)
     before = loop.ring.latest(1)[0, INDEX["tau_out"]]
@@ -199,16 +205,7 @@ def test_a_second_start_while_running_leaves_the_controller_alone(tmp_path: Path
 
 
 def test_admittance_starts_bumpless_with_the_knob_away_from_rest(tmp_path: Path) -> None:
-    loop = make_loop(
-        {
-            "controller.mode": "admittance",
-            "environment.stiffness": 2.0,
-            "environment.damping": 0.05,
-            "environment.inertia": 0.001,
-            "sim.operator.script": "csv",
-            "sim.operator.csv": hold_csv(tmp_path, 0.5),  # the hand holds the knob at 0.5 rad
-        }
-    )
+    loop = _admittance_held(tmp_path, 0.5)  # the hand holds the knob at 0.5 rad
     loop.run(ticks=1000)  # IDLE: the hand has brought the knob to 0.5 rad
     assert loop.ring.latest(1)[0, INDEX["position"]] > 0.4
     loop.start()
