@@ -22,8 +22,10 @@ on its first tick and never stopped, for G points at once:
   in RUNNING: a velocity estimate above the limit (or NaN) or a non-finite
   torque trips the point (latched: zero torque from that tick, enable off);
   otherwise the torque is saturated at min(torque limit, device maximum) and
-  written as ``τ/(N·m per V)``, clipped to the reference range. The host
-  watchdog, stops, switches and e-stops do not exist in a batch.
+  written as ``τ/(N·m per V)``, clipped to the reference range; during the
+  first ``controller.switch_ramp`` the torque moves at most at the soft start's
+  rate, and an admittance reference starts at the knob, as after a START. The
+  host watchdog, stops, deploys and e-stops do not exist in a batch.
 
 The grid's arrays (``inertia``, ``damping``, ``stiffness`` and the hand's
 ``hand_inertia``, ``grasp_damping``, ``grasp_stiffness``) override the set's
@@ -124,8 +126,12 @@ class _Admittance:
         self.x = np.zeros(n)
         self.v = np.zeros(n)
         self.theta_ref = np.full(n, rest)
+        self._fresh = True
 
     def update(self, pos: Array, vel: Array, tau_meas: Array) -> Array:
+        if self._fresh:  # bumpless start, as the sequential controller: θ_r(0) = θ̂
+            self._fresh = False
+            self.x = np.where(pos == pos, pos - self.rest, 0.0)
         tau = np.where(tau_meas == tau_meas, tau_meas, 0.0)
         x, v = self.x, self.v
         x2 = self.p00 * x + self.p01 * v + self.g0 * tau
@@ -231,6 +237,11 @@ class BatchLoop:
         tpv = m.torque_per_volt()
         self.torque_per_volt = tpv
         self.limit = min(pset.safety.torque_limit, abs(tpv) * m.ref_limit)
+        # the safety layer's soft start: while t < switch_ramp (the loop started at t = 0)
+        # the torque moves at most limit·T/switch_ramp per tick
+        ramp = pset.controller.switch_ramp
+        self.switch_until = ramp if ramp > 0 else -1.0
+        self.switch_rate = self.limit * period / ramp if ramp > 0 else math.inf
         self.velocity_limit = pset.safety.velocity_limit
         self.tripped = np.zeros(n, dtype=bool)
         self.trip_tick = np.full(n, -1)
@@ -279,7 +290,11 @@ class BatchLoop:
             self.tripped |= new
             self.enable = ~self.tripped
         lim = self.limit
-        out = np.where(self.tripped, 0.0, np.clip(np.nan_to_num(tau), -lim, lim))
+        out = np.clip(np.nan_to_num(tau), -lim, lim)
+        if pl.t < self.switch_until:  # soft start (SafetyLayer.apply's rate limit)
+            r = self.switch_rate
+            out = np.clip(np.clip(out, self.tau_out - r, self.tau_out + r), -lim, lim)
+        out = np.where(self.tripped, 0.0, out)
         self.tau_out = out
         ref_lim = pl.model.ref_limit
         self.reference = np.clip(out / self.torque_per_volt, -ref_lim, ref_lim)

@@ -26,8 +26,11 @@ def test_piecewise_script_matches_the_simulators_csv_script(tmp_path: object) ->
 
 
 @pytest.mark.parametrize("mode", ["impedance", "impedance-ff", "admittance"])
-def test_batch_trajectory_follows_the_sequential_loop(mode: str) -> None:
-    cfg = sweep.Config(mode=mode, estimator="kf_ca_thesis", seconds=0.5)
+@pytest.mark.parametrize("rest", [0.0, 0.1])  # 0.1: a torque from the first tick (soft start, bumpless)
+def test_batch_trajectory_follows_the_sequential_loop(mode: str, rest: float) -> None:
+    cfg = sweep.Config(
+        mode=mode, estimator="kf_ca_thesis", seconds=0.5, overrides={"environment.rest_angle": rest}
+    )
     cell = {"k": 2.0, "b": 0.3, "I": 0.001}
     _, rows = sweep.run_sequential(cfg, cell, record=True)
     assert rows is not None
@@ -50,6 +53,9 @@ def test_batch_trajectory_follows_the_sequential_loop(mode: str) -> None:
     np.testing.assert_allclose(tr["omega_true"][:, 0], rows[:, INDEX["omega_true"]], atol=1e-9)
     np.testing.assert_allclose(tr["tau_out"][:, 0], rows[:, INDEX["tau_out"]], atol=1e-9)
     assert np.abs(rows[:, INDEX["omega_true"]]).max() > 0.2  # the flick really moved the knob
+    if rest:  # the soft start acted: the first ticks' torque climbs at the switch rate
+        first = np.abs(rows[:5, INDEX["tau_out"]])
+        assert 0.0 < first.max() <= 5 * 2.5 * 1e-3 / 0.05 + 1e-12
 
 
 @pytest.mark.parametrize(
