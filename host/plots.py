@@ -94,10 +94,24 @@ def settings_caption(rec: Recording) -> str:
         return ""
     env = ps.environment
     pc = "on" if ps.passivity.enabled else "off"
+    if env.kind == "rack":
+        what = (
+            f"rack (mass {env.mass:g} kg, c {env.linear_damping:g} N·s/m, K {env.linear_stiffness:g} N/m, "
+            f"pinion r {env.pinion_radius:g} m)"
+        )
+    elif env.kind == "wall":
+        what = (
+            f"wall at {env.wall_angle:g} rad ({env.wall_side}, k {env.stiffness:g} N·m/rad, "
+            f"b {env.damping:g} N·m·s/rad)"
+        )
+    else:
+        what = (
+            f"disk (I {env.inertia:g} N·m·s²/rad, b {env.damping:g} N·m·s/rad, k {env.stiffness:g} N·m/rad"
+            + (f", rest {env.rest_angle:g} rad)" if env.rest_angle else ")")
+        )
     render = (
-        f"{ps.controller.mode}, estimator {ps.estimator.name}, "
-        f"environment {env.kind} (I {env.inertia:g} N·m·s²/rad, b {env.damping:g} N·m·s/rad, "
-        f"k {env.stiffness:g} N·m/rad), passivity {pc}, {ps.loop.rate:g} Hz"
+        f"{ps.controller.mode}, estimator {ps.estimator.name}, environment {what}, "
+        f"passivity {pc}, {ps.loop.rate:g} Hz"
     )
     if not rec.has("theta_true"):  # a real device: no plant or operator to name
         return render
@@ -232,12 +246,19 @@ def plot_safety(rec: Recording, out: Path) -> Path:
     if st is not None:
         ax.step(t, st, where="post", color="tab:blue", lw=1.2, label="safety state")
     flt = _channel(rec, "fault")
-    if flt is not None:
-        ax.step(t, flt, where="post", color="tab:red", lw=1.0, ls="--", label="fault code")
+    top = max(len(SAFETY_STATES), len(FAULTS)) - 0.5
+    if flt is not None:  # on its own axis, with its own names: a code is not a state
+        axf = ax.twinx()
+        axf.step(t, flt, where="post", color="tab:red", lw=1.0, ls="--", label="fault code")
+        axf.set_yticks(range(len(FAULTS)))
+        axf.set_yticklabels([f"{i} {s}" for i, s in enumerate(FAULTS)], fontsize=8, color="tab:red")
+        axf.set_ylim(-0.5, top)
+        axf.set_ylabel("fault", color="tab:red")
+        _legend(axf, loc="upper center", fontsize=8)
     ax.set_yticks(range(len(SAFETY_STATES)))
     ax.set_yticklabels([f"{i} {s}" for i, s in enumerate(SAFETY_STATES)], fontsize=8)
-    ax.set_ylim(-0.5, max(len(SAFETY_STATES), len(FAULTS)) - 0.5)
-    ax.set_ylabel("state / fault code")
+    ax.set_ylim(-0.5, top)
+    ax.set_ylabel("safety state")
     if flt is not None and np.nanmax(flt) > 0:
         codes = sorted({int(c) for c in flt[np.isfinite(flt)] if c > 0})
         ax.text(

@@ -468,6 +468,9 @@ def export_csv(recording_path: str | Path, out_csv: str | Path) -> Path:
         for index, expected, got, lost in rec.gaps.tolist():
             fh.write(f"# gap index={index} expected_seq={expected} got_seq={got} lost={lost}\n")
         names = list(rec.channels)
+        for n in names:
+            if rec.units.get(n):
+                fh.write(f"# unit.{n}={rec.units[n]}\n")
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(["seq", *(f"{n}" for n in names)])
         cols = [rec.channels[n].tolist() for n in names]

@@ -489,28 +489,35 @@ def _m(r: Result | None, key: str) -> float:
     return r.metrics.get(key, math.nan) if r is not None else math.nan
 
 
-def _rule_ms(name: str) -> float:
-    """The documented standstill time of an estimator: its ``timeout``, ``m`` or window, ms."""
+def _period(bench: Bench, case: str) -> float:
+    """The sample period of a bench case's trace, s."""
+    return next((c.trace.period for c in bench.cases if c.name == case), 1e-3)
+
+
+def _rule_ms(name: str, period: float = 1e-3) -> float:
+    """The documented standstill time of an estimator: its ``timeout``, ``m`` or window, ms
+    (windows counted in samples are converted at ``period`` s)."""
     info = registry.info(name)
     d = {s.name: s.default for s in info.settings}
     for key in ("timeout", "m", "max_window"):
         v = d.get(key)
         if isinstance(v, (int, float)) and not isinstance(v, bool):
             return 1e3 * float(v)
+    ms = 1e3 * period  # one sample, ms
     if name == "lpp":
-        return 1.0
+        return ms
     if name in ("bde", "tse"):
         o = d.get("order", 2)
-        return float(o) + 2.0 if isinstance(o, int) else math.nan
+        return (float(o) + 2.0) * ms if isinstance(o, int) else math.nan
     if name == "lsf":
         o = d.get("window", math.nan)
-        return float(o) if isinstance(o, (int, float)) else math.nan
+        return float(o) * ms if isinstance(o, (int, float)) else math.nan
     return math.nan  # Kalman filters without a standstill rule decay asymptotically
 
 
-def standstill_rule_ms(name: str) -> float:
+def standstill_rule_ms(name: str, period: float = 1e-3) -> float:
     """Public wrapper of the documented standstill time (NaN: the method has no standstill rule)."""
-    return _rule_ms(name)
+    return _rule_ms(name, period)
 
 
 def checks(bench: Bench) -> list[Check]:
@@ -604,7 +611,7 @@ def checks(bench: Bench) -> list[Check]:
         for r in bench.results:
             if r.case != c or r.input != "edges" or not r.metrics:
                 continue
-            rule = _rule_ms(r.estimator)
+            rule = _rule_ms(r.estimator, _period(bench, r.case))
             if math.isnan(rule):
                 continue
             st = r.metrics["standstill.settle_ms"]
@@ -785,7 +792,8 @@ def markdown(bench: Bench, figures: Iterable[str] = ()) -> str:
                 f"| {r.estimator} | {r.input} | {_f(r.metrics['standstill.max_v'], 3)} | "
                 f"{100 * r.metrics['standstill.nonzero']:.1f} % | "
                 f"{'never' if math.isnan(st) else f'{st:.0f}'} | "
-                f"{_f(_rule_ms(r.estimator), 3)} | {_f(r.metrics['standstill.pos_err_counts'], 3)} |"
+                f"{_f(_rule_ms(r.estimator, _period(bench, r.case)), 3)} | "
+                f"{_f(r.metrics['standstill.pos_err_counts'], 3)} |"
             )
         skipped = [r.estimator for r in rows if r.input == "counts" and not r.metrics]
         L += [
@@ -851,7 +859,9 @@ def monitor_acceleration(trace: Trace, n: int = 5) -> FloatArray | None:
     cpr = float(trace.meta.get("monitor_counts_per_rev", 10.0 * trace.counts_per_rev))
     th = trace.monitor_count.astype(float) * (2.0 * math.pi / cpr)
     out = np.zeros(len(th))
-    out[2 * n :] = (th[2 * n :] - 2.0 * th[n:-n] + th[: -2 * n]) / (n * trace.period) ** 2
+    # the central second difference about k, (θ[k+n] − 2θ[k] + θ[k−n])/(nT)², stored at k:
+    # it is not causal, but it is a reference for the figures, and this way it is not n T late
+    out[n:-n] = (th[2 * n :] - 2.0 * th[n:-n] + th[: -2 * n]) / (n * trace.period) ** 2
     return out
 
 

@@ -14,6 +14,18 @@ from hapticbox.host.cli.connect import add_network_options, check_positive, clie
 from hapticbox.target.loop.telemetry import CHANNELS
 
 DEFAULT = "t,position,velocity,tau_ref,tau_out,tau_meas,safety_state"
+_INTEGER = frozenset({"seq", "count", "edge_ticks", "mode", "safety_state", "fault", "revision"})
+
+
+def _fmt(name: str, v: float) -> str:
+    """A channel's latest value for the terminal: integers as such, time to the ms, others 4 digits."""
+    if v != v:
+        return "nan"
+    if name in _INTEGER:
+        return f"{int(v)}"
+    if name == "t":
+        return f"{v:.3f}"
+    return f"{v:+.4g}"
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -62,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
             while end is None or time.monotonic() < end:
                 time.sleep(1.0 / args.rate)
                 with lock:
-                    line = "  ".join(f"{n}={latest.get(n, float('nan')):+.4g}" for n in names)
+                    line = "  ".join(f"{n}={_fmt(n, latest.get(n, float('nan')))}" for n in names)
                     n = count[0]
                 out = f"{target} [{n} samples] {line}"
                 print(("\r" + out + "\x1b[K") if tty else out, end="" if tty else "\n", flush=True)

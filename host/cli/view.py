@@ -169,7 +169,7 @@ def _local(args: argparse.Namespace) -> int:
             flush=True,
         )
         driver = SceneDriver(scene, rate=args.rate).start()
-        feeder = RingFeeder(loop.ring, driver).start()
+        feeder = RingFeeder(loop.ring, driver, rate=args.rate).start()
         loop.start()
         thread.start()
         while thread.is_alive():
