@@ -6,7 +6,10 @@
   pinion of radius r; the rack carries a mass m held to a wall by a spring K
   and a damper c. With x = r·θ the knob feels I = m·r², b = c·r², k = K·r².
 * **wall**: a one-sided virtual wall at θ_w; inside it (θ > θ_w for
-  ``above``), τ_ref = k·p + b·θ̇ with p the penetration; outside, nothing.
+  ``above``, θ < θ_w for ``below``), τ_ref = s·k·p + b·θ̇ with p ≥ 0 the
+  penetration and s = +1 (above) or −1 (below); outside, nothing. A wall only
+  pushes out: where the damper would make it pull the knob in (leaving fast),
+  τ_ref is 0 (``s·τ_ref ≥ 0``).
 
 Units: θ rad, θ̇ rad/s, θ̈ rad/s², τ N·m, I N·m·s²/rad, b N·m·s/rad, k N·m/rad.
 """
@@ -39,7 +42,8 @@ class Environment:
             p = self.sign * (theta - self.rest)  # penetration, rad
             if p <= 0.0:
                 return 0.0
-            return self.sign * (self.k * p) + self.b * omega
+            tau = self.sign * (self.k * p) + self.b * omega
+            return tau if self.sign * tau > 0.0 else 0.0  # never sticky: no pull into the wall
         inertial = self.I * alpha if self.I != 0.0 else 0.0  # NaN α is fine when I = 0
         return inertial + self.b * omega + self.k * (theta - self.rest)
 

@@ -31,3 +31,16 @@ def test_wall_is_one_sided(side: str, inside: float, outside: float) -> None:
     e = _env(kind="wall", wall_angle=0.5, wall_side=side, stiffness=10.0, damping=0.0)
     assert e.reference(outside, 1.0, 0.0) == 0.0
     assert e.reference(inside, 0.0, 0.0) == pytest.approx(10.0 * (inside - 0.5))
+
+
+@pytest.mark.parametrize("side", ["above", "below"])
+def test_a_wall_pushes_out_and_never_pulls_the_knob_in(side: str) -> None:
+    e = _env(kind="wall", wall_angle=0.5, wall_side=side, stiffness=100.0, damping=0.5)
+    s = 1.0 if side == "above" else -1.0
+    inside = 0.5 + s * 1e-3  # 1 mrad in
+    # entering: spring and damper both push back
+    assert s * e.reference(inside, s * 1.0, 0.0) == pytest.approx(100.0 * 1e-3 + 0.5)
+    # leaving slowly: the damper reduces the push
+    assert s * e.reference(inside, -s * 0.1, 0.0) == pytest.approx(100.0 * 1e-3 - 0.05)
+    # leaving fast: b·θ̇ would exceed k·p and pull the knob in; the wall lets go instead
+    assert e.reference(inside, -s * 1.0, 0.0) == 0.0
