@@ -123,7 +123,7 @@ def test_record_while_started_then_estop_and_reset(
     assert code == 0
     code, out, _ = hbox(capsys, target, "scope", "--seconds", "0.5", "--channels", "t,safety_state")
     assert code == 0
-    assert "safety_state=+0" in out  # idle after the reset
+    assert "safety_state=0" in out  # idle after the reset
 
 
 def test_start_keeps_the_watchdog_fed(target: str, capsys: pytest.CaptureFixture[str]) -> None:
