@@ -77,6 +77,7 @@ class Layout:
     wall_thickness: float = 0.010
     arrow_max: float = 0.10  # arrow length at the torque limit
     hidden: frozenset[str] = field(default_factory=frozenset)
+    rest: float = 0.0  # knob angle at which the spring is at its rest length, rad (a disk's θ₀)
 
     @classmethod
     def from_env(cls, env: EnvironmentParams, torque_limit: float = 2.5) -> Layout:
@@ -111,6 +112,7 @@ class Layout:
             tooth_h=min(0.004, 0.3 * r),
             n_teeth=n_teeth,
             hidden=frozenset(hidden),
+            rest=env.rest_angle if env.kind == "disk" else 0.0,
         )
 
     # --- derived positions (world, before the centring offset) -----------------------
@@ -238,8 +240,9 @@ HEAD_LEN = 0.014
 
 
 def spring_length(lay: Layout, theta: float) -> float:
-    """Spring length, m: rest length plus the rack travel r·θ, kept ≥ 10 % of rest (drawing only)."""
-    return max(lay.spring_rest + lay.r * theta, 0.1 * lay.spring_rest)
+    """Spring length, m: rest length plus the rack travel from the rest angle, r·(θ − θ₀), kept
+    ≥ 10 % of rest (drawing only)."""
+    return max(lay.spring_rest + lay.r * (theta - lay.rest), 0.1 * lay.spring_rest)
 
 
 def poses(lay: Layout, theta: float, tau: float) -> dict[str, Pose]:

@@ -38,6 +38,16 @@ def test_the_mass_moves_r_theta_and_the_spring_stretches_with_it(theta: float, r
     assert math.atan2(top[0], top[2]) * r == pytest.approx(r * theta)
 
 
+def test_a_disk_spring_is_at_rest_length_at_its_rest_angle() -> None:
+    pset = case_study_set().with_values(
+        {"environment.kind": "disk", "environment.stiffness": 2.0, "environment.rest_angle": 0.5}
+    )
+    lay = g.Layout.from_env(pset.environment, pset.safety.torque_limit)
+    assert lay.rest == 0.5
+    assert g.poses(lay, 0.5, 0.0)["spring"].scale[0] == pytest.approx(1.0)
+    assert g.poses(lay, 0.0, 0.0)["spring"].scale[0] == pytest.approx(1.0 - lay.r * 0.5 / lay.spring_rest)
+
+
 def test_spring_and_damper_sizes_follow_k_and_b() -> None:
     soft, stiff = _layout(linear_stiffness=100.0), _layout(linear_stiffness=2000.0)
     assert stiff.coil_radius > soft.coil_radius
