@@ -42,8 +42,10 @@ import h5py
 import numpy as np
 import numpy.typing as npt
 from hapticbox.common import __version__
+from hapticbox.common import constants as C
 from hapticbox.common.errors import RecordingError
 from hapticbox.common.params import ParameterSet
+from hapticbox.common.trace import Trace
 
 FORMAT: Final = "hapticbox recording v1"
 FloatArray = npt.NDArray[np.float64]
@@ -477,3 +479,59 @@ def export_csv(recording_path: str | Path, out_csv: str | Path) -> Path:
         for i, s in enumerate(rec.seq.tolist()):
             w.writerow([s, *("" if math.isnan(c[i]) else repr(c[i]) for c in cols)])
     return out
+
+
+def to_trace(
+    rec: Recording,
+    counts_per_rev: float = C.ENCODER_COUNTS_PER_REV,
+    timebase_hz: float = C.COUNTER_TIMEBASE_HZ,
+) -> Trace:
+    """A recording as a trace in the public format, for ``hbox estimate`` and the bench.
+
+    ``t``, ``count``; ``edge_time`` = ``edge_ticks``/``timebase_hz`` (s, NaN before
+    the first edge) with ``edge_count`` = ``count`` (the count just after the latest
+    edge is the count at the read: no edge came after it); the truth columns when the
+    recording has them (simulator). The encoder's resolution and the counter's
+    timebase are not in a recording: the Haptic Box's are the defaults. A recording
+    with sequence gaps is refused (an estimator replay would see missing ticks).
+    """
+    if len(rec.gaps):
+        raise RecordingError(
+            f"{rec.path.name}: {len(rec.gaps)} sequence gap(s), {rec.lost} sample(s) lost: "
+            "a trace must have every tick"
+        )
+    if rec.n < 2:
+        raise RecordingError(f"{rec.path.name}: {rec.n} sample(s): a trace needs at least two")
+    for name in ("t", "count"):
+        if name not in rec.channels:
+            raise RecordingError(f"{rec.path.name}: no {name!r} channel: cannot make a trace")
+    t = rec.channels["t"].astype(np.float64)
+    count = rec.channels["count"].astype(np.int64)
+    edge_time = edge_count = None
+    if "edge_ticks" in rec.channels:
+        ticks = rec.channels["edge_ticks"]
+        edge_time = np.where(ticks >= 0, ticks / timebase_hz, math.nan)
+        edge_count = count.copy()
+    rate = float(rec.attrs.get("loop_rate", math.nan))
+    period = 1.0 / rate if math.isfinite(rate) and rate > 0 else float(np.median(np.diff(t)))
+
+    def truth(name: str) -> FloatArray | None:
+        return rec.channels[name].astype(np.float64) if rec.has(name) else None
+
+    return Trace(
+        t=t,
+        count=count,
+        counts_per_rev=counts_per_rev,
+        timebase_hz=timebase_hz,
+        period=period,
+        edge_time=edge_time,
+        edge_count=edge_count,
+        theta_true=truth("theta_true"),
+        omega_true=truth("omega_true"),
+        alpha_true=truth("alpha_true"),
+        meta={
+            "source": f"hapticbox recording {rec.path.name}",
+            "device_id": str(rec.attrs.get("device_id", "")),
+            "set_hash": str(rec.attrs.get("params_hash", "")),
+        },
+    )

@@ -1,36 +1,57 @@
-"""``hbox export``: a recording in another format (CSV)."""
+"""``hbox export``: a recording in another format (CSV, or a trace in the public format)."""
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
-from hapticbox.common.errors import HapticBoxError
+from hapticbox.common.errors import HapticBoxError, ParameterError
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "export",
-        help="convert a recording (HDF5) to CSV",
+        help="convert a recording (HDF5) to CSV, or to a trace for hbox estimate",
         description=(
-            "Write a telemetry recording as CSV: '#' header comments (run attributes, software "
+            "--csv: the telemetry as CSV: '#' header comments (run attributes, units, software "
             "versions, every sequence gap), a header row (seq and the channels), then one row per "
-            "sample. NaN is an empty field."
+            "sample; NaN is an empty field. --trace: the encoder columns (t, count, edge time "
+            "stamps, and the truth of a simulator run) in the public trace format, which "
+            "`hbox estimate` and `hbox bench estimators --trace` read; a recording with gaps is refused."
         ),
     )
     p.add_argument("recording", metavar="RUN.h5", help="recording to export")
-    p.add_argument("--csv", action="store_true", help="write CSV (the only format so far)")
+    fmt = p.add_mutually_exclusive_group()
+    fmt.add_argument("--csv", action="store_true", help="write the telemetry as CSV")
+    fmt.add_argument("--trace", action="store_true", help="write a trace in the public format")
+    p.add_argument(
+        "--counts-per-rev",
+        type=float,
+        default=None,
+        metavar="N",
+        help="--trace: encoder counts per knob revolution (default: the Haptic Box's 14 222.2)",
+    )
     p.add_argument("-o", "--output", metavar="OUT.csv", help="output file (default: RUN.csv beside RUN.h5)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from hapticbox.host.recording import export_csv
+    from hapticbox.common import constants as C
+    from hapticbox.common import trace
+    from hapticbox.host.recording import export_csv, load, to_trace
 
-    if not args.csv:
-        raise HapticBoxError("choose a format: --csv")
+    if not (args.csv or args.trace):
+        raise HapticBoxError("choose a format: --csv or --trace")
+    cpr = args.counts_per_rev
+    if cpr is not None and not (math.isfinite(cpr) and cpr > 0):
+        raise ParameterError([("--counts-per-rev", f"{cpr!r} must be a finite number > 0")])
     out = Path(args.output) if args.output else Path(args.recording).with_suffix(".csv")
-    export_csv(args.recording, out)
+    if args.trace:
+        tr = to_trace(load(args.recording), cpr if cpr is not None else C.ENCODER_COUNTS_PER_REV)
+        trace.write(tr, out)
+    else:
+        export_csv(args.recording, out)
     print(f"wrote {out}", file=sys.stderr)
     return 0

@@ -18,11 +18,14 @@ from pathlib import Path
 import h5py
 import numpy as np
 import pytest
+from hapticbox.common import trace
 from hapticbox.common.errors import RecordingError
 from hapticbox.common.params import ParameterSet
 from hapticbox.host.cli.main import main as hbox
 from hapticbox.host.recording import Recorder, RunInfo, export_csv, load
 from hapticbox.target.device.sim import SimDevice
+from hapticbox.target.estimation import registry
+from hapticbox.target.estimation.replay import replay, spec_of
 from hapticbox.target.loop.loop import Loop
 from hapticbox.target.loop.telemetry import CHANNELS
 
@@ -30,11 +33,15 @@ THESIS_SET = Path(__file__).resolve().parents[2] / "deploy" / "params" / "thesis
 
 
 def _loop_recording(
-    path: Path, *, drop: tuple[int, int] | None = None, kept: list[np.ndarray] | None = None
+    path: Path,
+    *,
+    drop: tuple[int, int] | None = None,
+    kept: list[np.ndarray] | None = None,
+    values: dict[str, object] | None = None,
 ) -> tuple[ParameterSet, int]:
     """Record 1.5 s of the simulated loop (virtual clock); ``drop`` = (batch, rows) loses rows;
-    ``kept`` receives every batch of ring rows that was stored."""
-    pset = ParameterSet.load(THESIS_SET).with_values({"safety.watchdog": False})
+    ``kept`` receives every batch of ring rows that was stored; ``values`` change the set."""
+    pset = ParameterSet.load(THESIS_SET).with_values({"safety.watchdog": False, **(values or {})})
     loop = Loop(SimDevice(pset.sim, 1.0 / pset.loop.rate), pset)
     loop.start()
     stored = 0
@@ -235,6 +242,40 @@ def test_export_csv_round_trips_with_gaps_and_nan_as_empty(tmp_path: Path) -> No
     assert rows[1:] == [["0", "0.0", "1.5"], ["1", "0.001", ""], ["7", "0.007", "-2.0"]]
 
 
+def test_a_recording_exports_as_a_trace_that_replays_the_loops_own_estimate(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "run.h5"
+    # the loop estimates with edge_fit, from the edge time stamps it also records
+    _loop_recording(path, values={"estimator.name": "edge_fit", "sim.operator.script": "fast-sweep"})
+    out = tmp_path / "run-trace.csv"
+    assert hbox(["export", str(path), "--trace", "-o", str(out)]) == 0
+    tr = trace.read(out)
+    rec = load(path)
+    assert len(tr) == rec.n
+    assert tr.has_edges
+    assert tr.has_truth
+    np.testing.assert_array_equal(tr.edge_ticks(), rec.channels["edge_ticks"].astype(np.int64))
+    # the same estimator over the exported trace gives the loop's estimates, bit for bit
+    again = replay(registry.make("edge_fit", spec_of(tr)), tr)
+    np.testing.assert_array_equal(again.velocity, rec.channels["velocity"])
+    assert np.ptp(rec.channels["velocity"]) > 0.1  # it moved
+    # and `hbox estimate` takes it
+    est = tmp_path / "est.csv"
+    assert hbox(["estimate", str(out), "--estimator", "kf_ca", "-o", str(est)]) == 0
+    assert est.read_text().count("\n") > rec.n
+
+
+def test_a_recording_with_gaps_is_not_a_trace(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "gaps.h5"
+    _loop_recording(path, drop=(2, 100))
+    assert hbox(["export", str(path), "--trace", "-o", str(tmp_path / "t.csv")]) == 2
+    assert "1 sequence gap(s), 100 sample(s) lost: a trace must have every tick" in capsys.readouterr().err
+    assert not (tmp_path / "t.csv").exists()
+    assert hbox(["export", str(path), "--trace", "--counts-per-rev", "nan"]) == 2
+    assert "--counts-per-rev: nan must be a finite number > 0" in capsys.readouterr().err
+
+
 def test_hbox_export_writes_csv_beside_the_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     path = tmp_path / "run.h5"
     with Recorder(path, ["x"]) as r:
@@ -250,7 +291,7 @@ def test_hbox_export_writes_csv_beside_the_file(tmp_path: Path, capsys: pytest.C
     [
         (["export", "{missing}", "--csv"], "does not exist"),
         (["export", "{text}", "--csv"], "not a readable HDF5"),
-        (["export", "{text}"], "choose a format: --csv"),
+        (["export", "{text}"], "choose a format: --csv or --trace"),
     ],
 )
 def test_hbox_export_errors_exit_2_with_one_line(
