@@ -156,12 +156,13 @@ def test_live_scene_draws_and_moves_and_dies_with_the_command(
         assert {addr for addr, _ in socks} == {"127.0.0.1"}, socks
         _wait_http(url, 10.0)
         shots = []
-        for i in range(3):
+        for i in range(5):  # bounded; the operator's script holds still at times, so retry a little
             c = classify(screenshot(chromium, url, tmp_path / f"live{i}.png"))
             _assert_drawn(c, f"live shot {i}")
             shots.append(c["centroid"])
-            if i == 1 and abs(shots[1][0] - shots[0][0]) > 4.0:
-                break  # moved already: a third shot is not needed
+            xs = [x for x, _ in shots]
+            if max(xs) - min(xs) > 4.0:
+                break  # moved: no more shots needed
         xs = [x for x, _ in shots]
         assert max(xs) - min(xs) > 4.0, f"the mass did not move between shots: centroids {shots}"
         assert view.poll() is None, "".join(err_lines)
