@@ -394,8 +394,8 @@ def edge_model(dim: int, spec: EncoderSpec, phase: float) -> KinematicModel:
     )
 
 
-def truncate(mu: float, var: float, lo: float, hi: float) -> tuple[float, float] | None:
-    """The scalar pseudo-measurement ``(z, r)`` equivalent to truncating ``N(mu, var)`` to ``[lo, hi]``.
+class Truncation:
+    """The pseudo-measurement ``z``, ``r`` (rad, rad²) of truncating ``N(mu, var)`` to ``[lo, hi]``.
 
     PDF truncation (D. Simon, "Kalman filtering with state constraints: a survey",
     IET Control Theory Appl. 4(8), 2010): the truncated Gaussian's mean ``m`` and
@@ -407,23 +407,10 @@ def truncate(mu: float, var: float, lo: float, hi: float) -> tuple[float, float]
 
     are matched by a linear update with ``r = σ² v / (σ² − v)`` and
     ``z = μ + (m − μ)(σ² + r)/σ²``, so the other states follow through P's
-    correlations, in either filter implementation. None if the truncation changes
-    (numerically) nothing; ``(bound, 0.0)`` if the Gaussian lies entirely outside
-    (the caller then projects onto that bound).
-
-    Builds the tuple it returns: the real-time path uses :meth:`Truncation.apply`.
-    """
-    t = Truncation()
-    if not t.apply(mu, var, lo, hi):
-        return None
-    return t.z, t.r
-
-
-class Truncation:
-    """:func:`truncate` without a tuple: :meth:`apply` leaves ``z`` and ``r`` in attributes.
-
-    One instance per filter, allocated at construction; the arithmetic is
-    :func:`truncate`'s (which calls this).
+    correlations, in either filter implementation. :meth:`apply` gives False if the
+    truncation changes (numerically) nothing, and ``z = bound, r = 0`` if the Gaussian
+    lies entirely outside (the caller then projects onto that bound). One instance per
+    filter, allocated at construction: nothing is built per tick.
     """
 
     __slots__ = ("r", "z")
@@ -433,7 +420,8 @@ class Truncation:
         self.r = math.nan
 
     def apply(self, mu: float, var: float, lo: float, hi: float) -> bool:
-        """Set ``z``, ``r`` as :func:`truncate` would return them and give True; False where it gives None."""
+        """Set ``z``, ``r`` for ``N(mu, var)`` truncated to ``[lo, hi]`` and give True; False (and
+        ``z``, ``r`` left alone) where the truncation changes nothing."""
         if not (var > 0.0):
             return False
         sd = math.sqrt(var)
@@ -497,7 +485,7 @@ class EdgeKalman(Estimator):
        ``θ ∈ [(c − φ)Δ, (c + 1 − φ)Δ]``. If the predicted mean left the cell (it
        would have produced an edge that did not happen), the state is conditioned
        on the constraint by PDF truncation of the position's Gaussian to the cell
-       (:func:`truncate`), applied as the equivalent scalar position update so
+       (:class:`Truncation`), applied as the equivalent scalar position update so
        that velocity and acceleration are corrected through P's correlations
        (a projection onto the bound, ``R_b = (bound_noise·Δ)²``, only if the
        Gaussian lies numerically entirely outside). Not a hard projection onto the

@@ -168,51 +168,46 @@ def test_edge_kalman_uses_the_edge_position_convention() -> None:
         )
 
 
-def test_truncate_matches_the_truncated_gaussian() -> None:
-    from hapticbox.target.estimation.kalman import truncate
-
-    # symmetric truncation to ±1σ: mean unchanged, variance 0.2911σ² (tables of the truncated normal)
-    res = truncate(0.0, 1.0, -1.0, 1.0)
-    assert res is not None
-    z, r = res
-    assert z == pytest.approx(0.0)
-    assert r / (1.0 + r) == pytest.approx(0.29112, abs=1e-4)  # posterior variance of the update
-    # half-line [0, ∞): mean sqrt(2/π), variance 1 − 2/π
-    res = truncate(0.0, 1.0, 0.0, 1e9)
-    assert res is not None
-    z, r = res
-    k = 1.0 / (1.0 + r)
-    assert z * k == pytest.approx(np.sqrt(2 / np.pi), rel=1e-9)
-    assert r * k == pytest.approx(1 - 2 / np.pi, rel=1e-9)
-    # far inside: nothing to do; entirely outside: project on the bound
-    assert truncate(0.0, 1e-6, -1.0, 1.0) is None
-    assert truncate(50.0, 1.0, -1.0, 1.0) == (1.0, 0.0)
-
-
-@pytest.mark.parametrize(
-    ("mu", "var", "lo", "hi"),
-    [
-        (0.0, 1.0, -1.0, 1.0),  # both bounds active
-        (0.0, 1.0, 0.0, 1e9),  # half-line
-        (1.3, 0.04, 0.0, 1.0),  # the mean just above the cell, as in EdgeKalman's constraint
-        (-0.2, 0.5, 0.0, 1.0),  # just below
-        (0.0, 1e-6, -1.0, 1.0),  # far inside: None
-        (0.0, 0.0, -1.0, 1.0),  # no variance: None
-        (50.0, 1.0, -1.0, 1.0),  # entirely above: (hi, 0)
-        (-50.0, 1.0, -1.0, 1.0),  # entirely below: (lo, 0)
-    ],
-)
-def test_truncation_apply_is_truncate_without_the_tuple(mu: float, var: float, lo: float, hi: float) -> None:
-    from hapticbox.target.estimation.kalman import Truncation, truncate
+def test_truncation_matches_the_truncated_gaussian() -> None:
+    from hapticbox.target.estimation.kalman import Truncation
 
     t = Truncation()
+    # symmetric truncation to ±1σ: mean unchanged, variance 0.2911σ² (tables of the truncated normal)
+    assert t.apply(0.0, 1.0, -1.0, 1.0)
+    assert t.z == pytest.approx(0.0)
+    assert t.r / (1.0 + t.r) == pytest.approx(0.29112, abs=1e-4)  # posterior variance of the update
+    # half-line [0, ∞): mean sqrt(2/π), variance 1 − 2/π
+    assert t.apply(0.0, 1.0, 0.0, 1e9)
+    k = 1.0 / (1.0 + t.r)
+    assert t.z * k == pytest.approx(np.sqrt(2 / np.pi), rel=1e-9)
+    assert t.r * k == pytest.approx(1 - 2 / np.pi, rel=1e-9)
+    # entirely outside: project on the bound
+    assert t.apply(50.0, 1.0, -1.0, 1.0)
+    assert (t.z, t.r) == (1.0, 0.0)
+    assert t.apply(-50.0, 1.0, -1.0, 1.0)
+    assert (t.z, t.r) == (-1.0, 0.0)
+    # far inside, or no variance: nothing to do, and z, r are left alone
     t.z = t.r = -123.0
-    expected = truncate(mu, var, lo, hi)
-    assert t.apply(mu, var, lo, hi) is (expected is not None)
-    if expected is None:
-        assert (t.z, t.r) == (-123.0, -123.0)  # left alone
-    else:
-        assert (t.z, t.r) == expected  # exactly: one arithmetic
+    assert not t.apply(0.0, 1e-6, -1.0, 1.0)
+    assert not t.apply(0.0, 0.0, -1.0, 1.0)
+    assert (t.z, t.r) == (-123.0, -123.0)
+
+
+@pytest.mark.parametrize(("mu", "var", "lo", "hi"), [(1.3, 0.04, 0.0, 1.0), (-0.2, 0.5, 0.0, 1.0)])
+def test_truncation_is_the_moments_of_scipys_truncated_normal(
+    mu: float, var: float, lo: float, hi: float
+) -> None:
+    """An independent reference: the update (z, r) must give truncnorm's mean and variance."""
+    from hapticbox.target.estimation.kalman import Truncation
+    from scipy.stats import truncnorm
+
+    sd = float(np.sqrt(var))
+    ref = truncnorm((lo - mu) / sd, (hi - mu) / sd, loc=mu, scale=sd)
+    t = Truncation()
+    assert t.apply(mu, var, lo, hi)
+    gain = var / (var + t.r)  # the scalar Kalman update with measurement z and noise r
+    assert mu + gain * (t.z - mu) == pytest.approx(float(ref.mean()), rel=1e-9)
+    assert (1.0 - gain) * var == pytest.approx(float(ref.var()), rel=1e-7)
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -234,22 +229,6 @@ def test_start3_is_start_from_three_scalars(dim: int) -> None:
         assert b.state(1) == -3.0
         if dim == 3:
             assert b.state(2) == 7.0
-
-
-def test_edge_kalman_constrains_without_the_tuple_returning_truncate(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The cell constraint runs on the tick: it uses its preallocated Truncation, never truncate()."""
-    from estimation_synth import constant_velocity
-    from hapticbox.target.estimation import kalman
-
-    def refuse(*args: object) -> None:
-        raise AssertionError("truncate() builds a tuple: not on the tick")
-
-    monkeypatch.setattr(kalman, "truncate", refuse)
-    tr = make_trace(constant_velocity(0.01), 1.5)
-    for impl in ("fast", "filterpy"):
-        est = registry.make("kf_edge", spec_of(tr), {"model": "cv", "impl": impl})
-        replay(est, tr)
-        assert est.internals()["bound_updates"] > 0  # the constraint did act
 
 
 @pytest.mark.parametrize("omega", [0.03, 0.1])
