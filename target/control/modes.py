@@ -136,9 +136,6 @@ class Admittance(Controller):
             self._fresh = False
             if est.position == est.position:
                 self._x = est.position - self.env.rest
-        return self._step(est, tau_meas)
-
-    def _step(self, est: Estimate, tau_meas: float) -> float:
         tau = tau_meas if tau_meas == tau_meas else 0.0
         p00, p01, p10, p11 = self._phi
         g0, g1 = self._gam
