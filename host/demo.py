@@ -187,7 +187,8 @@ def _summary(
         f"rms velocity over the last 0.5 s {rest:.3f} rad/s",
         *(
             [
-                f"  (overrun storm: {pset.loop.overrun_storm} deadlines missed in a row, the torque went to "
+                f"  (overrun storm: {pset.loop.overrun_storm} deadlines missed in a row, or one stall that "
+                "long: the torque went to "
                 "zero; this machine did not hold the loop rate then. `hbox bench loop` measures it; "
                 "`loop.overrun_storm` in the set is the threshold.)"
             ]

@@ -27,6 +27,7 @@ import numpy.typing as npt
 from hapticbox.common.errors import HapticBoxError, RecordingError
 from hapticbox.common.params import ParameterSet
 from hapticbox.host.recording import Recording, load
+from hapticbox.target.safety.layer import Fault, SafetyState
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -34,8 +35,9 @@ if TYPE_CHECKING:
 
 FloatArray = npt.NDArray[np.float64]
 
-SAFETY_STATES = ("IDLE", "RUNNING", "STOPPING", "FAULT", "ESTOP")
-FAULTS = ("NONE", "DEVICE", "ESTOP_LINE", "ESTOP_CMD", "VELOCITY", "OVERRUN", "NONFINITE")
+# the safety layer's codes, by value (the names are the enums', not a copy of them)
+SAFETY_STATES = tuple(s.name for s in sorted(SafetyState))
+FAULTS = tuple(f.name for f in sorted(Fault))
 
 _FIGSIZE = (11.0, 7.5)
 _DPI = 110

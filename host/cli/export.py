@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from pathlib import Path
 
-from hapticbox.common.errors import HapticBoxError, ParameterError
+from hapticbox.common.errors import HapticBoxError
+from hapticbox.host.cli.connect import positive_float
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -28,7 +28,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     fmt.add_argument("--trace", action="store_true", help="write a trace in the public format")
     p.add_argument(
         "--counts-per-rev",
-        type=float,
+        type=positive_float,
         default=None,
         metavar="N",
         help="--trace: encoder counts per knob revolution (default: the Haptic Box's 14 222.2)",
@@ -45,8 +45,6 @@ def run(args: argparse.Namespace) -> int:
     if not (args.csv or args.trace):
         raise HapticBoxError("choose a format: --csv or --trace")
     cpr = args.counts_per_rev
-    if cpr is not None and not (math.isfinite(cpr) and cpr > 0):
-        raise ParameterError([("--counts-per-rev", f"{cpr!r} must be a finite number > 0")])
     out = Path(args.output) if args.output else Path(args.recording).with_suffix(".csv")
     if args.trace:
         tr = to_trace(load(args.recording), cpr if cpr is not None else C.ENCODER_COUNTS_PER_REV)

@@ -272,8 +272,9 @@ def test_a_recording_with_gaps_is_not_a_trace(tmp_path: Path, capsys: pytest.Cap
     assert hbox(["export", str(path), "--trace", "-o", str(tmp_path / "t.csv")]) == 2
     assert "1 sequence gap(s), 100 sample(s) lost: a trace must have every tick" in capsys.readouterr().err
     assert not (tmp_path / "t.csv").exists()
-    assert hbox(["export", str(path), "--trace", "--counts-per-rev", "nan"]) == 2
-    assert "--counts-per-rev: nan must be a finite number > 0" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        hbox(["export", str(path), "--trace", "--counts-per-rev", "nan"])
+    assert "argument --counts-per-rev: 'nan' is not a finite number" in capsys.readouterr().err
 
 
 def test_hbox_export_writes_csv_beside_the_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
