@@ -153,7 +153,7 @@ def make(
         s = dict(settings or {})
         if s.get("impl", "fast") != "fast":
             raise ParameterError(
-                [("estimator.impl", "must be 'fast': the batch runs the fast implementation")]
+                [("estimator.settings.impl", "must be 'fast': the batch runs the fast implementation")]
             )
         return BatchKalman(name, spec, n, s)
     raise ParameterError(

@@ -120,6 +120,16 @@ class Admittance(Controller):
             self._phi = (0.0, 0.0, 0.0, 0.0)
             self._gam = (1.0 / k, 0.0)
             self._order = 0
+        if not all(math.isfinite(c) for c in (*self._phi, *self._gam)):
+            raise ParameterError(
+                [
+                    (
+                        "environment",
+                        f"I {I:g}, b {b:g}, k {k:g}: the admittance model cannot be discretised at "
+                        f"T = {T:g} s (not finite); an inertia this small is no inertia: use 0",
+                    )
+                ]
+            )
         self.reset()
 
     def reset(self) -> None:

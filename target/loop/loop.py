@@ -171,6 +171,9 @@ def compile_set(pset: ParameterSet, device: Device, revision: int, previous: Bun
     except EstimatorError as e:
         text = str(e)
         field, _, msg = text.partition(": ")
+        # the registry names a setting ``estimator.<setting>``; in a set it is estimator.settings.<setting>
+        if field.startswith("estimator.") and field != "estimator.name":
+            field = "estimator.settings." + field.removeprefix("estimator.")
         raise ParameterError(
             [(field if field.startswith("estimator") else "estimator", msg or text)]
         ) from None
@@ -179,7 +182,7 @@ def compile_set(pset: ParameterSet, device: Device, revision: int, previous: Bun
         raise ParameterError(
             [
                 (
-                    "estimator.impl",
+                    "estimator.settings.impl",
                     f"{impl!r} is not allowed in the loop: it runs the fast path only "
                     "(filterpy allocates on every tick); filterpy is for offline use (`hbox estimate`)",
                 )
@@ -223,9 +226,7 @@ def _gives_acceleration(pset: ParameterSet, spec: EncoderSpec) -> bool:
         if k % 3 == 0:
             r.edge_count = r.count
             r.edge_ticks = round(r.t * spec.timebase_hz)
-        if probe.update(r).acceleration == probe.estimate.acceleration and not math.isnan(
-            probe.estimate.acceleration
-        ):
+        if not math.isnan(probe.update(r).acceleration):
             return True
     return False
 
@@ -258,6 +259,9 @@ class Loop:
         self._truth = device.truth if isinstance(device, SimDevice) else None
         self._kt = device.transducer_gain
         self._pending: Bundle | None = None
+        # the newest accepted set, read and written by deploy() only (never by the tick): what a
+        # deploy compiles against, even while the tick is in the middle of swapping _pending in
+        self._latest = self.bundle
         self.control = control if control is not None else LoopControl()
         self._ctl = self.control.slots
         self._seen = [self._ctl[i] for i in range(CONTROL_SLOTS)]  # preallocated, updated in place
@@ -275,11 +279,12 @@ class Loop:
         against a lost host or a stalled machine is refused: the watchdog turned off,
         a longer heartbeat timeout, a larger overrun storm. Stop first.
         """
-        current = self._pending or self.bundle
+        current = self._latest
         state = self.safety.state
         if state is SafetyState.RUNNING or state is SafetyState.STOPPING:
             _refuse_relaxing(current.pset, pset)
         b = compile_set(pset, self.device, revision, previous=current)
+        self._latest = b
         self._pending = b
         return b
 

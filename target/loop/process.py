@@ -107,6 +107,8 @@ def _child(
                     conn.send(("ok", rev, []))
                 except ParameterError as e:
                     conn.send(("error", rev, e.errors))
+                except Exception as e:  # anything else refuses the set too, and keeps this thread alive
+                    conn.send(("error", rev, [("", f"{type(e).__name__}: {e}")]))
             elif msg[0] == "stats":
                 conn.send(("stats", loop.stats(), loop.safety.state.name, loop.safety.fault.name))
 
@@ -171,6 +173,8 @@ class LoopProcess:
         with self._lock:
             if not self.alive():
                 raise LoopProcessError("the loop process is not running")
+            while self._conn.poll(0):  # a late answer to a request that timed out: not ours
+                self._conn.recv()
             self._conn.send(msg)
             if not self._conn.poll(timeout):
                 raise LoopProcessError(f"the loop process did not answer {msg[0]!r} within {timeout:g} s")

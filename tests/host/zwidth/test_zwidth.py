@@ -83,7 +83,7 @@ def test_cli_writes_csv_and_png(tmp_path: Path, capsys: pytest.CaptureFixture[st
         ),
         (
             ["--grid", "b=0:1:2", "--estimator", "kf_ca", "--estimator-setting", "impl=filterpy"],
-            "estimator.impl",
+            "estimator.settings.impl",
         ),
     ],
 )

@@ -102,3 +102,11 @@ def test_admittance_refuses_what_it_cannot_render() -> None:
 
 
 # the passivity controller's tests are in test_passivity.py
+
+
+def test_an_admittance_that_cannot_be_discretised_is_refused() -> None:
+    env = environment.from_params(
+        ParameterSet.from_dict({"environment": {"inertia": 1e-40, "stiffness": 2.0}}).environment
+    )
+    with pytest.raises(ParameterError, match="environment: .*cannot be discretised at T = 0.001 s"):
+        modes.Admittance(env, 1e-3, 20.0, 0.2)

@@ -84,7 +84,7 @@ def test_a_bad_set_is_refused_before_it_reaches_the_loop() -> None:
     before = loop.pset.hash
     with pytest.raises(ParameterError, match=r"estimator\.name: 'nosuch' is not a known estimator"):
         loop.deploy(loop.pset.with_values({"estimator.name": "nosuch"}), revision=2)
-    with pytest.raises(ParameterError, match=r"estimator\.q: "):
+    with pytest.raises(ParameterError, match=r"estimator\.settings\.q: "):
         loop.deploy(loop.pset.with_values({"estimator.settings.q": -1.0}), revision=2)
     with pytest.raises(ParameterError, match="loop.rate: 500 Hz differs"):
         loop.deploy(loop.pset.with_values({"loop.rate": 500.0, "sim.plant.substeps": 20}), revision=2)
@@ -105,9 +105,7 @@ def test_a_bad_set_is_refused_before_it_reaches_the_loop() -> None:
 
 def test_the_loop_refuses_the_filterpy_reference() -> None:
     """impl = filterpy allocates on every tick: offline only (``hbox estimate``), never in the loop."""
-    refusal = (
-        r"^estimator\.impl: 'filterpy' is not allowed in the loop: it runs the fast path only .*hbox estimate"
-    )
+    refusal = r"^estimator\.settings\.impl: 'filterpy' is not allowed in the loop: .*hbox estimate"
     with pytest.raises(ParameterError, match=refusal):
         make_loop({"estimator.name": "kf_edge", "estimator.settings.impl": "filterpy"})
     loop = make_loop()
