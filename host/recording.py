@@ -481,19 +481,16 @@ def export_csv(recording_path: str | Path, out_csv: str | Path) -> Path:
     return out
 
 
-def to_trace(
-    rec: Recording,
-    counts_per_rev: float = C.ENCODER_COUNTS_PER_REV,
-    timebase_hz: float = C.COUNTER_TIMEBASE_HZ,
-) -> Trace:
+def to_trace(rec: Recording, counts_per_rev: float | None = None, timebase_hz: float | None = None) -> Trace:
     """A recording as a trace in the public format, for ``hbox estimate`` and the bench.
 
     ``t``, ``count``; ``edge_time`` = ``edge_ticks``/``timebase_hz`` (s, NaN before
     the first edge) with ``edge_count`` = ``count`` (the count just after the latest
     edge is the count at the read: no edge came after it); the truth columns when the
     recording has them (simulator). The encoder's resolution and the counter's
-    timebase are not in a recording: the Haptic Box's are the defaults. A recording
-    with sequence gaps is refused (an estimator replay would see missing ticks).
+    timebase: as given; else, for a simulator run (truth columns), the simulated
+    plant's from the set stored in the file; else the Haptic Box's. A recording with
+    sequence gaps is refused (an estimator replay would see missing ticks).
     """
     if len(rec.gaps):
         raise RecordingError(
@@ -505,6 +502,16 @@ def to_trace(
     for name in ("t", "count"):
         if name not in rec.channels:
             raise RecordingError(f"{rec.path.name}: no {name!r} channel: cannot make a trace")
+    if (
+        (counts_per_rev is None or timebase_hz is None)
+        and rec.has("theta_true")
+        and rec.attrs.get("params_toml")
+    ):
+        plant = ParameterSet.from_toml(str(rec.attrs["params_toml"])).sim.plant
+        counts_per_rev = plant.encoder_counts * plant.gear_ratio if counts_per_rev is None else counts_per_rev
+        timebase_hz = plant.timebase if timebase_hz is None else timebase_hz
+    counts_per_rev = C.ENCODER_COUNTS_PER_REV if counts_per_rev is None else counts_per_rev
+    timebase_hz = C.COUNTER_TIMEBASE_HZ if timebase_hz is None else timebase_hz
     t = rec.channels["t"].astype(np.float64)
     count = rec.channels["count"].astype(np.int64)
     edge_time = edge_count = None

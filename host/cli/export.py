@@ -31,14 +31,14 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         type=positive_float,
         default=None,
         metavar="N",
-        help="--trace: encoder counts per knob revolution (default: the Haptic Box's 14 222.2)",
+        help="--trace: encoder counts per knob revolution (default: a simulator run's plant, else the "
+        "Haptic Box's 14 222.2)",
     )
     p.add_argument("-o", "--output", metavar="OUT.csv", help="output file (default: RUN.csv beside RUN.h5)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from hapticbox.common import constants as C
     from hapticbox.common import trace
     from hapticbox.host.recording import export_csv, load, to_trace
 
@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     cpr = args.counts_per_rev
     out = Path(args.output) if args.output else Path(args.recording).with_suffix(".csv")
     if args.trace:
-        tr = to_trace(load(args.recording), cpr if cpr is not None else C.ENCODER_COUNTS_PER_REV)
+        tr = to_trace(load(args.recording), cpr)
         trace.write(tr, out)
     else:
         export_csv(args.recording, out)

@@ -260,6 +260,15 @@ def test_a_recording_exports_as_a_trace_that_replays_the_loops_own_estimate(
     again = replay(registry.make("edge_fit", spec_of(tr)), tr)
     np.testing.assert_array_equal(again.velocity, rec.channels["velocity"])
     assert np.ptp(rec.channels["velocity"]) > 0.1  # it moved
+    # a simulated plant with another encoder: the trace takes the plant's resolution
+    other = tmp_path / "fine.h5"
+    _loop_recording(other, values={"sim.plant.encoder_counts": 4000, "sim.operator.script": "fast-sweep"})
+    fine = tmp_path / "fine.csv"
+    assert hbox(["export", str(other), "--trace", "-o", str(fine)]) == 0
+    ft = trace.read(fine)
+    assert ft.counts_per_rev == pytest.approx(4000 * 128 / 18)
+    assert ft.theta_true is not None
+    assert np.max(np.abs(ft.count * ft.step - ft.theta_true)) < 2 * ft.step
     # and `hbox estimate` takes it
     est = tmp_path / "est.csv"
     assert hbox(["estimate", str(out), "--estimator", "kf_ca", "-o", str(est)]) == 0
