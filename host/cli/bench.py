@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 from hapticbox.common.params import OPERATOR_SCRIPTS, ParameterSet, parse_assignments
+from hapticbox.host.cli.connect import float_in, int_in
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -30,24 +31,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     _register_loop(benches)
 
 
-def _positive_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (v > 0 and v <= 3600):
-        raise argparse.ArgumentTypeError(f"{text!r} is out of range: must be > 0 and ≤ 3600")
-    return v
-
-
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} is out of range: must be ≥ 1")
-    return v
+_positive_float = float_in(0.0, 3600.0)  # seconds
+_positive_int = int_in(1, sys.maxsize)
 
 
 def _register_estimators(benches: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -158,11 +143,7 @@ def run_estimators(args: argparse.Namespace) -> int:
     return 0
 
 
-def _rate(text: str) -> float:
-    v = _positive_float(text)
-    if v > 20_000:
-        raise argparse.ArgumentTypeError(f"{text!r} is out of range: must be ≤ 20000 Hz")
-    return v
+_rate = float_in(0.0, 20_000.0, unit="Hz")  # as loop.rate allows
 
 
 _BASELINES = {

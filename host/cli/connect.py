@@ -5,24 +5,53 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
-from collections.abc import Iterator
+import sys
+from collections.abc import Callable, Iterator
 
 from hapticbox.common.errors import ParameterError
 from hapticbox.common.netconfig import host_config
 from hapticbox.host.client import HostClient
 
 
-def positive_float(text: str) -> float:
-    """argparse ``type=``: a finite number > 0 (NaN, infinities, zero and negatives are refused)."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"{text!r} is out of range: must be > 0")
-    return v
+def float_in(lo: float, hi: float, *, lo_open: bool = True, unit: str = "") -> Callable[[str], float]:
+    """argparse ``type=``: a finite number in (lo, hi] (``lo_open``) or [lo, hi]; NaN and
+    infinities are refused, and the message says the range."""
+    low = f"> {lo:g}" if lo_open else f"≥ {lo:g}"
+    rng = low if hi == math.inf else f"{low} and ≤ {hi:g}{' ' + unit if unit else ''}"
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+        if not ((v > lo if lo_open else v >= lo) and v <= hi):
+            raise argparse.ArgumentTypeError(f"{text!r} is out of range: must be {rng}")
+        return v
+
+    return parse
+
+
+def int_in(lo: int, hi: int) -> Callable[[str], int]:
+    """argparse ``type=``: an integer in [lo, hi]."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(
+                f"{text!r} is out of range: must be ≥ {lo}" + ("" if hi == sys.maxsize else f" and ≤ {hi}")
+            )
+        return v
+
+    return parse
+
+
+#: argparse ``type=``: a finite number > 0 (NaN, infinities, zero and negatives are refused)
+positive_float = float_in(0.0, math.inf)
 
 
 def check_positive(flag: str, value: float | None) -> None:

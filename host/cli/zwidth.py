@@ -16,6 +16,7 @@ from pathlib import Path
 
 from hapticbox.common.errors import ParameterError
 from hapticbox.common.params import parse_assignments
+from hapticbox.host.cli.connect import int_in
 from hapticbox.host.zwidth import cases, criterion, grid, plot, sweep
 from hapticbox.target.batch.estimators import NAMES as BATCH_ESTIMATORS
 
@@ -33,14 +34,7 @@ def _seconds(text: str) -> float:
     return v
 
 
-def _workers(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if not 1 <= v <= 256:
-        raise argparse.ArgumentTypeError(f"{text!r} is out of range: must be 1 to 256")
-    return v
+_workers = int_in(1, 256)
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

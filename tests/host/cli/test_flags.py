@@ -162,3 +162,15 @@ def test_view_replay_edges_are_accepted(monkeypatch: pytest.MonkeyPatch, tmp_pat
     run = str(tmp_path / "run.h5")
     assert main(["view", "--replay", run, "--fps", "240", "--repeat", "3"]) == 0
     assert got == {"fps": 240.0, "repetitions": 3}
+
+
+def test_bench_loop_rate_takes_what_the_loop_takes() -> None:
+    import argparse
+
+    from hapticbox.host.cli import bench
+
+    assert bench._rate("5000") == 5000.0  # was refused by a 3600 cap meant for seconds
+    assert bench._rate("20000") == 20000.0
+    for bad in ("20001", "0", "nan", "inf"):
+        with pytest.raises(argparse.ArgumentTypeError, match="out of range|not a finite"):
+            bench._rate(bad)
