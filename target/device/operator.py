@@ -135,12 +135,21 @@ class _CsvScript:
             raise ParameterError([("sim.operator.csv", f"cannot read {path!r}: {e.strerror}")]) from None
         if not rows or "t" not in rows[0] or "theta" not in rows[0]:
             raise ParameterError([("sim.operator.csv", f"{path!r} needs columns t and theta")])
-        try:
-            self.t = [float(r["t"]) for r in rows]
-            self.theta = [float(r["theta"]) for r in rows]
-            self.grasped = [float(r.get("grasped") or 1.0) != 0.0 for r in rows]
-        except ValueError as e:
-            raise ParameterError([("sim.operator.csv", f"{path!r}: {e}")]) from None
+        self.t, self.theta, self.grasped = [], [], []
+        for line, r in enumerate(rows, start=2):  # line 1 is the header
+            try:
+                self.t.append(float(r["t"]))
+                self.theta.append(float(r["theta"]))
+                self.grasped.append(float(r.get("grasped") or 1.0) != 0.0)
+            except (ValueError, TypeError):  # TypeError: a short row leaves a cell None
+                raise ParameterError(
+                    [
+                        (
+                            "sim.operator.csv",
+                            f"{path!r} line {line}: t and theta must be numbers, got {dict(r)}",
+                        )
+                    ]
+                ) from None
         if any(b <= a for a, b in zip(self.t, self.t[1:], strict=False)) or not all(
             math.isfinite(x) for x in self.t + self.theta
         ):
