@@ -31,7 +31,7 @@ from __future__ import annotations
 import csv
 import io
 import math
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
@@ -257,8 +257,3 @@ def dumps(trace: Trace) -> str:
 
 def loads(text: str) -> Trace:
     return read(io.StringIO(text))
-
-
-def meta_from(settings: Mapping[str, object]) -> dict[str, str]:
-    """Flatten settings into header-safe ``key=value`` strings."""
-    return {str(k): str(v).replace("\n", " ") for k, v in settings.items()}

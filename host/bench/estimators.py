@@ -79,8 +79,6 @@ REGIONS_CYCLE = 10.0
 REGIONS_HIGH_FROM = 6.0
 
 STANDSTILL, LOW, HIGH = 0, 1, 2
-REGION_NAMES = ("standstill", "low", "high")
-INPUTS = ("edges", "counts")
 #: the thesis-tuned KF-CA, the reference of the targets.
 REFERENCE = "kf_ca_thesis"
 #: estimators drawn in a figure each (plus the best edge-based and best counts-only).
@@ -513,11 +511,6 @@ def _rule_ms(name: str, period: float = 1e-3) -> float:
         o = d.get("window", math.nan)
         return float(o) * ms if isinstance(o, (int, float)) else math.nan
     return math.nan  # Kalman filters without a standstill rule decay asymptotically
-
-
-def standstill_rule_ms(name: str, period: float = 1e-3) -> float:
-    """Public wrapper of the documented standstill time (NaN: the method has no standstill rule)."""
-    return _rule_ms(name, period)
 
 
 def checks(bench: Bench) -> list[Check]:

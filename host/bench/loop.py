@@ -64,7 +64,6 @@ THRESHOLDS = (50e-6, 100e-6, 0.5e-3, 1e-3, 5e-3)
 #: the goal this bench is judged against
 GOAL_MISSES = 0
 GOAL_P999 = 50e-6
-PHASES = ("target", "loop", "clock", "sleep")
 
 
 # --------------------------------------------------------------------------- statistics

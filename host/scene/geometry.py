@@ -231,10 +231,6 @@ def rot_z(angle: float) -> tuple[float, float, float, float]:
     return (math.cos(angle / 2), 0.0, 0.0, math.sin(angle / 2))
 
 
-def rot_x(angle: float) -> tuple[float, float, float, float]:
-    return (math.cos(angle / 2), math.sin(angle / 2), 0.0, 0.0)
-
-
 HIDDEN_SCALE = (1e-5, 1e-5, 1e-5)
 HEAD_LEN = 0.014
 

@@ -47,10 +47,6 @@ class Environment:
         inertial = self.I * alpha if self.I != 0.0 else 0.0  # NaN α is fine when I = 0
         return inertial + self.b * omega + self.k * (theta - self.rest)
 
-    def x_of(self, theta: float, pinion_radius: float) -> float:
-        """Rack position, m, for knob angle θ (for the scene)."""
-        return pinion_radius * theta
-
 
 def from_params(p: EnvironmentParams) -> Environment:
     """The environment a parameter set describes."""

@@ -195,7 +195,3 @@ class OperatorScript:
         th, om, g = self._fn(t)
         s = self.scale
         return th * s, om * s, g
-
-
-def names() -> list[str]:
-    return [*_SCRIPTS, "csv"]

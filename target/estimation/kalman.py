@@ -299,8 +299,6 @@ class KinematicKalman(Estimator):
 
 # --- registry classes (filterpy reference) ---------------------------------
 
-_IMPL_NOTE = "filterpy.kalman.KalmanFilter reference (≈ 15 µs a tick)"
-
 PRINCIPLED_Q_CV = 3e3
 PRINCIPLED_Q_CA = 20.0
 
@@ -569,7 +567,6 @@ class EdgeKalman(Estimator):
         self._step = spec.step
         self._phase = phase
         self._r_edge = (edge_noise * spec.step) ** 2
-        self._bound_noise = bound_noise
         self._r_bound = (bound_noise * spec.step) ** 2
         self.timeout = timeout
         self._edges = EdgeTracker(spec, phase)
