@@ -26,9 +26,10 @@ Validation is the same at both ends: a constructor refuses what ``decode``
 refuses, so a message that cannot be valid cannot be built. Every refusal is a
 :class:`~hapticbox.common.errors.MessageError` whose text names the message
 type, the field and the reason, e.g. ``Command.seq: expected an int, got bool
-True``. ``decode`` never raises anything else, whatever the bytes. Payloads
-above :data:`MAX_MESSAGE_BYTES` (1 MiB) are refused before unpacking;
-telemetry batches have their own cap, :data:`MAX_TELEMETRY_BYTES` (16 MiB).
+True``. ``decode`` never raises anything else, whatever the bytes. A type's
+``decode`` refuses payloads above :data:`MAX_MESSAGE_BYTES` (1 MiB) before
+unpacking; telemetry batches have their own cap, :data:`MAX_TELEMETRY_BYTES`
+(16 MiB); ``decode_any`` reads up to that cap, then applies the type's.
 
 Each field's rules live in its annotation, ``Annotated[<type>, <spec>]``; one
 generic codec (:class:`_Struct`) reads them, so no class has its own decoder.

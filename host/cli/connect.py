@@ -91,7 +91,7 @@ def add_network_options(p: argparse.ArgumentParser, *, target: str = "positional
         type=positive_float,
         default=2.0,
         metavar="S",
-        help="request and discovery timeout, s (default 2)",
+        help="request timeout, s (default 2); finding the target waits at most 2 s",
     )
 
 

@@ -14,8 +14,9 @@
 * publishers ``status`` (a thread calls ``service.status()`` every
   ``status_period`` s, 0.1 s by default), ``events`` and ``telemetry``.
 
-Real-time hand-off. :meth:`publish_telemetry` and :meth:`publish_event` are
-made to be called from the 1 kHz loop thread: each is one ``qsize()`` and one
+Hand-off. :meth:`publish_telemetry` and :meth:`publish_event` are called by
+the daemon's telemetry pump (the loop itself runs in another process and never
+touches the network) and never block it: each is one ``qsize()`` and one
 ``put_nowait()`` on a ``queue.SimpleQueue`` (C-implemented, lock-free from
 Python's point of view, never blocks), or a counted drop when the queue holds
 its bound. No lock in this module is ever taken by those calls. Publisher
@@ -132,7 +133,7 @@ class NodeStats:
 
 
 def _payload_bytes(query: zenoh.Query) -> bytes | None:
-    """The query's payload as bytes, or None if it is absent or over the size cap."""
+    """The query's payload as bytes (``b""`` if absent), or None if it is over the size cap."""
     payload = query.payload
     if payload is None:
         return b""
