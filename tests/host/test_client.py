@@ -210,8 +210,12 @@ def test_slow_target_times_out(client: HostClient, target: Target) -> None:
 def test_heartbeat_arrives_and_stops(client: HostClient, target: Target) -> None:
     client.start_heartbeat("box1", period=0.02)
     assert wait_until(lambda: target.service.heartbeats >= 5, timeout=2.0)
+    sender = client._hb_thread
+    assert sender is not None
+    assert sender.is_alive()
     client.stop_heartbeat()
     assert client._hb_thread is None
+    assert not sender.is_alive()  # joined: no heartbeat can be sent after stop
     count = target.service.heartbeats
     assert client.heartbeat_failures == 0
     assert client.heartbeats_sent >= 5

@@ -160,8 +160,10 @@ def test_view_replay_edges_are_accepted(monkeypatch: pytest.MonkeyPatch, tmp_pat
 
     monkeypatch.setattr(builder, "write_static_html", write)
     run = str(tmp_path / "run.h5")
-    assert main(["view", "--replay", run, "--fps", "240", "--repeat", "3"]) == 0
-    assert got == {"fps": 240.0, "repetitions": 3}
+    assert main(["view", "--replay", run, "--fps", "240", "--repeat", "1"]) == 0
+    assert got == {"fps": 240.0, "repetitions": 1}
+    assert main(["view", "--replay", run, "--fps", "0.5", "--repeat", "3"]) == 0
+    assert got == {"fps": 0.5, "repetitions": 3}
 
 
 def test_bench_loop_rate_takes_what_the_loop_takes() -> None:

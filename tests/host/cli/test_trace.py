@@ -34,6 +34,7 @@ def test_trace_writes_the_public_format(tmp_path: Path) -> None:
     assert t.count.max() > 100
     assert t.edge_time is not None
     ok = np.isfinite(t.edge_time)
+    assert np.count_nonzero(ok) > 100  # edges were stamped at all
     assert np.all(t.edge_time[ok] <= t.t[ok])
 
 

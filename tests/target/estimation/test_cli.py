@@ -61,8 +61,10 @@ def test_estimate_with_edges_and_typed_settings(tmp_path: Path) -> None:
         str(out),
     ]
     assert main(args) == 0
-    v = np.array([float(r["velocity"]) for r in _read(out)])
+    rows = _read(out)
+    v = np.array([float(r["velocity"]) for r in rows])
     assert abs(v[-1] - 1.0) < 1e-3
+    assert all(r["acceleration"] == "" for r in rows)  # model=cv took effect: CV gives no θ̈ (CA gives 0.0)
 
 
 def test_estimate_refuses_edge_estimator_on_trace_without_edges(
