@@ -102,7 +102,6 @@ class Bundle:
     estimator: Estimator
     controller: modes.Controller
     passivity: PassivityController | None
-    tfilter: TransducerFilter
     mode_code: float
     plant: PlantModel | None = None  # a simulated device's new operator/faults/seed, if changed
 
@@ -210,7 +209,6 @@ def compile_set(pset: ParameterSet, device: Device, revision: int, previous: Bun
         estimator,
         controller,
         pc,
-        TransducerFilter(),
         float(MODE_CODES[pset.controller.mode]),
         plant,
     )
@@ -259,6 +257,9 @@ class Loop:
         self._truth = device.truth if isinstance(device, SimDevice) else None
         self._kt = device.transducer_gain
         self._pending: Bundle | None = None
+        # the transducer's filter (thesis Q, R: no setting) is the loop's, not a set's: it runs
+        # on across every deploy, so no raw sample reaches the controllers at a swap
+        self.tfilter = TransducerFilter()
         # the newest accepted set, read and written by deploy() only (never by the tick): what a
         # deploy compiles against, even while the tick is in the middle of swapping _pending in
         self._latest = self.bundle
@@ -319,9 +320,6 @@ class Loop:
                 pending.pset.controller.switch_ramp,
                 now=self._t_last,
             )
-            # the transducer filter's state carries over (same Q, R): no raw sample leaks through
-            pending.tfilter.x = self.bundle.tfilter.x
-            pending.tfilter.P = self.bundle.tfilter.P
             if pending.plant is not None and isinstance(self.device, SimDevice):
                 self.device.model = pending.plant
             self.bundle = pending
@@ -357,7 +355,7 @@ class Loop:
         self._t_last = now
         est = b.estimator.update(r)  # estimate
         tau_meas_raw = r.transducer_v * self._kt
-        tau_meas = b.tfilter.update(tau_meas_raw)
+        tau_meas = self.tfilter.update(tau_meas_raw)
         tau = b.controller.update(est, tau_meas)  # control
         pc = b.passivity
         if pc is not None:

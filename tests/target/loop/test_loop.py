@@ -218,13 +218,11 @@ def test_the_transducer_filter_carries_over_a_deploy() -> None:
     loop = make_loop({"environment.stiffness": 2.0, "sim.operator.script": "slow-sweep"})
     loop.start()
     loop.run(ticks=500)
-    old = loop.bundle.tfilter
+    P = loop.tfilter.P
     loop.deploy(loop.bundle.pset.with_values({"environment.stiffness": 3.0}), revision=2)
     loop.run(ticks=1)
     assert loop.bundle.revision == 2
-    new = loop.bundle.tfilter
-    assert new is not old
-    assert abs(new.P - old.P) <= 1e-3 * abs(old.P)  # converged, not a fresh filter's first sample
+    assert abs(loop.tfilter.P - P) <= 1e-3 * abs(P)  # converged, not a fresh filter's first sample
     rows = loop.ring.latest(3)
     assert abs(rows[-1, INDEX["tau_meas"]] - rows[-2, INDEX["tau_meas"]]) < 0.01
 
