@@ -16,6 +16,7 @@ import sys
 import time
 from pathlib import Path
 
+from hapticbox.common.errors import ParameterError
 from hapticbox.common.params import OPERATOR_SCRIPTS, ParameterSet, parse_assignments
 from hapticbox.host.cli.connect import float_in, int_in
 
@@ -221,6 +222,10 @@ def run_loop(args: argparse.Namespace) -> int:
 
     from hapticbox.host.bench import loop as bl
 
+    if args.clock == "virtual" and args.baseline == "clock":
+        raise ParameterError(
+            [("--baseline", "clock measures the real-time clock: it needs --clock realtime")]
+        )
     signal.signal(signal.SIGTERM, _interrupt)  # stop the children (target, recorder) on the way out
     out = Path(args.output)
     bench = bl.run_bench(

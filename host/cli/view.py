@@ -11,7 +11,7 @@ from pathlib import Path
 from types import FrameType
 
 from hapticbox.common.errors import HapticBoxError, ParameterError
-from hapticbox.host.cli.connect import check_positive, client, positive_float
+from hapticbox.host.cli.connect import check_positive, client, int_in, positive_float
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -41,7 +41,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--seconds", type=float, default=None, help="--local: run this long (default: until ^C)")
     p.add_argument("--params", metavar="FILE", help="--local: parameter set (default: the case study)")
     p.add_argument("--listen", default="127.0.0.1", metavar="HOST", help="web server address (127.0.0.1)")
-    p.add_argument("--port", type=int, default=None, help="web server port (default 7000 or next free)")
+    p.add_argument(
+        "--port", type=int_in(1, 65535), default=None, help="web server port (default 7000 or next free)"
+    )
     p.add_argument("--rate", type=float, default=60.0, help="scene refresh rate, Hz, ≥ 30 (default 60)")
     p.add_argument(
         "--zenoh",

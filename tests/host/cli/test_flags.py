@@ -176,3 +176,27 @@ def test_bench_loop_rate_takes_what_the_loop_takes() -> None:
     for bad in ("20001", "0", "nan", "inf"):
         with pytest.raises(argparse.ArgumentTypeError, match="out of range|not a finite"):
             bench._rate(bad)
+
+
+@pytest.mark.parametrize(
+    ("argv", "why"),
+    [
+        (["view", "--local", "--port", "0"], "argument --port: '0' is out of range: must be ≥ 1 and ≤ 65535"),
+        (["view", "--local", "--port", "99999"], "argument --port: '99999' is out of range"),
+    ],
+)
+def test_view_port_must_be_a_port(argv: list[str], why: str, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        main(argv)
+    assert why in capsys.readouterr().err
+
+
+def test_bench_loop_refuses_a_clock_baseline_on_the_virtual_clock(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    out = tmp_path / "b"
+    assert main(["bench", "loop", "--clock", "virtual", "--baseline", "clock", "-o", str(out)]) == 2
+    assert (
+        "--baseline: clock measures the real-time clock: it needs --clock realtime" in capsys.readouterr().err
+    )
+    assert not out.exists()
