@@ -45,6 +45,7 @@ from hapticbox.common.errors import ParameterError
 from hapticbox.common.params import ParameterSet
 from hapticbox.target.batch import estimators as best
 from hapticbox.target.batch.plant import Array, BatchPlant, Script
+from hapticbox.target.control import environment as envmod
 from hapticbox.target.estimation.base import EncoderSpec
 
 #: channels :class:`BatchLoop` can record per tick
@@ -170,20 +171,15 @@ class BatchLoop:
         self.n = n
         period = 1.0 / pset.loop.rate
         self.period = period
-        env = pset.environment
-        if env.kind == "wall":
+        env = envmod.from_params(pset.environment)  # the rack as its disk: I = m·r², b = c·r², k = K·r²
+        if not env.linear:
             raise ParameterError(
                 [("environment.kind", "'wall' is refused: the batch renders linear environments")]
             )
-        if env.kind == "rack":
-            r2 = env.pinion_radius**2
-            I0, b0, k0, rest = env.mass * r2, env.linear_damping * r2, env.linear_stiffness * r2, 0.0
-        else:
-            I0, b0, k0, rest = env.inertia, env.damping, env.stiffness, env.rest_angle
-        self.I = _arr(inertia, I0, n)
-        self.b = _arr(damping, b0, n)
-        self.k = _arr(stiffness, k0, n)
-        self.rest = rest
+        self.I = _arr(inertia, env.I, n)
+        self.b = _arr(damping, env.b, n)
+        self.k = _arr(stiffness, env.k, n)
+        self.rest = rest = env.rest
         if (self.I < 0).any() or (self.b < 0).any() or (self.k < 0).any():
             raise ParameterError(
                 [("environment", "inertia, damping and stiffness must be ≥ 0 in every cell of the grid")]
@@ -274,9 +270,9 @@ class BatchLoop:
             self.tau_ref = np.where(tau_meas == tau_meas, tau_meas, 0.0)
             self.theta_ref = self.admittance.theta_ref
         else:
-            ref = self.b * vel + self.k * (pos - self.rest)
-            if est.gives_acceleration:
-                ref = np.where(self.I != 0.0, self.I * acc, 0.0) + self.b * vel + self.k * (pos - self.rest)
+            # summed in Environment.reference's order (I·θ̈ + b·θ̇) + k·(θ − θ₀): the same rounding
+            inertial = np.where(self.I != 0.0, self.I * acc, 0.0) if est.gives_acceleration else 0.0
+            ref = inertial + self.b * vel + self.k * (pos - self.rest)
             self.tau_ref = ref
             tau = -ref if self.mode == "impedance" else -(ref + self.kp_force * (ref - tau_meas))
         if self.passivity:  # passivity observer and controller
