@@ -106,7 +106,8 @@ class Admittance(Controller):
             M = np.zeros((3, 3))
             M[0, 1] = 1.0
             M[1, 0], M[1, 1], M[1, 2] = -k / I, -b / I, 1.0 / I
-            E = expm(M * T)
+            with np.errstate(all="ignore"):  # a tiny I overflows here: refused just below
+                E = expm(M * T)
             self._phi = (float(E[0, 0]), float(E[0, 1]), float(E[1, 0]), float(E[1, 1]))
             self._gam = (float(E[0, 2]), float(E[1, 2]))
             self._order = 2
