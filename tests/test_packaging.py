@@ -50,6 +50,8 @@ def test_wheel_holds_only_the_hapticbox_package(tmp_path: Path) -> None:
     for sub in ("common", "target", "host"):
         assert f"hapticbox/{sub}/py.typed" in names
     assert "hapticbox/target/device/plant.py" in names
+    for src in ("core/hbfw.c", "core/hal.h", "sil/hal_sil.c", "sil/hbfw_sil.h"):
+        assert f"hapticbox/firmware/{src}" in names  # the SIL library is built from these
     ep = next(n for n in names if n.endswith("entry_points.txt"))
     text = zipfile.ZipFile(wheel).read(ep).decode()
     assert "hbox = hapticbox.host.cli.main:main" in text
@@ -109,7 +111,7 @@ def test_every_package_folder_is_listed_in_pyproject() -> None:
     listed = set(tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
     found = {
         "hapticbox." + ".".join(init.parent.relative_to(REPO).parts)
-        for top in ("common", "target", "host")
+        for top in ("common", "target", "host", "firmware")
         for init in (REPO / top).rglob("__init__.py")
     }
     assert found == listed
