@@ -272,7 +272,31 @@ def _serve(listen: str, port: int | None) -> None:
         warnings.filterwarnings("ignore", category=DeprecationWarning)
         from meshcat.servers import zmqserver
 
+    import zmq
+    from tornado.websocket import WebSocketClosedError
+
     class Bridge(zmqserver.ZMQWebSocketBridge):  # type: ignore[misc]
+        def forward_to_websockets(self, frames: Sequence[bytes]) -> None:
+            # A browser that went away abruptly (a killed tab: TCP reset) leaves its
+            # websocket closing but still in the pool until tornado runs its on_close;
+            # meshcat's own loop then raises WebSocketClosedError out of handle_zmq, the
+            # command is never answered, the client's next request times out and
+            # `hbox view` gave up ("scene update failed: Again"). Skip such a socket:
+            # its on_close removes it from the pool.
+            _, _, data = frames
+            for ws in list(self.websocket_pool):
+                with contextlib.suppress(WebSocketClosedError):
+                    ws.write_message(data, binary=True)
+
+        def handle_zmq(self, frames: Sequence[Any]) -> None:
+            # A REP socket must answer every request, or it never takes another one.
+            try:
+                super().handle_zmq(frames)
+            except Exception as e:
+                print(f"scene server: command {bytes(frames[0])[:40]!r} failed: {e!r}", file=sys.stderr)
+                with contextlib.suppress(zmq.ZMQError):
+                    self.zmq_socket.send(b"error: " + repr(e).encode()[:200])
+
         def make_app(self) -> Any:
             app = super().make_app()
             tornado_listen = app.listen

@@ -1,16 +1,16 @@
 """The scene in a real browser: headless Chromium screenshots of `hbox view --local` and of a replay page.
 
 Chromium (Debian package ``chromium``) is required: without it these tests
-fail, they do not skip. The live test checks that the yellow mass, the green
-spring and the blue knob are drawn, that the mass moves between shots taken
-at different times, that the server listens on loopback only, and that it
-dies when the command is SIGKILLed.
+fail, they do not skip. One browser per test is driven over the DevTools
+protocol (tests/hbox_browser.py): the tests wait until a screenshot shows the
+yellow mass, the green spring and the blue knob, then until the mass has
+moved, each with a generous bound. The live test also checks that the server
+listens on loopback only and dies when the command is SIGKILLed.
 """
 
 from __future__ import annotations
 
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -18,6 +18,7 @@ import threading
 import time
 import urllib.error
 import urllib.request
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -30,52 +31,14 @@ from hapticbox.host.scene.builder import CASE_STUDY_TOML, case_study_set
 from hapticbox.target.device.sim import SimDevice
 from hapticbox.target.loop.loop import Loop
 from hapticbox.target.loop.telemetry import CHANNELS
+from hbox_browser import Browser, BrowserError
 from PIL import Image
 
-FLAGS = (
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--enable-unsafe-swiftshader",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--window-size=800,600",
-    "--virtual-time-budget=3000",
-)
 
-
-@pytest.fixture(scope="module")
-def chromium() -> str:
-    for name in ("chromium", "chromium-browser"):
-        path = shutil.which(name)
-        if path:
-            return path
-    pytest.fail("headless Chromium is required for the scene tests: apt-get install -y chromium")
-
-
-def screenshot(chromium: str, url: str, out: Path, attempts: int = 3) -> Path:
-    """One headless screenshot. Headless Chromium now and then hangs at start-up on a loaded
-    machine (seen once in CI on the offline page, which renders in ~1 s otherwise): a hung
-    browser is killed and started afresh, up to ``attempts`` times; what it draws is still
-    checked by the caller."""
-    errors = []
-    for attempt in range(attempts):
-        profile = out.with_suffix(f".profile{attempt}")
-        cmd = [chromium, *FLAGS, f"--user-data-dir={profile}", f"--screenshot={out}", url]
-        try:
-            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=40, check=False)
-        except subprocess.TimeoutExpired:
-            errors.append(f"attempt {attempt + 1}: chromium hung for 40 s")
-            continue
-        finally:
-            shutil.rmtree(profile, ignore_errors=True)
-        if out.exists():
-            return out
-        errors.append(f"attempt {attempt + 1}: no screenshot ({proc.returncode}): {proc.stderr[-1000:]}")
-    pytest.fail("chromium wrote no screenshot: " + "; ".join(errors))
+@pytest.fixture
+def browser() -> Iterator[Browser]:
+    with Browser() as b:
+        yield b
 
 
 def classify(png: Path) -> dict[str, Any]:
@@ -101,10 +64,12 @@ def classify(png: Path) -> dict[str, Any]:
     }
 
 
-def _assert_drawn(c: dict[str, Any], what: str) -> None:
-    assert c["yellow"] > 1500, f"{what}: the yellow mass is missing ({c})"
-    assert c["green"] > 300, f"{what}: the green spring is missing ({c})"
-    assert c["blue"] > 300, f"{what}: the blue knob is missing ({c})"
+def _drawn(png: Path) -> dict[str, Any] | None:
+    """The classification once the scene is drawn (mass, spring and knob), else None."""
+    c = classify(png)
+    if c["yellow"] > 1500 and c["green"] > 300 and c["blue"] > 300:
+        return c
+    return None
 
 
 def _wait_http(url: str, timeout: float) -> None:
@@ -121,8 +86,28 @@ def _wait_http(url: str, timeout: float) -> None:
         time.sleep(0.1)
 
 
+def _watch_moving(browser: Browser, url: str, shots: Callable[[int], Path], alive: Callable[[], str]) -> None:
+    """Open ``url``, wait until the scene is drawn, then until the mass has moved by more than
+    4 px between two screenshots (the operator's script holds still at times). Bounded by
+    generous timeouts; ``alive`` says why the scene's command is gone, or "" while it runs."""
+    browser.navigate(url)
+    try:
+        first = browser.wait_for(shots, _drawn, timeout=90.0, what="the scene drawn")
+        x0 = first["centroid"][0]
+
+        def moved(png: Path) -> dict[str, Any] | None:
+            c = _drawn(png)
+            if c is None:
+                raise AssertionError(f"the scene is no longer drawn: {classify(png)}")
+            return c if abs(c["centroid"][0] - x0) > 4.0 else None
+
+        browser.wait_for(lambda i: shots(1000 + i), moved, timeout=60.0, what="the mass moving")
+    except (BrowserError, AssertionError) as e:
+        pytest.fail(f"{e}{alive()}")
+
+
 def test_live_scene_draws_and_moves_and_dies_with_the_command(
-    chromium: str, tmp_path: Path, procs: Any
+    browser: Browser, tmp_path: Path, procs: Any
 ) -> None:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     view = subprocess.Popen(
@@ -155,16 +140,12 @@ def test_live_scene_draws_and_moves_and_dies_with_the_command(
         assert socks
         assert {addr for addr, _ in socks} == {"127.0.0.1"}, socks
         _wait_http(url, 10.0)
-        shots = []
-        for i in range(5):  # bounded; the operator's script holds still at times, so retry a little
-            c = classify(screenshot(chromium, url, tmp_path / f"live{i}.png"))
-            _assert_drawn(c, f"live shot {i}")
-            shots.append(c["centroid"])
-            xs = [x for x, _ in shots]
-            if max(xs) - min(xs) > 4.0:
-                break  # moved: no more shots needed
-        xs = [x for x, _ in shots]
-        assert max(xs) - min(xs) > 4.0, f"the mass did not move between shots: centroids {shots}"
+
+        def alive() -> str:
+            code = view.poll()
+            return "" if code is None else f"; hbox view exited ({code}): {''.join(err_lines)}"
+
+        _watch_moving(browser, url, lambda i: tmp_path / f"live{i}.png", alive)
         assert view.poll() is None, "".join(err_lines)
         os.kill(view.pid, signal.SIGKILL)
         view.wait(timeout=5)
@@ -175,7 +156,7 @@ def test_live_scene_draws_and_moves_and_dies_with_the_command(
         view.wait()
 
 
-def test_replay_page_renders_offline(chromium: str, tmp_path: Path) -> None:
+def test_replay_page_renders_offline(browser: Browser, tmp_path: Path) -> None:
     pset = case_study_set()
     loop = Loop(SimDevice(pset.sim, 1.0 / pset.loop.rate), pset)
     loop.start()
@@ -186,8 +167,13 @@ def test_replay_page_renders_offline(chromium: str, tmp_path: Path) -> None:
         r.append_rows(first, rows, CHANNELS)
     page = tmp_path / "case.html"
     assert hbox(["view", "--replay", str(run), "-o", str(page)]) == 0
-    c = classify(screenshot(chromium, page.as_uri(), tmp_path / "replay.png"))
-    _assert_drawn(c, "replay page")
+    browser.navigate(page.as_uri())
+    try:
+        browser.wait_for(
+            lambda i: tmp_path / f"replay{i}.png", _drawn, timeout=90.0, what="the replay page drawn"
+        )
+    except BrowserError as e:
+        pytest.fail(str(e))
 
 
 def test_view_usage_errors_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -203,7 +189,7 @@ def test_view_usage_errors_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert e.value.code == 2
 
 
-def test_remote_scene_of_a_running_target(chromium: str, tmp_path: Path, procs: Any) -> None:
+def test_remote_scene_of_a_running_target(browser: Browser, tmp_path: Path, procs: Any) -> None:
     """`hbox view ID` on an hbox-target process: drawn, moving, reshaped by a deploy."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     set_file = tmp_path / "case.toml"
@@ -242,15 +228,12 @@ def test_remote_scene_of_a_running_target(chromium: str, tmp_path: Path, procs: 
         url = procs.read_line_with(view.stdout, "meshcat: ", 30.0).split("meshcat: ", 1)[1].strip()
         assert url.startswith("http://127.0.0.1:")
         _wait_http(url, 10.0)
-        shots = []
-        for i in range(3):
-            c = classify(screenshot(chromium, url, tmp_path / f"remote{i}.png"))
-            _assert_drawn(c, f"remote shot {i}")
-            shots.append(c)
-            if i == 1 and abs(shots[1]["centroid"][0] - shots[0]["centroid"][0]) > 4.0:
-                break
-        xs = [c["centroid"][0] for c in shots]
-        assert max(xs) - min(xs) > 4.0, f"the mass did not move between shots: {shots}"
+
+        def alive() -> str:
+            code = view.poll() if view is not None else None
+            return "" if code is None else f"; hbox view exited ({code})"
+
+        _watch_moving(browser, url, lambda i: tmp_path / f"remote{i}.png", alive)
         # a deploy with a larger pinion and a stiffer spring reshapes the scene
         assert (
             hbox(
