@@ -196,6 +196,9 @@ def test_telemetry_2000_batches_arrive_in_order_with_no_loss(rig: Rig) -> None:
         assert seqs == [i * k for i in range(n)]
         np.testing.assert_array_equal(last[0].channels["t_s"], np.arange((n - 1) * k, n * k) * 1e-3)
         assert rig.node.stats.telemetry_dropped == 0
+        # the sender counts a batch after its put returns, which may be after the subscriber
+        # has it: wait for the count (it was 1999 ≠ 2000 on a loaded machine), never above n
+        assert wait_until(lambda: rig.node.stats.telemetry_sent >= n, timeout=10.0)
         assert rig.node.stats.telemetry_sent == n
     finally:
         sub.undeclare()
