@@ -1,6 +1,8 @@
 /* hapticbox firmware core: framing, session state machine, watchdog, sample/command bookkeeping. */
 #include "hbfw.h"
 
+#include <stdatomic.h>
+
 static void event(hbfw_t *fw, uint8_t kind, uint8_t code, uint16_t about, uint32_t a, uint32_t b)
 {
     if (fw->ev_head - fw->ev_tail >= HBFW_EVENTS) {
@@ -45,10 +47,12 @@ static void send(hbfw_t *fw, const hbfw_msg_t *m)
         event(fw, HBFW_EV_TX_DROP, 0, m->type, (uint32_t)w, 0);
         return;
     }
+    uint32_t head = fw->tx_head;
     for (size_t i = 0; i < w; i++) {
-        fw->tx[(fw->tx_head + i) & (HBFW_TX_SIZE - 1u)] = wire[i];
+        fw->tx[(head + i) & (HBFW_TX_SIZE - 1u)] = wire[i];
     }
-    fw->tx_head += (uint32_t)w;
+    atomic_signal_fence(memory_order_release); /* the bytes before the index that publishes them */
+    fw->tx_head = head + (uint32_t)w;
     hal_tx_kick(fw->hal);
 }
 
@@ -531,20 +535,22 @@ void hbfw_tick(hbfw_t *fw)
 
 int hbfw_tx_pop(hbfw_t *fw)
 {
-    if (fw->tx_head == fw->tx_tail) {
+    uint32_t tail = fw->tx_tail;
+    if (fw->tx_head == tail) {
         return -1;
     }
-    uint8_t b = fw->tx[fw->tx_tail & (HBFW_TX_SIZE - 1u)];
-    fw->tx_tail++;
+    atomic_signal_fence(memory_order_acquire);
+    uint8_t b = fw->tx[tail & (HBFW_TX_SIZE - 1u)];
+    fw->tx_tail = tail + 1u;
     return b;
 }
 
 size_t hbfw_tx_take(hbfw_t *fw, uint8_t *out, size_t max)
 {
     size_t n = 0;
-    while (n < max && fw->tx_head != fw->tx_tail) {
-        out[n++] = fw->tx[fw->tx_tail & (HBFW_TX_SIZE - 1u)];
-        fw->tx_tail++;
+    int b;
+    while (n < max && (b = hbfw_tx_pop(fw)) >= 0) {
+        out[n++] = (uint8_t)b;
     }
     return n;
 }

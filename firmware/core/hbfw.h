@@ -85,10 +85,11 @@ typedef struct hbfw {
     size_t rx_n;
     bool rx_over;
 
-    /* transmitter ring */
+    /* transmitter ring: the core writes tx_head, the drain (hbfw_tx_pop, which a
+     * port may call from a higher-priority interrupt) writes tx_tail */
     uint8_t tx[HBFW_TX_SIZE];
-    uint32_t tx_head; /* next write */
-    uint32_t tx_tail; /* next read */
+    volatile uint32_t tx_head; /* next write */
+    volatile uint32_t tx_tail; /* next read */
 
     /* session */
     bool connected;
@@ -146,7 +147,9 @@ void hbfw_rx(hbfw_t *fw, const uint8_t *data, size_t n);
  * when not streaming only watches the fault lines) */
 void hbfw_tick(hbfw_t *fw);
 
-/* drain queued bytes: one byte (-1 when empty), or up to max bytes */
+/* drain queued bytes: one byte (-1 when empty), or up to max bytes. These two
+ * may run in an interrupt that preempts the rest of the core (single producer,
+ * single consumer ring); every other function must not preempt another. */
 int hbfw_tx_pop(hbfw_t *fw);
 size_t hbfw_tx_take(hbfw_t *fw, uint8_t *out, size_t max);
 size_t hbfw_tx_pending(const hbfw_t *fw);
