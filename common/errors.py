@@ -42,6 +42,20 @@ class DeviceStateError(DeviceError):
     """An operation is not allowed in the device's current lifecycle state."""
 
 
+class DeviceProtocolError(DeviceError):
+    """A device-protocol frame could not be encoded or decoded, or the device speaks another
+    protocol version (docs/device-protocol.md)."""
+
+
+class FirmwareBuildError(DeviceError):
+    """The firmware's software-in-the-loop library could not be built or loaded (no C compiler,
+    a compile error, a library that does not match its sources)."""
+
+
+class ConformanceError(DeviceError, AssertionError):
+    """A device backend failed a check of :mod:`hapticbox.target.device.conformance`."""
+
+
 class TraceError(HapticBoxError, ValueError):
     """A trace file is malformed or lacks the columns an operation needs."""
 

@@ -180,8 +180,9 @@ class SafetyParams:
         "N·m",
         "|τ| at the knob never exceeds this",
         gt=0.0,
-        le=C.KNOB_TORQUE_LIMIT,
-        source="[derived] ±10 V = ±2.74 N·m",
+        le=1000.0,
+        source="[derived] ±10 V = ±2.74 N·m on the Haptic Box; the target also refuses a limit "
+        "above what the connected device can apply",
     )
     velocity_limit: float = _f(
         30.0, "rad/s", "|ω| above this trips a fault", gt=0.0, le=C.MOTOR_MAX_SPEED_KNOB, source="[assumed]"
@@ -375,6 +376,20 @@ class SimParams:
 
 
 @dataclass(frozen=True, slots=True)
+class DeviceParams:
+    """Which device backend the target drives, and its settings (checked by the backend).
+
+    ``hbox-target --device NAME[:ARG]`` sets ``name`` and ``arg``; ``hbox devices``
+    lists the installed backends and their settings. The device is fixed for the
+    life of a target: a deploy that changes this table is refused.
+    """
+
+    name: str = _f("sim", "", "device backend; `hbox devices` lists them")
+    arg: str = _f("", "", "the backend's argument, e.g. a serial port path (NAME:ARG)")
+    settings: Mapping[str, Scalar] = field(default_factory=lambda: types.MappingProxyType({}))
+
+
+@dataclass(frozen=True, slots=True)
 class _Body:
     name: str = _f("", "", "a short name for the set")
     description: str = _f("", "", "what the set is for")
@@ -385,6 +400,7 @@ class _Body:
     safety: SafetyParams = field(default_factory=SafetyParams)
     passivity: PassivityParams = field(default_factory=PassivityParams)
     sim: SimParams = field(default_factory=SimParams)
+    device: DeviceParams = field(default_factory=DeviceParams)
 
 
 T = TypeVar("T")
@@ -601,6 +617,10 @@ class ParameterSet:
     @property
     def sim(self) -> SimParams:
         return self.body.sim
+
+    @property
+    def device(self) -> DeviceParams:
+        return self.body.device
 
     def to_dict(self) -> dict[str, Any]:
         """The canonical plain form: every field, defaults filled in."""

@@ -178,8 +178,9 @@ def _summary(
     tail = (t > end - 0.5) & running
     rest = float(np.sqrt(np.mean(vel[tail] ** 2))) if tail.any() else math.nan
     misses = status.loop.misses if status is not None else -1
+    where = "the simulated Haptic Box" if pset.device.name == "sim" else f"device {pset.device.name}"
     lines = [
-        f"demo: {mode} on the simulated Haptic Box, set {pset.name} ({pset.hash[:12]}), "
+        f"demo: {mode} on {where}, set {pset.name} ({pset.hash[:12]}), "
         f"operator 'demo' (grasp, turn, flick, release), {end:.1f} s",
         f"  torque at the knob: max |τ| {np.max(np.abs(tau)) if len(tau) else 0:.3f} N·m, "
         f"rms {np.sqrt(np.mean(tau**2)) if len(tau) else 0:.3f} N·m (limit {pset.safety.torque_limit:g})",
@@ -215,16 +216,33 @@ def run_demo(
     open_browser: bool = True,
     listen: str = "127.0.0.1",
     log: IO[str] = sys.stderr,
+    device: str | None = None,
 ) -> DemoResult:
-    """Run the demo; see the module docstring. Returns paths and the summary."""
+    """Run the demo; see the module docstring. Returns paths and the summary. ``device`` is
+    ``NAME[:ARG]`` as for ``hbox-target --device`` (default: the simulator)."""
     if not (math.isfinite(seconds) and 0.5 <= seconds <= 3600):
         raise HapticBoxError(f"--seconds {seconds!r}: must be between 0.5 and 3600")
     pset = demo_set(mode)
+    if device is not None:
+        from hapticbox.target.device import registry
+
+        name, arg = registry.parse(device)
+        pset = pset.with_values({"device.name": name, "device.arg": arg})
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     target = subprocess.Popen(
-        [sys.executable, "-m", "hapticbox.target.daemon", "--id", DEVICE_ID, "--listen", endpoint],
+        [
+            sys.executable,
+            "-m",
+            "hapticbox.target.daemon",
+            "--id",
+            DEVICE_ID,
+            "--listen",
+            endpoint,
+            "--device",
+            f"{pset.device.name}:{pset.device.arg}" if pset.device.arg else pset.device.name,
+        ],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,

@@ -18,6 +18,8 @@ connects to it. The loop runs in its own process (``loop_in_process=False``,
 the default: the real-time arrangement of ``hbox-target``) or on a thread of
 this one; ``clock`` is ``"realtime"`` or ``"virtual"`` (as fast as possible:
 the watchdog then counts loop time, so disable it or heartbeat often).
+``device="NAME[:ARG]"`` picks the backend as ``hbox-target --device`` does
+(default: the set's ``[device]`` table, the simulator unless it says otherwise).
 """
 
 from __future__ import annotations
@@ -51,11 +53,17 @@ class Rig:
         clock: str = "realtime",
         loop_in_process: bool = False,
         port: int | None = None,
+        device: str | None = None,
     ) -> None:
         if clock not in ("realtime", "virtual"):
             raise ParameterError([("clock", f"{clock!r}: must be 'realtime' or 'virtual'")])
         self.device_id = device_id
         self.pset = pset or ParameterSet.default()
+        if device is not None:  # NAME[:ARG], as hbox-target --device
+            from hapticbox.target.device import registry
+
+            name, arg = registry.parse(device)
+            self.pset = self.pset.with_values({"device.name": name, "device.arg": arg})
         self.endpoint = f"tcp/127.0.0.1:{port or free_port()}"
         self.daemon = TargetDaemon(
             device_id, self.pset, realtime=clock == "realtime", in_process=loop_in_process

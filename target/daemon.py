@@ -28,7 +28,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--version", action="version", version=f"hbox-target (hapticbox) {__version__}")
     p.add_argument("--id", default="sim", help="device id (default: sim)")
-    p.add_argument("--device", default="sim", choices=["sim"], help="device backend (default: sim)")
+    p.add_argument(
+        "--device",
+        metavar="NAME[:ARG]",
+        help="device backend and its argument, e.g. sim or serial:/dev/ttyACM0 "
+        "(default: the set's [device] table, else sim); `hbox devices` lists them",
+    )
     p.add_argument("--set", dest="params", metavar="FILE", help="parameter set (TOML) to start with")
     p.add_argument("--rate", type=float, help="loop rate, Hz (default: the set's loop.rate)")
     p.add_argument(
@@ -68,6 +73,14 @@ def _run(args: argparse.Namespace) -> int:
 
     DeviceKeys(args.id)  # validates the id before anything starts
     pset = ParameterSet.load(args.params) if args.params else ParameterSet.default()
+    if args.device is not None:
+        from hapticbox.target.device import registry
+
+        name, arg = registry.parse(args.device)
+        pset = pset.with_values({"device.name": name, "device.arg": arg})
+    from hapticbox.target.device import registry as devices
+
+    devices.check(pset)  # the backend, its ARG and settings, before any process starts
     if args.rate is not None:  # keep the simulator at ≥ 10 kHz whatever the rate
         import math
 
@@ -95,6 +108,16 @@ def _run(args: argparse.Namespace) -> int:
         f"{pset.hash[:12]}",
         flush=True,
     )
+    info = daemon.loop.device_info
+    if info is not None:
+        print(
+            f"hbox-target {args.id}: device {info.backend}"
+            f"{':' + pset.device.arg if pset.device.arg else ''}: {info.counts_per_rev:.6g} counts/rev, "
+            f"timebase {info.timebase_hz:g} Hz, {info.torque_per_volt:.6g} N·m/V, "
+            f"±{info.reference_limit:g} V (≤ {info.torque_limit:.4g} N·m)"
+            f"{', paces the loop' if info.paced else ''}",
+            flush=True,
+        )
     for line in daemon.report:
         print(f"hbox-target {args.id}: {line}", flush=True)
     try:

@@ -290,11 +290,15 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def bench_params(rate: float) -> ParameterSet:
-    """The default set at ``rate`` Hz, watchdog on, the operator moving the knob (``regions``)."""
-    return ParameterSet.default().with_values(
-        {"loop.rate": rate, "safety.watchdog": True, "sim.operator.script": "regions"}
-    )
+def bench_params(rate: float, device: str | None = None) -> ParameterSet:
+    """The default set at ``rate`` Hz, watchdog on, the operator moving the knob (``regions``),
+    on ``device`` (``NAME[:ARG]``, default the simulator)."""
+    values: dict[str, Any] = {"loop.rate": rate, "safety.watchdog": True, "sim.operator.script": "regions"}
+    if device is not None:
+        from hapticbox.target.device import registry
+
+        values["device.name"], values["device.arg"] = registry.parse(device)
+    return ParameterSet.default().with_values(values)
 
 
 def _say(progress: TextIO | None, text: str) -> None:
@@ -423,6 +427,7 @@ def run_target_phase(
     record: bool = True,
     clock: str = "realtime",
     progress: TextIO | None = None,
+    device: str | None = None,
 ) -> Phase:
     """The deployed loop: hbox-target, started, heartbeats, telemetry, ``hbox record`` in another process."""
     from hapticbox.common.messages import CommandKind
@@ -431,7 +436,7 @@ def run_target_phase(
     from hapticbox.host.recording import load
 
     out.mkdir(parents=True, exist_ok=True)
-    pset = bench_params(rate)
+    pset = bench_params(rate, device)
     params_file = out / "params.toml"
     params_file.write_text(pset.to_toml())
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -535,13 +540,18 @@ def run_target_phase(
 
 # --------------------------------------------------------------------------- phase 2: the loop alone
 def run_loop_phase(
-    rate: float, seconds: float, *, clock: str = "realtime", progress: TextIO | None = None
+    rate: float,
+    seconds: float,
+    *,
+    clock: str = "realtime",
+    progress: TextIO | None = None,
+    device: str | None = None,
 ) -> Phase:
     """The same loop process, no daemon, no Zenoh, no publishing, no recorder: the bench drains the ring."""
     from hapticbox.target.loop.process import LoopProcess
     from hapticbox.target.loop.telemetry import INDEX
 
-    pset = bench_params(rate)
+    pset = bench_params(rate, device)
     n = round(seconds * rate)
     late = np.full(n, np.nan)
     body = np.full(n, np.nan)
@@ -698,13 +708,16 @@ def run_bench(
     baselines: Sequence[str] = ("loop", "clock", "sleep"),
     command: str = "",
     progress: TextIO | None = None,
+    device: str | None = None,
 ) -> LoopBench:
     t0 = time.perf_counter()
     started = time.strftime("%Y-%m-%d %H:%M:%S %z")
-    phases = [run_target_phase(rate, seconds, out, record=record, clock=clock, progress=progress)]
+    phases = [
+        run_target_phase(rate, seconds, out, record=record, clock=clock, progress=progress, device=device)
+    ]
     _say(progress, "[target] " + _one_line(phases[-1]))
     if "loop" in baselines:
-        phases.append(run_loop_phase(rate, seconds, clock=clock, progress=progress))
+        phases.append(run_loop_phase(rate, seconds, clock=clock, progress=progress, device=device))
         _say(progress, "[loop] " + _one_line(phases[-1]))
     if "clock" in baselines and clock == "realtime":
         phases.append(run_clock_phase(rate, seconds, progress=progress))

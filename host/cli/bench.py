@@ -194,6 +194,11 @@ def _register_loop(benches: argparse._SubParsersAction[argparse.ArgumentParser])
         help="same-run baselines: all (default), loop (the loop process alone), clock (the real-time "
         "clock alone, no body), sleep (a time.sleep loop), none",
     )
+    p.add_argument(
+        "--device",
+        metavar="NAME[:ARG]",
+        help="device backend of the target and the loop baseline (default sim; `hbox devices`)",
+    )
     p.add_argument("--no-plots", action="store_true", help="skip the histogram PNG")
     p.add_argument("-o", "--output", default="bench-loop", metavar="DIR", help="output directory")
     p.set_defaults(func=run_loop)
@@ -207,6 +212,8 @@ def _loop_command(args: argparse.Namespace) -> str:
         parts += ["--clock", args.clock]
     if args.baseline != "all":
         parts += ["--baseline", args.baseline]
+    if args.device is not None:
+        parts += ["--device", args.device]
     if args.no_plots:
         parts.append("--no-plots")
     parts += ["-o", args.output]
@@ -226,6 +233,10 @@ def run_loop(args: argparse.Namespace) -> int:
         raise ParameterError(
             [("--baseline", "clock measures the real-time clock: it needs --clock realtime")]
         )
+    if args.device is not None:
+        from hapticbox.target.device import registry
+
+        registry.parse(args.device)  # an unknown backend is refused before anything starts
     signal.signal(signal.SIGTERM, _interrupt)  # stop the children (target, recorder) on the way out
     out = Path(args.output)
     bench = bl.run_bench(
@@ -237,6 +248,7 @@ def run_loop(args: argparse.Namespace) -> int:
         baselines=_BASELINES[args.baseline],
         command=_loop_command(args),
         progress=sys.stderr,
+        device=args.device,
     )
     written = bl.write_all(bench, out, plots=not args.no_plots)
     target = bench.phase("target")

@@ -38,6 +38,11 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         metavar="HOST",
         help="the scene's web server address (default 127.0.0.1)",
     )
+    p.add_argument(
+        "--device",
+        metavar="NAME[:ARG]",
+        help="device backend for the target (default sim; e.g. serial:PATH for `hbox emulate`)",
+    )
     p.set_defaults(func=run)
 
 
@@ -50,7 +55,12 @@ def run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, _terminate)  # cleanup runs as for Ctrl-C
     result = run_demo(
-        args.mode, args.seconds, args.output, open_browser=not args.no_browser, listen=args.listen
+        args.mode,
+        args.seconds,
+        args.output,
+        open_browser=not args.no_browser,
+        listen=args.listen,
+        device=args.device,
     )
     print(result.summary)
     print("plots: " + ", ".join(str(p) for p in result.plots))

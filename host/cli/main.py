@@ -19,6 +19,7 @@ from hapticbox.common.errors import HapticBoxError
 from hapticbox.host.cli import (
     bench,
     demo,
+    devices,
     estimate,
     estimators,
     export,
@@ -40,6 +41,7 @@ def _commands() -> list[ModuleType]:
         trace,
         estimate,
         estimators,
+        devices,
         bench,
         zwidth,
         stability,

@@ -15,6 +15,19 @@ One :meth:`Device.read` per tick fills the backend's own preallocated
 :class:`DeviceReading` and returns it; the object is overwritten by the next
 read, so nothing is allocated on the real-time path.
 
+Optional hooks (no-ops by default) let the loop drive any backend without
+knowing which it is: :meth:`Device.open` / :meth:`Device.close` (the hardware,
+and arming a device-side watchdog), :meth:`Device.commit` (once at the end of
+every tick, after the safety layer's writes: a serial backend sends its
+command frame here, which also kicks the device's watchdog),
+:meth:`Device.prepare` / :meth:`Device.reconfigure` (a deploy's device-side
+part, validated off the tick and swapped in on it) and
+:meth:`Device.ground_truth` (a simulator's truth, for telemetry only). A
+device that paces the loop itself (it streams one sample per period from its
+own timer, and :meth:`read` blocks until the next one) sets :attr:`paced`. A
+backend that detects a fault of its own (a device watchdog trip, a lost link)
+calls :meth:`fault` with the reason; the safety layer then gives zero torque.
+
 What software cannot cover: a process that is killed (SIGKILL) or stuck in a tick
 never runs its zeroing path. The target daemon notices a loop that stops ticking
 and kills it (``TargetDaemon.stall_timeout``), but on hardware the amplifier would
@@ -28,8 +41,13 @@ from __future__ import annotations
 
 import abc
 import enum
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from hapticbox.common.errors import DeviceStateError
+
+if TYPE_CHECKING:
+    from hapticbox.common.params import ParameterSet
 
 
 class Lifecycle(enum.Enum):
@@ -79,6 +97,42 @@ class DeviceReading:
         return f"DeviceReading({fields})"
 
 
+class GroundTruth:
+    """A simulator's true knob motion (rad, rad/s, rad/s²), for telemetry and benches only."""
+
+    __slots__ = ("alpha", "omega", "theta")
+
+    def __init__(self) -> None:
+        self.theta = 0.0
+        self.omega = 0.0
+        self.alpha = 0.0
+
+
+@dataclass(frozen=True)
+class DeviceInfo:
+    """What a device says about itself at connect (picklable: it crosses the process boundary).
+
+    Everything downstream (estimators, the safety limit, recordings) takes these
+    figures from the device, never from the Haptic Box constants.
+    """
+
+    backend: str
+    description: str
+    counts_per_rev: float  # position encoder, 4X counts per knob revolution
+    timebase_hz: float  # edge time stamp clock, Hz
+    torque_per_volt: float  # knob torque per reference volt, N·m/V
+    transducer_gain: float  # K_t, N·m/V
+    reference_limit: float  # ±V
+    paced: bool = False  # the device's own timer paces the loop
+    simulated: bool = False  # ground truth is available
+    extra: tuple[tuple[str, str], ...] = ()  # backend-specific (firmware version, port, ...)
+
+    @property
+    def torque_limit(self) -> float:
+        """The largest knob torque the device can apply, N·m (|N·m per V| × reference range)."""
+        return abs(self.torque_per_volt) * self.reference_limit
+
+
 class Device(abc.ABC):
     """A 1-DOF haptic device: encoder in, amplifier reference out.
 
@@ -96,6 +150,10 @@ class Device(abc.ABC):
     transducer_gain: float
     #: the largest reference the device accepts, ±V.
     reference_limit: float
+    #: the registry name of the backend.
+    backend: str = ""
+    #: the device's own timer paces the loop (read() blocks until the next sample).
+    paced: bool = False
 
     def __init__(self) -> None:
         self._lifecycle = Lifecycle.INACTIVE
@@ -170,6 +228,40 @@ class Device(abc.ABC):
     def close(self) -> None:
         """Outputs safe and INACTIVE; release resources."""
         self.deactivate()
+
+    # --- optional hooks (see the module docstring) ---------------------------
+    def open(self) -> None:  # noqa: B027 - an optional hook, a no-op by default
+        """Connect to the hardware and arm its watchdog. Raise DeviceError on failure."""
+
+    def commit(self) -> None:  # noqa: B027 - an optional hook
+        """End of a tick: send what the safety layer wrote (it has written, or left the outputs safe)."""
+
+    def prepare(self, pset: ParameterSet, running: ParameterSet) -> object | None:
+        """A deploy's device-side part, off the tick: validate (raise ParameterError naming the
+        field) and build what :meth:`reconfigure` swaps in; None when nothing changes."""
+        return None
+
+    def reconfigure(self, prepared: object) -> None:  # noqa: B027 - an optional hook
+        """On the tick: swap in what :meth:`prepare` built (reference assignments only)."""
+
+    def ground_truth(self) -> GroundTruth | None:
+        """The true motion now (simulators only; never on the control path), else None."""
+        return None
+
+    def info(self) -> DeviceInfo:
+        """The device's own figures."""
+        doc = type(self).__doc__
+        return DeviceInfo(
+            backend=self.backend,
+            description=doc.splitlines()[0] if doc else type(self).__name__,
+            counts_per_rev=self.counts_per_rev,
+            timebase_hz=self.timebase_hz,
+            torque_per_volt=self.torque_per_volt,
+            transducer_gain=self.transducer_gain,
+            reference_limit=self.reference_limit,
+            paced=self.paced,
+            simulated=self.ground_truth() is not None,
+        )
 
     # --- backend hooks ------------------------------------------------------
     @abc.abstractmethod

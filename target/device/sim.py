@@ -12,18 +12,21 @@ from __future__ import annotations
 from dataclasses import replace
 
 from hapticbox.common import constants as C
-from hapticbox.common.errors import DeviceError
-from hapticbox.common.params import SimParams
+from hapticbox.common.errors import DeviceError, ParameterError
+from hapticbox.common.params import ParameterSet, SimParams
 from hapticbox.target.device import plant
-from hapticbox.target.device.base import Device, DeviceReading
+from hapticbox.target.device.base import Device, DeviceReading, GroundTruth
 from hapticbox.target.device.plant import PlantModel, SimCommand, SimState
 
 
 class SimDevice(Device):
-    """The Haptic Box simulated at ``period`` seconds per read."""
+    """The simulated Haptic Box: the physics model, the operator's hand and scheduled faults."""
+
+    backend = "sim"
 
     def __init__(self, sim: SimParams | None = None, period: float = C.SAMPLE_PERIOD) -> None:
         super().__init__()
+        self._truth = GroundTruth()
         self.model = PlantModel(sim if sim is not None else SimParams())
         self.period = period
         self.counts_per_rev = self.model.counts_per_rev
@@ -65,6 +68,35 @@ class SimDevice(Device):
         r.transducer_v = s.transducer_v
         r.amp_fault = s.amp_fault
         r.estop = s.estop
+
+    # --- optional hooks -----------------------------------------------------
+    def prepare(self, pset: ParameterSet, running: ParameterSet) -> PlantModel | None:
+        """A new operator script, fault schedule or seed is swapped in at a tick; the plant
+        itself is fixed while the target runs."""
+        if pset.sim == running.sim:
+            return None
+        if pset.sim.plant != running.sim.plant:
+            raise ParameterError(
+                [
+                    (
+                        "sim.plant",
+                        "the simulated plant is fixed while the target runs: "
+                        "restart hbox-target with --set to change it",
+                    )
+                ]
+            )
+        return PlantModel(pset.sim)
+
+    def reconfigure(self, prepared: object) -> None:
+        if isinstance(prepared, PlantModel):
+            self.model = prepared
+
+    def ground_truth(self) -> GroundTruth:
+        s, g = self.state, self._truth
+        g.theta = s.theta[2]
+        g.omega = s.omega[2]
+        g.alpha = s.alpha
+        return g
 
     # --- simulation only ----------------------------------------------------
     @property

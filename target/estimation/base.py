@@ -17,6 +17,8 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 from hapticbox.common import constants as C
+from hapticbox.common.settings import Setting as Setting  # re-exported: the estimators import it from here
+from hapticbox.common.settings import SettingValue as SettingValue
 from hapticbox.target.device.base import DeviceReading
 
 
@@ -38,50 +40,6 @@ class EncoderSpec:
     def step(self) -> float:
         """Δ, the encoder step at the knob, rad/count."""
         return 2.0 * math.pi / self.counts_per_rev
-
-
-#: A setting value as given by a parameter set or on the command line.
-SettingValue = int | float | str | bool
-
-
-@dataclass(frozen=True, slots=True)
-class Setting:
-    """One tunable setting of an estimator, as listed by the registry.
-
-    Attributes:
-        name: the key in ``settings`` (``make(name, spec, {key: value})``).
-        kind: ``"int"``, ``"float"``, ``"str"`` or ``"bool"``.
-        default: value used when the setting is not given.
-        unit: SI unit (or ``"counts"``, ``"samples"``, ``"1"``; ``""`` for strings and flags).
-        description: one line.
-        minimum, maximum: inclusive numeric bounds (``None``: unbounded).
-        exclusive_minimum: the minimum itself is not allowed (``value > minimum``).
-        choices: allowed values of a ``"str"`` setting.
-    """
-
-    name: str
-    kind: str
-    default: SettingValue
-    unit: str
-    description: str
-    minimum: float | None = None
-    maximum: float | None = None
-    exclusive_minimum: bool = False
-    choices: tuple[str, ...] = ()
-
-    def rule(self) -> str:
-        """The constraint in words, e.g. ``"a number > 0 and <= 1"``."""
-        if self.kind == "str":
-            return "one of " + ", ".join(repr(c) for c in self.choices) if self.choices else "a string"
-        if self.kind == "bool":
-            return "true or false"
-        what = "an integer" if self.kind == "int" else "a finite number"
-        parts = []
-        if self.minimum is not None:
-            parts.append(f"{'>' if self.exclusive_minimum else '>='} {self.minimum:g}")
-        if self.maximum is not None:
-            parts.append(f"<= {self.maximum:g}")
-        return what + (" " + " and ".join(parts) if parts else "")
 
 
 class Estimate:

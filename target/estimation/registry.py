@@ -19,7 +19,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from hapticbox.common.errors import EstimatorError
+from hapticbox.common import settings
+from hapticbox.common.errors import EstimatorError, ParameterError
 from hapticbox.target.estimation import (
     adaptive,
     cet,
@@ -130,37 +131,11 @@ def _unknown(name: object) -> EstimatorError:
 
 def check_setting(s: Setting, value: object) -> SettingValue:
     """Validate one value against its setting; return it normalised (int → float for floats)."""
-    where = f"estimator.{s.name}: {value!r}"
-    if s.kind == "bool":
-        if not isinstance(value, bool):
-            raise EstimatorError(f"{where} is not allowed: must be {s.rule()}")
-        return value
-    if s.kind == "str":
-        if not isinstance(value, str):
-            raise EstimatorError(f"{where} is not allowed: must be {s.rule()}")
-        if s.choices and value not in s.choices:
-            raise EstimatorError(f"{where} is not allowed: must be {s.rule()}")
-        return value
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise EstimatorError(f"{where} is not a number: must be {s.rule()}")
-    if not math.isfinite(value):
-        raise EstimatorError(f"{where} is not finite: must be {s.rule()}")
-    num: int | float
-    if s.kind == "int":
-        if isinstance(value, float):
-            if not value.is_integer():
-                raise EstimatorError(f"{where} is not an integer: must be {s.rule()}")
-            num = int(value)
-        else:
-            num = value
-    else:
-        num = float(value)
-    low = s.minimum
-    if low is not None and (num <= low if s.exclusive_minimum else num < low):
-        raise EstimatorError(f"{where} is out of range: must be {s.rule()}")
-    if s.maximum is not None and num > s.maximum:
-        raise EstimatorError(f"{where} is out of range: must be {s.rule()}")
-    return num
+    try:
+        return settings.check(s, value, f"estimator.{s.name}")
+    except ParameterError as e:
+        field, msg = e.errors[0]
+        raise EstimatorError(f"{field}: {msg}") from None
 
 
 def make(

@@ -35,8 +35,6 @@ from hapticbox.target.control import environment as envmod
 from hapticbox.target.control import modes
 from hapticbox.target.control.passivity import PassivityController
 from hapticbox.target.device.base import Device, DeviceReading
-from hapticbox.target.device.plant import PlantModel
-from hapticbox.target.device.sim import SimDevice
 from hapticbox.target.estimation import registry
 from hapticbox.target.estimation.base import EncoderSpec, Estimator
 from hapticbox.target.estimation.transducer import TransducerFilter
@@ -103,7 +101,7 @@ class Bundle:
     controller: modes.Controller
     passivity: PassivityController | None
     mode_code: float
-    plant: PlantModel | None = None  # a simulated device's new operator/faults/seed, if changed
+    device_part: object | None = None  # the device's own part of the set (Device.prepare), if changed
 
 
 def _refuse_relaxing(old: ParameterSet, new: ParameterSet) -> None:
@@ -146,19 +144,31 @@ def compile_set(pset: ParameterSet, device: Device, revision: int, previous: Bun
                 )
             ]
         )
-    plant = None
-    if isinstance(device, SimDevice) and previous is not None and pset.sim != previous.pset.sim:
-        if pset.sim.plant != previous.pset.sim.plant:
+    device_part = None
+    if previous is not None:
+        if pset.device != previous.pset.device:
             raise ParameterError(
                 [
                     (
-                        "sim.plant",
-                        "the simulated plant is fixed while the target runs: "
-                        "restart hbox-target with --set to change it",
+                        "device",
+                        "the device is fixed for the life of the target: "
+                        "restart hbox-target with --device or --set to change it",
                     )
                 ]
             )
-        plant = PlantModel(pset.sim)  # operator script, faults or seed: swapped at the tick
+        device_part = device.prepare(pset, previous.pset)  # e.g. the simulator's operator script
+    device_max = abs(device.torque_per_volt) * device.reference_limit
+    if pset.safety.torque_limit > device_max * (1.0 + 1e-9):
+        raise ParameterError(
+            [
+                (
+                    "safety.torque_limit",
+                    f"{pset.safety.torque_limit:g} N·m is more than the {device.backend or 'connected'} "
+                    f"device can apply: ≤ {device_max:.6g} N·m (|{device.torque_per_volt:.6g}| N·m/V "
+                    f"× {device.reference_limit:g} V)",
+                )
+            ]
+        )
     spec = EncoderSpec(counts_per_rev=device.counts_per_rev, timebase_hz=device.timebase_hz, period=period)
     same_est = previous is not None and previous.pset.estimator == pset.estimator
     try:
@@ -210,7 +220,7 @@ def compile_set(pset: ParameterSet, device: Device, revision: int, previous: Bun
         controller,
         pc,
         float(MODE_CODES[pset.controller.mode]),
-        plant,
+        device_part,
     )
 
 
@@ -254,7 +264,7 @@ class Loop:
         self.misses = 0
         self.consecutive_misses = 0
         self.max_lateness = 0.0
-        self._truth = device.truth if isinstance(device, SimDevice) else None
+        self._truth = device.ground_truth() is not None  # a simulator's truth goes into telemetry
         self._kt = device.transducer_gain
         self._pending: Bundle | None = None
         # the transducer's filter (thesis Q, R: no setting) is the loop's, not a set's: it runs
@@ -320,8 +330,8 @@ class Loop:
                 pending.pset.controller.switch_ramp,
                 now=self._t_last,
             )
-            if pending.plant is not None and isinstance(self.device, SimDevice):
-                self.device.model = pending.plant
+            if pending.device_part is not None:
+                self.device.reconfigure(pending.device_part)
             self.bundle = pending
         b = self.bundle
         ctl = self._ctl
@@ -407,12 +417,12 @@ class Loop:
         f[s + _I["pc_energy"]] = pc.energy if pc is not None else math.nan
         f[s + _I["pc_damping"]] = pc.alpha if pc is not None else math.nan
         f[s + _I["revision"]] = b.revision
-        truth = self._truth
-        if truth is not None:
-            st = truth()
-            f[s + _I["theta_true"]] = st.theta[2]
-            f[s + _I["omega_true"]] = st.omega[2]
-            f[s + _I["alpha_true"]] = st.alpha
+        if self._truth:
+            g = self.device.ground_truth()
+            if g is not None:
+                f[s + _I["theta_true"]] = g.theta
+                f[s + _I["omega_true"]] = g.omega
+                f[s + _I["alpha_true"]] = g.alpha
         self.ticks += 1
         f[TICKS] = self.ticks
         f[s + _I["body"]] = time.perf_counter() - t_start

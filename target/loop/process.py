@@ -41,7 +41,8 @@ from typing import Any, cast
 
 from hapticbox.common.errors import LoopProcessError, ParameterError
 from hapticbox.common.params import ParameterSet
-from hapticbox.target.device.sim import SimDevice
+from hapticbox.target.device import registry
+from hapticbox.target.device.base import DeviceInfo
 from hapticbox.target.loop.loop import CONTROL_SLOTS, Loop, LoopControl
 from hapticbox.target.loop.telemetry import TelemetryRing, ring_bytes
 
@@ -88,8 +89,17 @@ def _child(
     control = LoopControl(buf[:_CONTROL_BYTES], attach=True)
     ring = TelemetryRing(capacity, buf[_CONTROL_BYTES:], attach=True)
     pset = ParameterSet.from_toml(toml)
-    device = SimDevice(pset.sim, period=1.0 / pset.loop.rate)
-    loop = Loop(device, pset, realtime=realtime, revision=revision, ring=ring, control=control)
+    try:  # the device is built and opened here, in the process that drives it
+        device = registry.create(pset)
+        device.open()
+        loop = Loop(device, pset, realtime=realtime, revision=revision, ring=ring, control=control)
+    except Exception as e:
+        errors = e.errors if isinstance(e, ParameterError) else [("device", f"{type(e).__name__}: {e}")]
+        with contextlib.suppress(Exception):
+            conn.send(("failed", errors))
+            if "device" in locals():
+                device.close()
+        os._exit(1)
     signal.signal(signal.SIGTERM, lambda *_: control.exit())
     signal.signal(signal.SIGINT, lambda *_: control.exit())
 
@@ -115,9 +125,11 @@ def _child(
     extra = _realtime_process_settings() if realtime else []
     threading.Thread(target=serve, name="hbox-loop-deploy", daemon=True).start()
     try:
-        loop.run(on_started=lambda: conn.send(("ready", [*loop.clock.report, *extra])))
+        loop.run(on_started=lambda: conn.send(("ready", [*loop.clock.report, *extra], device.info())))
     finally:
         loop.shutdown()
+        with contextlib.suppress(Exception):
+            device.close()
         with contextlib.suppress(Exception):
             conn.send(("exited", loop.stats()))
         # the loop's views over the segment are still exported: skip the finalizers
@@ -126,7 +138,7 @@ def _child(
 
 
 class LoopProcess:
-    """Start a simulated-device loop in a child process and talk to it."""
+    """Start the loop in a child process (the set's ``[device]`` built there) and talk to it."""
 
     def __init__(
         self, pset: ParameterSet, *, revision: int = 1, realtime: bool = True, capacity: int = 1 << 15
@@ -140,6 +152,8 @@ class LoopProcess:
         self._conn, child_conn = ctx.Pipe()
         self._lock = threading.Lock()  # one request at a time on the pipe (never the loop's)
         self.report: list[str] = []
+        self.device_info: DeviceInfo | None = None  # what the device says of itself, once started
+        self._closed = False
         self.pset = pset
         self.revision = revision
         self._proc = ctx.Process(
@@ -155,10 +169,14 @@ class LoopProcess:
             self.close()
             raise LoopProcessError(f"loop process did not start within {timeout:g} s")
         msg = self._conn.recv()
+        if msg[0] == "failed":  # the set's device could not be built or opened
+            self.close()
+            raise ParameterError([(str(f), str(m)) for f, m in msg[1]])
         if msg[0] != "ready":
             self.close()
             raise LoopProcessError(f"loop process failed to start: {msg!r}")
         self.report = list(msg[1])
+        self.device_info = msg[2]
 
     def alive(self) -> bool:
         return self._proc.is_alive()
@@ -195,7 +213,10 @@ class LoopProcess:
         return stats, state, fault
 
     def close(self, timeout: float = 5.0) -> None:
-        """Ask the loop to exit (outputs safe), wait, then release the shared memory."""
+        """Ask the loop to exit (outputs safe), wait, then release the shared memory. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
         self.control.exit()
         if self._proc.pid is not None:
             self._proc.join(timeout)

@@ -12,13 +12,13 @@ import threading
 
 from hapticbox.common.errors import LoopProcessError
 from hapticbox.common.params import ParameterSet
-from hapticbox.target.device.sim import SimDevice
+from hapticbox.target.device import registry
 from hapticbox.target.loop.loop import Loop
 from hapticbox.target.loop.telemetry import TelemetryRing
 
 
 class LoopThread:
-    """A simulated-device loop on a thread."""
+    """The loop on a thread (the set's ``[device]``, built and opened here)."""
 
     def __init__(
         self, pset: ParameterSet, *, revision: int = 1, realtime: bool = False, capacity: int = 1 << 15
@@ -26,8 +26,14 @@ class LoopThread:
         self.pset = pset
         self.revision = revision
         self.ring = TelemetryRing(capacity)
-        device = SimDevice(pset.sim, period=1.0 / pset.loop.rate)
-        self.loop = Loop(device, pset, realtime=realtime, revision=revision, ring=self.ring)
+        self.device = registry.create(pset)
+        self.device.open()
+        try:
+            self.loop = Loop(self.device, pset, realtime=realtime, revision=revision, ring=self.ring)
+        except BaseException:
+            self.device.close()
+            raise
+        self.device_info = self.device.info()
         self.control = self.loop.control
         self.report: list[str] = []
         self._started = threading.Event()
@@ -42,6 +48,7 @@ class LoopThread:
             self._started.set()
         finally:
             self.loop.shutdown()
+            self.device.close()
 
     def start(self, timeout: float = 10.0) -> None:
         self._thread.start()
@@ -68,3 +75,5 @@ class LoopThread:
         self.control.exit()
         if self._thread.is_alive():
             self._thread.join(timeout)
+        elif self._thread.ident is None:  # never started: the device was opened all the same
+            self.device.close()

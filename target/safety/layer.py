@@ -152,7 +152,14 @@ class SafetyLayer:
 
     # --- the tick -------------------------------------------------------------
     def apply(self, now: float, tau: float, velocity: float, reading: DeviceReading) -> float:
-        """Bound ``tau`` (N·m at the knob), write it, return what was written."""
+        """Bound ``tau`` (N·m at the knob), write it, return what was written. Every tick ends
+        with the device's :meth:`~hapticbox.target.device.base.Device.commit` (a serial backend
+        sends its command frame there, safe outputs included)."""
+        out = self._apply(now, tau, velocity, reading)
+        self.device.commit()
+        return out
+
+    def _apply(self, now: float, tau: float, velocity: float, reading: DeviceReading) -> float:
         if reading.estop and self.state is not SafetyState.ESTOP:
             self._trip(SafetyState.ESTOP, Fault.ESTOP_LINE)
         elif (reading.amp_fault or self.device.lifecycle is Lifecycle.FAULT) and (

@@ -40,7 +40,12 @@ def test_defaults_are_valid_and_documented() -> None:
         ("[environment]\ninertia = -0.001", "environment.inertia", "negative inertia: must be ≥ 0"),
         ("[environment]\ndamping = nan", "environment.damping", "nan is not finite"),
         ("[safety]\ntorque_limit = inf", "safety.torque_limit", "inf is not finite"),
-        ("[safety]\ntorque_limit = 5.0", "safety.torque_limit", "5.0 is out of range: must be > 0 and ≤ 2.7"),
+        (
+            "[safety]\ntorque_limit = 5000.0",
+            "safety.torque_limit",
+            "5000.0 is out of range: must be > 0 and ≤ 1000",
+        ),
+        ("[device]\nname = 3", "device.name", "3 is not a string"),
         ("[safety]\nwatchdog = 1", "safety.watchdog", "1 is not a boolean"),
         ("[loop]\noverrun_storm = 2.5", "loop.overrun_storm", "2.5 is not an integer"),
         ("[loop]\nrate = true", "loop.rate", "True is not a number"),

@@ -13,6 +13,8 @@ import types
 from collections.abc import Callable
 
 import pytest
+from hapticbox.target.device.base import Device
+from hapticbox.target.device.sim import SimDevice
 from hapticbox.target.estimation import edge_fit, kalman, kalman_fast
 from hapticbox.target.loop.loop import Loop
 from hapticbox.target.safety.layer import SafetyLayer
@@ -40,7 +42,12 @@ BUILDS = frozenset(
 
 TICK_PATH: list[Callable[..., object]] = [
     Loop.tick,
+    Device.read,
+    Device.write_reference,
+    Device.commit,
+    SimDevice.ground_truth,
     SafetyLayer.apply,
+    SafetyLayer._apply,
     SafetyLayer._trip,
     SafetyLayer.reset,
     SafetyLayer.start,
