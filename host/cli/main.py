@@ -20,6 +20,7 @@ from hapticbox.host.cli import (
     bench,
     demo,
     devices,
+    emulate,
     estimate,
     estimators,
     export,
@@ -52,6 +53,7 @@ def _commands() -> list[ModuleType]:
         export,
         view,
         router,
+        emulate,
     ]
 
 
