@@ -22,8 +22,8 @@ API summary:
   ``events() -> list[Event]``, ``counters() -> dict[str, int]``, ``state``,
   ``status``, ``watchdog_ticks``, ``events_lost``, ``board``.
 
-Build and load errors raise :class:`~hapticbox.common.errors.DeviceError`
-(see ``_wire_errors_proposal.txt``).
+Build and load errors raise :class:`~hapticbox.common.errors.FirmwareBuildError`
+(a :class:`~hapticbox.common.errors.DeviceError`).
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from hapticbox.common.errors import DeviceError
+from hapticbox.common.errors import DeviceError, FirmwareBuildError
 from hapticbox.target.device import wire
 
 #: the sources of the SIL library, relative to the firmware folder
@@ -65,7 +65,9 @@ def firmware_dir() -> Path:
     except ModuleNotFoundError:
         root = Path(__file__).resolve().parents[2] / "firmware"
     if not (root / "core" / "hbfw.c").is_file():
-        raise DeviceError(f"firmware sources not found (looked in {root}); is hapticbox installed whole?")
+        raise FirmwareBuildError(
+            f"firmware sources not found (looked in {root}); is hapticbox installed whole?"
+        )
     return root
 
 
@@ -75,7 +77,7 @@ def _compiler(cc: str | None) -> str:
         path = shutil.which(name) if name else None
         if path:
             return path
-    raise DeviceError(
+    raise FirmwareBuildError(
         f"no C compiler found for the firmware SIL library (tried {', '.join(n for n in names if n)}): "
         "install gcc (apt-get install gcc)"
     )
@@ -103,7 +105,7 @@ def build_library(cache_dir: Path | None = None, cc: str | None = None) -> Path:
             [compiler, "--version"], capture_output=True, text=True, timeout=60, check=False
         ).stdout
     except (OSError, subprocess.SubprocessError) as exc:
-        raise DeviceError(f"cannot run the C compiler {compiler}: {exc}") from exc
+        raise FirmwareBuildError(f"cannot run the C compiler {compiler}: {exc}") from exc
     h = hashlib.sha256()
     for part in (compiler, version, *CFLAGS):
         h.update(part.encode() + b"\0")
@@ -131,14 +133,14 @@ def build_library(cache_dir: Path | None = None, cc: str | None = None) -> Path:
             cmd = [compiler, *CFLAGS, "-o", str(tmp), *(str(src / c) for c in _COMPILE)]
             proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, check=False)
             if proc.returncode != 0:
-                raise DeviceError(
+                raise FirmwareBuildError(
                     f"building the firmware SIL library failed ({' '.join(cmd)}):\n{proc.stdout}{proc.stderr}"
                 )
             os.replace(tmp, lib)
         finally:
             tmp.unlink(missing_ok=True)
         return lib
-    raise DeviceError(f"no writable cache directory for the firmware SIL library: {last_error}")
+    raise FirmwareBuildError(f"no writable cache directory for the firmware SIL library: {last_error}")
 
 
 # --- ctypes mirrors of firmware/sil/hbfw_sil.h and firmware/core/hbfw.h ----------
@@ -260,7 +262,7 @@ class SilLibrary:
         try:
             lib = ctypes.CDLL(str(path))
         except OSError as exc:
-            raise DeviceError(f"cannot load the firmware SIL library {path}: {exc}") from exc
+            raise FirmwareBuildError(f"cannot load the firmware SIL library {path}: {exc}") from exc
         self.path = path
         self._lib = lib
         sigs: dict[str, tuple[type | None, list[type]]] = {
@@ -301,7 +303,7 @@ class SilLibrary:
                 getattr(struct_type, name).offset for name, _ in struct_type._fields_
             ]
             if c_side != py_side:
-                raise DeviceError(
+                raise FirmwareBuildError(
                     f"the firmware SIL library {self.path} does not match sil.py's {struct_type.__name__} "
                     f"(C sizeof/offsets {c_side}, Python {py_side})"
                 )

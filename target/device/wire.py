@@ -41,10 +41,7 @@ import struct
 from dataclasses import dataclass, field, fields
 from typing import ClassVar, Self
 
-from hapticbox.common.errors import DeviceError
-
-# Exceptions: every protocol error raises hapticbox.common.errors.DeviceError for now; a dedicated
-# subclass is proposed in _wire_errors_proposal.txt (the project keeps its exceptions in one module).
+from hapticbox.common.errors import DeviceProtocolError
 
 PROTOCOL_MAJOR = 1
 PROTOCOL_MINOR = 0
@@ -222,7 +219,7 @@ def cobs_decode(data: bytes | bytearray | memoryview) -> bytes:
     out = bytearray(len(src))
     m = _cobs_decode_into(src, len(src), out)
     if m < 0:
-        raise DeviceError(f"device protocol: not a valid COBS block ({bytes(data[:16]).hex()}...)")
+        raise DeviceProtocolError(f"device protocol: not a valid COBS block ({bytes(data[:16]).hex()}...)")
     return bytes(out[:m])
 
 
@@ -247,7 +244,7 @@ class _Frame:
         try:
             return self.STRUCT.pack(int(self.TYPE), *self._values())
         except struct.error as exc:
-            raise DeviceError(f"device protocol: cannot encode {self!r}: {exc}") from exc
+            raise DeviceProtocolError(f"device protocol: cannot encode {self!r}: {exc}") from exc
 
     def encode(self) -> bytes:
         """The whole wire frame: COBS(payload + CRC-16 LE) + 0x00."""
@@ -259,7 +256,7 @@ class _Frame:
         size = cls.STRUCT.size
         n = len(payload)
         if n < size or (n > size and not cls.EXTENSIBLE) or (n and payload[0] != cls.TYPE):
-            raise DeviceError(
+            raise DeviceProtocolError(
                 f"device protocol: a {cls.TYPE.name} payload is {size} bytes with type "
                 f"0x{int(cls.TYPE):02x}, got {n} bytes" + (f" of type 0x{payload[0]:02x}" if n else "")
             )
@@ -270,7 +267,7 @@ class _Frame:
 def _wrap(payload: bytes | bytearray | memoryview) -> bytes:
     n = len(payload)
     if n > MAX_PAYLOAD or n < 1:
-        raise DeviceError(f"device protocol: a payload is 1..{MAX_PAYLOAD} bytes, got {n}")
+        raise DeviceProtocolError(f"device protocol: a payload is 1..{MAX_PAYLOAD} bytes, got {n}")
     crc = crc16(payload)
     raw = bytearray(n + 2)
     raw[:n] = payload
@@ -418,7 +415,7 @@ class Info(_Frame):
         """The DAC code nearest ``volts`` (V), clamped to the valid codes."""
         lo, hi = self.dac_code_range
         if volts != volts:
-            raise DeviceError("device protocol: a DAC voltage is NaN")
+            raise DeviceProtocolError("device protocol: a DAC voltage is NaN")
         code = round(volts / self.dac_volts_per_code)
         return lo if code < lo else hi if code > hi else code
 
@@ -605,10 +602,10 @@ def encode_frame(frame: Frame) -> bytes:
 def decode_payload(payload: bytes | bytearray | memoryview) -> Frame:
     """Decode a payload (type byte .. last field, CRC already checked and removed)."""
     if len(payload) < 1:
-        raise DeviceError("device protocol: an empty payload")
+        raise DeviceProtocolError("device protocol: an empty payload")
     cls = FRAME_CLASSES.get(payload[0])
     if cls is None:
-        raise DeviceError(f"device protocol: unknown frame type 0x{payload[0]:02x}")
+        raise DeviceProtocolError(f"device protocol: unknown frame type 0x{payload[0]:02x}")
     return cls.from_payload(payload)  # type: ignore[return-value]
 
 
@@ -617,14 +614,16 @@ def decode_frame(wire: bytes | bytearray | memoryview) -> Frame:
     if len(wire) and wire[-1] == 0:
         wire = wire[:-1]
     if len(wire) > MAX_ENCODED:
-        raise DeviceError(f"device protocol: a frame is at most {MAX_ENCODED} bytes, got {len(wire)}")
+        raise DeviceProtocolError(f"device protocol: a frame is at most {MAX_ENCODED} bytes, got {len(wire)}")
     raw = cobs_decode(wire)
     if len(raw) < 3:
-        raise DeviceError(f"device protocol: truncated frame ({len(raw)} bytes after COBS)")
+        raise DeviceProtocolError(f"device protocol: truncated frame ({len(raw)} bytes after COBS)")
     got = raw[-2] | raw[-1] << 8
     want = crc16(raw[:-2])
     if got != want:
-        raise DeviceError(f"device protocol: CRC mismatch (frame says 0x{got:04x}, data gives 0x{want:04x})")
+        raise DeviceProtocolError(
+            f"device protocol: CRC mismatch (frame says 0x{got:04x}, data gives 0x{want:04x})"
+        )
     return decode_payload(raw[:-2])
 
 
@@ -644,12 +643,14 @@ def encode_command_into(buf: bytearray, seq: int, dac: int, enable: bool) -> int
     must hold at least that many. Not thread-safe (one module scratch buffer).
     """
     if len(buf) < COMMAND_WIRE_SIZE:
-        raise DeviceError(f"device protocol: the COMMAND buffer needs {COMMAND_WIRE_SIZE} bytes")
+        raise DeviceProtocolError(f"device protocol: the COMMAND buffer needs {COMMAND_WIRE_SIZE} bytes")
     raw = _CMD_SCRATCH
     try:
         _COMMAND_STRUCT.pack_into(raw, 0, FrameType.COMMAND, seq, dac, 1 if enable else 0)
     except struct.error as exc:
-        raise DeviceError(f"device protocol: cannot encode COMMAND seq={seq} dac={dac}: {exc}") from exc
+        raise DeviceProtocolError(
+            f"device protocol: cannot encode COMMAND seq={seq} dac={dac}: {exc}"
+        ) from exc
     n = _COMMAND_STRUCT.size
     crc = binascii.crc_hqx(memoryview(raw)[:n], _CRC_INIT)
     raw[n] = crc & 0xFF
@@ -662,7 +663,7 @@ def encode_command_into(buf: bytearray, seq: int, dac: int, enable: bool) -> int
 def decode_sample_into(payload: bytes | bytearray | memoryview, out: Sample) -> Sample:
     """Fill ``out`` from a SAMPLE payload (type byte included, CRC excluded) and return it."""
     if len(payload) != _SAMPLE_SIZE or payload[0] != FrameType.SAMPLE:
-        raise DeviceError(f"device protocol: a SAMPLE payload is {_SAMPLE_SIZE} bytes of type 0x83")
+        raise DeviceProtocolError(f"device protocol: a SAMPLE payload is {_SAMPLE_SIZE} bytes of type 0x83")
     (
         _,
         out.seq,
@@ -824,17 +825,17 @@ class FrameDecoder:
 def check_info(info: Info) -> None:
     """Refuse a device whose protocol major version is not this host's (DeviceError)."""
     if info.proto_major != PROTOCOL_MAJOR:
-        raise DeviceError(
+        raise DeviceProtocolError(
             f"device protocol version mismatch: the device '{info.board_name}' speaks "
             f"{info.proto_major}.{info.proto_minor}, this host {PROTOCOL_MAJOR}.{PROTOCOL_MINOR}; "
             "update the firmware or the host so the major versions match"
         )
     if not 8 <= info.timer_bits <= 32 or info.timer_hz <= 0:
-        raise DeviceError(
+        raise DeviceProtocolError(
             f"device protocol: the device reports a timer of {info.timer_bits} bits at {info.timer_hz} Hz"
         )
     if not 2 <= info.dac_bits <= 16 or not 1 <= info.adc_bits <= 16:
-        raise DeviceError(
+        raise DeviceProtocolError(
             f"device protocol: the device reports a {info.dac_bits}-bit DAC and a {info.adc_bits}-bit ADC"
         )
 

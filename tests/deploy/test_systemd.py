@@ -47,7 +47,7 @@ def test_exec_start_names_options_hbox_target_accepts(unit: configparser.RawConf
     assert args.params == "/etc/hapticbox/params.toml"
     assert args.zenoh == "/etc/hapticbox/zenoh.json5"
     assert args.clock == "realtime"
-    assert args.device == "sim"
+    assert args.device is None  # the set's [device] table decides (the simulator unless it names one)
 
 
 def test_the_config_it_names_exists_in_the_repository_as_examples() -> None:
