@@ -15,7 +15,8 @@ API summary:
 - :class:`Emulator` ``(pset, link=None, *, realtime=True, truth_file=None,
   on_event=None, library=None, freeze_gc=False)``; ``start()``, ``close()``,
   ``unplug()``, context manager; ``tick()`` (one device period, for a caller
-  that paces the device itself: deterministic, no thread);
+  that paces the device itself: deterministic, no thread) and
+  ``receive(min_bytes, timeout)`` (wait for the host's bytes before a tick);
 - ``port`` (the pty's slave path), ``link``, ``period`` (the emulator's own
   period, s), ``period_ticks``, ``timer_hz``, ``board`` (what INFO reports);
 - ``truth() -> Truth`` (θ, ω, α at the knob now, device clock), ``truth_file``
@@ -63,8 +64,10 @@ import contextlib
 import os
 import queue
 import random
+import select
 import termios
 import threading
+import time
 import tty
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -256,6 +259,7 @@ class Emulator:
         self._lock = threading.Lock()
         self._pending: list[tuple[str, bool, int]] = []
         self._corrupt: list[str] = []
+        self._rx_buf = bytearray()
         self._rng = random.Random(pset.sim.seed)
         self._events: list[EmulatorEvent] = []
         self._on_event = on_event
@@ -505,7 +509,30 @@ class Emulator:
                     (t_next, s.count, s.edge_ticks, s.edge_count, s.theta[2], s.omega[2], s.alpha)
                 )
 
+    def receive(self, min_bytes: int, timeout: float) -> int:
+        """Wait up to ``timeout`` s until at least ``min_bytes`` from the host are buffered for the
+        next :meth:`tick`; return how many are (for a caller that paces the device itself: a pty
+        hands bytes over asynchronously, so a frame just written may not be readable yet)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            with self._lock:
+                self._rx_buf += self._read_master()
+                have = len(self._rx_buf)
+                fd = self._master
+            left = deadline - time.monotonic()
+            if have >= min_bytes or left <= 0 or fd < 0:
+                return have
+            with contextlib.suppress(OSError, ValueError):
+                select.select([fd], [], [], min(left, 0.05))
+
     def _read_host(self) -> bytes:
+        data = self._read_master()
+        if self._rx_buf:
+            data = bytes(self._rx_buf) + data
+            self._rx_buf.clear()
+        return data
+
+    def _read_master(self) -> bytes:
         if self._master < 0:
             return b""
         try:
