@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import signal
+import statistics
 import threading
 from pathlib import Path
 from types import FrameType
@@ -81,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
             stop.wait(args.seconds)
             c = emu.counters()
             s = emu.stats()
+            ticks, steps = emu.tick_costs()
         dropped = sum(
             c[k] for k in ("rx_bad_cobs", "rx_bad_crc", "rx_truncated", "rx_oversize", "rx_unknown_type")
         )
@@ -89,6 +91,13 @@ def run(args: argparse.Namespace) -> int:
             f"{c['samples']} samples, {c['rx_frames']} frames received, "
             f"{dropped} dropped, {c['watchdog_trips']} watchdog trips; {args.link} removed"
         )
+        if ticks:
+            own = sorted(t - p for t, p in zip(ticks, steps, strict=True))
+            say(
+                f"tick {statistics.median(ticks):.0f} µs median, of which plant.step "
+                f"{statistics.median(steps):.0f} µs and the emulator's own work {own[len(own) // 2]:.0f} µs "
+                f"(last {len(ticks)} ticks)"
+            )
     finally:
         for s_, h in old.items():
             signal.signal(s_, h)

@@ -25,7 +25,8 @@ API summary:
   ``corrupt(mode, count=1)`` (flip / truncate / drop / garbage on the line to
   the host), ``events`` (:class:`EmulatorEvent` list, one-line texts with
   device-clock times), ``counters()`` (the firmware's STATS counters),
-  ``stats()`` (the emulator's own: ticks, late wakes, bytes, line drops).
+  ``stats()`` (the emulator's own: ticks, late wakes, bytes, line drops),
+  ``tick_costs()`` (recent tick and plant-step wall times, µs).
 
 Timing model, per device period (the device thread paced by
 :class:`~hapticbox.target.loop.clock.RealtimeClock`, or your calls of
@@ -86,6 +87,8 @@ from hapticbox.target.loop.clock import RealtimeClock
 _U32 = 0xFFFFFFFF
 #: the corruption modes of :meth:`Emulator.corrupt`
 CORRUPT_MODES = ("flip", "truncate", "drop", "garbage")
+#: how many recent ticks :meth:`Emulator.tick_costs` keeps
+_COST_RING = 4096
 #: the largest numerator/denominator the INFO counts-per-rev rational may have (u32)
 _U32_MAX = 0xFFFFFFFF
 
@@ -137,6 +140,13 @@ def _frame_name(t: int) -> str:
         return wire.FrameType(t).name
     except ValueError:
         return f"type 0x{t:02x}" if t else "unknown type"
+
+
+def _drop_name(code: int) -> str:
+    try:
+        return sil.DropReason(code).name
+    except ValueError:
+        return f"reason {code}"
 
 
 def board_for(model: PlantModel, period: float) -> dict[str, int | str]:
@@ -260,6 +270,9 @@ class Emulator:
         self._pending: list[tuple[str, bool, int]] = []
         self._corrupt: list[str] = []
         self._rx_buf = bytearray()
+        self._drop_last: dict[tuple[int, int], list[int]] = {}  # (reason, type) -> [t shown, not shown]
+        self._cost_tick = [0] * _COST_RING
+        self._cost_step = [0] * _COST_RING
         self._rng = random.Random(pset.sim.seed)
         self._events: list[EmulatorEvent] = []
         self._on_event = on_event
@@ -378,6 +391,13 @@ class Emulator:
             self._stats["events_lost"] = self._fw.events_lost
             return dict(self._stats)
 
+    def tick_costs(self) -> tuple[list[float], list[float]]:
+        """The wall time of the last (up to 4096) ticks, µs: the whole :meth:`tick` (lock to lock)
+        and its ``plant.step`` alone; the difference is the emulator's own Python work."""
+        with self._lock:
+            n = min(self._stats["ticks"], _COST_RING)
+            return [c * 1e-3 for c in self._cost_tick[:n]], [c * 1e-3 for c in self._cost_step[:n]]
+
     @property
     def state(self) -> wire.RunState:
         """The firmware's run state."""
@@ -466,6 +486,7 @@ class Emulator:
         and no :meth:`start`) to pace the device deterministically.
         """
         fw = self._fw
+        t_begin = time.perf_counter_ns()
         with self._lock:
             data = self._read_host()
             if self._pending:
@@ -481,7 +502,9 @@ class Emulator:
             dac, en = fw.dac, fw.enable
             if cmd.reference != dac * self._dac_lsb or cmd.enable != en:
                 cmd = self._command = SimCommand(dac * self._dac_lsb, en)
+            t_step = time.perf_counter_ns()
             s = self._state = plant.step(self._state, cmd, self.model, step / self.timer_hz)
+            t_step = time.perf_counter_ns() - t_step
             self._ticks = t_next
             adc = round(s.transducer_v / self._adc_lsb) + self._adc_offset
             fw.set_inputs(
@@ -503,11 +526,14 @@ class Emulator:
                 self._write_host(out)
             for ev in fw.events():
                 self._firmware_event(ev)
-            self._stats["ticks"] += 1
             if self._truth_out is not None:
                 self._rows.append(
                     (t_next, s.count, s.edge_ticks, s.edge_count, s.theta[2], s.omega[2], s.alpha)
                 )
+            i = self._stats["ticks"] % _COST_RING
+            self._stats["ticks"] += 1
+            self._cost_step[i] = t_step
+            self._cost_tick[i] = time.perf_counter_ns() - t_begin
 
     def receive(self, min_bytes: int, timeout: float) -> int:
         """Wait up to ``timeout`` s until at least ``min_bytes`` from the host are buffered for the
@@ -620,12 +646,20 @@ class Emulator:
             text = f"fault line latched: outputs zeroed (status {_flag_names(ev.a)}); latched until ARM"
             kind = "fault"
         elif ev.kind == K.DROP:
-            try:
-                why = sil.DropReason(ev.code).name
-            except ValueError:
-                why = f"reason {ev.code}"
+            why = _drop_name(ev.code)
+            key = (ev.code, ev.about)
+            last = self._drop_last.get(key)
+            if last is not None and ticks - last[0] < self.timer_hz:
+                last[1] += 1  # a flood (a latched device rejects every command): one line a second
+                return
+            more = (
+                f"; {last[1]} more like it since t={last[0] / self.timer_hz:.6f} s"
+                if last and last[1]
+                else ""
+            )
+            self._drop_last[key] = [ticks, 0]
             seq = f", seq {ev.b}" if ev.about == wire.FrameType.COMMAND else ""
-            text = f"frame dropped: {why} ({_frame_name(ev.about)}, {ev.a} bytes{seq})"
+            text = f"frame dropped: {why} ({_frame_name(ev.about)}, {ev.a} bytes{seq}){more}"
             kind = "drop"
         elif ev.kind == K.ERROR:
             rep = wire.ErrorReport(tag=ev.b & 0xFFFF, code=ev.code, about=ev.about & 0xFF, detail=ev.a)
@@ -736,6 +770,16 @@ class Emulator:
             th.join(timeout=30.0)
         with self._lock:
             self._close_fds()
+            for (code, about), (t_shown, hidden) in self._drop_last.items():
+                if hidden:
+                    why = _drop_name(code)
+                    self._emit(
+                        self._ticks,
+                        "drop",
+                        f"{hidden} more frames dropped: {why} ({_frame_name(about)}) "
+                        f"since t={t_shown / self.timer_hz:.6f} s",
+                    )
+            self._drop_last.clear()
         if self._event_q is not None:
             self._event_q.put(None)
         for other in self._threads:
