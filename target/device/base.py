@@ -244,6 +244,13 @@ class Device(abc.ABC):
     def reconfigure(self, prepared: object) -> None:  # noqa: B027 - an optional hook
         """On the tick: swap in what :meth:`prepare` built (reference assignments only)."""
 
+    def start_stream(self) -> None:  # noqa: B027 - an optional hook
+        """A paced device: start streaming (its clock calls this just before the first tick)."""
+
+    def wait_sample(self) -> float:
+        """A paced device: block until its next sample is in; the lateness on its clock, s."""
+        return 0.0
+
     def ground_truth(self) -> GroundTruth | None:
         """The true motion now (simulators only; never on the control path), else None."""
         return None

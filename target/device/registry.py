@@ -182,3 +182,7 @@ register_builtin(
         _make_sim,
     )
 )
+
+
+# the other built-in backends register themselves (imported last: they use the names above)
+from hapticbox.target.device import serial_device as _serial_device  # noqa: E402, F401

@@ -1,4 +1,5 @@
-"""Clocks that pace the loop: real-time (sleep, then spin) and virtual (as fast as possible).
+"""Clocks that pace the loop: real-time (sleep, then spin), virtual (as fast as possible) and
+paced by the device (it streams one sample per period from its own timer).
 
 Both offer ``start()``, ``wait() -> lateness`` (s, how late the tick woke
 after its deadline) and ``stop()``; the loop code is the same for both.
@@ -19,6 +20,7 @@ import contextlib
 import gc
 import os
 import time
+from collections.abc import Callable
 
 
 class VirtualClock:
@@ -122,3 +124,46 @@ class RealtimeClock:
             gc.unfreeze()
             if self._gc_was_enabled:
                 gc.enable()
+
+
+class PacedClock:
+    """The device paces the loop: :meth:`wait` blocks until the device's next sample is in.
+
+    As xPC Target woke on its DAQ card's interrupt, a device-paced loop (a
+    backend with ``paced = True``, e.g. ``serial``) wakes on each sample the
+    device streams from its own timer. ``wait_sample`` is the device's
+    :meth:`~hapticbox.target.device.base.Device.wait_sample`: it returns the
+    lateness measured on the device's clock (the samples already queued behind
+    the one being served, times the period). With ``realtime`` the thread gets
+    the real-time clock's settings (gc frozen, pinned, SCHED_FIFO when permitted).
+    """
+
+    def __init__(
+        self,
+        period: float,
+        wait_sample: Callable[[], float],
+        *,
+        realtime: bool = True,
+        start_stream: Callable[[], None] | None = None,
+    ) -> None:
+        self.period = period
+        self.realtime = realtime
+        self._wait_sample = wait_sample
+        self._start_stream = start_stream
+        self._settings = RealtimeClock(period) if realtime else None
+        self.report: list[str] = []
+
+    def start(self) -> None:
+        self.report = ["clock: paced by the device (lateness on the device's clock)"]
+        if self._settings is not None:
+            self._settings.start()
+            self.report += self._settings.report
+        if self._start_stream is not None:
+            self._start_stream()  # last: nothing slow between the first sample and the first tick
+
+    def wait(self) -> float:
+        return self._wait_sample()
+
+    def stop(self) -> None:
+        if self._settings is not None:
+            self._settings.stop()

@@ -38,7 +38,7 @@ from hapticbox.target.device.base import Device, DeviceReading
 from hapticbox.target.estimation import registry
 from hapticbox.target.estimation.base import EncoderSpec, Estimator
 from hapticbox.target.estimation.transducer import TransducerFilter
-from hapticbox.target.loop.clock import RealtimeClock, VirtualClock
+from hapticbox.target.loop.clock import PacedClock, RealtimeClock, VirtualClock
 from hapticbox.target.loop.telemetry import INDEX, MAX_LATENESS, MISSES, TICKS, TelemetryRing
 from hapticbox.target.safety.layer import Fault, SafetyLayer, SafetyState
 
@@ -254,8 +254,12 @@ class Loop:
     ) -> None:
         self.device = device
         self.period = 1.0 / pset.loop.rate
-        self.clock: RealtimeClock | VirtualClock = (
-            RealtimeClock(self.period) if realtime else VirtualClock(self.period)
+        self.clock: RealtimeClock | VirtualClock | PacedClock = (
+            PacedClock(self.period, device.wait_sample, realtime=realtime, start_stream=device.start_stream)
+            if device.paced
+            else RealtimeClock(self.period)
+            if realtime
+            else VirtualClock(self.period)
         )
         self.bundle = compile_set(pset, device, revision)
         self.safety = SafetyLayer(device, pset.safety, self.period, pset.controller.switch_ramp)

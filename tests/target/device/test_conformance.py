@@ -8,14 +8,19 @@ breaks the contract.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import sys
+import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 
 import pytest
 from hapticbox.common.errors import ConformanceError
 from hapticbox.common.params import ParameterSet
-from hapticbox.target.device import conformance, registry
+from hapticbox.target.device import conformance, registry, wire
 from hapticbox.target.device.base import Device, DeviceReading
+from hapticbox.target.device.emulator import Emulator
+from hapticbox.target.device.serial_device import SerialDevice
 from hapticbox.target.device.sim import SimDevice
 
 
@@ -43,15 +48,66 @@ def _from_registry(name: str, **fields: object) -> Callable[[], Device]:
 
 
 BACKENDS = [Backend("sim", _from_registry("sim", **{"sim.operator.script": "release"}), _sim_line)]
+#: backends whose suite needs a device running beside the test: built by the fixture below
+DEVICES = ["serial"]
+
+
+@pytest.fixture(params=[*(b.name for b in BACKENDS), *DEVICES])
+def backend(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Backend]:
+    name: str = request.param
+    if name != "serial":
+        yield next(b for b in BACKENDS if b.name == name)
+        return
+    # the serial backend against the firmware core in software-in-the-loop, on a real pty
+    emu = Emulator(
+        ParameterSet.default().with_values({"sim.operator.script": "release"}), link=tmp_path / "link"
+    ).start()
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(1e-4)  # the device thread shares this process's GIL
+    try:
+        # generous device-side timings: the suite's steps are slower than a loop's ticks
+        yield Backend(
+            "serial",
+            _from_registry(
+                "serial",
+                **{
+                    "device.arg": str(tmp_path / "link"),
+                    "device.settings.watchdog_ms": 1000.0,
+                    "device.settings.stall_periods": 500,
+                },
+            ),
+            lambda dev, line, on: _emulator_line(emu, dev, line, on),
+        )
+    finally:
+        sys.setswitchinterval(old)
+        emu.close()
+
+
+def _emulator_line(emu: Emulator, dev: Device, line: str, on: bool) -> None:
+    """Raise or clear a line in the plant, and wait until the device has sent two samples that
+    show it (a backend serves the newest sample it has)."""
+    if isinstance(dev, SerialDevice) and not dev.streaming:
+        dev.start_stream()  # the jig needs samples flowing (the loop's clock starts them)
+    emu.inject(line, on)
+    bit = wire.Status.ESTOP if line == "estop" else wire.Status.AMP_FAULT
+    deadline = time.monotonic() + 30.0
+    while bool(emu.status & bit) != on:
+        if time.monotonic() > deadline:
+            pytest.fail(f"the emulator never showed {line}={on}")
+        time.sleep(0.001)
+    n = emu.counters()["samples"]
+    while emu.counters()["samples"] < n + 2:
+        if time.monotonic() > deadline:
+            pytest.fail("the emulator stopped streaming")
+        time.sleep(0.001)
 
 
 def test_every_builtin_backend_is_in_the_suite() -> None:
     builtin = {n for n, b in registry.backends().items() if b.source == "hapticbox"}
-    assert builtin <= {b.name for b in BACKENDS}
+    assert builtin <= {b.name for b in BACKENDS} | set(DEVICES)
 
 
 @pytest.mark.parametrize("check", conformance.names())
-@pytest.mark.parametrize("backend", BACKENDS, ids=lambda b: b.name)
 def test_conformance(backend: Backend, check: str) -> None:
     assert conformance.run(check, backend.make, backend.raise_line) == "passed"
 

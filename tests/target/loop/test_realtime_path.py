@@ -14,6 +14,7 @@ from collections.abc import Callable
 
 import pytest
 from hapticbox.target.device.base import Device
+from hapticbox.target.device.serial_device import SerialDevice
 from hapticbox.target.device.sim import SimDevice
 from hapticbox.target.estimation import edge_fit, kalman, kalman_fast
 from hapticbox.target.loop.loop import Loop
@@ -46,6 +47,11 @@ TICK_PATH: list[Callable[..., object]] = [
     Device.write_reference,
     Device.commit,
     SimDevice.ground_truth,
+    SerialDevice.wait_sample,
+    SerialDevice._pull,
+    SerialDevice._read,
+    SerialDevice._fill,
+    SerialDevice.commit,
     SafetyLayer.apply,
     SafetyLayer._apply,
     SafetyLayer._trip,

@@ -1,0 +1,281 @@
+"""The serial backend end to end: ``hbox emulate`` (the firmware's C core in software-in-the-loop
+on the simulated plant) behind a real pseudo-terminal, a target whose loop process drives it as
+``serial:LINK``, and a host over Zenoh. Nothing here is mocked; nothing here is hardware.
+
+Device-side timings are generous (50 ms watchdog, 50 periods of silence before a stall fault)
+so that a loaded 2-core machine does not trip them; the watchdog's own test measures its
+zeroing time on the device clock against the configured value.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hapticbox.common.errors import DeviceError
+from hapticbox.common.messages import CommandKind, Status, TelemetryBatch
+from hapticbox.common.params import ParameterSet
+from hapticbox.host.rig import Rig
+from hapticbox.target.device import registry, wire
+from hapticbox.target.device.emulator import Emulator
+from hapticbox.target.device.serial_device import SerialDevice
+from hbox_test_io import read_line_with
+
+WATCHDOG_MS = 50.0
+
+
+def _serial_set(link: Path, **values: object) -> ParameterSet:
+    base = ParameterSet.load(Path(__file__).parents[3] / "deploy/params/thesis-disk-impedance.toml")
+    return base.with_values(
+        {
+            "device.name": "serial",
+            "device.arg": str(link),
+            "device.settings.watchdog_ms": WATCHDOG_MS,
+            "device.settings.stall_periods": 50,
+            **values,
+        }
+    )
+
+
+class EmulateProcess:
+    """``hbox emulate`` as a child process; its output lines collected on a thread."""
+
+    def __init__(self, link: Path, *extra: str) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "hapticbox.host.cli.main", "emulate", "--link", str(link), *extra],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=dict(os.environ, PYTHONUNBUFFERED="1"),
+        )
+        assert self.proc.stdout is not None
+        read_line_with(self.proc.stdout, "->", 60.0)
+        self.lines: list[str] = []
+        self._new = threading.Condition()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            with self._new:
+                self.lines.append(line.rstrip("\n"))
+                self._new.notify_all()
+
+    def wait_for(self, pattern: str, timeout: float = 30.0) -> re.Match[str]:
+        """The first output line matching ``pattern`` (regex), waiting up to ``timeout`` s."""
+        rx = re.compile(pattern)
+        deadline = time.monotonic() + timeout
+        with self._new:
+            while True:
+                for line in self.lines:
+                    m = rx.search(line)
+                    if m:
+                        return m
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    pytest.fail(f"no emulator line matching {pattern!r}; got: {self.lines[-20:]}")
+                self._new.wait(left)
+
+    def close(self) -> str:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(20)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        return "\n".join(self.lines)
+
+
+@pytest.fixture
+def emulate(tmp_path: Path) -> Iterator[EmulateProcess]:
+    emu = EmulateProcess(tmp_path / "link", "--set", "sim.operator.script=regions")
+    yield emu
+    emu.close()
+
+
+def _wait(pred: object, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not pred():  # type: ignore[operator]
+        if time.monotonic() > deadline:
+            pytest.fail(f"{what}: not within {timeout:g} s")
+        time.sleep(0.01)
+
+
+def test_the_loop_runs_over_the_serial_line(emulate: EmulateProcess, tmp_path: Path) -> None:
+    """Deploy, start, telemetry without gaps on the device's clock, a moving knob, e-stop."""
+    pset = _serial_set(tmp_path / "link")
+    with Rig(pset, loop_in_process=False) as rig:
+        c, dev = rig.client, rig.device_id
+        info = rig.daemon.loop.device_info
+        assert info is not None
+        assert info.backend == "serial"
+        assert info.paced
+        assert info.counts_per_rev == pytest.approx(14222.2222)  # what INFO said, not a constant
+        assert dict(info.extra)["board"] == "HB-SIL"
+        emulate.wait_for(r"streaming: first sample")
+        batches: list[TelemetryBatch] = []
+        statuses: list[Status] = []
+        c.subscribe_telemetry(dev, batches.append)
+        c.subscribe_status(dev, statuses.append)
+        reply = c.deploy(dev, pset.with_values({"environment.stiffness": 3.0}).to_toml())
+        assert reply.revision == 2
+        c.command(dev, CommandKind.START)
+        c.start_heartbeat(dev)
+        _wait(
+            lambda: sum(b.n for b in batches if b.channels["safety_state"][-1] == 1) >= 2000, 60, "2000 ticks"
+        )
+        c.command(dev, CommandKind.ESTOP)
+        _wait(lambda: any(s.state == "estop" for s in statuses), 20, "the e-stop")
+        c.stop_heartbeat()
+        n_before = sum(b.n for b in batches)
+        _wait(lambda: sum(b.n for b in batches) > n_before + 200, 20, "telemetry after the e-stop")
+
+    got = [b for b in batches if b.n]
+    assert all(a.seq + a.n == b.seq for a, b in itertools.pairwise(got)), "a telemetry gap"
+    col = {k: np.concatenate([b.channels[k] for b in got]) for k in ("t", "safety_state", "tau_out", "count")}
+    run = col["safety_state"] == 1
+    t = col["t"][run]
+    steps = np.round(np.diff(t) / 1e-3)
+    # the device's clock: every tick one period later, or a whole number of periods when the
+    # target served the newest of several queued samples (counted as lateness, never stretched)
+    assert np.all(steps >= 1)
+    assert np.allclose(np.diff(t), steps * 1e-3, atol=1e-9)
+    assert np.mean(steps == 1) > 0.95
+    assert np.ptp(col["count"][run]) > 100  # the operator's script moves the knob
+    assert np.max(np.abs(col["tau_out"][run])) > 0.01  # the spring pushes back
+    est = col["safety_state"] == 4
+    assert est.any()
+    assert np.all(col["tau_out"][np.argmax(est) :] == 0.0)
+
+
+def test_the_device_watchdog_zeroes_the_outputs_when_the_loop_process_is_killed(
+    emulate: EmulateProcess, tmp_path: Path
+) -> None:
+    pset = _serial_set(tmp_path / "link", **{"environment.stiffness": 20.0})
+    with Rig(pset, loop_in_process=False) as rig:
+        c, dev = rig.client, rig.device_id
+        c.command(dev, CommandKind.START)
+        c.start_heartbeat(dev)
+        emulate.wait_for(r"streaming: first sample")
+        time.sleep(0.5)  # let it run with the enable on (pacing only; the check below is on events)
+        pid = rig.daemon.loop._proc.pid
+        assert pid is not None
+        os.kill(pid, signal.SIGKILL)
+        m = emulate.wait_for(r"watchdog tripped: outputs zeroed ([0-9.]+) ms after the last valid command")
+        c.stop_heartbeat()
+    zeroed_ms = float(m.group(1))
+    # on the device clock: between the watchdog and the watchdog + one period (docs §3.4)
+    assert WATCHDOG_MS <= zeroed_ms <= WATCHDOG_MS + 1.0 + 1e-6, zeroed_ms
+
+
+@pytest.fixture
+def emulator(tmp_path: Path) -> Iterator[Emulator]:
+    emu = Emulator(
+        ParameterSet.default().with_values({"sim.operator.script": "release"}), link=tmp_path / "link"
+    )
+    emu.start()
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(1e-4)  # the device thread shares this process's GIL
+    yield emu
+    sys.setswitchinterval(old)
+    emu.close()
+
+
+def _device(emu: Emulator, **settings: object) -> SerialDevice:
+    pset = ParameterSet.default().with_values(
+        {
+            "device.name": "serial",
+            "device.arg": str(emu.link),
+            **{f"device.settings.{k}": v for k, v in settings.items()},
+        }
+    )
+    dev = registry.create(pset)
+    assert isinstance(dev, SerialDevice)
+    dev.open()
+    return dev
+
+
+def test_a_spoilt_line_is_counted_and_dropped_never_applied(emulator: Emulator) -> None:
+    dev = _device(emulator, watchdog_ms=1000.0, stall_periods=1000)
+    try:
+        dev.activate()
+        dev.write_enable(True)
+        r = dev.read()
+        seqs = []
+        for mode in ("flip", "truncate", "garbage", "drop") * 5:
+            emulator.corrupt(mode)  # the next frame the device sends is spoilt
+            for _ in range(5):
+                r = dev.read()
+                seqs.append(dev._sample_seq)
+                assert abs(r.transducer_v) < 1.0  # no bogus reading got through
+                assert abs(r.count) < 1000
+                dev.write_reference(0.0)
+                dev.commit()
+        c = dev._dec.counters
+        assert c.dropped() >= 15, c  # each flip, truncation and burst of garbage
+        assert c.lost_samples >= 10, c  # the spoilt and dropped samples show as gaps in their seq
+        assert seqs == sorted(seqs)
+        assert dev.lifecycle.value == "active"  # a noisy line is not a fault by itself
+    finally:
+        dev.close()
+
+
+def test_an_unplugged_device_is_a_fault_with_zero_torque(emulator: Emulator) -> None:
+    dev = _device(emulator, watchdog_ms=1000.0, stall_periods=20)
+    try:
+        dev.activate()
+        dev.write_enable(True)
+        dev.read()
+        dev.write_reference(1.0)
+        dev.commit()
+        emulator.unplug()
+        deadline = time.monotonic() + 30
+        while dev.lifecycle.value != "fault":
+            dev.read()
+            if time.monotonic() > deadline:
+                pytest.fail("an unplugged device was not seen")
+        assert dev.output_reference == 0.0
+        assert dev.output_enable is False
+        assert dev.link_down
+        with pytest.raises(DeviceError, match="cannot clear fault"):
+            dev.clear_fault()
+    finally:
+        dev.close()
+
+
+def test_a_port_with_nothing_behind_it_is_a_clear_error(tmp_path: Path) -> None:
+    master, slave = os.openpty()  # a real tty on which nobody answers
+    try:
+        dev = SerialDevice(os.ttyname(slave), 1e-3, {"timeout": 0.2})
+        with pytest.raises(DeviceError, match="no answer to STOP within 0.2 s"):
+            dev.open()
+        with pytest.raises(DeviceError, match="cannot open serial port"):
+            SerialDevice(str(tmp_path / "nothing"), 1e-3).open()
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+def test_the_sample_decoding_matches_the_plant(emulator: Emulator) -> None:
+    """What comes through the firmware's time stamps is the plant's own encoder."""
+    dev = _device(emulator, watchdog_ms=1000.0, stall_periods=1000)
+    try:
+        r = dev.read()
+        truth = emulator.truth()
+        assert dev.timebase_hz == 80e6
+        assert r.edge_ticks == -1 or r.edge_ticks <= round(r.t * 80e6)
+        assert abs(r.count * 2 * np.pi / dev.counts_per_rev - truth.theta) < 0.05
+        assert wire.Status.STREAMING & emulator.status
+    finally:
+        dev.close()
