@@ -715,7 +715,10 @@ class Emulator:
         return self
 
     def _run(self) -> None:
-        clock = RealtimeClock(self.period, freeze_gc=self.freeze_gc)
+        # the first CPU: a target's loop pins itself to the last one, and two SCHED_FIFO threads
+        # on one CPU would delay each other's ticks
+        cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+        clock = RealtimeClock(self.period, freeze_gc=self.freeze_gc, cpu=cpus[0] if cpus else None)
         period = self.period
         try:
             clock.start()

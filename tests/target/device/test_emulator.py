@@ -477,3 +477,50 @@ def test_realtime_device_thread_streams_and_trips_its_watchdog(link: Path) -> No
     assert not emu.running
     assert not os.path.lexists(link)
     assert emu.error is None
+
+
+def test_what_comes_through_the_firmware_is_the_simulators_encoder_bit_for_bit(link: Path) -> None:
+    """The serial path loses nothing an estimator uses: over 3 s of the `regions` script (seed 0,
+    friction on, outputs off), every SAMPLE's count, edge time stamp and edge count equal the
+    direct simulator's reading of the same tick, so an estimator replayed on either path gives
+    the same estimates (kf_ca and edge_fit, compared bit for bit)."""
+    from hapticbox.target.device.base import DeviceReading
+    from hapticbox.target.device.sim import SimDevice
+    from hapticbox.target.estimation import registry
+    from hapticbox.target.estimation.base import EncoderSpec
+
+    p = ParameterSet.default().with_values({"sim.operator.script": "regions", "sim.seed": 0})
+    emu = Emulator(p, link, realtime=False)
+    host = Host(link)
+    try:
+        connect(emu, host)
+        sim = SimDevice(p.sim, 1e-3)
+        for _ in range(emu.truth().ticks // PERIOD):  # the ticks the handshake took
+            sim.read()
+        spec = EncoderSpec(counts_per_rev=sim.counts_per_rev, timebase_hz=sim.timebase_hz, period=1e-3)
+        names = ("kf_ca", "edge_fit")
+        via = {n: registry.make(n, spec) for n in names}
+        direct = {n: registry.make(n, spec) for n in names}
+        r = DeviceReading()
+        moved = 0
+        for _ in range(3000):
+            s = sample(emu, host)
+            d = sim.read()
+            assert s.t == round(d.t * 80e6) % 2**32
+            assert s.count == d.count
+            assert bool(s.status & wire.Status.NO_EDGE) == (d.edge_ticks < 0)
+            if d.edge_ticks >= 0:
+                assert s.edge_t == d.edge_ticks % 2**32
+                assert s.edge_count == d.edge_count
+            r.t, r.count, r.edge_count = d.t, s.count, s.edge_count
+            r.edge_ticks = -1 if s.status & wire.Status.NO_EDGE else s.edge_t
+            for n in names:
+                a, b = via[n].update(r), direct[n].update(d)
+                assert (a.position, a.velocity) == (b.position, b.velocity) or (
+                    a.velocity != a.velocity and b.velocity != b.velocity
+                )
+            moved = max(moved, abs(d.count))
+        assert moved > 50  # the script moved the knob
+    finally:
+        host.close()
+        emu.close()
