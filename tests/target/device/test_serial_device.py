@@ -279,3 +279,50 @@ def test_the_sample_decoding_matches_the_plant(emulator: Emulator) -> None:
         assert wire.Status.STREAMING & emulator.status
     finally:
         dev.close()
+
+
+def test_a_silent_device_faults_the_loop_and_a_reset_brings_it_back(tmp_path: Path) -> None:
+    """``hbox emulate`` stopped (SIGSTOP) for longer than ``stall_periods``: the target sees no
+    sample, faults with zero torque; when the device streams again, hbox reset re-arms it and a
+    start runs again. Telemetry is recorded by ``hbox record`` (a real file) meanwhile."""
+    from hapticbox.host.cli.main import main as hbox
+    from hapticbox.host.recording import load
+
+    emu = EmulateProcess(tmp_path / "link", "--set", "sim.operator.script=regions")
+    try:
+        pset = _serial_set(tmp_path / "link", **{"device.settings.stall_periods": 20})
+        with Rig(pset, loop_in_process=False) as rig:
+            c, dev = rig.client, rig.device_id
+            statuses: list[Status] = []
+            c.subscribe_status(dev, statuses.append)
+            c.command(dev, CommandKind.START)
+            c.start_heartbeat(dev)
+            _wait(lambda: any(s.state == "running" for s in statuses), 20, "running")
+            run = tmp_path / "run.h5"
+            assert hbox(["record", dev, "--connect", rig.endpoint, "--seconds", "1.5", "-o", str(run)]) == 0
+            rec = load(run)
+            assert rec.n > 1000
+            assert rec.lost == 0
+            os.kill(emu.proc.pid, signal.SIGSTOP)
+            try:
+                _wait(lambda: any(s.state == "fault" for s in statuses), 20, "the stall fault")
+            finally:
+                os.kill(emu.proc.pid, signal.SIGCONT)
+            fault = next(s for s in statuses if s.state == "fault")
+            assert "device" in fault.faults
+            c.stop_heartbeat()
+            deadline = time.monotonic() + 20
+            while True:  # reset is refused until the device streams again, then re-arms it
+                c.command(dev, CommandKind.RESET, check=False)
+                time.sleep(0.2)
+                if statuses[-1].state == "idle":
+                    break
+                if time.monotonic() > deadline:
+                    pytest.fail(f"reset did not bring the target back: {statuses[-1]}")
+            n = len(statuses)
+            c.command(dev, CommandKind.START)
+            c.start_heartbeat(dev)
+            _wait(lambda: any(s.state == "running" for s in statuses[n:]), 20, "running again")
+            c.stop_heartbeat()
+    finally:
+        emu.close()
