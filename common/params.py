@@ -571,6 +571,8 @@ class ParameterSet:
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as e:
             raise ParameterError([("<toml>", f"not valid TOML: {e}")]) from None
+        except RecursionError:  # e.g. 2000 nested arrays: refused, not a traceback
+            raise ParameterError([("<toml>", "not a parameter set: nested too deeply")]) from None
         return cls.from_dict(data)
 
     @classmethod

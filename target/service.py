@@ -86,6 +86,7 @@ class TargetDaemon:
         self._n_stats = 0
         self._state = SafetyState.IDLE
         self._fault = Fault.NONE
+        self._device_reason = ""  # what the device said of its last fault
         self._t = 0.0
         self._stop = threading.Event()
         self._pump = threading.Thread(target=self._pump_loop, name="hbox-telemetry-pump", daemon=True)
@@ -167,7 +168,9 @@ class TargetDaemon:
             body_max=float(body.max()) if n else 0.0,
         )
         faults: tuple[str, ...] = ()
-        if self._fault is not Fault.NONE:
+        if self._fault is Fault.DEVICE and self._device_reason:
+            faults = (f"device: {self._device_reason}",)
+        elif self._fault is not Fault.NONE:
             faults = (self._fault.name.lower(),)
         if self.stalled:
             faults += ("loop process stalled",)
@@ -220,6 +223,12 @@ class TargetDaemon:
             self.batches += 1
             self.rows += n
 
+    def _ask_device_reason(self) -> str:
+        try:
+            return self.loop.device_fault_reason(timeout=1.0)
+        except HapticBoxError:
+            return ""
+
     def _events(self, states: np.ndarray, faults: np.ndarray, ts: np.ndarray) -> None:
         changes = np.flatnonzero(np.diff(np.concatenate([[float(self._state)], states])) != 0)
         for j in changes:
@@ -227,7 +236,12 @@ class TargetDaemon:
             fault = Fault(int(faults[j])) if math.isfinite(faults[j]) else Fault.NONE
             if state in (SafetyState.FAULT, SafetyState.ESTOP):
                 kind = "estop" if state is SafetyState.ESTOP else "fault"
-                self.publish_event(Event(self.device_id, kind, fault.name.lower(), float(ts[j])))
+                detail = fault.name.lower()
+                if fault is Fault.DEVICE:  # the device says why (its watchdog, a lost link, a line)
+                    self._device_reason = self._ask_device_reason()
+                    if self._device_reason:
+                        detail += f": {self._device_reason}"
+                self.publish_event(Event(self.device_id, kind, detail, float(ts[j])))
             self._state = state
             self._fault = fault
         if len(states):

@@ -119,6 +119,8 @@ def _child(
                     conn.send(("error", rev, e.errors))
                 except Exception as e:  # anything else refuses the set too, and keeps this thread alive
                     conn.send(("error", rev, [("", f"{type(e).__name__}: {e}")]))
+            elif msg[0] == "device":  # why the device is in fault (e.g. its watchdog), off the tick
+                conn.send(("device", device.fault_reason))
             elif msg[0] == "stats":
                 conn.send(("stats", loop.stats(), loop.safety.state.name, loop.safety.fault.name))
 
@@ -211,6 +213,11 @@ class LoopProcess:
         """The loop's statistics, safety state and fault name."""
         _, stats, state, fault = self._request(("stats",), timeout)
         return stats, state, fault
+
+    def device_fault_reason(self, timeout: float = 2.0) -> str:
+        """Why the device is in fault ("" when it is not), asked of the loop process."""
+        _, reason = self._request(("device",), timeout)
+        return str(reason)
 
     def close(self, timeout: float = 5.0) -> None:
         """Ask the loop to exit (outputs safe), wait, then release the shared memory. Idempotent."""

@@ -71,6 +71,10 @@ class LoopThread:
     def stats(self, timeout: float = 5.0) -> tuple[dict[str, float], str, str]:
         return self.loop.stats(), self.loop.safety.state.name, self.loop.safety.fault.name
 
+    def device_fault_reason(self, timeout: float = 2.0) -> str:
+        """Why the device is in fault ("" when it is not)."""
+        return self.device.fault_reason
+
     def close(self, timeout: float = 5.0) -> None:
         self.control.exit()
         if self._thread.is_alive():

@@ -169,3 +169,8 @@ def test_a_parameter_error_crosses_processes_with_its_fields() -> None:
     assert type(back) is ParameterError
     assert back.errors == err.errors
     assert str(back) == str(err)
+
+
+def test_a_deeply_nested_toml_is_refused_not_a_traceback() -> None:
+    with pytest.raises(ParameterError, match="<toml>: not a parameter set: nested too deeply"):
+        ParameterSet.from_toml("name = " + "[" * 2000 + "]" * 2000)

@@ -308,8 +308,9 @@ def test_a_silent_device_faults_the_loop_and_a_reset_brings_it_back(tmp_path: Pa
                 _wait(lambda: any(s.state == "fault" for s in statuses), 20, "the stall fault")
             finally:
                 os.kill(emu.proc.pid, signal.SIGCONT)
-            fault = next(s for s in statuses if s.state == "fault")
-            assert "device" in fault.faults
+            _wait(lambda: any("stopped streaming" in f for f in statuses[-1].faults), 20, "the reason")
+            # the device's own words reach the host: "device: the device stopped streaming: ..."
+            assert statuses[-1].faults[0].startswith("device: the device stopped streaming")
             c.stop_heartbeat()
             deadline = time.monotonic() + 20
             while True:  # reset is refused until the device streams again, then re-arms it
