@@ -18,7 +18,7 @@ from pathlib import Path
 
 from hapticbox.common.errors import ParameterError
 from hapticbox.common.params import OPERATOR_SCRIPTS, ParameterSet, parse_assignments
-from hapticbox.host.cli.connect import float_in, int_in
+from hapticbox.host.cli.connect import add_set_option, float_in, int_in
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -62,14 +62,7 @@ def _register_estimators(benches: argparse._SubParsersAction[argparse.ArgumentPa
     p.add_argument("--seconds", type=_positive_float, default=20.0, help="simulated duration, s (default 20)")
     p.add_argument("--seed", type=int, action="append", help="simulator seed (repeatable; default 0)")
     p.add_argument("--params", metavar="FILE", help="parameter set (TOML) for the simulated plant and rate")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a parameter, e.g. sim.plant.chain_compliance=true (repeatable)",
-    )
+    add_set_option(p, "sim.plant.chain_compliance=true")
     p.add_argument(
         "--estimators",
         metavar="A,B,...",

@@ -60,6 +60,18 @@ def check_positive(flag: str, value: float | None) -> None:
         raise ParameterError([(flag, f"{value!r} must be a finite number > 0")])
 
 
+def add_set_option(p: argparse.ArgumentParser, example: str = "sim.plant.chain_compliance=true") -> None:
+    """``--set KEY=VALUE`` (repeatable) into ``args.overrides``: fields over a parameter set."""
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help=f"override a field, e.g. {example} (repeatable)",
+    )
+
+
 def add_network_options(p: argparse.ArgumentParser, *, target: str = "positional") -> None:
     """``--zenoh FILE``, ``--connect ENDPOINT``, ``--timeout S``, and the target id."""
     if target == "positional":

@@ -15,7 +15,7 @@ from pathlib import Path
 from types import FrameType
 
 from hapticbox.common.params import ParameterSet, parse_assignments
-from hapticbox.host.cli.connect import float_in
+from hapticbox.host.cli.connect import add_set_option, float_in
 from hapticbox.target.device.emulator import Emulator
 
 
@@ -35,14 +35,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "--link", required=True, metavar="PATH", help="symlink to the pty (a stale link is replaced)"
     )
     p.add_argument("--params", metavar="FILE", help="parameter set (TOML): [sim] and loop.rate")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a field, e.g. sim.operator.script=release (repeatable)",
-    )
+    add_set_option(p, "sim.operator.script=release")
     p.add_argument(
         "--seconds",
         type=float_in(0.0, 1e7, unit="s"),

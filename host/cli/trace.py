@@ -7,6 +7,7 @@ import sys
 
 from hapticbox.common import trace as tr
 from hapticbox.common.params import OPERATOR_SCRIPTS, ParameterSet, parse_assignments
+from hapticbox.host.cli.connect import add_set_option
 from hapticbox.target.device.simtrace import profile_set, simulate
 
 
@@ -30,14 +31,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--seconds", type=float, default=10.0, help="duration, s (default 10)")
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     p.add_argument("--params", metavar="FILE", help="parameter set (TOML) for plant and rate")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a field, e.g. sim.plant.chain_compliance=true (repeatable)",
-    )
+    add_set_option(p, "sim.plant.chain_compliance=true")
     p.add_argument("-o", "--output", required=True, metavar="TRACE.csv", help="output file")
     p.set_defaults(func=run)
 
