@@ -133,7 +133,10 @@ class SceneDriver:
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
 
-    def stop(self, timeout: float = 2.0) -> None:
+    def stop(self, timeout: float = 7.0) -> None:
+        """Stop the timer thread and wait for it: longer than a scene command's own timeout
+        (5 s), so that the caller never closes the scene's socket under a command in flight
+        (a ZMQ socket is not thread-safe)."""
         self._stop.set()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout)

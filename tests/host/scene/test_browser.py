@@ -206,7 +206,7 @@ def test_remote_scene_of_a_running_target(browser: Browser, tmp_path: Path, proc
         assert target.stdout is not None
         procs.read_line_with(target.stdout, "ready", 30.0)
         assert hbox(["start", "scene", "--detach", "--connect", endpoint]) == 0  # watchdog off in the set
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONFAULTHANDLER="1")
         view = subprocess.Popen(
             [
                 sys.executable,
@@ -251,7 +251,12 @@ def test_remote_scene_of_a_running_target(browser: Browser, tmp_path: Path, proc
         procs.read_line_with(view.stderr, "applied to the scene", 10.0)
         assert view.poll() is None
         view.send_signal(signal.SIGINT)
-        _, err = view.communicate(timeout=20)
+        try:
+            _, err = view.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            view.send_signal(signal.SIGABRT)  # PYTHONFAULTHANDLER: every thread's stack to stderr
+            _, err = view.communicate(timeout=20)
+            pytest.fail(f"hbox view did not exit within 20 s of SIGINT:\n{err[-6000:]}")
         assert "1 rebuilds after deploys" in err, err
     finally:
         if view is not None and view.poll() is None:

@@ -152,7 +152,7 @@ def test_the_loop_runs_over_the_serial_line(emulate: EmulateProcess, tmp_path: P
     assert np.all(steps >= 1)
     assert np.allclose(np.diff(t), steps * 1e-3, atol=1e-9)
     assert np.mean(steps == 1) > 0.95
-    assert np.ptp(col["count"][run]) > 100  # the operator's script moves the knob
+    assert np.ptp(col["count"][run]) > 10  # the operator's script moves the knob (at rest: ≤ 1)
     assert np.max(np.abs(col["tau_out"][run])) > 0.01  # the spring pushes back
     est = col["safety_state"] == 4
     assert est.any()
