@@ -566,13 +566,17 @@ class ParameterSet:
         return cls(body)
 
     @classmethod
-    def from_toml(cls, text: str) -> ParameterSet:
+    def from_toml(cls, text: str, *, device: DeviceParams | None = None) -> ParameterSet:
+        """Parse and validate a TOML set. ``device``: the table a set without ``[device]`` takes
+        (a target's own, for a deploy: a set file need not name the device it is deployed to)."""
         try:
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as e:
             raise ParameterError([("<toml>", f"not valid TOML: {e}")]) from None
         except RecursionError:  # e.g. 2000 nested arrays: refused, not a traceback
             raise ParameterError([("<toml>", "not a parameter set: nested too deeply")]) from None
+        if device is not None and "device" not in data:
+            data["device"] = _to_plain(device)
         return cls.from_dict(data)
 
     @classmethod

@@ -226,8 +226,7 @@ def run_demo(
     if device is not None:
         from hapticbox.target.device import registry
 
-        name, arg = registry.parse(device)
-        pset = pset.with_values({"device.name": name, "device.arg": arg})
+        pset = registry.apply(pset, device)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     endpoint = f"tcp/127.0.0.1:{free_port()}"

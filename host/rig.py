@@ -62,8 +62,7 @@ class Rig:
         if device is not None:  # NAME[:ARG], as hbox-target --device
             from hapticbox.target.device import registry
 
-            name, arg = registry.parse(device)
-            self.pset = self.pset.with_values({"device.name": name, "device.arg": arg})
+            self.pset = registry.apply(self.pset, device)
         self.endpoint = f"tcp/127.0.0.1:{port or free_port()}"
         self.daemon = TargetDaemon(
             device_id, self.pset, realtime=clock == "realtime", in_process=loop_in_process

@@ -76,8 +76,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.device is not None:
         from hapticbox.target.device import registry
 
-        name, arg = registry.parse(args.device)
-        pset = pset.with_values({"device.name": name, "device.arg": arg})
+        pset = registry.apply(pset, args.device)
     from hapticbox.target.device import registry as devices
 
     devices.check(pset)  # the backend, its ARG and settings, before any process starts

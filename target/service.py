@@ -117,7 +117,9 @@ class TargetDaemon:
     def deploy(self, toml_text: str) -> Reply:
         with self._lock:
             try:
-                pset = ParameterSet.from_toml(toml_text)
+                pset = ParameterSet.from_toml(
+                    toml_text, device=self._pset.device
+                )  # a set file names no device
                 self.loop.deploy(pset, self._revision + 1)
             except ParameterError as e:
                 return Reply.from_parameter_error(e, revision=self._revision)

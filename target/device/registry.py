@@ -130,6 +130,18 @@ def parse(text: str) -> tuple[str, str]:
     return name, arg
 
 
+def apply(pset: ParameterSet, text: str) -> ParameterSet:
+    """``pset`` with ``--device NAME[:ARG]`` applied: a given ARG replaces the set's; without
+    one the set's ARG stays when the set already names this backend (else it is cleared)."""
+    name, arg = parse(text)
+    values: dict[str, Any] = {"device.name": name}
+    if ":" in text:
+        values["device.arg"] = arg
+    elif name != pset.device.name:
+        values["device.arg"] = ""
+    return pset.with_values(values)
+
+
 def get(name: str, field: str = "device.name") -> Backend:
     """The backend ``name``, or ParameterError naming ``field`` and listing the known ones."""
     known = _load()

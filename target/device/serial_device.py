@@ -109,6 +109,15 @@ SETTINGS = (
 
 
 WATCHDOG_TEXT = "the device watchdog tripped (no valid command in time): outputs zeroed in the device"
+LATCH_TEXT = "a fault or e-stop line latched the device: outputs zeroed in the device"
+# the status bits as plain ints (an IntFlag operation costs about 1.4 µs on the tick)
+_ESTOP = int(wire.Status.ESTOP)
+_AMP_FAULT = int(wire.Status.AMP_FAULT)
+_WD_LATCHED = int(wire.Status.WATCHDOG_LATCHED)
+_FAULT_LATCHED = int(wire.Status.FAULT_LATCHED)
+_NO_EDGE = int(wire.Status.NO_EDGE)
+_EDGE_STALE = int(wire.Status.EDGE_STALE)
+_ARM_PERIODS = 50  # an ARM not acknowledged within this many samples is a fault
 
 
 class SerialDevice(Device):
@@ -136,13 +145,16 @@ class SerialDevice(Device):
         self._poll: select.poll | None = None
         #: samples skipped because newer ones were already in (the loop served the newest)
         self.skipped = 0
+        # a Sample object per frame (not one shared): the line bits of every sample are read
         self._dec = wire.FrameDecoder(track_sequence=True)
         self._frames: collections.deque[wire.Frame] = collections.deque()
         self._reading = DeviceReading()
         self._sample_seq = -1  # the SAMPLE the next COMMAND answers
         self._cmd = bytearray(wire.COMMAND_WIRE_SIZE)  # a COMMAND is always this long on the wire
         self._t = wire.Unwrapper(32)
-        self._edge = wire.Unwrapper(32)
+        self._count = wire.Unwrapper(32, signed=True)
+        self._mask = 0xFFFFFFFF
+        self._arm_left = 0  # samples left for the ARM's acknowledgement
         self._tag = 0
         self._queued = 0  # SAMPLEs in _frames
         self._streaming = False
@@ -165,7 +177,7 @@ class SerialDevice(Device):
             )
             self._fd = self._ser.fileno()  # POSIX: the tick polls the descriptor itself
         except (serial.SerialException, OSError, ValueError) as e:
-            raise DeviceError(f"device.arg: cannot open serial port {self.port!r}: {e}") from None
+            raise ParameterError([("device.arg", f"cannot open serial port {self.port!r}: {e}")]) from None
         self._poll = select.poll()
         self._poll.register(self._fd, select.POLLIN)
         try:
@@ -187,10 +199,7 @@ class SerialDevice(Device):
             raise DeviceProtocolError(f"{self.port}: {e}") from None
         self._describe(info)
         period_ticks = round(self.period * info.timer_hz)
-        if (
-            abs(period_ticks / info.timer_hz - self.period)
-            > 1e-9 * max(1.0, self.period) + 0.5 / info.timer_hz
-        ):
+        if period_ticks < 1 or abs(period_ticks / info.timer_hz - self.period) > 1e-6 * self.period:
             raise DeviceError(
                 f"{self.port}: the period {self.period:g} s is not a whole number of timer ticks"
             )
@@ -255,7 +264,8 @@ class SerialDevice(Device):
         self.transducer_gain = float(kt)
         self.reference_limit = info.dac_full_scale_uv * 1e-6
         self._t = wire.Unwrapper(info.timer_bits)
-        self._edge = wire.Unwrapper(info.timer_bits)
+        self._count = wire.Unwrapper(32, signed=True)
+        self._mask = (1 << info.timer_bits) - 1
 
     def _next_tag(self) -> int:
         self._tag = (self._tag % 0xFFFF) + 1
@@ -275,7 +285,11 @@ class SerialDevice(Device):
         while True:
             for f in self._feed(min(0.01, max(0.0, deadline - time.monotonic()))):
                 if isinstance(f, wire.ErrorReport) and f.tag == tag:
-                    raise DeviceProtocolError(f"{self.port}: {req.__name__.upper()} refused: {f.describe()}")
+                    text = f"{self.port}: {req.__name__.upper()} refused: {f.describe()}"
+                    if f.code == wire.ErrorCode.BAD_CONFIG:  # name the field the device refused
+                        field = {1: "loop.rate", 2: "device.settings.watchdog_ms"}.get(f.detail, "device")
+                        raise ParameterError([(field, text)])
+                    raise DeviceProtocolError(text)
                 if isinstance(f, answer) and getattr(f, "tag", None) == tag:
                     return f
             if time.monotonic() > deadline:
@@ -328,6 +342,7 @@ class SerialDevice(Device):
                 self._pull(left)
             except DeviceError as e:
                 self._lose_link(str(e))
+                time.sleep(max(0.0, deadline - time.monotonic()))  # a dead line: keep the pace, no spin
                 return 0.0
         queued = self._queued - 1
         self.lateness = queued * self.period
@@ -356,6 +371,7 @@ class SerialDevice(Device):
         frames = self._frames
         newest: wire.Sample | None = None
         n = 0
+        arming = self._arming  # as it was before this drain (an ACK in it is for older samples)
         while frames:
             f = frames.popleft()
             if type(f) is wire.Sample:
@@ -369,10 +385,10 @@ class SerialDevice(Device):
             self._sample_seq = -1
             return r
         self.skipped += n - 1
-        self._fill(r, newest)
+        self._fill(r, newest, arming)
         return r
 
-    def _fill(self, r: DeviceReading, f: wire.Sample) -> None:
+    def _fill(self, r: DeviceReading, f: wire.Sample, arming: int) -> None:
         info = self.info_frame
         if info is None:
             return
@@ -381,20 +397,38 @@ class SerialDevice(Device):
         if self.link_down:  # samples again: the link is back (the fault stays until hbox reset)
             self.events.append(f"the device streams again ({self.link_down})")
             self.link_down = ""
-        r.t = self._t.update(f.t) / info.timer_hz
-        r.count = f.count
         st = f.status
-        if st & wire.Status.NO_EDGE:
+        mask = self._mask
+        tt = self._t.update(f.t)
+        r.t = tt / info.timer_hz
+        count = self._count.update(f.count)
+        r.count = count
+        if st & _NO_EDGE:
             r.edge_ticks = -1
-            r.edge_count = f.count
-        else:
-            r.edge_ticks = self._edge.update(f.edge_t)
-            r.edge_count = f.edge_count
+            r.edge_count = count
+        elif not st & _EDGE_STALE:
+            # the edge's age on the sample's own clock: one unwrapped time for both stamps
+            r.edge_ticks = tt - ((f.t - f.edge_t) & mask)
+            d = (f.count - f.edge_count) & 0xFFFFFFFF
+            r.edge_count = count - (d - (1 << 32) if d >= 1 << 31 else d)
+        # EDGE_STALE: the edge is older than half the timer's range; the last stamp stands
         r.transducer_v = info.adc_volts(f.adc)
-        r.estop = bool(st & wire.Status.ESTOP)
-        r.amp_fault = bool(st & wire.Status.AMP_FAULT)
-        if st & wire.Status.WATCHDOG_LATCHED and not self._arming:
+        # the lines now; a pulse the loop did not see (in a skipped sample, or between samples)
+        # has latched the device, and FAULT_LATCHED stays in every sample until ARM
+        r.estop = bool(st & _ESTOP)
+        r.amp_fault = bool(st & _AMP_FAULT)
+        if arming:
+            if not st & (_WD_LATCHED | _FAULT_LATCHED):
+                self._arming = 0  # re-armed (its ACK may have been lost on the line)
+            else:
+                self._arm_left -= 1
+                if self._arm_left <= 0:
+                    self._arming = 0
+                    self.fault("re-arm not acknowledged: the device is still latched")
+        elif st & _WD_LATCHED:
             self.fault(WATCHDOG_TEXT)
+        elif st & _FAULT_LATCHED:
+            self.fault(LATCH_TEXT)
 
     def _other(self, f: wire.Frame) -> None:
         if isinstance(f, wire.WatchdogEvent):
@@ -411,6 +445,8 @@ class SerialDevice(Device):
             self._arming = 0
             self.events.append("device re-armed (ARM acknowledged)")
         elif isinstance(f, wire.ErrorReport):
+            if f.code == wire.ErrorCode.FAULT_LINE and not self._arming:
+                self.fault(LATCH_TEXT)
             if f.tag and f.tag == self._arming:
                 self._arming = 0
                 self.fault(f"re-arm refused by the device: {f.describe()}")
@@ -428,12 +464,16 @@ class SerialDevice(Device):
             if sent != wire.COMMAND_WIRE_SIZE:
                 self._finish(sent)
             self.counters["commands"] += 1
+        except BlockingIOError:  # the transmit buffer is full this instant: this COMMAND is lost
+            self.counters["commands_unsent"] = self.counters.get("commands_unsent", 0) + 1
         except Exception as e:  # a lost line: the device's watchdog zeroes it; here, a fault
             self._lose_link(f"{self.port}: write failed: {e}")
 
     def _finish(self, sent: int) -> None:
-        """A full output buffer took part of a COMMAND: send the rest (rare)."""
-        self._write(memoryview(self._cmd)[sent:])
+        """A full output buffer took part of a COMMAND: send the rest (rare), never blocking:
+        what does not fit is lost (the device drops the spoilt frame)."""
+        with contextlib.suppress(BlockingIOError):
+            os.write(self._fd, memoryview(self._cmd)[sent:])
 
     def _write_reference(self, volts: float) -> None:
         pass  # sent with the enable in one COMMAND at commit()
@@ -456,6 +496,7 @@ class SerialDevice(Device):
             try:
                 self._write(wire.Arm(tag).encode())
                 self._arming = tag
+                self._arm_left = _ARM_PERIODS
             except DeviceError as e:
                 self._lose_link(str(e))
 

@@ -448,10 +448,10 @@ class Loop:
         as the loop process and thread do.
         """
         n = ticks if ticks is not None else (round(seconds / self.period) if seconds is not None else None)
-        self.clock.start()
-        if on_started is not None:
-            on_started()
         try:
+            self.clock.start()  # a paced device's START is sent here: its failure stops the clock too
+            if on_started is not None:
+                on_started()
             k = 0
             ctl = self._ctl
             exit_seen = self._seen[EXIT]

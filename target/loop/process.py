@@ -97,7 +97,8 @@ def _child(
         errors = e.errors if isinstance(e, ParameterError) else [("device", f"{type(e).__name__}: {e}")]
         with contextlib.suppress(Exception):
             conn.send(("failed", errors))
-            if "device" in locals():
+        if "device" in locals():
+            with contextlib.suppress(Exception):
                 device.close()
         os._exit(1)
     signal.signal(signal.SIGTERM, lambda *_: control.exit())

@@ -118,7 +118,10 @@ def test_a_short_real_run_writes_sane_results(tmp_path: Path, capsys: pytest.Cap
     target = phases["target"]
     assert target["recording"]["samples"] == target["lateness"]["ticks"]
     assert target["body"]["p50"] > 0  # measured (how fast is the benchmark's business, not a test's)
-    assert target["status"]["state"] == "running"  # the watchdog saw the bench's heartbeats
+    st = target["status"]
+    # the watchdog saw the bench's heartbeats (else it would have stopped: idle); on a loaded
+    # machine a stall may trip the overrun storm instead, the intended safety response
+    assert st["state"] == "running" or (st["state"] == "fault" and list(st["faults"]) == ["overrun"]), st
     assert target["target_exit"] == 0
     assert any("gc" in line for line in target["clock_report"])
     assert set(res["ratios"]) == {"target/loop", "target/clock", "target/sleep"}

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hapticbox.common.errors import DeviceError
+from hapticbox.common.errors import DeviceError, ParameterError
 from hapticbox.common.messages import CommandKind, Status, TelemetryBatch
 from hapticbox.common.params import ParameterSet
 from hapticbox.host.rig import Rig
@@ -130,6 +130,10 @@ def test_the_loop_runs_over_the_serial_line(emulate: EmulateProcess, tmp_path: P
         c.subscribe_status(dev, statuses.append)
         reply = c.deploy(dev, pset.with_values({"environment.stiffness": 3.0}).to_toml())
         assert reply.revision == 2
+        # a set file that names no device deploys to the device the target has
+        plain = (Path(__file__).parents[3] / "deploy/params/thesis-disk-impedance.toml").read_text()
+        assert "[device]" not in plain
+        assert c.deploy(dev, plain).revision == 3
         c.command(dev, CommandKind.START)
         c.start_heartbeat(dev)
         _wait(
@@ -260,7 +264,7 @@ def test_a_port_with_nothing_behind_it_is_a_clear_error(tmp_path: Path) -> None:
         dev = SerialDevice(os.ttyname(slave), 1e-3, {"timeout": 0.2})
         with pytest.raises(DeviceError, match="no answer to STOP within 0.2 s"):
             dev.open()
-        with pytest.raises(DeviceError, match="cannot open serial port"):
+        with pytest.raises(ParameterError, match="device.arg: cannot open serial port"):
             SerialDevice(str(tmp_path / "nothing"), 1e-3).open()
     finally:
         os.close(master)
@@ -327,3 +331,68 @@ def test_a_silent_device_faults_the_loop_and_a_reset_brings_it_back(tmp_path: Pa
             c.stop_heartbeat()
     finally:
         emu.close()
+
+
+def _described() -> SerialDevice:
+    """A serial device that has read a Haptic Box INFO (no line: the sample decoding alone)."""
+    dev = SerialDevice("/nonexistent", 1e-3)
+    dev._describe(
+        wire.Info(
+            board=b"TEST",
+            timer_hz=80_000_000,
+            counts_num=128000,
+            counts_den=9,
+            dac_full_scale_uv=10_000_000,
+            adc_bits=16,
+            adc_min_uv=-10_000_000,
+            adc_max_uv=10_000_000,
+            torque_per_volt_unm=-273789,
+            transducer_unm_per_v=1_000_000,
+        )
+    )
+    return dev
+
+
+def test_edge_stamps_and_counts_are_unwrapped_on_the_samples_own_clock() -> None:
+    """An edge stamped before the 32-bit timer wrapped, read after it (a knob at rest across the
+    wrap): its time is the sample's time minus the edge's age, never 53.7 s in the future."""
+    dev = _described()
+    r = dev._reading
+    m = 2**32
+    streaming = int(wire.Status.STREAMING)
+    s = wire.Sample(seq=1, t=1000, count=-5, edge_t=m - 3000, edge_count=-5, status=streaming)
+    dev._fill(r, s, 0)
+    assert r.edge_ticks == 1000 - 4000  # 4000 ticks (50 µs) before the sample
+    assert r.edge_ticks < round(r.t * 80e6)
+    s = wire.Sample(seq=2, t=81000, count=2**31 - 1, edge_t=80000, edge_count=2**31 - 1, status=streaming)
+    dev._fill(r, s, 0)
+    before = r.count
+    s = wire.Sample(seq=3, t=161000, count=-(2**31), edge_t=160000, edge_count=-(2**31), status=streaming)
+    dev._fill(r, s, 0)
+    assert r.count == before + 1  # the i32 count wrapped: one count on, not 2^32 back
+    assert r.edge_count == r.count
+    assert r.edge_ticks == 160000
+    stale = wire.Sample(
+        seq=4, t=241000, count=-(2**31), edge_t=0, status=streaming | int(wire.Status.EDGE_STALE)
+    )
+    dev._fill(r, stale, 0)
+    assert r.edge_ticks == 160000  # a stale stamp cannot be unwrapped: the last one stands
+
+
+def test_a_latched_device_faults_the_host_side() -> None:
+    """A line pulse the loop never saw (in a skipped sample) latched the device: FAULT_LATCHED
+    stays in every sample until ARM, and the host side faults on it."""
+    dev = _described()
+    dev.activate()
+    streaming = int(wire.Status.STREAMING)
+    dev._fill(dev._reading, wire.Sample(seq=1, t=80000, status=streaming | int(wire.Status.FAULT_LATCHED)), 0)
+    assert dev.lifecycle.value == "fault"
+    assert "latched" in dev.fault_reason
+    assert dev.output_enable is False
+
+
+def test_registry_apply_keeps_or_clears_the_arg() -> None:
+    serial = ParameterSet.default().with_values({"device.name": "serial", "device.arg": "/dev/ttyACM0"})
+    assert registry.apply(serial, "serial").device.arg == "/dev/ttyACM0"  # no ARG: the set's stays
+    assert registry.apply(serial, "serial:/dev/ttyUSB1").device.arg == "/dev/ttyUSB1"
+    assert registry.apply(serial, "sim").device == ParameterSet.default().device  # another backend: cleared
