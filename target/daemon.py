@@ -73,13 +73,11 @@ def _run(args: argparse.Namespace) -> int:
 
     DeviceKeys(args.id)  # validates the id before anything starts
     pset = ParameterSet.load(args.params) if args.params else ParameterSet.default()
+    from hapticbox.target.device import registry
+
     if args.device is not None:
-        from hapticbox.target.device import registry
-
         pset = registry.apply(pset, args.device)
-    from hapticbox.target.device import registry as devices
-
-    devices.check(pset)  # the backend, its ARG and settings, before any process starts
+    registry.check(pset)  # the backend, its ARG and settings, before any process starts
     if args.rate is not None:  # keep the simulator at ≥ 10 kHz whatever the rate
         import math
 

@@ -117,9 +117,8 @@ class TargetDaemon:
     def deploy(self, toml_text: str) -> Reply:
         with self._lock:
             try:
-                pset = ParameterSet.from_toml(
-                    toml_text, device=self._pset.device
-                )  # a set file names no device
+                # a set file that names no device is deployed to this target's own
+                pset = ParameterSet.from_toml(toml_text, device=self._pset.device)
                 self.loop.deploy(pset, self._revision + 1)
             except ParameterError as e:
                 return Reply.from_parameter_error(e, revision=self._revision)

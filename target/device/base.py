@@ -112,8 +112,9 @@ class GroundTruth:
 class DeviceInfo:
     """What a device says about itself at connect (picklable: it crosses the process boundary).
 
-    Everything downstream (estimators, the safety limit, recordings) takes these
-    figures from the device, never from the Haptic Box constants.
+    The estimators and the safety limit take these figures from the device, never
+    from the Haptic Box constants. (Recordings do not carry them yet: the host
+    does not receive them over Zenoh.)
     """
 
     backend: str

@@ -34,13 +34,13 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import dataclasses
 import os
 import select
 import time
 from typing import Any
 
 from hapticbox.common.errors import DeviceError, DeviceProtocolError, DeviceStateError, ParameterError
-from hapticbox.common.params import ParameterSet
 from hapticbox.common.settings import Setting
 from hapticbox.target.device import wire
 from hapticbox.target.device.base import Device, DeviceInfo, DeviceReading
@@ -512,10 +512,7 @@ class SerialDevice(Device):
                 ("protocol", f"{i.proto_major}.{i.proto_minor}"),
                 ("max_rate_hz", f"{i.max_rate_hz:g}"),
             )
-        return DeviceInfo(**{**base.__dict__, "extra": extra})
-
-    def prepare(self, pset: ParameterSet, running: ParameterSet) -> object | None:
-        return None
+        return dataclasses.replace(base, extra=extra)
 
     def _close_port(self) -> None:
         ser, self._ser = self._ser, None

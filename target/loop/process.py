@@ -191,16 +191,24 @@ class LoopProcess:
             self._proc.join(5.0)
 
     def _request(self, msg: tuple[Any, ...], timeout: float) -> tuple[Any, ...]:
-        with self._lock:
-            if not self.alive():
-                raise LoopProcessError("the loop process is not running")
-            while self._conn.poll(0):  # a late answer to a request that timed out: not ours
-                self._conn.recv()
-            self._conn.send(msg)
-            if not self._conn.poll(timeout):
-                raise LoopProcessError(f"the loop process did not answer {msg[0]!r} within {timeout:g} s")
-            reply: tuple[Any, ...] = self._conn.recv()
-            return reply
+        # one request at a time, but never waiting forever behind another (a slow deploy)
+        if not self._lock.acquire(timeout=timeout):
+            raise LoopProcessError(f"the loop process is busy: {msg[0]!r} waited {timeout:g} s for the pipe")
+        try:
+            return self._request_locked(msg, timeout)
+        finally:
+            self._lock.release()
+
+    def _request_locked(self, msg: tuple[Any, ...], timeout: float) -> tuple[Any, ...]:
+        if not self.alive():
+            raise LoopProcessError("the loop process is not running")
+        while self._conn.poll(0):  # a late answer to a request that timed out: not ours
+            self._conn.recv()
+        self._conn.send(msg)
+        if not self._conn.poll(timeout):
+            raise LoopProcessError(f"the loop process did not answer {msg[0]!r} within {timeout:g} s")
+        reply: tuple[Any, ...] = self._conn.recv()
+        return reply
 
     def deploy(self, pset: ParameterSet, revision: int, timeout: float = 10.0) -> None:
         """Swap ``pset`` in at the loop's next tick; ParameterError if the loop refuses it."""

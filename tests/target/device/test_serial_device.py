@@ -169,10 +169,12 @@ def test_the_device_watchdog_zeroes_the_outputs_when_the_loop_process_is_killed(
     pset = _serial_set(tmp_path / "link", **{"environment.stiffness": 20.0})
     with Rig(pset, loop_in_process=False) as rig:
         c, dev = rig.client, rig.device_id
+        statuses: list[Status] = []
+        c.subscribe_status(dev, statuses.append)
         c.command(dev, CommandKind.START)
         c.start_heartbeat(dev)
         emulate.wait_for(r"streaming: first sample")
-        time.sleep(0.5)  # let it run with the enable on (pacing only; the check below is on events)
+        _wait(lambda: any(s.state == "running" for s in statuses), 20, "running")  # enable on
         pid = rig.daemon.loop._proc.pid
         assert pid is not None
         os.kill(pid, signal.SIGKILL)
