@@ -23,6 +23,19 @@ the device is simulated, the plant, the operator and scheduled faults::
     [sim.operator]
     script = "fast-sweep"
 
+A set never names a file the target opens. A user's operator script is a
+table in the set (``[sim.operator.rows]``: ``t``, ``theta`` and optionally
+``grasped``, at most :data:`MAX_OPERATOR_ROWS` rows). ``sim.operator.csv``
+names a CSV file only where a folder is known to read it from: next to the
+set file for :meth:`ParameterSet.load` (the user's own machine: ``hbox
+trace``, ``hbox deploy``, ``hbox-target --set``), or inside the target's
+``--data-dir`` for ``from_toml(text, data_dir=...)``. Either way the file is
+checked before it is read (a regular file of at most :data:`MAX_FILE_BYTES`;
+inside the data dir: a relative path with no ``..``, no symlink out of it),
+read into rows and dropped: a validated set holds ``csv = ""`` and the rows,
+so what reaches the loop process, and its hash, is the content. Refusals
+name the path and the rule, never the file's content.
+
 Every field has a type, a unit, a default and a rule. Validation is
 field-level and exhaustive: unknown keys, wrong types (``true`` is not a
 number, ``1.5`` is not an integer), NaN/Inf, negative inertia and values out
@@ -39,22 +52,27 @@ the thesis.
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import difflib
 import hashlib
+import io
 import json
 import math
+import os
+import stat
 import tomllib
 import types
 import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
-from pathlib import Path
-from typing import Any, TypeVar
+from pathlib import Path, PurePosixPath, PureWindowsPath
+from typing import Any, Final, TypeVar
 
 from hapticbox.common import constants as C
 from hapticbox.common.errors import ParameterError
+from hapticbox.common.messages import MAX_MESSAGE_BYTES
 
 Scalar = float | int | bool | str
 
@@ -75,6 +93,12 @@ OPERATOR_SCRIPTS = (
     "demo",
     "csv",
 )
+#: The most rows a simulated operator's table (``sim.operator.rows``) may have: 10 s of a
+#: 1 kHz recording, or hours of breakpoints; written out, it fits a deploy message.
+MAX_OPERATOR_ROWS: Final = 10_000
+#: The largest set file :meth:`ParameterSet.load` reads, and the largest operator CSV, bytes:
+#: the wire's cap on a message (a set that big could not be deployed anyway).
+MAX_FILE_BYTES: Final = MAX_MESSAGE_BYTES
 #: Faults the simulator can inject.
 FAULT_KINDS = ("encoder-glitch", "stuck-encoder", "amp-fault", "transducer-disconnect", "estop")
 
@@ -90,10 +114,13 @@ def _f(
     lt: float | None = None,
     choices: tuple[str, ...] | None = None,
     source: str = "",
+    max_items: int | None = None,
 ) -> Any:
-    """A field with its rule, unit and source, kept in dataclass metadata."""
+    """A field with its rule, unit and source, kept in dataclass metadata (``max_items``: an
+    array's longest length)."""
     meta = {"unit": unit, "doc": doc, "ge": ge, "gt": gt, "le": le, "lt": lt, "choices": choices}
     meta["source"] = source
+    meta["max_items"] = max_items
     return field(default=default, metadata=meta)
 
 
@@ -338,11 +365,33 @@ class PlantParams:
 
 
 @dataclass(frozen=True, slots=True)
+class OperatorRows:
+    """script = csv: θ_i(t) as a table, interpolated linearly, ω_i the segment's slope, the
+    grasp flag the one of the segment's first row, the last row held (ω_i = 0)."""
+
+    t: tuple[float, ...] = _f(
+        (), "s", "breakpoint times, increasing", ge=0.0, le=1e6, max_items=MAX_OPERATOR_ROWS
+    )
+    theta: tuple[float, ...] = _f(
+        (), "rad", "intended angle at each time", ge=-1000.0, le=1000.0, max_items=MAX_OPERATOR_ROWS
+    )
+    grasped: tuple[bool, ...] = _f(
+        (), "", "grasp flag of each row (empty: always grasped)", max_items=MAX_OPERATOR_ROWS
+    )
+
+
+@dataclass(frozen=True, slots=True)
 class OperatorParams:
     """The simulated hand: inertia, damping and grasp stiffness tied to an intended angle."""
 
     script: str = _f("hold", "", "what the intended angle θ_i(t) does", choices=OPERATOR_SCRIPTS)
-    csv: str = _f("", "", "script = csv: a file with columns t, theta [, grasped]")
+    csv: str = _f(
+        "",
+        "",
+        "script = csv: a CSV file (columns t, theta [, grasped]) read into rows when the set is "
+        "loaded: beside the set file, or inside the target's --data-dir; always empty once validated",
+    )
+    rows: OperatorRows = field(default_factory=OperatorRows)
     hand_inertia: float = _f(
         C.HAND_INERTIA, "kg·m²", "hand inertia at the knob", ge=0.0, le=1.0, source="[assumed]"
     )
@@ -415,6 +464,15 @@ def _rule_text(meta: Mapping[str, Any]) -> str:
     return " and ".join(parts)
 
 
+def _in_range(value: float, meta: Mapping[str, Any]) -> bool:
+    return not (
+        (meta.get("ge") is not None and value < meta["ge"])
+        or (meta.get("gt") is not None and value <= meta["gt"])
+        or (meta.get("le") is not None and value > meta["le"])
+        or (meta.get("lt") is not None and value >= meta["lt"])
+    )
+
+
 def _check_scalar(
     path: str, value: Any, kind: type, meta: Mapping[str, Any], errors: list[tuple[str, str]]
 ) -> Any:
@@ -444,13 +502,7 @@ def _check_scalar(
             errors.append((path, f"{value!r} is not one of {', '.join(choices)}"))
             return None
         return value
-    bad = (
-        (meta.get("ge") is not None and value < meta["ge"])
-        or (meta.get("gt") is not None and value <= meta["gt"])
-        or (meta.get("le") is not None and value > meta["le"])
-        or (meta.get("lt") is not None and value >= meta["lt"])
-    )
-    if bad:
+    if not _in_range(value, meta):
         name = path.rsplit(".", 1)[-1]
         what = "negative inertia" if "inertia" in name and value < 0 else "out of range"
         errors.append((path, f"{value!r} is {what}: must be {_rule_text(meta)}"))
@@ -483,6 +535,8 @@ def _build(cls: type[T], data: Any, path: str, errors: list[tuple[str, str]]) ->
         fpath = f"{path}{name}"
         if dataclasses.is_dataclass(hint):
             kwargs[name] = _build(hint, value, f"{fpath}.", errors)  # type: ignore[arg-type]
+        elif typing.get_origin(hint) is tuple and not dataclasses.is_dataclass(typing.get_args(hint)[0]):
+            kwargs[name] = _check_array(fpath, value, typing.get_args(hint)[0], f.metadata, errors)
         elif typing.get_origin(hint) is tuple:
             item_cls = typing.get_args(hint)[0]
             if not isinstance(value, list):
@@ -498,6 +552,35 @@ def _build(cls: type[T], data: Any, path: str, errors: list[tuple[str, str]]) ->
     if len(errors) > n_errors:
         return None
     return cls(**kwargs)
+
+
+def _check_array(
+    path: str, value: Any, kind: type, meta: Mapping[str, Any], errors: list[tuple[str, str]]
+) -> tuple[Any, ...]:
+    """An array of scalars: its length checked before any element; the first bad element named."""
+    if not isinstance(value, (list, tuple)):
+        errors.append((path, f"expected an array, got {_short(value)}"))
+        return ()
+    cap = meta.get("max_items")
+    if cap is not None and len(value) > cap:
+        errors.append((path, f"{len(value)} items: at most {cap}"))
+        return ()
+    out = []
+    mine: list[tuple[str, str]] = []
+    for i, v in enumerate(value):
+        checked = _check_scalar(f"{path}[{i}]", v, kind, meta, mine)
+        if mine:
+            bad = sum(1 for rest in value[i + 1 :] if _check_scalar("", rest, kind, meta, []) is None)
+            more = f" ({bad} more bad items after it)" if bad else ""
+            errors.append((mine[0][0], mine[0][1] + more))
+            return ()
+        out.append(checked)
+    return tuple(out)
+
+
+def _short(value: Any, limit: int = 80) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit]}… ({len(text)} characters)"
 
 
 def _settings(path: str, value: Any, errors: list[tuple[str, str]]) -> Mapping[str, Scalar]:
@@ -532,8 +615,198 @@ def _cross_checks(body: _Body, errors: list[tuple[str, str]]) -> None:
                 f"{plant.substeps} at {body.loop.rate:g} Hz integrates below 10 kHz: must be ≥ {need}",
             )
         )
-    if body.sim.operator.script == "csv" and not body.sim.operator.csv:
-        errors.append(("sim.operator.csv", "script = 'csv' needs a file path"))
+    op = body.sim.operator
+    errors.extend(_rows_errors(op.rows))
+    if op.script == "csv" and not op.rows.t and not any(f == _CSV for f, _ in errors):
+        errors.append(
+            (
+                "sim.operator.rows",
+                "script = 'csv' needs rows: [sim.operator.rows] t = [...], theta = [...] "
+                "(or sim.operator.csv naming a file, in a set file loaded from disk)",
+            )
+        )
+
+
+def _rows_errors(rows: OperatorRows) -> list[tuple[str, str]]:
+    out = []
+    n = len(rows.t)
+    if len(rows.theta) != n:
+        out.append(("sim.operator.rows.theta", f"{len(rows.theta)} values for {n} times: one per time"))
+    if rows.grasped and len(rows.grasped) != n:
+        out.append(
+            ("sim.operator.rows.grasped", f"{len(rows.grasped)} values for {n} times: one per time, or none")
+        )
+    for i in range(1, n):
+        if rows.t[i] <= rows.t[i - 1]:
+            out.append(
+                ("sim.operator.rows.t", f"t[{i}] = {rows.t[i]!r} does not increase: times must increase")
+            )
+            break
+    return out
+
+
+# --------------------------------------------------------------------------- files
+_CSV = "sim.operator.csv"
+_NO_DIR = (
+    "a set sent to a target names no file the target opens: send the script as rows "
+    "([sim.operator.rows] t = [...], theta = [...], grasped = [...]; `hbox deploy FILE` reads a CSV "
+    "beside FILE into rows), or start the target with --data-dir DIR and name a file inside DIR"
+)
+
+
+class _FileRefusedError(Exception):
+    """Why a file was not read: the path and the rule, never its content."""
+
+
+def _read_bounded(path: Path, *, regular_only: bool, follow: bool = True) -> bytes:
+    """At most :data:`MAX_FILE_BYTES` of ``path``: its type and size checked before reading, and
+    never more than the cap read whatever the size said (a /proc file says 0)."""
+    flags = os.O_RDONLY | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_NONBLOCK", 0)
+    if not follow:
+        flags |= getattr(os, "O_NOFOLLOW", 0)
+    try:
+        fd = os.open(path, flags)
+    except FileNotFoundError:
+        raise _FileRefusedError("no such file") from None
+    except OSError as e:
+        raise _FileRefusedError(f"cannot open it ({e.strerror or type(e).__name__})") from None
+    try:
+        st = os.fstat(fd)
+        if regular_only and not stat.S_ISREG(st.st_mode):
+            raise _FileRefusedError("not a regular file")
+        if stat.S_ISREG(st.st_mode) and st.st_size > MAX_FILE_BYTES:
+            raise _FileRefusedError(f"{st.st_size} bytes: larger than the {MAX_FILE_BYTES}-byte limit")
+        if hasattr(os, "set_blocking"):
+            os.set_blocking(fd, True)
+        chunks: list[bytes] = []
+        size = 0
+        while size <= MAX_FILE_BYTES:
+            chunk = os.read(fd, MAX_FILE_BYTES + 1 - size)
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+        if size > MAX_FILE_BYTES:
+            raise _FileRefusedError(f"more than the {MAX_FILE_BYTES}-byte limit")
+        return b"".join(chunks)
+    except OSError as e:
+        raise _FileRefusedError(f"cannot read it ({e.strerror or type(e).__name__})") from None
+    finally:
+        os.close(fd)
+
+
+def _inside(data_dir: Path, name: str) -> Path:
+    """``name`` resolved inside ``data_dir``; refused, before the file is touched, when it is
+    absolute, climbs with ``..`` or resolves (through a symlink) outside the directory."""
+    if not name or "\x00" in name:
+        raise _FileRefusedError("not a file name")
+    posix, windows = PurePosixPath(name), PureWindowsPath(name)
+    if posix.is_absolute() or windows.is_absolute() or windows.drive or name.startswith(("/", "\\")):
+        raise _FileRefusedError("an absolute path: name a file inside the target's data dir, relative to it")
+    if ".." in posix.parts or ".." in windows.parts:
+        raise _FileRefusedError("'..' would leave the target's data dir")
+    try:
+        root = data_dir.resolve(strict=True)
+        if not root.is_dir():
+            raise _FileRefusedError("the target's data dir is not a directory")
+        resolved = (root / posix).resolve()
+    except (OSError, RuntimeError):  # a symlink loop (RuntimeError before Python 3.13)
+        raise _FileRefusedError("cannot be resolved inside the target's data dir") from None
+    if not resolved.is_relative_to(root):
+        raise _FileRefusedError("leaves the target's data dir (a symlink out of it)")
+    return resolved
+
+
+def _csv_meta(name: str) -> Mapping[str, Any]:
+    return next(f.metadata for f in dataclasses.fields(OperatorRows) if f.name == name)
+
+
+def _parse_operator_csv(data: bytes) -> dict[str, list[Any]]:
+    """Columns t, theta [, grasped] as the plain ``sim.operator.rows`` table, every value checked
+    here against the rows' rules so that no refusal quotes what the file holds."""
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        raise _FileRefusedError("not UTF-8 text") from None
+    reader = csv.reader(io.StringIO(text, newline=""))
+    t: list[float] = []
+    theta: list[float] = []
+    grasped: list[bool] = []
+    rules = {name: _csv_meta(name) for name in ("t", "theta")}
+    try:
+        header = [h.strip() for h in next(reader, [])]
+        if "t" not in header or "theta" not in header:
+            raise _FileRefusedError(
+                "needs a first line naming the columns t and theta (and optionally grasped)"
+            )
+        it, ith = header.index("t"), header.index("theta")
+        ig = header.index("grasped") if "grasped" in header else None
+        for row in reader:
+            line = reader.line_num
+            if not row or all(not c.strip() for c in row):
+                continue
+            if len(t) >= MAX_OPERATOR_ROWS:
+                raise _FileRefusedError(f"more than {MAX_OPERATOR_ROWS} rows")
+            try:
+                values = {"t": float(row[it]), "theta": float(row[ith])}
+                g = row[ig].strip() if ig is not None and ig < len(row) else ""
+                grip = float(g) != 0.0 if g else True
+            except (ValueError, IndexError):
+                raise _FileRefusedError(f"line {line}: t and theta (and grasped) must be numbers") from None
+            for col, v in values.items():
+                if not math.isfinite(v) or not _in_range(v, rules[col]):
+                    raise _FileRefusedError(
+                        f"line {line}: {col} must be a finite number {_rule_text(rules[col])}"
+                    )
+            if t and values["t"] <= t[-1]:
+                raise _FileRefusedError(f"line {line}: t must increase")
+            t.append(values["t"])
+            theta.append(values["theta"])
+            grasped.append(grip)
+    except csv.Error:
+        raise _FileRefusedError(f"line {reader.line_num}: not valid CSV") from None
+    if not t:
+        raise _FileRefusedError("has no rows")
+    return {"t": t, "theta": theta, "grasped": grasped if ig is not None else []}
+
+
+def _inline_csv(
+    data: Mapping[str, Any], *, data_dir: Path | None, set_dir: Path | None, errors: list[tuple[str, str]]
+) -> Mapping[str, Any]:
+    """``data`` with ``sim.operator.csv`` read into ``sim.operator.rows`` (and emptied).
+
+    ``data_dir``: the file must be inside it (a target's --data-dir). ``set_dir``: the folder of
+    the set file the user named (host-local): a relative path is taken from there. Neither: a
+    named file is refused. A refusal is appended to ``errors``; the data is returned without
+    the file so that the rest of the set is still validated."""
+    sim = data.get("sim") if isinstance(data, Mapping) else None
+    if not isinstance(sim, Mapping):
+        return data
+    op = sim.get("operator")
+    if not isinstance(op, Mapping):
+        return data
+    name = op.get("csv")
+    if not isinstance(name, str) or not name:
+        return data  # absent, empty, or not a string (_build says so)
+    new_op = {k: v for k, v in op.items() if k != "csv"}
+    out = {**data, "sim": {**sim, "operator": new_op}}
+    shown = _short(name)
+    if "rows" in op:
+        errors.append((_CSV, f"{shown}: name a file or give rows, not both"))
+        return out
+    try:
+        if data_dir is not None:
+            path = _inside(data_dir, name)
+            raw = _read_bounded(path, regular_only=True, follow=False)
+        elif set_dir is not None:
+            raw = _read_bounded(set_dir / Path(name).expanduser(), regular_only=True)
+        else:
+            errors.append((_CSV, f"{shown}: {_NO_DIR}"))
+            return out
+        new_op["rows"] = _parse_operator_csv(raw)
+    except _FileRefusedError as e:
+        errors.append((_CSV, f"{shown}: {e}"))
+    return out
 
 
 # --------------------------------------------------------------------------- the set
@@ -556,8 +829,13 @@ class ParameterSet:
 
     # --- construction -----------------------------------------------------
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> ParameterSet:
+    def from_dict(
+        cls, data: Mapping[str, Any], *, data_dir: Path | None = None, _set_dir: Path | None = None
+    ) -> ParameterSet:
+        """Validate a plain set. ``data_dir``: a ``sim.operator.csv`` is read from inside this
+        directory (a target's --data-dir) into rows; without it a named file is refused."""
         errors: list[tuple[str, str]] = []
+        data = _inline_csv(data, data_dir=data_dir, set_dir=_set_dir, errors=errors)
         body = _build(_Body, data, "", errors)
         if body is not None:
             _cross_checks(body, errors)
@@ -566,9 +844,18 @@ class ParameterSet:
         return cls(body)
 
     @classmethod
-    def from_toml(cls, text: str, *, device: DeviceParams | None = None) -> ParameterSet:
+    def from_toml(
+        cls,
+        text: str,
+        *,
+        device: DeviceParams | None = None,
+        data_dir: Path | None = None,
+        _set_dir: Path | None = None,
+    ) -> ParameterSet:
         """Parse and validate a TOML set. ``device``: the table a set without ``[device]`` takes
-        (a target's own, for a deploy: a set file need not name the device it is deployed to)."""
+        (a target's own, for a deploy: a set file need not name the device it is deployed to).
+        ``data_dir``: the target's --data-dir, the only place a ``sim.operator.csv`` is read
+        from (checked and read into rows); without it a set naming a file is refused."""
         try:
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as e:
@@ -577,15 +864,24 @@ class ParameterSet:
             raise ParameterError([("<toml>", "not a parameter set: nested too deeply")]) from None
         if device is not None and "device" not in data:
             data["device"] = _to_plain(device)
-        return cls.from_dict(data)
+        return cls.from_dict(data, data_dir=data_dir, _set_dir=_set_dir)
 
     @classmethod
     def load(cls, path: str | Path) -> ParameterSet:
+        """A set file on this machine. One larger than a deploy message
+        (:data:`MAX_FILE_BYTES`) is refused before it is read, so every command refuses what
+        ``hbox deploy`` would. A ``sim.operator.csv`` in it is a file of the user's, taken
+        relative to the set file's folder, checked (a regular file within the size cap) and
+        read into ``sim.operator.rows``: nothing sent or run from the set names a path."""
+        p = Path(path)
         try:
-            text = Path(path).read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as e:
-            raise ParameterError([("<file>", f"cannot read {str(path)!r}: {e}")]) from None
-        return cls.from_toml(text)
+            raw = _read_bounded(p, regular_only=False)
+            text = raw.decode("utf-8")
+        except _FileRefusedError as e:
+            raise ParameterError([("<file>", f"cannot read {_short(str(path))}: {e}")]) from None
+        except UnicodeDecodeError:
+            raise ParameterError([("<file>", f"cannot read {_short(str(path))}: not UTF-8 text")]) from None
+        return cls.from_toml(text, _set_dir=p.parent)
 
     @classmethod
     def default(cls) -> ParameterSet:
@@ -652,9 +948,13 @@ class ParameterSet:
             node = node[part]
         return node
 
-    def with_values(self, updates: Mapping[str, Any]) -> ParameterSet:
-        """A new, revalidated set with dotted-path fields replaced (``hbox set``)."""
+    def with_values(self, updates: Mapping[str, Any], *, data_dir: Path | None = None) -> ParameterSet:
+        """A new, revalidated set with dotted-path fields replaced (``hbox set``). A
+        ``sim.operator.csv`` among them replaces the rows, read from inside ``data_dir``
+        (refused without it)."""
         data = self.to_dict()
+        if "sim.operator.csv" in updates and "sim.operator.rows" not in updates:
+            del data["sim"]["operator"]["rows"]
         errors: list[tuple[str, str]] = []
         for key, value in updates.items():
             parts = key.split(".")
@@ -672,7 +972,7 @@ class ParameterSet:
                 node[parts[-1]] = value
         if errors:
             raise ParameterError(errors)
-        return ParameterSet.from_dict(data)
+        return ParameterSet.from_dict(data, data_dir=data_dir)
 
     def __repr__(self) -> str:
         return f"ParameterSet(name={self.name!r}, hash={self.hash[:12]})"
@@ -761,12 +1061,15 @@ def describe() -> list[tuple[str, str, str, str, str]]:
             hint = hints[f.name]
             if dataclasses.is_dataclass(hint):
                 walk(hint, f"{path}{f.name}.")  # type: ignore[arg-type]
-            elif typing.get_origin(hint) is tuple:
+            elif typing.get_origin(hint) is tuple and dataclasses.is_dataclass(typing.get_args(hint)[0]):
                 walk(typing.get_args(hint)[0], f"{path}{f.name}[].")
             elif f.metadata:
                 m = f.metadata
                 rule = _rule_text(m) or ("one of " + ", ".join(m["choices"]) if m["choices"] else "")
-                rows.append((f"{path}{f.name}", repr(f.default), m["unit"], rule, m["source"]))
+                if m.get("max_items") is not None:
+                    rule = f"array of at most {m['max_items']}" + (f", each {rule}" if rule else "")
+                default = "[]" if f.default == () else repr(f.default)
+                rows.append((f"{path}{f.name}", default, m["unit"], rule, m["source"]))
 
     walk(_Body, "")
     return rows

@@ -4,17 +4,28 @@
 script (:mod:`hapticbox.target.device.operator`): θ_i is interpolated
 linearly between breakpoints, ω_i is the segment's slope, the grasp flag is
 the one of the segment's first row, and the last row is held (ω_i = 0).
-:meth:`PiecewiseScript.write_csv` writes it as such a file, so a sequential
+
+Like the simulator's, it is a table, never a path: at most
+:data:`~hapticbox.common.params.MAX_OPERATOR_ROWS` finite rows.
+:meth:`PiecewiseScript.settings` gives it as ``sim.operator.*`` overrides
+(``script = "csv"`` and the rows), so a sequential
 :class:`~hapticbox.target.loop.loop.Loop` on a
-:class:`~hapticbox.target.device.sim.SimDevice` (``sim.operator.script =
-"csv"``) follows the same intended angle as the batch.
+:class:`~hapticbox.target.device.sim.SimDevice` follows the same intended
+angle as the batch; :meth:`PiecewiseScript.from_rows` builds one from a set's
+``sim.operator.rows``. :meth:`PiecewiseScript.write_csv` still writes a CSV
+file for a user's own set (read beside the set file by
+:meth:`~hapticbox.common.params.ParameterSet.load`).
 """
 
 from __future__ import annotations
 
 import bisect
+import math
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
+
+from hapticbox.common.params import MAX_OPERATOR_ROWS, OperatorRows
 
 
 class PiecewiseScript:
@@ -23,11 +34,39 @@ class PiecewiseScript:
     def __init__(self, rows: Sequence[tuple[float, float, bool]]) -> None:
         if not rows:
             raise ValueError("a script needs at least one row")
+        if len(rows) > MAX_OPERATOR_ROWS:
+            raise ValueError(f"a script has at most {MAX_OPERATOR_ROWS} rows, not {len(rows)}")
         self.t = [float(r[0]) for r in rows]
         self.theta = [float(r[1]) for r in rows]
         self.grasped = [bool(r[2]) for r in rows]
+        if not all(math.isfinite(x) for x in self.t + self.theta):
+            raise ValueError("script times and angles must be finite")
         if any(b <= a for a, b in zip(self.t, self.t[1:], strict=False)):
             raise ValueError("script times must increase")
+
+    @classmethod
+    def from_rows(cls, rows: OperatorRows) -> PiecewiseScript:
+        """The script of a set's ``sim.operator.rows`` (no grasp column: always grasped)."""
+        grasped = rows.grasped if rows.grasped else (True,) * len(rows.t)
+        if len(rows.theta) != len(rows.t) or len(grasped) != len(rows.t):
+            raise ValueError("t, theta and grasped need one value per row")
+        return cls(list(zip(rows.t, rows.theta, grasped, strict=True)))
+
+    def rows(self) -> OperatorRows:
+        """The script as a set's ``sim.operator.rows``."""
+        return OperatorRows(tuple(self.t), tuple(self.theta), tuple(self.grasped))
+
+    def settings(self) -> dict[str, Any]:
+        """``sim.operator.*`` overrides that run this script on the simulator
+        (``ParameterSet.with_values``)."""
+        return {
+            "sim.operator.script": "csv",
+            "sim.operator.rows": {
+                "t": list(self.t),
+                "theta": list(self.theta),
+                "grasped": list(self.grasped),
+            },
+        }
 
     def __call__(self, t: float) -> tuple[float, float, bool]:
         i = bisect.bisect_right(self.t, t) - 1
@@ -39,7 +78,7 @@ class PiecewiseScript:
         return self.theta[i] + slope * (t - self.t[i]), slope, self.grasped[i]
 
     def write_csv(self, path: str | Path) -> Path:
-        """The script as a ``csv`` operator file (columns t, theta, grasped)."""
+        """The script as a CSV file (columns t, theta, grasped) for a user's set file."""
         p = Path(path)
         lines = ["t,theta,grasped"]
         lines += [f"{t!r},{th!r},{int(g)}" for t, th, g in zip(self.t, self.theta, self.grasped, strict=True)]

@@ -27,20 +27,27 @@ regions        the estimator bench's profile, in 10 s cycles: 1 s standstill,
                4 s out and back at low velocity (peak 0.2 rad/s, 0.25 rad),
                1 s standstill, 3 s at high
                velocity (peak 8 rad/s), 1 s standstill
-csv            a user file: columns t (s), theta (rad) and optionally grasped
-               (0/1), interpolated linearly; held at its last row
+csv            a user table, ``sim.operator.rows``: t (s), theta (rad) and optionally
+               grasped, interpolated linearly; held at its last row
 =============  =================================================================
+
+The ``csv`` script opens no file: the table is in the set
+(:class:`~hapticbox.common.params.OperatorRows`, at most
+:data:`~hapticbox.common.params.MAX_OPERATOR_ROWS` rows). A CSV file the user
+names (``sim.operator.csv``) is read into those rows when the set is loaded,
+on the user's machine or from inside the target's ``--data-dir``
+(:mod:`hapticbox.common.params`); the loop process, which builds this
+script, never sees a path.
 """
 
 from __future__ import annotations
 
 import bisect
-import csv
 import math
 from collections.abc import Callable
-from pathlib import Path
 
 from hapticbox.common.errors import ParameterError
+from hapticbox.common.params import MAX_OPERATOR_ROWS, OperatorRows
 
 TWO_PI = 2.0 * math.pi
 
@@ -126,34 +133,25 @@ def _demo(t: float) -> Intent:
     return 0.0, 0.0, False
 
 
-class _CsvScript:
-    def __init__(self, path: str) -> None:
-        try:
-            with open(Path(path), newline="") as f:
-                rows = [r for r in csv.DictReader(f)]
-        except OSError as e:
-            raise ParameterError([("sim.operator.csv", f"cannot read {path!r}: {e.strerror}")]) from None
-        if not rows or "t" not in rows[0] or "theta" not in rows[0]:
-            raise ParameterError([("sim.operator.csv", f"{path!r} needs columns t and theta")])
-        self.t, self.theta, self.grasped = [], [], []
-        for line, r in enumerate(rows, start=2):  # line 1 is the header
-            try:
-                self.t.append(float(r["t"]))
-                self.theta.append(float(r["theta"]))
-                self.grasped.append(float(r.get("grasped") or 1.0) != 0.0)
-            except (ValueError, TypeError):  # TypeError: a short row leaves a cell None
-                raise ParameterError(
-                    [
-                        (
-                            "sim.operator.csv",
-                            f"{path!r} line {line}: t and theta must be numbers, got {dict(r)}",
-                        )
-                    ]
-                ) from None
+class _TableScript:
+    """``sim.operator.rows``, interpolated (checked again here: a script can be built by hand)."""
+
+    def __init__(self, rows: OperatorRows | None) -> None:
+        field = "sim.operator.rows"
+        if rows is None or not rows.t:
+            raise ParameterError([(field, "script = 'csv' needs rows: t = [...], theta = [...]")])
+        n = len(rows.t)
+        if n > MAX_OPERATOR_ROWS:
+            raise ParameterError([(field, f"{n} rows: at most {MAX_OPERATOR_ROWS}")])
+        if len(rows.theta) != n or (rows.grasped and len(rows.grasped) != n):
+            raise ParameterError([(field, "t, theta and grasped (when given) need one value per row")])
+        self.t = [float(x) for x in rows.t]
+        self.theta = [float(x) for x in rows.theta]
+        self.grasped = [bool(g) for g in rows.grasped] if rows.grasped else [True] * n
         if any(b <= a for a, b in zip(self.t, self.t[1:], strict=False)) or not all(
             math.isfinite(x) for x in self.t + self.theta
         ):
-            raise ParameterError([("sim.operator.csv", f"{path!r}: t must increase, values finite")])
+            raise ParameterError([(field, "t must increase, values finite")])
 
     def __call__(self, t: float) -> Intent:
         i = bisect.bisect_right(self.t, t) - 1
@@ -181,9 +179,9 @@ _SCRIPTS: dict[str, Callable[[float], Intent]] = {
 class OperatorScript:
     """θ_i(t), ω_i(t) and grasp state of a named script, scaled by ``scale``."""
 
-    def __init__(self, name: str, scale: float = 1.0, csv_path: str = "") -> None:
+    def __init__(self, name: str, scale: float = 1.0, rows: OperatorRows | None = None) -> None:
         if name == "csv":
-            self._fn: Callable[[float], Intent] = _CsvScript(csv_path)
+            self._fn: Callable[[float], Intent] = _TableScript(rows)
         elif name in _SCRIPTS:
             self._fn = _SCRIPTS[name]
         else:

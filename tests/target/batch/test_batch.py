@@ -19,10 +19,28 @@ def test_piecewise_script_matches_the_simulators_csv_script(tmp_path: object) ->
     from pathlib import Path
 
     sc = PiecewiseScript([(0.0, 0.0, True), (0.1, 0.0, True), (0.15, 0.2, False), (5.0, 0.2, False)])
-    path = sc.write_csv(Path(str(tmp_path)) / "s.csv")
-    ref = OperatorScript("csv", 1.0, str(path))
+    # as rows in a set (what the loop process gets), and through a CSV beside a user's set file
+    via_rows = ParameterSet.default().with_values(sc.settings()).sim.operator
+    sc.write_csv(Path(str(tmp_path)) / "s.csv")
+    (Path(str(tmp_path)) / "set.toml").write_text('[sim.operator]\nscript = "csv"\ncsv = "s.csv"\n')
+    via_file = ParameterSet.load(Path(str(tmp_path)) / "set.toml").sim.operator
+    assert via_rows.rows == via_file.rows == sc.rows()
+    assert via_rows.csv == via_file.csv == ""
+    ref = OperatorScript("csv", 1.0, via_rows.rows)
+    back = PiecewiseScript.from_rows(via_file.rows)
     for t in np.linspace(0.0, 0.3, 301):
-        assert sc(float(t)) == ref(float(t))
+        assert sc(float(t)) == ref(float(t)) == back(float(t))
+
+
+def test_piecewise_script_is_bounded_and_finite() -> None:
+    from hapticbox.common.params import MAX_OPERATOR_ROWS
+
+    with pytest.raises(ValueError, match=f"at most {MAX_OPERATOR_ROWS} rows"):
+        PiecewiseScript([(float(i), 0.0, True) for i in range(MAX_OPERATOR_ROWS + 1)])
+    with pytest.raises(ValueError, match="finite"):
+        PiecewiseScript([(0.0, float("nan"), True)])
+    with pytest.raises(ValueError, match="increase"):
+        PiecewiseScript([(1.0, 0.0, True), (0.5, 0.0, True)])
 
 
 @pytest.mark.parametrize("mode", ["impedance", "impedance-ff", "admittance"])

@@ -13,7 +13,12 @@ from hapticbox.target.control import environment, modes
 from hapticbox.target.estimation.base import Estimate
 from hapticbox.target.loop.telemetry import INDEX
 
-from .conftest import hold_csv, make_loop
+from .conftest import make_loop
+
+
+def _hold_rows(angle: float) -> dict[str, list[float]]:
+    """An operator script, as rows in the set, that holds the knob at ``angle`` rad."""
+    return {"t": [0.0, 1000.0], "theta": [angle, angle]}
 
 
 def _settle(tmp_path: Path, mode: str, k: float, angle: float = 0.3, **extra: object):  # type: ignore[no-untyped-def]
@@ -22,7 +27,7 @@ def _settle(tmp_path: Path, mode: str, k: float, angle: float = 0.3, **extra: ob
             "controller.mode": mode,
             "environment.stiffness": k,
             "sim.operator.script": "csv",
-            "sim.operator.csv": hold_csv(tmp_path, angle),
+            "sim.operator.rows": _hold_rows(angle),
             "sim.operator.grasp_stiffness": 20.0,
             "sim.operator.grasp_damping": 0.5,
             **extra,

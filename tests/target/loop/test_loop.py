@@ -13,7 +13,12 @@ from hapticbox.target.loop.loop import Loop
 from hapticbox.target.loop.telemetry import CHANNELS, INDEX, TelemetryRing
 from hapticbox.target.safety.layer import Fault, SafetyState
 
-from .conftest import hold_csv, make_loop
+from .conftest import make_loop
+
+
+def _hold_rows(angle: float) -> dict[str, list[float]]:
+    """An operator script, as rows in the set, that holds the knob at ``angle`` rad."""
+    return {"t": [0.0, 1000.0], "theta": [angle, angle]}
 
 
 def test_virtual_clock_is_deterministic() -> None:
@@ -185,7 +190,7 @@ def _admittance_held(tmp_path: Path, angle: float) -> Loop:
             "environment.damping": 0.05,
             "environment.inertia": 0.001,
             "sim.operator.script": "csv",
-            "sim.operator.csv": hold_csv(tmp_path, angle),
+            "sim.operator.rows": _hold_rows(angle),
         }
     )
 
