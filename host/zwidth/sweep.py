@@ -22,10 +22,8 @@ import math
 import multiprocessing
 import os
 import sys
-import tempfile
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -34,6 +32,7 @@ from hapticbox.common.params import ParameterSet, Scalar
 from hapticbox.host.zwidth import cases as casemod
 from hapticbox.host.zwidth.criterion import Accumulator, Metrics
 from hapticbox.target.batch.loop import BatchLoop
+from hapticbox.target.batch.script import PiecewiseScript
 
 Array = npt.NDArray[np.float64]
 Progress = Callable[[str], None]
@@ -66,7 +65,9 @@ class Config:
             case.name, f"{case.name} with J_h={J:g}, B_g={B:g}, K_g={K:g}", J, B, K, case.release
         )
 
-    def pset(self, cell: Mapping[str, float] | None = None, script_csv: str | None = None) -> ParameterSet:
+    def pset(
+        self, cell: Mapping[str, float] | None = None, script: PiecewiseScript | None = None
+    ) -> ParameterSet:
         """The parameter set of this configuration (and of one cell, if given)."""
         case = self.operator()
         values: dict[str, Any] = {
@@ -86,9 +87,8 @@ class Config:
             values["environment.stiffness"] = float(cell["k"])
             values["environment.damping"] = float(cell["b"])
             values["environment.inertia"] = float(cell["I"])
-        if script_csv is not None:
-            values["sim.operator.script"] = "csv"
-            values["sim.operator.csv"] = script_csv
+        if script is not None:  # the script as rows in the set: no file
+            values.update(script.settings())
         values.update(self.overrides)
         return ParameterSet.default().with_values(values)
 
@@ -204,16 +204,13 @@ def run_sequential(
     from hapticbox.target.loop.telemetry import INDEX, TelemetryRing
     from hapticbox.target.safety.layer import SafetyState
 
-    case = cfg.operator()
-    with tempfile.TemporaryDirectory() as d:
-        path = case.script().write_csv(Path(d) / "script.csv")
-        pset = cfg.pset(cell, str(path))
-        period = 1.0 / pset.loop.rate
-        ticks = round(cfg.seconds / period)
-        dev = SimDevice(pset.sim, period=period)
-        loop = Loop(dev, pset, ring=TelemetryRing(capacity=ticks + 1))
-        loop.start()
-        loop.run(ticks=ticks)
+    pset = cfg.pset(cell, cfg.operator().script())
+    period = 1.0 / pset.loop.rate
+    ticks = round(cfg.seconds / period)
+    dev = SimDevice(pset.sim, period=period)
+    loop = Loop(dev, pset, ring=TelemetryRing(capacity=ticks + 1))
+    loop.start()
+    loop.run(ticks=ticks)
     rows = loop.ring.latest(ticks)
     acc = Accumulator(1, cfg.seconds, period, loop.safety.limit)
     for r in rows:

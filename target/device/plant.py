@@ -121,7 +121,7 @@ class PlantModel:
         self.params = sim
         self.seed = sim.seed
         self.substeps = p.substeps
-        self.script = OperatorScript(op.script, op.scale, op.csv)
+        self.script = OperatorScript(op.script, op.scale, op.rows)
         self.hand_inertia = op.hand_inertia
         self.grasp_k = op.grasp_stiffness
         self.grasp_b = op.grasp_damping
