@@ -6,19 +6,98 @@ liveliness token, queryables for the parameter set, deploys and commands,
 and publications of telemetry, status and events (see
 :mod:`hapticbox.target.net.node`). It runs until SIGINT or SIGTERM, then
 stops the loop with the outputs safe and withdraws its token.
+
+Shutdown is bounded. SIGTERM, SIGINT and SIGHUP end the daemon within
+:data:`SHUTDOWN_DEADLINE` seconds whatever it is doing: the loop is stopped first
+(zero torque), then the network face; if that has not finished by the deadline
+(or on a second signal), the loop process is terminated (it zeroes its
+outputs on SIGTERM), killed if need be, and the daemon exits at once. Output
+that cannot be written (a closed pipe on stdout) is dropped, never a reason to
+stop or to hang; and once the safe shutdown is done, the process does not wait
+for threads the Zenoh runtime may have left behind.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import signal
 import sys
 import threading
+import time
 from collections.abc import Sequence
+from typing import Any, TextIO
 
 from hapticbox.common import __version__
 from hapticbox.common.errors import HapticBoxError
 from hapticbox.common.params import ParameterSet
+
+#: seconds from a stop signal to the end of the process, at most (issue 14: 2 s)
+SHUTDOWN_DEADLINE = 1.8
+#: the signals that stop the daemon
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
+
+
+def _say(text: str, stream: TextIO | None = None) -> None:
+    """Print a line; a stream that cannot take it (a reader gone) is dropped, not raised."""
+    out = stream if stream is not None else sys.stdout
+    try:
+        print(text, file=out, flush=True)
+    except (OSError, ValueError):
+        with contextlib.suppress(OSError):
+            devnull = open(os.devnull, "w")  # noqa: SIM115 - lives as long as the process
+            if out is sys.stderr:
+                sys.stderr = devnull
+            else:
+                sys.stdout = devnull
+
+
+class _Shutdown:
+    """A stop signal's deadline: past it (or on a second signal) the loop is forced down and the
+    process exits, whatever the rest of the shutdown is waiting for."""
+
+    def __init__(self, deadline: float = SHUTDOWN_DEADLINE) -> None:
+        self.deadline = deadline
+        self.requested = threading.Event()
+        self.loop_pid: int | None = None
+        self.segment = ""  # the loop's shared-memory segment, unlinked if the shutdown is forced
+        self._armed = False
+
+    def on_signal(self, signum: int, _frame: Any) -> None:
+        if self.requested.is_set():  # a second signal: now
+            self.force(f"second signal {signal.Signals(signum).name}")
+        self.requested.set()
+        if not self._armed:
+            self._armed = True
+            threading.Thread(target=self._watch, name="hbox-shutdown-deadline", daemon=True).start()
+
+    def _watch(self) -> None:
+        time.sleep(self.deadline)  # a deadline, not a wait for anything: the process ends here
+        self.force(f"shutdown took over {self.deadline:g} s")
+
+    def force(self, why: str) -> None:
+        pid = self.loop_pid
+        if pid is not None:
+            with contextlib.suppress(OSError):
+                os.kill(pid, signal.SIGTERM)  # the loop zeroes its outputs and exits
+            for _ in range(100):
+                try:
+                    if os.waitpid(pid, os.WNOHANG)[0] == pid:
+                        break
+                except ChildProcessError:
+                    break
+                time.sleep(0.001)
+            else:
+                with contextlib.suppress(OSError):
+                    os.kill(pid, signal.SIGKILL)
+        if self.segment:
+            from hapticbox.target.loop.process import SHM_DIR
+
+            with contextlib.suppress(OSError):
+                (SHM_DIR / self.segment).unlink()
+        _say(f"hbox-target: {why}: loop process ended, exiting now", sys.stderr)
+        os._exit(3)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -56,18 +135,33 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def main(argv: Sequence[str] | None = None, *, exit_guard: bool = True) -> int:
+    """Run the daemon until a stop signal; its exit status.
+
+    With ``exit_guard`` (the console script), once the safe shutdown is done the process ends
+    within :data:`SHUTDOWN_DEADLINE` s even if a thread of the Zenoh runtime would keep the
+    interpreter waiting (seen: the main thread stuck in ``threading._shutdown``).
+    """
     args = build_parser().parse_args(argv)
+    served = threading.Event()
     try:
-        return _run(args)
+        rc = _run(args, served)
     except HapticBoxError as e:
-        print(f"hbox-target: error: {e}", file=sys.stderr)
-        return 2
+        _say(f"hbox-target: error: {e}", sys.stderr)
+        rc = 2
+    if exit_guard and served.is_set():
+        with contextlib.suppress(Exception):
+            sys.stdout.flush()
+            sys.stderr.flush()
+        guard = threading.Timer(SHUTDOWN_DEADLINE, os._exit, args=(rc,))
+        guard.daemon = True
+        guard.start()
+    return rc
 
 
-def _run(args: argparse.Namespace) -> int:
+def _run(args: argparse.Namespace, served: threading.Event) -> int:
     from hapticbox.common.keys import DeviceKeys
-    from hapticbox.common.netconfig import endpoints_of, target_config
+    from hapticbox.common.netconfig import target_config
     from hapticbox.target.net.node import TargetNode
     from hapticbox.target.service import TargetDaemon
 
@@ -86,52 +180,59 @@ def _run(args: argparse.Namespace) -> int:
             substeps = max(substeps, math.ceil(10000.0 / args.rate))
         pset = pset.with_values({"loop.rate": args.rate, "sim.plant.substeps": substeps})
     config = target_config(args.zenoh, listen=args.listen)
-    stop = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    shutdown = _Shutdown()
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, shutdown.on_signal)
     daemon = TargetDaemon(args.id, pset, realtime=args.clock == "realtime")
-    daemon.start()
+    node = None
     try:
+        daemon.start()
+        shutdown.loop_pid, shutdown.segment = daemon.loop.pid, daemon.loop.segment
+        served.set()  # from here on a zenoh runtime exists: the exit guard applies
         node = TargetNode(config, args.id, daemon)
-    except BaseException:
-        daemon.close()
-        raise
-    daemon.publish_telemetry = node.publish_telemetry
-    daemon.publish_event = node.publish_event
-    listen, _ = endpoints_of(config)
-    print(
-        f"hbox-target {args.id}: ready at {pset.loop.rate:g} Hz, {args.clock} clock, "
-        f"listening on {', '.join(listen) or '(nothing)'}; set {pset.name or '(default)'} "
-        f"{pset.hash[:12]}",
-        flush=True,
-    )
-    info = daemon.loop.device_info
-    if info is not None:
-        print(
-            f"hbox-target {args.id}: device {info.backend}"
-            f"{':' + pset.device.arg if pset.device.arg else ''}: {info.counts_per_rev:.6g} counts/rev, "
-            f"timebase {info.timebase_hz:g} Hz, {info.torque_per_volt:.6g} N·m/V, "
-            f"±{info.reference_limit:g} V (≤ {info.torque_limit:.4g} N·m)"
-            f"{', paces the loop' if info.paced else ''}",
-            flush=True,
-        )
-    for line in daemon.report:
-        print(f"hbox-target {args.id}: {line}", flush=True)
-    try:
-        while not stop.wait(0.5):
+        daemon.publish_telemetry = node.publish_telemetry
+        daemon.publish_event = node.publish_event
+        _announce(args, pset, config, daemon)
+        while not shutdown.requested.wait(0.5):
             if not daemon.loop.alive():
                 why = (
                     f"stalled (no tick for {daemon.stall_timeout:g} s) and was killed"
                     if daemon.stalled
                     else "died"
                 )
-                print(f"hbox-target {args.id}: error: the loop process {why}", file=sys.stderr)
+                _say(f"hbox-target {args.id}: error: the loop process {why}", sys.stderr)
                 return 1
     finally:
-        node.close()
-        daemon.close()
-        print(f"hbox-target {args.id}: stopped", flush=True)
+        daemon.close()  # the loop first: zero torque before anything else
+        if node is not None:
+            node.close(timeout=0.5)
+        _say(f"hbox-target {args.id}: stopped")
     return 0
+
+
+def _announce(args: argparse.Namespace, pset: ParameterSet, config: Any, daemon: Any) -> None:
+    from hapticbox.common.netconfig import endpoints_of
+
+    listen, _ = endpoints_of(config)
+    _say(
+        f"hbox-target {args.id}: ready at {pset.loop.rate:g} Hz, {args.clock} clock, "
+        f"listening on {', '.join(listen) or '(nothing)'}; set {pset.name or '(default)'} "
+        f"{pset.hash[:12]}"
+    )
+    info = daemon.loop.device_info
+    if info is not None:
+        _say(
+            f"hbox-target {args.id}: device {info.backend}"
+            f"{':' + pset.device.arg if pset.device.arg else ''}: {info.counts_per_rev:.6g} counts/rev, "
+            f"timebase {info.timebase_hz:g} Hz, {info.torque_per_volt:.6g} N·m/V, "
+            f"±{info.reference_limit:g} V (≤ {info.torque_limit:.4g} N·m)"
+            f"{', paces the loop' if info.paced else ''}"
+        )
+    for line in daemon.report:
+        _say(f"hbox-target {args.id}: {line}")
+    stale = getattr(daemon.loop, "removed_segments", [])
+    if stale:
+        _say(f"hbox-target {args.id}: removed {len(stale)} shared-memory segment(s) of dead targets")
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -68,9 +68,13 @@ class TargetDaemon:
     ) -> None:
         self.device_id = device_id
         self.version = __version__
-        self._lock = threading.Lock()  # deploys and commands; the loop never takes it
-        self._pset = pset
-        self._revision = 1
+        # Two locks, so that nothing slow stands in front of an e-stop. A deploy (validated
+        # here, compiled in the loop process: seconds, for a big set) holds only _deploy_lock;
+        # commands hold _control_lock just for a counter bump in shared memory (microseconds),
+        # and no other code takes it. params() and status() read one immutable snapshot.
+        self._deploy_lock = threading.Lock()
+        self._control_lock = threading.Lock()
+        self._current: tuple[ParameterSet, int] = (pset, 1)  # (set in force, revision), swapped whole
         self.loop: LoopProcess | LoopThread = (
             LoopThread(pset, revision=1, realtime=realtime, capacity=capacity)
             if in_process
@@ -99,6 +103,10 @@ class TargetDaemon:
         self._pump.start()
 
     def close(self) -> None:
+        """Stop the loop (zero torque at its next tick, before anything else), the pump, the rest."""
+        control = self.loop.control
+        if control is not None and self.loop.alive():
+            control.exit()
         self._stop.set()
         if self._pump.is_alive():
             self._pump.join(2.0)
@@ -110,46 +118,56 @@ class TargetDaemon:
         return self.loop.report
 
     # --- TargetService -------------------------------------------------------------
+    @property
+    def _pset(self) -> ParameterSet:
+        return self._current[0]
+
+    @property
+    def _revision(self) -> int:
+        return self._current[1]
+
     def params(self) -> ParamsMessage | None:
-        with self._lock:
-            return ParamsMessage(self._pset.to_toml(), self._revision, self._pset.hash)
+        pset, rev = self._current
+        return ParamsMessage(pset.to_toml(), rev, pset.hash)
 
     def deploy(self, toml_text: str) -> Reply:
-        with self._lock:
+        with self._deploy_lock:  # one deploy at a time; commands never wait for it
+            old, rev = self._current
             try:
                 # a set file that names no device is deployed to this target's own
-                pset = ParameterSet.from_toml(toml_text, device=self._pset.device)
-                self.loop.deploy(pset, self._revision + 1)
+                pset = ParameterSet.from_toml(toml_text, device=old.device)
+                self.loop.deploy(pset, rev + 1)
             except ParameterError as e:
-                return Reply.from_parameter_error(e, revision=self._revision)
+                return Reply.from_parameter_error(e, revision=rev)
             except HapticBoxError as e:
-                return Reply.failure(str(e), revision=self._revision)
-            self._revision += 1
-            self._pset = pset
-            rev = self._revision
+                return Reply.failure(str(e), revision=rev)
+            rev += 1
+            self._current = (pset, rev)
         self.publish_event(
             Event(self.device_id, "deploy", f"revision {rev} {pset.name} {pset.hash[:12]}", self._t)
         )
         return Reply.success(rev, f"deployed revision {rev}")
 
     def command(self, command: Command) -> Reply:
+        """A counter bump in the loop's control block, behind nothing slower than another bump:
+        an e-stop is taken at the loop's next tick whatever a deploy is doing."""
         kind = command.kind
-        if not self.loop.alive():
+        c = self.loop.control
+        if c is None or not self.loop.alive():
             return Reply.failure("the loop process is not running", revision=self._revision)
-        with self._lock:
-            c = self.loop.control
-            if kind is CommandKind.HEARTBEAT:
+        with self._control_lock:
+            if kind is CommandKind.ESTOP:
+                c.estop()
+            elif kind is CommandKind.HEARTBEAT:
                 c.heartbeat()
             elif kind is CommandKind.START:
                 c.heartbeat()
                 c.start()
             elif kind is CommandKind.STOP:
                 c.stop()
-            elif kind is CommandKind.ESTOP:
-                c.estop()
             elif kind is CommandKind.RESET:
                 c.reset()
-            rev = self._revision
+        rev = self._revision
         if kind is not CommandKind.HEARTBEAT:
             self.publish_event(Event(self.device_id, str(kind), f"from {command.host_id}", self._t))
         return Reply.success(rev, f"{kind} sent")
@@ -177,8 +195,8 @@ class TargetDaemon:
             faults += ("loop process stalled",)
         if not self.loop.alive():
             faults += ("loop process not running",)
-        with self._lock:
-            rev, digest = self._revision, self._pset.hash
+        pset, rev = self._current
+        digest = pset.hash
         return Status(self.device_id, self._state.name.lower(), rev, digest, faults, stats, self._t)
 
     # --- telemetry pump ----------------------------------------------------------------

@@ -39,7 +39,15 @@ from hapticbox.target.estimation import registry
 from hapticbox.target.estimation.base import EncoderSpec, Estimator
 from hapticbox.target.estimation.transducer import TransducerFilter
 from hapticbox.target.loop.clock import PacedClock, RealtimeClock, VirtualClock
-from hapticbox.target.loop.telemetry import INDEX, MAX_LATENESS, MISSES, TICKS, TelemetryRing
+from hapticbox.target.loop.telemetry import (
+    ESTOP_AT,
+    ESTOPS,
+    INDEX,
+    MAX_LATENESS,
+    MISSES,
+    TICKS,
+    TelemetryRing,
+)
 from hapticbox.target.safety.layer import Fault, SafetyLayer, SafetyState
 
 MODE_CODES = {"impedance": 0, "impedance-ff": 1, "admittance": 2}
@@ -265,6 +273,7 @@ class Loop:
         self.safety = SafetyLayer(device, pset.safety, self.period, pset.controller.switch_ramp)
         self.ring = ring if ring is not None else TelemetryRing()
         self.ticks = 0
+        self.estops = 0  # e-stop commands taken
         self.misses = 0
         self.consecutive_misses = 0
         self.max_lateness = 0.0
@@ -340,7 +349,8 @@ class Loop:
         b = self.bundle
         ctl = self._ctl
         seen = self._seen
-        if ctl[ESTOP] != seen[ESTOP]:
+        estop = ctl[ESTOP] != seen[ESTOP]
+        if estop:
             # an e-stop wins: a reset or start that arrived in the same tick is dropped
             seen[ESTOP] = ctl[ESTOP]
             seen[RESET] = ctl[RESET]
@@ -392,6 +402,10 @@ class Loop:
             self.max_lateness = late
             self.ring.flat[MAX_LATENESS] = late
         out = safety.apply(now, tau, est.velocity, r)  # safety → write
+        if estop:  # when the e-stop's zero reached the device, on the machine's monotonic clock
+            self.estops += 1
+            self.ring.flat[ESTOP_AT] = time.perf_counter()
+            self.ring.flat[ESTOPS] = self.estops
         if pc is not None:
             pc.written(out)  # the torque held until the next tick: the motor port's τ_out
 

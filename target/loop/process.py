@@ -24,6 +24,11 @@ Both are reported with the clock's settings.
 If the parent dies, the child gets SIGTERM (``PR_SET_PDEATHSIG``) and ends
 its loop with the outputs safe; if the child dies, the parent sees it
 (:meth:`LoopProcess.alive`).
+
+The segment is named ``hbox-<parent pid>-<random>`` (``/dev/shm`` on Linux).
+The parent unlinks it on close; a process group killed with SIGKILL cannot, so
+each new :class:`LoopProcess` first removes the segments of this user whose
+parent is gone (:func:`remove_stale_segments`).
 """
 
 from __future__ import annotations
@@ -33,10 +38,12 @@ import ctypes
 import multiprocessing
 import multiprocessing.connection
 import os
+import secrets
 import signal
 import sys
 import threading
 from multiprocessing import shared_memory
+from pathlib import Path
 from typing import Any, cast
 
 from hapticbox.common.errors import LoopProcessError, ParameterError
@@ -50,6 +57,47 @@ _CONTROL_BYTES = 8 * CONTROL_SLOTS
 #: the loop process's GIL switch interval, s (CPython's default is 5 ms)
 SWITCH_INTERVAL = 100e-6
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
+
+
+#: where POSIX shared memory lives on Linux, and the prefix of this module's segments
+SHM_DIR = Path("/dev/shm")
+SEGMENT_PREFIX = "hbox-"
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
+
+
+def remove_stale_segments(directory: Path = SHM_DIR) -> list[str]:
+    """Unlink this user's loop segments whose creating process is gone; their names.
+
+    A segment is ``hbox-<pid>-<hex>``; one is stale when no process ``pid`` exists (a pid
+    reused by another process keeps its segment: never remove one that may be in use).
+    """
+    removed: list[str] = []
+    uid = os.getuid()
+    try:
+        entries = list(directory.iterdir())
+    except OSError:
+        return removed
+    for path in entries:
+        parts = path.name.split("-")
+        if len(parts) != 3 or path.name[: len(SEGMENT_PREFIX)] != SEGMENT_PREFIX or not parts[1].isdigit():
+            continue
+        try:
+            if path.lstat().st_uid != uid or _pid_alive(int(parts[1])):
+                continue
+            path.unlink()
+        except OSError:
+            continue
+        removed.append(path.name)
+    return removed
 
 
 def _set_pdeathsig() -> None:
@@ -147,7 +195,13 @@ class LoopProcess:
         self, pset: ParameterSet, *, revision: int = 1, realtime: bool = True, capacity: int = 1 << 15
     ) -> None:
         self.capacity = capacity
-        self._shm = shared_memory.SharedMemory(create=True, size=_CONTROL_BYTES + ring_bytes(capacity))
+        #: stale segments of dead targets removed before this one was made
+        self.removed_segments = remove_stale_segments()
+        self._shm = shared_memory.SharedMemory(
+            name=f"{SEGMENT_PREFIX}{os.getpid()}-{secrets.token_hex(6)}",
+            create=True,
+            size=_CONTROL_BYTES + ring_bytes(capacity),
+        )
         buf = cast(memoryview, self._shm.buf)
         self.control = LoopControl(buf[:_CONTROL_BYTES])
         self.ring = TelemetryRing(capacity, buf[_CONTROL_BYTES:])
@@ -167,7 +221,11 @@ class LoopProcess:
         )
 
     def start(self, timeout: float = 30.0) -> None:
-        self._proc.start()
+        try:
+            self._proc.start()
+        except BaseException:  # e.g. from a daemonic process: the segment is not left behind
+            self.close()
+            raise
         if not self._conn.poll(timeout):
             self.close()
             raise LoopProcessError(f"loop process did not start within {timeout:g} s")
@@ -183,6 +241,16 @@ class LoopProcess:
 
     def alive(self) -> bool:
         return self._proc.is_alive()
+
+    @property
+    def segment(self) -> str:
+        """The shared-memory segment's name (a file in :data:`SHM_DIR` on Linux)."""
+        return str(self._shm.name).lstrip("/")
+
+    @property
+    def pid(self) -> int | None:
+        """The loop process's pid (None before it is started)."""
+        return self._proc.pid
 
     def kill(self) -> None:
         """SIGKILL the loop process (it stopped ticking: it cannot be asked to stop)."""

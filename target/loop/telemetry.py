@@ -51,6 +51,9 @@ N_CHANNELS: Final = len(CHANNELS)
 #: float64 slots before the rows: the committed row count, then loop counters.
 HEADER_SLOTS: Final = 8
 SEQ, MISSES, MAX_LATENESS, TICKS = 0, 1, 2, 3
+#: e-stop commands the loop has taken, and the ``time.perf_counter()`` (CLOCK_MONOTONIC, one
+#: clock for every process of the machine) at which the last one's zero torque was written
+ESTOPS, ESTOP_AT = 4, 5
 
 
 def ring_bytes(capacity: int) -> int:
@@ -62,7 +65,7 @@ class TelemetryRing:
     """``capacity`` rows of :data:`CHANNELS` float64, over a buffer that may be shared memory.
 
     Layout (float64): ``HEADER_SLOTS`` header slots (``[SEQ]`` = rows committed,
-    ``[MISSES]``, ``[MAX_LATENESS]``, ``[TICKS]``), then the rows. The writer
+    ``[MISSES]``, ``[MAX_LATENESS]``, ``[TICKS]``, ``[ESTOPS]``, ``[ESTOP_AT]``), then the rows. The writer
     stores a row, then the new ``SEQ``; a reader in another thread or process
     reads ``SEQ`` first, then the rows below it. ``attach=True`` maps an
     existing ring without clearing it.

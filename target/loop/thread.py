@@ -56,6 +56,10 @@ class LoopThread:
             raise LoopProcessError(f"loop thread did not start: {self._error!r}")
         self.report = list(self.loop.clock.report)
 
+    #: no process of its own, no shared segment (see LoopProcess.pid and .segment)
+    pid: int | None = None
+    segment = ""
+
     def alive(self) -> bool:
         return self._thread.is_alive()
 

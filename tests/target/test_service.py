@@ -1,14 +1,17 @@
-"""The target daemon's service: a stuck loop process is noticed and killed."""
+"""The target daemon's service: a stuck loop process is noticed and killed; an e-stop never waits."""
 
 from __future__ import annotations
 
 import os
 import signal
 import threading
+import time
+from typing import Any
 
-from hapticbox.common.messages import Event
+from hapticbox.common.messages import Command, CommandKind, Event
 from hapticbox.common.params import ParameterSet
 from hapticbox.target.loop.process import LoopProcess
+from hapticbox.target.loop.telemetry import ESTOP_AT, ESTOPS
 from hapticbox.target.service import TargetDaemon
 
 
@@ -43,4 +46,58 @@ def test_a_loop_process_that_stops_ticking_is_killed_and_reported() -> None:
         assert "loop process stalled" in faults
         assert "loop process not running" in faults
     finally:
+        daemon.close()
+
+
+def _in_thread(fn: Any, *args: Any) -> tuple[threading.Thread, list[Any]]:
+    out: list[Any] = []
+    t = threading.Thread(target=lambda: out.append(fn(*args)), daemon=True)
+    t.start()
+    return t, out
+
+
+def test_an_estop_is_taken_while_a_deploy_is_still_being_compiled() -> None:
+    """Issue 14: an e-stop waited 9.5 s behind a slow deploy (one daemon lock for both)."""
+    daemon = TargetDaemon("estop", ParameterSet.default(), realtime=False)
+    daemon.start()
+    try:
+        inside, release = threading.Event(), threading.Event()
+        real_deploy = daemon.loop.deploy
+
+        def slow_deploy(pset: ParameterSet, revision: int, timeout: float = 10.0) -> None:
+            inside.set()  # the deploy is in the loop's compile, and stays there until released
+            release.wait(60.0)
+            real_deploy(pset, revision, timeout)
+
+        daemon.loop.deploy = slow_deploy  # type: ignore[method-assign]
+        toml = ParameterSet.default().with_values({"environment.stiffness": 50.0}).to_toml()
+        deployer, deployed = _in_thread(daemon.deploy, toml)
+        assert inside.wait(30.0)
+        header = daemon.loop.ring.header
+        before = header[ESTOPS]
+        t_sent = time.perf_counter()
+        sender, replies = _in_thread(daemon.command, Command(CommandKind.ESTOP, "test", 1))
+        sender.join(30.0)  # a command that waits for the deploy fails here, not by hanging
+        assert not sender.is_alive()
+        assert replies[0].ok, replies
+        # the loop takes it (zero torque written) while the deploy is still held
+        for _ in range(30_000):
+            if header[ESTOPS] > before or release.is_set():
+                break
+            time.sleep(0.001)
+        assert header[ESTOPS] == before + 1
+        assert not release.is_set()
+        assert header[ESTOP_AT] > t_sent
+        # status and params answer too, from the set still in force
+        params = daemon.params()
+        assert params is not None
+        assert params.revision == 1
+        assert daemon.status().revision == 1
+        release.set()
+        deployer.join(30.0)
+        assert deployed[0].ok, deployed
+        assert deployed[0].revision == 2
+        assert daemon.status().revision == 2
+    finally:
+        release.set()
         daemon.close()
