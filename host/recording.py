@@ -21,17 +21,66 @@ and by a background flusher for data left waiting when appends stop. A file
 whose writer was killed (even with SIGKILL) opens in :func:`load` with every
 sample up to the last flush; the clean-close attributes are then missing and
 :attr:`Recording.complete` is ``False``.
+
+Every dataset carries HDF5's Fletcher-32 checksum on each chunk (no
+measurable cost: 25 channels × 10^5 samples write in the same 2 s with or
+without it), so a damaged chunk of samples is detected instead of read as
+numbers; HDF5 checksums its metadata (superblock, object headers, chunk
+indexes) by itself.
+
+**A write that fails** (a full disk, ``ENOSPC``; a file-size limit,
+``EFBIG``) stops the recorder: :meth:`Recorder.append` raises a
+:class:`RecordingError` naming the file, the reason and how many samples
+are safe (those of the last successful flush), every later append raises it
+again, the background flusher stops, and :meth:`Recorder.close` closes the
+file without the summary attributes (a writer that cannot write cannot mark
+it complete). The file then reads like one whose writer was killed: every
+sample up to that flush (``ENOSPC`` measured on a 1 MiB tmpfs, ``EFBIG``
+under ``RLIMIT_FSIZE``; see ``tests/host/test_recording.py``).
+
+**Damaged files** (cut short by a copy, a crash or a full disk; bytes
+changed) never hang :func:`load` and never give a traceback: it either
+reads the whole file or raises a one-line :class:`RecordingError` naming
+the file and the damage; ``load(path, salvage=True)`` (``hbox export
+--salvage``) reads the longest prefix of samples that is intact.
+
+*Why h5py used to hang on them* (found with ``strace``: a ``pread`` that
+returns 0 bytes, then ``clock_nanosleep`` of 1, 2, 4, … ns, past 4 s after
+33 tries and still doubling). A file opened in SWMR-read mode, as a
+recording must be to read one still being written or left by a killed
+writer, makes HDF5 retry every metadata read whose checksum fails, because
+a concurrent writer may be half-way through rewriting it: 100 attempts by
+default (``H5Pset_metadata_read_attempts``), with a wait that doubles
+after each. A truncated or corrupted file fails its checksums on every
+attempt, and the 100 doubling waits add up to centuries. File locking is
+not involved (``locking=False`` was already used, and the hang is the same
+without it), nor is a looping B-tree (every metadata block is checksummed,
+so a damaged one fails before it is followed). So :func:`load` opens
+files with :data:`READ_ATTEMPTS` attempts (waits that add up to
+microseconds), set through the HDF5 library h5py itself loaded (h5py does
+not expose the call). Two more things make a cut-short file safe to read:
+SWMR-read mode skips HDF5's own "truncated file" check (the superblock's
+end-of-file address against the file's size), and reads past the end of
+the file return zeros, so chunks of samples that were cut off would read as
+zeros without an error. :func:`load` therefore compares the file's size
+with the superblock's end-of-file address itself (to name the damage), and
+checks that every chunk it reads lies inside the file (to refuse or cut
+off what is not there). A killed writer leaves the end-of-file address
+equal to the file's size (measured over 20 kills at random moments).
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import ctypes
 import datetime as _dt
 import math
+import os
 import platform
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -203,26 +252,41 @@ class Recorder:
         self._dirty = False
         self._last_flush = time.monotonic()
         self._closed = False
+        self._stop = threading.Event()
+        #: samples that were in the file at its last successful flush
+        self.flushed = 0
+        #: the write error that stopped the recorder (None while it writes)
+        self.failure: RecordingError | None = None
         try:
             self._file = h5py.File(self.path, "w", libver="latest")
         except OSError as e:
-            raise RecordingError(f"cannot create {str(self.path)!r}: {e}") from None
+            raise RecordingError(f"cannot create {str(self.path)!r}: {_reason(e)}") from None
         f = self._file
-        for k, v in self.info.attrs().items():
-            f.attrs[k] = v
-        f.attrs["channels"] = ",".join(self.channels)
-        f.attrs["gap_columns"] = ",".join(GAP_COLUMNS)
-        self._seq = f.create_dataset("seq", shape=(0,), maxshape=(None,), dtype="i8", chunks=(chunk,))
-        grp = f.create_group("channels")
-        self._ds: list[Any] = []
-        for name in self.channels:
-            ds = grp.create_dataset(name, shape=(0,), maxshape=(None,), dtype="f8", chunks=(chunk,))
-            ds.attrs["unit"] = UNITS.get(name, "")
-            self._ds.append(ds)
-        self._gaps = f.create_dataset("gaps", shape=(0, 4), maxshape=(None, 4), dtype="i8", chunks=(256, 4))
-        f.swmr_mode = True
-        f.flush()
-        self._stop = threading.Event()
+        try:
+            for k, v in self.info.attrs().items():
+                f.attrs[k] = v
+            f.attrs["channels"] = ",".join(self.channels)
+            f.attrs["gap_columns"] = ",".join(GAP_COLUMNS)
+            self._seq = f.create_dataset(
+                "seq", shape=(0,), maxshape=(None,), dtype="i8", chunks=(chunk,), fletcher32=True
+            )
+            grp = f.create_group("channels")
+            self._ds: list[Any] = []
+            for name in self.channels:
+                ds = grp.create_dataset(
+                    name, shape=(0,), maxshape=(None,), dtype="f8", chunks=(chunk,), fletcher32=True
+                )
+                ds.attrs["unit"] = UNITS.get(name, "")
+                self._ds.append(ds)
+            self._gaps = f.create_dataset(
+                "gaps", shape=(0, 4), maxshape=(None, 4), dtype="i8", chunks=(256, 4), fletcher32=True
+            )
+            f.swmr_mode = True
+            f.flush()
+        except _H5_ERRORS as e:
+            with contextlib.suppress(*_H5_ERRORS):
+                f.close()
+            raise RecordingError(f"cannot create {str(self.path)!r}: {_reason(e)}") from None
         self._flusher: threading.Thread | None = None
         if background_flush:
             self._flusher = threading.Thread(target=self._flush_loop, name="recorder-flush", daemon=True)
@@ -269,23 +333,38 @@ class Recorder:
     def _write(self, seqs: IntArray, cols: list[FloatArray]) -> int:
         n = len(seqs)
         with self._lock:
+            if self.failure is not None:
+                raise self.failure
             if self._closed:
                 raise RecordingError(f"{self.path} is closed")
             if n == 0:
                 return 0
-            self._record_gaps(seqs)
-            end = self.n + n
-            self._seq.resize((end,))
-            self._seq[self.n : end] = seqs
-            for ds, col in zip(self._ds, cols, strict=True):
-                ds.resize((end,))
-                ds[self.n : end] = col
+            try:
+                self._record_gaps(seqs)
+                end = self.n + n
+                self._seq.resize((end,))
+                self._seq[self.n : end] = seqs
+                for ds, col in zip(self._ds, cols, strict=True):
+                    ds.resize((end,))
+                    ds[self.n : end] = col
+            except _H5_ERRORS as e:
+                raise self._failed(e) from None
             self.n = end
             self._next_seq = int(seqs[-1]) + 1
             self._dirty = True
             if time.monotonic() - self._last_flush >= self.flush_interval:
                 self._flush_locked()
         return n
+
+    def _failed(self, e: BaseException) -> RecordingError:
+        """Stop the recorder after a write error (called with the lock held)."""
+        if self.failure is None:
+            self.failure = RecordingError(
+                f"writing {str(self.path)!r} failed: {_reason(e)}; {self.flushed} sample(s) are safe "
+                f"in it (up to its last flush), {self.n - self.flushed} were not stored"
+            )
+            self._stop.set()
+        return self.failure
 
     def _record_gaps(self, seqs: IntArray) -> None:
         rows: list[tuple[int, int, int, int]] = []
@@ -307,41 +386,66 @@ class Recorder:
 
     # --- flushing and closing ------------------------------------------------------
     def flush(self) -> None:
+        """Make every stored sample readable; raises the write error that stopped the recorder."""
         with self._lock:
+            if self.failure is not None:
+                raise self.failure
             if not self._closed:
                 self._flush_locked()
 
     def _flush_locked(self) -> None:
-        self._file.flush()
+        try:
+            self._file.flush()
+        except _H5_ERRORS as e:
+            raise self._failed(e) from None
+        self.flushed = self.n
         self._dirty = False
         self._last_flush = time.monotonic()
 
     def _flush_loop(self) -> None:
         while not self._stop.wait(self.flush_interval / 2):
             with self._lock:
-                if self._closed:
+                if self._closed or self.failure is not None:
                     return
                 if self._dirty and time.monotonic() - self._last_flush >= self.flush_interval:
-                    self._flush_locked()
+                    with contextlib.suppress(RecordingError):  # kept in self.failure for the writer
+                        self._flush_locked()
 
     def close(self) -> None:
-        """Flush, close, then mark the file complete (summary attributes)."""
+        """Flush, close, then mark the file complete (summary attributes).
+
+        After a write error the file is closed as it is, without the summary (it then
+        reads as cut short, up to :attr:`flushed` samples), and the error is raised.
+        """
         with self._lock:
             if self._closed:
                 return
-            self._flush_locked()
+            if self.failure is None:
+                with contextlib.suppress(RecordingError):
+                    self._flush_locked()
             self._closed = True
-            self._file.close()
+            try:
+                self._file.close()
+            except _H5_ERRORS as e:
+                self._failed(e)
         self._stop.set()
         if self._flusher is not None and self._flusher is not threading.current_thread():
             self._flusher.join(timeout=1.0)
+        if self.failure is not None:
+            raise self.failure
         # attributes cannot be created in SWMR mode: reopen without it to add the summary
-        with h5py.File(self.path, "r+", libver="latest") as f:
-            f.attrs["complete"] = True
-            f.attrs["samples"] = self.n
-            f.attrs["lost"] = self.lost
-            f.attrs["n_gaps"] = self.n_gaps
-            f.attrs["closed"] = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+        try:
+            with h5py.File(self.path, "r+", libver="latest") as f:
+                f.attrs["complete"] = True
+                f.attrs["samples"] = self.n
+                f.attrs["lost"] = self.lost
+                f.attrs["n_gaps"] = self.n_gaps
+                f.attrs["closed"] = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+        except _H5_ERRORS as e:
+            raise RecordingError(
+                f"cannot mark {str(self.path)!r} complete: {_reason(e)}; its {self.n} sample(s) are "
+                "stored, but it reads as cut short"
+            ) from None
 
     def __enter__(self) -> Recorder:
         return self
@@ -349,7 +453,11 @@ class Recorder:
     def __exit__(
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
-        self.close()
+        try:
+            self.close()
+        except RecordingError:
+            if exc is None:
+                raise
 
 
 # --------------------------------------------------------------------------- reading
@@ -363,6 +471,10 @@ class Recording:
     attrs: dict[str, Any]
     gaps: IntArray  # (g, 4): index, expected_seq, got_seq, lost
     units: dict[str, str]
+    #: what was wrong with a salvaged file ("" for one read whole)
+    damage: str = ""
+    #: samples the file says it holds (more than :attr:`n` if a salvage cut some off; -1: unknown)
+    stored: int = -1
 
     @property
     def n(self) -> int:
@@ -404,36 +516,294 @@ def _attr(v: Any) -> Any:
     return v
 
 
-def load(path: str | Path) -> Recording:
-    """Read a recording, complete or cut short (writer killed): everything up to its last flush."""
+# --------------------------------------------------------------------------- damaged files
+#: what h5py raises on a damaged file (its messages say which part failed)
+_H5_ERRORS: Final = (OSError, RuntimeError, KeyError, ValueError, TypeError, IndexError)
+#: metadata read attempts when reading (SWMR's default, 100 with doubling waits, never ends on a damaged
+#: file; these 12 wait 4 µs in all, still enough for a reader racing a live writer to retry)
+READ_ATTEMPTS: Final = 12
+_SIGNATURE: Final = b"\x89HDF\r\n\x1a\n"
+_SALVAGE_HINT: Final = "`hbox export --salvage` recovers the samples that are intact"
+
+
+def _reason(e: BaseException) -> str:
+    """h5py's message on one line (it may embed newlines), or the OS's reason."""
+    if isinstance(e, OSError) and e.strerror:
+        text = e.strerror
+    elif isinstance(e, KeyError) and e.args:
+        text = str(e.args[0])  # str() of a KeyError is its repr
+    else:
+        text = str(e)
+    return " ".join(text.split()) or type(e).__name__
+
+
+def _stored_eof(p: Path) -> int | None:
+    """The end-of-file address a version 2/3 superblock at offset 0 records (None: another layout)."""
+    with p.open("rb") as fh:
+        head = fh.read(48)
+    if len(head) < 12 or head[:8] != _SIGNATURE or head[8] not in (2, 3) or head[9] not in (2, 4, 8):
+        return None
+    o = head[9]  # size of offsets: base address, extension, end of file, root object header
+    if len(head) < 12 + 4 * o:
+        return None
+    base = int.from_bytes(head[12 : 12 + o], "little")
+    return base + int.from_bytes(head[12 + 2 * o : 12 + 3 * o], "little")
+
+
+_read_attempts_setter: Callable[[int, int], int] | None = None
+_setter_searched = False
+
+
+def _hdf5_libraries() -> Iterator[str]:
+    """Paths of the HDF5 library this process has loaded (h5py's own), first from /proc/self/maps."""
+    seen: set[str] = set()
+    with contextlib.suppress(OSError), open("/proc/self/maps", encoding="utf-8", errors="replace") as maps:
+        for line in maps:
+            path = line.split()[-1] if line.strip() else ""
+            name = os.path.basename(path)
+            if name.startswith("libhdf5") and not name.startswith("libhdf5_hl") and path not in seen:
+                seen.add(path)
+                yield path
+    pkg = Path(h5py.__file__).parent
+    for folder in (pkg.parent / "h5py.libs", pkg / ".dylibs"):
+        for lib in sorted(folder.glob("libhdf5*")):
+            if not lib.name.startswith("libhdf5_hl") and str(lib) not in seen:
+                yield str(lib)
+
+
+def _read_attempts_function() -> Callable[[int, int], int] | None:
+    """``H5Pset_metadata_read_attempts`` of the library h5py uses (h5py does not expose it), or None.
+
+    A candidate library counts only if a value set through it on an h5py property list reads back,
+    which proves it is the same library instance as h5py's.
+    """
+    global _read_attempts_setter, _setter_searched
+    if _setter_searched:
+        return _read_attempts_setter
+    _setter_searched = True
+    for path in _hdf5_libraries():
+        try:
+            lib = ctypes.CDLL(path)
+            set_attempts = lib.H5Pset_metadata_read_attempts
+            get_attempts = lib.H5Pget_metadata_read_attempts
+        except (OSError, AttributeError):
+            continue
+        set_attempts.argtypes = [ctypes.c_int64, ctypes.c_uint]
+        set_attempts.restype = ctypes.c_int
+        get_attempts.argtypes = [ctypes.c_int64, ctypes.POINTER(ctypes.c_uint)]
+        get_attempts.restype = ctypes.c_int
+        probe = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
+        got = ctypes.c_uint(0)
+        if (
+            set_attempts(probe.id, 7) >= 0
+            and get_attempts(probe.id, ctypes.byref(got)) >= 0
+            and got.value == 7
+        ):
+            _read_attempts_setter = set_attempts
+            break
+    return _read_attempts_setter
+
+
+def _open(p: Path) -> h5py.File:
+    """Open read-only in SWMR mode with :data:`READ_ATTEMPTS` metadata read attempts, no file locking."""
+    fapl = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
+    fapl.set_fclose_degree(h5py.h5f.CLOSE_STRONG)
+    fapl.set_libver_bounds(h5py.h5f.LIBVER_LATEST, h5py.h5f.LIBVER_LATEST)
+    fapl.set_file_locking(False, True)
+    setter = _read_attempts_function()
+    if setter is not None:
+        setter(fapl.id, READ_ATTEMPTS)
+    fid = h5py.h5f.open(os.fsencode(p), h5py.h5f.ACC_RDONLY | h5py.h5f.ACC_SWMR_READ, fapl=fapl)
+    return h5py.File(fid)
+
+
+def _chunks_inside(ds: Any, size: int) -> int:
+    """How many leading elements of a 1-D or row-chunked dataset lie in chunks inside the first ``size``
+    bytes of the file (a chunk past the end of a cut-short file would read as zeros, without an error)."""
+    starts: dict[int, tuple[int, int]] = {}
+
+    def visit(info: Any) -> None:
+        starts[int(info.chunk_offset[0])] = (int(info.byte_offset), int(info.size))
+
+    ds.id.chunk_iter(visit)
+    step = int(ds.chunks[0])
+    n = 0
+    while n in starts and sum(starts[n]) <= size:
+        n += step
+    return min(n, int(ds.shape[0]))
+
+
+def _check_inside(p: Path, ds: Any, n: int, size: int, eof_note: str) -> None:
+    inside = _chunks_inside(ds, size)
+    if inside < n:
+        raise RecordingError(
+            f"{str(p)!r} is cut short{eof_note}: {ds.name} holds {n} values but only the first {inside} "
+            f"are inside the file; {_SALVAGE_HINT}"
+        )
+
+
+def load(path: str | Path, *, salvage: bool = False) -> Recording:
+    """Read a recording, complete or cut short (writer killed): everything up to its last flush.
+
+    A damaged file (cut short, bytes changed) raises a one-line :class:`RecordingError` naming
+    the file and what is wrong, within milliseconds. With ``salvage``, it gives instead the
+    longest prefix of samples whose every value was read intact (see :func:`salvage_load`).
+    """
     p = Path(path)
     if not p.exists():
         raise RecordingError(f"{str(p)!r} does not exist")
+    if salvage:
+        return salvage_load(p)
     try:
-        f = h5py.File(p, "r", libver="latest", swmr=True, locking=False)
+        size = p.stat().st_size
+        eof = _stored_eof(p)
     except OSError as e:
-        raise RecordingError(f"{str(p)!r} is not a readable HDF5 recording: {e}") from None
+        raise RecordingError(f"cannot read {str(p)!r}: {_reason(e)}") from None
+    eof_note = "" if eof is None or eof <= size else f" ({size} of the {eof} bytes it should have)"
+    try:
+        f = _open(p)
+    except _H5_ERRORS as e:
+        hint = f"; {_SALVAGE_HINT}" if eof is not None else ""
+        raise RecordingError(
+            f"{str(p)!r} is not a readable HDF5 recording{eof_note}: {_reason(e)}{hint}"
+        ) from None
+    try:
+        with f:
+            return _read(p, f, size, eof_note)
+    except RecordingError:
+        raise
+    except _H5_ERRORS as e:
+        damage = "is cut short" + eof_note if eof_note else "is damaged"
+        raise RecordingError(f"{str(p)!r} {damage}: {_reason(e)}; {_SALVAGE_HINT}") from None
+
+
+def _read(p: Path, f: h5py.File, size: int, eof_note: str) -> Recording:
+    attrs = {k: _attr(v) for k, v in f.attrs.items()}
+    if attrs.get("format") != FORMAT:
+        raise RecordingError(f"{str(p)!r} is not a {FORMAT!r} file (format={attrs.get('format')!r})")
+    try:
+        seq_ds = f["seq"]
+        grp = f["channels"]
+        gaps_ds = f["gaps"]
+    except KeyError as e:
+        raise RecordingError(f"{str(p)!r} lacks a dataset: {_reason(e)}; {_SALVAGE_HINT}") from None
+    names = [c for c in str(attrs.get("channels", "")).split(",") if c] or list(grp.keys())
+    datasets = [grp[n] for n in names if n in grp]
+    for ds in (seq_ds, gaps_ds, *datasets):
+        ds.refresh()
+    # after a kill, datasets may have been flushed to different lengths: keep the common part
+    n = min([seq_ds.shape[0], *(ds.shape[0] for ds in datasets)])
+    for ds in (seq_ds, *datasets):
+        _check_inside(p, ds, n, size, eof_note)
+    _check_inside(p, gaps_ds, gaps_ds.shape[0], size, eof_note)
+    seq = np.asarray(seq_ds[:n], dtype=np.int64)
+    channels = {name: np.asarray(grp[name][:n], dtype=np.float64) for name in names if name in grp}
+    units = {name: str(_attr(grp[name].attrs.get("unit", ""))) for name in channels}
+    gaps = np.asarray(gaps_ds[:], dtype=np.int64).reshape(-1, 4)
+    gaps = gaps[gaps[:, 0] < max(n, 1)] if n else gaps[:0]
+    return Recording(p, seq, channels, attrs, gaps, units, stored=int(seq_ds.shape[0]))
+
+
+def gaps_of(seq: IntArray) -> IntArray:
+    """The gap table (index, expected_seq, got_seq, lost) of a sequence, as the recorder stores it."""
+    if len(seq) < 2:
+        return np.zeros((0, 4), dtype=np.int64)
+    i = np.flatnonzero(np.diff(seq) != 1)
+    expected = seq[i] + 1
+    got = seq[i + 1]
+    return np.stack([i + 1, expected, got, got - expected], axis=1).astype(np.int64)
+
+
+def _prefix(ds: Any, size: int, problems: list[str]) -> npt.NDArray[Any]:
+    """The leading values of ``ds`` that read intact: chunk by chunk, up to the first one that is
+    outside the file or fails (its checksum, its index)."""
+    try:
+        ds.refresh()
+        inside = _chunks_inside(ds, size)
+        step = int(ds.chunks[0])
+    except _H5_ERRORS as e:
+        problems.append(f"{ds.name}: {_reason(e)}")
+        return np.zeros((0, *ds.shape[1:]), dtype=ds.dtype)
+    parts: list[npt.NDArray[Any]] = []
+    for start in range(0, inside, step):
+        try:
+            parts.append(np.asarray(ds[start : min(start + step, inside)]))
+        except _H5_ERRORS as e:
+            problems.append(f"{ds.name} from value {start}: {_reason(e)}")
+            return np.concatenate(parts) if parts else np.zeros((0, *ds.shape[1:]), dtype=ds.dtype)
+    if inside < ds.shape[0]:
+        problems.append(f"{ds.name} from value {inside}: past the end of the file")
+    return np.concatenate(parts) if parts else np.zeros((0, *ds.shape[1:]), dtype=ds.dtype)
+
+
+def salvage_load(path: str | Path) -> Recording:
+    """What can be read of a damaged recording: the longest prefix of samples read intact.
+
+    Every chunk is read on its own, checked to lie inside the file and (files written since
+    chunk checksums were added) against its Fletcher-32 checksum; reading stops at the first
+    chunk that fails. Attributes are read one by one (unreadable ones are left out), a channel
+    with nothing readable is dropped, and the gap table is recomputed from the sequence.
+    :attr:`Recording.damage` says what was wrong and :attr:`Recording.stored` how many samples
+    the file claimed. Raises :class:`RecordingError` if not even the file's structure can be read.
+    """
+    p = Path(path)
+    try:
+        size = p.stat().st_size
+        eof = _stored_eof(p)
+    except OSError as e:
+        raise RecordingError(f"cannot read {str(p)!r}: {_reason(e)}") from None
+    problems: list[str] = []
+    if eof is not None and eof > size:
+        problems.append(f"cut short: {size} of the {eof} bytes it should have")
+    try:
+        f = _open(p)
+    except _H5_ERRORS as e:
+        raise RecordingError(f"nothing can be salvaged from {str(p)!r}: {_reason(e)}") from None
     with f:
-        attrs = {k: _attr(v) for k, v in f.attrs.items()}
-        if attrs.get("format") != FORMAT:
+        attrs: dict[str, Any] = {}
+        try:
+            keys = list(f.attrs.keys())
+        except _H5_ERRORS as e:
+            keys = []
+            problems.append(f"attributes: {_reason(e)}")
+        for k in keys:
+            try:
+                attrs[k] = _attr(f.attrs[k])
+            except _H5_ERRORS as e:
+                problems.append(f"attribute {k}: {_reason(e)}")
+        if "format" in attrs and attrs["format"] != FORMAT:
             raise RecordingError(f"{str(p)!r} is not a {FORMAT!r} file (format={attrs.get('format')!r})")
         try:
             seq_ds = f["seq"]
+            stored = int(seq_ds.shape[0])
             grp = f["channels"]
-            gaps_ds = f["gaps"]
-        except KeyError as e:
-            raise RecordingError(f"{str(p)!r} lacks a dataset: {e}") from None
-        names = [c for c in str(attrs.get("channels", "")).split(",") if c] or list(grp.keys())
-        for ds in (seq_ds, gaps_ds, *(grp[n] for n in names if n in grp)):
-            ds.refresh()
-        # after a kill, datasets may have been flushed to different lengths: keep the common part
-        n = min([seq_ds.shape[0], *(grp[n].shape[0] for n in names if n in grp)])
-        seq = np.asarray(seq_ds[:n], dtype=np.int64)
-        channels = {name: np.asarray(grp[name][:n], dtype=np.float64) for name in names if name in grp}
-        units = {name: str(_attr(grp[name].attrs.get("unit", ""))) for name in channels}
-        gaps = np.asarray(gaps_ds[:], dtype=np.int64).reshape(-1, 4)
-        gaps = gaps[gaps[:, 0] < max(n, 1)] if n else gaps[:0]
-    return Recording(p, seq, channels, attrs, gaps, units)
+            names = [c for c in str(attrs.get("channels", "")).split(",") if c] or list(grp.keys())
+        except _H5_ERRORS as e:
+            raise RecordingError(f"nothing can be salvaged from {str(p)!r}: {_reason(e)}") from None
+        seq = _prefix(seq_ds, size, problems).astype(np.int64)
+        columns: dict[str, FloatArray] = {}
+        units: dict[str, str] = {}
+        for name in names:
+            try:
+                ds = grp[name]
+            except _H5_ERRORS as e:
+                problems.append(f"channel {name}: {_reason(e)}")
+                continue
+            col = _prefix(ds, size, problems)
+            if len(col) == 0 and len(seq):
+                problems.append(f"channel {name}: nothing readable, left out")
+                continue
+            columns[name] = col.astype(np.float64)
+            try:
+                units[name] = str(_attr(ds.attrs.get("unit", "")))
+            except _H5_ERRORS:
+                units[name] = UNITS.get(name, "")
+    n = min([len(seq), *(len(c) for c in columns.values())])
+    seq = seq[:n]
+    channels = {name: c[:n] for name, c in columns.items()}
+    if n < stored:
+        problems.append(f"{n} of {stored} samples recovered")
+    return Recording(p, seq, channels, attrs, gaps_of(seq), units, damage="; ".join(problems), stored=stored)
 
 
 def export_csv(recording_path: str | Path, out_csv: str | Path) -> Path:
