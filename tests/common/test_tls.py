@@ -22,7 +22,7 @@ import zenoh
 from hapticbox.common import certs
 from hapticbox.common.errors import NetworkError, TargetNotFoundError
 from hapticbox.common.messages import Command, LoopStats, ParamsMessage, Reply, Status
-from hapticbox.common.netconfig import host_config
+from hapticbox.common.netconfig import host_config, load_config
 from hapticbox.common.params import ParameterSet
 from hapticbox.common.security import access_control, secure_config
 from hapticbox.host.client import HostClient
@@ -453,3 +453,36 @@ def test_secure_config_refuses_plain_endpoints_and_missing_files(certs_dir: Path
         secure_config("operator", certs_dir, "nobody")
     with pytest.raises(certs.CertificateError, match="unknown role"):
         secure_config("admin", certs_dir, "alice")
+
+
+PROFILES = Path(__file__).resolve().parents[2] / "deploy" / "zenoh" / "tls"
+PLACEHOLDER = "/etc/hapticbox/certs"
+
+
+def _profile(name: str, certs_dir: Path, port: int, tmp_path: Path) -> zenoh.Config:
+    text = (PROFILES / f"{name}.json5").read_text()
+    assert PLACEHOLDER in text
+    out = tmp_path / f"{name}.json5"
+    out.write_text(text.replace(PLACEHOLDER, str(certs_dir)).replace("127.0.0.1:7447", f"127.0.0.1:{port}"))
+    return load_config(out)
+
+
+def test_the_shipped_profiles_work(certs_dir: Path, tmp_path: Path, clients: list[HostClient]) -> None:
+    port = free_port()
+    session = open_session(_profile("target", certs_dir, port, tmp_path))
+    service = Service("box1")
+    node = TargetNode(session, "box1", service, status_period=0.02)
+    try:
+        op = host(clients, _profile("operator", certs_dir, port, tmp_path))
+        viewer = host(clients, _profile("viewer", certs_dir, port, tmp_path))
+        assert op.command("box1", "start").ok
+        assert viewer.get_params("box1").revision == 1
+        with pytest.raises(TargetNotFoundError):
+            viewer.command("box1", "stop")
+        assert service.calls == ["command:start"]
+    finally:
+        node.close()
+        session.close()  # type: ignore[no-untyped-call]
+    rport = free_port()
+    router = open_session(_profile("router", certs_dir, rport, tmp_path))
+    router.close()  # type: ignore[no-untyped-call]
