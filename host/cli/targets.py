@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import queue
 import sys
 import threading
 import time
 
 from hapticbox.common.errors import ParameterError, RequestTimeoutError
-from hapticbox.common.messages import CommandKind, Status
+from hapticbox.common.messages import CommandKind, Event, Status
 from hapticbox.common.params import ParameterSet, parse_assignments
 from hapticbox.host.cli.connect import add_network_options, check_positive, client, target_of
 from hapticbox.host.client import HostClient
@@ -147,7 +148,17 @@ def run_command(args: argparse.Namespace) -> int:
     return 0
 
 
+#: no status from a running target for this long (s): it is gone (hung, or the network is)
+STATUS_SILENCE = 2.0
+#: how long a start may take to show in the target's status, s
+START_TIMEOUT = 3.0
+
+
 def run_start(args: argparse.Namespace) -> int:
+    """Start, feed the watchdog, and watch: every change of the target's state and every event is
+    printed; the command ends non-zero as soon as the target faults, e-stops, stops for another
+    reason (another host, its watchdog) or is gone (token withdrawn, no status for
+    :data:`STATUS_SILENCE` s)."""
     check_positive("--seconds", args.seconds)  # None: until Ctrl-C
     if args.detach and args.seconds is not None:
         raise ParameterError(
@@ -155,20 +166,120 @@ def run_start(args: argparse.Namespace) -> int:
         )
     with client(args) as c:
         target = target_of(c, args)
-        c.command(target, CommandKind.START)
         if args.detach:
+            c.command(target, CommandKind.START)
             print(f"{target}: started (detached: its watchdog stops it unless disabled)")
             return 0
+        notices: queue.SimpleQueue[tuple[str, object]] = queue.SimpleQueue()
+        c.subscribe_status(target, lambda s: notices.put(("status", s)))
+        c.subscribe_events(target, lambda e: notices.put(("event", e)))
+        c.watch_liveliness(target, lambda _id: notices.put(("gone", None)))
         c.start_heartbeat(target)
-        print(f"{target}: started; heartbeats every 0.1 s; Ctrl-C to stop", flush=True)
-        end = None if args.seconds is None else time.monotonic() + args.seconds
         try:
-            while end is None or time.monotonic() < end:
-                time.sleep(0.1 if end is None else max(0.0, min(0.1, end - time.monotonic())))
+            rc = _ready_to_start(target, notices)
+            if rc == 0:
+                c.command(target, CommandKind.START)
+                print(f"{target}: start sent; heartbeats every 0.1 s; Ctrl-C to stop", flush=True)
+                rc = _watch(c, target, notices, args.seconds)
         except KeyboardInterrupt:
-            pass
+            rc = 0
         finally:
             c.stop_heartbeat()
+        if rc == 0:
             c.command(target, CommandKind.STOP, check=False)
-        print(f"{target}: stopped ({c.heartbeats_sent} heartbeats, {c.heartbeat_failures} failed)")
-    return 0
+            print(f"{target}: stopped ({c.heartbeats_sent} heartbeats, {c.heartbeat_failures} failed)")
+    return rc
+
+
+def _fail(target: str, why: str) -> int:
+    print(f"{target}: error: {why}", file=sys.stderr)
+    return 1
+
+
+def _ready_to_start(target: str, notices: queue.SimpleQueue[tuple[str, object]]) -> int:
+    """Wait for the target's status: 0 once a start can take (idle or running; a stop still
+    ramping down is waited for), 1 (said why) if it is in fault or e-stop, or silent."""
+    deadline = time.monotonic() + STATUS_SILENCE
+    said = ""
+    while True:
+        left = deadline - time.monotonic()
+        try:
+            kind, item = notices.get(timeout=max(0.0, left))
+        except queue.Empty:
+            return _fail(target, f"no status for {STATUS_SILENCE:g} s: the target is gone")
+        if kind == "gone":
+            print(
+                f"{target}: error: the target is gone (its liveliness token was withdrawn)", file=sys.stderr
+            )
+            return 1
+        if not isinstance(item, Status):
+            continue
+        deadline = time.monotonic() + STATUS_SILENCE
+        if item.state in ("idle", "running"):
+            return 0
+        if item.state in ("fault", "estop"):
+            why = ", ".join(item.faults) or item.state
+            print(
+                f"{target}: error: the target is in {item.state}: {why}; `hbox reset` clears it",
+                file=sys.stderr,
+            )
+            return 1
+        if item.state != said:  # stopping: a start would be dropped; wait for idle
+            print(f"{target}: {item.state}: waiting for idle before starting", flush=True)
+            said = item.state
+
+
+def _watch(
+    c: HostClient, target: str, notices: queue.SimpleQueue[tuple[str, object]], seconds: float | None
+) -> int:
+    """Until ``seconds`` pass (0) or the target leaves the running state (1), printing changes."""
+    t0 = time.monotonic()
+    end = None if seconds is None else t0 + seconds
+    last_status = t0
+    state = ""  # as last printed
+    running = False
+    own = f"from {c.host_id}"
+    while True:
+        now = time.monotonic()
+        if end is not None and now >= end:
+            return 0
+        if now - last_status > STATUS_SILENCE:
+            return _fail(target, f"no status for {STATUS_SILENCE:g} s: the target is gone")
+        if not running and now - t0 > START_TIMEOUT:
+            return _fail(target, f"did not start within {START_TIMEOUT:g} s (state {state or 'unknown'})")
+        wait = 0.1 if end is None else max(0.0, min(0.1, end - now))
+        try:
+            kind, item = notices.get(timeout=wait)
+        except queue.Empty:
+            continue
+        if kind == "gone":
+            print(
+                f"{target}: error: the target is gone (its liveliness token was withdrawn)", file=sys.stderr
+            )
+            return 1
+        if isinstance(item, Event):
+            if own not in item.detail:  # this command's own start and stop go unsaid
+                print(f"{target}: event {item.kind}: {item.detail}", flush=True)
+            continue
+        if not isinstance(item, Status):
+            continue
+        last_status = time.monotonic()
+        if item.state != state:
+            faults = f" (faults: {', '.join(item.faults)})" if item.faults else ""
+            print(f"{target}: {item.state}{faults}", flush=True)
+            state = item.state
+        if state == "running":
+            running = True
+        elif state in ("fault", "estop"):
+            why = ", ".join(item.faults) or state
+            print(
+                f"{target}: error: the target is in {state}: {why}; `hbox reset` clears it", file=sys.stderr
+            )
+            return 1
+        elif running and state in ("idle", "stopping"):
+            print(
+                f"{target}: error: stopped, not by this command (another host, or the target's "
+                f"watchdog: {c.heartbeat_failures} of {c.heartbeats_sent} heartbeats failed)",
+                file=sys.stderr,
+            )
+            return 1

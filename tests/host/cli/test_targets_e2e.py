@@ -11,11 +11,14 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from hapticbox.common.netconfig import host_config
 from hapticbox.host.cli.main import main
+from hapticbox.host.client import HostClient
 from hapticbox.host.recording import load
 from hbox_test_io import read_line_with
 
@@ -127,10 +130,74 @@ def test_record_while_started_then_estop_and_reset(
 
 
 def test_start_keeps_the_watchdog_fed(target: str, capsys: pytest.CaptureFixture[str]) -> None:
-    code, out, _ = hbox(capsys, target, "start", "--seconds", "1.0")
-    assert code == 0
-    assert "started" in out
+    code, out, err = hbox(capsys, target, "start", "--seconds", "1.0")
+    assert code == 0, err
+    assert "e2e: running" in out  # what the target did, from its status
     assert "0 failed" in out
+
+
+def _wait_state(client: HostClient, state: str, bound: float = 30.0) -> None:
+    seen = threading.Event()
+    sub = client.subscribe_status("e2e", lambda s: seen.set() if s.state == state else None)
+    try:
+        assert seen.wait(bound), f"the target never became {state}"
+    finally:
+        sub.close()
+
+
+def test_start_ends_nonzero_as_soon_as_another_host_estops(
+    target: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Issue 14: `hbox start` stayed silent and exited 0 when the motor was e-stopped."""
+    result: list[tuple[int, str, str]] = []
+    runner = threading.Thread(target=lambda: result.append(hbox(capsys, target, "start", "--seconds", "120")))
+    with HostClient(host_config(connect=[target]), host_id="other") as other:
+        runner.start()
+        _wait_state(other, "running")
+        other.command("e2e", "estop")
+        runner.join(30.0)  # long before its 120 s
+        assert not runner.is_alive()
+        code, out, err = result[0]
+        assert code == 1
+        assert "event estop: from other" in out
+        assert "e2e: estop (faults: estop_command)" in out
+        assert "the target is in estop: estop_command; `hbox reset` clears it" in err
+        # and a start on an e-stopped target says so at once
+        code, out, err = hbox(capsys, target, "start", "--seconds", "60")
+        assert code == 1
+        assert "the target is in estop" in err
+        other.command("e2e", "reset")
+        _wait_state(other, "idle")
+
+
+def test_start_ends_nonzero_when_the_target_dies(capsys: pytest.CaptureFixture[str]) -> None:
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    exe = Path(sys.executable).parent / "hbox-target"
+    proc = subprocess.Popen(
+        [str(exe), "--id", "e2e", "--listen", endpoint],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        read_line_with(proc.stdout, "ready", 60.0)
+        result: list[tuple[int, str, str]] = []
+        runner = threading.Thread(
+            target=lambda: result.append(hbox(capsys, endpoint, "start", "--seconds", "120"))
+        )
+        with HostClient(host_config(connect=[endpoint]), host_id="watcher") as watcher:
+            runner.start()
+            _wait_state(watcher, "running")
+        proc.kill()
+        runner.join(30.0)
+        assert not runner.is_alive()
+        code, _, err = result[0]
+        assert code == 1
+        assert "the target is gone" in err
+    finally:
+        proc.kill()
+        proc.wait(30.0)
 
 
 def test_no_target_exits_nonzero(capsys: pytest.CaptureFixture[str]) -> None:
