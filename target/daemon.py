@@ -30,7 +30,7 @@ from collections.abc import Sequence
 from typing import Any, TextIO
 
 from hapticbox.common import __version__
-from hapticbox.common.errors import HapticBoxError
+from hapticbox.common.errors import HapticBoxError, ParameterError
 from hapticbox.common.params import ParameterSet
 
 #: seconds from a stop signal to the end of the process, at most (issue 14: 2 s)
@@ -114,6 +114,12 @@ def build_parser() -> argparse.ArgumentParser:
         "(default: the set's [device] table, else sim); `hbox devices` lists them",
     )
     p.add_argument("--set", dest="params", metavar="FILE", help="parameter set (TOML) to start with")
+    p.add_argument(
+        "--data-dir",
+        metavar="DIR",
+        help="the only folder a deployed set may name files in (an operator script's csv, "
+        "relative to DIR); without it a deployed set names no file at all",
+    )
     p.add_argument("--rate", type=float, help="loop rate, Hz (default: the set's loop.rate)")
     p.add_argument(
         "--clock",
@@ -166,6 +172,13 @@ def _run(args: argparse.Namespace, served: threading.Event) -> int:
     from hapticbox.target.service import TargetDaemon
 
     DeviceKeys(args.id)  # validates the id before anything starts
+    data_dir = None
+    if args.data_dir is not None:
+        from pathlib import Path
+
+        data_dir = Path(args.data_dir).resolve()
+        if not data_dir.is_dir():
+            raise ParameterError([("--data-dir", f"{args.data_dir!r} is not a folder")])
     pset = ParameterSet.load(args.params) if args.params else ParameterSet.default()
     from hapticbox.target.device import registry
 
@@ -183,7 +196,7 @@ def _run(args: argparse.Namespace, served: threading.Event) -> int:
     shutdown = _Shutdown()
     for sig in STOP_SIGNALS:
         signal.signal(sig, shutdown.on_signal)
-    daemon = TargetDaemon(args.id, pset, realtime=args.clock == "realtime")
+    daemon = TargetDaemon(args.id, pset, realtime=args.clock == "realtime", data_dir=data_dir)
     node = None
     try:
         daemon.start()

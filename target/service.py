@@ -25,6 +25,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 from hapticbox.common import __version__
@@ -65,8 +66,11 @@ class TargetDaemon:
         capacity: int = 1 << 15,
         in_process: bool = False,
         stall_timeout: float = STALL_TIMEOUT,
+        data_dir: Path | None = None,
     ) -> None:
         self.device_id = device_id
+        #: the only folder a deployed set may name files in (an operator script's CSV); None: none
+        self.data_dir = data_dir
         self.version = __version__
         # Two locks, so that nothing slow stands in front of an e-stop. A deploy (validated
         # here, compiled in the loop process: seconds, for a big set) holds only _deploy_lock;
@@ -135,7 +139,7 @@ class TargetDaemon:
             old, rev = self._current
             try:
                 # a set file that names no device is deployed to this target's own
-                pset = ParameterSet.from_toml(toml_text, device=old.device)
+                pset = ParameterSet.from_toml(toml_text, device=old.device, data_dir=self.data_dir)
                 self.loop.deploy(pset, rev + 1)
             except ParameterError as e:
                 return Reply.from_parameter_error(e, revision=rev)

@@ -139,3 +139,11 @@ def test_only_segments_of_dead_processes_of_this_user_are_removed(tmp_path: Path
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
         [f"hbox-{os.getpid()}-00bb", "hbox-x-00cc", "psm_00dd", f"hbox-{dead}"]
     )
+
+
+def test_a_data_dir_that_is_not_a_folder_is_refused(tmp_path: Path) -> None:
+    proc = subprocess.run(
+        [str(EXE), "--data-dir", str(tmp_path / "nope")], capture_output=True, text=True, timeout=60
+    )
+    assert proc.returncode == 2
+    assert f"--data-dir: '{tmp_path / 'nope'}' is not a folder" in proc.stderr

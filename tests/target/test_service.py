@@ -6,6 +6,7 @@ import os
 import signal
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 from hapticbox.common.messages import Command, CommandKind, Event
@@ -100,4 +101,44 @@ def test_an_estop_is_taken_while_a_deploy_is_still_being_compiled() -> None:
         assert daemon.status().revision == 2
     finally:
         release.set()
+        daemon.close()
+
+
+def test_a_deployed_set_names_files_only_inside_the_data_dir(tmp_path: Path) -> None:
+    """Issue 13: a set's operator CSV was a path the target opened, anywhere."""
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "hand.csv").write_text("t,theta\n0,0\n1,0.2\n")
+    (tmp_path / "secret.csv").write_text("t,theta\nprivate line\n")
+    daemon = TargetDaemon("files", ParameterSet.default(), realtime=False, data_dir=data)
+    daemon.start()
+    try:
+
+        def csv_set(name: str) -> str:
+            return '[sim.operator]\nscript = "csv"\ncsv = "' + name + '"\n'
+
+        for outside in (str(tmp_path / "secret.csv"), "../secret.csv", "/etc/passwd", "/dev/zero"):
+            reply = daemon.deploy(csv_set(outside))
+            assert not reply.ok, outside
+            assert [f for f, _ in reply.errors] == ["sim.operator.csv"], reply.errors
+            assert "private line" not in repr(reply)
+        assert daemon.status().revision == 1  # every refusal changed nothing
+        reply = daemon.deploy(csv_set("hand.csv"))
+        assert reply.ok, reply
+        params = daemon.params()
+        assert params is not None
+        assert "hand.csv" not in params.toml  # the loop got the rows, not a path
+    finally:
+        daemon.close()
+
+
+def test_without_a_data_dir_a_deployed_set_names_no_file(tmp_path: Path) -> None:
+    (tmp_path / "hand.csv").write_text("t,theta\n0,0\n1,0.2\n")
+    daemon = TargetDaemon("nofiles", ParameterSet.default(), realtime=False)
+    daemon.start()
+    try:
+        reply = daemon.deploy(f'[sim.operator]\nscript = "csv"\ncsv = "{tmp_path / "hand.csv"}"\n')
+        assert not reply.ok
+        assert "--data-dir" in reply.errors[0][1]
+    finally:
         daemon.close()
