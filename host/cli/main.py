@@ -18,6 +18,7 @@ from hapticbox.common import __version__
 from hapticbox.common.errors import HapticBoxError
 from hapticbox.host.cli import (
     bench,
+    certs,
     demo,
     devices,
     emulate,
@@ -53,6 +54,7 @@ def _commands() -> list[ModuleType]:
         export,
         view,
         router,
+        certs,
         emulate,
     ]
 
