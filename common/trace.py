@@ -24,14 +24,22 @@ Columns (units at the knob):
 ``counts_per_rev`` is required in the header; ``timebase_hz`` defaults to
 80 MHz and ``period`` to the median spacing of ``t``. Unknown columns are
 kept in :attr:`Trace.extra`.
+
+A trace must be UTF-8 text: a file that is not (a binary file given by
+mistake) is refused with a :class:`TraceError` naming it. :func:`write` and
+:func:`output` turn a failed write (a full disk, ``-o /dev/full``) into a
+:class:`TraceError` naming the file and the reason, and remove the partly
+written file (a regular file only: never a device or a pipe).
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import math
-from collections.abc import Iterator
+import os
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
@@ -39,7 +47,7 @@ from typing import TextIO
 import numpy as np
 import numpy.typing as npt
 from hapticbox.common import constants as C
-from hapticbox.common.errors import TraceError
+from hapticbox.common.errors import HapticBoxError, TraceError
 
 FORMAT_LINE = "hapticbox trace v1"
 REQUIRED = ("t", "count")
@@ -118,10 +126,44 @@ def _fmt(x: float) -> str:
     return "" if math.isnan(x) else repr(float(x))
 
 
+def _remove_partial(path: Path) -> None:
+    """Remove what a failed write left at ``path``: a regular file only (never a device, a pipe, a link)."""
+    with contextlib.suppress(OSError):
+        if path.is_file() and not path.is_symlink():
+            os.unlink(path)
+
+
+@contextlib.contextmanager
+def output(dest: str | Path, error: Callable[[str], HapticBoxError] = TraceError) -> Iterator[TextIO]:
+    """``dest`` opened for writing UTF-8 text (newlines as written).
+
+    An :class:`OSError` while opening, writing or closing it (the last buffer is written at
+    close: ``/dev/full`` fails there) raises ``error("cannot write 'DEST': REASON")``; on any
+    failure a partly written regular file is removed.
+    """
+    path = Path(dest)
+    try:
+        fh = open(path, "w", newline="", encoding="utf-8")  # noqa: SIM115 - closed below, errors mapped
+    except OSError as e:
+        raise error(f"cannot write {str(path)!r}: {e.strerror or e}") from None
+    try:
+        with fh:
+            yield fh
+    except OSError as e:
+        _remove_partial(path)
+        raise error(f"cannot write {str(path)!r}: {e.strerror or e}") from None
+    except BaseException:
+        _remove_partial(path)
+        raise
+
+
 def write(trace: Trace, dest: str | Path | TextIO) -> None:
-    """Write ``trace`` in the public format (to a path or an open text file)."""
+    """Write ``trace`` in the public format (to a path or an open text file).
+
+    To a path: a failed write raises :class:`TraceError` naming the file (see :func:`output`).
+    """
     if isinstance(dest, (str, Path)):
-        with open(dest, "w", newline="") as out:
+        with output(dest) as out:
             write(trace, out)
         return
     f: TextIO = dest
@@ -161,13 +203,30 @@ def _header(lines: Iterator[str]) -> tuple[dict[str, str], str]:
 
 
 def read(src: str | Path | TextIO) -> Trace:
-    """Read a trace; raise :class:`TraceError` naming the problem if it is malformed."""
+    """Read a trace; raise :class:`TraceError` naming the problem if it is malformed.
+
+    A path that cannot be read, or is not UTF-8 text, is refused naming the file.
+    """
     if isinstance(src, (str, Path)):
         try:
-            with open(src, newline="") as f:
+            with open(src, newline="", encoding="utf-8") as f:
                 return read(f)
         except OSError as e:
-            raise TraceError(f"cannot read trace {str(src)!r}: {e.strerror}") from e
+            raise TraceError(f"cannot read trace {str(src)!r}: {e.strerror or e}") from None
+        except UnicodeDecodeError as e:
+            raise TraceError(
+                f"cannot read trace {str(src)!r}: it is not UTF-8 text (byte 0x{e.object[e.start]:02x} "
+                "cannot be decoded): a trace is a CSV text file"
+            ) from None
+        except TraceError as e:
+            raise TraceError(f"trace {str(src)!r}: {e}") from None
+    try:
+        return _read(src)
+    except csv.Error as e:
+        raise TraceError(f"trace is not readable CSV: {e}") from None
+
+
+def _read(src: TextIO) -> Trace:
     lines = iter(src)
     meta, header_line = _header(lines)
     names = [n.strip() for n in next(csv.reader([header_line]))]

@@ -94,7 +94,7 @@ from hapticbox.common import __version__
 from hapticbox.common import constants as C
 from hapticbox.common.errors import RecordingError
 from hapticbox.common.params import ParameterSet
-from hapticbox.common.trace import Trace
+from hapticbox.common.trace import Trace, output
 
 FORMAT: Final = "hapticbox recording v1"
 FloatArray = npt.NDArray[np.float64]
@@ -360,11 +360,33 @@ class Recorder:
         """Stop the recorder after a write error (called with the lock held)."""
         if self.failure is None:
             self.failure = RecordingError(
-                f"writing {str(self.path)!r} failed: {_reason(e)}; {self.flushed} sample(s) are safe "
-                f"in it (up to its last flush), {self.n - self.flushed} were not stored"
+                f"writing {str(self.path)!r} failed: {_reason(e)}; at least {self.flushed} sample(s) are "
+                f"safe in it (up to its last flush), {self.n - self.flushed} may be lost"
             )
             self._stop.set()
+            self._divert_writes()
         return self.failure
+
+    def _divert_writes(self) -> None:
+        """After a write error, point HDF5's file descriptor at ``/dev/null``.
+
+        HDF5 still holds dirty metadata; closing the file (or h5py freeing its objects, even at
+        exit) writes it. Into the full file that fails again, dozens of times, each printed by
+        h5py's deallocators, and it ended in a segmentation fault; writes that do fit overwrite
+        the metadata of the last good flush with some that describes samples that were never
+        stored. With the descriptor on ``/dev/null``, what HDF5 writes from now on is discarded
+        (a scratch file would not do: under ``RLIMIT_FSIZE`` it cannot grow either) and the file
+        keeps the state the failed flush left.
+        """
+        try:
+            fd = int(self._file.id.get_vfd_handle())
+            sink = os.open(os.devnull, os.O_RDWR)
+            try:
+                os.dup2(sink, fd)
+            finally:
+                os.close(sink)
+        except (*_H5_ERRORS, AttributeError):
+            return
 
     def _record_gaps(self, seqs: IntArray) -> None:
         rows: list[tuple[int, int, int, int]] = []
@@ -633,13 +655,20 @@ def _chunks_inside(ds: Any, size: int) -> int:
     return min(n, int(ds.shape[0]))
 
 
-def _check_inside(p: Path, ds: Any, n: int, size: int, eof_note: str) -> None:
+def _check_inside(p: Path, ds: Any, n: int, size: int, eof_note: str, unfinished: bool) -> int:
+    """How many of the ``n`` values ``ds`` lists can be read from inside the file.
+
+    All of them, or (``unfinished``: a writer that stopped mid-flush, by a kill or a failed write,
+    in a file not cut short afterwards) all but a part of the last chunk, which the writer listed
+    but never wrote; anything else is refused.
+    """
     inside = _chunks_inside(ds, size)
-    if inside < n:
+    if inside < n and not (unfinished and n - inside < int(ds.chunks[0])):
         raise RecordingError(
             f"{str(p)!r} is cut short{eof_note}: {ds.name} holds {n} values but only the first {inside} "
             f"are inside the file; {_SALVAGE_HINT}"
         )
+    return min(n, inside)
 
 
 def load(path: str | Path, *, salvage: bool = False) -> Recording:
@@ -692,16 +721,23 @@ def _read(p: Path, f: h5py.File, size: int, eof_note: str) -> Recording:
     for ds in (seq_ds, gaps_ds, *datasets):
         ds.refresh()
     # after a kill, datasets may have been flushed to different lengths: keep the common part
-    n = min([seq_ds.shape[0], *(ds.shape[0] for ds in datasets)])
+    n = listed = min([seq_ds.shape[0], *(ds.shape[0] for ds in datasets)])
+    unfinished = not attrs.get("complete", False)
     for ds in (seq_ds, *datasets):
-        _check_inside(p, ds, n, size, eof_note)
-    _check_inside(p, gaps_ds, gaps_ds.shape[0], size, eof_note)
+        n = min(n, _check_inside(p, ds, listed, size, eof_note, unfinished))
+    n_gaps = _check_inside(p, gaps_ds, gaps_ds.shape[0], size, eof_note, unfinished)
+    damage = (
+        f"the writer stopped mid-flush: the last {listed - n} of the {listed} samples it listed were "
+        "never written"
+        if n < listed
+        else ""
+    )
     seq = np.asarray(seq_ds[:n], dtype=np.int64)
     channels = {name: np.asarray(grp[name][:n], dtype=np.float64) for name in names if name in grp}
     units = {name: str(_attr(grp[name].attrs.get("unit", ""))) for name in channels}
-    gaps = np.asarray(gaps_ds[:], dtype=np.int64).reshape(-1, 4)
+    gaps = np.asarray(gaps_ds[:n_gaps], dtype=np.int64).reshape(-1, 4)
     gaps = gaps[gaps[:, 0] < max(n, 1)] if n else gaps[:0]
-    return Recording(p, seq, channels, attrs, gaps, units, stored=int(seq_ds.shape[0]))
+    return Recording(p, seq, channels, attrs, gaps, units, damage=damage, stored=int(seq_ds.shape[0]))
 
 
 def gaps_of(seq: IntArray) -> IntArray:
@@ -714,7 +750,7 @@ def gaps_of(seq: IntArray) -> IntArray:
     return np.stack([i + 1, expected, got, got - expected], axis=1).astype(np.int64)
 
 
-def _prefix(ds: Any, size: int, problems: list[str]) -> npt.NDArray[Any]:
+def _prefix(ds: Any, size: int, cuts: list[tuple[int, str, str]]) -> npt.NDArray[Any]:
     """The leading values of ``ds`` that read intact: chunk by chunk, up to the first one that is
     outside the file or fails (its checksum, its index)."""
     try:
@@ -722,17 +758,17 @@ def _prefix(ds: Any, size: int, problems: list[str]) -> npt.NDArray[Any]:
         inside = _chunks_inside(ds, size)
         step = int(ds.chunks[0])
     except _H5_ERRORS as e:
-        problems.append(f"{ds.name}: {_reason(e)}")
+        cuts.append((0, ds.name, _reason(e)))
         return np.zeros((0, *ds.shape[1:]), dtype=ds.dtype)
     parts: list[npt.NDArray[Any]] = []
     for start in range(0, inside, step):
         try:
             parts.append(np.asarray(ds[start : min(start + step, inside)]))
         except _H5_ERRORS as e:
-            problems.append(f"{ds.name} from value {start}: {_reason(e)}")
+            cuts.append((start, ds.name, _reason(e)))
             return np.concatenate(parts) if parts else np.zeros((0, *ds.shape[1:]), dtype=ds.dtype)
     if inside < ds.shape[0]:
-        problems.append(f"{ds.name} from value {inside}: past the end of the file")
+        cuts.append((inside, ds.name, "past the end of the file"))
     return np.concatenate(parts) if parts else np.zeros((0, *ds.shape[1:]), dtype=ds.dtype)
 
 
@@ -753,6 +789,7 @@ def salvage_load(path: str | Path) -> Recording:
     except OSError as e:
         raise RecordingError(f"cannot read {str(p)!r}: {_reason(e)}") from None
     problems: list[str] = []
+    cuts: list[tuple[int, str, str]] = []  # (first value not read, dataset, why)
     if eof is not None and eof > size:
         problems.append(f"cut short: {size} of the {eof} bytes it should have")
     try:
@@ -780,18 +817,19 @@ def salvage_load(path: str | Path) -> Recording:
             names = [c for c in str(attrs.get("channels", "")).split(",") if c] or list(grp.keys())
         except _H5_ERRORS as e:
             raise RecordingError(f"nothing can be salvaged from {str(p)!r}: {_reason(e)}") from None
-        seq = _prefix(seq_ds, size, problems).astype(np.int64)
+        seq = _prefix(seq_ds, size, cuts).astype(np.int64)
         columns: dict[str, FloatArray] = {}
         units: dict[str, str] = {}
+        dropped: list[str] = []
         for name in names:
             try:
                 ds = grp[name]
             except _H5_ERRORS as e:
                 problems.append(f"channel {name}: {_reason(e)}")
                 continue
-            col = _prefix(ds, size, problems)
+            col = _prefix(ds, size, cuts)
             if len(col) == 0 and len(seq):
-                problems.append(f"channel {name}: nothing readable, left out")
+                dropped.append(name)
                 continue
             columns[name] = col.astype(np.float64)
             try:
@@ -801,17 +839,26 @@ def salvage_load(path: str | Path) -> Recording:
     n = min([len(seq), *(len(c) for c in columns.values())])
     seq = seq[:n]
     channels = {name: c[:n] for name, c in columns.items()}
+    kept = [c for c in cuts if c[1].rsplit("/", 1)[-1] not in dropped] or cuts
+    if kept:
+        start, name, why = min(kept)
+        others = f" ({len(cuts)} datasets end early)" if len(cuts) > 1 else ""
+        problems.append(f"{name} unreadable from value {start}: {why}{others}")
+    if dropped:
+        problems.append(f"channel(s) with nothing readable left out: {', '.join(dropped)}")
     if n < stored:
         problems.append(f"{n} of {stored} samples recovered")
     return Recording(p, seq, channels, attrs, gaps_of(seq), units, damage="; ".join(problems), stored=stored)
 
 
-def export_csv(recording_path: str | Path, out_csv: str | Path) -> Path:
-    """Write a recording as CSV: ``#`` header comments (attributes, gaps), header row, one row a sample.
+def export_csv(recording: str | Path | Recording, out_csv: str | Path) -> Path:
+    """Write a recording (a file, or one loaded or salvaged) as CSV: ``#`` header comments
+    (attributes, gaps, the damage of a salvaged one), header row, one row a sample.
 
-    NaN is written as an empty field, as in the public trace format.
+    NaN is written as an empty field, as in the public trace format. A failed write raises
+    :class:`RecordingError` naming the output and removes the partial file.
     """
-    rec = load(recording_path)
+    rec = recording if isinstance(recording, Recording) else load(recording)
     out = Path(out_csv)
     keys = (
         "format",
@@ -824,13 +871,11 @@ def export_csv(recording_path: str | Path, out_csv: str | Path) -> Path:
         "created",
         "complete",
     )
-    try:
-        fh = out.open("w", newline="", encoding="utf-8")
-    except OSError as e:
-        raise RecordingError(f"cannot write {str(out)!r}: {e}") from None
-    with fh:
+    with output(out, RecordingError) as fh:
         fh.write("# hapticbox recording csv v1\n")
         fh.write(f"# source={rec.path.name}\n")
+        if rec.damage:
+            fh.write(f"# salvaged={' '.join(rec.damage.split())}\n")
         for k in keys:
             fh.write(f"# {k}={rec.attrs.get(k, '')}\n")
         for k, v in sorted(rec.attrs.items()):

@@ -25,7 +25,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "estimate",
         help="run a motion estimator over a trace",
-        description="Run one estimator over TRACE.csv and write t,position,velocity,acceleration.",
+        description="Run one estimator over TRACE.csv and write t,position,velocity,acceleration. "
+        "A trace that is not UTF-8 CSV text, or an output that cannot be written (a full disk), ends "
+        "in a one-line error naming the file, exit code 2, and no partial output file.",
     )
     p.add_argument("trace", metavar="TRACE.csv", help="trace in the hapticbox trace v1 format")
     p.add_argument("--estimator", "-e", required=True, metavar="NAME", help="see `hbox estimators`")
@@ -86,8 +88,8 @@ def run(args: argparse.Namespace) -> int:
     out = replay(est, tr)
     if args.output == "-":
         _write(sys.stdout, out.t, out.position, out.velocity, out.acceleration)
-    else:
-        with open(args.output, "w", newline="") as f:
+    else:  # a failed write names the file (TraceError) and leaves no partial file
+        with trace_format.output(args.output) as f:
             _write(f, out.t, out.position, out.velocity, out.acceleration)
     return 0
 

@@ -1,4 +1,10 @@
-"""``hbox export``: a recording in another format (CSV, or a trace in the public format)."""
+"""``hbox export``: a recording in another format (CSV, or a trace in the public format).
+
+A damaged recording (cut short by a copy, a crash or a full disk; bytes changed) is refused
+with a one-line error within a second; ``--salvage`` writes instead the longest prefix of
+samples that reads intact and says how many were recovered (see
+:func:`hapticbox.host.recording.salvage_load` for how, and why h5py used to hang on such files).
+"""
 
 from __future__ import annotations
 
@@ -19,7 +25,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             "versions, every sequence gap), a header row (seq and the channels), then one row per "
             "sample; NaN is an empty field. --trace: the encoder columns (t, count, edge time "
             "stamps, and the truth of a simulator run) in the public trace format, which "
-            "`hbox estimate` and `hbox bench estimators --trace` read; a recording with gaps is refused."
+            "`hbox estimate` and `hbox bench estimators --trace` read; a recording with gaps is refused. "
+            "A damaged recording (cut short, bytes changed) is refused with a one-line error naming "
+            "the damage; --salvage recovers what it can. A failed write (a full disk) is an error "
+            "naming the output, and leaves no partial file."
         ),
     )
     p.add_argument("recording", metavar="RUN.h5", help="recording to export")
@@ -34,22 +43,35 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="--trace: encoder counts per knob revolution (default: a simulator run's plant, else the "
         "Haptic Box's 14 222.2)",
     )
+    p.add_argument(
+        "--salvage",
+        action="store_true",
+        help="read what can be read of a damaged recording: the longest prefix of samples whose every "
+        "chunk lies inside the file and passes its checksum (a channel with nothing readable is left "
+        "out, gaps are recomputed from the sequence); prints how many samples were recovered",
+    )
     p.add_argument("-o", "--output", metavar="OUT.csv", help="output file (default: RUN.csv beside RUN.h5)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from hapticbox.common import trace
+    from hapticbox.common.errors import RecordingError
     from hapticbox.host.recording import export_csv, load, to_trace
 
     if not (args.csv or args.trace):
         raise HapticBoxError("choose a format: --csv or --trace")
     cpr = args.counts_per_rev
     out = Path(args.output) if args.output else Path(args.recording).with_suffix(".csv")
+    rec = load(args.recording, salvage=args.salvage)
+    if args.salvage:
+        if rec.n == 0:
+            raise RecordingError(f"nothing could be salvaged from {args.recording!r}: {rec.damage}")
+        what = rec.damage or "the file is intact"
+        print(f"{args.recording}: salvaged {rec.n} of {rec.stored} samples ({what})", file=sys.stderr)
     if args.trace:
-        tr = to_trace(load(args.recording), cpr)
-        trace.write(tr, out)
+        trace.write(to_trace(rec, cpr), out)  # a failed write: TraceError naming the file
     else:
-        export_csv(args.recording, out)
+        export_csv(rec, out)
     print(f"wrote {out}", file=sys.stderr)
     return 0

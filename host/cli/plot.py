@@ -15,7 +15,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             "Read a telemetry recording (HDF5, also one cut short by a killed writer) and write "
             "four PNGs into DIR: position/velocity/acceleration estimated vs truth (or the monitor "
             "encoder), reference/commanded/output/measured torque, safety state and passivity "
-            "energy/damping, and the loop-timing histograms with deadline misses marked."
+            "energy/damping, and the loop-timing histograms with deadline misses marked. A damaged "
+            "recording (cut short by a copy, a crash or a full disk; bytes changed) is refused within a "
+            "second with a one-line error naming the damage: `hbox export --salvage` recovers the "
+            "samples that are intact. A figure that cannot be written is an error naming the folder."
         ),
     )
     p.add_argument("recording", metavar="RUN.h5", help="recording to plot")
@@ -24,12 +27,19 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from hapticbox.common.errors import RecordingError
     from hapticbox.host.plots import plot_recording
     from hapticbox.host.recording import load
 
     rec = load(args.recording)
-    paths = plot_recording(rec, Path(args.output))
+    try:
+        paths = plot_recording(rec, Path(args.output))
+    except OSError as e:
+        where = e.filename or args.output
+        raise RecordingError(f"cannot write figures to {str(where)!r}: {e.strerror or e}") from None
     note = "" if rec.complete else " (recording incomplete: writer did not close it)"
+    if rec.damage:
+        note += f" ({rec.damage})"
     print(
         f"{args.recording}: {rec.n} samples, {rec.lost} lost in {len(rec.gaps)} gaps{note}", file=sys.stderr
     )

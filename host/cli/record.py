@@ -1,4 +1,10 @@
-"""``hbox record``: a target's telemetry into an HDF5 file (SWMR, flushed every 100 ms)."""
+"""``hbox record``: a target's telemetry into an HDF5 file (SWMR, flushed every 100 ms).
+
+A write that fails (a full disk, a file-size limit) stops the recording at once: the target is
+stopped if ``--start`` started it, and the command ends with a one-line error naming the file,
+the reason and how many samples are safe in it (those of the last flush, which the file reads
+back), exit code 2. Nothing more is written to the file after the failure.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +14,7 @@ import queue
 import sys
 import time
 
+from hapticbox.common.errors import RecordingError
 from hapticbox.common.messages import CommandKind, TelemetryBatch
 from hapticbox.common.netconfig import config_source, host_config
 from hapticbox.common.params import ParameterSet
@@ -22,7 +29,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="record a target's telemetry to HDF5 (every tick; gaps counted and stored)",
         description="Subscribe to a target's telemetry and write every sample to an HDF5 file in "
         "SWMR mode, flushed at least every 100 ms, so a killed recording stays readable up to "
-        "its last flush. Sequence gaps are counted, stored and reported.",
+        "its last flush. Sequence gaps are counted, stored and reported. If the disk fills up (or "
+        "another write fails) the recording stops with a one-line error naming the file and how many "
+        "samples are safe in it, exit code 2; the file stays readable up to them.",
     )
     add_network_options(p)
     p.add_argument("--seconds", type=float, required=True, help="how long to record, s")
@@ -53,7 +62,8 @@ def run(args: argparse.Namespace) -> int:
             pset, device_id=target, revision=params.revision, zenoh_config=_zenoh_text(args)
         )
         batches: queue.SimpleQueue[TelemetryBatch] = queue.SimpleQueue()
-        with Recorder(args.output, CHANNELS, info) as rec:
+        rec = Recorder(args.output, CHANNELS, info)
+        try:
             sub = c.subscribe_telemetry(target, batches.put)
             if args.start:
                 c.command(target, CommandKind.START)
@@ -68,14 +78,31 @@ def run(args: argparse.Namespace) -> int:
                         continue
             except KeyboardInterrupt:
                 pass
+            except RecordingError:
+                if rec.failure is None:
+                    raise
+                # a write error: kept in rec.failure, raised once the target is stopped
             finally:
                 sub.close()
                 if args.start:
                     c.stop_heartbeat()
                     c.command(target, CommandKind.STOP, check=False)
-                while not batches.empty():
-                    rec.append_batch(batches.get_nowait())
-            n, lost, gaps = rec.n, rec.lost, rec.n_gaps
+                while rec.failure is None and not batches.empty():
+                    try:
+                        rec.append_batch(batches.get_nowait())
+                    except RecordingError:
+                        if rec.failure is None:
+                            raise
+                        break
+        finally:
+            try:
+                rec.close()  # raises the write error, if there was one
+            except RecordingError:
+                if rec.failure is None:
+                    raise
+        if rec.failure is not None:
+            raise rec.failure
+        n, lost, gaps = rec.n, rec.lost, rec.n_gaps
     print(
         f"{args.output}: {n} samples, {lost} lost in {gaps} gaps"
         + ("" if n else " (no telemetry arrived: is the target running?)")
