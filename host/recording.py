@@ -367,6 +367,11 @@ class Recorder:
             self._divert_writes()
         return self.failure
 
+    def raise_failure(self) -> None:
+        """Raise the write error that stopped the recorder, if there was one."""
+        if self.failure is not None:
+            raise self.failure
+
     def _divert_writes(self) -> None:
         """After a write error, point HDF5's file descriptor at ``/dev/null``.
 

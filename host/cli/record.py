@@ -87,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
                 if args.start:
                     c.stop_heartbeat()
                     c.command(target, CommandKind.STOP, check=False)
-                while rec.failure is None and not batches.empty():
+                while not batches.empty():  # (after a write error the first append raises it)
                     try:
                         rec.append_batch(batches.get_nowait())
                     except RecordingError:
@@ -100,8 +100,7 @@ def run(args: argparse.Namespace) -> int:
             except RecordingError:
                 if rec.failure is None:
                     raise
-        if rec.failure is not None:
-            raise rec.failure
+        rec.raise_failure()
         n, lost, gaps = rec.n, rec.lost, rec.n_gaps
     print(
         f"{args.output}: {n} samples, {lost} lost in {gaps} gaps"
