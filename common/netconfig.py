@@ -281,3 +281,25 @@ def endpoints_of(config: zenoh.Config) -> tuple[list[str], list[str]]:
         return [str(v) for v in value or []]
 
     return pick("listen/endpoints"), pick("connect/endpoints")
+
+
+def is_loopback_endpoint(endpoint: str) -> bool:
+    """Whether a zenoh endpoint (``proto/host:port[#...]``) listens on the loopback interface only.
+
+    ``0.0.0.0``, ``[::]``, a LAN address or a host name other than ``localhost`` are not.
+    A unix socket or a serial line is local, so it counts as loopback.
+    """
+    import ipaddress
+
+    proto, _, rest = endpoint.partition("/")
+    if proto in ("unixsock-stream", "unixpipe", "serial", "vsock"):
+        return True
+    address = rest.split("#", 1)[0].split("?", 1)[0]
+    host = address.rsplit(":", 1)[0] if ":" in address else address
+    host = host.strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False

@@ -223,6 +223,12 @@ class HostClient:
         replies = list(self._session.get(key, **kwargs))
         if not replies:
             found = tuple(self.list_targets())
+            if target_id in found:  # it is there, and nothing answered: access control dropped it
+                raise RequestRejectedError(
+                    f"target {target_id!r} is on the network but nothing answered {key}: access "
+                    f"control refused it (with --tls, this host's role may not do that: a viewer "
+                    f"may only read)"
+                )
             raise TargetNotFoundError(self._not_found_text(target_id, found), target_id, found)
         errors: list[str] = []
         for reply in replies:

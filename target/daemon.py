@@ -133,6 +133,18 @@ def build_parser() -> argparse.ArgumentParser:
         help="Zenoh JSON5 config (default: $HBOX_ZENOH_CONFIG, else listen on tcp/127.0.0.1:7447 only)",
     )
     p.add_argument(
+        "--tls",
+        metavar="DIR",
+        help="mutual TLS with access control from a certificate folder made by `hbox certs` "
+        "(this target's id must have a certificate there); see deploy/zenoh/README.md",
+    )
+    p.add_argument(
+        "--insecure",
+        action="store_true",
+        help="allow listening on a non-loopback endpoint without --tls: anyone who can reach "
+        "it can then move the motor",
+    )
+    p.add_argument(
         "--listen",
         metavar="ENDPOINT",
         action="append",
@@ -167,7 +179,6 @@ def main(argv: Sequence[str] | None = None, *, exit_guard: bool = True) -> int:
 
 def _run(args: argparse.Namespace, served: threading.Event) -> int:
     from hapticbox.common.keys import DeviceKeys
-    from hapticbox.common.netconfig import target_config
     from hapticbox.target.net.node import TargetNode
     from hapticbox.target.service import TargetDaemon
 
@@ -192,7 +203,7 @@ def _run(args: argparse.Namespace, served: threading.Event) -> int:
         if math.isfinite(args.rate) and args.rate > 0:
             substeps = max(substeps, math.ceil(10000.0 / args.rate))
         pset = pset.with_values({"loop.rate": args.rate, "sim.plant.substeps": substeps})
-    config = target_config(args.zenoh, listen=args.listen)
+    config = _network_config(args)
     shutdown = _Shutdown()
     for sig in STOP_SIGNALS:
         signal.signal(sig, shutdown.on_signal)
@@ -221,6 +232,40 @@ def _run(args: argparse.Namespace, served: threading.Event) -> int:
             node.close(timeout=0.5)
         _say(f"hbox-target {args.id}: stopped")
     return 0
+
+
+def _network_config(args: argparse.Namespace) -> Any:
+    """The target's zenoh config: mutual TLS with ``--tls``; else plain, and then loopback only
+    unless ``--insecure`` (said loudly)."""
+    from hapticbox.common.netconfig import endpoints_of, is_loopback_endpoint, target_config
+
+    if args.tls is not None:
+        if args.zenoh is not None:
+            raise ParameterError([("--tls", "cannot be used with --zenoh (--tls makes the whole config)")])
+        from hapticbox.common.security import secure_config
+
+        return secure_config("target", args.tls, args.id, listen=args.listen)
+    config = target_config(args.zenoh, listen=args.listen)
+    listen, _ = endpoints_of(config)
+    exposed = [ep for ep in listen if not is_loopback_endpoint(ep)]
+    if exposed and not args.insecure:
+        raise ParameterError(
+            [
+                (
+                    "--listen",
+                    f"{', '.join(exposed)} is reachable from other machines, and without --tls "
+                    "anyone there could move the motor: use --tls DIR (see `hbox certs`), or "
+                    "--insecure to accept that",
+                )
+            ]
+        )
+    if exposed:
+        _say(
+            f"hbox-target {args.id}: WARNING: listening on {', '.join(exposed)} without TLS "
+            "(--insecure): anyone who can reach it can deploy sets and move the motor",
+            sys.stderr,
+        )
+    return config
 
 
 def _announce(args: argparse.Namespace, pset: ParameterSet, config: Any, daemon: Any) -> None:

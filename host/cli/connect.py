@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import getpass
 import math
+import os
 import sys
 from collections.abc import Callable, Iterator
 
+import zenoh
 from hapticbox.common.errors import ParameterError
 from hapticbox.common.netconfig import host_config
 from hapticbox.host.client import HostClient
@@ -99,6 +102,18 @@ def add_network_options(p: argparse.ArgumentParser, *, target: str = "positional
         help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
     )
     p.add_argument(
+        "--tls",
+        metavar="DIR",
+        help="mutual TLS from a certificate folder made by `hbox certs` (with --as); default: $HBOX_TLS",
+    )
+    p.add_argument(
+        "--as",
+        dest="identity",
+        metavar="ROLE:NAME",
+        help="who this host is with --tls: operator:NAME or viewer:NAME "
+        "(default: $HBOX_AS, else operator:<login name>)",
+    )
+    p.add_argument(
         "--timeout",
         type=positive_float,
         default=2.0,
@@ -107,9 +122,25 @@ def add_network_options(p: argparse.ArgumentParser, *, target: str = "positional
     )
 
 
+def network_config(args: argparse.Namespace) -> zenoh.Config:
+    """The host's zenoh config from ``--zenoh``/``--connect``, or mutual TLS from ``--tls``/``--as``."""
+    tls = getattr(args, "tls", None) or os.environ.get("HBOX_TLS") or None
+    if tls is None:
+        return host_config(args.zenoh, connect=args.connect)
+    if args.zenoh is not None:
+        raise ParameterError([("--tls", "cannot be used with --zenoh (--tls makes the whole config)")])
+    identity = getattr(args, "identity", None) or os.environ.get("HBOX_AS") or f"operator:{getpass.getuser()}"
+    role, sep, name = identity.partition(":")
+    if not sep or role not in ("operator", "viewer") or not name:
+        raise ParameterError([("--as", f"{identity!r}: must be operator:NAME or viewer:NAME")])
+    from hapticbox.common.security import secure_config
+
+    return secure_config(role, tls, name, connect=args.connect)
+
+
 @contextlib.contextmanager
 def client(args: argparse.Namespace) -> Iterator[HostClient]:
-    c = HostClient(host_config(args.zenoh, connect=args.connect), timeout=args.timeout)
+    c = HostClient(network_config(args), timeout=args.timeout)
     try:
         yield c
     finally:

@@ -16,6 +16,7 @@ from hapticbox.common.netconfig import (
     config_source,
     endpoints_of,
     host_config,
+    is_loopback_endpoint,
     load_config,
     router_config,
     target_config,
@@ -158,3 +159,23 @@ def test_client_of_router_listens_on_nothing() -> None:
     c = load_config(DEPLOY / "client-of-router.json5")
     assert _get(c, "mode") == "client"
     assert endpoints_of(c) == ([], [DEFAULT_ENDPOINT])
+
+
+@pytest.mark.parametrize(
+    ("endpoint", "loopback"),
+    [
+        ("tcp/127.0.0.1:7447", True),
+        ("tcp/127.3.4.5:7447", True),
+        ("tcp/[::1]:7447", True),
+        ("tcp/localhost:7447", True),
+        ("tls/127.0.0.1:7447#iface=lo", True),
+        ("unixsock-stream//tmp/zenoh.sock", True),
+        ("tcp/0.0.0.0:7447", False),
+        ("tcp/[::]:7447", False),
+        ("tcp/192.168.1.5:7447", False),
+        ("udp/10.0.0.1:7447", False),
+        ("tcp/myhost.lab:7447", False),
+    ],
+)
+def test_loopback_endpoints_are_told_apart(endpoint: str, loopback: bool) -> None:
+    assert is_loopback_endpoint(endpoint) is loopback

@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 import zenoh
 from hapticbox.common import certs
-from hapticbox.common.errors import NetworkError, TargetNotFoundError
+from hapticbox.common.errors import NetworkError, RequestRejectedError, TargetNotFoundError
 from hapticbox.common.messages import Command, LoopStats, ParamsMessage, Reply, Status
 from hapticbox.common.netconfig import host_config, load_config
 from hapticbox.common.params import ParameterSet
@@ -189,7 +189,7 @@ def test_viewer_reads_but_its_deploy_and_command_get_no_reply(
     assert first.wait(TIMEOUT)
     for attempt in (lambda: viewer.deploy("box1", ""), lambda: viewer.command("box1", "start")):
         started = time.monotonic()
-        with pytest.raises(TargetNotFoundError):
+        with pytest.raises(RequestRejectedError, match="access control refused"):
             attempt()  # the query is dropped on the way in: no reply at all
         assert time.monotonic() - started < REQUEST_TIMEOUT + 1.5
     assert target.service.calls == []
@@ -318,9 +318,9 @@ def test_through_a_router_operator_succeeds_viewer_is_read_only(
         assert c.get_params("box1").revision == 1
         _, first = statuses(c, "box1")
         assert first.wait(TIMEOUT)
-    with pytest.raises(TargetNotFoundError):
+    with pytest.raises(RequestRejectedError, match="access control refused"):
         viewer.deploy("box1", "")
-    with pytest.raises(TargetNotFoundError):
+    with pytest.raises(RequestRejectedError, match="access control refused"):
         viewer.command("box1", "estop")
     assert routed.service.calls == []
     assert op.deploy("box1", "").ok
@@ -477,7 +477,7 @@ def test_the_shipped_profiles_work(certs_dir: Path, tmp_path: Path, clients: lis
         viewer = host(clients, _profile("viewer", certs_dir, port, tmp_path))
         assert op.command("box1", "start").ok
         assert viewer.get_params("box1").revision == 1
-        with pytest.raises(TargetNotFoundError):
+        with pytest.raises(RequestRejectedError, match="access control refused"):
             viewer.command("box1", "stop")
         assert service.calls == ["command:start"]
     finally:
