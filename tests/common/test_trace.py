@@ -77,3 +77,20 @@ def test_malformed_traces_are_refused_with_the_reason(text: str, reason: str) ->
 def test_missing_file_is_a_trace_error(tmp_path: Path) -> None:
     with pytest.raises(TraceError, match="cannot read trace"):
         tr.read(tmp_path / "none.csv")
+
+
+def test_a_binary_file_is_refused_naming_it(tmp_path: Path) -> None:
+    path = tmp_path / "bin.csv"
+    path.write_bytes(b"# hapticbox trace v1\n" + bytes(range(128, 256)) * 8)
+    with pytest.raises(TraceError, match=r"'.*bin\.csv': it is not UTF-8 text"):
+        tr.read(path)
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full")
+def test_a_failed_write_names_the_file_and_leaves_nothing(tmp_path: Path) -> None:
+    t = tr.loads("# counts_per_rev=100\nt,count\n0.001,0\n0.002,1\n")
+    with pytest.raises(TraceError, match="cannot write '/dev/full': No space left on device"):
+        tr.write(t, "/dev/full")
+    assert Path("/dev/full").is_char_device()  # a device is never removed
+    with pytest.raises(TraceError, match="cannot write .*: Is a directory"):
+        tr.write(t, tmp_path)

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import resource
+import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -89,3 +93,26 @@ def test_bad_input_is_refused_and_writes_nothing(
     assert main(["trace", *args, "-o", str(out)]) == 2
     assert message in capsys.readouterr().err
     assert not out.exists()
+
+
+def _run_limited(args: list[str], limit: int) -> subprocess.CompletedProcess[str]:
+    """``hbox ARGS`` under a real file-size limit (EFBIG once a file passes ``limit`` bytes)."""
+
+    def limited() -> None:
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    exe = str(Path(sys.executable).parent / "hbox")
+    return subprocess.run([exe, *args], capture_output=True, text=True, timeout=120, preexec_fn=limited)
+
+
+def test_a_failed_write_is_one_line_and_leaves_no_partial_file(tmp_path: Path) -> None:
+    out = tmp_path / "t.csv"
+    r = _run_limited(["trace", "--seconds", "2", "-o", str(out)], 20_000)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip() == f"hbox trace: error: cannot write {str(out)!r}: File too large"
+    assert not out.exists()
+    if Path("/dev/full").exists():
+        r = _run_limited(["trace", "--seconds", "0.2", "-o", "/dev/full"], 10**9)
+        assert r.returncode == 2
+        assert r.stderr.strip() == "hbox trace: error: cannot write '/dev/full': No space left on device"
