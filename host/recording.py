@@ -53,8 +53,8 @@ a concurrent writer may be half-way through rewriting it: 100 attempts by
 default (``H5Pset_metadata_read_attempts``), with a wait that doubles
 after each. A truncated or corrupted file fails its checksums on every
 attempt, and the 100 doubling waits add up to centuries. File locking is
-not involved (``locking=False`` was already used, and the hang is the same
-without it), nor is a looping B-tree (every metadata block is checksummed,
+not involved (:func:`load` already passed ``locking=False`` when it hung),
+nor is a looping B-tree (every metadata block is checksummed,
 so a damaged one fails before it is followed). So :func:`load` opens
 files with :data:`READ_ATTEMPTS` attempts (waits that add up to
 microseconds), set through the HDF5 library h5py itself loaded (h5py does
