@@ -1,0 +1,159 @@
+"""Fuzz a real target at scale and write ``benchmarks/fuzz/results.md``.
+
+    .venv/bin/python benchmarks/fuzz/run.py --count 100000            # per entry
+    .venv/bin/python benchmarks/fuzz/run.py --count 2000 --entries deploy command --seed 7
+
+One target (daemon, loop process, node on a loopback port) serves the three queryables for
+the whole run; the decoders and the TOML decoder are fuzzed directly. See ``harness.py`` for
+the input classes and the checks. Exit status 0 when every check held, 1 otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+
+def _table(rows: list[list[str]], head: list[str]) -> list[str]:
+    return ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)] + [
+        "| " + " | ".join(r) + " |" for r in rows
+    ]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    sys.path.insert(0, str(HERE))
+    import harness as H
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--count", type=int, default=100_000, help="inputs per entry (default 100000)")
+    p.add_argument("--entries", nargs="+", default=list(H.ENTRIES), choices=H.ENTRIES)
+    p.add_argument("--seed", type=int, default=20261216, help="hypothesis seed")
+    p.add_argument("--out", type=Path, default=HERE / "results.md")
+    args = p.parse_args(argv)
+
+    started = time.strftime("%Y-%m-%d %H:%M:%S")
+    results = []
+    t0 = time.monotonic()
+    with H.FuzzRig() as rig:
+        rss0, ticks0 = rig.rss(), rig.ticks()
+        for entry in args.entries:
+            print(f"fuzz: {entry}: {args.count} inputs ...", flush=True)
+            r = H.fuzz_entry(entry, args.count, rig=rig if entry in H.WIRE_ENTRIES else None, seed=args.seed)
+            results.append(r)
+            print(
+                f"fuzz: {entry}: {r.examples} inputs in {r.seconds:.0f} s, {r.violation_count} violations",
+                flush=True,
+            )
+        rss1, ticks1 = rig.rss(), rig.ticks()
+        tracebacks = rig.tracebacks()
+        known_logged = dict(rig.log.known)
+        stalls = list(rig.stalls)
+        torque = rig.torque_check()
+        max_tau = rig.max_abs_tau()
+        limits = dict(rig.limits)
+        rows, running = rig.rows, rig.running_rows
+        loop_alive = rig.daemon.loop.alive()
+    total = time.monotonic() - t0
+
+    failures = sum(r.violation_count for r in results) + len(tracebacks) + len(stalls) + len(torque)
+    failures += 0 if loop_alive else 1
+    lines = [
+        '# Fuzzing a real target (issue 14, BENCHMARKS.md "Robustness")',
+        "",
+        f"Run {started}, {total:.0f} s: `benchmarks/fuzz/run.py --count {args.count} --seed {args.seed}"
+        f"{' --entries ' + ' '.join(args.entries) if list(args.entries) != list(H.ENTRIES) else ''}`.",
+        "One target (TargetDaemon, its loop in its own process, TargetNode on a loopback port, "
+        "multicast scouting off) served the queryables through a real zenoh `get` from a second session "
+        "for the whole run; a keeper thread sent heartbeats and restarted the loop whenever it stopped, so "
+        "the torque path was live (baseline set: a spring pulling 100 rad away, torque at the limit).",
+        "",
+        f"**Result: {'PASS' if failures == 0 else 'FAIL'}**: {failures} failures in total.",
+        "",
+        "## Inputs and outcomes per entry",
+        "",
+    ]
+    classes = list(H.CLASSES)
+    head = ["entry", "inputs", "s", *classes, "outcomes", "violations", "known bugs"]
+    rows_md = []
+    for r in results:
+        rows_md.append(
+            [
+                f"`{r.entry}`",
+                str(r.examples),
+                f"{r.seconds:.0f}",
+                *[str(r.per_class.get(c, 0)) for c in classes],
+                ", ".join(f"{k} {v}" for k, v in sorted(r.outcomes.items())),
+                str(r.violation_count),
+                ", ".join(f"{k}: {v}" for k, v in r.known_bugs.items()) or "0",
+            ]
+        )
+    lines += _table(rows_md, head)
+    lines += [
+        "",
+        "`decoders`: each input went to every message class's `decode` and to `decode_any`, so "
+        "its outcomes count decodes, not inputs.",
+        "",
+        "## The target throughout",
+        "",
+        *_table(
+            [
+                [
+                    "crashes (loop process died, a get failed or got other than one reply)",
+                    str(
+                        sum(1 for r in results for v in r.violations if "replies" in v or "raised" in v)
+                        + (0 if loop_alive else 1)
+                    ),
+                ],
+                ["tracebacks in the target's log (logging, thread exceptions, fd 2)", str(len(tracebacks))],
+                [
+                    "refused sets applied / revision changes not explained by an accepted set",
+                    str(sum(1 for r in results for v in r.violations if "revision" in v or "deployed" in v)),
+                ],
+                ["loop stalls (no tick for > 1.5 s)", str(len(stalls))],
+                ["ticks, start -> end", f"{ticks0} -> {ticks1} (+{ticks1 - ticks0})"],
+                ["telemetry rows checked (running)", f"{rows} ({running})"],
+                ["max abs(tau_out), N·m", f"{max_tau:.6g}"],
+                ["torque-limit violations", str(len(torque))],
+                [
+                    "parameter revisions accepted (limits seen)",
+                    f"{len(limits)} "
+                    f"(torque_limit {min(limits.values()):.3g} .. {max(limits.values()):.3g} N·m)",
+                ],
+                [
+                    "RSS harness+target process, KiB, start -> end",
+                    f"{rss0[0]} -> {rss1[0]} ({rss1[0] - rss0[0]:+d})",
+                ],
+                ["RSS loop process, KiB, start -> end", f"{rss0[1]} -> {rss1[1]} ({rss1[1] - rss0[1]:+d})"],
+            ],
+            ["check", "value"],
+        ),
+        "",
+        "RSS per entry (harness+target / loop, KiB, before -> after):",
+        "",
+    ]
+    for r in results:
+        if r.entry in H.WIRE_ENTRIES:
+            before, after = r.rss_before, r.rss_after
+            lines.append(f"- `{r.entry}`: {before[0]} -> {after[0]} / {before[1]} -> {after[1]}")
+    known = {k: v for r in results for k, v in r.known_bugs.items()}
+    for k, v in known_logged.items():
+        known[k + " (tracebacks logged)"] = v
+    if known:
+        lines += ["", "## Known bugs met (counted apart)", ""]
+        lines += [f"- {k}: {v} inputs" for k, v in known.items()]
+    problems = [v for r in results for v in r.violations] + tracebacks + stalls + torque
+    if problems:
+        lines += ["", "## Violations (first ones)", ""]
+        lines += ["```", *[p[:2000] for p in problems[:40]], "```"]
+    args.out.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    print(f"fuzz: wrote {args.out}: {'PASS' if failures == 0 else 'FAIL'} ({failures} failures)", flush=True)
+    return 0 if failures == 0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
