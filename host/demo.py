@@ -8,8 +8,13 @@
 3. the meshcat scene of the case study follows the run (its URL is printed,
    and opened in a browser unless ``--no-browser``);
 4. the run is recorded to ``DIR/demo.h5`` and plotted into ``DIR``;
-5. a summary says what happened: torques, stability, deadline misses and
-   samples lost.
+5. a summary says what happened: torques, safety faults, deadline misses,
+   samples lost and **stability** per operator phase (grasped, released: from
+   the simulated operator's script; the whole run on other devices), judged
+   by the chatter detector of :mod:`hapticbox.host.zwidth.chatter` on the
+   written torque τ_out: "stable", or "unstable: chattered at the torque
+   limit for X s of Y s". A run with no safety fault can be unstable (a
+   limit cycle at ±2.5 N·m trips nothing), and the summary says so.
 
 Ctrl-C stops everything: the target's loop ends with zero torque, the
 scene's server and the target process are gone when the command returns.
@@ -38,6 +43,7 @@ from hapticbox.common.params import ParameterSet
 from hapticbox.host.client import HostClient
 from hapticbox.host.recording import Recorder, RunInfo, load
 from hapticbox.host.rig import free_port
+from hapticbox.host.zwidth import chatter
 from hapticbox.target.loop.telemetry import CHANNELS
 from hapticbox.target.safety.layer import FAULT_TEXT, Fault, SafetyState
 
@@ -125,6 +131,12 @@ class DemoResult:
     lost: int
     misses: int
     faults: list[str]
+    #: one report per operator phase (module doc); empty if nothing was recorded
+    stability: list[chatter.PhaseReport]
+
+    @property
+    def stable(self) -> bool:
+        return all(r.stable for r in self.stability)
 
 
 def _read_until(stream: IO[str], marker: str, timeout: float, lines: list[str]) -> bool:
@@ -163,9 +175,47 @@ def describe_faults(channels: Mapping[str, np.ndarray]) -> list[str]:
     return out
 
 
+def phases(pset: ParameterSet, t: np.ndarray, running: np.ndarray) -> dict[str, np.ndarray]:
+    """Sample masks of the operator phases, within ``running``.
+
+    On the simulator: "grasped" and "released" from the set's operator script at
+    the device time ``t`` (the simulator's script runs on that clock); a phase with no
+    sample is left out. Elsewhere (no script drives the hand): the whole run, "run".
+    """
+    running = np.asarray(running, dtype=bool)
+    if pset.device.name != "sim":
+        return {"run": running}
+    from hapticbox.target.device.operator import OperatorScript
+
+    op = pset.sim.operator
+    script = OperatorScript(op.script, op.scale, op.rows)
+    grasped = np.fromiter((script(float(x))[2] for x in t), dtype=bool, count=len(t))
+    out = {"grasped": grasped & running, "released": ~grasped & running}
+    return {k: v for k, v in out.items() if v.any()}
+
+
+def stability_reports(channels: Mapping[str, np.ndarray], pset: ParameterSet) -> list[chatter.PhaseReport]:
+    """The chatter detector's report per operator phase over the RUNNING samples of ``channels``
+    (telemetry: ``t``, ``tau_out``, ``safety_state``); empty if none was running."""
+    t = np.asarray(channels["t"])
+    running = np.asarray(channels["safety_state"]) == SafetyState.RUNNING
+    if not running.any():
+        return []
+    return chatter.analyse(
+        t, np.asarray(channels["tau_out"]), pset.safety.torque_limit, phases(pset, t, running)
+    )
+
+
+def stability_lines(reports: list[chatter.PhaseReport]) -> list[str]:
+    """The summary's stability lines: one per phase."""
+    if not reports:
+        return ["  stability: nothing recorded while running"]
+    return [f"  stability, {r.name}: {r.verdict()}" for r in reports]
+
+
 def _summary(
     path: Path, status: Status | None, mode: str, pset: ParameterSet
-) -> tuple[str, int, int, list[str]]:
+) -> tuple[str, int, int, list[str], list[chatter.PhaseReport]]:
     rec = load(path)
     ch = rec.channels
     tau = ch["tau_out"]
@@ -179,13 +229,18 @@ def _summary(
     rest = float(np.sqrt(np.mean(vel[tail] ** 2))) if tail.any() else math.nan
     misses = status.loop.misses if status is not None else -1
     where = "the simulated Haptic Box" if pset.device.name == "sim" else f"device {pset.device.name}"
+    limit = pset.safety.torque_limit
+    reports = stability_reports(ch, pset)
     lines = [
         f"demo: {mode} on {where}, set {pset.name} ({pset.hash[:12]}), "
         f"operator 'demo' (grasp, turn, flick, release), {end:.1f} s",
         f"  torque at the knob: max |τ| {np.max(np.abs(tau)) if len(tau) else 0:.3f} N·m, "
-        f"rms {np.sqrt(np.mean(tau**2)) if len(tau) else 0:.3f} N·m (limit {pset.safety.torque_limit:g})",
-        f"  stability: {'no fault' if not faults else 'FAULTS: ' + ', '.join(faults)}; "
+        f"rms {np.sqrt(np.mean(tau**2)) if len(tau) else 0:.3f} N·m (limit {limit:g}), "
+        f"at ≥ {chatter.SATURATION_LEVEL:.0%} of the limit for "
+        f"{float(np.sum(np.abs(tau[running]) >= chatter.SATURATION_LEVEL * limit)) / pset.loop.rate:.2f} s",
+        f"  safety: {'no fault' if not faults else 'FAULTS: ' + ', '.join(faults)}; "
         f"rms velocity over the last 0.5 s {rest:.3f} rad/s",
+        *stability_lines(reports),
         *(
             [
                 f"  (overrun storm: {pset.loop.overrun_storm} deadlines missed in a row, or one stall that "
@@ -205,7 +260,7 @@ def _summary(
         ),
         f"  recording: {rec.n} samples, {rec.lost} lost in {len(rec.gaps)} gaps -> {path}",
     ]
-    return "\n".join(lines), rec.n, rec.lost, faults
+    return "\n".join(lines), rec.n, rec.lost, faults, reports
 
 
 def run_demo(
@@ -322,7 +377,14 @@ def run_demo(
     from hapticbox.host.plots import plot_recording
 
     plots = plot_recording(path, out)
-    summary, n, lost, faults = _summary(path, status, mode, pset)
+    summary, n, lost, faults, reports = _summary(path, status, mode, pset)
     return DemoResult(
-        path, list(plots), summary, n, lost, status.loop.misses if status is not None else -1, faults
+        path,
+        list(plots),
+        summary,
+        n,
+        lost,
+        status.loop.misses if status is not None else -1,
+        faults,
+        reports,
     )

@@ -15,7 +15,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="run the whole system on the simulated Haptic Box: target, scene, recording, plots",
         description="Start a simulated target, deploy the thesis' disk set, let the simulated "
         "operator grasp, turn, flick and release the knob, show the meshcat scene, record the run, "
-        "write plots and print a summary. Ctrl-C stops everything cleanly.",
+        "write plots and print a summary: torques, safety faults, loop timing, and stability per operator "
+        "phase (grasped, released) from the chatter detector. Exit status 1 if a safety fault occurred "
+        "or a phase was unstable (e.g. chattered at the torque limit). Ctrl-C stops everything cleanly.",
     )
     p.add_argument(
         "--mode",
@@ -64,4 +66,4 @@ def run(args: argparse.Namespace) -> int:
     )
     print(result.summary)
     print("plots: " + ", ".join(str(p) for p in result.plots))
-    return 0 if result.samples and not result.faults else 1
+    return 0 if result.samples and not result.faults and result.stable else 1

@@ -1,6 +1,8 @@
 """``hbox stability``: the thesis' stability table beside the simulator's b_max, I_max and k_max.
 
-The computation is in :mod:`hapticbox.host.zwidth.table`.
+``--operator all`` measures every configuration in the firm, light and released
+cases and prints them side by side, the weakest case of each marked. The
+computation is in :mod:`hapticbox.host.zwidth.table`.
 """
 
 from __future__ import annotations
@@ -9,7 +11,7 @@ import argparse
 import sys
 import time
 
-from hapticbox.host.zwidth import cases, criterion, table
+from hapticbox.host.zwidth import cases, chatter, criterion, table
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -20,21 +22,37 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             "Print the thesis' results for open-loop impedance, impedance with force feedback and "
             "admittance beside the simulator's b_max, I_max and k_max for the same modes, with and without "
             "the passivity controller, for the thesis settings (kf_ca_thesis, K_p = -0.2) and for our best "
-            "estimator. " + table.SETTINGS_TEXT + " Criterion: " + criterion.CRITERION_TEXT + "."
+            "estimator. " + table.SETTINGS_TEXT + " Criterion: " + criterion.CRITERION_TEXT + ". "
+            "Chatter detector: " + chatter.CRITERIA_TEXT + ". With --operator all: every configuration "
+            "in the firm, light and released cases side by side. " + table.WEAKEST_TEXT
         ),
     )
     p.add_argument(
-        "--operator", default="firm", metavar="CASE", help=f"operator case: {', '.join(cases.cases())}"
+        "--operator",
+        default="firm",
+        metavar="CASE",
+        help=f"operator case: {', '.join(cases.cases())}, or all (every case side by side)",
     )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    cases.get(args.operator)
+    def progress(m: str) -> None:
+        print(m, file=sys.stderr, flush=True)
+
     t0 = time.perf_counter()
-    rows = table.compute(case=args.operator, progress=lambda m: print(m, file=sys.stderr, flush=True))
-    print(table.render(rows))
-    print()
-    print(table.SETTINGS_TEXT.replace("'firm'", repr(args.operator)))
+    if args.operator == "all":
+        multi = table.compute_all(progress=progress)
+        print(table.render_all(multi))
+        print()
+        print(table.WEAKEST_TEXT)
+        print(table.SETTINGS_TEXT.replace("operator case 'firm'", "operator cases firm, light, released"))
+        print("Cases: " + "; ".join(f"{c.name}: {c.description}" for c in cases.cases().values()) + ".")
+    else:
+        cases.get(args.operator)
+        rows = table.compute(case=args.operator, progress=progress)
+        print(table.render(rows))
+        print()
+        print(table.SETTINGS_TEXT.replace("'firm'", repr(args.operator)))
     print(f"({time.perf_counter() - t0:.1f} s)")
     return 0

@@ -146,6 +146,7 @@ def run(args: argparse.Namespace) -> int:
                 "peak_velocity",
                 "saturated_s",
                 "tripped",
+                "chatter_s",
             ]
         )
         for i in range(res.cells["k"].size):
@@ -161,6 +162,7 @@ def run(args: argparse.Namespace) -> int:
                     f"{m.peak_velocity[i]:.6g}",
                     f"{m.saturated[i]:.4g}",
                     int(m.tripped[i]),
+                    f"{m.chatter[i]:.4g}",
                 ]
             )
     png = plot.stability_map(res, g, out / "zwidth.png")

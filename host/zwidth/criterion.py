@@ -17,7 +17,13 @@ The cell is **unstable** if any of:
    default, or a non-finite torque);
 2. the torque was saturated for ≥ :data:`SATURATION_TIME` (50 ms) within the tail window;
 3. sustained oscillation: ``ω_t ≥ OSCILLATION_FLOOR`` (0.05 rad/s) and
-   ``ω_t ≥ DECAY_RATIO·ω_e`` (0.25): after the excitation the motion did not die out.
+   ``ω_t ≥ DECAY_RATIO·ω_e`` (0.25): after the excitation the motion did not die out;
+4. it limit-cycled at the torque limit after the excitation: from ``T_e`` on, the
+   commanded torque reversed between ±95 % of the limit at ≥ 10 Hz for ≥
+   :data:`~hapticbox.host.zwidth.chatter.CHATTER_UNSTABLE` (0.1 s) in total
+   (the chatter detector of :mod:`hapticbox.host.zwidth.chatter`, anywhere
+   after ``T_e``, not only in the tail: a limit cycle at the limit that friction
+   or the hand stops later was still one).
 
 Otherwise it is stable. Stable cells of the sweeps end at exact standstill
 (ω_t = 0: friction holds the knob), unstable ones in a saturated limit cycle
@@ -30,6 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from hapticbox.host.zwidth import chatter as chattermod
 from hapticbox.host.zwidth.cases import EXCITATION_END
 
 Array = npt.NDArray[np.float64]
@@ -43,7 +50,8 @@ DECAY_RATIO = 0.25
 CRITERION_TEXT = (
     "unstable = safety trip (velocity limit / non-finite torque), or torque saturated ≥ 50 ms in the "
     "tail window (last 0.5 s), or tail RMS of the knob velocity ≥ 0.05 rad/s and ≥ 0.25 × its RMS over "
-    "the excitation window [0.10, 0.40) s"
+    "the excitation window [0.10, 0.40) s, or chatter at the torque limit (τ reversing between ±95 % of "
+    "the limit at ≥ 10 Hz) for ≥ 0.1 s after the excitation's end (0.15 s)"
 )
 
 
@@ -67,13 +75,17 @@ class Metrics:
     peak_velocity: Array  # rad/s, |ω| max over the run
     saturated: Array  # s, within the tail window
     tripped: Array  # bool
+    chatter: Array  # s, chatter at the torque limit after the excitation's end
 
     @property
     def stable(self) -> npt.NDArray[np.bool_]:
         oscillating = (self.tail_rms >= OSCILLATION_FLOOR) & (
             self.tail_rms >= DECAY_RATIO * self.excitation_rms
         )
-        return ~(self.tripped.astype(bool) | (self.saturated >= SATURATION_TIME - 1e-9) | oscillating)
+        chattered = self.chatter >= chattermod.CHATTER_UNSTABLE - 1e-9
+        return ~(
+            self.tripped.astype(bool) | (self.saturated >= SATURATION_TIME - 1e-9) | oscillating | chattered
+        )
 
 
 class Accumulator:
@@ -91,6 +103,8 @@ class Accumulator:
         self.sat = np.zeros(n)
         self.peak = np.zeros(n)
         self.tripped = np.zeros(n, dtype=bool)
+        self.ticks = 0
+        self.chatter = chattermod.Streaming(n, limit, period, count_from=round(EXCITATION_END / period))
 
     def observe(self, t: float, omega: Array, tau_cmd: Array, tripped: npt.NDArray[np.bool_]) -> None:
         eps = 1e-9
@@ -104,6 +118,9 @@ class Accumulator:
             self.tail_n += 1
             self.sat += np.abs(tau_cmd) >= self.limit
         self.tripped |= tripped
+        self.ticks += 1
+        # the torque written: τ_cmd (the same as the saturated τ_out at 95 % of the limit), 0 once tripped
+        self.chatter.observe(self.ticks, np.where(self.tripped, 0.0, tau_cmd))
 
     def metrics(self) -> Metrics:
         return Metrics(
@@ -112,4 +129,5 @@ class Accumulator:
             peak_velocity=self.peak.copy(),
             saturated=self.sat * self.period,
             tripped=self.tripped.copy(),
+            chatter=(self.chatter.chatter_ticks * self.period).astype(np.float64),
         )

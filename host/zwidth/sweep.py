@@ -154,6 +154,7 @@ def _concat(parts: list[Metrics]) -> Metrics:
         peak_velocity=np.concatenate([p.peak_velocity for p in parts]),
         saturated=np.concatenate([p.saturated for p in parts]),
         tripped=np.concatenate([p.tripped for p in parts]),
+        chatter=np.concatenate([p.chatter for p in parts]),
     )
 
 

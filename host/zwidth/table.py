@@ -114,3 +114,116 @@ SETTINGS_TEXT = (
     "k_max with b = I = 0 on k = 0..500; limit = last value before the first unstable cell; "
     "admittance PD K_p = 20 N·m/rad, K_d = 0.2 N·m·s/rad; passivity max damping 2 N·m·s/rad."
 )
+
+
+# --- every operator case side by side (``hbox stability --operator all``) -------------------------
+
+#: the cases of ``--operator all``, in column order
+ALL_CASES = ("firm", "light", "released")
+
+
+@dataclass(frozen=True)
+class MultiRow:
+    """One configuration's limits in every case of :data:`ALL_CASES`."""
+
+    mode: str
+    label: str
+    config: sweep.Config  # its ``case`` is the first case's
+    limits: Mapping[str, limits.Limits]
+
+
+def _is_thesis(r: MultiRow) -> bool:
+    c = r.config
+    return r.label == "thesis" and c.mode == "impedance" and not c.passivity
+
+
+def ratio(L: limits.Limits, ref: limits.Limits) -> float:
+    """The weakest direction of ``L`` against ``ref``: min(b/b_ref, I/I_ref, k/k_ref).
+
+    A limit at the grid's top (inf) counts as the top; a reference of 0 makes that
+    direction inf (nothing to lose against), unless ``L``'s is 0 too (ratio 1).
+    """
+
+    def one(v: float, r: float, top: float) -> float:
+        v = top if math.isinf(v) else v
+        r = top if math.isinf(r) else r
+        if r == 0.0:
+            return 1.0 if v == 0.0 else math.inf
+        return v / r
+
+    return min(
+        one(L.b_max, ref.b_max, L.b_top), one(L.I_max, ref.I_max, L.I_top), one(L.k_max, ref.k_max, L.k_top)
+    )
+
+
+def compute_all(
+    seconds: float = 2.0,
+    case_names: tuple[str, ...] = ALL_CASES,
+    progress: Callable[[str], None] | None = None,
+) -> list[MultiRow]:
+    """The table's configurations, each measured in every case of ``case_names``."""
+    per_case = {c: configurations(seconds, c) for c in case_names}
+    rows = []
+    for i, (label, cfg) in enumerate(per_case[case_names[0]]):
+        lims = {}
+        for c in case_names:
+            cfg_c = per_case[c][i][1]
+            if progress is not None:
+                progress(f"{label}: {cfg_c.describe()}")
+            lims[c] = limits.limits(cfg_c)
+        rows.append(MultiRow(cfg.mode, label, cfg, lims))
+    return rows
+
+
+def weakest(rows: list[MultiRow]) -> list[tuple[str, dict[str, float]]]:
+    """Per row: its weakest case, and per case the ratio of its weakest direction (min over b, I, k)
+    to the thesis configuration's (open-loop impedance, kf_ca_thesis, no passivity) limits in the
+    **firm** case (the thesis' experiment). The weakest case has the smallest ratio."""
+    ref_row = next((r for r in rows if _is_thesis(r)), None)
+    out = []
+    for r in rows:
+        ref = ref_row.limits["firm"] if ref_row is not None and "firm" in ref_row.limits else None
+        ratios = {c: ratio(L, ref) if ref is not None else math.nan for c, L in r.limits.items()}
+        worst = min(ratios, key=lambda c: ratios[c]) if ref is not None else ""
+        out.append((worst, ratios))
+    return out
+
+
+def render_all(rows: list[MultiRow]) -> str:
+    """Every case side by side, as markdown: b_max / I_max / k_max per case, the weakest case marked
+    (``◀``) and named, with each case's ratio to the thesis configuration in the same case."""
+    case_names = list(rows[0].limits) if rows else list(ALL_CASES)
+    head = " | ".join(f"{c}: b_max / I_max / k_max" for c in case_names)
+    lines = [
+        f"| mode | estimator | passivity | {head} | weakest case | × thesis, same case (min of b, I, k) |",
+        "|---|---|---|" + "---|" * len(case_names) + "---|---|",
+    ]
+    ref_row = next((r for r in rows if _is_thesis(r)), None)
+    for r, (worst, _) in zip(rows, weakest(rows), strict=True):
+        c = r.config
+        est = c.estimator + (
+            "(" + ", ".join(f"{k}={v}" for k, v in c.settings.items()) + ")" if c.settings else ""
+        )
+        mode = c.mode + (f" K_p={c.kp_force:g}" if c.kp_force is not None else "")
+        pc = c.passivity_port if c.passivity else "off"
+        cells = []
+        same = []
+        for name in case_names:
+            L = r.limits[name]
+            mark = " ◀" if name == worst else ""
+            b, I, k = _fmt(L.b_max, L.b_top, 2), _fmt(L.I_max, L.I_top, 5), _fmt(L.k_max, L.k_top, 0)
+            cells.append(f"{b} / {I} / {k}{mark}")
+            if ref_row is not None:
+                same.append(f"{name} {ratio(L, ref_row.limits[name]):.2f}×")
+        lines.append(
+            f"| {mode} | {r.label}: {est} | {pc} | " + " | ".join(cells) + f" | {worst} | {', '.join(same)} |"
+        )
+    return "\n".join(lines)
+
+
+WEAKEST_TEXT = (
+    "◀ marks each configuration's weakest case: the case whose weakest direction (min over b_max, I_max, "
+    "k_max) is the smallest fraction of the thesis configuration's (open-loop impedance, kf_ca_thesis, no "
+    "passivity) in the firm case, the thesis' own experiment. The last column is the ratio of the weakest "
+    "direction to the thesis configuration's in the same case (the issue's 2× goal is ≥ 2 in every case)."
+)

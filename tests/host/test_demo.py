@@ -9,7 +9,15 @@ import numpy as np
 import pytest
 from hapticbox.common.params import ParameterSet
 from hapticbox.host.cli.main import main
-from hapticbox.host.demo import DEMO_SETS, demo_set, describe_faults, run_demo, thesis_set
+from hapticbox.host.demo import (
+    DEMO_SETS,
+    demo_set,
+    describe_faults,
+    run_demo,
+    stability_lines,
+    stability_reports,
+    thesis_set,
+)
 from hapticbox.host.recording import load
 from hapticbox.target.safety.layer import Fault, SafetyState
 
@@ -41,6 +49,10 @@ def test_demo_runs_records_plots_and_summarises(tmp_path: Path) -> None:
     assert (abs(rec.channels["tau_out"]) > 0.05).any()  # the operator moved it: torque rendered
     assert "torque at the knob" in result.summary
     assert "deadline misses" in result.summary
+    assert "safety: no fault" in result.summary
+    assert result.stable  # open-loop impedance of the thesis disk: no chatter grasped or released
+    assert [r.name for r in result.stability] == ["grasped", "released"]
+    assert "stability, released: stable" in result.summary
     assert "deployed thesis-disk-impedance" in log.getvalue()
 
 
@@ -67,3 +79,46 @@ def test_demo_refuses_bad_flags(capsys: pytest.CaptureFixture[str], tmp_path: Pa
     assert "--seconds 0" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["demo", "--mode", "teleport"])
+
+
+def _virtual_demo(mode: str, seconds: float = 5.0) -> dict[str, np.ndarray]:
+    """The demo's set for ``mode`` on the real-time Loop over SimDevice, virtual clock: the telemetry
+    the demo records (no daemon, no wall clock; the watchdog off, as no host sends heartbeats)."""
+    from hapticbox.target.device.sim import SimDevice
+    from hapticbox.target.loop.loop import Loop
+    from hapticbox.target.loop.telemetry import CHANNELS, INDEX, TelemetryRing
+
+    pset = demo_set(mode).with_values({"safety.watchdog": False})
+    period = 1.0 / pset.loop.rate
+    ticks = round(seconds / period)
+    loop = Loop(SimDevice(pset.sim, period=period), pset, ring=TelemetryRing(capacity=ticks + 1))
+    loop.start()
+    loop.run(ticks=ticks)
+    rows = loop.ring.latest(ticks)
+    return {c: rows[:, INDEX[c]] for c in CHANNELS}
+
+
+def test_summary_says_the_admittance_demo_chatters_when_the_hand_lets_go() -> None:
+    """One 5 s demo cycle of the admittance set: no safety fault, but ±2.5 N·m chatter after the
+    release at 2.4 s; the summary says unstable for the released phase, stable for the grasped one."""
+    ch = _virtual_demo("admittance")
+    assert describe_faults(ch) == []  # the safety layer saw nothing
+    pset = demo_set("admittance")
+    grasped, released = stability_reports(ch, pset)
+    assert (grasped.name, released.name) == ("grasped", "released")
+    assert grasped.duration == pytest.approx(2.4, abs=0.01)
+    assert grasped.stable
+    assert not released.stable
+    assert released.chatter > 1.5  # of the 2.6 s free
+    lines = stability_lines([grasped, released])
+    assert lines[0].startswith("  stability, grasped: stable")
+    assert "stability, released: unstable: chattered at the torque limit for" in lines[1]
+    assert f"of {released.duration:.2f} s" in lines[1]
+
+
+def test_summary_says_the_impedance_demo_is_stable() -> None:
+    ch = _virtual_demo("impedance")
+    reports = stability_reports(ch, demo_set("impedance"))
+    assert [r.name for r in reports] == ["grasped", "released"]
+    assert all(r.stable for r in reports)
+    assert np.abs(ch["tau_out"]).max() > 0.2  # torque was rendered
