@@ -61,6 +61,7 @@ __all__ = [
     "SCHEMA_VERSION",
     "Command",
     "CommandKind",
+    "Deploy",
     "DeviceSample",
     "Event",
     "EventKind",
@@ -73,8 +74,9 @@ __all__ = [
     "decode_any",
 ]
 
-#: the wire schema version, the ``"v"`` of every message.
-SCHEMA_VERSION: Final = 1
+#: the wire schema version, the ``"v"`` of every message. 2: the control lease (Command.force,
+#: Status.owner, the Deploy request naming its host).
+SCHEMA_VERSION: Final = 2
 #: the encoding string to give Zenoh: ``zenoh.Encoding(ENCODING)``.
 ENCODING: Final = "application/msgpack"
 #: the largest payload any message but a telemetry batch may have, bytes.
@@ -806,13 +808,14 @@ class Status(Message):
 
     Attributes:
         device_id: the device.
-        state: lifecycle / daemon state, e.g. ``"inactive"``, ``"active"``,
-            ``"fault"`` (1-64 characters).
+        state: the safety state: ``"idle"``, ``"running"``, ``"stopping"``, ``"fault"`` or
+            ``"estop"`` (1-64 characters).
         revision: revision of the parameter set in force (>= 0).
         param_hash: its hash, lowercase hex; empty if no set is loaded.
         faults: the active faults, one reason each (up to 64, non-empty).
         loop: real-time loop statistics.
         t: time of the status, s, on the target's clock (finite).
+        owner: the host that holds the control lease ("" when none does).
     """
 
     device_id: Annotated[str, _DEVICE_ID]
@@ -822,6 +825,7 @@ class Status(Message):
     faults: Annotated[tuple[str, ...], _Tuple(_Str(1, 1024), 64)]
     loop: Annotated[LoopStats, _Nested(LoopStats)]
     t: Annotated[float, _FINITE]
+    owner: Annotated[str, _Str(0, 128)] = ""
 
 
 class CommandKind(enum.StrEnum):
@@ -832,6 +836,7 @@ class CommandKind(enum.StrEnum):
     ESTOP = "estop"
     RESET = "reset"
     HEARTBEAT = "heartbeat"
+    RELEASE = "release"  # the lease's holder gives it up
 
 
 @_message("command")
@@ -840,15 +845,34 @@ class Command(Message):
     """A command from a host to a device; the payload of a query on the command key.
 
     Attributes:
-        kind: start, stop, estop, reset or heartbeat (a plain str is accepted
+        kind: start, stop, estop, reset, heartbeat or release (a plain str is accepted
             and converted).
-        host_id: who sends it (1-128 characters).
+        host_id: who sends it (1-128 characters). Every kind but estop takes or needs the
+            target's control lease.
         seq: the host's sequence number of the command (uint64).
+        force: take the lease over from another host that holds it.
     """
 
     kind: Annotated[CommandKind, _Enum(CommandKind)]
     host_id: Annotated[str, _Str(1, 128)]
     seq: Annotated[int, _UINT64]
+    force: Annotated[bool, _BOOL] = False
+
+
+@_message("deploy")
+@dataclass(frozen=True, slots=True)
+class Deploy(Message):
+    """A parameter set to deploy, from a host; the payload of a query on the deploy key.
+
+    Attributes:
+        toml: the TOML document (parsed and checked by the target).
+        host_id: who sends it (1-128 characters): a deploy takes or needs the control lease.
+        force: take the lease over from another host that holds it.
+    """
+
+    toml: Annotated[str, _TEXT]
+    host_id: Annotated[str, _Str(1, 128)]
+    force: Annotated[bool, _BOOL] = False
 
 
 @_message("params")
@@ -901,8 +925,14 @@ class Reply(Message):
 
     @classmethod
     def from_parameter_error(cls, exc: ParameterError, revision: int | None = None) -> Reply:
-        """A failed reply listing a ParameterError's ``(field, message)`` pairs."""
-        return cls(False, revision, "invalid parameter set", tuple(exc.errors))
+        """A failed reply listing a ParameterError's ``(field, message)`` pairs (at most 1024,
+        each cut to the wire's bounds with an ellipsis: a long refused value is still a field error)."""
+
+        def cut(text: str, n: int) -> str:
+            return text if len(text) <= n else text[: n - 1] + "…"
+
+        pairs = tuple((cut(str(f), 256), cut(str(m), 4096)) for f, m in exc.errors[:1024])
+        return cls(False, revision, "invalid parameter set", pairs)
 
 
 class EventKind(enum.StrEnum):
@@ -914,6 +944,7 @@ class EventKind(enum.StrEnum):
     START = "start"
     STOP = "stop"
     RESET = "reset"
+    LEASE = "lease"
 
 
 @_message("event")

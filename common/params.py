@@ -1013,12 +1013,18 @@ def _toml_scalar(v: Any) -> str:
     if isinstance(v, float):
         return repr(v)
     if isinstance(v, str):
-        return json.dumps(v)
+        return _toml_string(v)
     raise TypeError(f"cannot write {v!r} as TOML")
 
 
+def _toml_string(text: str) -> str:
+    """A TOML basic string. Not ``json.dumps`` as is: it writes a character beyond the BMP as a
+    surrogate pair (``\\ud83d\\ude42``), which TOML refuses; and TOML wants DEL escaped."""
+    return json.dumps(text, ensure_ascii=False).replace("\x7f", "\\u007f")
+
+
 def _toml_key(k: str) -> str:
-    return k if k.replace("_", "").replace("-", "").isalnum() else json.dumps(k)
+    return k if k.replace("_", "").replace("-", "").isalnum() else _toml_string(k)
 
 
 def dumps_toml(data: Mapping[str, Any], prefix: str = "") -> str:

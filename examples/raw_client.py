@@ -11,7 +11,8 @@ scouting off, and, printing each step:
 5. records 2 s of telemetry (``hbox/<id>/telemetry``), decodes the batches into
    one array per channel and reports gaps in the batches' ``seq``;
 6. starts the target (a ``start`` command, then heartbeats until the status
-   says ``running``) and e-stops it, then waits for the status to say ``estop``.
+   says ``running``) and e-stops it, then waits for the status to say ``estop``,
+   and gives the control lease back (``release``; docs/protocol.md section 6.4).
 
 The target is left e-stopped: ``reset`` it (``hbox reset``) to use it again.
 
@@ -38,7 +39,7 @@ from typing import Any, Final
 import msgpack
 import zenoh
 
-SCHEMA_VERSION: Final = 1
+SCHEMA_VERSION: Final = 2
 ENCODING: Final = "application/msgpack"
 ROOT: Final = "hbox"
 HOST_ID: Final = "raw-client"
@@ -141,7 +142,7 @@ class Command:
 
     def __call__(self, kind: str) -> dict[str, Any]:
         self.seq += 1
-        payload = encode("command", kind=kind, host_id=HOST_ID, seq=self.seq)
+        payload = encode("command", kind=kind, host_id=HOST_ID, seq=self.seq, force=False)
         reply = request(self.session, self.key, payload, "reply")
         if not reply["ok"]:
             raise StepError(f"{kind} refused: {reply['message']} {reply['errors']}")
@@ -346,6 +347,9 @@ def start_then_estop(session: zenoh.Session, device_id: str) -> None:
         # the state-change event comes from the telemetry pump, after the command's own
         if not estop_seen.wait(WAIT_TIMEOUT):
             raise StepError(f"no estop state-change event within {WAIT_TIMEOUT:g} s")
+        # give the control lease up, so another host need not wait for it to lapse
+        reply = command("release")
+        print(f"release: ok={reply['ok']} message={reply['message']!r}")
     for event in events:
         print(f"event: kind={event['kind']} detail={event['detail']!r} t={event['t']:.3f}s ({event['qos']})")
 

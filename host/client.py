@@ -31,7 +31,7 @@ Use::
 
 from __future__ import annotations
 
-import hashlib
+import getpass
 import itertools
 import logging
 import os
@@ -59,6 +59,7 @@ from hapticbox.common.messages import (
     ENCODING,
     Command,
     CommandKind,
+    Deploy,
     Event,
     Message,
     ParamsMessage,
@@ -83,7 +84,13 @@ _M = TypeVar("_M", bound=Message)
 
 
 def _default_host_id() -> str:
-    return f"{socket.gethostname()[:100]}-{os.getpid()}"
+    """``user@hostname``: one identity for all of a user's hbox commands on one machine (so a
+    `hbox set` in a second terminal may tune what `hbox start` runs under the same lease)."""
+    try:
+        user = getpass.getuser()
+    except (KeyError, OSError):  # no login name (a container's uid without a passwd entry)
+        user = f"uid{os.getuid()}"
+    return f"{user[:40]}@{socket.gethostname()[:80]}"
 
 
 class Subscription:
@@ -257,19 +264,19 @@ class HostClient:
         """The parameter set in force on the target."""
         return self._request(target_id, DeviceKeys(target_id).params, None, ParamsMessage, timeout)
 
-    def deploy(self, target_id: str, toml_text: str, timeout: float | None = None) -> Reply:
+    def deploy(
+        self, target_id: str, toml_text: str, timeout: float | None = None, *, force: bool = False
+    ) -> Reply:
         """Send a parameter set (TOML text); the target validates and applies it.
 
-        The request is a ParamsMessage with revision 0 (the target assigns the
-        revision) and, as ``hash``, the SHA-256 of the UTF-8 text (a transport
-        check only: the target computes the set's canonical hash itself).
+        The request is a :class:`Deploy` naming this host: it takes the target's control lease,
+        or is refused while another host holds it (``force`` takes it over).
 
         Raises:
             DeployRefusedError: the target refused the set; ``.errors`` holds its
                 (field, message) pairs.
         """
-        digest = hashlib.sha256(toml_text.encode("utf-8")).hexdigest()
-        payload = ParamsMessage(toml_text, 0, digest).encode()
+        payload = Deploy(toml_text, self.host_id, force).encode()
         reply = self._request(target_id, DeviceKeys(target_id).deploy, payload, Reply, timeout)
         if not reply.ok:
             raise DeployRefusedError(
@@ -278,14 +285,21 @@ class HostClient:
         return reply
 
     def command(
-        self, target_id: str, kind: CommandKind | str, timeout: float | None = None, *, check: bool = True
+        self,
+        target_id: str,
+        kind: CommandKind | str,
+        timeout: float | None = None,
+        *,
+        check: bool = True,
+        force: bool = False,
     ) -> Reply:
-        """Send a command; the target's Reply.
+        """Send a command; the target's Reply. Every kind but estop takes the target's control
+        lease or is refused while another host holds it (``force`` takes it over).
 
         Raises:
             CommandRefusedError: the reply is not ok (unless ``check`` is False).
         """
-        cmd = Command(CommandKind(kind), self.host_id, next(self._seq))
+        cmd = Command(CommandKind(kind), self.host_id, next(self._seq), force)
         reply = self._request(target_id, DeviceKeys(target_id).command, cmd.encode(), Reply, timeout)
         if check and not reply.ok:
             raise CommandRefusedError(

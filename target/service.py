@@ -51,6 +51,9 @@ PUBLISHED = CHANNELS
 _STATS_WINDOW = 10_000  # ticks kept for the status percentiles
 #: no telemetry row for this long (s) while the loop process lives: it is stuck, and killed
 STALL_TIMEOUT = 1.5
+#: the control lease lapses this long (s) after its holder's last command or heartbeat (or
+#: the set's safety.heartbeat_timeout, if longer): a holder that dies releases it by silence
+LEASE_TERM = 2.0
 
 
 class TargetDaemon:
@@ -79,6 +82,8 @@ class TargetDaemon:
         self._deploy_lock = threading.Lock()
         self._control_lock = threading.Lock()
         self._current: tuple[ParameterSet, int] = (pset, 1)  # (set in force, revision), swapped whole
+        # the control lease: (holder, monotonic time it lapses); under _control_lock
+        self._lease: tuple[str, float] = ("", 0.0)
         self.loop: LoopProcess | LoopThread = (
             LoopThread(pset, revision=1, realtime=realtime, capacity=capacity)
             if in_process
@@ -134,7 +139,45 @@ class TargetDaemon:
         pset, rev = self._current
         return ParamsMessage(pset.to_toml(), rev, pset.hash)
 
-    def deploy(self, toml_text: str) -> Reply:
+    # --- the control lease ---------------------------------------------------------------
+    def _lease_term(self) -> float:
+        return max(LEASE_TERM, self._current[0].safety.heartbeat_timeout)
+
+    def owner(self, now: float | None = None) -> str:
+        """The host holding the control lease ("" when none does or it lapsed)."""
+        holder, until = self._lease
+        return holder if holder and (time.monotonic() if now is None else now) < until else ""
+
+    def _claim(self, host: str, force: bool, what: str) -> tuple[str, str]:
+        """Take or renew the lease for ``host`` (hold _control_lock): ``(refusal, event)``,
+        each "" when there is none."""
+        now = time.monotonic()
+        holder = self.owner(now)
+        if holder and holder != host and not force:
+            left = self._lease[1] - now
+            return (
+                f"{what} refused: {holder} holds the control lease (it lapses {left:.1f} s after "
+                f"their last command or heartbeat); --force takes it over",
+                "",
+            )
+        self._lease = (host, now + self._lease_term())
+        if holder == host:
+            return "", ""
+        if holder:
+            return "", f"{host} took the control lease from {holder} (forced)"
+        return "", f"{host} took the control lease"
+
+    def _lease_event(self, detail: str) -> None:
+        if detail:
+            self.publish_event(Event(self.device_id, "lease", detail, self._t))
+
+    def deploy(self, toml_text: str, host_id: str = "", force: bool = False) -> Reply:
+        """Validate and apply a set; takes or needs the control lease (``force`` takes it over)."""
+        with self._control_lock:
+            refusal, taken = self._claim(host_id, force, "deploy")
+        if refusal:
+            return Reply.failure(refusal, revision=self._revision)
+        self._lease_event(taken)
         with self._deploy_lock:  # one deploy at a time; commands never wait for it
             old, rev = self._current
             try:
@@ -148,31 +191,48 @@ class TargetDaemon:
             rev += 1
             self._current = (pset, rev)
         self.publish_event(
-            Event(self.device_id, "deploy", f"revision {rev} {pset.name} {pset.hash[:12]}", self._t)
+            Event(
+                self.device_id,
+                "deploy",
+                f"revision {rev} {pset.name} {pset.hash[:12]} from {host_id or '(local)'}",
+                self._t,
+            )
         )
         return Reply.success(rev, f"deployed revision {rev}")
 
     def command(self, command: Command) -> Reply:
         """A counter bump in the loop's control block, behind nothing slower than another bump:
-        an e-stop is taken at the loop's next tick whatever a deploy is doing."""
+        an e-stop is taken at the loop's next tick whatever a deploy is doing. An e-stop is
+        taken from any host, always; every other command takes or needs the control lease, and
+        a heartbeat from a host that does not hold it feeds no watchdog."""
         kind = command.kind
         c = self.loop.control
         if c is None or not self.loop.alive():
             return Reply.failure("the loop process is not running", revision=self._revision)
+        taken = ""
         with self._control_lock:
             if kind is CommandKind.ESTOP:
                 c.estop()
-            elif kind is CommandKind.HEARTBEAT:
-                c.heartbeat()
-            elif kind is CommandKind.START:
-                c.heartbeat()
-                c.start()
-            elif kind is CommandKind.STOP:
-                c.stop()
-            elif kind is CommandKind.RESET:
-                c.reset()
+            elif kind is CommandKind.RELEASE:
+                if self.owner() == command.host_id:
+                    self._lease = ("", 0.0)
+                    taken = f"{command.host_id} released the control lease"
+            else:
+                refusal, taken = self._claim(command.host_id, command.force, str(kind))
+                if refusal:
+                    return Reply.failure(refusal, revision=self._revision)
+                if kind is CommandKind.HEARTBEAT:
+                    c.heartbeat()
+                elif kind is CommandKind.START:
+                    c.heartbeat()
+                    c.start()
+                elif kind is CommandKind.STOP:
+                    c.stop()
+                elif kind is CommandKind.RESET:
+                    c.reset()
         rev = self._revision
-        if kind is not CommandKind.HEARTBEAT:
+        self._lease_event(taken)
+        if kind is not CommandKind.HEARTBEAT and kind is not CommandKind.RELEASE:
             self.publish_event(Event(self.device_id, str(kind), f"from {command.host_id}", self._t))
         return Reply.success(rev, f"{kind} sent")
 
@@ -201,7 +261,9 @@ class TargetDaemon:
             faults += ("loop process not running",)
         pset, rev = self._current
         digest = pset.hash
-        return Status(self.device_id, self._state.name.lower(), rev, digest, faults, stats, self._t)
+        return Status(
+            self.device_id, self._state.name.lower(), rev, digest, faults, stats, self._t, self.owner()
+        )
 
     # --- telemetry pump ----------------------------------------------------------------
     def _pump_loop(self) -> None:

@@ -82,12 +82,6 @@ BASE_VALUES: Final = {"environment.stiffness": 5.0, "environment.rest_angle": 10
 STALL_BOUND: Final = 1.5
 GET_TIMEOUT: Final = 10.0
 MAX_VIOLATIONS_KEPT: Final = 50
-#: a known bug the harness counts apart (see the fuzz report): accepted sets whose to_toml() is not TOML
-KNOWN_NON_BMP: Final = "to_toml() of a string outside the BMP is not TOML"
-#: a known bug: a refused field whose value is long makes a field error over Reply's 4096-char cap,
-#: so the deploy gets "internal error" (and the target logs a traceback) instead of the field error
-KNOWN_LONG_ERROR: Final = "a field error over 4096 chars is an internal error"
-_LONG_ERROR = re.compile(r"MessageError: Reply\.errors\[\d+\]\[1\]: \d+ characters is more than 4096")
 
 _BIG_STR: Final = "x" * 1_000_000
 _EVIL_SCALARS: Final[list[Any]] = [
@@ -216,7 +210,6 @@ _TOML_EVIL: Final = [
     '"serial"',
     "0x7fffffffffffffff",
 ]
-_SURROGATE_ESCAPE = re.compile(r"\\ud[89ab][0-9a-f]{2}", re.IGNORECASE)
 _LINE = re.compile(r"^([A-Za-z_]+) = (.*)$")
 
 
@@ -490,9 +483,7 @@ class _LogTap(logging.Handler):
         if record.exc_info:
             text += "\n" + "".join(traceback.format_exception(*record.exc_info))
         self.records.append(text)
-        if _LONG_ERROR.search(text):
-            self.known[KNOWN_LONG_ERROR] += 1
-        elif record.exc_info or record.levelno >= logging.ERROR:
+        if record.exc_info or record.levelno >= logging.ERROR:
             self.tracebacks.append(text)
 
 
@@ -826,8 +817,6 @@ def check_wire(rig: FuzzRig, entry: str, kind: str, payload: bytes, result: Entr
                 result.violate(
                     f"{where}: an undecodable request got {'ok' if ok else 'error'} {msg.message!r}"
                 )
-        elif not ok and entry == "deploy" and _LONG_ERROR.search(msg.message):
-            result.known_bugs[KNOWN_LONG_ERROR] += 1
         elif not ok:
             result.violate(f"{where}: a decodable request got an error reply {msg.message!r}")
         else:
@@ -885,11 +874,6 @@ def check_toml(kind: str, text: str, result: EntryResult) -> None:
     try:
         again = ParameterSet.from_toml(pset.to_toml())
     except BaseException as exc:
-        if _SURROGATE_ESCAPE.search(pset.to_toml()) and "Unicode scalar value" in str(exc):
-            # known bug (issue 14 fuzz report): to_toml() writes a character outside the BMP
-            # as a JSON surrogate pair, which TOML refuses; counted, not a new violation
-            result.known_bugs[KNOWN_NON_BMP] += 1
-            return
         result.violate(f"from_toml({kind} {text[:80]!r}): to_toml() is refused: {type(exc).__name__}: {exc}")
         return
     if again.hash != pset.hash:

@@ -140,7 +140,9 @@ def network_config(args: argparse.Namespace) -> zenoh.Config:
 
 @contextlib.contextmanager
 def client(args: argparse.Namespace) -> Iterator[HostClient]:
-    c = HostClient(network_config(args), timeout=args.timeout)
+    identity = getattr(args, "identity", None) or os.environ.get("HBOX_AS") or ""
+    host_id = identity.partition(":")[2] or None  # with --as ROLE:NAME, commands are NAME's
+    c = HostClient(network_config(args), timeout=args.timeout, host_id=host_id)
     try:
         yield c
     finally:

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import queue
 import sys
 import threading
 import time
 
-from hapticbox.common.errors import ParameterError, RequestTimeoutError
+from hapticbox.common.errors import HapticBoxError, ParameterError, RequestTimeoutError
 from hapticbox.common.messages import CommandKind, Event, Status
 from hapticbox.common.params import ParameterSet, parse_assignments
 from hapticbox.host.cli.connect import add_network_options, check_positive, client, target_of
@@ -31,6 +32,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("deploy", help="validate a parameter set (TOML) and deploy it to a target")
     p.add_argument("file", metavar="FILE", help="parameter set, TOML")
     add_network_options(p, target="option")
+    _add_force(p)
     p.set_defaults(func=run_deploy)
 
     p = sub.add_parser(
@@ -38,6 +40,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument("assignments", nargs="+", metavar="KEY=VALUE")
     add_network_options(p, target="option")
+    _add_force(p)
     p.set_defaults(func=run_set)
 
     p = sub.add_parser(
@@ -50,6 +53,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     add_network_options(p)
     p.add_argument("--seconds", type=float, help="run this long, then stop (default: until Ctrl-C)")
     p.add_argument("--detach", action="store_true", help="send start and return")
+    _add_force(p)
     p.set_defaults(func=run_start)
 
     for name, text in (
@@ -59,7 +63,17 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     ):
         p = sub.add_parser(name, help=text)
         add_network_options(p)
+        if name != "estop":  # an e-stop is taken from any host, always: no lease to force
+            _add_force(p)
         p.set_defaults(func=run_command, kind=CommandKind(name))
+
+
+def _add_force(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="take the target's control lease over from the host that holds it (an event says so)",
+    )
 
 
 def run_list(args: argparse.Namespace) -> int:
@@ -76,7 +90,8 @@ def format_status(s: Status) -> str:
     lp = s.loop
     faults = ", ".join(s.faults) or "none"
     return (
-        f"{s.device_id}: {s.state}, revision {s.revision} ({s.param_hash[:12]}), faults: {faults}\n"
+        f"{s.device_id}: {s.state}, revision {s.revision} ({s.param_hash[:12]}), faults: {faults}, "
+        f"control: {s.owner or 'free'}\n"
         f"  loop: {lp.ticks} ticks, {lp.misses} misses (> T/2 late); lateness p50 "
         f"{lp.lateness_p50 * 1e6:.1f} µs, p99 {lp.lateness_p99 * 1e6:.1f} µs, max "
         f"{lp.lateness_max * 1e6:.1f} µs; body p50 {lp.body_p50 * 1e6:.1f} µs, max "
@@ -119,7 +134,7 @@ def run_params(args: argparse.Namespace) -> int:
 def _deploy(args: argparse.Namespace, pset: ParameterSet) -> int:
     with client(args) as c:
         target = target_of(c, args)
-        reply = c.deploy(target, pset.to_toml())
+        reply = c.deploy(target, pset.to_toml(), force=args.force)
     print(f"{target}: deployed revision {reply.revision} ({pset.hash[:12]})")
     return 0
 
@@ -134,7 +149,7 @@ def run_set(args: argparse.Namespace) -> int:
         target = target_of(c, args)
         current = ParameterSet.from_toml(c.get_params(target).toml)
         pset = current.with_values(updates)  # same validation as a file
-        reply = c.deploy(target, pset.to_toml())
+        reply = c.deploy(target, pset.to_toml(), force=args.force)
     changed = ", ".join(f"{k}={pset.get(k)!r}" for k in updates)
     print(f"{target}: revision {reply.revision}: {changed}")
     return 0
@@ -143,7 +158,7 @@ def run_set(args: argparse.Namespace) -> int:
 def run_command(args: argparse.Namespace) -> int:
     with client(args) as c:
         target = target_of(c, args)
-        reply = c.command(target, args.kind)
+        reply = c.command(target, args.kind, force=getattr(args, "force", False))
     print(f"{target}: {reply.message or args.kind.value}")
     return 0
 
@@ -167,7 +182,7 @@ def run_start(args: argparse.Namespace) -> int:
     with client(args) as c:
         target = target_of(c, args)
         if args.detach:
-            c.command(target, CommandKind.START)
+            c.command(target, CommandKind.START, force=args.force)
             print(f"{target}: started (detached: its watchdog stops it unless disabled)")
             return 0
         notices: queue.SimpleQueue[tuple[str, object]] = queue.SimpleQueue()
@@ -175,19 +190,23 @@ def run_start(args: argparse.Namespace) -> int:
         c.subscribe_events(target, lambda e: notices.put(("event", e)))
         c.watch_liveliness(target, lambda _id: notices.put(("gone", None)))
         c.start_heartbeat(target)
+        rc = 1
         try:
             rc = _ready_to_start(target, notices)
             if rc == 0:
-                c.command(target, CommandKind.START)
+                c.command(target, CommandKind.START, force=args.force)
                 print(f"{target}: start sent; heartbeats every 0.1 s; Ctrl-C to stop", flush=True)
                 rc = _watch(c, target, notices, args.seconds)
         except KeyboardInterrupt:
             rc = 0
         finally:
             c.stop_heartbeat()
-        if rc == 0:
-            c.command(target, CommandKind.STOP, check=False)
-            print(f"{target}: stopped ({c.heartbeats_sent} heartbeats, {c.heartbeat_failures} failed)")
+            with contextlib.suppress(HapticBoxError):  # the target may be gone: nothing to stop
+                if rc == 0:
+                    c.command(target, CommandKind.STOP, check=False)
+                    beats = f"{c.heartbeats_sent} heartbeats, {c.heartbeat_failures} failed"
+                    print(f"{target}: stopped ({beats})")
+                c.command(target, CommandKind.RELEASE, check=False)  # the next host need not wait
     return rc
 
 

@@ -5,7 +5,7 @@
 * the liveliness token ``hbox/<id>/alive``, declared *after* the queryables (so
   a host that sees it can query at once) and undeclared first on close;
 * queryables ``params`` (no payload -> :class:`ParamsMessage`), ``deploy``
-  (:class:`ParamsMessage` -> :class:`Reply`) and ``command`` (:class:`Command`
+  (:class:`Deploy` -> :class:`Reply`) and ``command`` (:class:`Command`
   -> :class:`Reply`). A request that does not decode (malformed, over the
   1 MiB cap, wrong schema version or type) gets ``reply_err`` with an encoded
   ``Reply(ok=False, message=...)``; so does a service that raises. The
@@ -64,6 +64,7 @@ from hapticbox.common.messages import (
     ENCODING,
     MAX_MESSAGE_BYTES,
     Command,
+    Deploy,
     Event,
     Message,
     ParamsMessage,
@@ -97,8 +98,9 @@ class TargetService(Protocol):
         """The parameter set in force, or None when none is loaded."""
         ...
 
-    def deploy(self, toml_text: str) -> Reply:
-        """Validate and (if valid) apply a parameter set given as TOML text.
+    def deploy(self, toml_text: str, host_id: str = "", force: bool = False) -> Reply:
+        """Validate and (if valid) apply a parameter set given as TOML text, sent by ``host_id``
+        (``force``: take the control lease over).
 
         A refused set is ``Reply(ok=False, errors=((field, message), ...))``.
         """
@@ -355,8 +357,8 @@ class TargetNode:
         return params
 
     def _on_deploy(self, query: zenoh.Query) -> Reply:
-        msg = self._decode(query, ParamsMessage, "deploy")
-        return self._checked(self._service.deploy(msg.toml), "deploy")
+        msg = self._decode(query, Deploy, "deploy")
+        return self._checked(self._service.deploy(msg.toml, msg.host_id, msg.force), "deploy")
 
     def _on_command(self, query: zenoh.Query) -> Reply:
         msg = self._decode(query, Command, "command")

@@ -171,7 +171,7 @@ EXAMPLES: list[Message] = [SAMPLE, BATCH, STATUS, COMMAND, PARAMS, REPLY, EVENT]
 
 
 def test_constants() -> None:
-    assert SCHEMA_VERSION == 1
+    assert SCHEMA_VERSION == 2
     assert ENCODING == "application/msgpack"
     assert MAX_MESSAGE_BYTES == 1 << 20
     assert MAX_TELEMETRY_BYTES > MAX_MESSAGE_BYTES
@@ -633,16 +633,16 @@ def test_wrong_type_is_refused(cls: type[Message]) -> None:
         (pack(3), "Message: expected a msgpack map, got int 3"),
         (pack(None), "Message: expected a msgpack map, got NoneType None"),
         (pack({"type": "status"}), r"Message: missing field 'v' \(schema version\)"),
-        (pack({"v": 2, "type": "status"}), r"Message\.v: unsupported schema version 2 \(expected 1\)"),
+        (pack({"v": 1, "type": "status"}), r"Message\.v: unsupported schema version 1 \(expected 2\)"),
         (pack({"v": 0, "type": "status"}), r"Message\.v: unsupported schema version 0"),
         (pack({"v": True, "type": "status"}), r"Message\.v: expected an int, got bool True"),
-        (pack({"v": "1", "type": "status"}), r"Message\.v: expected an int, got str '1'"),
+        (pack({"v": "2", "type": "status"}), r"Message\.v: expected an int, got str '2'"),
         (pack({"v": 1.0, "type": "status"}), r"Message\.v: expected an int, got float 1\.0"),
-        (pack({"v": 1}), r"Message: missing field 'type' \(message type tag\)"),
-        (pack({"v": 1, "type": 3}), r"Message\.type: expected a str, got int 3"),
-        (pack({"v": 1, "type": "bogus"}), r"Message\.type: unknown message type 'bogus' \(one of 'command'"),
-        (pack({"v": 1, "type": "Status"}), r"Message\.type: unknown message type 'Status'"),
-        (pack({"v": 1, "type": "status"}), r"Status: missing field\(s\) 'device_id', 'state'"),
+        (pack({"v": 2}), r"Message: missing field 'type' \(message type tag\)"),
+        (pack({"v": 2, "type": 3}), r"Message\.type: expected a str, got int 3"),
+        (pack({"v": 2, "type": "bogus"}), r"Message\.type: unknown message type 'bogus' \(one of 'command'"),
+        (pack({"v": 2, "type": "Status"}), r"Message\.type: unknown message type 'Status'"),
+        (pack({"v": 2, "type": "status"}), r"Status: missing field\(s\) 'device_id', 'state'"),
         (pack({**body_of(COMMAND), "extra": 1}), r"Command: unknown field\(s\) 'extra'"),
         (pack({**body_of(COMMAND), b"seq": 1}), r"Command: unknown field\(s\) b'seq'"),
         (
@@ -665,8 +665,8 @@ def test_garbage_is_refused_with_a_reason(payload: bytes, why: str) -> None:
 def test_class_decode_names_its_own_type_for_framing_errors() -> None:
     with pytest.raises(MessageError, match="Status: empty payload"):
         Status.decode(b"")
-    with pytest.raises(MessageError, match=r"Command\.v: unsupported schema version 2"):
-        Command.decode(pack({**body_of(COMMAND), "v": 2}))
+    with pytest.raises(MessageError, match=r"Command\.v: unsupported schema version 1"):
+        Command.decode(pack({**body_of(COMMAND), "v": 1}))
     with pytest.raises(MessageError, match=r"Event: expected a msgpack map, got list"):
         Event.decode(pack([]))
 

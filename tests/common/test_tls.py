@@ -21,7 +21,7 @@ import pytest
 import zenoh
 from hapticbox.common import certs
 from hapticbox.common.errors import NetworkError, RequestRejectedError, TargetNotFoundError
-from hapticbox.common.messages import Command, LoopStats, ParamsMessage, Reply, Status
+from hapticbox.common.messages import Command, Deploy, LoopStats, ParamsMessage, Reply, Status
 from hapticbox.common.netconfig import host_config, load_config
 from hapticbox.common.params import ParameterSet
 from hapticbox.common.security import access_control, secure_config
@@ -67,7 +67,7 @@ class Service:
     def params(self) -> ParamsMessage | None:
         return ParamsMessage(self.current.to_toml(), 1, self.current.hash)
 
-    def deploy(self, toml_text: str) -> Reply:
+    def deploy(self, toml_text: str, host_id: str = "", force: bool = False) -> Reply:
         with self.lock:
             self.calls.append("deploy")
         return Reply.success(2, "deployed")
@@ -359,9 +359,7 @@ def test_through_a_router_nobody_poses_as_another_target(
         with pytest.raises(TargetNotFoundError):
             op.command("box3", "start")
         # every reply to box1's deploy comes from the real target (a fake reply would say revision 99)
-        replies = list(
-            op._session.get("hbox/box1/deploy", payload=ParamsMessage("", 0, "0" * 64).encode(), timeout=1.0)
-        )
+        replies = list(op._session.get("hbox/box1/deploy", payload=Deploy("", "op").encode(), timeout=1.0))
         assert [Reply.decode(r.ok.payload.to_bytes()).revision for r in replies if r.ok is not None] == [2]
         assert hits == []
     finally:

@@ -109,7 +109,7 @@ def test_raw_client_against_a_real_target(target: str) -> None:
     assert re.match(r"params: revision=1 hash=[0-9a-f]{12} toml=\d+ characters", params)
     assert status.split("hash=")[1][:12] == params.split("hash=")[1][:12]
 
-    assert "unsupported schema version 2 (expected 1)" in _line(out, "refused:")
+    assert "unsupported schema version 3 (expected 2)" in _line(out, "refused:")
 
     telemetry = _line(out, "telemetry:")
     m = re.match(r"telemetry: (\d+) samples in (\d+) batches, seq (\d+)\.\.(\d+), (\d+) channels", telemetry)

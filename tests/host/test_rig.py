@@ -38,7 +38,8 @@ def test_rig_round_trip(clock: str, in_process: bool) -> None:
 
         def on_event(e: Event) -> None:
             events.append(e)
-            got_event.set()
+            if e.kind == "start":
+                got_event.set()
 
         c.subscribe_telemetry(dev, on_batch)
         c.subscribe_status(dev, on_status)
@@ -46,7 +47,7 @@ def test_rig_round_trip(clock: str, in_process: bool) -> None:
         c.command(dev, CommandKind.START)
         assert running.wait(10)
         assert got_event.wait(10)
-        assert events[0].kind == "start"
+        assert [e.kind for e in events][:2] == ["lease", "start"]  # it took the control lease first
         assert enough.wait(10)
         seqs = [b.seq for b in batches]
         assert all(a.seq + a.n == b.seq for a, b in itertools.pairwise(batches)), seqs[:5]

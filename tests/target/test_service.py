@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import pytest
 from hapticbox.common.messages import Command, CommandKind, Event
 from hapticbox.common.params import ParameterSet
 from hapticbox.target.loop.process import LoopProcess
@@ -140,5 +141,85 @@ def test_without_a_data_dir_a_deployed_set_names_no_file(tmp_path: Path) -> None
         reply = daemon.deploy(f'[sim.operator]\nscript = "csv"\ncsv = "{tmp_path / "hand.csv"}"\n')
         assert not reply.ok
         assert "--data-dir" in reply.errors[0][1]
+    finally:
+        daemon.close()
+
+
+def _cmd(kind: str, host: str, force: bool = False) -> Command:
+    return Command(CommandKind(kind), host, 1, force)
+
+
+def test_one_host_holds_the_control_lease_and_anyone_may_estop() -> None:
+    """Issue 13: any client could deploy, command and feed the watchdog while another ran the motor."""
+    daemon = TargetDaemon("lease", ParameterSet.default(), realtime=False)
+    events: list[Event] = []
+    daemon.publish_event = events.append
+    daemon.start()
+    try:
+        assert daemon.owner() == ""
+        assert daemon.command(_cmd("start", "alice")).ok
+        assert daemon.owner() == "alice"
+        assert daemon.status().owner == "alice"
+        refused = daemon.command(_cmd("stop", "bob"))
+        assert not refused.ok
+        assert "alice holds the control lease" in refused.message
+        assert "--force" in refused.message
+        assert not daemon.command(_cmd("heartbeat", "bob")).ok  # bob's beats feed no watchdog
+        toml = ParameterSet.default().with_values({"safety.watchdog": False}).to_toml()
+        deploy = daemon.deploy(toml, "bob")
+        assert not deploy.ok
+        assert "alice holds the control lease" in deploy.message
+        assert daemon.status().revision == 1
+        assert daemon.command(_cmd("heartbeat", "alice")).ok
+        # an e-stop is taken from anyone, lease or not
+        before = daemon.loop.ring.header[ESTOPS]
+        assert daemon.command(_cmd("estop", "bob")).ok
+        for _ in range(30_000):
+            if daemon.loop.ring.header[ESTOPS] > before:
+                break
+            time.sleep(0.001)
+        assert daemon.loop.ring.header[ESTOPS] == before + 1
+        assert daemon.owner() == "alice"
+        # --force takes it over, and says so
+        assert daemon.command(_cmd("reset", "bob", force=True)).ok
+        assert daemon.owner() == "bob"
+        assert any(
+            e.kind == "lease" and e.detail == "bob took the control lease from alice (forced)" for e in events
+        )
+        assert not daemon.command(_cmd("start", "alice")).ok
+        # its holder gives it up
+        assert daemon.command(_cmd("release", "alice")).ok  # not alice's to release: no change
+        assert daemon.owner() == "bob"
+        assert daemon.command(_cmd("release", "bob")).ok
+        assert daemon.owner() == ""
+        assert daemon.deploy(toml, "carol").ok
+        assert daemon.owner() == "carol"
+        kinds = [(e.kind, e.detail) for e in events if e.kind == "lease"]
+        assert kinds == [
+            ("lease", "alice took the control lease"),
+            ("lease", "bob took the control lease from alice (forced)"),
+            ("lease", "bob released the control lease"),
+            ("lease", "carol took the control lease"),
+        ]
+    finally:
+        daemon.close()
+
+
+def test_a_silent_holder_loses_the_lease(monkeypatch: pytest.MonkeyPatch) -> None:
+    from hapticbox.target import service
+
+    monkeypatch.setattr(service, "LEASE_TERM", 0.05)
+    pset = ParameterSet.default().with_values({"safety.heartbeat_timeout": 0.05})
+    daemon = TargetDaemon("lapse", pset, realtime=False)
+    daemon.start()
+    try:
+        assert daemon.command(_cmd("start", "alice")).ok
+        for _ in range(10_000):  # alice says nothing more
+            if daemon.owner() == "":
+                break
+            time.sleep(0.001)
+        assert daemon.owner() == ""
+        assert daemon.command(_cmd("stop", "bob")).ok
+        assert daemon.owner() == "bob"
     finally:
         daemon.close()

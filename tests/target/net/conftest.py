@@ -68,7 +68,7 @@ class FakeService:
             self.calls.append(("params", None))
             return ParamsMessage(self.current.to_toml(), self.revision, self.current.hash)
 
-    def deploy(self, toml_text: str) -> Reply:
+    def deploy(self, toml_text: str, host_id: str = "", force: bool = False) -> Reply:
         with self.lock:
             self.calls.append(("deploy", toml_text))
             try:

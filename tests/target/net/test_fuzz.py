@@ -84,26 +84,16 @@ def test_a_decoder_survives_fuzzed_input(entry: str) -> None:
     assert result.outcomes["accepted" if entry == "toml" else "decoded"] > 0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: ParameterSet.to_toml() writes a character outside the BMP as a JSON surrogate "
-    "pair (json.dumps in common/params.py), which TOML refuses: the set is accepted, its to_toml() "
-    "is not, so the loop process refuses the deploy and cannot start with it",
-)
 def test_a_set_named_with_a_non_bmp_character_round_trips() -> None:
+    """Found by the fuzz: to_toml() wrote a character beyond the BMP as a JSON surrogate pair."""
     from hapticbox.common.params import ParameterSet
 
     pset = ParameterSet.from_toml('name = "knob \U0001f642"\n')
     assert ParameterSet.from_toml(pset.to_toml()).hash == pset.hash
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: a refused field with a long value (a 5000-char controller.mode) gives a field error "
-    "over Reply's 4096-char cap: Reply.from_parameter_error raises MessageError, so a deploy of it is "
-    "answered 'internal error' and the target logs a traceback, instead of the field error",
-)
 def test_a_refused_long_value_is_a_field_error() -> None:
+    """Found by the fuzz: a field error over the 4096-char cap made Reply raise (an internal error)."""
     from hapticbox.common.errors import ParameterError
     from hapticbox.common.messages import Reply
     from hapticbox.common.params import ParameterSet

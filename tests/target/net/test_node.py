@@ -17,6 +17,7 @@ from hapticbox.common.messages import (
     MAX_MESSAGE_BYTES,
     Command,
     CommandKind,
+    Deploy,
     Event,
     ParamsMessage,
     Reply,
@@ -62,21 +63,23 @@ def test_params_query_answers_the_services_set(rig: Rig) -> None:
 
 def test_deploy_and_command_queries_reach_the_service(rig: Rig) -> None:
     toml = "[safety]\ntorque_limit = 1.0\n"
-    (r,) = _get(rig, KEYS.deploy, ParamsMessage(toml, 0, "ab").encode())
+    (r,) = _get(rig, KEYS.deploy, Deploy(toml, "h").encode())
     assert Reply.decode(r.ok.payload.to_bytes()).revision == 2
     (r,) = _get(rig, KEYS.command, Command(CommandKind.START, "h", 7).encode())
     assert Reply.decode(r.ok.payload.to_bytes()).message == "active"
     assert rig.service.request_calls() == [("deploy", toml), ("command", Command(CommandKind.START, "h", 7))]
 
 
-_WRONG_VERSION = msgpack.packb({"v": 2, "type": "command", "kind": "start", "host_id": "h", "seq": 1})
+_WRONG_VERSION = msgpack.packb({"v": 1, "type": "command", "kind": "start", "host_id": "h", "seq": 1})
 _BAD_REQUESTS = {
     "garbage": b"\xc1\xff\x00garbage",
     "empty": b"",
     "not-a-map": msgpack.packb([1, 2, 3]),
     "wrong-version": _WRONG_VERSION,
     "wrong-type": Event(DEVICE, "x", "", 0.0).encode(),
-    "bad-field": msgpack.packb({"v": 1, "type": "command", "kind": "fly", "host_id": "h", "seq": 1}),
+    "bad-field": msgpack.packb(
+        {"v": 2, "type": "command", "kind": "fly", "host_id": "h", "seq": 1, "force": False}
+    ),
     "oversized": b"\x00" * (MAX_MESSAGE_BYTES + 1),
 }
 
@@ -91,7 +94,7 @@ def test_bad_request_gets_error_reply_and_service_is_not_called(rig: Rig, key: s
 
 
 def test_bad_request_reasons_are_specific(rig: Rig) -> None:
-    assert "schema version 2" in _only_error(_get(rig, KEYS.command, _WRONG_VERSION)).message
+    assert "schema version 1" in _only_error(_get(rig, KEYS.command, _WRONG_VERSION)).message
     oversized = _only_error(_get(rig, KEYS.deploy, _BAD_REQUESTS["oversized"])).message
     assert f"{MAX_MESSAGE_BYTES}-byte limit" in oversized
     assert "'fly'" in _only_error(_get(rig, KEYS.command, _BAD_REQUESTS["bad-field"])).message
