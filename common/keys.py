@@ -11,6 +11,7 @@ both build their keys here. The layout, for a device id ``<id>`` (see
     hbox/<id>/params      queryable      get (no payload) -> ParameterSet, the current set
     hbox/<id>/deploy      queryable      get with a ParameterSet -> Reply
     hbox/<id>/command     queryable      get with a Command -> Reply
+    hbox/<id>/estop       queryable      get with a Command (kind estop) -> Reply
 
 For discovery, :data:`ALL_ALIVE` (every device's liveliness token),
 :data:`ALL_STATUS`, :data:`ALL_EVENTS` and :data:`ALL_TELEMETRY` match that
@@ -57,6 +58,7 @@ class Topic(enum.StrEnum):
     PARAMS = "params"
     DEPLOY = "deploy"
     COMMAND = "command"
+    ESTOP = "estop"
 
 
 def validate_device_id(device_id: object) -> str:
@@ -158,8 +160,13 @@ class DeviceKeys:
 
     @property
     def command(self) -> str:
-        """Queryable: start, stop, estop, reset, heartbeat."""
+        """Queryable: start, stop, estop, reset, heartbeat, release."""
         return self.key(Topic.COMMAND)
+
+    @property
+    def estop(self) -> str:
+        """Queryable: e-stop only, open to every host that may read (a viewer too)."""
+        return self.key(Topic.ESTOP)
 
 
 class ParsedKey(NamedTuple):

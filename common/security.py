@@ -10,9 +10,9 @@ target     listens on TLS (peer, ``tls/127.0.0.1:7447`` by default); may publish
            declare queryables and liveliness tokens and reply on its own keys only
            (``hbox/<id>/**``)
 operator   client; may subscribe (telemetry, status, events, liveliness) and query
-           ``params``, ``deploy`` and ``command`` of any target
-viewer     client; may subscribe and query ``params`` only: its deploys and commands
-           never reach a target (the get returns no reply)
+           ``params``, ``deploy``, ``command`` and ``estop`` of any target
+viewer     client; may subscribe, query ``params`` and e-stop (``estop``) only: its
+           deploys and other commands never reach a target (the get returns no reply)
 router     listens on TLS (router mode); enforces the same rules between all of them
 =========  =========================================================================
 
@@ -70,8 +70,9 @@ DEFAULT_TLS_ENDPOINT: Final = "tls/127.0.0.1:7447"
 _TLS: Final = "transport/link/tls"
 
 _PUBLISHED: Final = (Topic.TELEMETRY, Topic.STATUS, Topic.EVENTS)
-_REQUESTS: Final = (Topic.PARAMS, Topic.DEPLOY, Topic.COMMAND)
-_READ_REQUESTS: Final = (Topic.PARAMS,)
+_REQUESTS: Final = (Topic.PARAMS, Topic.DEPLOY, Topic.COMMAND, Topic.ESTOP)
+#: a viewer reads, and may e-stop ("e-stop is accepted from every authenticated host, always")
+_READ_REQUESTS: Final = (Topic.PARAMS, Topic.ESTOP)
 
 
 def _keys(device: str, topics: Sequence[Topic]) -> list[str]:

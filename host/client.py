@@ -300,7 +300,9 @@ class HostClient:
             CommandRefusedError: the reply is not ok (unless ``check`` is False).
         """
         cmd = Command(CommandKind(kind), self.host_id, next(self._seq), force)
-        reply = self._request(target_id, DeviceKeys(target_id).command, cmd.encode(), Reply, timeout)
+        keys = DeviceKeys(target_id)
+        key = keys.estop if cmd.kind is CommandKind.ESTOP else keys.command  # its own, open key
+        reply = self._request(target_id, key, cmd.encode(), Reply, timeout)
         if check and not reply.ok:
             raise CommandRefusedError(
                 f"target {target_id!r} refused {cmd.kind.value}: {reply.message or 'no reason given'}", reply

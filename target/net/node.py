@@ -5,8 +5,8 @@
 * the liveliness token ``hbox/<id>/alive``, declared *after* the queryables (so
   a host that sees it can query at once) and undeclared first on close;
 * queryables ``params`` (no payload -> :class:`ParamsMessage`), ``deploy``
-  (:class:`Deploy` -> :class:`Reply`) and ``command`` (:class:`Command`
-  -> :class:`Reply`). A request that does not decode (malformed, over the
+  (:class:`Deploy` -> :class:`Reply`), ``command`` (:class:`Command`
+  -> :class:`Reply`) and ``estop`` (a :class:`Command` of kind estop only). A request that does not decode (malformed, over the
   1 MiB cap, wrong schema version or type) gets ``reply_err`` with an encoded
   ``Reply(ok=False, message=...)``; so does a service that raises. The
   service is never called with garbage, and no callback lets an exception
@@ -64,6 +64,7 @@ from hapticbox.common.messages import (
     ENCODING,
     MAX_MESSAGE_BYTES,
     Command,
+    CommandKind,
     Deploy,
     Event,
     Message,
@@ -237,6 +238,7 @@ class TargetNode:
                 (self.keys.params, self._on_params),
                 (self.keys.deploy, self._on_deploy),
                 (self.keys.command, self._on_command),
+                (self.keys.estop, self._on_estop),
             ):
                 self._declared.append(s.declare_queryable(key, self._guard(key, handler), complete=True))
             self._token: Any = s.liveliness().declare_token(self.keys.alive)
@@ -362,6 +364,17 @@ class TargetNode:
 
     def _on_command(self, query: zenoh.Query) -> Reply:
         msg = self._decode(query, Command, "command")
+        return self._checked(self._service.command(msg), "command")
+
+    def _on_estop(self, query: zenoh.Query) -> Reply:
+        """The e-stop's own key: access control may open it to every host (a viewer too), and
+        no other command is taken on it. Its own queryable, so its callback thread is never
+        behind a slow command."""
+        msg = self._decode(query, Command, "estop")
+        if msg.kind is not CommandKind.ESTOP:
+            raise _BadRequestError(
+                f"bad estop request: Command.kind: {msg.kind.value!r}: only estop is taken here"
+            )
         return self._checked(self._service.command(msg), "command")
 
     @staticmethod

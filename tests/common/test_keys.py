@@ -38,6 +38,7 @@ EXPECTED = {
     "params": "hbox/box-1/params",
     "deploy": "hbox/box-1/deploy",
     "command": "hbox/box-1/command",
+    "estop": "hbox/box-1/estop",
 }
 
 

@@ -321,11 +321,12 @@ def test_through_a_router_operator_succeeds_viewer_is_read_only(
     with pytest.raises(RequestRejectedError, match="access control refused"):
         viewer.deploy("box1", "")
     with pytest.raises(RequestRejectedError, match="access control refused"):
-        viewer.command("box1", "estop")
+        viewer.command("box1", "stop")
     assert routed.service.calls == []
+    assert viewer.command("box1", "estop").ok  # an e-stop is taken from every authenticated host
     assert op.deploy("box1", "").ok
     assert op.command("box1", "stop").ok
-    assert routed.service.calls == ["deploy", "command:stop"]
+    assert routed.service.calls == ["command:estop", "deploy", "command:stop"]
     assert refused(host_config(connect=f"tcp/127.0.0.1:{routed.port}"))
     assert refused(_without_client_cert(certs_dir, routed.port))
 

@@ -109,3 +109,20 @@ def test_zwidth_criterion_counts_chatter_at_the_limit() -> None:
     assert not bool(m.stable[0])  # rule 4 by itself
     assert firm.metrics.chatter[0] == 0.0
     assert bool(firm.stable[0])
+
+
+def test_energy_bounded_pc_with_zero_bound_is_the_stock_controller() -> None:
+    """The experiment's controller with E_b = 0 gives the stock motor-port PC's metrics exactly, and
+    a bound changes them (the patch is in force)."""
+    from hapticbox.host.zwidth import energy_bound
+
+    cells = {"k": np.array([30.0, 60.0]), "b": np.array([0.0, 0.0]), "I": np.array([0.0, 0.0])}
+    cfg = energy_bound.best_config("firm", seconds=1.0)
+    stock = sweep.run(cfg, cells, workers=1).metrics
+    with energy_bound.patched(0.0):
+        zero = sweep.run(cfg, cells, workers=1).metrics
+    with energy_bound.patched(1e-2):
+        bounded = sweep.run(cfg, cells, workers=1).metrics
+    for name in ("excitation_rms", "tail_rms", "peak_velocity", "saturated", "chatter"):
+        np.testing.assert_array_equal(getattr(zero, name), getattr(stock, name))
+    assert not np.array_equal(bounded.tail_rms, stock.tail_rms)
