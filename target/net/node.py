@@ -7,7 +7,8 @@
 * queryables ``params`` (no payload -> :class:`ParamsMessage`), ``deploy``
   (:class:`Deploy` -> :class:`Reply`), ``command`` (:class:`Command`
   -> :class:`Reply`) and ``estop`` (a :class:`Command` of kind estop only).
-  A request that does not decode (malformed, over the 1 MiB cap, wrong schema version or type) gets ``reply_err`` with an encoded
+  A request that does not decode (malformed, over the 1 MiB cap, wrong
+  schema version or type) gets ``reply_err`` with an encoded
   ``Reply(ok=False, message=...)``; so does a service that raises. The
   service is never called with garbage, and no callback lets an exception
   escape into zenoh;
