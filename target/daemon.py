@@ -120,6 +120,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="the only folder a deployed set may name files in (an operator script's csv, "
         "relative to DIR); without it a deployed set names no file at all",
     )
+    p.add_argument(
+        "--cpu",
+        type=int,
+        metavar="N",
+        help="run the loop on CPU N (refused if another target's loop has it); default: the "
+        "last CPU no other target's loop has",
+    )
     p.add_argument("--rate", type=float, help="loop rate, Hz (default: the set's loop.rate)")
     p.add_argument(
         "--clock",
@@ -207,7 +214,7 @@ def _run(args: argparse.Namespace, served: threading.Event) -> int:
     shutdown = _Shutdown()
     for sig in STOP_SIGNALS:
         signal.signal(sig, shutdown.on_signal)
-    daemon = TargetDaemon(args.id, pset, realtime=args.clock == "realtime", data_dir=data_dir)
+    daemon = TargetDaemon(args.id, pset, realtime=args.clock == "realtime", data_dir=data_dir, cpu=args.cpu)
     node = None
     try:
         daemon.start()

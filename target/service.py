@@ -70,6 +70,7 @@ class TargetDaemon:
         in_process: bool = False,
         stall_timeout: float = STALL_TIMEOUT,
         data_dir: Path | None = None,
+        cpu: int | None = None,
     ) -> None:
         self.device_id = device_id
         #: the only folder a deployed set may name files in (an operator script's CSV); None: none
@@ -87,7 +88,7 @@ class TargetDaemon:
         self.loop: LoopProcess | LoopThread = (
             LoopThread(pset, revision=1, realtime=realtime, capacity=capacity)
             if in_process
-            else LoopProcess(pset, revision=1, realtime=realtime, capacity=capacity)
+            else LoopProcess(pset, revision=1, realtime=realtime, capacity=capacity, cpu=cpu)
         )
         self.batch_period = batch_period
         self.stall_timeout = stall_timeout

@@ -2,26 +2,41 @@
 
 from __future__ import annotations
 
-import selectors
-import time
+import threading
 from typing import IO
 
 import pytest
 
 
 def read_line_with(stream: IO[str], marker: str, timeout: float) -> str:
-    """The first line of ``stream`` containing ``marker``, within ``timeout`` s (else fail)."""
-    deadline = time.monotonic() + timeout
+    """The first line of ``stream`` containing ``marker``, within ``timeout`` s (else fail).
+
+    The lines are read by ``readline`` on a helper thread, so what the stream has buffered
+    beyond the marker's line stays in the stream for the next call (a ``select`` on the file
+    descriptor would not see it, and would wait for output that already came).
+    """
     seen: list[str] = []
-    with selectors.DefaultSelector() as sel:
-        sel.register(stream, selectors.EVENT_READ)
-        while True:
-            left = deadline - time.monotonic()
-            if left <= 0 or not sel.select(timeout=left):
-                pytest.fail(f"no line with {marker!r} within {timeout:g} s; got: {''.join(seen)!r}")
-            line = stream.readline()
-            if not line:
-                pytest.fail(f"stream ended before a line with {marker!r}; got: {''.join(seen)!r}")
-            if marker in line:
-                return line
-            seen.append(line)
+    found: list[str] = []
+    done = threading.Event()
+
+    def read() -> None:
+        try:
+            while True:
+                line = stream.readline()
+                if not line:
+                    return
+                if marker in line:
+                    found.append(line)
+                    return
+                seen.append(line)
+        except (OSError, ValueError):  # closed under us
+            return
+        finally:
+            done.set()
+
+    threading.Thread(target=read, name="read-line-with", daemon=True).start()
+    if not done.wait(timeout):
+        pytest.fail(f"no line with {marker!r} within {timeout:g} s; got: {''.join(seen)!r}")
+    if not found:
+        pytest.fail(f"stream ended before a line with {marker!r}; got: {''.join(seen)!r}")
+    return found[0]

@@ -7,7 +7,8 @@ after its deadline) and ``stop()``; the loop code is the same for both.
 The real-time clock follows the field notes for this kind of machine:
 sleep until ``spin`` seconds (200 µs) before the deadline, then spin on
 ``perf_counter``; freeze and disable the garbage collector; pin the thread
-to one CPU; run it SCHED_FIFO when permitted. Each of those that is not
+to one CPU, claimed so that two targets' loops do not share one
+(:mod:`~hapticbox.target.loop.cpus`); run it SCHED_FIFO when permitted. Each of those that is not
 permitted falls back and is reported in :attr:`RealtimeClock.report`. The
 spin share stays at spin/T (20 % at 1 kHz), well under the kernel's 95 %
 real-time throttle. A tick that wakes more than one period late re-anchors
@@ -21,6 +22,8 @@ import gc
 import os
 import time
 from collections.abc import Callable
+
+from hapticbox.target.loop.cpus import CpuClaim, claim_cpu
 
 
 class VirtualClock:
@@ -58,7 +61,8 @@ class RealtimeClock:
     ) -> None:
         self.period = period
         self.spin = min(spin, 0.5 * period)
-        self.cpu = cpu
+        self.cpu = cpu  # None: the last free CPU (claimed here, so a taken --cpu fails at once)
+        self._claim: CpuClaim | None = self._claim_cpu()
         self.fifo_priority = fifo_priority
         self.freeze_gc = freeze_gc
         self.report: list[str] = []
@@ -67,22 +71,27 @@ class RealtimeClock:
         self._old_policy: tuple[int, int] | None = None
         self._old_affinity: set[int] | None = None
 
+    def _claim_cpu(self) -> CpuClaim | None:
+        cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+        return claim_cpu(self.cpu, cpus) if cpus else None
+
     def start(self) -> None:
         """Apply the real-time settings to the calling thread and set the first deadline."""
         self.report = []
+        if self._claim is None or (not self._claim.held and not self._claim.shared):
+            self._claim = self._claim_cpu()
         if self.freeze_gc:
             self._gc_was_enabled = gc.isenabled()
             gc.collect()
             gc.freeze()
             gc.disable()
             self.report.append("gc: frozen and disabled")
-        cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-        if cpus:
-            cpu = self.cpu if self.cpu is not None else cpus[-1]
+        claim = self._claim
+        if claim is not None:
             try:
-                self._old_affinity = set(cpus)
-                os.sched_setaffinity(0, {cpu})
-                self.report.append(f"cpu: pinned to {cpu}")
+                self._old_affinity = set(os.sched_getaffinity(0))
+                os.sched_setaffinity(0, {claim.cpu})
+                self.report.append(f"cpu: pinned to {claim.note}")
             except OSError as e:
                 self.report.append(f"cpu: not pinned ({e.strerror})")
         try:
@@ -111,7 +120,9 @@ class RealtimeClock:
         return late
 
     def stop(self) -> None:
-        """Undo the settings on the calling thread."""
+        """Undo the settings on the calling thread, and give the CPU back."""
+        if self._claim is not None:
+            self._claim.release()
         if self._old_policy is not None:
             with contextlib.suppress(OSError):
                 os.sched_setscheduler(0, self._old_policy[0], os.sched_param(self._old_policy[1]))
@@ -145,12 +156,13 @@ class PacedClock:
         *,
         realtime: bool = True,
         start_stream: Callable[[], None] | None = None,
+        cpu: int | None = None,
     ) -> None:
         self.period = period
         self.realtime = realtime
         self._wait_sample = wait_sample
         self._start_stream = start_stream
-        self._settings = RealtimeClock(period) if realtime else None
+        self._settings = RealtimeClock(period, cpu=cpu) if realtime else None
         self.report: list[str] = []
 
     def start(self) -> None:

@@ -259,13 +259,16 @@ class Loop:
         revision: int = 1,
         ring: TelemetryRing | None = None,
         control: LoopControl | None = None,
+        cpu: int | None = None,
     ) -> None:
         self.device = device
         self.period = 1.0 / pset.loop.rate
         self.clock: RealtimeClock | VirtualClock | PacedClock = (
-            PacedClock(self.period, device.wait_sample, realtime=realtime, start_stream=device.start_stream)
+            PacedClock(
+                self.period, device.wait_sample, realtime=realtime, start_stream=device.start_stream, cpu=cpu
+            )
             if device.paced
-            else RealtimeClock(self.period)
+            else RealtimeClock(self.period, cpu=cpu)
             if realtime
             else VirtualClock(self.period)
         )

@@ -130,6 +130,7 @@ def _child(
     revision: int,
     realtime: bool,
     conn: multiprocessing.connection.Connection,
+    cpu: int | None = None,
 ) -> None:
     _set_pdeathsig()
     shm = shared_memory.SharedMemory(name=shm_name)  # the parent owns and unlinks it
@@ -140,7 +141,7 @@ def _child(
     try:  # the device is built and opened here, in the process that drives it
         device = registry.create(pset)
         device.open()
-        loop = Loop(device, pset, realtime=realtime, revision=revision, ring=ring, control=control)
+        loop = Loop(device, pset, realtime=realtime, revision=revision, ring=ring, control=control, cpu=cpu)
     except Exception as e:
         errors = e.errors if isinstance(e, ParameterError) else [("device", f"{type(e).__name__}: {e}")]
         with contextlib.suppress(Exception):
@@ -192,7 +193,13 @@ class LoopProcess:
     """Start the loop in a child process (the set's ``[device]`` built there) and talk to it."""
 
     def __init__(
-        self, pset: ParameterSet, *, revision: int = 1, realtime: bool = True, capacity: int = 1 << 15
+        self,
+        pset: ParameterSet,
+        *,
+        revision: int = 1,
+        realtime: bool = True,
+        capacity: int = 1 << 15,
+        cpu: int | None = None,
     ) -> None:
         self.capacity = capacity
         #: stale segments of dead targets removed before this one was made
@@ -215,7 +222,7 @@ class LoopProcess:
         self.revision = revision
         self._proc = ctx.Process(
             target=_child,
-            args=(self._shm.name, capacity, pset.to_toml(), revision, realtime, child_conn),
+            args=(self._shm.name, capacity, pset.to_toml(), revision, realtime, child_conn, cpu),
             name="hbox-loop",
             daemon=True,
         )
