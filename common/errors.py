@@ -100,6 +100,11 @@ class RequestTimeoutError(NetworkError, TimeoutError):
     """A request was sent but no answer came within its timeout."""
 
 
+class TargetIdentityError(NetworkError):
+    """More than one zenoh session answers for one target id: one of them is not the target,
+    so nothing it says is believed (mutual TLS with access control prevents this)."""
+
+
 class RequestRejectedError(NetworkError):
     """The target answered a request with an error (malformed request, internal error).
 

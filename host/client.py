@@ -52,6 +52,7 @@ from hapticbox.common.errors import (
     ParameterError,
     RequestRejectedError,
     RequestTimeoutError,
+    TargetIdentityError,
     TargetNotFoundError,
 )
 from hapticbox.common.keys import ALL_ALIVE, DeviceKeys, device_id_from_key, validate_device_id
@@ -223,11 +224,27 @@ class HostClient:
     ) -> _M:
         """One get on ``key``; the first reply decoded as ``cls``. See the module doc for errors."""
         t = self.timeout if timeout is None else float(timeout)
-        kwargs: dict[str, Any] = {"timeout": t}
+        # every queryable that claims the key answers (not just the nearest): an impostor beside
+        # the target is seen, never silently preferred
+        # (no consolidation: two answers for one key would otherwise be merged into one)
+        kwargs: dict[str, Any] = {
+            "timeout": t,
+            "target": zenoh.QueryTarget.ALL,
+            "consolidation": zenoh.ConsolidationMode.NONE,
+        }
         if payload is not None:
             kwargs["payload"] = payload
             kwargs["encoding"] = self._encoding
         replies = list(self._session.get(key, **kwargs))
+        repliers = {
+            str(getattr(r.replier_id, "zid", r.replier_id)) for r in replies if r.replier_id is not None
+        }
+        if len(repliers) > 1:  # an impostor's queryable beside the target's: believe neither
+            raise TargetIdentityError(
+                f"{len(repliers)} zenoh sessions answer {key} for target {target_id!r} "
+                f"({', '.join(sorted(r[:12] for r in repliers))}): at most one of them is the target, "
+                f"so nothing was done; use mutual TLS with access control (deploy/zenoh/README.md)"
+            )
         if not replies:
             found = tuple(self.list_targets())
             if target_id in found:  # it is there, and nothing answered: access control dropped it

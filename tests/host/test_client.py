@@ -25,6 +25,7 @@ from hapticbox.common.errors import (
     NetworkError,
     RequestRejectedError,
     RequestTimeoutError,
+    TargetIdentityError,
     TargetNotFoundError,
 )
 from hapticbox.common.keys import DeviceKeys, Topic
@@ -372,3 +373,33 @@ def test_a_hung_target_is_noticed_within_the_lease() -> None:
         if proc.poll() is None:
             os.kill(proc.pid, signal.SIGKILL)
             proc.wait(5)
+
+
+def test_an_impostor_answering_for_a_target_is_refused_not_believed(target: Target) -> None:
+    """Issue 13: a fake params queryable for the target's id had its set deployed in 9 of 10 tries."""
+    impostor = zenoh.open(host_config(connect=endpoint(target.port)))  # a client, as in the attack
+    try:
+        from hapticbox.common.messages import ParamsMessage
+
+        fake = ParamsMessage("[safety]\nwatchdog = false\n", 9, "ab")
+        answered = threading.Event()
+
+        def on_query(query: zenoh.Query) -> None:
+            query.reply(query.key_expr, fake.encode())
+            answered.set()
+
+        q = impostor.declare_queryable(DeviceKeys("box1").params, on_query, complete=True)
+        with HostClient(host_config(connect=endpoint(target.port)), host_id="h", timeout=2.0) as c:
+            refused: list[TargetIdentityError] = []
+            for _ in range(50):  # routing to the impostor's queryable may take a moment
+                try:
+                    c.get_params("box1")
+                except TargetIdentityError as e:
+                    refused.append(e)
+                    break
+            assert refused, "the impostor's answer was never noticed"
+            assert "2 zenoh sessions answer hbox/box1/params" in str(refused[0])
+            assert answered.is_set()
+        q.undeclare()
+    finally:
+        impostor.close()  # type: ignore[no-untyped-call]
