@@ -101,6 +101,8 @@ class TargetDaemon:
         self._state = SafetyState.IDLE
         self._fault = Fault.NONE
         self._device_reason = ""  # what the device said of its last fault
+        self._state_seen_at = 0.0  # monotonic time of the pump's latest drain with rows
+        self._reset_sent_at = 0.0  # monotonic time of the last reset sent to the loop
         self._t = 0.0
         self._stop = threading.Event()
         self._pump = threading.Thread(target=self._pump_loop, name="hbox-telemetry-pump", daemon=True)
@@ -211,6 +213,20 @@ class TargetDaemon:
         if c is None or not self.loop.alive():
             return Reply.failure("the loop process is not running", revision=self._revision)
         taken = ""
+        state = self._state
+        # refuse a start the loop would drop, if the state the pump last saw is surely later than
+        # the last reset (which the loop takes at its next tick; the rows come in batches)
+        settled = self._state_seen_at - self._reset_sent_at > 2 * self.batch_period + 0.01
+        if (
+            kind is CommandKind.START
+            and (state is SafetyState.FAULT or state is SafetyState.ESTOP)
+            and settled
+        ):
+            why = ", ".join(self.status().faults) or state.name.lower()
+            return Reply.failure(
+                f"start refused: the target is in {state.name.lower()} ({why}); reset it first",
+                revision=self._revision,
+            )
         with self._control_lock:
             if kind is CommandKind.ESTOP:
                 c.estop()
@@ -231,6 +247,7 @@ class TargetDaemon:
                     c.stop()
                 elif kind is CommandKind.RESET:
                     c.reset()
+                    self._reset_sent_at = time.monotonic()
         rev = self._revision
         self._lease_event(taken)
         if kind is not CommandKind.HEARTBEAT and kind is not CommandKind.RELEASE:
@@ -302,6 +319,7 @@ class TargetDaemon:
             self._n_stats += len(recent)
             self._t = float(rows[-1, i_t])
             self._events(rows[:, i_state], rows[:, i_fault], rows[:, i_t])
+            self._state_seen_at = last_rows
             batch = TelemetryBatch.from_arrays(
                 self.device_id, start, {name: rows[:, j] for j, name in enumerate(PUBLISHED)}
             )

@@ -9,10 +9,11 @@ listening on loopback; this process is the host (:class:`~hapticbox.host.client.
 Two phases, each ``--estops`` e-stops, the host heartbeating all along:
 
 * ``quiet``: nothing else happens;
-* ``loaded``: at the same time, a second host in its own process deploys real sets back to
-  back (the thesis sets of deploy/params in turn: each is validated in the daemon and compiled
-  in the loop process), floods the ``params`` queryable (no pause between queries) and records
-  the 1 kHz telemetry.
+* ``loaded``: at the same time, a second host in its own process (the same operator's id, so
+  it shares the control lease) deploys sets back to back (the thesis sets of deploy/params
+  and a slow one, an operator script of 10 000 rows, in turn: each is validated in the daemon
+  and compiled in the loop process), floods the ``params`` queryable (no pause between
+  queries) and records the 1 kHz telemetry.
 
 Each e-stop: reset, start, a random 0-20 ms pause (so e-stops land at every phase of the tick
 and of the deploys), then ``t_send`` = ``time.perf_counter()`` and the ``estop`` query. The loop
@@ -88,14 +89,26 @@ def _stamp(session: Any) -> tuple[int, float]:
     raise RuntimeError("no e-stop stamp from the target")
 
 
+def _slow_set(rows: int = 10_000) -> str:
+    """A set whose validation takes long: an operator script of the most rows a set may carry
+    (about 150 kB of TOML, parsed in the daemon and again in the loop process)."""
+    t = ", ".join(f"{i * 0.001:.3f}" for i in range(rows))
+    theta = ", ".join(f"{0.1 * (i % 100) / 100:.4f}" for i in range(rows))
+    return (
+        'name = "slow-deploy"\n[sim.operator]\nscript = "csv"\n'
+        f"[sim.operator.rows]\nt = [{t}]\ntheta = [{theta}]\n"
+    )
+
+
 def _load(endpoint: str, started: Any, stop: Any, out: Any) -> None:
     """A second host, in its own process: back-to-back deploys, a params flood, a recording."""
     from hapticbox.common.netconfig import host_config
     from hapticbox.common.params import ParameterSet
     from hapticbox.host.client import HostClient
 
-    client = HostClient(host_config(connect=[endpoint]), host_id="load")
+    client = HostClient(host_config(connect=[endpoint]), host_id="bench")  # the same operator's 2nd host
     sets = [ParameterSet.load(p).to_toml() for p in sorted((REPO / "deploy" / "params").glob("*.toml"))]
+    sets.append(_slow_set())
     deploy_s: list[float] = []
     counts = {"params": 0, "telemetry": 0, "deploys_refused": 0}
 
@@ -214,10 +227,8 @@ def main() -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     lines = [
-        "p50 / p99 / max, ms.",
-        "",
         f"E-stop latency, {args.estops} e-stops per phase, target GIL switch interval "
-        f"{results['switch_interval_s'] * 1e3:g} ms (`{' '.join(sys.argv)}`)",
+        f"{results['switch_interval_s'] * 1e3:g} ms (`{' '.join(sys.argv)}`); p50 / p99 / max, ms.",
         "",
         "| phase | send → zero torque | send → reply | bare zenoh query round trip (baseline) |",
         "|---|---|---|---|",

@@ -223,3 +223,25 @@ def test_a_silent_holder_loses_the_lease(monkeypatch: pytest.MonkeyPatch) -> Non
         assert daemon.owner() == "bob"
     finally:
         daemon.close()
+
+
+def test_a_start_on_an_estopped_target_is_refused_but_not_right_after_a_reset() -> None:
+    daemon = TargetDaemon("refuse", ParameterSet.default(), realtime=False)
+    daemon.start()
+    try:
+        assert daemon.command(_cmd("estop", "alice")).ok
+        for _ in range(30_000):
+            if daemon.status().state == "estop":
+                break
+            time.sleep(0.001)
+        for _ in range(10_000):  # refused once the pump's view is surely newer than any reset
+            refused = daemon.command(_cmd("start", "alice"))
+            if not refused.ok:
+                break
+            time.sleep(0.001)
+        assert not refused.ok
+        assert "start refused: the target is in estop (estop_command); reset it first" in refused.message
+        assert daemon.command(_cmd("reset", "alice")).ok
+        assert daemon.command(_cmd("start", "alice")).ok  # the pump has not seen the reset yet
+    finally:
+        daemon.close()
