@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
 import queue
+import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 
 from hapticbox.common.errors import HapticBoxError, ParameterError, RequestTimeoutError
 from hapticbox.common.messages import CommandKind, Event, Status
@@ -189,24 +190,58 @@ def run_start(args: argparse.Namespace) -> int:
         c.subscribe_status(target, lambda s: notices.put(("status", s)))
         c.subscribe_events(target, lambda e: notices.put(("event", e)))
         c.watch_liveliness(target, lambda _id: notices.put(("gone", None)))
-        c.start_heartbeat(target)
         rc = 1
+        started = False
+        restore = _stop_on_signals()  # SIGTERM and SIGHUP end it like Ctrl-C: stop, then release
         try:
             rc = _ready_to_start(target, notices)
             if rc == 0:
-                c.command(target, CommandKind.START, force=args.force)
+                c.command(target, CommandKind.START, force=args.force)  # refused: raises, rc stays 1
+                started = True
+                c.start_heartbeat(target)
                 print(f"{target}: start sent; heartbeats every 0.1 s; Ctrl-C to stop", flush=True)
+                rc = 1
                 rc = _watch(c, target, notices, args.seconds)
         except KeyboardInterrupt:
-            rc = 0
+            rc = 0 if started else 1
         finally:
+            restore()
             c.stop_heartbeat()
-            with contextlib.suppress(HapticBoxError):  # the target may be gone: nothing to stop
-                if rc == 0:
-                    c.command(target, CommandKind.STOP, check=False)
-                    beats = f"{c.heartbeats_sent} heartbeats, {c.heartbeat_failures} failed"
-                    print(f"{target}: stopped ({beats})")
-                c.command(target, CommandKind.RELEASE, check=False)  # the next host need not wait
+            if started:
+                rc = _stop_and_release(c, target, rc)
+    return rc
+
+
+def _stop_on_signals() -> Callable[[], None]:
+    """SIGTERM and SIGHUP raise KeyboardInterrupt (a closed terminal or `timeout` stops the motor
+    as Ctrl-C does); the function returned puts the old handlers back. Main thread only."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def interrupt(_signum: int, _frame: object) -> None:
+        raise KeyboardInterrupt
+
+    old = {sig: signal.signal(sig, interrupt) for sig in (signal.SIGTERM, signal.SIGHUP)}
+
+    def restore() -> None:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+
+    return restore
+
+
+def _stop_and_release(c: HostClient, target: str, rc: int) -> int:
+    """Stop (when this command ended well) and release the lease; a refused stop is an error."""
+    try:
+        if rc == 0:
+            reply = c.command(target, CommandKind.STOP, check=False)
+            if not reply.ok:
+                return _fail(target, f"stop refused: {reply.message}")
+            beats = f"{c.heartbeats_sent} heartbeats, {c.heartbeat_failures} failed"
+            print(f"{target}: stopped ({beats})")
+        c.command(target, CommandKind.RELEASE, check=False)  # the next host need not wait
+    except HapticBoxError as e:  # the target may be gone: nothing to stop
+        return _fail(target, f"could not stop: {e}")
     return rc
 
 
@@ -260,7 +295,7 @@ def _watch(
     own = f"from {c.host_id}"
     while True:
         now = time.monotonic()
-        if end is not None and now >= end:
+        if end is not None and now >= end and notices.empty():  # what came last is read first
             return 0
         if now - last_status > STATUS_SILENCE:
             return _fail(target, f"no status for {STATUS_SILENCE:g} s: the target is gone")
@@ -277,12 +312,14 @@ def _watch(
             )
             return 1
         if isinstance(item, Event):
-            if own not in item.detail:  # this command's own start and stop go unsaid
+            if item.detail != own:  # this command's own start and stop go unsaid
                 print(f"{target}: event {item.kind}: {item.detail}", flush=True)
             continue
         if not isinstance(item, Status):
             continue
         last_status = time.monotonic()
+        if running and item.owner and item.owner != c.host_id:
+            return _fail(target, f"{item.owner} took the control lease over: this command no longer has it")
         if item.state != state:
             faults = f" (faults: {', '.join(item.faults)})" if item.faults else ""
             print(f"{target}: {item.state}{faults}", flush=True)

@@ -479,6 +479,9 @@ def test_the_shipped_profiles_work(certs_dir: Path, tmp_path: Path, clients: lis
         with pytest.raises(RequestRejectedError, match="access control refused"):
             viewer.command("box1", "stop")
         assert service.calls == ["command:start"]
+        assert viewer.command("box1", "estop").ok  # the shipped profiles let every role e-stop
+        assert op.command("box1", "estop").ok
+        assert service.calls == ["command:start", "command:estop", "command:estop"]
     finally:
         node.close()
         session.close()  # type: ignore[no-untyped-call]

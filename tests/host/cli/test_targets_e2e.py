@@ -167,6 +167,7 @@ def test_start_ends_nonzero_as_soon_as_another_host_estops(
         assert code == 1
         assert "the target is in estop" in err
         other.command("e2e", "reset")
+        other.command("e2e", "release")  # the next test's host need not wait for the lease
         _wait_state(other, "idle")
 
 
@@ -214,3 +215,23 @@ def test_bad_zenoh_file_is_named(capsys: pytest.CaptureFixture[str], tmp_path: P
     err = capsys.readouterr().err
     assert code == 2
     assert str(cfg) in err
+
+
+def test_start_ends_nonzero_when_another_host_forces_the_lease(
+    target: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    result: list[tuple[int, str, str]] = []
+    runner = threading.Thread(target=lambda: result.append(hbox(capsys, target, "start", "--seconds", "120")))
+    with HostClient(host_config(connect=[target]), host_id="thief") as thief:
+        runner.start()
+        _wait_state(thief, "running")
+        thief.command("e2e", "heartbeat", force=True)  # takes the lease over while it runs
+        runner.join(30.0)
+        assert not runner.is_alive()
+        code, out, err = result[0]
+        assert code == 1
+        assert "event lease: thief took the control lease from" in out
+        assert "thief took the control lease over: this command no longer has it" in err
+        thief.command("e2e", "stop")
+        thief.command("e2e", "release")
+        _wait_state(thief, "idle")
