@@ -55,49 +55,64 @@ def _say(text: str, stream: TextIO | None = None) -> None:
 
 class _Shutdown:
     """A stop signal's deadline: past it (or on a second signal) the loop is forced down and the
-    process exits, whatever the rest of the shutdown is waiting for."""
+    process exits, whatever the rest of the shutdown is waiting for.
+
+    The signal handler only stores numbers (no lock: a handler that took one the interrupted
+    code holds would deadlock); a watcher thread, running from the start, acts on them, and
+    stands down once the safe shutdown is done.
+    """
 
     def __init__(self, deadline: float = SHUTDOWN_DEADLINE) -> None:
         self.deadline = deadline
-        self.requested = threading.Event()
-        self.loop_pid: int | None = None
-        self.segment = ""  # the loop's shared-memory segment, unlinked if the shutdown is forced
-        self._armed = False
+        self.signals = 0
+        self.signalled_at: float | None = None  # monotonic time of the first stop signal
+        self.done = False  # the safe shutdown finished: nothing to force
+        self.loop: Any = None  # the LoopProcess (its pid and segment are read when forcing)
+        threading.Thread(target=self._watch, name="hbox-shutdown-deadline", daemon=True).start()
+
+    @property
+    def requested(self) -> bool:
+        return self.signalled_at is not None
 
     def on_signal(self, signum: int, _frame: Any) -> None:
-        if self.requested.is_set():  # a second signal: now
-            self.force(f"second signal {signal.Signals(signum).name}")
-        self.requested.set()
-        if not self._armed:
-            self._armed = True
-            threading.Thread(target=self._watch, name="hbox-shutdown-deadline", daemon=True).start()
+        self.signals += 1
+        if self.signalled_at is None:
+            self.signalled_at = time.monotonic()
 
     def _watch(self) -> None:
-        time.sleep(self.deadline)  # a deadline, not a wait for anything: the process ends here
-        self.force(f"shutdown took over {self.deadline:g} s")
+        while not self.done:
+            time.sleep(0.02)  # a poll of two numbers, off every real-time path
+            at = self.signalled_at
+            if at is None or self.done:
+                continue
+            if self.signals >= 2:
+                self.force("a second stop signal")
+            if time.monotonic() - at > self.deadline:
+                self.force(f"shutdown took over {self.deadline:g} s")
 
     def force(self, why: str) -> None:
-        pid = self.loop_pid
-        if pid is not None:
-            with contextlib.suppress(OSError):
-                os.kill(pid, signal.SIGTERM)  # the loop zeroes its outputs and exits
-            for _ in range(100):
-                try:
-                    if os.waitpid(pid, os.WNOHANG)[0] == pid:
-                        break
-                except ChildProcessError:
-                    break
-                time.sleep(0.001)
-            else:
+        try:
+            loop = self.loop
+            pid = getattr(loop, "pid", None)
+            if pid is not None and loop.alive():
                 with contextlib.suppress(OSError):
-                    os.kill(pid, signal.SIGKILL)
-        if self.segment:
-            from hapticbox.target.loop.process import SHM_DIR
+                    os.kill(pid, signal.SIGTERM)  # the loop zeroes its outputs and exits
+                for _ in range(100):
+                    if not loop.alive():
+                        break
+                    time.sleep(0.001)
+                else:
+                    with contextlib.suppress(OSError):
+                        os.kill(pid, signal.SIGKILL)
+            segment = getattr(loop, "segment", "")
+            if segment:
+                from hapticbox.target.loop.process import SHM_DIR
 
-            with contextlib.suppress(OSError):
-                (SHM_DIR / self.segment).unlink()
-        _say(f"hbox-target: {why}: loop process ended, exiting now", sys.stderr)
-        os._exit(3)
+                with contextlib.suppress(OSError):
+                    (SHM_DIR / segment).unlink()
+            _say(f"hbox-target: {why}: loop process ended, exiting now", sys.stderr)
+        finally:
+            os._exit(3)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -216,16 +231,17 @@ def _run(args: argparse.Namespace, served: threading.Event) -> int:
         signal.signal(sig, shutdown.on_signal)
     daemon = TargetDaemon(args.id, pset, realtime=args.clock == "realtime", data_dir=data_dir, cpu=args.cpu)
     node = None
+    shutdown.loop = daemon.loop  # from here a forced shutdown can end the loop process
     try:
         daemon.start()
-        shutdown.loop_pid, shutdown.segment = daemon.loop.pid, daemon.loop.segment
         served.set()  # from here on a zenoh runtime exists: the exit guard applies
         node = TargetNode(config, args.id, daemon)
         daemon.publish_telemetry = node.publish_telemetry
         daemon.publish_event = node.publish_event
         _announce(args, pset, config, daemon)
-        while not shutdown.requested.wait(0.5):
-            if not daemon.loop.alive():
+        while not shutdown.requested:
+            time.sleep(0.1)  # a signal's handler runs here; the watcher enforces the deadline
+            if not shutdown.requested and not daemon.loop.alive():
                 why = (
                     f"stalled (no tick for {daemon.stall_timeout:g} s) and was killed"
                     if daemon.stalled
@@ -237,6 +253,7 @@ def _run(args: argparse.Namespace, served: threading.Event) -> int:
         daemon.close()  # the loop first: zero torque before anything else
         if node is not None:
             node.close(timeout=0.5)
+        shutdown.done = True
         _say(f"hbox-target {args.id}: stopped")
     return 0
 
@@ -253,14 +270,20 @@ def _network_config(args: argparse.Namespace) -> Any:
 
         return secure_config("target", args.tls, args.id, listen=args.listen)
     config = target_config(args.zenoh, listen=args.listen)
-    listen, _ = endpoints_of(config)
-    exposed = [ep for ep in listen if not is_loopback_endpoint(ep)]
+    listen, connect = endpoints_of(config)
+    # a plain link beyond loopback, listening or connecting (to a router): reachable by others.
+    # A tls/ or quic/ endpoint of the user's own --zenoh file is taken as the user's choice.
+    exposed = [
+        ep
+        for ep in [*listen, *connect]
+        if not is_loopback_endpoint(ep) and not ep.startswith(("tls/", "quic/"))
+    ]
     if exposed and not args.insecure:
         raise ParameterError(
             [
                 (
                     "--listen",
-                    f"{', '.join(exposed)} is reachable from other machines, and without --tls "
+                    f"{', '.join(exposed)} is a plain link beyond loopback, and without --tls "
                     "anyone there could move the motor: use --tls DIR (see `hbox certs`), or "
                     "--insecure to accept that",
                 )
@@ -268,7 +291,7 @@ def _network_config(args: argparse.Namespace) -> Any:
         )
     if exposed:
         _say(
-            f"hbox-target {args.id}: WARNING: listening on {', '.join(exposed)} without TLS "
+            f"hbox-target {args.id}: WARNING: plain links on {', '.join(exposed)} without TLS "
             "(--insecure): anyone who can reach it can deploy sets and move the motor",
             sys.stderr,
         )

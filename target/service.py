@@ -144,25 +144,34 @@ class TargetDaemon:
 
     # --- the control lease ---------------------------------------------------------------
     def _lease_term(self) -> float:
-        return max(LEASE_TERM, self._current[0].safety.heartbeat_timeout)
+        # longer than the watchdog's timeout (plus a margin for the tick that sees a heartbeat):
+        # a holder that goes silent is stopped by the watchdog before another host may take over
+        return max(LEASE_TERM, self._current[0].safety.heartbeat_timeout + 0.5)
 
     def owner(self, now: float | None = None) -> str:
         """The host holding the control lease ("" when none does or it lapsed)."""
         holder, until = self._lease
         return holder if holder and (time.monotonic() if now is None else now) < until else ""
 
-    def _claim(self, host: str, force: bool, what: str) -> tuple[str, str]:
-        """Take or renew the lease for ``host`` (hold _control_lock): ``(refusal, event)``,
-        each "" when there is none."""
-        now = time.monotonic()
+    def _refusal(self, host: str, force: bool, what: str, now: float) -> str:
+        """Why ``host`` may not act now ("" if it may); hold _control_lock."""
         holder = self.owner(now)
         if holder and holder != host and not force:
             left = self._lease[1] - now
             return (
                 f"{what} refused: {holder} holds the control lease (it lapses {left:.1f} s after "
-                f"their last command or heartbeat); --force takes it over",
-                "",
+                f"their last command or heartbeat); --force takes it over"
             )
+        return ""
+
+    def _claim(self, host: str, force: bool, what: str) -> tuple[str, str]:
+        """Take or renew the lease for ``host`` (hold _control_lock): ``(refusal, event)``,
+        each "" when there is none."""
+        now = time.monotonic()
+        holder = self.owner(now)
+        refusal = self._refusal(host, force, what, now)
+        if refusal:
+            return refusal, ""
         self._lease = (host, now + self._lease_term())
         if holder == host:
             return "", ""
@@ -176,11 +185,10 @@ class TargetDaemon:
 
     def deploy(self, toml_text: str, host_id: str = "", force: bool = False) -> Reply:
         """Validate and apply a set; takes or needs the control lease (``force`` takes it over)."""
-        with self._control_lock:
-            refusal, taken = self._claim(host_id, force, "deploy")
+        with self._control_lock:  # a refused set must not take the lease: only check it here
+            refusal = self._refusal(host_id, force, "deploy", time.monotonic())
         if refusal:
             return Reply.failure(refusal, revision=self._revision)
-        self._lease_event(taken)
         with self._deploy_lock:  # one deploy at a time; commands never wait for it
             old, rev = self._current
             try:
@@ -191,8 +199,13 @@ class TargetDaemon:
                 return Reply.from_parameter_error(e, revision=rev)
             except HapticBoxError as e:
                 return Reply.failure(str(e), revision=rev)
+            with self._control_lock:  # accepted: now it takes (or renews) the lease
+                refusal, taken = self._claim(host_id, force, "deploy")
+            if refusal:  # another host took the lease while this set compiled: it still applies
+                taken = ""
             rev += 1
             self._current = (pset, rev)
+        self._lease_event(taken)
         self.publish_event(
             Event(
                 self.device_id,

@@ -718,7 +718,9 @@ class Emulator:
         # the first CPU: a target's loop pins itself to the last one, and two SCHED_FIFO threads
         # on one CPU would delay each other's ticks
         cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-        clock = RealtimeClock(self.period, freeze_gc=self.freeze_gc, cpu=cpus[0] if cpus else None)
+        clock = RealtimeClock(
+            self.period, freeze_gc=self.freeze_gc, cpu=cpus[0] if cpus else None, claim=False
+        )  # pinned, not claimed: a device emulator is not a target's loop (a target may hold CPU 0)
         period = self.period
         try:
             clock.start()

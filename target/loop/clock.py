@@ -58,10 +58,13 @@ class RealtimeClock:
         cpu: int | None = None,
         fifo_priority: int = 80,
         freeze_gc: bool = True,
+        claim: bool = True,
     ) -> None:
         self.period = period
         self.spin = min(spin, 0.5 * period)
         self.cpu = cpu  # None: the last free CPU (claimed here, so a taken --cpu fails at once)
+        # claim=False: pin to ``cpu`` without claiming it (a device emulator, not a target's loop)
+        self._claiming = claim
         self._claim: CpuClaim | None = self._claim_cpu()
         self.fifo_priority = fifo_priority
         self.freeze_gc = freeze_gc
@@ -73,12 +76,17 @@ class RealtimeClock:
 
     def _claim_cpu(self) -> CpuClaim | None:
         cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-        return claim_cpu(self.cpu, cpus) if cpus else None
+        if not cpus:
+            return None
+        if not self._claiming:
+            cpu = self.cpu if self.cpu in cpus else cpus[-1]
+            return CpuClaim(cpu, None, False, f"cpu {cpu} (not claimed)")
+        return claim_cpu(self.cpu, cpus)
 
     def start(self) -> None:
         """Apply the real-time settings to the calling thread and set the first deadline."""
         self.report = []
-        if self._claim is None or (not self._claim.held and not self._claim.shared):
+        if self._claiming and (self._claim is None or (not self._claim.held and not self._claim.shared)):
             self._claim = self._claim_cpu()
         if self.freeze_gc:
             self._gc_was_enabled = gc.isenabled()

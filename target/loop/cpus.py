@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import os
+import weakref
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -32,11 +33,17 @@ def lock_path(cpu: int, directory: Path | None = None) -> Path:
 
 
 def _try_lock(path: Path) -> int | None:
-    """An fd holding an exclusive lock on ``path``, or None when another process holds it."""
+    """An fd holding an exclusive lock on ``path``, or None when another process holds it (or
+    the file cannot be opened at all: another user's, unreadable; counted as taken)."""
     try:
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
-    except PermissionError:  # another user's file: a read-only fd can still be locked
-        fd = os.open(path, os.O_RDONLY)
+        with contextlib.suppress(OSError):
+            os.fchmod(fd, 0o666)  # whatever the umask: other users' targets must open it too
+    except OSError:
+        try:  # another user's file: a read-only fd can still be locked
+            fd = os.open(path, os.O_RDONLY)
+        except OSError:
+            return None
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
@@ -57,6 +64,11 @@ def holder(cpu: int, directory: Path | None = None) -> str:
     return f"pid {text}" if text.isdigit() else "another process"
 
 
+def _close(fd: int) -> None:
+    with contextlib.suppress(OSError):
+        os.close(fd)
+
+
 class CpuClaim:
     """A CPU for one loop: ``cpu``, and whether it is ``shared`` with another loop's claim."""
 
@@ -65,12 +77,13 @@ class CpuClaim:
         self.shared = shared
         self.note = note  # for the clock's report
         self._fd = fd
+        # a claim dropped without release() (a loop built and never run) still gives the CPU back
+        self._finalizer = weakref.finalize(self, _close, fd) if fd is not None else None
 
     def release(self) -> None:
-        fd, self._fd = self._fd, None
-        if fd is not None:
-            with contextlib.suppress(OSError):
-                os.close(fd)  # closing drops the flock
+        self._fd = None
+        if self._finalizer is not None:
+            self._finalizer()  # closing drops the flock; runs once
 
     @property
     def held(self) -> bool:

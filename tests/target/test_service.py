@@ -245,3 +245,17 @@ def test_a_start_on_an_estopped_target_is_refused_but_not_right_after_a_reset() 
         assert daemon.command(_cmd("start", "alice")).ok  # the pump has not seen the reset yet
     finally:
         daemon.close()
+
+
+def test_a_refused_deploy_takes_no_lease_even_forced() -> None:
+    daemon = TargetDaemon("refused", ParameterSet.default(), realtime=False)
+    daemon.start()
+    try:
+        assert daemon.command(_cmd("start", "alice")).ok
+        bad = daemon.deploy("[environment]\nstiffness = -1.0\n", "bob", force=True)
+        assert not bad.ok
+        assert bad.errors[0][0] == "environment.stiffness"
+        assert daemon.owner() == "alice"  # alice still drives: her heartbeats still count
+        assert daemon.command(_cmd("heartbeat", "alice")).ok
+    finally:
+        daemon.close()

@@ -126,7 +126,7 @@ def test_plain_listening_beyond_loopback_needs_insecure() -> None:
     )
     try:
         assert proc.stdout is not None
-        read_line_with(proc.stdout, "WARNING: listening on tcp/0.0.0.0", 60.0)
+        read_line_with(proc.stdout, "WARNING: plain links on tcp/0.0.0.0", 60.0)
     finally:
         proc.send_signal(signal.SIGTERM)
         proc.wait(30)

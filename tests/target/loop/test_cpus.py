@@ -96,3 +96,12 @@ def test_a_second_target_on_a_taken_cpu_is_refused_and_says_so() -> None:
     finally:
         first.send_signal(signal.SIGTERM)
         first.wait(30)
+
+
+def test_a_claim_dropped_without_release_gives_the_cpu_back(tmp_path: Path) -> None:
+    import gc
+
+    claim = claim_cpu(0, [0], tmp_path)
+    del claim  # a loop built and never run
+    gc.collect()
+    claim_cpu(0, [0], tmp_path).release()
