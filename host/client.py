@@ -220,9 +220,24 @@ class HostClient:
     # --- requests ----------------------------------------------------------------
 
     def _request(
-        self, target_id: str, key: str, payload: bytes | None, cls: type[_M], timeout: float | None
+        self,
+        target_id: str,
+        key: str,
+        payload: bytes | None,
+        cls: type[_M],
+        timeout: float | None,
+        *,
+        probe: bool = False,
+        any_ok: bool = False,
     ) -> _M:
-        """One get on ``key``; the first reply decoded as ``cls``. See the module doc for errors."""
+        """One get on ``key``; the first reply decoded as ``cls``. See the module doc for errors.
+
+        ``probe``: first ask the target's read-only ``params`` key, so that a request that
+        changes something is not sent at all when several sessions answer for the target.
+        ``any_ok`` (an e-stop): several answers are no reason to refuse one that was taken.
+        """
+        if probe:
+            self._request(target_id, DeviceKeys(target_id).params, None, ParamsMessage, timeout)
         t = self.timeout if timeout is None else float(timeout)
         # every queryable that claims the key answers (not just the nearest): an impostor beside
         # the target is seen, never silently preferred
@@ -239,12 +254,14 @@ class HostClient:
         repliers = {
             str(getattr(r.replier_id, "zid", r.replier_id)) for r in replies if r.replier_id is not None
         }
-        if len(repliers) > 1:  # an impostor's queryable beside the target's: believe neither
+        if len(repliers) > 1 and not any_ok:  # an impostor's queryable beside the target's
             raise TargetIdentityError(
                 f"{len(repliers)} zenoh sessions answer {key} for target {target_id!r} "
                 f"({', '.join(sorted(r[:12] for r in repliers))}): at most one of them is the target, "
-                f"so nothing was done; use mutual TLS with access control (deploy/zenoh/README.md)"
+                f"so none is believed; use mutual TLS with access control (deploy/zenoh/README.md)"
             )
+        if any_ok:  # an e-stop: the first reply that says it was taken
+            replies.sort(key=lambda r: r.ok is None)
         if not replies:
             found = tuple(self.list_targets())
             if target_id in found:  # it is there, and nothing answered: access control dropped it
@@ -294,7 +311,7 @@ class HostClient:
                 (field, message) pairs.
         """
         payload = Deploy(toml_text, self.host_id, force).encode()
-        reply = self._request(target_id, DeviceKeys(target_id).deploy, payload, Reply, timeout)
+        reply = self._request(target_id, DeviceKeys(target_id).deploy, payload, Reply, timeout, probe=True)
         if not reply.ok:
             raise DeployRefusedError(
                 reply.message or f"target {target_id!r} refused the parameter set", reply.errors, reply
@@ -318,8 +335,12 @@ class HostClient:
         """
         cmd = Command(CommandKind(kind), self.host_id, next(self._seq), force)
         keys = DeviceKeys(target_id)
-        key = keys.estop if cmd.kind is CommandKind.ESTOP else keys.command  # its own, open key
-        reply = self._request(target_id, key, cmd.encode(), Reply, timeout)
+        key = keys.estop if cmd.kind is CommandKind.ESTOP else keys.command  # the e-stop's own key
+        # a start or reset is not sent where an impostor answers too (heartbeats are not probed:
+        # they follow a start that was); an e-stop or stop always goes, and counts if taken
+        probe = cmd.kind in (CommandKind.START, CommandKind.RESET)
+        safe = cmd.kind in (CommandKind.ESTOP, CommandKind.STOP)
+        reply = self._request(target_id, key, cmd.encode(), Reply, timeout, probe=probe, any_ok=safe)
         if check and not reply.ok:
             raise CommandRefusedError(
                 f"target {target_id!r} refused {cmd.kind.value}: {reply.message or 'no reason given'}", reply

@@ -42,6 +42,7 @@ import secrets
 import signal
 import sys
 import threading
+import time
 from multiprocessing import shared_memory
 from pathlib import Path
 from typing import Any, cast
@@ -156,7 +157,7 @@ def _child(
     def serve() -> None:  # deploys: validated and compiled here, off the tick
         while True:
             try:
-                msg = conn.recv()
+                token, msg = conn.recv()  # every answer carries its request's token back
             except (EOFError, OSError):
                 control.exit()
                 return
@@ -164,15 +165,15 @@ def _child(
                 _, text, rev = msg
                 try:
                     loop.deploy(ParameterSet.from_toml(text), rev)
-                    conn.send(("ok", rev, []))
+                    conn.send((token, ("ok", rev, [])))
                 except ParameterError as e:
-                    conn.send(("error", rev, e.errors))
+                    conn.send((token, ("error", rev, e.errors)))
                 except Exception as e:  # anything else refuses the set too, and keeps this thread alive
-                    conn.send(("error", rev, [("", f"{type(e).__name__}: {e}")]))
+                    conn.send((token, ("error", rev, [("", f"{type(e).__name__}: {e}")])))
             elif msg[0] == "device":  # why the device is in fault (e.g. its watchdog), off the tick
-                conn.send(("device", device.fault_reason))
+                conn.send((token, ("device", device.fault_reason)))
             elif msg[0] == "stats":
-                conn.send(("stats", loop.stats(), loop.safety.state.name, loop.safety.fault.name))
+                conn.send((token, ("stats", loop.stats(), loop.safety.state.name, loop.safety.fault.name)))
 
     extra = _realtime_process_settings() if realtime else []
     threading.Thread(target=serve, name="hbox-loop-deploy", daemon=True).start()
@@ -215,6 +216,10 @@ class LoopProcess:
         ctx = multiprocessing.get_context("spawn")
         self._conn, child_conn = ctx.Pipe()
         self._lock = threading.Lock()  # one request at a time on the pipe (never the loop's)
+        self._token = 0  # each request's number, echoed by its answer
+        #: a deploy timed out: the loop may have applied it later (the revision in force is
+        #: then the loop's, see the telemetry's `revision` channel)
+        self.deploy_unknown = False
         self.report: list[str] = []
         self.device_info: DeviceInfo | None = None  # what the device says of itself, once started
         self._closed = False
@@ -277,13 +282,20 @@ class LoopProcess:
     def _request_locked(self, msg: tuple[Any, ...], timeout: float) -> tuple[Any, ...]:
         if not self.alive():
             raise LoopProcessError("the loop process is not running")
-        while self._conn.poll(0):  # a late answer to a request that timed out: not ours
-            self._conn.recv()
-        self._conn.send(msg)
-        if not self._conn.poll(timeout):
-            raise LoopProcessError(f"the loop process did not answer {msg[0]!r} within {timeout:g} s")
-        reply: tuple[Any, ...] = self._conn.recv()
-        return reply
+        self._token += 1
+        token = self._token
+        self._conn.send((token, msg))
+        deadline = time.monotonic() + timeout
+        while True:  # answers to earlier requests that timed out arrive late: not ours, dropped
+            left = deadline - time.monotonic()
+            if left <= 0 or not self._conn.poll(left):
+                if msg[0] == "deploy":  # it may still be applied: the view here is now unknown
+                    self.deploy_unknown = True
+                raise LoopProcessError(f"the loop process did not answer {msg[0]!r} within {timeout:g} s")
+            answer = self._conn.recv()
+            if isinstance(answer, tuple) and len(answer) == 2 and answer[0] == token:
+                reply: tuple[Any, ...] = answer[1]
+                return reply
 
     def deploy(self, pset: ParameterSet, revision: int, timeout: float = 10.0) -> None:
         """Swap ``pset`` in at the loop's next tick; ParameterError if the loop refuses it."""

@@ -400,6 +400,14 @@ def test_an_impostor_answering_for_a_target_is_refused_not_believed(target: Targ
             assert refused, "the impostor's answer was never noticed"
             assert "2 zenoh sessions answer hbox/box1/params" in str(refused[0])
             assert answered.is_set()
+            # a deploy or a start is not even sent; an e-stop still is, and counts
+            before = len(target.service.request_calls())
+            with pytest.raises(TargetIdentityError):
+                c.deploy("box1", "[environment]\nstiffness = 1.0\n")
+            with pytest.raises(TargetIdentityError):
+                c.command("box1", CommandKind.START)
+            assert len(target.service.request_calls()) == before
+            assert c.command("box1", CommandKind.ESTOP).ok
         q.undeclare()
     finally:
         impostor.close()  # type: ignore[no-untyped-call]

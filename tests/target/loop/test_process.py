@@ -112,3 +112,22 @@ def test_the_loop_process_dies_with_its_parent(tmp_path: object) -> None:
     else:
         os.kill(child, signal.SIGKILL)
         pytest.fail("the loop process outlived its parent")
+
+
+def test_a_late_answer_is_never_taken_for_the_next_request(lp: LoopProcess) -> None:
+    """A deploy that times out is answered later: that answer must not become the next one's."""
+    from hapticbox.common.errors import LoopProcessError
+
+    rows = 10_000  # a set that takes a while to validate in the loop process
+    t = ", ".join(f"{i * 0.001:.3f}" for i in range(rows))
+    slow = ParameterSet.from_toml(
+        f'[sim.operator]\nscript = "csv"\n[sim.operator.rows]\nt = [{t}]\ntheta = [{t}]\n'
+    )
+    with pytest.raises(LoopProcessError, match="did not answer 'deploy'"):
+        lp.deploy(slow, 2, timeout=0.001)
+    assert lp.deploy_unknown
+    stats, state, _ = lp.stats(timeout=30.0)  # the deploy's "ok" arrives first, and is dropped
+    assert isinstance(stats, dict)
+    assert state == "IDLE"
+    lp.deploy(ParameterSet.default(), 3, timeout=30.0)  # and the next deploy gets its own answer
+    assert lp.revision == 3
