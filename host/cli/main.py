@@ -76,13 +76,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         code: int = args.func(args)
+        sys.stdout.flush()  # here, so that a reader gone is caught below, not at exit
     except HapticBoxError as e:
         print(f"hbox {args.command}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"hbox {args.command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `hbox estimators | head`: the reader left; not an error of ours
+        _silence_stdout()
+        return 141  # what a shell reports for SIGPIPE
     return code
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null, so the interpreter's final flush raises nothing either."""
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):
+        pass
 
 
 if __name__ == "__main__":  # pragma: no cover

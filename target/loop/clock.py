@@ -62,10 +62,14 @@ class RealtimeClock:
     ) -> None:
         self.period = period
         self.spin = min(spin, 0.5 * period)
-        self.cpu = cpu  # None: the last free CPU (claimed here, so a taken --cpu fails at once)
+        self.cpu = cpu  # None: the last free CPU, claimed by start() and given back by stop()
         # claim=False: pin to ``cpu`` without claiming it (a device emulator, not a target's loop)
         self._claiming = claim
-        self._claim: CpuClaim | None = self._claim_cpu()
+        self._claim: CpuClaim | None = None
+        if claim and cpu is not None:  # a taken --cpu fails here, when the loop is built
+            probe = self._claim_cpu()
+            if probe is not None:
+                probe.release()
         self.fifo_priority = fifo_priority
         self.freeze_gc = freeze_gc
         self.report: list[str] = []
@@ -86,8 +90,8 @@ class RealtimeClock:
     def start(self) -> None:
         """Apply the real-time settings to the calling thread and set the first deadline."""
         self.report = []
-        if self._claiming and (self._claim is None or (not self._claim.held and not self._claim.shared)):
-            self._claim = self._claim_cpu()
+        if self._claim is None or (self._claiming and not self._claim.held and not self._claim.shared):
+            self._claim = self._claim_cpu()  # held only while the loop runs
         if self.freeze_gc:
             self._gc_was_enabled = gc.isenabled()
             gc.collect()
