@@ -945,6 +945,7 @@ class EventKind(enum.StrEnum):
     STOP = "stop"
     RESET = "reset"
     LEASE = "lease"
+    WATCHDOG = "watchdog"
 
 
 @_message("event")

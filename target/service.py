@@ -42,7 +42,7 @@ from hapticbox.common.messages import (
 )
 from hapticbox.common.params import ParameterSet
 from hapticbox.target.loop.process import LoopProcess
-from hapticbox.target.loop.telemetry import CHANNELS, INDEX, MAX_LATENESS, MISSES, TICKS
+from hapticbox.target.loop.telemetry import CHANNELS, INDEX, MAX_LATENESS, MISSES, TICKS, WATCHDOG_TRIPS
 from hapticbox.target.loop.thread import LoopThread
 from hapticbox.target.safety.layer import Fault, SafetyState
 
@@ -102,6 +102,7 @@ class TargetDaemon:
         self._fault = Fault.NONE
         self._device_reason = ""  # what the device said of its last fault
         self._state_seen_at = 0.0  # monotonic time of the pump's latest drain with rows
+        self._watchdog_trips = 0  # as last published
         self._reset_sent_at = 0.0  # monotonic time of the last reset sent to the loop
         self._t = 0.0
         self._stop = threading.Event()
@@ -333,6 +334,19 @@ class TargetDaemon:
             self._t = float(rows[-1, i_t])
             self._events(rows[:, i_state], rows[:, i_fault], rows[:, i_t])
             self._state_seen_at = last_rows
+            trips = int(ring.header[WATCHDOG_TRIPS])
+            if trips > self._watchdog_trips:  # the loop stopped itself: say so, and whose beats
+                self._watchdog_trips = trips
+                holder = self.owner() or "no host"
+                timeout = self._current[0].safety.heartbeat_timeout
+                self.publish_event(
+                    Event(
+                        self.device_id,
+                        "watchdog",
+                        f"no heartbeat for {timeout:g} s while running ({holder} held control): stopping",
+                        self._t,
+                    )
+                )
             batch = TelemetryBatch.from_arrays(
                 self.device_id, start, {name: rows[:, j] for j, name in enumerate(PUBLISHED)}
             )

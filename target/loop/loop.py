@@ -46,6 +46,7 @@ from hapticbox.target.loop.telemetry import (
     MAX_LATENESS,
     MISSES,
     TICKS,
+    WATCHDOG_TRIPS,
     TelemetryRing,
 )
 from hapticbox.target.safety.layer import Fault, SafetyLayer, SafetyState
@@ -277,6 +278,7 @@ class Loop:
         self.ring = ring if ring is not None else TelemetryRing()
         self.ticks = 0
         self.estops = 0  # e-stop commands taken
+        self._watchdog_seen = 0  # the safety layer's watchdog trips, as last published
         self.misses = 0
         self.consecutive_misses = 0
         self.max_lateness = 0.0
@@ -405,6 +407,9 @@ class Loop:
             self.max_lateness = late
             self.ring.flat[MAX_LATENESS] = late
         out = safety.apply(now, tau, est.velocity, r)  # safety → write
+        if safety.watchdog_tripped != self._watchdog_seen:  # an int compare a tick; rare store
+            self._watchdog_seen = safety.watchdog_tripped
+            self.ring.flat[WATCHDOG_TRIPS] = self._watchdog_seen
         if estop:  # when the e-stop's zero reached the device, on the machine's monotonic clock
             self.estops += 1
             self.ring.flat[ESTOP_AT] = time.perf_counter()

@@ -54,6 +54,8 @@ SEQ, MISSES, MAX_LATENESS, TICKS = 0, 1, 2, 3
 #: e-stop commands the loop has taken, and the ``time.perf_counter()`` (CLOCK_MONOTONIC, one
 #: clock for every process of the machine) at which the last one's zero torque was written
 ESTOPS, ESTOP_AT = 4, 5
+#: watchdog trips so far (no heartbeat for safety.heartbeat_timeout while running)
+WATCHDOG_TRIPS = 6
 
 
 def ring_bytes(capacity: int) -> int:
@@ -65,7 +67,8 @@ class TelemetryRing:
     """``capacity`` rows of :data:`CHANNELS` float64, over a buffer that may be shared memory.
 
     Layout (float64): ``HEADER_SLOTS`` header slots (``[SEQ]`` = rows committed,
-    ``[MISSES]``, ``[MAX_LATENESS]``, ``[TICKS]``, ``[ESTOPS]``, ``[ESTOP_AT]``), then the rows. The writer
+    ``[MISSES]``, ``[MAX_LATENESS]``, ``[TICKS]``, ``[ESTOPS]``, ``[ESTOP_AT]``,
+    ``[WATCHDOG_TRIPS]``), then the rows. The writer
     stores a row, then the new ``SEQ``; a reader in another thread or process
     reads ``SEQ`` first, then the rows below it. ``attach=True`` maps an
     existing ring without clearing it.

@@ -259,3 +259,25 @@ def test_a_refused_deploy_takes_no_lease_even_forced() -> None:
         assert daemon.command(_cmd("heartbeat", "alice")).ok
     finally:
         daemon.close()
+
+
+def test_a_watchdog_stop_is_an_event_naming_the_silent_holder() -> None:
+    pset = ParameterSet.default().with_values({"safety.heartbeat_timeout": 0.05})
+    daemon = TargetDaemon("wd", pset, realtime=False)
+    seen = threading.Event()
+    events: list[Event] = []
+
+    def on_event(e: Event) -> None:
+        events.append(e)
+        if e.kind == "watchdog":
+            seen.set()
+
+    daemon.publish_event = on_event
+    daemon.start()
+    try:
+        assert daemon.command(_cmd("start", "alice")).ok  # and then silence
+        assert seen.wait(30.0), [(e.kind, e.detail) for e in events]
+        detail = next(e.detail for e in events if e.kind == "watchdog")
+        assert detail == "no heartbeat for 0.05 s while running (alice held control): stopping"
+    finally:
+        daemon.close()
