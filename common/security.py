@@ -148,34 +148,17 @@ def access_control(
     if operators or viewers:
         rules.append(reader_out)
         rules.append(_rule("reader-in", "ingress", reader_in, [everything]))
-    if operators:
-        rules.append(
-            _rule("operator-requests", "ingress", ["query"], [f"{ROOT}/*/{t.value}" for t in _REQUESTS])
-        )
-        subjects.append(
-            {"id": "operators", "cert_common_names": [certs.common_name(Role.OPERATOR, n) for n in operators]}
-        )
-        policies.append(
-            {
-                "id": "operators",
-                "rules": ["reader-in", "reader-out", "operator-requests"],
-                "subjects": ["operators"],
-            }
-        )
-    if viewers:
-        rules.append(
-            _rule("viewer-requests", "ingress", ["query"], [f"{ROOT}/*/{t.value}" for t in _READ_REQUESTS])
-        )
-        subjects.append(
-            {"id": "viewers", "cert_common_names": [certs.common_name(Role.VIEWER, n) for n in viewers]}
-        )
-        policies.append(
-            {
-                "id": "viewers",
-                "rules": ["reader-in", "reader-out", "viewer-requests"],
-                "subjects": ["viewers"],
-            }
-        )
+    for role, names, requests in (
+        (Role.OPERATOR, operators, _REQUESTS),
+        (Role.VIEWER, viewers, _READ_REQUESTS),
+    ):
+        if not names:
+            continue
+        group = f"{role.value}s"
+        rule = f"{role.value}-requests"
+        rules.append(_rule(rule, "ingress", ["query"], [f"{ROOT}/*/{t.value}" for t in requests]))
+        subjects.append({"id": group, "cert_common_names": [certs.common_name(role, n) for n in names]})
+        policies.append({"id": group, "rules": ["reader-in", "reader-out", rule], "subjects": [group]})
     if routers:
         every_message = [
             "put",

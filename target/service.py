@@ -52,7 +52,8 @@ _STATS_WINDOW = 10_000  # ticks kept for the status percentiles
 #: no telemetry row for this long (s) while the loop process lives: it is stuck, and killed
 STALL_TIMEOUT = 1.5
 #: the control lease lapses this long (s) after its holder's last command or heartbeat (or
-#: the set's safety.heartbeat_timeout, if longer): a holder that dies releases it by silence
+#: safety.heartbeat_timeout + 0.5 s, if longer: always after the watchdog), so a holder that
+#: dies releases it by silence
 LEASE_TERM = 2.0
 
 
@@ -131,10 +132,6 @@ class TargetDaemon:
         return self.loop.report
 
     # --- TargetService -------------------------------------------------------------
-    @property
-    def _pset(self) -> ParameterSet:
-        return self._current[0]
-
     @property
     def _revision(self) -> int:
         return self._current[1]
