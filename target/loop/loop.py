@@ -31,6 +31,7 @@ from typing import cast
 import numpy as np
 from hapticbox.common.errors import EstimatorError, ParameterError
 from hapticbox.common.params import ParameterSet
+from hapticbox.common.telemetry import MODE_CODES
 from hapticbox.target.control import environment as envmod
 from hapticbox.target.control import modes
 from hapticbox.target.control.passivity import PassivityController
@@ -50,8 +51,6 @@ from hapticbox.target.loop.telemetry import (
     TelemetryRing,
 )
 from hapticbox.target.safety.layer import Fault, SafetyLayer, SafetyState
-
-MODE_CODES = {"impedance": 0, "impedance-ff": 1, "admittance": 2}
 
 #: control-block slots: each is a counter another thread or process increments
 CONTROL_SLOTS = 8

@@ -15,37 +15,12 @@ from typing import Final, cast
 
 import numpy as np
 import numpy.typing as npt
+from hapticbox.common.telemetry import INDEX as INDEX
+from hapticbox.common.telemetry import N_CHANNELS as N_CHANNELS
+from hapticbox.common.telemetry import NAMES
 
-#: the channels of one telemetry sample, in row order (units in the names' docs below).
-CHANNELS: Final = (
-    "seq",  # tick number
-    "t",  # s, device time
-    "count",  # encoder counts
-    "edge_ticks",  # counter timebase ticks of the latest edge (-1: none)
-    "position",  # rad, estimated
-    "velocity",  # rad/s, estimated
-    "acceleration",  # rad/s², estimated (NaN if the method gives none)
-    "tau_ref",  # N·m, what the operator should feel (eq. 6.11)
-    "tau_cmd",  # N·m, knob torque the controller asked for (after the passivity controller)
-    "tau_out",  # N·m, knob torque written, after safety
-    "volts",  # V, reference written to the amplifier
-    "tau_meas_raw",  # N·m, transducer K_t·V
-    "tau_meas",  # N·m, transducer after its Kalman filter
-    "theta_ref",  # rad, admittance reference (NaN in other modes)
-    "mode",  # 0 impedance, 1 impedance-ff, 2 admittance
-    "safety_state",  # SafetyState code
-    "fault",  # Fault code
-    "lateness",  # s, wake-up lateness of the tick
-    "body",  # s, time of the tick's work
-    "pc_energy",  # J, passivity observer
-    "pc_damping",  # N·m·s/rad, added by the passivity controller
-    "revision",  # parameter-set revision in force
-    "theta_true",  # rad, simulator ground truth (NaN on hardware)
-    "omega_true",  # rad/s
-    "alpha_true",  # rad/s²
-)
-INDEX: Final = {name: i for i, name in enumerate(CHANNELS)}
-N_CHANNELS: Final = len(CHANNELS)
+#: the channels of one telemetry sample, in row order: defined once, in the wire schema
+CHANNELS: Final = NAMES
 
 
 #: float64 slots before the rows: the committed row count, then loop counters.

@@ -27,42 +27,13 @@ Nothing here allocates per tick.
 
 from __future__ import annotations
 
-import enum
 import math
 
 from hapticbox.common.params import SafetyParams
+from hapticbox.common.telemetry import FAULT_TEXT as FAULT_TEXT
+from hapticbox.common.telemetry import Fault as Fault
+from hapticbox.common.telemetry import SafetyState as SafetyState
 from hapticbox.target.device.base import Device, DeviceReading, Lifecycle
-
-
-class SafetyState(enum.IntEnum):
-    IDLE = 0
-    RUNNING = 1
-    STOPPING = 2
-    FAULT = 3
-    ESTOP = 4
-
-
-class Fault(enum.IntEnum):
-    """Why the layer is in FAULT or ESTOP (telemetry code)."""
-
-    NONE = 0
-    DEVICE = 1
-    ESTOP_LINE = 2
-    ESTOP_COMMAND = 3
-    VELOCITY = 4
-    OVERRUN = 5
-    NONFINITE = 6
-
-
-FAULT_TEXT = {
-    Fault.NONE: "",
-    Fault.DEVICE: "device fault",
-    Fault.ESTOP_LINE: "e-stop line",
-    Fault.ESTOP_COMMAND: "e-stop command",
-    Fault.VELOCITY: "velocity limit",
-    Fault.OVERRUN: "overrun storm",
-    Fault.NONFINITE: "non-finite torque",
-}
 
 
 class SafetyLayer:
