@@ -18,9 +18,9 @@ from hapticbox.common.errors import RecordingError
 from hapticbox.common.messages import CommandKind, TelemetryBatch
 from hapticbox.common.netconfig import config_source, host_config
 from hapticbox.common.params import ParameterSet
+from hapticbox.common.telemetry import NAMES
 from hapticbox.host.cli.connect import add_network_options, check_positive, client, target_of
 from hapticbox.host.recording import Recorder, RunInfo
-from hapticbox.target.loop.telemetry import CHANNELS
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
             pset, device_id=target, revision=params.revision, zenoh_config=_zenoh_text(args)
         )
         batches: queue.SimpleQueue[TelemetryBatch] = queue.SimpleQueue()
-        rec = Recorder(args.output, CHANNELS, info)
+        rec = Recorder(args.output, NAMES, info)
         try:
             sub = c.subscribe_telemetry(target, batches.put)
             if args.start:
