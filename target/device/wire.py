@@ -823,7 +823,8 @@ class FrameDecoder:
 
 
 def check_info(info: Info) -> None:
-    """Refuse a device whose protocol major version is not this host's (DeviceError)."""
+    """Refuse a device whose protocol major version is not this host's, or whose INFO is unusable
+    (a timer, DAC or ADC that cannot be: DeviceProtocolError naming the figure)."""
     if info.proto_major != PROTOCOL_MAJOR:
         raise DeviceProtocolError(
             f"device protocol version mismatch: the device '{info.board_name}' speaks "
@@ -837,6 +838,17 @@ def check_info(info: Info) -> None:
     if not 2 <= info.dac_bits <= 16 or not 1 <= info.adc_bits <= 16:
         raise DeviceProtocolError(
             f"device protocol: the device reports a {info.dac_bits}-bit DAC and a {info.adc_bits}-bit ADC"
+        )
+    if info.dac_full_scale_uv <= 0:
+        raise DeviceProtocolError(
+            f"device protocol: the device '{info.board_name}' reports a DAC full scale of "
+            f"{info.dac_full_scale_uv} µV; it must be > 0 (a board that cannot drive its amplifier "
+            "is not a haptic device)"
+        )
+    if info.adc_max_uv <= info.adc_min_uv:
+        raise DeviceProtocolError(
+            f"device protocol: the device '{info.board_name}' reports an ADC range of "
+            f"{info.adc_min_uv} .. {info.adc_max_uv} µV; the top must be above the bottom"
         )
 
 

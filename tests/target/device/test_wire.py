@@ -298,6 +298,12 @@ def test_check_info_refuses_another_major_version() -> None:
         w.check_info(dataclasses.replace(info, proto_major=2))
     with pytest.raises(DeviceError, match="timer"):
         w.check_info(dataclasses.replace(info, timer_bits=40))
+    with pytest.raises(DeviceError, match="DAC full scale of 0 µV"):
+        w.check_info(dataclasses.replace(info, dac_full_scale_uv=0))
+    with pytest.raises(DeviceError, match="DAC full scale of -5 µV"):
+        w.check_info(dataclasses.replace(info, dac_full_scale_uv=-5))
+    with pytest.raises(DeviceError, match="ADC range of 7 .. 7 µV"):
+        w.check_info(dataclasses.replace(info, adc_min_uv=7, adc_max_uv=7))
 
 
 def test_error_report_describes_itself() -> None:
