@@ -26,8 +26,8 @@ import numpy as np
 import numpy.typing as npt
 from hapticbox.common.errors import HapticBoxError, RecordingError
 from hapticbox.common.params import ParameterSet
+from hapticbox.common.telemetry import Fault, SafetyState
 from hapticbox.host.recording import Recording, load
-from hapticbox.target.safety.layer import Fault, SafetyState
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes

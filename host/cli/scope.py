@@ -10,11 +10,12 @@ import time
 import numpy as np
 from hapticbox.common.errors import ParameterError
 from hapticbox.common.messages import TelemetryBatch
+from hapticbox.common.telemetry import CHANNELS, NAMES
 from hapticbox.host.cli.connect import add_network_options, check_positive, client, target_of
-from hapticbox.target.loop.telemetry import CHANNELS
 
 DEFAULT = "t,position,velocity,tau_ref,tau_out,tau_meas,safety_state"
-_INTEGER = frozenset({"seq", "count", "edge_ticks", "mode", "safety_state", "fault", "revision"})
+#: channels whose values are counts or codes (printed without decimals)
+_INTEGER = frozenset(c.name for c in CHANNELS if c.dtype == "int64")
 
 
 def _fmt(name: str, v: float) -> str:
@@ -34,7 +35,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument(
         "--channels",
         default=DEFAULT,
-        help=f"comma-separated channels (default {DEFAULT}); any of: {', '.join(CHANNELS)}",
+        help=f"comma-separated channels (default {DEFAULT}); any of: {', '.join(NAMES)}",
     )
     p.add_argument("--rate", type=float, default=10.0, help="refreshes per second (default 10)")
     p.add_argument("--seconds", type=float, help="stop after this long (default: Ctrl-C)")
@@ -43,10 +44,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 def run(args: argparse.Namespace) -> int:
     names = [n.strip() for n in args.channels.split(",") if n.strip()]
-    bad = [n for n in names if n not in CHANNELS]
+    bad = [n for n in names if n not in NAMES]
     if bad or not names:
         raise ParameterError(
-            [("--channels", f"unknown channel(s) {', '.join(bad) or '(none)'}; known: {', '.join(CHANNELS)}")]
+            [("--channels", f"unknown channel(s) {', '.join(bad) or '(none)'}; known: {', '.join(NAMES)}")]
         )
     if not (0.5 <= args.rate <= 60.0):
         raise ParameterError([("--rate", f"{args.rate!r} must be between 0.5 and 60")])

@@ -23,6 +23,7 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 from hapticbox.common.errors import ParameterError
+from hapticbox.common.telemetry import INDEX
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -163,8 +164,6 @@ class RingFeeder:
         rate: float = 60.0,
         sink: Callable[[int, FloatArray], object] | None = None,
     ) -> None:
-        from hapticbox.target.loop.telemetry import INDEX
-
         self.ring = ring
         self.driver = driver
         self.rate = rate

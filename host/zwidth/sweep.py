@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 from hapticbox.common.params import ParameterSet, Scalar
+from hapticbox.common.telemetry import SafetyState
 from hapticbox.host.zwidth import cases as casemod
 from hapticbox.host.zwidth.criterion import Accumulator, Metrics
 from hapticbox.target.batch.loop import BatchLoop
@@ -203,7 +204,6 @@ def run_sequential(
     from hapticbox.target.device.sim import SimDevice
     from hapticbox.target.loop.loop import Loop
     from hapticbox.target.loop.telemetry import INDEX, TelemetryRing
-    from hapticbox.target.safety.layer import SafetyState
 
     pset = cfg.pset(cell, cfg.operator().script())
     period = 1.0 / pset.loop.rate
