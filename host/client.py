@@ -68,7 +68,7 @@ from hapticbox.common.messages import (
     Status,
     TelemetryBatch,
 )
-from hapticbox.common.netconfig import endpoints_of, host_config
+from hapticbox.common.netconfig import _reason, endpoints_of, host_config
 
 __all__ = ["DEFAULT_TIMEOUT", "DISCOVERY_TIMEOUT", "HostClient", "Subscription"]
 
@@ -162,7 +162,7 @@ class HostClient:
             except zenoh.ZError as exc:
                 where = ", ".join(connect) or "no endpoint"
                 raise NetworkError(
-                    f"cannot open the zenoh session (connect: {where}): {exc}. Is a target "
+                    f"cannot open the zenoh session (connect: {where}): {_reason(exc)}. Is a target "
                     f"(or router) running there? See --zenoh / HBOX_ZENOH_CONFIG."
                 ) from None
             self._owns_session = True

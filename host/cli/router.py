@@ -8,7 +8,7 @@ import threading
 
 import zenoh
 from hapticbox.common.errors import NetworkError
-from hapticbox.common.netconfig import endpoints_of, router_config
+from hapticbox.common.netconfig import _reason, endpoints_of, router_config
 from hapticbox.host.cli.connect import check_positive
 
 
@@ -31,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         session = zenoh.open(config)
     except zenoh.ZError as e:
-        raise NetworkError(f"cannot start the router on {', '.join(args.listen)}: {e}") from None
+        raise NetworkError(f"cannot start the router on {', '.join(args.listen)}: {_reason(e)}") from None
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())

@@ -74,6 +74,7 @@ from hapticbox.common.messages import (
     Status,
     TelemetryBatch,
 )
+from hapticbox.common.netconfig import _reason
 
 __all__ = ["NodeStats", "TargetNode", "TargetService"]
 
@@ -205,7 +206,9 @@ class TargetNode:
             try:
                 self._session = zenoh.open(session)
             except zenoh.ZError as exc:
-                raise NetworkError(f"target {device_id!r}: cannot open the zenoh session: {exc}") from None
+                raise NetworkError(
+                    f"target {device_id!r}: cannot open the zenoh session: {_reason(exc)}"
+                ) from None
             self._owns_session = True
 
         s = self._session

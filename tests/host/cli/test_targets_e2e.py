@@ -206,6 +206,7 @@ def test_no_target_exits_nonzero(capsys: pytest.CaptureFixture[str]) -> None:
     code, _, err = hbox(capsys, endpoint, "list")
     assert code == 2
     assert "cannot open the zenoh session" in err
+    assert ".rs:" not in err and "/.cargo/" not in err  # no Rust source location in a user's message
 
 
 def test_bad_zenoh_file_is_named(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
