@@ -9,6 +9,7 @@ import math
 import os
 import sys
 from collections.abc import Callable, Iterator
+from typing import Final
 
 import zenoh
 from hapticbox.common.errors import ParameterError
@@ -75,8 +76,95 @@ def add_set_option(p: argparse.ArgumentParser, example: str = "sim.plant.chain_c
     )
 
 
+class _Default(float):
+    """A default ``--timeout`` (a float that knows it was not typed), so that the same option
+    given before the command (``hbox --timeout 5 status``) can take its place."""
+
+
+#: the request timeout when none is given, s
+DEFAULT_TIMEOUT: Final = _Default(2.0)
+
+#: the network options (dest, flag) that may also come before the command
+GLOBAL_NETWORK_OPTIONS: Final = (
+    ("zenoh", "--zenoh"),
+    ("connect", "--connect"),
+    ("tls", "--tls"),
+    ("identity", "--as"),
+    ("timeout", "--timeout"),
+)
+
+
+def _add_zenoh_options(p: argparse.ArgumentParser | argparse._ArgumentGroup, default: object) -> None:
+    """``--zenoh``, ``--connect``, ``--tls``, ``--as``, ``--timeout`` with ``default`` (None, or
+    ``argparse.SUPPRESS`` before the command) for every one but ``--timeout`` of a command."""
+    p.add_argument(
+        "--zenoh",
+        metavar="FILE",
+        default=default,
+        help="Zenoh JSON5 config (default: $HBOX_ZENOH_CONFIG, else tcp/127.0.0.1:7447)",
+    )
+    p.add_argument(
+        "--connect",
+        metavar="ENDPOINT",
+        action="append",
+        default=default,
+        help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    p.add_argument(
+        "--tls",
+        metavar="DIR",
+        default=default,
+        help="mutual TLS from a certificate folder made by `hbox certs` (with --as); default: $HBOX_TLS",
+    )
+    p.add_argument(
+        "--as",
+        dest="identity",
+        metavar="ROLE:NAME",
+        default=default,
+        help="who this host is with --tls: operator:NAME or viewer:NAME "
+        "(default: $HBOX_AS, else operator:<login name>)",
+    )
+    p.add_argument(
+        "--timeout",
+        type=positive_float,
+        default=DEFAULT_TIMEOUT if default is None else default,
+        metavar="S",
+        help="request timeout, s (default 2); finding the target waits at most 2 s",
+    )
+
+
+def add_global_network_options(parser: argparse.ArgumentParser) -> None:
+    """The network options before the command (``hbox --zenoh FILE list``), stored apart
+    (``global_<dest>``) and merged by :func:`merge_global_network_options`."""
+    group = parser.add_argument_group(
+        "network options", "also accepted before the command: hbox --connect tcp/10.0.0.2:7447 status"
+    )
+    before = argparse.ArgumentParser(add_help=False)
+    _add_zenoh_options(before, argparse.SUPPRESS)
+    for action in before._actions:
+        action.dest = f"global_{action.dest}"
+        group._add_action(action)
+
+
+def merge_global_network_options(args: argparse.Namespace, command: str) -> None:
+    """Options given before the command fill those the command did not get itself (the command's
+    own win); a command that talks to no target refuses them, naming the option."""
+    for dest, flag in GLOBAL_NETWORK_OPTIONS:
+        key = f"global_{dest}"
+        if key not in vars(args):
+            continue
+        value = getattr(args, key)
+        delattr(args, key)
+        if dest not in vars(args):
+            raise ParameterError([(flag, f"'hbox {command}' does not talk to a target")])
+        mine = getattr(args, dest)
+        if mine is None or isinstance(mine, _Default):
+            setattr(args, dest, value)
+
+
 def add_network_options(p: argparse.ArgumentParser, *, target: str = "positional") -> None:
-    """``--zenoh FILE``, ``--connect ENDPOINT``, ``--timeout S``, and the target id."""
+    """``--zenoh FILE``, ``--connect ENDPOINT``, ``--timeout S``, ``--tls DIR``, ``--as ROLE:NAME``
+    (also accepted before the command), and the target id."""
     if target == "positional":
         p.add_argument(
             "target",
@@ -90,36 +178,7 @@ def add_network_options(p: argparse.ArgumentParser, *, target: str = "positional
             metavar="ID",
             help="target id (may be omitted when exactly one target is on the network)",
         )
-    p.add_argument(
-        "--zenoh",
-        metavar="FILE",
-        help="Zenoh JSON5 config (default: $HBOX_ZENOH_CONFIG, else tcp/127.0.0.1:7447)",
-    )
-    p.add_argument(
-        "--connect",
-        metavar="ENDPOINT",
-        action="append",
-        help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
-    )
-    p.add_argument(
-        "--tls",
-        metavar="DIR",
-        help="mutual TLS from a certificate folder made by `hbox certs` (with --as); default: $HBOX_TLS",
-    )
-    p.add_argument(
-        "--as",
-        dest="identity",
-        metavar="ROLE:NAME",
-        help="who this host is with --tls: operator:NAME or viewer:NAME "
-        "(default: $HBOX_AS, else operator:<login name>)",
-    )
-    p.add_argument(
-        "--timeout",
-        type=positive_float,
-        default=2.0,
-        metavar="S",
-        help="request timeout, s (default 2); finding the target waits at most 2 s",
-    )
+    _add_zenoh_options(p, None)
 
 
 def network_config(args: argparse.Namespace) -> zenoh.Config:

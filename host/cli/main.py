@@ -19,6 +19,7 @@ from hapticbox.common.errors import HapticBoxError
 from hapticbox.host.cli import (
     bench,
     certs,
+    connect,
     demo,
     devices,
     emulate,
@@ -65,6 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="hapticbox host: simulate, estimate, deploy, record and view a 1-DOF haptic device.",
     )
     parser.add_argument("--version", action="version", version=f"hbox (hapticbox) {__version__}")
+    connect.add_global_network_options(parser)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for module in _commands():
         module.register(sub)
@@ -75,6 +77,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        connect.merge_global_network_options(args, args.command)
         code: int = args.func(args)
         sys.stdout.flush()  # here, so that a reader gone is caught below, not at exit
     except HapticBoxError as e:

@@ -92,6 +92,44 @@ def test_a_good_timeout_is_taken() -> None:
     assert args.timeout == 0.25
 
 
+def test_network_options_before_the_command_fill_the_commands_own() -> None:
+    args = build_parser().parse_args(
+        ["--timeout", "5", "--zenoh", "z.json5", "--as", "viewer:v", "--tls", "d", "status", "dev-1"]
+    )
+    connect.merge_global_network_options(args, "status")
+    assert (args.timeout, args.zenoh, args.identity, args.tls, args.target) == (
+        5.0,
+        "z.json5",
+        "viewer:v",
+        "d",
+        "dev-1",
+    )
+    assert not any(k.startswith("global_") for k in vars(args))
+    args = build_parser().parse_args(["--timeout", "5", "--connect", "tcp/a:1", "status", "--timeout", "1"])
+    connect.merge_global_network_options(args, "status")
+    assert (args.timeout, args.connect) == (1.0, ["tcp/a:1"])  # the command's own wins
+    args = build_parser().parse_args(["status"])
+    connect.merge_global_network_options(args, "status")
+    assert args.timeout == 2.0
+
+
+@pytest.mark.parametrize(
+    ("value", "reason"), [("0", "'0' is out of range: must be > 0"), ("x", "'x' is not a number")]
+)
+def test_a_bad_timeout_before_the_command_is_refused(
+    value: str, reason: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    err = _usage_error(capsys, ["--timeout", value, "status", "--connect", NOBODY])
+    assert f"error: argument --timeout: {reason}" in err
+
+
+def test_a_command_that_talks_to_no_target_refuses_network_options(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    err = _error(capsys, ["--connect", NOBODY, "estimators"])
+    assert "hbox estimators: error: --connect: 'hbox estimators' does not talk to a target" in err
+
+
 # --seconds: router, scope, start, record, view (a target and --local)
 
 BAD_SECONDS = ["nan", "inf", "-inf", "0", "-2"]

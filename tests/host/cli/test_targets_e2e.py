@@ -64,6 +64,18 @@ def hbox(capsys: pytest.CaptureFixture[str], endpoint: str, *args: str) -> tuple
     return code, cap.out, cap.err
 
 
+def test_network_options_work_before_the_command(target: str, capsys: pytest.CaptureFixture[str]) -> None:
+    code = main(["--connect", target, "--timeout", "3", "list"])  # as deploy/zenoh's comments write it
+    cap = capsys.readouterr()
+    assert code == 0, cap.err
+    assert cap.out.split() == ["e2e"]
+    # the command's own option wins over the one before it: here the first one is unreachable
+    code = main(["--connect", "tcp/127.0.0.1:9", "status", "--connect", target])
+    cap = capsys.readouterr()
+    assert code == 0, cap.err
+    assert "e2e: idle" in cap.out
+
+
 def test_list_status_params(target: str, capsys: pytest.CaptureFixture[str]) -> None:
     code, out, _ = hbox(capsys, target, "list")
     assert code == 0
@@ -206,7 +218,8 @@ def test_no_target_exits_nonzero(capsys: pytest.CaptureFixture[str]) -> None:
     code, _, err = hbox(capsys, endpoint, "list")
     assert code == 2
     assert "cannot open the zenoh session" in err
-    assert ".rs:" not in err and "/.cargo/" not in err  # no Rust source location in a user's message
+    assert ".rs:" not in err  # no Rust source location in a user's message
+    assert "/.cargo/" not in err
 
 
 def test_bad_zenoh_file_is_named(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
