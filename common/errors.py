@@ -10,20 +10,29 @@ class HapticBoxError(Exception):
     """Base class of every hapticbox error."""
 
 
-class ParameterError(HapticBoxError, ValueError):
-    """A parameter set (or one field of it) is invalid.
+#: one problem: the field it is about (a dotted path, e.g. ``estimator.settings.q``) and why
+FieldMessage = tuple[str, str]
 
-    ``errors`` holds one ``(field, message)`` pair per problem found, so a
-    reply can list them all; ``str()`` joins them.
+
+class FieldError(HapticBoxError, ValueError):
+    """Base of the errors that carry ``(field, message)`` pairs end to end.
+
+    ``errors`` holds one pair per problem found, so a reply can list them all (the
+    loop process's pipe and the Zenoh reply carry the pairs, never the joined text);
+    ``str()`` joins them as ``field: message; field: message``.
     """
 
-    def __init__(self, errors: list[tuple[str, str]]) -> None:
+    def __init__(self, errors: list[FieldMessage]) -> None:
         self.errors = list(errors)
         super().__init__("; ".join(f"{field}: {msg}" for field, msg in self.errors))
 
-    def __reduce__(self) -> tuple[type[ParameterError], tuple[list[tuple[str, str]]]]:
+    def __reduce__(self) -> tuple[type[FieldError], tuple[list[FieldMessage]]]:
         # across processes (worker pools) with its field list intact
         return (type(self), (self.errors,))
+
+
+class ParameterError(FieldError):
+    """A parameter set (or one field of it) is invalid: one ``(field, message)`` pair per problem."""
 
 
 class MessageError(HapticBoxError, ValueError):
@@ -60,8 +69,28 @@ class TraceError(HapticBoxError, ValueError):
     """A trace file is malformed or lacks the columns an operation needs."""
 
 
-class EstimatorError(HapticBoxError, ValueError):
-    """An estimator was asked for by an unknown name, with bad settings, or on unfit input."""
+class EstimatorError(FieldError):
+    """An estimator was asked for by an unknown name, with bad settings, or on unfit input.
+
+    Built from ``(field, message)`` pairs (the registry's checks), or from one line
+    ``"estimator.<setting>: why"`` as the estimators' own constructors raise it: such a
+    line is kept as the pair ``("estimator.<setting>", "why")`` when it starts with a
+    dotted field name, else as ``("estimator", line)``.
+    """
+
+    def __init__(self, errors: list[FieldMessage] | str) -> None:
+        super().__init__(_one_line(errors) if isinstance(errors, str) else errors)
+
+
+def _one_line(text: str) -> list[FieldMessage]:
+    head, sep, rest = text.partition(": ")
+    dotted = head.replace(".", "").replace("_", "").isalnum() and head.startswith("estimator")
+    return [(head, rest)] if sep and dotted else [("estimator", text)]
+
+
+class RegistryError(HapticBoxError, ValueError):
+    """A pluggable part (a control mode, an operator script, an environment) declares itself
+    wrongly: no name, a name or telemetry code already taken, an incomplete class."""
 
 
 class NetworkError(HapticBoxError):

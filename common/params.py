@@ -56,6 +56,7 @@ import csv
 import dataclasses
 import difflib
 import hashlib
+import importlib
 import io
 import json
 import math
@@ -64,11 +65,11 @@ import stat
 import tomllib
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path, PurePosixPath, PureWindowsPath
-from typing import Any, Final, TypeVar
+from typing import Any, Final, Protocol, TypeVar, cast
 
 from hapticbox.common import constants as C
 from hapticbox.common.errors import ParameterError
@@ -76,8 +77,35 @@ from hapticbox.common.messages import MAX_MESSAGE_BYTES
 
 Scalar = float | int | bool | str
 
-#: The controller modes (thesis ch. 4 and 6.4).
-CONTROLLER_MODES = ("impedance", "impedance-ff", "admittance")
+
+class ModeCatalogue(Protocol):
+    """What validation asks of the control modes (their registry,
+    :mod:`hapticbox.target.control.registry`, answers)."""
+
+    def names(self) -> tuple[str, ...]:
+        """The usable modes' names."""
+        ...
+
+    def check(self, p: ControllerParams) -> list[tuple[str, str]]:
+        """What is wrong with ``[controller]`` for its mode (name, settings), as pairs."""
+        ...
+
+
+#: the module whose ``CATALOGUE`` lists the control modes: imported when a set is first
+#: validated, never when this module is (``common`` does not import ``hapticbox.target`` at
+#: import: the host's wire codec and tools import it alone)
+MODE_REGISTRY: Final = "hapticbox.target.control.registry"
+
+
+def mode_catalogue() -> ModeCatalogue:
+    """The control modes' catalogue (the registry, imported on first use)."""
+    return cast(ModeCatalogue, importlib.import_module(MODE_REGISTRY).CATALOGUE)
+
+
+def _mode_names() -> tuple[str, ...]:
+    return mode_catalogue().names()
+
+
 #: The virtual environments.
 ENVIRONMENTS = ("disk", "rack", "wall")
 #: The simulated operator's scripts (see :mod:`hapticbox.target.device.operator`).
@@ -112,12 +140,13 @@ def _f(
     gt: float | None = None,
     le: float | None = None,
     lt: float | None = None,
-    choices: tuple[str, ...] | None = None,
+    choices: tuple[str, ...] | Callable[[], tuple[str, ...]] | None = None,
     source: str = "",
     max_items: int | None = None,
 ) -> Any:
     """A field with its rule, unit and source, kept in dataclass metadata (``max_items``: an
-    array's longest length)."""
+    array's longest length; ``choices`` may be a callable, asked when a value is checked:
+    a registry's names)."""
     meta = {"unit": unit, "doc": doc, "ge": ge, "gt": gt, "le": le, "lt": lt, "choices": choices}
     meta["source"] = source
     meta["max_items"] = max_items
@@ -151,7 +180,7 @@ class LoopParams:
 class ControllerParams:
     """How the virtual environment is rendered."""
 
-    mode: str = _f("impedance", "", "impedance | impedance-ff | admittance", choices=CONTROLLER_MODES)
+    mode: str = _f("impedance", "", "the control mode (its registry lists them)", choices=_mode_names)
     kp_force: float = _f(
         -0.2,
         "1",
@@ -169,6 +198,8 @@ class ControllerParams:
     switch_ramp: float = _f(
         0.05, "s", "torque rate-limit window across a parameter switch", ge=0.0, le=5.0, source="[assumed]"
     )
+    #: a mode's own settings (``[controller.settings]``), checked against what the mode declares
+    settings: Mapping[str, Scalar] = field(default_factory=lambda: types.MappingProxyType({}))
 
 
 @dataclass(frozen=True, slots=True)
@@ -464,6 +495,12 @@ def _rule_text(meta: Mapping[str, Any]) -> str:
     return " and ".join(parts)
 
 
+def _choices(meta: Mapping[str, Any]) -> tuple[str, ...] | None:
+    """A field's allowed strings: fixed, or asked of a registry now."""
+    choices = meta.get("choices")
+    return choices() if callable(choices) else choices
+
+
 def _in_range(value: float, meta: Mapping[str, Any]) -> bool:
     return not (
         (meta.get("ge") is not None and value < meta["ge"])
@@ -497,7 +534,7 @@ def _check_scalar(
         if not isinstance(value, str):
             errors.append((path, f"{value!r} is not a string"))
             return None
-        choices = meta.get("choices")
+        choices = _choices(meta)
         if choices and value not in choices:
             errors.append((path, f"{value!r} is not one of {', '.join(choices)}"))
             return None
@@ -599,6 +636,7 @@ def _settings(path: str, value: Any, errors: list[tuple[str, str]]) -> Mapping[s
 
 
 def _cross_checks(body: _Body, errors: list[tuple[str, str]]) -> None:
+    errors.extend(mode_catalogue().check(body.controller))  # the mode's own settings
     plant = body.sim.plant
     if plant.continuous_current > plant.peak_current:
         errors.append(
@@ -1071,7 +1109,8 @@ def describe() -> list[tuple[str, str, str, str, str]]:
                 walk(typing.get_args(hint)[0], f"{path}{f.name}[].")
             elif f.metadata:
                 m = f.metadata
-                rule = _rule_text(m) or ("one of " + ", ".join(m["choices"]) if m["choices"] else "")
+                choices = _choices(m)
+                rule = _rule_text(m) or ("one of " + ", ".join(choices) if choices else "")
                 if m.get("max_items") is not None:
                     rule = f"array of at most {m['max_items']}" + (f", each {rule}" if rule else "")
                 default = "[]" if f.default == () else repr(f.default)

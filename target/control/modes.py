@@ -1,25 +1,57 @@
 """The control modes: open-loop impedance, impedance with force feedback, admittance.
 
-Each controller has ``reset()``, ``update(estimate, tau_meas) -> knob torque``
-(N·m, positive towards +θ) and ``internals()``; none allocates per update.
-See :mod:`hapticbox.target.control` for the sign convention.
+Each mode is one :class:`Controller` subclass that declares what the rest of
+the system needs to know of it (its registry name, one line of description,
+its telemetry ``mode`` code, the settings it takes, whether the batch loop
+has a vectorised version of it, whether it reads the acceleration estimate),
+and implements ``update(estimate, tau_meas) -> knob torque`` (N·m, positive
+towards +θ); none allocates per update. :mod:`hapticbox.target.control.registry`
+lists the modes by name. See :mod:`hapticbox.target.control` for the sign
+convention.
 """
 
 from __future__ import annotations
 
+import abc
 import math
+from collections.abc import Mapping
+from typing import ClassVar
 
 import numpy as np
 from hapticbox.common.errors import ParameterError
 from hapticbox.common.params import ControllerParams
+from hapticbox.common.settings import Setting, SettingValue
 from hapticbox.target.control.environment import Environment
 from hapticbox.target.estimation.base import Estimate
 
 
-class Controller:
-    """Base: the last τ_ref and θ_ref are kept for telemetry."""
+class Controller(abc.ABC):
+    """Base of every control mode: the last τ_ref and θ_ref are kept for telemetry.
 
-    mode = ""
+    A mode declares (class attributes, read by the registry without building it):
+
+    * ``name``: the registry name, the value of ``controller.mode`` in a set;
+    * ``description``: one line for help texts;
+    * ``code``: the telemetry ``mode`` channel's value (unique; the built-ins' are
+      :data:`hapticbox.common.telemetry.MODE_CODES`);
+    * ``settings``: the ``[controller.settings]`` it takes, checked with
+      :func:`hapticbox.common.settings.resolve` and passed to the constructor as
+      keyword arguments (a built-in's gains are ``[controller]`` fields instead, see
+      ``gains`` and :meth:`from_params`);
+    * ``gains``: the ``[controller]`` fields it reads (for help texts);
+    * ``batch``: the batch loop (:mod:`hapticbox.target.batch`) has a vectorised
+      version of it, so ``hbox zwidth`` and ``hbox stability`` can run it;
+    * ``uses_acceleration``: it reads θ̈ from the estimate when the environment has
+      inertia (I > 0), so an estimator that gives none is refused.
+    """
+
+    name: ClassVar[str] = ""
+    description: ClassVar[str] = ""
+    code: ClassVar[int] = -1
+    settings: ClassVar[tuple[Setting, ...]] = ()
+    gains: ClassVar[tuple[str, ...]] = ()
+    batch: ClassVar[bool] = False
+    uses_acceleration: ClassVar[bool] = True
 
     def __init__(self, env: Environment, period: float) -> None:
         self.env = env
@@ -27,11 +59,20 @@ class Controller:
         self.tau_ref = 0.0
         self.theta_ref = math.nan
 
+    @classmethod
+    def from_params(
+        cls, p: ControllerParams, settings: Mapping[str, SettingValue], env: Environment, period: float
+    ) -> Controller:
+        """The controller for a set's ``[controller]``: ``settings`` are its checked
+        ``[controller.settings]``, defaults filled in (by default: constructor keywords)."""
+        return cls(env, period, **settings)
+
     def reset(self) -> None:
         self.tau_ref = 0.0
 
+    @abc.abstractmethod
     def update(self, est: Estimate, tau_meas: float) -> float:
-        raise NotImplementedError
+        """One tick: the knob torque to apply, N·m (positive towards +θ)."""
 
     def internals(self) -> dict[str, float]:
         return {"tau_ref": self.tau_ref, "theta_ref": self.theta_ref}
@@ -40,7 +81,16 @@ class Controller:
 class OpenLoopImpedance(Controller):
     """Thesis 6.4.1: τ_ref = I·θ̈ + b·θ̇ + k·θ from the estimates (eq. 6.11); τ_knob = −τ_ref."""
 
-    mode = "impedance"
+    name = "impedance"
+    description = "open-loop impedance: τ_knob = −(I·θ̈ + b·θ̇ + k·θ) from the estimates (thesis 6.4.1)"
+    code = 0
+    batch = True
+
+    @classmethod
+    def from_params(
+        cls, p: ControllerParams, settings: Mapping[str, SettingValue], env: Environment, period: float
+    ) -> Controller:
+        return cls(env, period)
 
     def update(self, est: Estimate, tau_meas: float) -> float:
         self.tau_ref = self.env.reference(est.position, est.velocity, est.acceleration)
@@ -61,7 +111,17 @@ class ForceFeedbackImpedance(Controller):
     0.0045 → 0.005).
     """
 
-    mode = "impedance-ff"
+    name = "impedance-ff"
+    description = "impedance with force feedback: τ_cmd = τ_ref + K_p·(τ_ref − τ_meas) (thesis 6.4.2)"
+    code = 1
+    gains = ("kp_force",)
+    batch = True
+
+    @classmethod
+    def from_params(
+        cls, p: ControllerParams, settings: Mapping[str, SettingValue], env: Environment, period: float
+    ) -> Controller:
+        return cls(env, period, p.kp_force)
 
     def __init__(self, env: Environment, period: float, kp: float) -> None:
         super().__init__(env, period)
@@ -87,7 +147,18 @@ class Admittance(Controller):
     1/k_felt = 1/k + 1/K_p.
     """
 
-    mode = "admittance"
+    name = "admittance"
+    description = "admittance: τ_meas drives the virtual dynamics, a PD makes the knob follow (thesis 6.4.3)"
+    code = 2
+    gains = ("position_kp", "position_kd")
+    batch = True
+    uses_acceleration = False  # θ̈_r comes from the model, never from the estimator
+
+    @classmethod
+    def from_params(
+        cls, p: ControllerParams, settings: Mapping[str, SettingValue], env: Environment, period: float
+    ) -> Controller:
+        return cls(env, period, p.position_kp, p.position_kd)
 
     def __init__(self, env: Environment, period: float, kp: float, kd: float) -> None:
         super().__init__(env, period)
@@ -166,14 +237,3 @@ class Admittance(Controller):
 
     def internals(self) -> dict[str, float]:
         return {"tau_ref": self.tau_ref, "theta_ref": self.theta_ref, "omega_ref": self._v}
-
-
-def make(p: ControllerParams, env: Environment, period: float) -> Controller:
-    """The controller a parameter set's ``[controller]`` describes."""
-    if p.mode == "impedance":
-        return OpenLoopImpedance(env, period)
-    if p.mode == "impedance-ff":
-        return ForceFeedbackImpedance(env, period, p.kp_force)
-    if p.mode == "admittance":
-        return Admittance(env, period, p.position_kp, p.position_kd)
-    raise ParameterError([("controller.mode", f"{p.mode!r} is not a known mode")])

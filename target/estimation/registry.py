@@ -7,6 +7,12 @@ included), NaN or ±Inf, or a value out of range raises
 ``estimator.<setting>: `` (or ``estimator.name: ``) and names the value and the
 rule.
 
+Whether an estimator gives an acceleration estimate (θ̈, which open-loop and
+force-feedback impedance need when the environment has inertia) is declared
+here, per entry, as a function of its settings (:func:`gives_acceleration`);
+``tests/target/estimation/test_registry_acceleration.py`` runs every estimator to
+check that the declaration tells the truth.
+
 The Kalman filters come in two implementations selected by the ``impl``
 setting: ``"fast"`` (plain floats, for the real-time loop; the default) and
 ``"filterpy"`` (the reference on ``filterpy.kalman.KalmanFilter``).
@@ -15,8 +21,8 @@ setting: ``"fast"`` (plain floats, for the real-time loop; the default) and
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from typing import Any
 
 from hapticbox.common import settings
@@ -51,11 +57,40 @@ class EstimatorInfo:
     needs_edges: bool
     settings: tuple[Setting, ...]
     module: str
+    acceleration: str = "no"  # "yes", "no", or when, e.g. "when order >= 2"
+
+
+#: declares, from an estimator's resolved settings, whether it gives θ̈
+Acceleration = Callable[[Mapping[str, SettingValue]], bool]
+
+
+@dataclass(frozen=True)
+class _Rule:
+    """``gives θ̈`` as a declaration: always, never, or when one setting has certain values."""
+
+    text: str
+    when: Acceleration
+
+    def __call__(self, values: Mapping[str, SettingValue]) -> bool:
+        return self.when(values)
+
+
+ALWAYS = _Rule("yes", lambda _v: True)
+NEVER = _Rule("no", lambda _v: False)
+
+
+def _at_least(setting: str, low: int) -> _Rule:
+    return _Rule(f"when {setting} >= {low}", lambda v: int(v[setting]) >= low)
+
+
+def _equals(setting: str, value: str) -> _Rule:
+    return _Rule(f"when {setting} = {value!r}", lambda v: v[setting] == value)
 
 
 @dataclass(frozen=True)
 class _Entry:
     impls: Mapping[str, type[Estimator]]  # "default" or "fast"/"filterpy"
+    acceleration: _Rule = field(default=NEVER)
 
     @property
     def primary(self) -> type[Estimator]:
@@ -68,30 +103,31 @@ class _Entry:
 
 
 def _entries() -> dict[str, _Entry]:
-    single: list[type[Estimator]] = [
-        fixed_time.LinesPerPeriod,
-        fixed_time.BackwardDifference,
-        fixed_time.TaylorSeries,
-        fixed_time.LeastSquares,
-        fixed_position.FixedPosition,
-        cet.ConstantElapsedTime,
-        cet.VariableElapsedTime,
-        adaptive.AdaptiveWindow,
-        adaptive.FirstOrderAdaptiveWindow,
-        edge_fit.EdgeFit,
+    """The table: each estimator, its implementations, and whether it gives θ̈."""
+    single: list[tuple[type[Estimator], _Rule]] = [
+        (fixed_time.LinesPerPeriod, NEVER),
+        (fixed_time.BackwardDifference, _at_least("order", 2)),
+        (fixed_time.TaylorSeries, _at_least("order", 1)),
+        (fixed_time.LeastSquares, _at_least("order", 2)),
+        (fixed_position.FixedPosition, NEVER),
+        (cet.ConstantElapsedTime, NEVER),
+        (cet.VariableElapsedTime, NEVER),
+        (adaptive.AdaptiveWindow, NEVER),
+        (adaptive.FirstOrderAdaptiveWindow, NEVER),
+        (edge_fit.EdgeFit, ALWAYS),
     ]
-    dual: list[tuple[type[Estimator], type[Estimator]]] = [
-        (kalman_fast.FastKalmanCV, kalman.KalmanCV),
-        (kalman_fast.FastKalmanCA, kalman.KalmanCA),
-        (kalman_fast.FastKalmanCVThesis, kalman.KalmanCVThesis),
-        (kalman_fast.FastKalmanCAThesis, kalman.KalmanCAThesis),
-        (kalman_fast.FastEdgeKalman, kalman.EdgeKalman),
+    dual: list[tuple[type[Estimator], type[Estimator], _Rule]] = [
+        (kalman_fast.FastKalmanCV, kalman.KalmanCV, NEVER),
+        (kalman_fast.FastKalmanCA, kalman.KalmanCA, ALWAYS),
+        (kalman_fast.FastKalmanCVThesis, kalman.KalmanCVThesis, NEVER),
+        (kalman_fast.FastKalmanCAThesis, kalman.KalmanCAThesis, ALWAYS),
+        (kalman_fast.FastEdgeKalman, kalman.EdgeKalman, _equals("model", "ca")),
     ]
-    out: dict[str, _Entry] = {cls.name: _Entry({"default": cls}) for cls in single}
-    for fast, ref in dual:
-        out[fast.name] = _Entry({"fast": fast, "filterpy": ref})
-    for cls in (kalman_fast.SteadyStateCV, kalman_fast.SteadyStateCA):
-        out[cls.name] = _Entry({"default": cls})
+    out: dict[str, _Entry] = {cls.name: _Entry({"default": cls}, acc) for cls, acc in single}
+    for fast, ref, acc in dual:
+        out[fast.name] = _Entry({"fast": fast, "filterpy": ref}, acc)
+    out[kalman_fast.SteadyStateCV.name] = _Entry({"default": kalman_fast.SteadyStateCV}, NEVER)
+    out[kalman_fast.SteadyStateCA.name] = _Entry({"default": kalman_fast.SteadyStateCA}, ALWAYS)
     return out
 
 
@@ -107,6 +143,7 @@ def available() -> list[EstimatorInfo]:
             needs_edges=e.primary.needs_edges,
             settings=e.settings,
             module=e.primary.__module__,
+            acceleration=e.acceleration.text,
         )
         for name, e in _ENTRIES.items()
     ]
@@ -125,7 +162,7 @@ def info(name: str) -> EstimatorInfo:
 
 def _unknown(name: object) -> EstimatorError:
     return EstimatorError(
-        f"estimator.name: {name!r} is not a known estimator: must be one of {', '.join(_ENTRIES)}"
+        [("estimator.name", f"{name!r} is not a known estimator: must be one of {', '.join(_ENTRIES)}")]
     )
 
 
@@ -134,37 +171,41 @@ def check_setting(s: Setting, value: object) -> SettingValue:
     try:
         return settings.check(s, value, f"estimator.{s.name}")
     except ParameterError as e:
-        field, msg = e.errors[0]
-        raise EstimatorError(f"{field}: {msg}") from None
+        raise EstimatorError(e.errors) from None
+
+
+def resolve(name: str, given: Mapping[str, object] | None = None) -> dict[str, SettingValue]:
+    """Every setting of estimator ``name``: ``given`` checked (all problems at once, fields
+    ``estimator.<setting>``), defaults filled in."""
+    if not isinstance(name, str) or name not in _ENTRIES:
+        raise _unknown(name)
+    try:
+        return settings.resolve(_ENTRIES[name].settings, dict(given or {}), "estimator", repr(name))
+    except ParameterError as e:
+        raise EstimatorError(e.errors) from None
+
+
+def gives_acceleration(name: str, given: Mapping[str, object] | None = None) -> bool:
+    """Whether estimator ``name`` with settings ``given`` estimates θ̈ (as declared)."""
+    return _ENTRIES[name].acceleration(resolve(name, given)) if name in _ENTRIES else False
 
 
 def make(
     name: str, spec: EncoderSpec | None = None, settings: Mapping[str, SettingValue] | None = None
 ) -> Estimator:
     """A new estimator ``name`` for ``spec`` (default: the Haptic Box at 1 kHz) with ``settings``."""
-    if not isinstance(name, str) or name not in _ENTRIES:
-        raise _unknown(name)
-    entry = _ENTRIES[name]
+    values: dict[str, Any] = resolve(name, settings)
     spec = spec if spec is not None else EncoderSpec()
     _check_spec(spec)
-    given = dict(settings or {})
-    known = {s.name: s for s in entry.settings}
-    for key in given:
-        if key not in known:
-            allowed = ", ".join(known) if known else "none"
-            raise EstimatorError(
-                f"estimator.{key}: {given[key]!r} is not a setting of {name!r}: settings are {allowed}"
-            )
-    values: dict[str, Any] = {}
-    for key, s in known.items():
-        values[key] = check_setting(s, given[key]) if key in given else s.default
     impl = str(values.pop("impl", "default"))
-    cls = entry.impls[impl]
+    cls = _ENTRIES[name].impls[impl]
     return cls(spec, **values)
 
 
 def _check_spec(spec: EncoderSpec) -> None:
-    for field in ("counts_per_rev", "timebase_hz", "period"):
-        v = getattr(spec, field)
+    for name in ("counts_per_rev", "timebase_hz", "period"):
+        v = getattr(spec, name)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
-            raise EstimatorError(f"estimator.{field}: {v!r} is not allowed: must be a finite number > 0")
+            raise EstimatorError(
+                [(f"estimator.{name}", f"{v!r} is not allowed: must be a finite number > 0")]
+            )

@@ -31,11 +31,11 @@ from typing import cast
 import numpy as np
 from hapticbox.common.errors import EstimatorError, ParameterError
 from hapticbox.common.params import ParameterSet
-from hapticbox.common.telemetry import MODE_CODES
 from hapticbox.target.control import environment as envmod
 from hapticbox.target.control import modes
+from hapticbox.target.control import registry as mode_registry
 from hapticbox.target.control.passivity import PassivityController
-from hapticbox.target.device.base import Device, DeviceReading
+from hapticbox.target.device.base import Device
 from hapticbox.target.estimation import registry
 from hapticbox.target.estimation.base import EncoderSpec, Estimator
 from hapticbox.target.estimation.transducer import TransducerFilter
@@ -186,14 +186,7 @@ def compile_set(pset: ParameterSet, device: Device, revision: int, previous: Bun
             else registry.make(pset.estimator.name, spec, pset.estimator.settings)
         )
     except EstimatorError as e:
-        text = str(e)
-        field, _, msg = text.partition(": ")
-        # the registry names a setting ``estimator.<setting>``; in a set it is estimator.settings.<setting>
-        if field.startswith("estimator.") and field != "estimator.name":
-            field = "estimator.settings." + field.removeprefix("estimator.")
-        raise ParameterError(
-            [(field if field.startswith("estimator") else "estimator", msg or text)]
-        ) from None
+        raise ParameterError([_in_set(field, msg) for field, msg in e.errors]) from None
     impl = pset.estimator.settings.get("impl", "fast")
     if impl != "fast":  # the registry has checked it: "filterpy", the allocating reference
         raise ParameterError(
@@ -206,8 +199,12 @@ def compile_set(pset: ParameterSet, device: Device, revision: int, previous: Bun
             ]
         )
     env = envmod.from_params(pset.environment)
-    controller = modes.make(pset.controller, env, period)
-    if pset.controller.mode != "admittance" and env.I > 0.0 and not _gives_acceleration(pset, spec):
+    controller = mode_registry.make(pset.controller, env, period)
+    if (
+        controller.uses_acceleration
+        and env.I > 0.0
+        and not registry.gives_acceleration(pset.estimator.name, pset.estimator.settings)
+    ):
         raise ParameterError(
             [
                 (
@@ -227,24 +224,19 @@ def compile_set(pset: ParameterSet, device: Device, revision: int, previous: Bun
         estimator,
         controller,
         pc,
-        float(MODE_CODES[pset.controller.mode]),
+        float(controller.code),
         device_part,
     )
 
 
-def _gives_acceleration(pset: ParameterSet, spec: EncoderSpec) -> bool:
-    """Feed a fresh instance a short steady motion: does it ever estimate θ̈?"""
-    probe = registry.make(pset.estimator.name, spec, pset.estimator.settings)
-    r = DeviceReading()
-    for k in range(1, 200):
-        r.t = k * spec.period
-        r.count = k // 3
-        if k % 3 == 0:
-            r.edge_count = r.count
-            r.edge_ticks = round(r.t * spec.timebase_hz)
-        if not math.isnan(probe.update(r).acceleration):
-            return True
-    return False
+def _in_set(field: str, message: str) -> tuple[str, str]:
+    """An estimator registry's pair with the field as a set names it: the registry says
+    ``estimator.<setting>``, a set ``estimator.settings.<setting>``."""
+    if field == "estimator.name" or field.startswith("estimator.settings."):
+        return (field, message)
+    if field.startswith("estimator."):
+        return ("estimator.settings." + field.removeprefix("estimator."), message)
+    return ("estimator", message if field in ("", "estimator") else f"{field}: {message}")
 
 
 class Loop:

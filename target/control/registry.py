@@ -1,0 +1,230 @@
+"""Control modes by name: the built-in ones and any installed package's.
+
+A mode is one :class:`~hapticbox.target.control.modes.Controller` subclass
+that declares its ``name``, ``description``, telemetry ``code``, ``settings``
+(the ``[controller.settings]`` table of a set), ``gains`` (the ``[controller]``
+fields it reads), ``batch`` (the batch loop has it) and ``uses_acceleration``.
+Adding a built-in mode is that class plus one :func:`register` line below;
+every command (the sequential loop, the parameter-set validation, ``hbox
+zwidth`` and ``hbox stability``, their help) takes the modes from here.
+
+A third-party package adds a mode without touching hapticbox, through the
+entry-point group ``hapticbox.modes``: the entry point's name is the mode's
+name and its object the Controller subclass::
+
+    [project.entry-points."hapticbox.modes"]
+    mymode = "mypackage.control:MyMode"
+
+A mode's ``code`` (the value of the telemetry ``mode`` channel) must be unique:
+0, 1 and 2 are the built-ins' (:data:`hapticbox.common.telemetry.MODE_CODES`),
+:data:`MIN_PLUGIN_CODE` and above are for other packages. An entry point that
+cannot be loaded, or declares a taken name or code, is listed by
+:func:`broken` with why, and never used.
+
+Where the names live (issue 10): :mod:`hapticbox.common.params` must not
+import ``hapticbox.target`` when it is imported (the host and the wire codec
+import it alone), yet ``controller.mode`` and ``[controller.settings]`` are
+validated from this table. It consults :data:`CATALOGUE` lazily, through
+:func:`hapticbox.common.params.mode_catalogue`, the first time a set is
+validated; the declarations stay on the classes (one class per mode), never in
+a second list in ``common``.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, Final
+
+from hapticbox.common.errors import ParameterError, RegistryError
+from hapticbox.common.params import ControllerParams
+from hapticbox.common.settings import resolve
+from hapticbox.common.telemetry import MODE_CODES
+from hapticbox.target.control import modes
+from hapticbox.target.control.environment import Environment
+from hapticbox.target.control.modes import Controller
+
+#: the entry-point group third-party modes register under
+ENTRY_POINT_GROUP: Final = "hapticbox.modes"
+#: the smallest telemetry code a mode from another package may declare (below: hapticbox's own)
+MIN_PLUGIN_CODE: Final = 16
+#: the largest code the ``mode`` channel (int64, through float64 rows) carries exactly
+MAX_CODE: Final = 2**31 - 1
+
+
+@dataclass(frozen=True)
+class BrokenMode:
+    """An entry point that could not be loaded (listed, never used)."""
+
+    name: str
+    source: str
+    error: str
+
+
+@dataclass
+class _Registry:
+    builtin: dict[str, type[Controller]] = field(default_factory=dict)
+    loaded: dict[str, type[Controller]] | None = None
+    sources: dict[str, str] = field(default_factory=dict)
+    broken: dict[str, BrokenMode] = field(default_factory=dict)
+
+
+_REG = _Registry()
+
+
+def _declaration_errors(cls: object, known: Mapping[str, type[Controller]], plugin: bool) -> str:
+    """Why ``cls`` cannot be a mode next to ``known`` ("" if it can)."""
+    if not isinstance(cls, type) or not issubclass(cls, Controller):
+        return f"{cls!r} is not a Controller subclass"
+    if getattr(cls, "__abstractmethods__", None):
+        return f"{cls.__name__} does not implement {', '.join(sorted(cls.__abstractmethods__))}"
+    if not isinstance(cls.name, str) or not cls.name or cls.name.strip() != cls.name:
+        return f"{cls.__name__} declares no name"
+    if not cls.description:
+        return f"mode {cls.name!r} declares no description"
+    if cls.name in known:
+        return f"name {cls.name!r} is taken by {known[cls.name].__module__}.{known[cls.name].__name__}"
+    code = cls.code
+    if isinstance(code, bool) or not isinstance(code, int) or not 0 <= code <= MAX_CODE:
+        return f"mode {cls.name!r}: code {code!r} is not an integer from 0 to {MAX_CODE}"
+    if plugin and code < MIN_PLUGIN_CODE:
+        return f"mode {cls.name!r}: code {code} is reserved for hapticbox: use {MIN_PLUGIN_CODE} or more"
+    taken = [other.name for other in known.values() if other.code == code]
+    if taken:
+        return f"mode {cls.name!r}: code {code} is taken by mode {taken[0]!r}"
+    return ""
+
+
+def register(cls: type[Controller]) -> type[Controller]:
+    """Add a mode that ships with hapticbox (or, in a test, a toy one); usable as a decorator.
+
+    Raises :class:`~hapticbox.common.errors.RegistryError` if the class is not a complete
+    mode or its name or code is taken."""
+    why = _declaration_errors(cls, _REG.builtin, plugin=False)
+    if why:
+        raise RegistryError(why)
+    _REG.builtin[cls.name] = cls
+    _REG.loaded = None
+    return cls
+
+
+def unregister(name: str) -> None:
+    """Remove a mode added by :func:`register` (a test's toy mode)."""
+    _REG.builtin.pop(name, None)
+    _REG.loaded = None
+
+
+def _load() -> dict[str, type[Controller]]:
+    if _REG.loaded is not None:
+        return _REG.loaded
+    out = dict(_REG.builtin)
+    sources = dict.fromkeys(out, "hapticbox")
+    broken: dict[str, BrokenMode] = {}
+    for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
+        source = ep.dist.name if ep.dist is not None else "?"
+        if ep.name in out and sources.get(ep.name) == source:
+            continue  # the same distribution seen twice on sys.path
+        try:
+            obj: Any = ep.load()
+            why = _declaration_errors(obj, out, plugin=True)
+            if not why and obj.name != ep.name:
+                why = f"entry point {ep.name!r} names mode {obj.name!r}"
+        except Exception as e:  # a broken plug-in is listed, never fatal
+            why = f"{type(e).__name__}: {e}"
+        if why:
+            broken[ep.name] = BrokenMode(ep.name, source, why)
+            continue
+        out[ep.name] = obj
+        sources[ep.name] = source
+    _REG.loaded = out
+    _REG.sources = sources
+    _REG.broken = broken
+    return out
+
+
+def modes_by_name() -> dict[str, type[Controller]]:
+    """Every usable mode by name (built-in first, then entry points)."""
+    return dict(_load())
+
+
+def names() -> tuple[str, ...]:
+    """The usable modes' names, built-in first."""
+    return tuple(_load())
+
+
+def batch_names() -> tuple[str, ...]:
+    """The modes the batch loop can run (``hbox zwidth --mode``, ``hbox stability``)."""
+    return tuple(n for n, cls in _load().items() if cls.batch)
+
+
+def source(name: str) -> str:
+    """The distribution that provides mode ``name`` (``"hapticbox"`` for the built-ins)."""
+    _load()
+    return _REG.sources.get(name, "?")
+
+
+def broken() -> list[BrokenMode]:
+    """Entry points that failed to load, with why."""
+    _load()
+    return list(_REG.broken.values())
+
+
+def unknown_message(name: object) -> str:
+    """The one wording of an unknown mode: the known ones listed (and why a broken one is not)."""
+    known = _load()
+    why = f" ({_REG.broken[name].error})" if isinstance(name, str) and name in _REG.broken else ""
+    return f"{name!r} is not one of {', '.join(known)}{why}"
+
+
+def get(name: str, field: str = "controller.mode") -> type[Controller]:
+    """The mode ``name``, or ParameterError naming ``field`` and listing the known ones."""
+    known = _load()
+    if name not in known:
+        raise ParameterError([(field, unknown_message(name))])
+    return known[name]
+
+
+def check(p: ControllerParams) -> list[tuple[str, str]]:
+    """What is wrong with a set's ``[controller]`` for its mode: the name, the settings
+    (every problem, as ``(field, message)`` pairs; empty when it is fine)."""
+    known = _load()
+    cls = known.get(p.mode)
+    if cls is None:
+        return [("controller.mode", unknown_message(p.mode))]
+    try:
+        resolve(cls.settings, p.settings, "controller.settings", f"mode {p.mode!r}")
+    except ParameterError as e:
+        return list(e.errors)
+    return []
+
+
+def make(p: ControllerParams, env: Environment, period: float) -> Controller:
+    """The controller a parameter set's ``[controller]`` describes (its settings checked)."""
+    cls = get(p.mode)
+    values = resolve(cls.settings, p.settings, "controller.settings", f"mode {p.mode!r}")
+    return cls.from_params(p, values, env, period)
+
+
+class _Catalogue:
+    """What :mod:`hapticbox.common.params` asks of the modes (see
+    :class:`hapticbox.common.params.ModeCatalogue`)."""
+
+    def names(self) -> tuple[str, ...]:
+        return names()
+
+    def check(self, p: ControllerParams) -> list[tuple[str, str]]:
+        return check(p)
+
+
+#: the object :func:`hapticbox.common.params.mode_catalogue` returns
+CATALOGUE: Final = _Catalogue()
+
+
+# --------------------------------------------------------------------------- the built-ins
+register(modes.OpenLoopImpedance)
+register(modes.ForceFeedbackImpedance)
+register(modes.Admittance)
+
+if {n: c.code for n, c in _REG.builtin.items()} != dict(MODE_CODES):  # pragma: no cover - a dev's slip
+    raise RegistryError(f"the built-in modes' codes differ from common.telemetry.MODE_CODES {MODE_CODES}")
