@@ -187,3 +187,8 @@ class BenchError(HapticBoxError):
 
 class LoopBenchError(HapticBoxError):
     """The loop bench could not run a phase (the target did not start, the recording is empty, ...)."""
+
+
+class IdentificationError(HapticBoxError, ValueError):
+    """A plant identification cannot go ahead: a record too short or without excitation, an
+    excitation that cannot meet its limits, an interrupted run (``hbox identify``)."""
