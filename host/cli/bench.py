@@ -18,6 +18,7 @@ from pathlib import Path
 
 from hapticbox.common.errors import ParameterError
 from hapticbox.common.params import OPERATOR_SCRIPTS, ParameterSet, parse_assignments
+from hapticbox.host.cli import output
 from hapticbox.host.cli.connect import add_set_option, float_in, int_in
 
 
@@ -101,6 +102,7 @@ def run_estimators(args: argparse.Namespace) -> int:
     from hapticbox.host.bench import estimators as be
 
     t0 = time.perf_counter()
+    output.check_folder(args.output)  # before the simulations, not after them
     names = [n.strip() for n in args.estimators.split(",") if n.strip()] if args.estimators else None
     be.select(names)  # refuse unknown names before simulating anything
     profiles: list[str] = list(args.profile or [])
@@ -230,6 +232,7 @@ def run_loop(args: argparse.Namespace) -> int:
         from hapticbox.target.device import registry
 
         registry.parse(args.device)  # an unknown backend is refused before anything starts
+    output.check_folder(args.output)
     signal.signal(signal.SIGTERM, _interrupt)  # stop the children (target, recorder) on the way out
     out = Path(args.output)
     bench = bl.run_bench(

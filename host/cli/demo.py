@@ -53,8 +53,10 @@ def _terminate(signum: int, frame: FrameType | None) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from hapticbox.host.cli import output
     from hapticbox.host.demo import run_demo
 
+    output.check_folder(args.output)  # before the target starts, not after the run
     signal.signal(signal.SIGTERM, _terminate)  # cleanup runs as for Ctrl-C
     result = run_demo(
         args.mode,

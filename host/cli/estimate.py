@@ -16,6 +16,7 @@ from typing import Any
 
 from hapticbox.common import trace as trace_format
 from hapticbox.common.errors import EstimatorError
+from hapticbox.host.cli import output
 from hapticbox.target.estimation import registry
 from hapticbox.target.estimation.base import SettingValue
 from hapticbox.target.estimation.replay import replay, spec_of
@@ -82,6 +83,7 @@ def _cell(x: float) -> str:
 
 def run(args: argparse.Namespace) -> int:
     name: str = args.estimator
+    output.check_file(args.output, stdout=True)  # before the replay, not after it
     settings = parse_settings(name, args.settings)
     tr = trace_format.read(args.trace)
     est = registry.make(name, spec_of(tr), settings)

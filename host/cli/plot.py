@@ -28,9 +28,11 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from hapticbox.common.errors import RecordingError
+    from hapticbox.host.cli import output
     from hapticbox.host.plots import plot_recording
     from hapticbox.host.recording import load
 
+    output.check_folder(args.output)
     rec = load(args.recording)
     try:
         paths = plot_recording(rec, Path(args.output))

@@ -7,6 +7,7 @@ import sys
 
 from hapticbox.common import trace as tr
 from hapticbox.common.params import OPERATOR_SCRIPTS, ParameterSet, parse_assignments
+from hapticbox.host.cli import output
 from hapticbox.host.cli.connect import add_set_option
 from hapticbox.target.device.simtrace import profile_set, simulate
 
@@ -32,20 +33,22 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
     p.add_argument("--params", metavar="FILE", help="parameter set (TOML) for plant and rate")
     add_set_option(p, "sim.plant.chain_compliance=true")
-    p.add_argument("-o", "--output", required=True, metavar="TRACE.csv", help="output file")
+    p.add_argument("-o", "--output", required=True, metavar="TRACE.csv", help="output file ('-': stdout)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    output.check_file(args.output, stdout=True)  # before the simulation, not after it
     base = ParameterSet.load(args.params) if args.params else ParameterSet.default()
     if args.overrides:
         base = base.with_values(parse_assignments(args.overrides))
     pset = profile_set(args.profile, args.seed, base)
     trace = simulate(pset, args.seconds)
-    tr.write(trace, args.output)
+    tr.write(trace, sys.stdout if args.output == output.STDOUT else args.output)
     moved = (trace.count.max() - trace.count.min()) if len(trace) else 0
+    where = "stdout" if args.output == output.STDOUT else args.output
     print(
-        f"wrote {args.output}: {len(trace)} samples at {pset.loop.rate:g} Hz, profile "
+        f"wrote {where}: {len(trace)} samples at {pset.loop.rate:g} Hz, profile "
         f"{args.profile}, seed {args.seed}, {moved} counts of travel",
         file=sys.stderr,
     )

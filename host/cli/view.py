@@ -122,6 +122,9 @@ def _replay(args: argparse.Namespace) -> int:
     if args.repeat < 1:
         raise ParameterError([("--repeat", f"{args.repeat!r} must be ≥ 1")])
     out = Path(args.output) if args.output else Path(args.replay).with_suffix(".html")
+    from hapticbox.host.cli import output
+
+    output.check_file(out)
     write_static_html(args.replay, out, fps=args.fps, repetitions=args.repeat)
     print(f"wrote {out}", file=sys.stderr)
     return 0

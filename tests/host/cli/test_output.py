@@ -1,0 +1,87 @@
+"""Output paths are checked before the work starts, and ``-o -`` is standard output."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from hapticbox.common.errors import ParameterError
+from hapticbox.host.cli import output
+from hapticbox.host.cli.main import main
+
+
+def test_a_file_in_a_missing_folder_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(ParameterError, match="the folder '.*nope' does not exist"):
+        output.check_file(tmp_path / "nope" / "t.csv")
+
+
+def test_a_folder_is_not_a_file(tmp_path: Path) -> None:
+    with pytest.raises(ParameterError, match="is a folder, not a file"):
+        output.check_file(tmp_path)
+
+
+def test_a_file_under_a_file_is_refused(tmp_path: Path) -> None:
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(ParameterError, match="is not a folder"):
+        output.check_file(tmp_path / "f" / "t.csv")
+
+
+def test_good_paths_pass_and_nothing_is_created(tmp_path: Path) -> None:
+    output.check_file(tmp_path / "t.csv")
+    output.check_file(output.STDOUT, stdout=True)
+    output.check_folder(tmp_path / "a" / "b")  # made later by the command, with parents
+    output.check_folder(tmp_path)
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(ParameterError, match="cannot write to standard output"):
+        output.check_file(output.STDOUT)
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(ParameterError, match="exists and is not a folder"):
+        output.check_folder(tmp_path / "f")
+
+
+def _work_must_not_start(monkeypatch: pytest.MonkeyPatch) -> None:
+    from hapticbox.host.cli import trace
+
+    def refuse(*args: object, **kwargs: object) -> None:
+        pytest.fail("the work started before the output path was checked")
+
+    monkeypatch.setattr(trace, "simulate", refuse)
+    monkeypatch.setattr("hapticbox.common.trace.read", refuse)
+    monkeypatch.setattr("hapticbox.host.recording.load", refuse)
+    monkeypatch.setattr("hapticbox.host.demo.run_demo", refuse)
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["trace", "-o", "{bad}/t.csv"],
+        ["estimate", "{tmp}/t.csv", "-e", "kf_ca_thesis", "-o", "{bad}/e.csv"],
+        ["plot", "{tmp}/run.h5", "-o", "{file}/figs"],
+        ["demo", "--no-browser", "-o", "{file}/demo"],
+        ["bench", "estimators", "-o", "{file}/bench"],
+    ],
+    ids=lambda a: a[0],
+)
+def test_a_bad_output_is_refused_before_the_work(
+    argv: list[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    _work_must_not_start(monkeypatch)
+    (tmp_path / "file").write_text("not a folder")
+    subs = {"{bad}": str(tmp_path / "missing"), "{tmp}": str(tmp_path), "{file}": str(tmp_path / "file")}
+    for k, v in subs.items():
+        argv = [a.replace(k, v) for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"hbox {argv[0]}: error: -o: " in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+
+
+def test_trace_writes_to_stdout_with_a_dash(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    assert main(["trace", "--seconds", "0.02", "-o", "-"]) == 0
+    cap = capsys.readouterr()
+    assert cap.out.startswith("# hapticbox trace v1\n")
+    rows = [line for line in cap.out.splitlines() if line and not line.startswith("#")]
+    assert rows[0].startswith("t,")
+    assert len(rows) == 1 + 20  # header + 20 ticks at 1 kHz
+    assert "wrote stdout:" in cap.err
+    assert not (Path.cwd() / "-").exists()
