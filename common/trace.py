@@ -39,10 +39,10 @@ import csv
 import io
 import math
 import os
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TextIO
+from typing import Final, TextIO
 
 import numpy as np
 import numpy.typing as npt
@@ -60,6 +60,13 @@ OPTIONAL = (
     "alpha_true",
 )
 COLUMNS = REQUIRED + OPTIONAL
+
+#: Units of the validation (monitor) encoder's columns, which the loop's telemetry does not carry
+#: (see :data:`hapticbox.common.telemetry.UNITS` for those): ``monitor_count`` is the trace column
+#: (counts, ``monitor_counts_per_rev`` in the header), ``theta_monitor`` the same encoder's angle
+#: θ_m = 2π·monitor_count / monitor_counts_per_rev (rad), as a recording of a rig with a monitor
+#: encoder may carry it instead; the plots take either as the reference when there is no truth.
+MONITOR_UNITS: Final[Mapping[str, str]] = {"theta_monitor": "rad", "monitor_count": "counts"}
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]

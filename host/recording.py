@@ -94,42 +94,17 @@ from hapticbox.common import __version__
 from hapticbox.common import constants as C
 from hapticbox.common.errors import RecordingError
 from hapticbox.common.params import ParameterSet
-from hapticbox.common.trace import Trace, output
+from hapticbox.common.telemetry import UNITS as TELEMETRY_UNITS
+from hapticbox.common.trace import MONITOR_UNITS, Trace, output
 
 FORMAT: Final = "hapticbox recording v1"
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
-#: units of the loop's telemetry channels (see target.loop.telemetry.CHANNELS).
-UNITS: Final[Mapping[str, str]] = {
-    "seq": "1",
-    "t": "s",
-    "count": "counts",
-    "edge_ticks": "ticks",
-    "position": "rad",
-    "velocity": "rad/s",
-    "acceleration": "rad/s²",
-    "tau_ref": "N·m",
-    "tau_cmd": "N·m",
-    "tau_out": "N·m",
-    "volts": "V",
-    "tau_meas_raw": "N·m",
-    "tau_meas": "N·m",
-    "theta_ref": "rad",
-    "mode": "code",
-    "safety_state": "code",
-    "fault": "code",
-    "lateness": "s",
-    "body": "s",
-    "pc_energy": "J",
-    "pc_damping": "N·m·s/rad",
-    "revision": "1",
-    "theta_true": "rad",
-    "omega_true": "rad/s",
-    "alpha_true": "rad/s²",
-    "theta_monitor": "rad",
-    "monitor_count": "counts",
-}
+#: unit of every channel a recording knows: the loop's telemetry channels (the wire schema,
+#: :data:`hapticbox.common.telemetry.UNITS`) and the monitor encoder's (:data:`MONITOR_UNITS` of
+#: the trace format); any other channel is stored with an empty ``unit``
+UNITS: Final[Mapping[str, str]] = {**TELEMETRY_UNITS, **MONITOR_UNITS}
 
 GAP_COLUMNS: Final = ("index", "expected_seq", "got_seq", "lost")
 
