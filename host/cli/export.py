@@ -19,13 +19,15 @@ from hapticbox.host.cli.connect import positive_float
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "export",
-        help="convert a recording (HDF5) to CSV, or to a trace for hbox estimate",
+        help="convert a recording (HDF5) to CSV, MCAP (Foxglove), or a trace for hbox estimate",
         description=(
             "--csv: the telemetry as CSV: '#' header comments (run attributes, units, software "
             "versions, every sequence gap), a header row (seq and the channels), then one row per "
             "sample; NaN is an empty field. --trace: the encoder columns (t, count, edge time "
             "stamps, and the truth of a simulator run) in the public trace format, which "
             "`hbox estimate` and `hbox bench estimators --trace` read; a recording with gaps is refused. "
+            "--mcap: the same samples as MCAP, one JSON message per tick on /telemetry with its JSON "
+            "Schema (units in it), the gaps on /gaps and the attributes as metadata, for Foxglove. "
             "A damaged recording (cut short, bytes changed) is refused with a one-line error naming "
             "the damage; --salvage recovers what it can. A failed write (a full disk) is an error "
             "naming the output, and leaves no partial file."
@@ -35,6 +37,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     fmt = p.add_mutually_exclusive_group()
     fmt.add_argument("--csv", action="store_true", help="write the telemetry as CSV")
     fmt.add_argument("--trace", action="store_true", help="write a trace in the public format")
+    fmt.add_argument("--mcap", action="store_true", help="write MCAP (opens in Foxglove)")
     p.add_argument(
         "--counts-per-rev",
         type=positive_float,
@@ -50,7 +53,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "chunk lies inside the file and passes its checksum (a channel with nothing readable is left "
         "out, gaps are recomputed from the sequence); prints how many samples were recovered",
     )
-    p.add_argument("-o", "--output", metavar="OUT.csv", help="output file (default: RUN.csv beside RUN.h5)")
+    p.add_argument(
+        "-o", "--output", metavar="OUT.csv", help="output file (default: RUN.csv, or RUN.mcap, beside RUN.h5)"
+    )
     p.set_defaults(func=run)
 
 
@@ -59,10 +64,11 @@ def run(args: argparse.Namespace) -> int:
     from hapticbox.common.errors import RecordingError
     from hapticbox.host.recording import export_csv, load, to_trace
 
-    if not (args.csv or args.trace):
-        raise HapticBoxError("choose a format: --csv or --trace")
+    if not (args.csv or args.trace or args.mcap):
+        raise HapticBoxError("choose a format: --csv or --trace (or --mcap)")
     cpr = args.counts_per_rev
-    out = Path(args.output) if args.output else Path(args.recording).with_suffix(".csv")
+    suffix = ".mcap" if args.mcap else ".csv"
+    out = Path(args.output) if args.output else Path(args.recording).with_suffix(suffix)
     rec = load(args.recording, salvage=args.salvage)
     if args.salvage:
         if rec.n == 0:
@@ -71,6 +77,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"{args.recording}: salvaged {rec.n} of {rec.stored} samples ({what})", file=sys.stderr)
     if args.trace:
         trace.write(to_trace(rec, cpr), out)  # a failed write: TraceError naming the file
+    elif args.mcap:
+        from hapticbox.host.mcap_export import export_mcap
+
+        export_mcap(rec, out)  # a failed write: RecordingError naming the file, no partial file
     else:
         export_csv(rec, out)
     print(f"wrote {out}", file=sys.stderr)

@@ -20,13 +20,14 @@ from hapticbox.common.netconfig import config_source, host_config
 from hapticbox.common.params import ParameterSet
 from hapticbox.common.telemetry import NAMES
 from hapticbox.host.cli.connect import add_network_options, check_positive, client, target_of
+from hapticbox.host.mcap_export import McapRecorder
 from hapticbox.host.recording import Recorder, RunInfo
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "record",
-        help="record a target's telemetry to HDF5 (every tick; gaps counted and stored)",
+        help="record a target's telemetry to HDF5 or MCAP (every tick; gaps counted and stored)",
         description="Subscribe to a target's telemetry and write every sample to an HDF5 file in "
         "SWMR mode, flushed at least every 100 ms, so a killed recording stays readable up to "
         "its last flush. Sequence gaps are counted, stored and reported. If the disk fills up (or "
@@ -36,6 +37,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     add_network_options(p)
     p.add_argument("--seconds", type=float, required=True, help="how long to record, s")
     p.add_argument("-o", "--output", required=True, metavar="RUN.h5")
+    p.add_argument(
+        "--format",
+        choices=("hdf5", "mcap"),
+        default=None,
+        help="hdf5 (the default) or mcap: the same samples, one JSON message per tick with its schema, "
+        "plus status and events, for Foxglove (default: mcap if the output ends in .mcap)",
+    )
     p.add_argument(
         "--start",
         action="store_true",
@@ -62,9 +70,15 @@ def run(args: argparse.Namespace) -> int:
             pset, device_id=target, revision=params.revision, zenoh_config=_zenoh_text(args)
         )
         batches: queue.SimpleQueue[TelemetryBatch] = queue.SimpleQueue()
-        rec = Recorder(args.output, NAMES, info)
+        mcap = (args.format or ("mcap" if args.output.endswith(".mcap") else "hdf5")) == "mcap"
+        rec = McapRecorder(args.output, info) if mcap else Recorder(args.output, NAMES, info)
         try:
             sub = c.subscribe_telemetry(target, batches.put)
+            extra = (
+                [c.subscribe_status(target, rec.add_status), c.subscribe_events(target, rec.add_event)]
+                if isinstance(rec, McapRecorder)
+                else []
+            )
             if args.start:
                 c.command(target, CommandKind.START)
                 c.start_heartbeat(target)
@@ -84,6 +98,8 @@ def run(args: argparse.Namespace) -> int:
                 # a write error: kept in rec.failure, raised once the target is stopped
             finally:
                 sub.close()
+                for s in extra:
+                    s.close()
                 if args.start:
                     c.stop_heartbeat()
                     c.command(target, CommandKind.STOP, check=False)
