@@ -236,38 +236,159 @@ def substeps_for(model: PlantModel, dt: float) -> int:
     )
 
 
-def step(state: SimState, command: SimCommand, model: PlantModel, dt: float) -> SimState:
-    """Advance the device by one tick of ``dt`` seconds under ``command`` (held). Pure."""
-    m = model
-    n = substeps_for(m, dt)
-    h = dt / n
-    t0 = state.t
+def tick_end(state: SimState, dt: float) -> tuple[int, float]:
+    """The next tick's index k + 1 and time t₁ = (k + 1)·dt, s (t₀ + dt where a rate change
+    left t off that grid)."""
     k1 = state.k + 1
-    t1 = k1 * dt if abs(k1 * dt - (t0 + dt)) < 1e-9 else t0 + dt
+    t0 = state.t
+    return k1, (k1 * dt if abs(k1 * dt - (t0 + dt)) < 1e-9 else t0 + dt)
 
-    bits, glitch, t_glitch = m.scheduled(t0, t1)
-    faults = state.faults | bits
-    stuck = bool(faults & STUCK_ENCODER)
-    amp_fault = bool(faults & AMP_FAULT)
-    estop = bool(faults & ESTOP)
 
-    # DAC: clip and quantize the held reference; the amplifier's current command
+def dac_current(model: PlantModel, command: SimCommand, inhibited: bool) -> float:
+    """The amplifier's current command i* = K_av·u_q, A, held for the tick.
+
+    u_q is the reference clipped to ±u_max and quantised by the DAC (LSB = 2·u_max/2^bits,
+    codes −2^(bits−1) … 2^(bits−1) − 1); i* = 0 when the enable line is low or the amplifier
+    is ``inhibited`` (its fault line, or the e-stop interlock).
+    """
+    m = model
     code = round(min(max(command.reference, -m.ref_limit), m.ref_limit) / m.dac_lsb)
     code = min(max(code, -m.dac_code_max - 1), m.dac_code_max)
-    i_ref = m.amp_gain * code * m.dac_lsb if (command.enable and not amp_fault and not estop) else 0.0
-    decay = math.exp(-h / m.lag) if m.lag > 0.0 else 0.0
+    return m.amp_gain * code * m.dac_lsb if (command.enable and not inhibited) else 0.0
 
+
+def current_step(
+    model: PlantModel, i_ref: float, i: float, i2t: float, omega_rotor: float, decay: float
+) -> float:
+    """The motor current at the end of one sub-step, A: i* limited, then the current-loop lag.
+
+    Limits on i*: the I²t fold-back (the continuous current once the budget
+    (i_peak² − i_cont²)·t_peak is spent, else the peak current) and the bus voltage
+    at speed, ``|R·i + K_a·ω_m| ≤ V_bus``. Lag: i(t + h) = i_cmd + (i − i_cmd)·e^(−h/τ_i)
+    (``decay`` = e^(−h/τ_i), 0 without a lag).
+    """
+    m = model
+    i_lim = m.i_cont if i2t >= m.i2t_budget else m.i_peak
+    emf = m.back_emf * omega_rotor
+    i_cmd = min(max(i_ref, -i_lim, (-m.V_bus - emf) / m.R), i_lim, (m.V_bus - emf) / m.R)
+    return i_cmd + (i - i_cmd) * decay
+
+
+def forces(
+    model: PlantModel, x: list[float], v: list[float], t: float, i: float, grasped: bool
+) -> tuple[list[float], float]:
+    """Torques on the groups, N·m, and the hand's torque τ_hand, at angles x, velocities v, time t.
+
+    F_g = −b_g·θ̇_g, plus τ_m = K_a·N·i on the rotor's group, plus (grasped)
+    τ_hand = K_g·(θ_i − θ_knob) + B_g·(ω_i − ω_knob) on the knob's, plus each compliant
+    link's k·(θ_p − θ_q) + c·(θ̇_p − θ̇_q), taken from p and given to q. Coulomb
+    friction is not here: :func:`kick` applies it.
+    """
+    m = model
+    gk = m.g_knob
+    F = [-m.visc[g] * v[g] for g in range(m.n_groups)]
+    F[0] += m.torque_per_amp * i
+    tau_h = 0.0
+    if grasped:
+        th_i, om_i, _ = m.script(t)
+        tau_h = m.grasp_k * (th_i - x[gk]) + m.grasp_b * (om_i - v[gk])
+        F[gk] += tau_h
+    for p, q, kk, cc in m.links:
+        tl = kk * (x[p] - x[q]) + cc * (v[p] - v[q])
+        F[p] -= tl
+        F[q] += tl
+    return F, tau_h
+
+
+def kick(model: PlantModel, v: list[float], F: list[float], hh: float, J: list[float]) -> list[float]:
+    """Velocities after a kick of ``hh`` s under torques F with Coulomb friction as an impulse.
+
+    Moving: v' = v + hh·F/J, then friction takes up to hh·τ_c/J off |v'| and cannot
+    reverse it (the body stops). At rest: it stays stuck while |F| ≤ τ_s (static
+    friction), else breaks away with hh·(F − sign(F)·τ_c)/J.
+    """
+    m = model
+    fc = m.fc
+    fs = m.fs
+    out = [0.0] * m.n_groups
+    for g in range(m.n_groups):
+        vg = v[g]
+        Fg = F[g]
+        if vg == 0.0:
+            if abs(Fg) <= fs[g]:
+                continue  # stuck: static friction holds
+            out[g] = hh * (Fg - math.copysign(fc[g], Fg)) / J[g]
+        else:
+            vn = vg + hh * Fg / J[g]
+            jmp = hh * fc[g] / J[g]
+            out[g] = 0.0 if abs(vn) <= jmp else vn - math.copysign(jmp, vn)
+    return out
+
+
+def edge_tick(
+    model: PlantModel, x0: float, v0: float, x1: float, h: float, ts: float, raw1: int, raw0: int
+) -> int:
+    """The counter-clock tick of the encoder edge crossed in a sub-step from count raw0 to raw1.
+
+    The boundary is the one next to raw1 (count b = raw1 going up, raw1 + 1 going down),
+    at θ_b = (b − φ)/c·2π; its time on the sub-step's quadratic (:func:`_crossing`),
+    floored to the timebase.
+    """
+    m = model
+    b = raw1 if raw1 > raw0 else raw1 + 1
+    xb = (b - m.phase) / m.enc_scale
+    tau = _crossing(x0, v0, x1, h, xb)
+    return math.floor((ts + tau) * m.timebase)
+
+
+@dataclass(slots=True)
+class Motion:
+    """What the sub-steps of one tick leave: group angles/velocities, current, I²t, hand, encoder."""
+
+    x: list[float]
+    v: list[float]
+    i: float
+    i2t: float
+    grasped: bool
+    tau_h: float
+    v_prev_knob: float  # the knob's velocity one sub-step before the end, rad/s
+    count_raw: int  # ⌊θ_rotor·c/2π + φ⌋ at the end
+    offset: int
+    edge_ticks: int
+    edge_count: int
+
+
+def integrate(
+    model: PlantModel,
+    state: SimState,
+    n: int,
+    h: float,
+    i_ref: float,
+    stuck: bool,
+    glitch: int,
+    t_glitch: float,
+) -> Motion:
+    """The ``n`` velocity-Verlet sub-steps of ``h`` s of one tick, the current command held.
+
+    Per sub-step: the hand grasps (perfectly inelastic: momentum kept with the hand's
+    inertia added) or lets go as the script says; the current (:func:`current_step`);
+    kick–drift–kick (:func:`forces`, :func:`kick`); the encoder's count and edge time
+    stamp on the rotor (:func:`edge_tick`; a stuck encoder loses the counts instead); the
+    I²t integral ∫(i² − i_cont²)dt, kept ≥ 0. A glitch scheduled in the tick adds its
+    counts to the offset at once and stamps an edge at its time.
+    """
+    m = model
     G = m.n_groups
     grp = m.group
     gk = m.g_knob
+    t0 = state.t
+    decay = math.exp(-h / m.lag) if m.lag > 0.0 else 0.0
     x = [state.theta[grp.index(g)] for g in range(G)]
     v = [state.omega[grp.index(g)] for g in range(G)]
     i = state.current
     i2t = state.i2t
     grasped = state.grasped
     J = m.J_grasped if grasped else m.J
-    fc = m.fc
-    fs = m.fs
     count_raw0 = math.floor(x[0] * m.enc_scale + m.phase)
     offset = state.offset + glitch
     edge_ticks = state.edge_ticks
@@ -275,35 +396,6 @@ def step(state: SimState, command: SimCommand, model: PlantModel, dt: float) -> 
     if glitch:
         edge_ticks = math.floor(t_glitch * m.timebase)
         edge_count = count_raw0 + offset
-
-    def forces(x: list[float], v: list[float], t: float, i: float) -> tuple[list[float], float]:
-        F = [-m.visc[g] * v[g] for g in range(G)]
-        F[0] += m.torque_per_amp * i
-        tau_h = 0.0
-        if grasped:
-            th_i, om_i, _ = m.script(t)
-            tau_h = m.grasp_k * (th_i - x[gk]) + m.grasp_b * (om_i - v[gk])
-            F[gk] += tau_h
-        for p, q, kk, cc in m.links:
-            tl = kk * (x[p] - x[q]) + cc * (v[p] - v[q])
-            F[p] -= tl
-            F[q] += tl
-        return F, tau_h
-
-    def kick(v: list[float], F: list[float], hh: float) -> list[float]:
-        out = [0.0] * G
-        for g in range(G):
-            vg = v[g]
-            Fg = F[g]
-            if vg == 0.0:
-                if abs(Fg) <= fs[g]:
-                    continue  # stuck: static friction holds
-                out[g] = hh * (Fg - math.copysign(fc[g], Fg)) / J[g]
-            else:
-                vn = vg + hh * Fg / J[g]
-                jmp = hh * fc[g] / J[g]
-                out[g] = 0.0 if abs(vn) <= jmp else vn - math.copysign(jmp, vn)
-        return out
 
     tau_h = 0.0
     v_prev_knob = v[gk]
@@ -315,70 +407,99 @@ def step(state: SimState, command: SimCommand, model: PlantModel, dt: float) -> 
                 v[gk] = (m.J[gk] * v[gk] + m.hand_inertia * om_i) / m.J_grasped[gk]
             grasped = g_now
             J = m.J_grasped if grasped else m.J
-        # amplifier: I²t fold-back, bus-voltage headroom, current-loop lag
-        i_lim = m.i_cont if i2t >= m.i2t_budget else m.i_peak
-        emf = m.back_emf * v[0]
-        i_cmd = min(max(i_ref, -i_lim, (-m.V_bus - emf) / m.R), i_lim, (m.V_bus - emf) / m.R)
-        i_new = i_cmd + (i - i_cmd) * decay
+        i_new = current_step(m, i_ref, i, i2t, v[0], decay)
         if decay == 0.0:  # no lag: the current is the command for the whole sub-step
             i = i_new
         # velocity Verlet, kick-drift-kick
-        F0, _ = forces(x, v, ts, i)
-        vh = kick(v, F0, 0.5 * h)
+        F0, _ = forces(m, x, v, ts, i, grasped)
+        vh = kick(m, v, F0, 0.5 * h, J)
         x_new = [x[g] + h * vh[g] for g in range(G)]
-        F1, tau_h = forces(x_new, vh, ts + h, i_new)
-        v_new = kick(vh, F1, 0.5 * h)
+        F1, tau_h = forces(m, x_new, vh, ts + h, i_new, grasped)
+        v_new = kick(m, vh, F1, 0.5 * h, J)
         # encoder edge on the rotor, on the sub-step's quadratic
         raw1 = math.floor(x_new[0] * m.enc_scale + m.phase)
         if raw1 != count_raw0:
             if stuck:
                 offset -= raw1 - count_raw0
             else:
-                b = raw1 if raw1 > count_raw0 else raw1 + 1
-                xb = (b - m.phase) / m.enc_scale
-                tau = _crossing(x[0], v[0], x_new[0], h, xb)
-                edge_ticks = math.floor((ts + tau) * m.timebase)
+                edge_ticks = edge_tick(m, x[0], v[0], x_new[0], h, ts, raw1, count_raw0)
                 edge_count = raw1 + offset
             count_raw0 = raw1
         i2t = max(0.0, i2t + (i_new * i_new - m.i_cont * m.i_cont) * h)
         v_prev_knob = v[gk]
         x, v, i = x_new, v_new, i_new
+    return Motion(x, v, i, i2t, grasped, tau_h, v_prev_knob, count_raw0, offset, edge_ticks, edge_count)
 
-    alpha = (v[gk] - v_prev_knob) / h
-    theta = (x[grp[0]], x[grp[1]], x[grp[2]])
-    omega = (v[grp[0]], v[grp[1]], v[grp[2]])
-    # transducer: the torque the knob puts into the shaft, + noise, through the ADC
+
+def transducer_torque(model: PlantModel, mo: Motion, alpha: float) -> float:
+    """The torque the knob puts into the shaft, N·m (positive when the operator twists to +θ).
+
+    With a compliant transducer its link's k·(θ_knob − θ_shaft) + c·(θ̇_knob − θ̇_shaft);
+    rigid, the hand's torque less what accelerates the knob in front of it (and the
+    hand's inertia while it grasps): τ_hand − (J_front + J_h)·α.
+    """
+    m = model
     if m.transducer_link:
         p_, q_, kk, cc = m.links[-1]
-        tau_t = kk * (x[q_] - x[p_]) + cc * (v[q_] - v[p_])
-    else:
-        tau_t = tau_h - (m.knob_front_inertia + (m.hand_inertia if grasped else 0.0)) * alpha
-    volts = 0.0 if faults & TRANSDUCER_DISCONNECT else tau_t / m.K_t
+        return kk * (mo.x[q_] - mo.x[p_]) + cc * (mo.v[q_] - mo.v[p_])
+    return mo.tau_h - (m.knob_front_inertia + (m.hand_inertia if mo.grasped else 0.0)) * alpha
+
+
+def transducer_reading(model: PlantModel, tau_t: float, disconnected: bool, k1: int) -> float:
+    """What the ADC reads of the transducer on tick k1, V: τ_t/K_t (0 disconnected) plus the
+    seeded white noise, quantised (LSB = 2·range/2^bits) and clipped to the ADC's codes."""
+    m = model
+    volts = 0.0 if disconnected else tau_t / m.K_t
     if m.transducer_noise > 0.0:
         volts += m.transducer_noise * noise.gauss(m.seed, k1, _NOISE_TRANSDUCER)
     adc = round(volts / m.adc_lsb)
     adc = min(max(adc, -m.adc_code_max - 1), m.adc_code_max)
+    return adc * m.adc_lsb
+
+
+def step(state: SimState, command: SimCommand, model: PlantModel, dt: float) -> SimState:
+    """Advance the device by one tick of ``dt`` seconds under ``command`` (held). Pure.
+
+    Faults scheduled for the tick → the amplifier's current command (:func:`dac_current`)
+    → the sub-steps (:func:`integrate`) → the transducer (:func:`transducer_torque`,
+    :func:`transducer_reading`) → the next state.
+    """
+    m = model
+    n = substeps_for(m, dt)
+    h = dt / n
+    k1, t1 = tick_end(state, dt)
+    bits, glitch, t_glitch = m.scheduled(state.t, t1)
+    faults = state.faults | bits
+    amp_fault = bool(faults & AMP_FAULT)
+    estop = bool(faults & ESTOP)
+    i_ref = dac_current(m, command, amp_fault or estop)
+    mo = integrate(m, state, n, h, i_ref, bool(faults & STUCK_ENCODER), glitch, t_glitch)
+    gk = m.g_knob
+    grp = m.group
+    x, v = mo.x, mo.v
+    alpha = (v[gk] - mo.v_prev_knob) / h
+    tau_t = transducer_torque(m, mo, alpha)
     th_i, _, _ = m.script(t1)
     return SimState(
         k=k1,
         t=t1,
-        theta=theta,
-        omega=omega,
+        theta=(x[grp[0]], x[grp[1]], x[grp[2]]),
+        omega=(v[grp[0]], v[grp[1]], v[grp[2]]),
         alpha=alpha,
-        current=i,
-        i2t=i2t,
-        grasped=grasped,
-        offset=offset,
-        count=count_raw0 + offset,
-        edge_ticks=edge_ticks,
-        edge_count=edge_count,
+        current=mo.i,
+        i2t=mo.i2t,
+        grasped=mo.grasped,
+        offset=mo.offset,
+        count=mo.count_raw + mo.offset,
+        edge_ticks=mo.edge_ticks,
+        edge_count=mo.edge_count,
         monitor_count=math.floor(x[0] * m.mon_scale + m.phase),
-        transducer_v=adc * m.adc_lsb,
+        transducer_v=transducer_reading(m, tau_t, bool(faults & TRANSDUCER_DISCONNECT), k1),
         amp_fault=amp_fault,
         estop=estop,
         faults=state.faults,
-        tau_motor=m.torque_per_amp * i,
-        tau_hand=tau_h if grasped else 0.0,
+        tau_motor=m.torque_per_amp * mo.i,
+        tau_hand=mo.tau_h if mo.grasped else 0.0,
         tau_transducer=tau_t,
         theta_i=th_i,
     )
