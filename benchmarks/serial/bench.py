@@ -13,7 +13,10 @@ device watchdog trips; from the target's telemetry: the loop body per tick (the 
 work: read the line, estimate, control, safety, write the COMMAND; the plant is in the other
 process), and the lateness on the device's clock (samples queued × T). Then, at 1 kHz only, the
 device-side watchdog's zeroing time on the device clock after a SIGKILL and after a SIGSTOP of
-the target's loop process (three of each).
+the target's loop process (three of each). The emulator also stamps each period's round trip
+SAMPLE → COMMAND: from its write of the SAMPLE to the first bytes the target sends back (the
+target's wake-up on the line, read, tick and write, and the pty both ways), waiting at most
+0.9 T; a period with no answer by then is counted ("no answer in 0.9 T").
 
 Writes DIR/results.md and DIR/results.json. This is not hardware: the line is a pty, the device
 is the C core in a Python process; what it shows is the protocol's and the backend's behaviour
@@ -139,7 +142,7 @@ def run_rate(
     rate: float, seconds: float, tmp: Path, watchdog_runs: int, watchdog_ms: float
 ) -> dict[str, Any]:
     link = tmp / f"link{int(rate)}"
-    emu = Emulator(_emulator_set(rate), link=link, freeze_gc=False).start()
+    emu = Emulator(_emulator_set(rate), link=link, freeze_gc=False, measure_rtt=True).start()
     target = None
     try:
         target = Target(_target_set(rate, link, watchdog_ms), tmp)
@@ -162,9 +165,12 @@ def run_rate(
             c.start_heartbeat("sb")
             time.sleep(1.0)  # settle (pacing only)
             c0 = emu.counters()
+            rtt0, unanswered0 = len(emu.round_trips()[0]), emu.round_trips()[1]
             load0 = loadavg()
             time.sleep(seconds)
             c1 = emu.counters()
+            rtt, unanswered1 = emu.round_trips()
+            rtt = rtt[rtt0:]
             load1 = loadavg()
             status = None
             wd: dict[str, list[float]] = {"sigkill": [], "sigstop": []}
@@ -197,6 +203,8 @@ def run_rate(
             "load": [load0, load1],
             "status": repr(status) if status is not None else "",
             "emulator_tick_us": _pcts(np.asarray(emu.tick_costs()[0])),
+            "rtt_us": _pcts(np.asarray(rtt)),
+            "unanswered_per_1e5": (unanswered1 - unanswered0) * per,
             "emulator_step_us": _pcts(np.asarray(emu.tick_costs()[1])),
         }
         if watchdog_runs:
@@ -253,11 +261,11 @@ def _md(results: list[dict[str, Any]], cmd: str, mach: dict[str, Any]) -> str:
         "",
         "| rate Hz | watchdog ms | ticks | on time /1e5 | late /1e5 | missing /1e5 | "
         "wd trips (first after s) | body p50/p99/max µs | lateness p99/max µs | running | "
-        "emulator tick p50/p99 µs |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "emulator tick p50/p99 µs | SAMPLE→COMMAND p50/p99/max µs | no answer in 0.9 T /1e5 |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
-        b, la, et = r["body_us"], r["lateness_us"], r["emulator_tick_us"]
+        b, la, et, rt = r["body_us"], r["lateness_us"], r["emulator_tick_us"], r["rtt_us"]
         first = r["first_trip_after_s"]
         trips = f"{r['watchdog_trips']}" + (f" ({first:.2f})" if first is not None else "")
         cells = [
@@ -272,6 +280,8 @@ def _md(results: list[dict[str, Any]], cmd: str, mach: dict[str, Any]) -> str:
             f"{la.get('p99', math.nan):.0f} / {la.get('max', math.nan):.0f}",
             f"{r['running_share']:.3f}",
             f"{et.get('p50', math.nan):.0f} / {et.get('p99', math.nan):.0f}",
+            f"{rt.get('p50', math.nan):.0f} / {rt.get('p99', math.nan):.0f} / {rt.get('max', math.nan):.0f}",
+            f"{r['unanswered_per_1e5']:.0f}",
         ]
         lines.append("| " + " | ".join(cells) + " |")
     for r in results:

@@ -89,6 +89,8 @@ _U32 = 0xFFFFFFFF
 CORRUPT_MODES = ("flip", "truncate", "drop", "garbage")
 #: how many recent ticks :meth:`Emulator.tick_costs` keeps
 _COST_RING = 4096
+#: round trips kept with measure_rtt (131 s at 1 kHz)
+_RTT_RING = 1 << 17
 #: the largest numerator/denominator the INFO counts-per-rev rational may have (u32)
 _U32_MAX = 0xFFFFFFFF
 
@@ -233,6 +235,10 @@ class Emulator:
         library: a loaded SIL library (default: built and loaded once).
         freeze_gc: freeze and disable the garbage collector while the device
             thread runs (process-wide: for a process that only emulates).
+        measure_rtt: after each period's write, the device thread waits (at
+            most 0.9 T) for the host's answer and stamps the round trip
+            (:meth:`round_trips`); the bytes are still applied at the next
+            period, as without it. For the bench; the default does not wait.
 
     Raises ParameterError for a plant INFO cannot express, DeviceError when
     the firmware library, the pty or the link cannot be made.
@@ -248,6 +254,7 @@ class Emulator:
         on_event: Callable[[str], None] | None = None,
         library: sil.SilLibrary | None = None,
         freeze_gc: bool = False,
+        measure_rtt: bool = False,
     ) -> None:
         self.pset = pset
         self.model = PlantModel(pset.sim)
@@ -257,6 +264,12 @@ class Emulator:
         self.period_ticks = round(self.timer_hz / pset.loop.rate)
         self.realtime = realtime
         self.freeze_gc = freeze_gc
+        #: stamp the round trip SAMPLE → the host's next bytes (see :meth:`round_trips`)
+        self.measure_rtt = measure_rtt
+        self._rtt_ns = [0] * (_RTT_RING if measure_rtt else 0)
+        self._rtt_n = 0
+        self._rtt_timeouts = 0
+        self._tx_at = 0  # perf_counter_ns() of the last write of device bytes (measure_rtt)
         self._fw = sil.Firmware(self.board, library=library)
         self.board = dict(self._fw.board)
         self._dac_lsb = self.model.dac_lsb
@@ -524,6 +537,8 @@ class Emulator:
                 out = self._spoil(out)
             if out:
                 self._write_host(out)
+                if self.measure_rtt:
+                    self._tx_at = time.perf_counter_ns()
             for ev in fw.events():
                 self._firmware_event(ev)
             if self._truth_out is not None:
@@ -737,6 +752,8 @@ class Emulator:
                     self._pull_cable()
                     return
                 self.tick()
+                if self.measure_rtt:
+                    self._stamp_round_trip(period)
                 p = (self._fw.period_ticks if self._fw.ticking else self.period_ticks) / self.timer_hz
                 if p != period:
                     period = clock.period = p
@@ -747,6 +764,40 @@ class Emulator:
                 self._emit(self._ticks, "error", f"device thread stopped: {exc!r}")
         finally:
             clock.stop()
+
+    def _stamp_round_trip(self, period: float) -> None:
+        """Wait (at most 0.9 T) for the host's first bytes after the device's last write and
+        stamp the interval: the round trip SAMPLE → COMMAND as the device's UART would see it
+        (the host's wake-up, read, tick and write, and the pty both ways). The bytes are kept for
+        the next :meth:`tick`, which applies them as before, at the next period."""
+        sent, self._tx_at = self._tx_at, 0
+        if not sent:
+            return
+        deadline = sent + int(0.9 * period * 1e9)
+        fd = self._master
+        while fd >= 0:
+            left = (deadline - time.perf_counter_ns()) * 1e-9
+            if left <= 0:
+                self._rtt_timeouts += 1
+                return
+            try:
+                ready, _, _ = select.select([fd], [], [], left)
+            except (OSError, ValueError):
+                return
+            if ready:
+                got = time.perf_counter_ns()
+                with self._lock:
+                    self._rx_buf += self._read_master()
+                self._rtt_ns[self._rtt_n % _RTT_RING] = got - sent
+                self._rtt_n += 1
+                return
+
+    def round_trips(self) -> tuple[list[float], int]:
+        """``measure_rtt``: the last round trips (µs, up to 2^17 of them) from a device write to
+        the host's first bytes after it, and how many periods saw no host bytes within 0.9 T
+        (a late or missing command)."""
+        n = min(self._rtt_n, _RTT_RING)
+        return [v * 1e-3 for v in self._rtt_ns[:n]], self._rtt_timeouts
 
     def _pull_cable(self) -> None:
         with self._lock:

@@ -524,3 +524,47 @@ def test_what_comes_through_the_firmware_is_the_simulators_encoder_bit_for_bit(l
     finally:
         host.close()
         emu.close()
+
+
+def test_round_trips_are_stamped_when_asked_and_commands_still_apply(link: Path) -> None:
+    with Emulator(pset(), link, measure_rtt=True) as emu:
+        host = Host(link)
+        try:
+            emu.start()
+            host.send(wire.Hello(tag=1))
+            host.expect(wire.Info)
+            host.send(wire.Config(tag=2, period_ticks=PERIOD, watchdog_us=200_000))
+            host.expect(wire.Ack)
+            host.send(wire.Start(tag=3))
+            host.expect(wire.Ack)
+            answered = 0
+            deadline = time.monotonic() + WAIT
+            while answered < 200 and time.monotonic() < deadline:
+                host.poll(0.05)
+                for f in host.drain():
+                    if isinstance(f, wire.Sample):
+                        host.send(wire.Command(seq=f.seq, dac=2000, flags=1))
+                        answered += 1
+            assert answered >= 200, f"only {answered} samples in {WAIT:g} s"
+            _wait_for(lambda: len(emu.round_trips()[0]) >= 50, "50 stamped round trips")
+            trips, _ = emu.round_trips()
+            # positive; no upper bound asserted: this host shares the GIL with the device thread
+            # (the bench runs the target in its own process)
+            assert all(t > 0.0 for t in trips), min(trips)
+            assert emu.counters()["cmd_on_time"] + emu.counters()["cmd_late"] >= 50  # still applied
+            # a host that stops answering: periods without host bytes are counted, not stamped
+            stamped, before = len(trips), emu.round_trips()[1]
+            _wait_for(lambda: emu.round_trips()[1] >= before + 20, "20 periods without an answer")
+            assert len(emu.round_trips()[0]) - stamped <= 2  # at most what was in flight
+        finally:
+            host.close()
+    assert emu.error is None
+
+
+def test_round_trips_are_not_stamped_by_default(rig: tuple[Emulator, Host]) -> None:
+    emu, host = rig
+    connect(emu, host)
+    for _ in range(5):
+        s = sample(emu, host)
+        answer(emu, host, s, 100)
+    assert emu.round_trips() == ([], 0)
