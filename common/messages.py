@@ -51,7 +51,7 @@ from typing import Annotated, Any, ClassVar, Final, Protocol, Self, TypeVar
 import msgpack
 import numpy as np
 import numpy.typing as npt
-from hapticbox.common.errors import KeyExprError, MessageError, ParameterError
+from hapticbox.common.errors import FieldError, KeyExprError, MessageError
 from hapticbox.common.keys import validate_device_id
 
 __all__ = [
@@ -924,8 +924,9 @@ class Reply(Message):
         return cls(False, revision, message, errors)
 
     @classmethod
-    def from_parameter_error(cls, exc: ParameterError, revision: int | None = None) -> Reply:
-        """A failed reply listing a ParameterError's ``(field, message)`` pairs (at most 1024,
+    def from_parameter_error(cls, exc: FieldError, revision: int | None = None) -> Reply:
+        """A failed reply listing a ParameterError's (or any FieldError's) ``(field, message)``
+        pairs, kept as pairs on the wire (at most 1024,
         each cut to the wire's bounds with an ellipsis: a long refused value is still a field error)."""
 
         def cut(text: str, n: int) -> str:

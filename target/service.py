@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 from hapticbox.common import __version__
-from hapticbox.common.errors import HapticBoxError, ParameterError
+from hapticbox.common.errors import FieldError, HapticBoxError
 from hapticbox.common.messages import (
     Command,
     CommandKind,
@@ -193,7 +193,7 @@ class TargetDaemon:
                 # a set file that names no device is deployed to this target's own
                 pset = ParameterSet.from_toml(toml_text, device=old.device, data_dir=self.data_dir)
                 self.loop.deploy(pset, rev + 1)
-            except ParameterError as e:
+            except FieldError as e:  # the (field, message) pairs travel as pairs
                 return Reply.from_parameter_error(e, revision=rev)
             except HapticBoxError as e:
                 return Reply.failure(str(e), revision=rev)

@@ -11,7 +11,11 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "estimators",
         help="list the motion estimators with their settings and defaults",
-        description="List the motion estimators (for `hbox estimate --estimator NAME --set key=value`).",
+        description=(
+            "List the motion estimators (for `hbox estimate --estimator NAME --set key=value`), "
+            "whether each gives an acceleration estimate (needed by impedance with inertia > 0), "
+            "and their settings."
+        ),
     )
     p.set_defaults(func=run)
 
@@ -27,7 +31,7 @@ def _fmt_default(v: object) -> str:
 def run(args: argparse.Namespace) -> int:
     for info in registry.available():
         edges = "  [needs edge time stamps]" if info.needs_edges else ""
-        print(f"{info.name}: {info.description}{edges}")
+        print(f"{info.name}: {info.description}{edges}  [gives acceleration: {info.acceleration}]")
         for s in info.settings:
             unit = f" {s.unit}" if s.unit and s.unit != "1" else ""
             print(f"    {s.name} = {_fmt_default(s.default)}{unit}  ({s.kind}; {s.rule()})  {s.description}")

@@ -11,6 +11,7 @@ import argparse
 import sys
 import time
 
+from hapticbox.host.cli.zwidth import batch_modes_text
 from hapticbox.host.zwidth import cases, chatter, criterion, table
 
 
@@ -24,7 +25,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             "the passivity controller, for the thesis settings (kf_ca_thesis, K_p = -0.2) and for our best "
             "estimator. " + table.SETTINGS_TEXT + " Criterion: " + criterion.CRITERION_TEXT + ". "
             "Chatter detector: " + chatter.CRITERIA_TEXT + ". With --operator all: every configuration "
-            "in the firm, light and released cases side by side. " + table.WEAKEST_TEXT
+            "in the firm, light and released cases side by side. " + table.WEAKEST_TEXT + " Modes on the "
+            "batch loop: " + batch_modes_text() + "."
         ),
     )
     p.add_argument(

@@ -19,8 +19,31 @@ from hapticbox.common.params import parse_assignments
 from hapticbox.host.cli.connect import int_in
 from hapticbox.host.zwidth import cases, criterion, grid, plot, sweep
 from hapticbox.target.batch.estimators import NAMES as BATCH_ESTIMATORS
+from hapticbox.target.control import registry as modes
 
-MODES = ("impedance", "impedance-ff", "admittance")
+
+def batch_modes_text() -> str:
+    """The modes the batch loop runs, and those it cannot, by name (for help texts)."""
+    on = modes.batch_names()
+    off = [n for n in modes.names() if n not in on]
+    return ", ".join(on) + (f" (no batch-loop version, so not here: {', '.join(off)})" if off else "")
+
+
+def batch_mode(name: str, option: str = "--mode") -> str:
+    """``name`` if the batch loop can run that mode; else ParameterError naming the option and
+    saying why (an unknown mode, or one without a batch-loop version)."""
+    cls = modes.get(name, field=option)
+    if not cls.batch:
+        raise ParameterError(
+            [
+                (
+                    option,
+                    f"{name!r} has no batch-loop version (the batch loop runs "
+                    f"{', '.join(modes.batch_names())}): run it on the real-time loop (hbox-target)",
+                )
+            ]
+        )
+    return name
 
 
 def _seconds(text: str) -> float:
@@ -53,7 +76,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("--mode", choices=MODES, default="impedance", help="control mode")
+    p.add_argument("--mode", default="impedance", metavar="MODE", help="control mode: " + batch_modes_text())
     p.add_argument(
         "--estimator",
         choices=BATCH_ESTIMATORS,
@@ -96,6 +119,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    batch_mode(args.mode)
     g = grid.parse(args.grid, "--grid")
     cases.get(args.operator)
     settings = parse_assignments(args.estimator_setting)

@@ -47,7 +47,7 @@ from multiprocessing import shared_memory
 from pathlib import Path
 from typing import Any, cast
 
-from hapticbox.common.errors import LoopProcessError, ParameterError
+from hapticbox.common.errors import FieldError, LoopProcessError, ParameterError
 from hapticbox.common.params import ParameterSet
 from hapticbox.target.device import registry
 from hapticbox.target.device.base import DeviceInfo
@@ -144,7 +144,8 @@ def _child(
         device.open()
         loop = Loop(device, pset, realtime=realtime, revision=revision, ring=ring, control=control, cpu=cpu)
     except Exception as e:
-        errors = e.errors if isinstance(e, ParameterError) else [("device", f"{type(e).__name__}: {e}")]
+        # field errors stay (field, message) pairs across the pipe; anything else is the device's
+        errors = e.errors if isinstance(e, FieldError) else [("device", f"{type(e).__name__}: {e}")]
         with contextlib.suppress(Exception):
             conn.send(("failed", errors))
         if "device" in locals():
@@ -166,7 +167,7 @@ def _child(
                 try:
                     loop.deploy(ParameterSet.from_toml(text), rev)
                     conn.send((token, ("ok", rev, [])))
-                except ParameterError as e:
+                except FieldError as e:
                     conn.send((token, ("error", rev, e.errors)))
                 except Exception as e:  # anything else refuses the set too, and keeps this thread alive
                     conn.send((token, ("error", rev, [("", f"{type(e).__name__}: {e}")])))
