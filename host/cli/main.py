@@ -19,6 +19,7 @@ from hapticbox.common.errors import HapticBoxError
 from hapticbox.host.cli import (
     bench,
     certs,
+    completion,
     connect,
     demo,
     devices,
@@ -59,6 +60,7 @@ def _commands() -> list[ModuleType]:
         router,
         certs,
         emulate,
+        completion,
     ]
 
 
