@@ -319,21 +319,22 @@ class FoxgloveBridge:
                 errors.append((p.name, f"{value!r} is not finite (NaN and Inf are refused)"))
             else:
                 updates[p.name] = value
+        text = "; ".join(f"{field}: {why}" for field, why in errors)
         with self._set_lock:
             if not errors:
                 try:
                     pset, _reply = set_fields(self.client, self.target, updates)
                 except (ParameterError, DeployRefusedError) as exc:
                     errors = list(exc.errors) or [("<set>", getattr(exc, "message", str(exc)))]
+                    text = str(exc)  # word for word what `hbox set` prints
                 except HapticBoxError as exc:
-                    errors = [("<target>", str(exc))]
+                    errors, text = [("<target>", str(exc))], str(exc)
                 else:
                     self._values = parameter_fields(pset)
                     self.sets_applied += 1
                     return self._current(names)
             self.sets_refused += 1
             self.last_refusal = errors
-        text = "; ".join(f"{field}: {why}" for field, why in errors)
         self._say(f"hbox set refused: {text}", StatusLevel.Error, REFUSED_STATUS_ID)
         return self._current(names)  # the values in force: the panel shows the edit undone
 
