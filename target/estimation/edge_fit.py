@@ -342,118 +342,124 @@ class EdgeFit(Estimator):
     # --- per tick --------------------------------------------------------------
 
     def _to_rest(self, t: float, position: float) -> None:
+        """Rest from time t (s) at ``position`` (rad) until the next edge."""
         self._mode = _REST
         self._t_rest = t
         self._p_rest = position
         self._kind = 0
 
     def update(self, sample: DeviceReading) -> Estimate:
-        edges = self._edges
-        e = self.estimate
-        D = self._step
+        """One tick: a new edge refits (:meth:`_on_edge`); then the stage's model at
+        τ = t − t_e, held inside the count cell, or rest (see the module docstring).
+
+        The moving tick's evaluation is written out here, not in a method of its own:
+        it is the common tick of the real-time loop, where a method call added ≈ 0.05 µs
+        to the ≈ 0.85 µs median update (measured on the bench's rigid ``regions`` trace).
+        """
         t = sample.t
+        D = self._step
         if not self._started:
             self._started = True
             self._to_rest(t, sample.count * D)
+        edges = self._edges
         if edges.update(sample):
-            te, pe, d = edges.time, edges.position, edges.direction
-            if self._mode == _REST:
-                self._n = 0
-            N = self.max_edges
-            h = self._head + 1
-            if h == N:
-                h = 0
-            self._head = h
-            self._ts[h] = te
-            self._ps[h] = pe
-            if self._n < N:
-                self._n += 1
-            self._t_e, self._p_e, self._d = te, pe, d
-            self._mode = _MOVING
-            n = self._n
-            if n == 1:
-                self._kind = 1
-                dt = te - self._t_rest
-                dist = abs(pe - self._p_rest)
-                if dt > 0.0 and self._t_rest == self._t_rest:
-                    acc = 2.0 * dist / (dt * dt)
-                    if self.learn_breakaway and self._a_break > acc:
-                        acc = self._a_break
-                        self._v_e = d * math.sqrt(2.0 * acc * dist)
-                    else:
-                        self._v_e = d * acc * dt
-                    self._a1 = d * acc
-                else:
-                    self._v_e = 0.0
-                    self._a1 = 0.0
-            elif n == 2 and self._from_rest2():
-                self._kind = 2
-            else:
-                self._kind = 3
-                self._anchored_fit = 3 <= n <= self.anchor_edges and n < N and self._start_fit()
-                if not self._anchored_fit:
-                    self._t0 = math.nan
-                    self._fit()
-                self._v_e = self._c[1] * D / self._s
+            self._on_edge(edges.time, edges.position, edges.direction)
         elif edges.new:
             # an edge went out and back within the tick: a reversal, the knob is at
             # an edge of this count moving slowly; its position is unknown in the cell.
             self._to_rest(t, sample.count * D)
+        e = self.estimate
         if self._mode == _REST:
             self._since = t - self._t_e if self._t_e == self._t_e else math.inf
-            e.position = self._p_rest
-            e.velocity = 0.0
-            e.acceleration = 0.0
-            return e
-        tau = t - self._t_e
-        self._since = tau
-        d = self._d
-        if tau >= self.timeout:
-            self._to_rest(t, self._last_pos)
-            e.position = self._p_rest
-            e.velocity = 0.0
-            e.acceleration = 0.0
-            return e
-        kind = self._kind
-        if kind == 1:
-            a = self._a1
-            v = self._v_e + a * tau
-            u = d * (self._v_e * tau + 0.5 * a * tau * tau)
         else:
-            s = self._s
-            x = tau / s
-            c0, c1, c2, c3 = self._c
-            y = c0 + x * (c1 + x * (c2 + x * c3))
-            u = d * (y - c0) * D
-            v = (c1 + x * (2.0 * c2 + 3.0 * x * c3)) * D / s
-            a = (2.0 * c2 + 6.0 * x * c3) * D / (s * s)
-        vd = d * v
-        if vd <= 0.0 and kind != 1:
-            # the fit stops (and would reverse) without an edge: friction holds the knob
-            self._to_rest(t, self._p_e + d * (0.0 if u < 0.0 else D if u > D else u))
-            e.position = self._p_rest
-            e.velocity = 0.0
-            e.acceleration = 0.0
-            return e
-        if tau > 0.0:
-            vmax = 2.0 * D / tau - d * self._v_e
-            if vd > vmax:
-                if vmax <= 0.0:
-                    self._to_rest(t, self._p_e + d * (0.0 if u < 0.0 else D if u > D else u))
-                    e.position = self._p_rest
-                    e.velocity = 0.0
-                    e.acceleration = 0.0
+            tau = t - self._t_e
+            self._since = tau
+            if tau >= self.timeout:
+                self._to_rest(t, self._last_pos)
+            else:
+                d = self._d
+                kind = self._kind
+                if kind == 1:  # uniform acceleration from rest
+                    a = self._a1
+                    v = self._v_e + a * tau
+                    u = d * (self._v_e * tau + 0.5 * a * tau * tau)
+                else:  # the fit's polynomial and its derivatives at x = τ/s
+                    s = self._s
+                    x = tau / s
+                    c0, c1, c2, c3 = self._c
+                    y = c0 + x * (c1 + x * (c2 + x * c3))
+                    u = d * (y - c0) * D
+                    v = (c1 + x * (2.0 * c2 + 3.0 * x * c3)) * D / s
+                    a = (2.0 * c2 + 6.0 * x * c3) * D / (s * s)
+                u = 0.0 if u < 0.0 else D if u > D else u  # inside the cell: no edge came
+                vd = d * v
+                # the fit stops (and would reverse) without an edge: friction holds the knob
+                stopped = vd <= 0.0 and kind != 1
+                if not stopped and tau > 0.0:
+                    vmax = 2.0 * D / tau - d * self._v_e  # the cell bound on d·ω̂
+                    if vd > vmax:
+                        if vmax <= 0.0:
+                            stopped = True
+                        else:
+                            v = d * vmax
+                            a = (v - self._v_e) / tau
+                if not stopped:
+                    e.position = self._last_pos = self._p_e + d * u
+                    e.velocity = v
+                    e.acceleration = a
                     return e
-                v = d * vmax
-                a = (v - self._v_e) / tau
-        if u < 0.0:
-            u = 0.0
-        elif u > D:
-            u = D
-        e.position = self._last_pos = self._p_e + d * u
-        e.velocity = v
-        e.acceleration = a
+                self._to_rest(t, self._p_e + d * u)
+        # at rest: θ̂ = θ_r held, ω̂ = α̂ = 0 exactly
+        e.position = self._p_rest
+        e.velocity = 0.0
+        e.acceleration = 0.0
         return e
+
+    def _on_edge(self, te: float, pe: float, d: int) -> None:
+        """A new exact edge (t_e s, θ_e rad, direction d): into the ring, then the stage's model
+        (one edge from rest, two edges from rest, or a fit: start fit or free polynomial)."""
+        if self._mode == _REST:
+            self._n = 0
+        N = self.max_edges
+        h = self._head + 1
+        if h == N:
+            h = 0
+        self._head = h
+        self._ts[h] = te
+        self._ps[h] = pe
+        if self._n < N:
+            self._n += 1
+        self._t_e, self._p_e, self._d = te, pe, d
+        self._mode = _MOVING
+        n = self._n
+        if n == 1:
+            self._kind = 1
+            self._from_rest1(te, pe, d)
+        elif n == 2 and self._from_rest2():
+            self._kind = 2
+        else:
+            self._kind = 3
+            self._anchored_fit = 3 <= n <= self.anchor_edges and n < N and self._start_fit()
+            if not self._anchored_fit:
+                self._t0 = math.nan
+                self._fit()
+            self._v_e = self._c[1] * self._step / self._s
+
+    def _from_rest1(self, te: float, pe: float, d: int) -> None:
+        """One edge since rest: uniform acceleration from θ_r, α̂ = max(2|θ₁ − θ_r|/(t₁ − t_s)², α_b)."""
+        dt = te - self._t_rest
+        dist = abs(pe - self._p_rest)
+        if dt > 0.0 and self._t_rest == self._t_rest:
+            acc = 2.0 * dist / (dt * dt)
+            if self.learn_breakaway and self._a_break > acc:
+                acc = self._a_break
+                self._v_e = d * math.sqrt(2.0 * acc * dist)
+            else:
+                self._v_e = d * acc * dt
+            self._a1 = d * acc
+        else:
+            self._v_e = 0.0
+            self._a1 = 0.0
 
     def _from_rest2(self) -> bool:
         """Two edges since rest: uniform acceleration from rest at θ_r, start time solved."""
