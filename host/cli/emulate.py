@@ -52,8 +52,11 @@ def run(args: argparse.Namespace) -> int:
     base = ParameterSet.load(args.params) if args.params else ParameterSet.default()
     pset = base.with_values(parse_assignments(args.overrides)) if args.overrides else base
     stop = threading.Event()
+    interrupted: list[int] = []
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
+        if signum == signal.SIGINT:
+            interrupted.append(signum)
         stop.set()
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -94,4 +97,4 @@ def run(args: argparse.Namespace) -> int:
     finally:
         for s_, h in old.items():
             signal.signal(s_, h)
-    return 0
+    return 130 if interrupted else 0  # Ctrl-C: 130, as every hbox command; SIGTERM: a clean stop

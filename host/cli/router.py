@@ -33,12 +33,18 @@ def run(args: argparse.Namespace) -> int:
     except zenoh.ZError as e:
         raise NetworkError(f"cannot start the router on {', '.join(args.listen)}: {_reason(e)}") from None
     stop = threading.Event()
+    interrupted: list[int] = []
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
+
+    def on_sigint(*_: object) -> None:
+        interrupted.append(signal.SIGINT)
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_sigint)
     listen, _ = endpoints_of(config)
     print(f"hbox router: listening on {', '.join(listen)}; Ctrl-C to stop", flush=True)
     try:
         stop.wait(args.seconds)
     finally:
         session.close()  # type: ignore[no-untyped-call]
-    return 0
+    return 130 if interrupted else 0  # Ctrl-C: 130, as every hbox command; SIGTERM: a clean stop

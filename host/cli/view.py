@@ -93,6 +93,7 @@ def _remote(args: argparse.Namespace) -> int:
             )
             end = None if args.seconds is None else time.monotonic() + args.seconds
             shown = 0
+            interrupted = False
             try:
                 while end is None or time.monotonic() < end:
                     time.sleep(0.1)
@@ -106,12 +107,12 @@ def _remote(args: argparse.Namespace) -> int:
                     if view.driver.error is not None:
                         raise HapticBoxError(f"scene update failed: {view.driver.error!r}")
             except KeyboardInterrupt:
-                pass
+                interrupted = True
         finally:
             frames = view.driver.frames
             view.close()
     print(f"hbox view: {frames} scene frames, {view.rebuilds} rebuilds after deploys", file=sys.stderr)
-    return 0
+    return 130 if interrupted else 0  # Ctrl-C: 130, as every hbox command
 
 
 def _replay(args: argparse.Namespace) -> int:

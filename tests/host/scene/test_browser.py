@@ -258,6 +258,7 @@ def test_remote_scene_of_a_running_target(browser: Browser, tmp_path: Path, proc
             _, err = view.communicate(timeout=20)
             pytest.fail(f"hbox view did not exit within 20 s of SIGINT:\n{err[-6000:]}")
         assert "1 rebuilds after deploys" in err, err
+        assert view.returncode == 130, err  # Ctrl-C: 130, after the clean-up that printed the above
     finally:
         if view is not None and view.poll() is None:
             view.kill()
