@@ -35,9 +35,9 @@ from hapticbox.target.control import environment as envmod
 from hapticbox.target.control import modes
 from hapticbox.target.control import registry as mode_registry
 from hapticbox.target.control.passivity import PassivityController
-from hapticbox.target.device.base import Device
+from hapticbox.target.device.base import Device, DeviceReading
 from hapticbox.target.estimation import registry
-from hapticbox.target.estimation.base import EncoderSpec, Estimator
+from hapticbox.target.estimation.base import EncoderSpec, Estimate, Estimator
 from hapticbox.target.estimation.transducer import TransducerFilter
 from hapticbox.target.loop.clock import PacedClock, RealtimeClock, VirtualClock
 from hapticbox.target.loop.telemetry import (
@@ -286,6 +286,8 @@ class Loop:
         self._ctl = self.control.slots
         self._seen = [self._ctl[i] for i in range(CONTROL_SLOTS)]  # preallocated, updated in place
         self._t_last = 0.0
+        self._tau_meas_raw = 0.0  # this tick's transducer torque, raw and filtered (N·m): set by
+        self._tau_meas = 0.0  # _estimate, read by _control and _record
 
     # --- from other threads ----------------------------------------------------
     @property
@@ -328,13 +330,27 @@ class Loop:
 
     # --- the tick ----------------------------------------------------------------
     def tick(self) -> None:
+        """One period: wait, take a pending set and the commands, then read → estimate →
+        control → safety → write, and one telemetry row. Each step is a method below; none
+        builds a container, logs, does I/O or takes a lock."""
         late = self.clock.wait()
         t_start = time.perf_counter()
-        safety = self.safety
+        b = self._swap_pending()
+        estop = self._take_commands(b)
+        r = self._read()
+        est = self._estimate(b, r)
+        tau = self._control(b, est, r)
+        self._account_lateness(b, late)
+        out = self._safety_write(b, tau, est, r, estop)
+        self._record(b, late, r, est, tau, out, t_start)
+
+    def _swap_pending(self) -> Bundle:
+        """A set deployed since the last tick takes over at this boundary (reference
+        assignments only); the bundle in force."""
         pending = self._pending
-        if pending is not None:  # swap at the tick boundary: reference assignments only
+        if pending is not None:
             self._pending = None
-            safety.configure(
+            self.safety.configure(
                 pending.pset.safety,
                 pending.pset.controller.switch_ramp,
                 now=self._t_last,
@@ -342,12 +358,16 @@ class Loop:
             if pending.device_part is not None:
                 self.device.reconfigure(pending.device_part)
             self.bundle = pending
-        b = self.bundle
+        return self.bundle
+
+    def _take_commands(self, b: Bundle) -> bool:
+        """The control block's counters that moved since the last tick, to the safety layer;
+        True if an e-stop came (it wins: a reset or start in the same tick is dropped)."""
+        safety = self.safety
         ctl = self._ctl
         seen = self._seen
         estop = ctl[ESTOP] != seen[ESTOP]
         if estop:
-            # an e-stop wins: a reset or start that arrived in the same tick is dropped
             seen[ESTOP] = ctl[ESTOP]
             seen[RESET] = ctl[RESET]
             seen[START] = ctl[START]
@@ -369,21 +389,40 @@ class Loop:
         if ctl[HEARTBEAT] != seen[HEARTBEAT]:
             seen[HEARTBEAT] = ctl[HEARTBEAT]
             safety.heartbeat(self._t_last)
+        return estop
 
-        r = self.device.read()  # read
-        now = r.t
-        self._t_last = now
-        est = b.estimator.update(r)  # estimate
-        tau_meas_raw = r.transducer_v * self._kt
-        tau_meas = self.tfilter.update(tau_meas_raw)
-        tau = b.controller.update(est, tau_meas)  # control
+    def _read(self) -> DeviceReading:
+        """**read**: the device's sample of this tick; its time t is the loop's now."""
+        r = self.device.read()
+        self._t_last = r.t
+        return r
+
+    def _estimate(self, b: Bundle, r: DeviceReading) -> Estimate:
+        """**estimate**: θ̂, θ̂̇, θ̂̈ from the set's estimator; τ_meas = K_t·V raw
+        (``_tau_meas_raw``) and through the transducer's Kalman filter (``_tau_meas``), N·m."""
+        est = b.estimator.update(r)
+        raw = r.transducer_v * self._kt
+        self._tau_meas_raw = raw
+        self._tau_meas = self.tfilter.update(raw)
+        return est
+
+    def _control(self, b: Bundle, est: Estimate, r: DeviceReading) -> float:
+        """**control**: the mode's knob torque τ_cmd, N·m, through the passivity controller
+        when it is on (observing the encoder count and the raw transducer torque)."""
+        tau = b.controller.update(est, self._tau_meas)
         pc = b.passivity
         if pc is not None:
-            tau = pc.apply(tau, r.count, tau_meas_raw)
+            tau = pc.apply(tau, r.count, self._tau_meas_raw)
+        return tau
+
+    def _account_lateness(self, b: Bundle, late: float) -> None:
+        """Deadline misses (late > T/2, s) counted; ``loop.overrun_storm`` misses in a row, or
+        one stall that many periods long, trips the safety layer while it runs."""
         if late > 0.5 * self.period:  # deadline miss
             self.misses += 1
             self.ring.flat[MISSES] = self.misses
             self.consecutive_misses += 1
+            safety = self.safety
             state = safety.state
             storm = b.pset.loop.overrun_storm
             # a storm: that many misses in a row, or one stall as long as that many periods
@@ -397,7 +436,13 @@ class Loop:
         if late > self.max_lateness:
             self.max_lateness = late
             self.ring.flat[MAX_LATENESS] = late
-        out = safety.apply(now, tau, est.velocity, r)  # safety → write
+
+    def _safety_write(self, b: Bundle, tau: float, est: Estimate, r: DeviceReading, estop: bool) -> float:
+        """**safety → write**: the safety layer bounds τ and writes it; the torque written, N·m.
+        Its watchdog trips and this tick's e-stop (the time its zero reached the device) go
+        into the ring's header; the passivity controller is told what was written (τ_out)."""
+        safety = self.safety
+        out = safety.apply(self._t_last, tau, est.velocity, r)  # now: the read sample's t
         if safety.watchdog_tripped != self._watchdog_seen:  # an int compare a tick; rare store
             self._watchdog_seen = safety.watchdog_tripped
             self.ring.flat[WATCHDOG_TRIPS] = self._watchdog_seen
@@ -405,16 +450,30 @@ class Loop:
             self.estops += 1
             self.ring.flat[ESTOP_AT] = time.perf_counter()
             self.ring.flat[ESTOPS] = self.estops
+        pc = b.passivity
         if pc is not None:
             pc.written(out)  # the torque held until the next tick: the motor port's τ_out
+        return out
 
-        # telemetry: one row, stored element by element into the preallocated ring
+    def _record(
+        self,
+        b: Bundle,
+        late: float,
+        r: DeviceReading,
+        est: Estimate,
+        tau: float,
+        out: float,
+        t_start: float,
+    ) -> None:
+        """Telemetry: one row, stored element by element into the preallocated ring."""
+        safety = self.safety
+        pc = b.passivity
         ring = self.ring
         seq = ring.write_seq
         f = ring.flat
         s = ring.slot(seq)
         f[s + _I["seq"]] = seq
-        f[s + _I["t"]] = now
+        f[s + _I["t"]] = self._t_last  # the read sample's t
         f[s + _I["count"]] = r.count
         f[s + _I["edge_ticks"]] = r.edge_ticks
         f[s + _I["position"]] = est.position
@@ -424,8 +483,8 @@ class Loop:
         f[s + _I["tau_cmd"]] = tau
         f[s + _I["tau_out"]] = out
         f[s + _I["volts"]] = out / self.device.torque_per_volt
-        f[s + _I["tau_meas_raw"]] = tau_meas_raw
-        f[s + _I["tau_meas"]] = tau_meas
+        f[s + _I["tau_meas_raw"]] = self._tau_meas_raw
+        f[s + _I["tau_meas"]] = self._tau_meas
         f[s + _I["theta_ref"]] = b.controller.theta_ref
         f[s + _I["mode"]] = b.mode_code
         f[s + _I["safety_state"]] = safety.state

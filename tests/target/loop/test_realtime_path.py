@@ -43,6 +43,14 @@ BUILDS = frozenset(
 
 TICK_PATH: list[Callable[..., object]] = [
     Loop.tick,
+    Loop._swap_pending,
+    Loop._take_commands,
+    Loop._read,
+    Loop._estimate,
+    Loop._control,
+    Loop._account_lateness,
+    Loop._safety_write,
+    Loop._record,
     Device.read,
     Device.write_reference,
     Device.commit,
