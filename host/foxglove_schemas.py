@@ -19,7 +19,8 @@ One topic carries all channels, one message a tick: Foxglove's Plot panel plots 
 message at a message path such as ``/telemetry.position``, and every field of a tick then
 shares its time stamp. Each field's schema has its SI unit in ``unit`` and in its
 ``description`` (``"estimated knob angle [rad]"``); counts and codes (``seq``, ``count``,
-``mode``, ``safety_state``, ``fault``, ...) are ``integer``, the rest ``number``. JSON has no
+``mode``, ``safety_state``, ``fault``, ...) are ``integer``, the rest ``number`` (a count that
+is not a whole number, which the target never sends, is written as it is, not rounded). JSON has no
 NaN: a channel whose value is NaN in a tick ("none", e.g. ``theta_ref`` outside admittance, the
 truth channels on hardware), or ±inf, is left out of that tick's message, so no field is
 ``required`` (a reader takes a missing field for NaN).
@@ -194,7 +195,7 @@ def telemetry_messages(
         msg: dict[str, float | int] = {"seq": seq}
         for name, is_int, v in zip(names, ints, row, strict=True):
             if math.isfinite(v):  # JSON has neither NaN nor ±inf: such a value is left out
-                msg[name] = int(v) if is_int else v
+                msg[name] = int(v) if is_int and v.is_integer() else v  # never rounded
         t = row[t_index] if t_index >= 0 else math.nan
         out.append((seq, clock.log_time(t), json.dumps(msg, allow_nan=False).encode()))
     return out
