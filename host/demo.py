@@ -25,9 +25,7 @@ from __future__ import annotations
 import contextlib
 import math
 import queue
-import subprocess
 import sys
-import threading
 import time
 import webbrowser
 from collections.abc import Mapping
@@ -40,12 +38,11 @@ from hapticbox.common.errors import HapticBoxError
 from hapticbox.common.messages import CommandKind, Status, TelemetryBatch
 from hapticbox.common.netconfig import host_config
 from hapticbox.common.params import ParameterSet
+from hapticbox.common.telemetry import FAULT_TEXT, NAMES, Fault, SafetyState
 from hapticbox.host.client import HostClient
+from hapticbox.host.launch import TargetProcess, free_port, module_command
 from hapticbox.host.recording import Recorder, RunInfo, load
-from hapticbox.host.rig import free_port
 from hapticbox.host.zwidth import chatter
-from hapticbox.target.loop.telemetry import CHANNELS
-from hapticbox.target.safety.layer import FAULT_TEXT, Fault, SafetyState
 
 DEVICE_ID: Final = "demo"
 
@@ -139,25 +136,11 @@ class DemoResult:
         return all(r.stable for r in self.stability)
 
 
-def _read_until(stream: IO[str], marker: str, timeout: float, lines: list[str]) -> bool:
-    found = threading.Event()
-
-    def reader() -> None:
-        for line in stream:
-            lines.append(line)
-            if marker in line:
-                found.set()
-        found.set()
-
-    threading.Thread(target=reader, name="demo-target-out", daemon=True).start()
-    return found.wait(timeout) and any(marker in x for x in lines)
-
-
 def describe_faults(channels: Mapping[str, np.ndarray]) -> list[str]:
     """Each entry into FAULT or ESTOP (or change of reason there): state, reason and time, in order.
 
     ``channels`` needs ``t`` (s), ``safety_state`` and ``fault`` (the safety
-    layer's codes, :class:`~hapticbox.target.safety.layer.Fault`).
+    layer's codes, :class:`~hapticbox.common.telemetry.Fault`).
     """
     states = np.asarray(channels["safety_state"])
     codes = np.asarray(channels["fault"])
@@ -285,11 +268,8 @@ def run_demo(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    target = subprocess.Popen(
+    target = TargetProcess(
         [
-            sys.executable,
-            "-m",
-            "hapticbox.target.daemon",
             "--id",
             DEVICE_ID,
             "--listen",
@@ -297,20 +277,15 @@ def run_demo(
             "--device",
             f"{pset.device.name}:{pset.device.arg}" if pset.device.arg else pset.device.name,
         ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
+        command=module_command(),
+        name="the demo target",
     )
-    lines: list[str] = []
     client: HostClient | None = None
     view = None
     status: Status | None = None
     path = out / "demo.h5"
     try:
-        if target.stdout is None:  # pragma: no cover - PIPE was asked for
-            raise HapticBoxError("no output pipe from the demo target")
-        if not _read_until(target.stdout, "ready", 60.0, lines):
-            raise HapticBoxError("the demo target did not start:\n" + "".join(lines[-20:]))
+        target.wait_ready()
         print(f"demo: target {DEVICE_ID!r} running on {endpoint}", file=log, flush=True)
         client = HostClient(host_config(connect=[endpoint]))
         reply = client.deploy(DEVICE_ID, pset.to_toml())
@@ -330,7 +305,7 @@ def run_demo(
             revision=reply.revision or 0,
             zenoh_config=f'{{connect: {{endpoints: ["{endpoint}"]}}}}',
         )
-        with Recorder(path, CHANNELS, info) as rec:
+        with Recorder(path, NAMES, info) as rec:
             subs = [
                 client.subscribe_telemetry(DEVICE_ID, batches.put),
                 client.subscribe_status(DEVICE_ID, statuses.append),
@@ -367,13 +342,7 @@ def run_demo(
             view.close()
         if client is not None:
             client.close()
-        if target.poll() is None:
-            target.terminate()
-            try:
-                target.wait(20)
-            except subprocess.TimeoutExpired:
-                target.kill()
-                target.wait(5)
+        target.stop()
     from hapticbox.host.plots import plot_recording
 
     plots = plot_recording(path, out)

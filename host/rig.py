@@ -24,22 +24,15 @@ the watchdog then counts loop time, so disable it or heartbeat often).
 
 from __future__ import annotations
 
-import socket
 from types import TracebackType
 
 from hapticbox.common.errors import ParameterError
 from hapticbox.common.netconfig import host_config, target_config
 from hapticbox.common.params import ParameterSet
 from hapticbox.host.client import HostClient
+from hapticbox.host.launch import free_port as free_port
 from hapticbox.target.net.node import TargetNode
 from hapticbox.target.service import TargetDaemon
-
-
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class Rig:

@@ -39,11 +39,9 @@ import multiprocessing.connection
 import os
 import platform
 import queue
-import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -54,6 +52,8 @@ import numpy as np
 import numpy.typing as npt
 from hapticbox.common.errors import LoopBenchError
 from hapticbox.common.params import ParameterSet
+from hapticbox.common.telemetry import INDEX, SafetyState
+from hapticbox.host.launch import READY_TIMEOUT, TargetProcess, free_port
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -284,12 +284,6 @@ class LoopBench:
 
 
 # --------------------------------------------------------------------------- running: helpers
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def bench_params(rate: float, device: str | None = None) -> ParameterSet:
     """The default set at ``rate`` Hz, watchdog on, the operator moving the knob (``regions``),
     on ``device`` (``NAME[:ARG]``, default the simulator)."""
@@ -306,54 +300,24 @@ def _say(progress: TextIO | None, text: str) -> None:
         print(text, file=progress, flush=True)
 
 
-def _hbox_target() -> list[str]:
-    exe = Path(sys.executable).parent / "hbox-target"
-    if exe.exists():
-        return [str(exe)]
-    return [sys.executable, "-m", "hapticbox.target.daemon"]
+def _reports_clock(line: str) -> bool:
+    """A line of hbox-target's start report that says how its clock was set up."""
+    return "scheduler:" in line or "virtual clock" in line
 
 
-class _TargetProcess:
-    """``hbox-target`` as a child: started, its output collected on a thread, stopped by SIGTERM."""
+class _TargetProcess(TargetProcess):
+    """``hbox-target`` as a child (:class:`~hapticbox.host.launch.TargetProcess`), with its clock report."""
 
     def __init__(self, device_id: str, endpoint: str, params_file: Path, clock: str) -> None:
-        self.lines: list[str] = []
-        self._ready = threading.Event()
-        self._reported = threading.Event()
-        self.proc = subprocess.Popen(
-            [
-                *_hbox_target(),
-                "--id",
-                device_id,
-                "--listen",
-                endpoint,
-                "--set",
-                str(params_file),
-                "--clock",
-                clock,
-            ],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
+        super().__init__(
+            ["--id", device_id, "--listen", endpoint, "--set", str(params_file), "--clock", clock],
+            error=LoopBenchError,
         )
-        self._reader = threading.Thread(target=self._read, name="hbox-bench-target-out", daemon=True)
-        self._reader.start()
 
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip("\n"))
-            if "ready" in line:
-                self._ready.set()
-            if "scheduler:" in line or "virtual clock" in line:
-                self._reported.set()
-        self._ready.set()
-        self._reported.set()
-
-    def wait_ready(self, timeout: float = 60.0) -> None:
-        if not self._ready.wait(timeout) or self.proc.poll() is not None:
-            raise LoopBenchError("hbox-target did not start:\n" + "\n".join(self.lines[-20:]))
-        self._reported.wait(5.0)
+    def wait_ready(self, timeout: float = READY_TIMEOUT) -> None:
+        """Ready (see :meth:`TargetProcess.wait_ready`), then up to 5 s for its clock report."""
+        super().wait_ready(timeout)
+        self.wait_for(_reports_clock, 5.0)
 
     @property
     def clock_report(self) -> list[str]:
@@ -365,17 +329,6 @@ class _TargetProcess:
             ) or "virtual clock" in line:
                 out.append(rest)
         return out
-
-    def stop(self, timeout: float = 20.0) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-        try:
-            self.proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait(5.0)
-        self._reader.join(5.0)
-        return int(self.proc.returncode)
 
 
 def _status(client: Any, target: str, timeout: float = 3.0) -> Any:
@@ -519,8 +472,6 @@ def run_target_phase(
         extra["recording"] = {"file": None, "samples": len(seq), "lost": lost, "gaps": gaps, "complete": True}
     if len(late) == 0:
         raise LoopBenchError("no telemetry arrived from the target")
-    from hapticbox.target.safety.layer import SafetyState
-
     if len(states):
         extra["running_fraction"] = float(np.mean(states == float(SafetyState.RUNNING)))
     return Phase(
@@ -549,7 +500,6 @@ def run_loop_phase(
 ) -> Phase:
     """The same loop process, no daemon, no Zenoh, no publishing, no recorder: the bench drains the ring."""
     from hapticbox.target.loop.process import LoopProcess
-    from hapticbox.target.loop.telemetry import INDEX
 
     pset = bench_params(rate, device)
     n = round(seconds * rate)
