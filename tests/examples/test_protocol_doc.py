@@ -16,9 +16,7 @@ from typing import Any
 import pytest
 from hapticbox.common import keys, messages
 from hapticbox.common.messages import CommandKind, EventKind, LoopStats, Message
-from hapticbox.target.loop.loop import MODE_CODES
-from hapticbox.target.loop.telemetry import CHANNELS
-from hapticbox.target.safety.layer import Fault, SafetyState
+from hapticbox.common.telemetry import MODE_CODES, NAMES, UNITS, Fault, SafetyState
 from hbox_protocol_doc import code, number, tables
 
 TABLES = tables()
@@ -153,7 +151,12 @@ def test_constants() -> None:
 
 def test_telemetry_channels_in_order() -> None:
     documented = [(int(r["#"]), code(r["channel"])) for r in TABLES["telemetry channels"]]
-    assert documented == list(enumerate(CHANNELS))
+    assert documented == list(enumerate(NAMES))
+
+
+def test_telemetry_units() -> None:
+    documented = {code(r["channel"]): r["unit"] for r in TABLES["telemetry channels"]}
+    assert documented == UNITS
 
 
 def test_mode_codes() -> None:
