@@ -23,9 +23,11 @@ from typing import Any
 import pytest
 from hapticbox.common.params import ParameterSet
 from hapticbox.common.telemetry import CHANNELS, NAMES
+from hapticbox.host import foxglove_layout
 from hapticbox.host.cli.foxglove import is_loopback
 from hapticbox.host.cli.main import main
 from hapticbox.host.foxglove import REFUSED_STATUS_ID, FoxgloveBridge, parameter_fields
+from hapticbox.host.foxglove_schemas import TELEMETRY_SCHEMA
 from hapticbox.host.rig import Rig
 from hbox_test_io import read_line_with
 from tornado.httpclient import HTTPRequest
@@ -351,3 +353,42 @@ def test_hbox_foxglove_serves_until_interrupted(rig: Rig) -> None:
             proc.communicate()
     assert proc.returncode == 0, out
     assert "Foxglove server stopped" in out
+
+
+def _leaves(node: Any) -> list[str]:
+    return [node] if isinstance(node, str) else _leaves(node["first"]) + _leaves(node["second"])
+
+
+def test_the_layout_file_is_current_and_shows_what_the_bridge_serves() -> None:
+    path = REPO / "deploy" / "foxglove" / "hapticbox-layout.json"
+    assert path.read_text(encoding="utf-8") == foxglove_layout.text(), (
+        "regenerate: python -m hapticbox.host.foxglove_layout deploy/foxglove/hapticbox-layout.json"
+    )
+    data = json.loads(path.read_text(encoding="utf-8"))
+    config = data["configById"]
+    assert sorted(_leaves(data["layout"])) == sorted(config)  # every panel placed, none missing
+    plotted = set()
+    for pid, panel in config.items():
+        if pid.startswith("Plot!"):
+            for series in panel["paths"]:
+                topic, _, field = series["value"].partition(".")
+                assert topic == "/telemetry"
+                assert field in TELEMETRY_SCHEMA["properties"], series["value"]
+                plotted.add(field)
+        elif pid.startswith("RawMessages!"):
+            assert panel["topicPath"] in TOPICS
+    assert {"position", "velocity", "tau_out", "body", "lateness"} <= plotted  # body: the TET
+    assert any(pid.startswith("Parameters!") for pid in config)
+
+
+def test_the_foxglove_and_mcap_modules_need_none_of_the_target() -> None:
+    code = (
+        "import sys\n"
+        "import hapticbox.host.foxglove, hapticbox.host.mcap_export, hapticbox.host.foxglove_layout\n"
+        "import hapticbox.host.cli.foxglove\n"
+        "print(sorted(m for m in sys.modules if m.startswith('hapticbox.target')))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
+    )
+    assert out.stdout.strip() == "[]"
