@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
 import queue
 import signal
 import sys
 import threading
 import time
+import tomllib
 from collections.abc import Callable
 
 from hapticbox.common.errors import HapticBoxError, ParameterError, RequestTimeoutError
@@ -20,14 +23,17 @@ from hapticbox.host.client import HostClient
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("list", help="list the targets on the Zenoh network")
     add_network_options(p, target="none")
+    _add_json(p, "a JSON array of target ids")
     p.set_defaults(func=run_list)
 
     p = sub.add_parser("status", help="a target's state, parameter revision and loop statistics")
     add_network_options(p)
+    _add_json(p, "the status message as JSON (SI units: s)")
     p.set_defaults(func=run_status)
 
     p = sub.add_parser("params", help="print the target's active parameter set as TOML")
     add_network_options(p)
+    _add_json(p, "JSON: revision, hash, the TOML text and the set as a table")
     p.set_defaults(func=run_params)
 
     p = sub.add_parser("deploy", help="validate a parameter set (TOML) and deploy it to a target")
@@ -69,6 +75,21 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         p.set_defaults(func=run_command, kind=CommandKind(name))
 
 
+def _add_json(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--json", action="store_true", help=f"print {what}, for scripts")
+
+
+def _print_json(value: object) -> None:
+    print(json.dumps(value, indent=2, ensure_ascii=False, allow_nan=False))
+
+
+def status_dict(s: Status) -> dict[str, object]:
+    """A status as plain JSON values (the message's own field names; times in s)."""
+    d = dataclasses.asdict(s)
+    d["faults"] = list(s.faults)
+    return d
+
+
 def _add_force(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--force",
@@ -80,6 +101,9 @@ def _add_force(p: argparse.ArgumentParser) -> None:
 def run_list(args: argparse.Namespace) -> int:
     with client(args) as c:
         found = c.list_targets(timeout=min(args.timeout, 2.0))
+    if getattr(args, "json", False):
+        _print_json(list(found))
+        return 0 if found else 1
     if not found:
         print("no target found on the zenoh network", file=sys.stderr)
         return 1
@@ -120,13 +144,22 @@ def _one_status(c: HostClient, target: str, timeout: float) -> Status:
 def run_status(args: argparse.Namespace) -> int:
     with client(args) as c:
         target = target_of(c, args)
-        print(format_status(_one_status(c, target, args.timeout)))
+        s = _one_status(c, target, args.timeout)
+    if args.json:
+        _print_json(status_dict(s))
+    else:
+        print(format_status(s))
     return 0
 
 
 def run_params(args: argparse.Namespace) -> int:
     with client(args) as c:
         msg = c.get_params(target_of(c, args))
+    if args.json:
+        _print_json(
+            {"revision": msg.revision, "hash": msg.hash, "toml": msg.toml, "params": tomllib.loads(msg.toml)}
+        )
+        return 0
     print(f"# revision {msg.revision}, hash {msg.hash}")
     print(msg.toml, end="" if msg.toml.endswith("\n") else "\n")
     return 0

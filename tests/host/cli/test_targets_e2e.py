@@ -7,6 +7,7 @@ reply, a status).
 
 from __future__ import annotations
 
+import json
 import signal
 import socket
 import subprocess
@@ -17,6 +18,7 @@ from pathlib import Path
 
 import pytest
 from hapticbox.common.netconfig import host_config
+from hapticbox.common.params import ParameterSet
 from hapticbox.host.cli.main import main
 from hapticbox.host.client import HostClient
 from hapticbox.host.recording import load
@@ -87,6 +89,24 @@ def test_list_status_params(target: str, capsys: pytest.CaptureFixture[str]) -> 
     code, out, _ = hbox(capsys, target, "params", "e2e")
     assert code == 0
     assert 'name = "thesis-disk-impedance"' in out
+
+
+def test_list_status_params_as_json(target: str, capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _ = hbox(capsys, target, "list", "--json")
+    assert code == 0
+    assert json.loads(out) == ["e2e"]
+    code, out, _ = hbox(capsys, target, "status", "--json")
+    assert code == 0
+    status = json.loads(out)
+    assert (status["device_id"], status["state"], status["revision"]) == ("e2e", "idle", 1)
+    assert status["loop"]["ticks"] >= 0
+    assert isinstance(status["faults"], list)
+    code, out, _ = hbox(capsys, target, "params", "--json")
+    assert code == 0
+    params = json.loads(out)
+    assert params["revision"] == 1
+    assert params["params"]["name"] == "thesis-disk-impedance"
+    assert ParameterSet.from_toml(params["toml"]).hash == params["hash"]
 
 
 def test_unknown_target_is_named(target: str, capsys: pytest.CaptureFixture[str]) -> None:
