@@ -65,7 +65,7 @@ import stat
 import tomllib
 import types
 import typing
-from collections.abc import Callable, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path, PurePosixPath, PureWindowsPath
@@ -102,25 +102,43 @@ def mode_catalogue() -> ModeCatalogue:
     return cast(ModeCatalogue, importlib.import_module(MODE_REGISTRY).CATALOGUE)
 
 
-def _mode_names() -> tuple[str, ...]:
-    return mode_catalogue().names()
+class RegistryNames(Sequence[str]):
+    """The names of a name-keyed table that lives in ``hapticbox.target``, read from it when
+    first asked (iterated, tested with ``in``, indexed), never when this module is imported.
+
+    ``module`` holds a function ``attr() -> tuple[str, ...]``: the one table is the
+    target's (the implementations are there); this is only a view of its keys."""
+
+    def __init__(self, module: str, attr: str) -> None:
+        self._module = module
+        self._attr = attr
+
+    def _names(self) -> tuple[str, ...]:
+        names: tuple[str, ...] = getattr(importlib.import_module(self._module), self._attr)()
+        return names
+
+    def __getitem__(self, i: int) -> str:  # type: ignore[override]
+        return self._names()[i]
+
+    def __len__(self) -> int:
+        return len(self._names())
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._names())
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._names()
+
+    def __repr__(self) -> str:
+        return f"RegistryNames({self._module}.{self._attr}: {', '.join(self._names())})"
 
 
-#: The virtual environments.
-ENVIRONMENTS = ("disk", "rack", "wall")
-#: The simulated operator's scripts (see :mod:`hapticbox.target.device.operator`).
-OPERATOR_SCRIPTS = (
-    "hold",
-    "slow-sweep",
-    "fast-sweep",
-    "flick-release",
-    "release",
-    "low-velocity",
-    "high-velocity",
-    "regions",
-    "demo",
-    "csv",
-)
+#: The controller modes (thesis ch. 4 and 6.4, and any installed package's): the mode registry's names.
+CONTROLLER_MODES: Final = RegistryNames(MODE_REGISTRY, "names")
+#: The virtual environments: :data:`hapticbox.target.control.environment.KINDS`' names.
+ENVIRONMENTS: Final = RegistryNames("hapticbox.target.control.environment", "kind_names")
+#: The simulated operator's scripts: :data:`hapticbox.target.device.operator.SCRIPTS`' names.
+OPERATOR_SCRIPTS: Final = RegistryNames("hapticbox.target.device.operator", "script_names")
 #: The most rows a simulated operator's table (``sim.operator.rows``) may have: 10 s of a
 #: 1 kHz recording, or hours of breakpoints; written out, it fits a deploy message.
 MAX_OPERATOR_ROWS: Final = 10_000
@@ -140,13 +158,13 @@ def _f(
     gt: float | None = None,
     le: float | None = None,
     lt: float | None = None,
-    choices: tuple[str, ...] | Callable[[], tuple[str, ...]] | None = None,
+    choices: Sequence[str] | None = None,
     source: str = "",
     max_items: int | None = None,
 ) -> Any:
     """A field with its rule, unit and source, kept in dataclass metadata (``max_items``: an
-    array's longest length; ``choices`` may be a callable, asked when a value is checked:
-    a registry's names)."""
+    array's longest length; ``choices`` may be a :class:`RegistryNames`, read when a value is
+    checked)."""
     meta = {"unit": unit, "doc": doc, "ge": ge, "gt": gt, "le": le, "lt": lt, "choices": choices}
     meta["source"] = source
     meta["max_items"] = max_items
@@ -180,7 +198,7 @@ class LoopParams:
 class ControllerParams:
     """How the virtual environment is rendered."""
 
-    mode: str = _f("impedance", "", "the control mode (its registry lists them)", choices=_mode_names)
+    mode: str = _f("impedance", "", "the control mode (its registry lists them)", choices=CONTROLLER_MODES)
     kp_force: float = _f(
         -0.2,
         "1",
@@ -206,7 +224,7 @@ class ControllerParams:
 class EnvironmentParams:
     """The virtual environment (thesis eq. 6.11 and fig. 6.15)."""
 
-    kind: str = _f("disk", "", "disk | rack | wall", choices=ENVIRONMENTS)
+    kind: str = _f("disk", "", "the virtual environment (its table lists them)", choices=ENVIRONMENTS)
     inertia: float = _f(0.0, "N·m·s²/rad", "I, the virtual disk's inertia", ge=0.0, le=1.0)
     damping: float = _f(0.0, "N·m·s/rad", "b, damping to ground", ge=0.0, le=100.0)
     stiffness: float = _f(0.0, "N·m/rad", "k, spring to ground", ge=0.0, le=10000.0)
@@ -498,7 +516,7 @@ def _rule_text(meta: Mapping[str, Any]) -> str:
 def _choices(meta: Mapping[str, Any]) -> tuple[str, ...] | None:
     """A field's allowed strings: fixed, or asked of a registry now."""
     choices = meta.get("choices")
-    return choices() if callable(choices) else choices
+    return tuple(choices) if choices is not None else None
 
 
 def _in_range(value: float, meta: Mapping[str, Any]) -> bool:

@@ -12,12 +12,19 @@
   τ_ref is 0 (``s·τ_ref ≥ 0``).
 
 Units: θ rad, θ̇ rad/s, θ̈ rad/s², τ N·m, I N·m·s²/rad, b N·m·s/rad, k N·m/rad.
+
+The kinds are one name-keyed table, :data:`KINDS` (name, one line, how a set's
+``[environment]`` builds it); ``environment.kind`` is validated against its names
+(:data:`hapticbox.common.params.ENVIRONMENTS` is a view of them).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import Final
 
+from hapticbox.common.errors import ParameterError
 from hapticbox.common.params import EnvironmentParams
 
 
@@ -48,13 +55,49 @@ class Environment:
         return inertial + self.b * omega + self.k * (theta - self.rest)
 
 
+@dataclass(frozen=True)
+class Kind:
+    """One kind of virtual environment, as :data:`KINDS` lists it."""
+
+    name: str
+    description: str
+    build: Callable[[EnvironmentParams], Environment]
+
+
+def _disk(p: EnvironmentParams) -> Environment:
+    return Environment("disk", p.inertia, p.damping, p.stiffness, p.rest_angle)
+
+
+def _rack(p: EnvironmentParams) -> Environment:
+    r2 = p.pinion_radius**2  # x = r·θ: I = m·r², b = c·r², k = K·r²
+    return Environment("rack", p.mass * r2, p.linear_damping * r2, p.linear_stiffness * r2, 0.0)
+
+
+def _wall(p: EnvironmentParams) -> Environment:
+    return Environment(
+        "wall", 0.0, p.damping, p.stiffness, p.wall_angle, 1.0 if p.wall_side == "above" else -1.0
+    )
+
+
+#: every kind by name: the one table
+KINDS: Final[Mapping[str, Kind]] = {
+    k.name: k
+    for k in (
+        Kind("disk", "a disk of inertia I on a spring k and a damper b to ground (eq. 6.11)", _disk),
+        Kind("rack", "a mass on a rack driven by a pinion of radius r, sprung to a wall (fig. 6.15)", _rack),
+        Kind("wall", "a one-sided wall at wall_angle: stiffness k and damping b inside it", _wall),
+    )
+}
+
+
+def kind_names() -> tuple[str, ...]:
+    """The kinds' names, in table order."""
+    return tuple(KINDS)
+
+
 def from_params(p: EnvironmentParams) -> Environment:
     """The environment a parameter set describes."""
-    if p.kind == "rack":
-        r2 = p.pinion_radius**2
-        return Environment("rack", p.mass * r2, p.linear_damping * r2, p.linear_stiffness * r2, 0.0)
-    if p.kind == "wall":
-        return Environment(
-            "wall", 0.0, p.damping, p.stiffness, p.wall_angle, 1.0 if p.wall_side == "above" else -1.0
-        )
-    return Environment("disk", p.inertia, p.damping, p.stiffness, p.rest_angle)
+    kind = KINDS.get(p.kind)
+    if kind is None:
+        raise ParameterError([("environment.kind", f"{p.kind!r} is not one of {', '.join(KINDS)}")])
+    return kind.build(p)

@@ -31,6 +31,10 @@ csv            a user table, ``sim.operator.rows``: t (s), theta (rad) and optio
                grasped, interpolated linearly; held at its last row
 =============  =================================================================
 
+The scripts are one name-keyed table, :data:`SCRIPTS` (name, one line, how it is
+built); ``sim.operator.script`` is validated against its names
+(:data:`hapticbox.common.params.OPERATOR_SCRIPTS` is a view of them).
+
 The ``csv`` script opens no file: the table is in the set
 (:class:`~hapticbox.common.params.OperatorRows`, at most
 :data:`~hapticbox.common.params.MAX_OPERATOR_ROWS` rows). A CSV file the user
@@ -44,7 +48,9 @@ from __future__ import annotations
 
 import bisect
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Final
 
 from hapticbox.common.errors import ParameterError
 from hapticbox.common.params import MAX_OPERATOR_ROWS, OperatorRows
@@ -163,29 +169,52 @@ class _TableScript:
         return self.theta[i] + slope * (t - self.t[i]), slope, self.grasped[i]
 
 
-_SCRIPTS: dict[str, Callable[[float], Intent]] = {
-    "hold": lambda t: (0.0, 0.0, True),
-    "release": lambda t: (0.0, 0.0, False),
-    "slow-sweep": _sweep(0.15, 0.2),
-    "fast-sweep": _sweep(1.0, 1.5),
-    "low-velocity": _eased_sine(0.3, 0.1),
-    "high-velocity": _eased_sine(8.0, 1.0),
-    "flick-release": _flick,
-    "regions": _regions,
-    "demo": _demo,
+@dataclass(frozen=True)
+class Script:
+    """One operator script, as :data:`SCRIPTS` lists it: ``build(rows)`` gives θ_i(t)."""
+
+    name: str
+    description: str
+    build: Callable[[OperatorRows | None], Callable[[float], Intent]]
+
+
+def _fixed(fn: Callable[[float], Intent]) -> Callable[[OperatorRows | None], Callable[[float], Intent]]:
+    return lambda _rows: fn
+
+
+#: every script by name: the one table (order: as listed by ``hbox trace --help``)
+SCRIPTS: Final[Mapping[str, Script]] = {
+    s.name: s
+    for s in (
+        Script("hold", "grasped at θ_i = 0", _fixed(lambda t: (0.0, 0.0, True))),
+        Script("slow-sweep", "θ_i = A(1 − cos 2πft), A = 0.15 rad, f = 0.2 Hz", _fixed(_sweep(0.15, 0.2))),
+        Script("fast-sweep", "θ_i = A(1 − cos 2πft), A = 1.0 rad, f = 1.5 Hz", _fixed(_sweep(1.0, 1.5))),
+        Script("flick-release", "hold, ease back, flick and let go at ≈ 10 rad/s", _fixed(_flick)),
+        Script("release", "never grasped: the knob is free", _fixed(lambda t: (0.0, 0.0, False))),
+        Script("low-velocity", "sine of peak 0.3 rad/s at 0.1 Hz, eased in", _fixed(_eased_sine(0.3, 0.1))),
+        Script("high-velocity", "sine of peak 8 rad/s at 1 Hz, eased in", _fixed(_eased_sine(8.0, 1.0))),
+        Script(
+            "regions", "the estimator bench's profile: standstill, low and high velocity", _fixed(_regions)
+        ),
+        Script("demo", "hbox demo's 5 s cycles: turn, flick, let go, grasp again", _fixed(_demo)),
+        Script("csv", "a user table, sim.operator.rows (t, theta, grasped)", _TableScript),
+    )
 }
+
+
+def script_names() -> tuple[str, ...]:
+    """The scripts' names, in table order."""
+    return tuple(SCRIPTS)
 
 
 class OperatorScript:
     """θ_i(t), ω_i(t) and grasp state of a named script, scaled by ``scale``."""
 
     def __init__(self, name: str, scale: float = 1.0, rows: OperatorRows | None = None) -> None:
-        if name == "csv":
-            self._fn: Callable[[float], Intent] = _TableScript(rows)
-        elif name in _SCRIPTS:
-            self._fn = _SCRIPTS[name]
-        else:
-            raise ParameterError([("sim.operator.script", f"{name!r} is not a known script")])
+        script = SCRIPTS.get(name)
+        if script is None:
+            raise ParameterError([("sim.operator.script", f"{name!r} is not one of {', '.join(SCRIPTS)}")])
+        self._fn: Callable[[float], Intent] = script.build(rows)
         self.name = name
         self.scale = scale
 

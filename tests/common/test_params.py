@@ -417,3 +417,43 @@ def test_describe_lists_the_rows() -> None:
     rows = {r[0]: r for r in describe()}
     assert rows["sim.operator.rows.t"][1] == "[]"
     assert f"at most {MAX_OPERATOR_ROWS}" in rows["sim.operator.rows.theta"][3]
+
+
+def test_common_imports_nothing_of_the_target() -> None:
+    """common/ is the host's and the wire's: importing it pulls in no hapticbox.target module (the
+    mode, script and environment tables are consulted when a set is first validated)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, pkgutil, importlib, hapticbox.common as c\n"
+        "for m in pkgutil.iter_modules(c.__path__):\n"
+        "    importlib.import_module('hapticbox.common.' + m.name)\n"
+        "print(sorted(n for n in sys.modules if n.startswith('hapticbox.target')))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+
+
+def test_names_come_from_the_one_table_of_each_kind() -> None:
+    from hapticbox.common import params
+    from hapticbox.target.control import environment, registry
+    from hapticbox.target.device import operator
+
+    assert tuple(params.OPERATOR_SCRIPTS) == tuple(operator.SCRIPTS) == operator.script_names()
+    assert tuple(params.ENVIRONMENTS) == tuple(environment.KINDS)
+    assert tuple(params.CONTROLLER_MODES) == registry.names()
+    assert "csv" in params.OPERATOR_SCRIPTS
+    assert "wave" not in params.OPERATOR_SCRIPTS
+    for name in operator.SCRIPTS:  # every listed script builds (csv from rows) and gives θ_i(0)
+        rows = params.OperatorRows(t=(0.0, 1.0), theta=(0.0, 0.5))
+        assert len(operator.OperatorScript(name, rows=rows)(0.0)) == 3
+    for kind in environment.KINDS:
+        env = environment.from_params(
+            ParameterSet.default().with_values({"environment.kind": kind}).environment
+        )
+        assert env.kind == kind
+    with pytest.raises(ParameterError, match=r"sim.operator.script: 'wave' is not one of hold, slow-sweep, "):
+        ParameterSet.default().with_values({"sim.operator.script": "wave"})
+    with pytest.raises(ParameterError, match=r"environment.kind: 'cube' is not one of disk, rack, wall"):
+        ParameterSet.default().with_values({"environment.kind": "cube"})

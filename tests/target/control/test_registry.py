@@ -63,7 +63,8 @@ def test_the_built_ins_declare_their_names_codes_and_capabilities() -> None:
     assert list(found)[:3] == ["impedance", "impedance-ff", "admittance"]
     assert {n: found[n].code for n in MODE_CODES} == dict(MODE_CODES)
     assert registry.batch_names()[:3] == ("impedance", "impedance-ff", "admittance")
-    assert not modes.Admittance.uses_acceleration and modes.OpenLoopImpedance.uses_acceleration
+    assert not modes.Admittance.uses_acceleration
+    assert modes.OpenLoopImpedance.uses_acceleration
     with pytest.raises(TypeError, match="abstract"):
         modes.Controller(environment.Environment("disk", 0.0, 0.0, 1.0, 0.0), 1e-3)  # type: ignore[abstract]
 
@@ -77,7 +78,8 @@ def test_register_refuses_an_incomplete_or_clashing_mode(toy: type[Toy]) -> None
         registry.register(type("Other", (Toy,), {"name": "other", "code": 1}))
     with pytest.raises(RegistryError, match="does not implement update"):
         registry.register(type("Half", (modes.Controller,), {"name": "half", "description": "x", "code": 41}))
-    assert "other" not in registry.names() and "half" not in registry.names()
+    assert "other" not in registry.names()
+    assert "half" not in registry.names()
 
 
 def test_validation_takes_the_mode_and_its_settings_from_the_registry(toy: type[Toy]) -> None:

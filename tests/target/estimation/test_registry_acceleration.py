@@ -21,7 +21,8 @@ def _variants() -> Iterator[tuple[str, dict[str, SettingValue]]]:
             if s.name == "impl":
                 continue  # the filterpy reference is checked against the fast path elsewhere
             if s.kind == "int" and s.name == "order":
-                assert s.minimum is not None and s.maximum is not None
+                assert s.minimum is not None
+                assert s.maximum is not None
                 for v in range(int(s.minimum), int(s.maximum) + 1):
                     yield info.name, {s.name: v}
             elif s.kind == "str":
@@ -62,8 +63,10 @@ def test_the_declaration_matches_what_the_estimator_does(
 
 def test_every_estimator_declares_it_in_its_listing() -> None:
     texts = {i.name: i.acceleration for i in registry.available()}
-    assert texts["kf_ca"] == "yes" and texts["kf_cv"] == "no"
-    assert texts["bde"] == "when order >= 2" and texts["kf_edge"] == "when model = 'ca'"
+    assert texts["kf_ca"] == "yes"
+    assert texts["kf_cv"] == "no"
+    assert texts["bde"] == "when order >= 2"
+    assert texts["kf_edge"] == "when model = 'ca'"
     assert not registry.gives_acceleration("no-such-estimator")
 
 
@@ -72,4 +75,5 @@ def test_hbox_estimators_says_it(capsys: pytest.CaptureFixture[str]) -> None:
 
     assert main(["estimators"]) == 0
     out = capsys.readouterr().out
-    assert "\nbde: " in out and "[gives acceleration: when order >= 2]" in out
+    assert "\nbde: " in out
+    assert "[gives acceleration: when order >= 2]" in out
