@@ -15,7 +15,7 @@ bit-identical to :class:`~hapticbox.target.estimation.kalman.KinematicKalman`'s.
 * ``lpp``: lines per period, (c_k − c_{k−1})·Δ/(t_k − t_{k−1}), no acceleration.
 
 :class:`BatchTransducerFilter` is :class:`~hapticbox.target.estimation.transducer.TransducerFilter`
-(scalar random-walk KF, thesis Q = 0.0005, R = 0.1) with the same shared-P argument.
+(scalar random-walk KF, thesis Q = 0.0005, R = 0.1) itself, on arrays, by the same shared-P argument.
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ from hapticbox.target.estimation import registry
 from hapticbox.target.estimation.base import EncoderSpec, SettingValue
 from hapticbox.target.estimation.kalman import KinematicKalman
 from hapticbox.target.estimation.kalman_fast import PlainCore
+from hapticbox.target.estimation.transducer import TransducerFilter
 
 Array = npt.NDArray[np.float64]
 
@@ -161,27 +162,15 @@ def make(
     )
 
 
-class BatchTransducerFilter:
-    """The transducer's scalar Kalman filter (thesis Q = 0.0005, R = 0.1, H = 1) on (G,) arrays."""
+class BatchTransducerFilter(TransducerFilter):
+    """The transducer's scalar Kalman filter (thesis Q = 0.0005, R = 0.1, H = 1) for ``n`` points:
+    :class:`~hapticbox.target.estimation.transducer.TransducerFilter` itself, fed (G,) arrays
+    (one scalar P serves every point: see its module doc)."""
+
+    __slots__ = ("n",)
 
     def __init__(
         self, n: int, q: float = C.TRANSDUCER_KF_Q, r: float = C.TRANSDUCER_KF_R, h: float = 1.0
     ) -> None:
+        super().__init__(q, r, h)
         self.n = n
-        self.Q, self.R, self.H = float(q), float(r), float(h)
-        self.x: Array | None = None
-        self.P = math.nan
-        self.gain = math.nan
-
-    def update(self, value: Array) -> Array:
-        if self.x is None:
-            self.x = value / self.H
-            self.P = self.R / (self.H * self.H)
-            return self.x
-        p = self.P + self.Q
-        h = self.H
-        k = p * h / (h * p * h + self.R)
-        self.x = self.x + k * (value - h * self.x)
-        self.P = (1.0 - k * h) * p
-        self.gain = k
-        return self.x

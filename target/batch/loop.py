@@ -10,22 +10,28 @@ on its first tick and never stopped, for G points at once:
   as after ``SafetyLayer.start``;
 * **estimate**: :mod:`hapticbox.target.batch.estimators` (the motion
   estimator and the transducer's Kalman filter on K_t·V);
-* **control**: the modes of :mod:`hapticbox.target.control.modes` on arrays —
+* **control**: the set's mode, by its registry entry
+  (:mod:`hapticbox.target.control.registry`), through the same law functions
+  the sequential modes call (:mod:`hapticbox.target.control.laws`), on arrays —
   open-loop impedance ``−τ_ref``, force feedback ``−(τ_ref + K_p(τ_ref −
   τ_meas))``, admittance (exact ZOH discretisation of I·θ̈_r + b·θ̇_r +
-  k·θ_r = τ_meas per point, then PD) — rendering a disk (``rack`` is mapped
-  to its disk, I = m·r², b = c·r², k = K·r²; the one-sided wall is refused);
+  k·θ_r = τ_meas per point, its order chosen per point, then PD) — rendering a
+  disk (``rack`` is mapped to its disk, I = m·r², b = c·r², k = K·r²; the
+  one-sided wall is refused). A mode without a batch version (:data:`BATCH_LAWS`,
+  and the mode's declared ``batch``) is refused by name: never another mode's law;
 * **passivity**: :class:`~hapticbox.target.control.passivity.PassivityController`
-  on arrays, if the set enables it (either port: the count increment and the raw
-  transducer torque, the motor port with the torque written on the previous tick);
-* **safety → write**: as :class:`~hapticbox.target.safety.layer.SafetyLayer`
-  in RUNNING: a velocity estimate above the limit (or NaN) or a non-finite
-  torque trips the point (latched: zero torque from that tick, enable off);
-  otherwise the torque is saturated at min(torque limit, device maximum) and
-  written as ``τ/(N·m per V)``, clipped to the reference range; during the
-  first ``controller.switch_ramp`` the torque moves at most at the soft start's
-  rate, and an admittance reference starts at the knob, as after a START. The
-  host watchdog, stops, deploys and e-stops do not exist in a batch.
+  itself, with arrays in place of floats, if the set enables it (either port: the
+  count increment and the raw transducer torque, the motor port with the torque
+  written on the previous tick);
+* **safety → write**: :mod:`hapticbox.target.safety.limits`, the functions
+  :class:`~hapticbox.target.safety.layer.SafetyLayer` calls in RUNNING: a velocity
+  estimate above the limit (or NaN) or a non-finite torque trips the point
+  (latched: zero torque from that tick, enable off); otherwise the torque is
+  saturated at min(torque limit, device maximum) and written as ``τ/(N·m per V)``,
+  clipped to the reference range; during the first ``controller.switch_ramp`` the
+  torque moves at most at the soft start's rate, and an admittance reference starts
+  at the knob, as after a START. The host watchdog, stops, deploys and e-stops do
+  not exist in a batch.
 
 The grid's arrays (``inertia``, ``damping``, ``stiffness`` and the hand's
 ``hand_inertia``, ``grasp_damping``, ``grasp_stiffness``) override the set's
@@ -38,6 +44,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from typing import Any, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -46,7 +53,10 @@ from hapticbox.common.params import ParameterSet
 from hapticbox.target.batch import estimators as best
 from hapticbox.target.batch.plant import Array, BatchPlant, Script
 from hapticbox.target.control import environment as envmod
+from hapticbox.target.control import laws, modes, registry
+from hapticbox.target.control.passivity import PassivityController
 from hapticbox.target.estimation.base import EncoderSpec
+from hapticbox.target.safety import limits
 
 #: channels :class:`BatchLoop` can record per tick
 CHANNELS = (
@@ -85,45 +95,20 @@ def _arr(v: Number | None, default: float, n: int) -> Array:
 
 
 class _Admittance:
-    """:class:`~hapticbox.target.control.modes.Admittance` per point (its order chosen per point)."""
+    """:class:`~hapticbox.target.control.modes.Admittance` per point, its order chosen per point.
+
+    The coefficients come from :func:`~hapticbox.target.control.laws.discretise_admittance`
+    and each step from the same law functions as the sequential mode's; every order's
+    step is computed for every point and the point's own is selected (``np.where``)."""
 
     def __init__(self, I: Array, b: Array, k: Array, rest: float, T: float, kp: float, kd: float) -> None:
         n = I.shape[0]
-        self.valid = (I > 0) | (b > 0) | (k > 0)
-        self.o2 = I > 0.0
-        self.o1 = ~self.o2 & (b > 0.0)
-        self.o0 = ~self.o2 & ~self.o1 & (k > 0.0)
-        self.k, self.b, self.rest, self.kp, self.kd = k, b, rest, kp, kd
-        self.p00 = np.zeros(n)
-        self.p01 = np.zeros(n)
-        self.p10 = np.zeros(n)
-        self.p11 = np.zeros(n)
-        self.g0 = np.zeros(n)
-        self.g1 = np.zeros(n)
-        if self.o2.any():
-            from scipy.linalg import expm
-
-            idx = np.flatnonzero(self.o2)
-            M = np.zeros((idx.size, 3, 3))
-            M[:, 0, 1] = 1.0
-            M[:, 1, 0] = -k[idx] / I[idx]
-            M[:, 1, 1] = -b[idx] / I[idx]
-            M[:, 1, 2] = 1.0 / I[idx]
-            E = expm(M * T)
-            self.p00[idx], self.p01[idx] = E[:, 0, 0], E[:, 0, 1]
-            self.p10[idx], self.p11[idx] = E[:, 1, 0], E[:, 1, 1]
-            self.g0[idx], self.g1[idx] = E[:, 0, 2], E[:, 1, 2]
-        if self.o1.any():
-            idx = np.flatnonzero(self.o1)
-            kk, bb = k[idx], b[idx]
-            a = np.exp(-kk / bb * T)
-            self.p00[idx] = a
-            safe_k = np.where(kk > 0.0, kk, 1.0)
-            self.g0[idx] = np.where(kk > 0.0, (1.0 - a) / safe_k, T / bb)
-        if self.o0.any():
-            idx = np.flatnonzero(self.o0)
-            self.g0[idx] = 1.0 / k[idx]
-        self._b_safe = np.where(self.o1, b, 1.0)
+        self.zoh = zoh = laws.discretise_admittance(I, b, k, T)
+        self.valid = zoh.order >= 0  # False: I = b = k = 0, nothing to render
+        self.o2 = zoh.order == 2
+        self.o1 = zoh.order == 1
+        self.k, self.rest, self.kp, self.kd = k, rest, kp, kd
+        self._b_safe = np.where(self.o1, b, 1.0)  # b where order 1 divides by it
         self.x = np.zeros(n)
         self.v = np.zeros(n)
         self.theta_ref = np.full(n, rest)
@@ -132,22 +117,50 @@ class _Admittance:
     def update(self, pos: Array, vel: Array, tau_meas: Array) -> Array:
         if self._fresh:  # bumpless start, as the sequential controller: θ_r(0) = θ̂
             self._fresh = False
-            self.x = np.where(pos == pos, pos - self.rest, 0.0)
-        tau = np.where(tau_meas == tau_meas, tau_meas, 0.0)
+            self.x = laws.where(pos == pos, pos - self.rest, self.x)
+        tau = laws.nan_to_zero(tau_meas)
+        z = self.zoh
         x, v = self.x, self.v
-        x2 = self.p00 * x + self.p01 * v + self.g0 * tau
-        v2 = self.p10 * x + self.p11 * v + self.g1 * tau
-        x1 = self.p00 * x + self.g0 * tau
-        v1 = (tau - self.k * x1) / self._b_safe
-        x0 = self.g0 * tau
+        x2 = laws.zoh2_position(x, v, tau, z.p00, z.p01, z.g0)
+        v2 = laws.zoh2_velocity(x, v, tau, z.p10, z.p11, z.g1)
+        x1 = laws.zoh1_position(x, tau, z.p00, z.g0)
+        v1 = laws.first_order_velocity(x1, tau, self.k, self._b_safe)
+        x0 = laws.static_position(tau, z.g0)
         x = np.where(self.o2, x2, np.where(self.o1, x1, x0))
         v = np.where(self.o2, v2, np.where(self.o1, v1, 0.0))
         x = np.where(self.valid, x, 0.0)
         v = np.where(self.valid, v, 0.0)
         self.x, self.v = x, v
         self.theta_ref = self.rest + x
-        out: Array = self.kp * (self.theta_ref - pos) + self.kd * (v - vel)
+        out = laws.pd(self.kp, self.kd, self.theta_ref, pos, v, vel)
         return np.where(self.valid, out, 0.0)
+
+
+#: the modes the batch runs, by their class, and the :class:`BatchLoop` method of each
+#: (its law on arrays); a mode also declares ``batch`` (:mod:`hapticbox.target.control.registry`)
+BATCH_LAWS: dict[type[modes.Controller], str] = {
+    modes.OpenLoopImpedance: "_impedance",
+    modes.ForceFeedbackImpedance: "_force_feedback",
+    modes.Admittance: "_admittance",
+}
+
+
+def batch_law(mode: str) -> str:
+    """The :class:`BatchLoop` method of ``mode``'s law; ParameterError naming ``controller.mode``
+    for an unknown mode or one the batch has no version of (never another mode's law)."""
+    cls = registry.get(mode)  # unknown: refused here, the known modes listed
+    law = BATCH_LAWS.get(cls) if cls.batch else None
+    if law is None:
+        runs = [name for name, c in registry.modes_by_name().items() if c.batch and c in BATCH_LAWS]
+        raise ParameterError(
+            [
+                (
+                    "controller.mode",
+                    f"{mode!r} has no batch-loop version (the batch loop runs {', '.join(runs)})",
+                )
+            ]
+        )
+    return law
 
 
 class BatchLoop:
@@ -169,6 +182,10 @@ class BatchLoop:
     ) -> None:
         self.pset = pset
         self.n = n
+        self.mode = pset.controller.mode
+        law = batch_law(self.mode)  # first: a mode the batch cannot run is refused by name
+        self._law: Callable[[Array, Array, Array, Array], Array] = getattr(self, law)
+        uses_acceleration = registry.get(self.mode).uses_acceleration
         period = 1.0 / pset.loop.rate
         self.period = period
         env = envmod.from_params(pset.environment)  # the rack as its disk: I = m·r², b = c·r², k = K·r²
@@ -196,8 +213,7 @@ class BatchLoop:
         m = self.plant.model
         spec = EncoderSpec(counts_per_rev=m.counts_per_rev, timebase_hz=m.timebase, period=period)
         self.estimator = best.make(pset.estimator.name, spec, n, pset.estimator.settings)
-        self.mode = pset.controller.mode
-        if self.mode != "admittance" and (self.I > 0).any() and not self.estimator.gives_acceleration:
+        if uses_acceleration and (self.I > 0).any() and not self.estimator.gives_acceleration:
             raise ParameterError(
                 [
                     (
@@ -219,25 +235,30 @@ class BatchLoop:
                 pset.controller.position_kp,
                 pset.controller.position_kd,
             )
-            if self.mode == "admittance"
+            if law == "_admittance"
             else None
         )
         self.passivity = pset.passivity.enabled
         self.pc_max = pset.passivity.max_damping
         self.pc_motor = pset.passivity.port == "motor"
         self.step = spec.step
-        self.energy = np.zeros(n)
-        self.pc_damping = np.zeros(n)
-        self._pc_count: Array | None = None  # c(n−1); None: no tick yet
-        self._pc_meas = np.zeros(n)  # τ_m(n−1), N·m
+        # the sequential PassivityController, its floats arrays here (None: the set has none)
+        self.pc = (
+            PassivityController(period, self.pc_max, spec.step, pset.passivity.port)
+            if self.passivity
+            else None
+        )
+        self.energy = np.zeros(n)  # the observer's E, J (the PC's, after each tick)
+        self.pc_damping = np.zeros(n)  # the PC's α, N·m·s/rad
+        self._pc_count: Array | None = None  # c(n−1) for a replaced _passivity (host/zwidth/energy_bound.py)
         tpv = m.torque_per_volt()
         self.torque_per_volt = tpv
-        self.limit = min(pset.safety.torque_limit, abs(tpv) * m.ref_limit)
+        self.limit = limits.torque_limit(pset.safety.torque_limit, tpv, m.ref_limit)
         # the safety layer's soft start: while t < switch_ramp (the loop started at t = 0)
         # the torque moves at most limit·T/switch_ramp per tick
         ramp = pset.controller.switch_ramp
         self.switch_until = ramp if ramp > 0 else -1.0
-        self.switch_rate = self.limit * period / ramp if ramp > 0 else math.inf
+        self.switch_rate = limits.switch_rate(self.limit, period, ramp)
         self.velocity_limit = pset.safety.velocity_limit
         self.tripped = np.zeros(n, dtype=bool)
         self.trip_tick = np.full(n, -1)
@@ -262,68 +283,61 @@ class BatchLoop:
         est = self.estimator
         est.update(pl.count, pl.t)  # estimate
         tau_meas_raw = pl.transducer_v * pl.model.K_t
-        tau_meas = self.tfilter.update(tau_meas_raw)
+        tfilter: Any = self.tfilter  # TransducerFilter with arrays in place of floats
+        tau_meas: Array = tfilter.update(tau_meas_raw)
         self.tau_meas = tau_meas
-        pos, vel, acc = est.position, est.velocity, est.acceleration
-        if self.admittance is not None:  # control
-            tau = self.admittance.update(pos, vel, tau_meas)
-            self.tau_ref = np.where(tau_meas == tau_meas, tau_meas, 0.0)
-            self.theta_ref = self.admittance.theta_ref
-        else:
-            # summed in Environment.reference's order (I·θ̈ + b·θ̇) + k·(θ − θ₀): the same rounding
-            inertial = np.where(self.I != 0.0, self.I * acc, 0.0) if est.gives_acceleration else 0.0
-            ref = inertial + self.b * vel + self.k * (pos - self.rest)
-            self.tau_ref = ref
-            tau = -ref if self.mode == "impedance" else -(ref + self.kp_force * (ref - tau_meas))
+        tau = self._law(est.position, est.velocity, est.acceleration, tau_meas)  # control
         if self.passivity:  # passivity observer and controller
             tau = self._passivity(tau, pl.count, tau_meas_raw)
         self.tau_cmd = tau
         # safety: trip on the velocity limit (NaN too) or a non-finite torque; saturate; write
-        bad = ~(np.abs(vel) <= self.velocity_limit) | ~np.isfinite(tau)
+        bad = limits.velocity_trips(est.velocity, self.velocity_limit) | limits.torque_nonfinite(tau)
         new = bad & ~self.tripped
         if new.any():
             self.trip_tick[new] = self.ticks + 1
             self.tripped |= new
             self.enable = ~self.tripped
         lim = self.limit
-        out = np.clip(np.nan_to_num(tau), -lim, lim)
+        out = limits.saturate(tau, lim)
         if pl.t < self.switch_until:  # soft start (SafetyLayer.apply's rate limit)
-            r = self.switch_rate
-            out = np.clip(np.clip(out, self.tau_out - r, self.tau_out + r), -lim, lim)
+            out = limits.rate_limited(out, self.tau_out, self.switch_rate, lim)
         out = np.where(self.tripped, 0.0, out)
         self.tau_out = out
-        ref_lim = pl.model.ref_limit
-        self.reference = np.clip(out / self.torque_per_volt, -ref_lim, ref_lim)
+        pc: Any = self.pc  # PassivityController with arrays in place of floats
+        if pc is not None:
+            pc.written(out)  # τ_out(n), held until the next tick: the motor port's
+        self.reference = limits.volts(out, self.torque_per_volt, pl.model.ref_limit)
         self.ticks += 1
         if self.record:
             self._record()
 
+    # --- the laws of the modes (BATCH_LAWS): (θ̂, θ̂̇, θ̂̈, τ_meas) → τ_knob, N·m ----------------
+    def _reference(self, pos: Array, vel: Array, acc: Array) -> Array:
+        ref = laws.disk_reference(self.I, self.b, self.k, self.rest, pos, vel, acc)
+        self.tau_ref = ref
+        return ref
+
+    def _impedance(self, pos: Array, vel: Array, acc: Array, tau_meas: Array) -> Array:
+        return laws.impedance(self._reference(pos, vel, acc))
+
+    def _force_feedback(self, pos: Array, vel: Array, acc: Array, tau_meas: Array) -> Array:
+        return laws.force_feedback(self._reference(pos, vel, acc), tau_meas, self.kp_force)
+
+    def _admittance(self, pos: Array, vel: Array, acc: Array, tau_meas: Array) -> Array:
+        adm = cast("_Admittance", self.admittance)  # built for this law
+        tau = adm.update(pos, vel, tau_meas)
+        self.tau_ref = laws.nan_to_zero(tau_meas)
+        self.theta_ref = adm.theta_ref
+        return tau
+
     def _passivity(self, tau: Array, count: Array, tau_meas_raw: Array) -> Array:
         """:meth:`PassivityController.apply <hapticbox.target.control.passivity.PassivityController.apply>`
-        on arrays, the same expressions element by element; ``self.tau_out`` is still the
-        torque written on the previous tick."""
-        prev = self._pc_count
-        self._pc_count = count.copy()
-        d = (count - prev) * self.step if prev is not None else np.zeros(self.n)
-        e = self.energy
-        if self.pc_motor:
-            e = e - self.tau_out * d
-            e_next = e - tau * d
-        else:
-            m = np.where(tau_meas_raw == tau_meas_raw, tau_meas_raw, 0.0)
-            e = e + 0.5 * (self._pc_meas + m) * d
-            self._pc_meas = m
-            e_next = e
-        self.energy = e
-        need = (e_next < 0.0) & (d != 0.0)
-        alpha = np.zeros(self.n)
-        if need.any():
-            T = self.period
-            v = np.where(need, d, 1.0) / T
-            alpha = np.where(need, np.minimum(-e_next / (T * v * v), self.pc_max), 0.0)
-            tau = np.where(need, tau - alpha * v, tau)
-        self.pc_damping = alpha
-        return tau
+        itself, on arrays (it was told the torque written on the previous tick)."""
+        pc: Any = self.pc  # PassivityController with arrays in place of floats
+        out: Array = pc.apply(tau, count, tau_meas_raw)
+        self.energy = pc.energy
+        self.pc_damping = pc.alpha
+        return out
 
     def _record(self) -> None:
         pl = self.plant

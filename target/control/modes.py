@@ -17,10 +17,10 @@ import math
 from collections.abc import Mapping
 from typing import ClassVar
 
-import numpy as np
 from hapticbox.common.errors import ParameterError
 from hapticbox.common.params import ControllerParams
 from hapticbox.common.settings import Setting, SettingValue
+from hapticbox.target.control import laws
 from hapticbox.target.control.environment import Environment
 from hapticbox.target.estimation.base import Estimate
 
@@ -94,7 +94,7 @@ class OpenLoopImpedance(Controller):
 
     def update(self, est: Estimate, tau_meas: float) -> float:
         self.tau_ref = self.env.reference(est.position, est.velocity, est.acceleration)
-        return -self.tau_ref
+        return laws.impedance(self.tau_ref)
 
 
 class ForceFeedbackImpedance(Controller):
@@ -130,7 +130,7 @@ class ForceFeedbackImpedance(Controller):
     def update(self, est: Estimate, tau_meas: float) -> float:
         ref = self.env.reference(est.position, est.velocity, est.acceleration)
         self.tau_ref = ref
-        return -(ref + self.kp * (ref - tau_meas))
+        return laws.force_feedback(ref, tau_meas, self.kp)
 
 
 class Admittance(Controller):
@@ -171,27 +171,10 @@ class Admittance(Controller):
             raise ParameterError([("environment", "admittance needs inertia, damping or stiffness > 0")])
         self.kp, self.kd = kp, kd
         T = period
-        if I > 0.0:
-            from scipy.linalg import expm  # construction only, never per tick
-
-            M = np.zeros((3, 3))
-            M[0, 1] = 1.0
-            M[1, 0], M[1, 1], M[1, 2] = -k / I, -b / I, 1.0 / I
-            with np.errstate(all="ignore"):  # a tiny I overflows here: refused just below
-                E = expm(M * T)
-            self._phi = (float(E[0, 0]), float(E[0, 1]), float(E[1, 0]), float(E[1, 1]))
-            self._gam = (float(E[0, 2]), float(E[1, 2]))
-            self._order = 2
-        elif b > 0.0:
-            a = math.exp(-k / b * T)  # b·θ̇ + k·θ = τ
-            g = (1.0 - a) / k if k > 0.0 else T / b
-            self._phi = (a, 0.0, 0.0, 0.0)
-            self._gam = (g, 0.0)
-            self._order = 1
-        else:
-            self._phi = (0.0, 0.0, 0.0, 0.0)
-            self._gam = (1.0 / k, 0.0)
-            self._order = 0
+        zoh = laws.discretise_admittance(I, b, k, T)  # construction only, never per tick
+        self._phi = (float(zoh.p00[0]), float(zoh.p01[0]), float(zoh.p10[0]), float(zoh.p11[0]))
+        self._gam = (float(zoh.g0[0]), float(zoh.g1[0]))
+        self._order = int(zoh.order[0])  # 2: I > 0; 1: I = 0, b > 0; 0: the static spring
         if not all(math.isfinite(c) for c in (*self._phi, *self._gam)):
             raise ParameterError(
                 [
@@ -216,24 +199,24 @@ class Admittance(Controller):
             # bumpless start: θ_r(0) = θ̂, θ̇_r(0) = 0, not the rest angle (a reference
             # away from the knob would make the position controller jump by kp·(θ₀ − θ̂))
             self._fresh = False
-            if est.position == est.position:
-                self._x = est.position - self.env.rest
-        tau = tau_meas if tau_meas == tau_meas else 0.0
+            pos = est.position
+            self._x = laws.where(pos == pos, pos - self.env.rest, self._x)
+        tau = laws.nan_to_zero(tau_meas)
         p00, p01, p10, p11 = self._phi
         g0, g1 = self._gam
         x, v = self._x, self._v
         if self._order == 2:
-            x, v = p00 * x + p01 * v + g0 * tau, p10 * x + p11 * v + g1 * tau
+            x, v = laws.zoh2_position(x, v, tau, p00, p01, g0), laws.zoh2_velocity(x, v, tau, p10, p11, g1)
         elif self._order == 1:  # θ̇_r from the model itself: (τ − k·x)/b, never a noisy difference
-            x = p00 * x + g0 * tau
-            v = (tau - self.env.k * x) / self.env.b
+            x = laws.zoh1_position(x, tau, p00, g0)
+            v = laws.first_order_velocity(x, tau, self.env.k, self.env.b)
         else:  # static spring: no velocity reference
-            x = g0 * tau
+            x = laws.static_position(tau, g0)
             v = 0.0
         self._x, self._v = x, v
         self.theta_ref = self.env.rest + x
         self.tau_ref = tau
-        return self.kp * (self.theta_ref - est.position) + self.kd * (v - est.velocity)
+        return laws.pd(self.kp, self.kd, self.theta_ref, est.position, v, est.velocity)
 
     def internals(self) -> dict[str, float]:
         return {"tau_ref": self.tau_ref, "theta_ref": self.theta_ref, "omega_ref": self._v}

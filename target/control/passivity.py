@@ -70,20 +70,31 @@ added damping α (N·m·s/rad) are kept for telemetry.
 
 from __future__ import annotations
 
-import math
-
 from hapticbox.common.errors import ParameterError
+from hapticbox.target.control.laws import anyof, minimum, nan_to_zero, where, zeros_like
 
 #: the ports the observer can watch (``passivity.port``)
 PORTS = ("motor", "transducer")
 
 
 class PassivityController:
+    """The observer and controller above, for one device (floats) or G grid points (arrays).
+
+    As :class:`~hapticbox.target.estimation.kalman_fast.PlainCore`, the same code runs
+    on Python floats in the real-time loop and, in the batch loop
+    (:mod:`hapticbox.target.batch.loop`), with ``count``, ``tau_knob``,
+    ``tau_meas_raw`` and what :meth:`written` is told being arrays of shape ``(G,)``
+    (``energy``, ``alpha`` then become arrays too): the per-value choices go through
+    :mod:`hapticbox.target.control.laws`' elementwise primitives, so each point
+    computes exactly what the tick computes.
+    """
+
     __slots__ = (
         "T",
         "_count",
         "_meas",
         "_motor",
+        "_started",
         "_tau_out",
         "alpha",
         "alpha_max",
@@ -105,7 +116,8 @@ class PassivityController:
     def reset(self) -> None:
         self.energy = 0.0  # E, J
         self.alpha = 0.0  # added damping, N·m·s/rad
-        self._count = math.nan  # c(n−1); NaN: no tick yet
+        self._started = False  # False: no tick yet, c(n−1) unknown
+        self._count = 0.0  # c(n−1)
         self._tau_out = 0.0  # τ_out(n−1), N·m
         self._meas = 0.0  # τ_m(n−1), N·m
 
@@ -113,25 +125,27 @@ class PassivityController:
         """Observe tick n's count (and raw transducer torque); return the knob torque after the PC, N·m."""
         prev = self._count
         self._count = count
-        d = (count - prev) * self.step if prev == prev else 0.0  # Δθ(n), rad
+        # Δθ(n), rad; on the first tick (c − c)·Δ: a zero of count's kind (a float, or zeros)
+        d = (count - prev) * self.step if self._started else (count - count) * self.step
+        self._started = True
         e = self.energy
         if self._motor:
-            e -= self._tau_out * d
+            e = e - self._tau_out * d
             e_next = e - tau_knob * d
         else:
-            m = tau_meas_raw if tau_meas_raw == tau_meas_raw else 0.0
-            e += 0.5 * (self._meas + m) * d
+            m = nan_to_zero(tau_meas_raw)
+            e = e + 0.5 * (self._meas + m) * d
             self._meas = m
             e_next = e
         self.energy = e
-        alpha = 0.0
-        if e_next < 0.0 and d != 0.0:
+        need = (e_next < 0.0) & (d != 0.0)  # Ê < 0 and v(n) ≠ 0 (`&`: elementwise on arrays)
+        if anyof(need):
             T = self.T
-            v = d / T
-            alpha = -e_next / (T * v * v)
-            if alpha > self.alpha_max:
-                alpha = self.alpha_max
-            tau_knob -= alpha * v
+            v = where(need, d, 1.0) / T  # v(n) = Δθ(n)/T where needed (1/T elsewhere, unused)
+            alpha = where(need, minimum(-e_next / (T * v * v), self.alpha_max), 0.0)
+            tau_knob = where(need, tau_knob - alpha * v, tau_knob)
+        else:
+            alpha = zeros_like(need)
         self.alpha = alpha
         return tau_knob
 

@@ -2,6 +2,13 @@
 
 It smooths a torque (or transducer voltage) signal, not the encoder, so it has
 its own small interface: ``reset()``, ``update(value) -> float``, ``internals()``.
+
+The same code filters G grid points at once in the batch loop
+(:mod:`hapticbox.target.batch`), with ``value`` and ``x`` arrays of shape ``(G,)``,
+as :class:`~hapticbox.target.estimation.kalman_fast.PlainCore` does: P and the
+gain depend only on Q, R, H and the number of samples, never on the data, so one
+scalar P is exact for every point, and x's recursion is the same floating-point
+expression element by element.
 """
 
 from __future__ import annotations
@@ -10,6 +17,7 @@ import math
 
 from hapticbox.common import constants as C
 from hapticbox.common.errors import EstimatorError
+from hapticbox.target.control.laws import allof
 
 
 class TransducerFilter:
@@ -20,7 +28,10 @@ class TransducerFilter:
 
     ``z`` and ``x`` in the unit of the signal (V from the ADC, or N·m after K_t);
     Q and R in that unit squared. The first value initialises ``x = z/H`` with
-    ``P = R/H²``.
+    ``P = R/H²``; so does the value after a NaN one (x became NaN). On arrays
+    (module doc) the filter starts when every point's x is NaN (the first
+    sample): a NaN reading leaves its point NaN, since the shared P cannot start
+    one point alone (the batch plant never reads NaN).
     """
 
     __slots__ = ("H", "P", "Q", "R", "gain", "x")
@@ -41,14 +52,15 @@ class TransducerFilter:
 
     def update(self, value: float) -> float:
         """Take one sample, return the filtered value."""
-        if self.x != self.x:
+        x = self.x
+        if allof(x != x):  # the first sample (or, on a float, the one after a NaN)
             self.x = value / self.H
             self.P = self.R / (self.H * self.H)
             return self.x
         p = self.P + self.Q
         h = self.H
         k = p * h / (h * p * h + self.R)
-        self.x += k * (value - h * self.x)
+        self.x = x + k * (value - h * x)
         self.P = (1.0 - k * h) * p
         self.gain = k
         return self.x

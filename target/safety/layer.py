@@ -22,7 +22,9 @@ States::
 * After a parameter switch the torque is rate-limited for ``switch_ramp``:
   at most the full-scale limit per ``switch_ramp`` (bumpless).
 
-Nothing here allocates per tick.
+The bounds themselves (the trips' predicates, the limit, the saturation, the
+rate limit, the volts) are :mod:`hapticbox.target.safety.limits`, which the
+batch loop runs on arrays. Nothing here allocates per tick.
 """
 
 from __future__ import annotations
@@ -34,6 +36,15 @@ from hapticbox.common.telemetry import FAULT_TEXT as FAULT_TEXT
 from hapticbox.common.telemetry import Fault as Fault
 from hapticbox.common.telemetry import SafetyState as SafetyState
 from hapticbox.target.device.base import Device, DeviceReading, Lifecycle
+from hapticbox.target.safety.limits import (
+    rate_limited,
+    saturate,
+    switch_rate,
+    torque_limit,
+    torque_nonfinite,
+    velocity_trips,
+    volts,
+)
 
 
 class SafetyLayer:
@@ -57,11 +68,12 @@ class SafetyLayer:
 
     # --- configuration (at a tick boundary) ---------------------------------
     def configure(self, params: SafetyParams, switch_ramp: float, now: float | None = None) -> None:
-        device_max = abs(self.device.torque_per_volt) * self.device.reference_limit
         self.params = params
-        self.limit = min(params.torque_limit, device_max)  # N·m
+        self.limit = torque_limit(
+            params.torque_limit, self.device.torque_per_volt, self.device.reference_limit
+        )
         self.switch_ramp = switch_ramp
-        self._rate = self.limit * self.period / switch_ramp if switch_ramp > 0 else math.inf
+        self._rate = switch_rate(self.limit, self.period, switch_ramp)  # N·m per tick
         if now is not None and switch_ramp > 0:
             self._switch_until = now + switch_ramp
 
@@ -145,10 +157,10 @@ class SafetyLayer:
             self.tau_out = 0.0
             return 0.0
         p = self.params
-        if not abs(velocity) <= p.velocity_limit:  # NaN compares false: trips too
+        if velocity_trips(velocity, p.velocity_limit):  # NaN trips too
             self._trip(SafetyState.FAULT, Fault.VELOCITY if velocity == velocity else Fault.NONFINITE)
             return 0.0
-        if not (tau == tau and abs(tau) != math.inf):
+        if torque_nonfinite(tau):
             self._trip(SafetyState.FAULT, Fault.NONFINITE)
             return 0.0
         if state is SafetyState.RUNNING and p.watchdog and now - self._last_heartbeat > p.heartbeat_timeout:
@@ -165,17 +177,11 @@ class SafetyLayer:
                 self.state = SafetyState.IDLE
                 return 0.0
             tau = self._stop_from * frac
-        out = lim if tau > lim else -lim if tau < -lim else tau
-        if now < self._switch_until:  # bumpless switch: rate limit
-            d = out - self.tau_out
-            r = self._rate
-            if d > r:
-                out = self.tau_out + r
-            elif d < -r:
-                out = self.tau_out - r
-            # from above a lowered limit the rate limit must not hold the torque over it
-            out = lim if out > lim else -lim if out < -lim else out
-        self.device.write_reference(out / self.device.torque_per_volt)
+        out = saturate(tau, lim)
+        if now < self._switch_until:  # bumpless switch: rate limit, then the limit again
+            out = rate_limited(out, self.tau_out, self._rate, lim)
+        dev = self.device
+        dev.write_reference(volts(out, dev.torque_per_volt, dev.reference_limit))
         self.tau_out = out
         return out
 

@@ -9,7 +9,9 @@ from hapticbox.common.params import ParameterSet
 from hapticbox.host.zwidth import sweep
 from hapticbox.target.batch.loop import BatchLoop
 from hapticbox.target.batch.script import PiecewiseScript
+from hapticbox.target.control import modes, registry
 from hapticbox.target.device.operator import OperatorScript
+from hapticbox.target.estimation.base import Estimate
 from hapticbox.target.loop.telemetry import INDEX
 
 SECONDS = 1.0
@@ -148,3 +150,64 @@ def test_refusals() -> None:
     edge = pset.with_values({"estimator.name": "kf_edge"})
     with pytest.raises(ParameterError, match="batch"):
         BatchLoop(edge, 2)
+
+
+class _Spring(modes.Controller):
+    """A test mode without a batch version: τ_knob = −θ̂."""
+
+    name = "batchless-spring"
+    description = "a test mode the batch loop has no version of"
+    code = 42
+
+    def update(self, est: Estimate, tau_meas: float) -> float:
+        self.tau_ref = est.position
+        return -self.tau_ref
+
+
+@pytest.mark.parametrize("declares_batch", [False, True])
+def test_a_mode_without_a_batch_version_is_refused_by_name(declares_batch: bool) -> None:
+    """Refused by name, never run with another mode's law; declaring ``batch`` without a batch
+    law (BATCH_LAWS) is refused as well."""
+    cls = type("Spring", (_Spring,), {"batch": declares_batch})
+    registry.register(cls)
+    try:
+        pset = ParameterSet.default().with_values(
+            {"safety.watchdog": False, "controller.mode": "batchless-spring"}
+        )
+        with pytest.raises(
+            ParameterError,
+            match=r"controller\.mode: 'batchless-spring' has no batch-loop version "
+            r"\(the batch loop runs impedance, impedance-ff, admittance\)",
+        ):
+            BatchLoop(pset, 2)
+    finally:
+        registry.unregister("batchless-spring")
+    for mode, law in (("impedance", "_impedance"), ("impedance-ff", "_force_feedback")):
+        loop = BatchLoop(pset.with_values({"controller.mode": mode}), 2)
+        assert loop._law.__name__ == law  # each known mode runs its own law
+
+
+def test_force_feedback_runs_its_own_law_on_the_batch() -> None:
+    """Force feedback differs from open-loop impedance where τ_meas ≠ τ_ref (K_p ≠ 0): the batch
+    does not fall through to one law for every mode."""
+    cfg = sweep.Config(mode="impedance-ff", estimator="kf_ca_thesis", seconds=0.3)
+    case = cfg.operator()
+    outs = {}
+    for mode in ("impedance", "impedance-ff"):
+        loop = BatchLoop(
+            cfg.pset().with_values({"controller.mode": mode}),
+            1,
+            stiffness=2.0,
+            hand_inertia=case.hand_inertia,
+            grasp_damping=case.grasp_damping,
+            grasp_stiffness=case.grasp_stiffness,
+            script=case.script(),
+            record=("tau_ref", "tau_meas", "tau_cmd"),
+        )
+        loop.run(300)
+        outs[mode] = loop.traces()
+    imp, ff = outs["impedance"], outs["impedance-ff"]
+    np.testing.assert_array_equal(imp["tau_cmd"], -imp["tau_ref"])
+    kp = cfg.pset().controller.kp_force
+    np.testing.assert_array_equal(ff["tau_cmd"], -(ff["tau_ref"] + kp * (ff["tau_ref"] - ff["tau_meas"])))
+    assert np.abs(ff["tau_cmd"] + ff["tau_ref"]).max() > 1e-3  # the feedback term acted

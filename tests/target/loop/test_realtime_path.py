@@ -13,11 +13,13 @@ import types
 from collections.abc import Callable
 
 import pytest
+from hapticbox.target.control import laws, modes, passivity
 from hapticbox.target.device.base import Device
 from hapticbox.target.device.serial_device import SerialDevice
 from hapticbox.target.device.sim import SimDevice
-from hapticbox.target.estimation import edge_fit, kalman, kalman_fast
+from hapticbox.target.estimation import edge_fit, kalman, kalman_fast, transducer
 from hapticbox.target.loop.loop import Loop
+from hapticbox.target.safety import limits
 from hapticbox.target.safety.layer import SafetyLayer
 
 #: opcodes that build a container (or a function, for a comprehension or lambda)
@@ -68,6 +70,35 @@ TICK_PATH: list[Callable[..., object]] = [
     SafetyLayer.stop,
     SafetyLayer.estop,
     SafetyLayer.trip,
+    SafetyLayer.configure,
+    limits.velocity_trips,
+    limits.torque_nonfinite,
+    limits.torque_limit,
+    limits.switch_rate,
+    limits.rate_limited,
+    limits.volts,
+    modes.OpenLoopImpedance.update,
+    modes.ForceFeedbackImpedance.update,
+    modes.Admittance.update,
+    passivity.PassivityController.apply,
+    passivity.PassivityController.written,
+    transducer.TransducerFilter.update,
+    laws.where,
+    laws.minimum,
+    laws.saturate,
+    laws.nan_to_zero,
+    laws.zeros_like,
+    laws.anyof,
+    laws.allof,
+    laws.disk_reference,
+    laws.impedance,
+    laws.force_feedback,
+    laws.zoh2_position,
+    laws.zoh2_velocity,
+    laws.zoh1_position,
+    laws.first_order_velocity,
+    laws.static_position,
+    laws.pd,
     kalman.KinematicKalman.update,
     kalman.ThesisMeasurement.update,
     kalman.EdgeKalman.update,
