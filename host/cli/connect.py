@@ -133,6 +133,11 @@ def _add_zenoh_options(p: argparse.ArgumentParser | argparse._ArgumentGroup, def
     )
 
 
+def add_zenoh_options(p: argparse.ArgumentParser) -> None:
+    """The network options without a target id (for a command that names its target itself)."""
+    _add_zenoh_options(p, None)
+
+
 def add_global_network_options(parser: argparse.ArgumentParser) -> None:
     """The network options before the command (``hbox --zenoh FILE list``), stored apart
     (``global_<dest>``) and merged by :func:`merge_global_network_options`."""
@@ -160,6 +165,7 @@ def merge_global_network_options(args: argparse.Namespace, command: str) -> None
         mine = getattr(args, dest)
         if mine is None or isinstance(mine, _Default):
             setattr(args, dest, value)
+    named_target(args)  # ID and --target disagreeing: refused before anything connects
 
 
 def add_network_options(p: argparse.ArgumentParser, *, target: str = "positional") -> None:
@@ -171,6 +177,12 @@ def add_network_options(p: argparse.ArgumentParser, *, target: str = "positional
             nargs="?",
             metavar="ID",
             help="target id (may be omitted when exactly one target is on the network)",
+        )
+        p.add_argument(  # one spelling in every command: deploy and set take --target only
+            "--target",
+            dest="target_flag",
+            metavar="ID",
+            help="the target id, as the ID above (every networked command takes --target ID)",
         )
     elif target == "option":
         p.add_argument(
@@ -209,5 +221,17 @@ def client(args: argparse.Namespace) -> Iterator[HostClient]:
 
 
 def target_of(c: HostClient, args: argparse.Namespace) -> str:
-    """The target named on the command line, or the only one on the network."""
-    return c.resolve(getattr(args, "target", None), timeout=min(args.timeout, 2.0))
+    """The target named on the command line (ID or ``--target ID``), or the only one on the network."""
+    return c.resolve(named_target(args), timeout=min(args.timeout, 2.0))
+
+
+def named_target(args: argparse.Namespace) -> str | None:
+    """The target id given as the positional ID or as ``--target ID`` (None: neither); the two
+    given and different is refused."""
+    positional = getattr(args, "target", None)
+    flag = getattr(args, "target_flag", None)
+    if positional is not None and flag is not None and positional != flag:
+        raise ParameterError(
+            [("--target", f"{flag!r} disagrees with the target id {positional!r} given before")]
+        )
+    return positional if positional is not None else flag

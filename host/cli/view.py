@@ -11,7 +11,7 @@ from pathlib import Path
 from types import FrameType
 
 from hapticbox.common.errors import HapticBoxError, ParameterError
-from hapticbox.host.cli.connect import check_positive, client, int_in, positive_float
+from hapticbox.host.cli.connect import add_zenoh_options, check_positive, client, int_in
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -45,13 +45,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "--port", type=int_in(1, 65535), default=None, help="web server port (default 7000 or next free)"
     )
     p.add_argument("--rate", type=float, default=60.0, help="scene refresh rate, Hz, ≥ 30 (default 60)")
-    p.add_argument(
-        "--zenoh",
-        metavar="FILE",
-        help="Zenoh JSON5 config for a target (default: $HBOX_ZENOH_CONFIG, else tcp/127.0.0.1:7447)",
-    )
-    p.add_argument("--connect", metavar="ENDPOINT", action="append", help="Zenoh endpoint (repeatable)")
-    p.add_argument("--timeout", type=positive_float, default=2.0, help="request timeout, s (default 2)")
+    p.add_argument("--target", dest="target_flag", metavar="ID", help="the target id, as ID above")
+    add_zenoh_options(p)
     p.set_defaults(func=run)
 
 
@@ -81,7 +76,11 @@ def _remote(args: argparse.Namespace) -> int:
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _terminate)
     with client(args) as c:
-        target = c.resolve(args.device, timeout=min(args.timeout, 2.0))
+        if args.device is not None and args.target_flag not in (None, args.device):
+            raise ParameterError(
+                [("--target", f"{args.target_flag!r} disagrees with the id {args.device!r}")]
+            )
+        target = c.resolve(args.device or args.target_flag, timeout=min(args.timeout, 2.0))
         view = LiveView(c, target, listen=args.listen, port=args.port, rate=args.rate)
         try:
             print(f"meshcat: {view.url}", flush=True)

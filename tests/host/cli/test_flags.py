@@ -123,6 +123,23 @@ def test_a_bad_timeout_before_the_command_is_refused(
     assert f"error: argument --timeout: {reason}" in err
 
 
+@pytest.mark.parametrize(
+    "command", ["status", "params", "start", "stop", "estop", "reset", "record", "scope"]
+)
+def test_every_networked_command_takes_target_as_an_option(command: str) -> None:
+    extra = ["-o", "r.h5", "--seconds", "1"] if command == "record" else []
+    args = build_parser().parse_args([command, "--target", "box1", *extra])
+    connect.merge_global_network_options(args, command)
+    assert connect.named_target(args) == "box1"
+    args = build_parser().parse_args([command, "box1", "--target", "box1", *extra])
+    assert connect.named_target(args) == "box1"
+
+
+def test_an_id_and_a_different_target_option_are_refused(capsys: pytest.CaptureFixture[str]) -> None:
+    err = _error(capsys, ["status", "box1", "--target", "box2", "--connect", NOBODY])
+    assert "hbox status: error: --target: 'box2' disagrees with the target id 'box1'" in err
+
+
 def test_a_command_that_talks_to_no_target_refuses_network_options(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
