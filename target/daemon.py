@@ -128,7 +128,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="device backend and its argument, e.g. sim or serial:/dev/ttyACM0 "
         "(default: the set's [device] table, else sim); `hbox devices` lists them",
     )
-    p.add_argument("--set", dest="params", metavar="FILE", help="parameter set (TOML) to start with")
+    p.add_argument("--params", metavar="FILE", help="parameter set (TOML) to start with")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a field of the set, e.g. environment.stiffness=2 (repeatable); as in hbox. "
+        "The old spelling --set FILE still loads a parameter file, with a deprecation note",
+    )
     p.add_argument(
         "--data-dir",
         metavar="DIR",
@@ -199,6 +208,24 @@ def main(argv: Sequence[str] | None = None, *, exit_guard: bool = True) -> int:
     return rc
 
 
+def _initial_set(args: argparse.Namespace) -> ParameterSet:
+    """``--params FILE`` (or the default set), then the ``--set KEY=VALUE`` overrides. A ``--set``
+    without ``=`` is the old spelling of ``--params FILE``: taken, with a note."""
+    from hapticbox.common.params import parse_assignments
+
+    files = [o for o in args.overrides if "=" not in o]
+    fields = [o for o in args.overrides if "=" in o]
+    if files:
+        if args.params is not None or len(files) > 1:
+            raise ParameterError(
+                [("--set", f"{files[-1]!r} is not KEY=VALUE (the set file is --params FILE)")]
+            )
+        _say(f"hbox-target: --set FILE is deprecated: use --params {files[0]}", sys.stderr)
+        args.params = files[0]
+    pset = ParameterSet.load(args.params) if args.params else ParameterSet.default()
+    return pset.with_values(parse_assignments(fields)) if fields else pset
+
+
 def _run(args: argparse.Namespace, served: threading.Event) -> int:
     from hapticbox.common.keys import DeviceKeys
     from hapticbox.target.net.node import TargetNode
@@ -212,7 +239,7 @@ def _run(args: argparse.Namespace, served: threading.Event) -> int:
         data_dir = Path(args.data_dir).resolve()
         if not data_dir.is_dir():
             raise ParameterError([("--data-dir", f"{args.data_dir!r} is not a folder")])
-    pset = ParameterSet.load(args.params) if args.params else ParameterSet.default()
+    pset = _initial_set(args)
     from hapticbox.target.device import registry
 
     if args.device is not None:

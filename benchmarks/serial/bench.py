@@ -92,7 +92,7 @@ class Target:
         f.write_text(pset.to_toml())
         exe = Path(sys.executable).parent / "hbox-target"
         self.proc = subprocess.Popen(
-            ["taskset", "-c", "0-1", str(exe), "--id", "sb", "--listen", self.endpoint, "--set", str(f)],
+            ["taskset", "-c", "0-1", str(exe), "--id", "sb", "--listen", self.endpoint, "--params", str(f)],
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             text=True,

@@ -310,7 +310,7 @@ class _TargetProcess(TargetProcess):
 
     def __init__(self, device_id: str, endpoint: str, params_file: Path, clock: str) -> None:
         super().__init__(
-            ["--id", device_id, "--listen", endpoint, "--set", str(params_file), "--clock", clock],
+            ["--id", device_id, "--listen", endpoint, "--params", str(params_file), "--clock", clock],
             error=LoopBenchError,
         )
 

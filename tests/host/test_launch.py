@@ -82,7 +82,7 @@ def test_a_target_that_exits_at_once_is_an_error_with_its_stderr() -> None:
 def test_the_daemons_own_error_is_quoted_and_the_callers_error_class_raised(tmp_path: Path) -> None:
     missing = tmp_path / "no-such-set.toml"
     target = TargetProcess(
-        ["--id", "bad", "--listen", f"tcp/127.0.0.1:{free_port()}", "--set", str(missing)],
+        ["--id", "bad", "--listen", f"tcp/127.0.0.1:{free_port()}", "--params", str(missing)],
         command=module_command(),
         name="the bench target",
         error=LoopBenchError,

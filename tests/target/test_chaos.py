@@ -99,7 +99,7 @@ class Target:
         if values:
             pset = ParameterSet.default().with_values(SET_VALUES)
             (tmp / "chaos.toml").write_text(pset.to_toml())
-            args += ["--set", str(tmp / "chaos.toml")]
+            args += ["--params", str(tmp / "chaos.toml")]
         args += ["--zenoh", str(zenoh)] if zenoh is not None else ["--listen", self.endpoint]
         self.proc = subprocess.Popen(
             args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=new_session

@@ -196,7 +196,7 @@ def test_remote_scene_of_a_running_target(browser: Browser, tmp_path: Path, proc
     set_file.write_text(CASE_STUDY_TOML)
     exe = Path(sys.executable).parent / "hbox-target"
     target = subprocess.Popen(
-        [str(exe), "--id", "scene", "--listen", endpoint, "--set", str(set_file)],
+        [str(exe), "--id", "scene", "--listen", endpoint, "--params", str(set_file)],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
