@@ -15,8 +15,9 @@ Columns (units at the knob):
 
 * ``t`` (s) and ``count`` (position encoder, 4X) are required;
 * ``edge_time`` (s, time stamp of the latest encoder edge, empty before the
-  first) and ``edge_count`` (count just after that edge) are optional, and
-  needed only by estimators that use edge time stamps;
+  first) and ``edge_count`` (count just after that edge; may be empty where
+  ``edge_time`` is, and is then read as the row's ``count``) are optional,
+  and needed only by estimators that use edge time stamps;
 * ``monitor_count`` (validation encoder) is optional;
 * ``theta_true``, ``omega_true``, ``alpha_true`` (rad, rad/s, rad/s²) are
   optional ground truth, absent from recordings of real devices.
@@ -297,6 +298,26 @@ def _read(src: TextIO) -> Trace:
     count = integers("count")
     if count is None:  # pragma: no cover - REQUIRED was checked above
         raise TraceError("trace lacks the required column 'count'")
+    edge_time = floats("edge_time")
+    if "edge_count" in data:
+        # before the first edge both edge cells may be empty: edge_count is then the count
+        ec = data["edge_count"]
+        blank = np.isnan(ec)
+        if blank.any():
+            if edge_time is None:
+                i = int(np.argmax(blank))
+                raise TraceError(
+                    f"row {i + 1}, column 'edge_count' is empty: it may be empty only where edge_time "
+                    "is too (before the first edge), and this trace has no edge_time column"
+                )
+            stamped = blank & np.isfinite(edge_time)
+            if stamped.any():
+                i = int(np.argmax(stamped))
+                raise TraceError(
+                    f"row {i + 1}, column 'edge_count' is empty although edge_time is not: it may be "
+                    "empty only before the first edge, where edge_time is empty too"
+                )
+            data["edge_count"] = np.where(blank, data["count"], ec)
     extra = {n: data[n] for n in names if n not in COLUMNS}
     return Trace(
         t=data["t"],
@@ -304,7 +325,7 @@ def _read(src: TextIO) -> Trace:
         counts_per_rev=cpr,
         timebase_hz=num("timebase_hz", C.COUNTER_TIMEBASE_HZ),
         period=num("period", period_default),
-        edge_time=floats("edge_time"),
+        edge_time=edge_time,
         edge_count=integers("edge_count"),
         monitor_count=integers("monitor_count"),
         theta_true=floats("theta_true"),

@@ -54,9 +54,33 @@ def test_minimal_real_device_trace_reads() -> None:
         b.edge_ticks()
 
 
+def test_edge_cells_may_both_be_empty_before_the_first_edge() -> None:
+    # what a user's own recorder writes: nothing in either edge column until an edge was seen
+    text = (
+        "# counts_per_rev=2000\n# timebase_hz=1000000\n"
+        "t,count,edge_time,edge_count,theta_true\n"
+        "0.001,0,,,\n0.002,0,,,\n0.003,1,0.0025,1,0.003\n0.004,2,0.0036,2,0.006\n"
+    )
+    b = tr.loads(text)
+    assert list(b.edge_count) == [0, 0, 1, 2]  # read as the row's count before the first edge
+    assert list(b.edge_ticks()) == [-1, -1, 2500, 3600]
+    assert b.theta_true is not None
+    assert math.isnan(b.theta_true[0])
+    assert b.theta_true[2] == pytest.approx(0.003)
+
+
 @pytest.mark.parametrize(
     ("text", "reason"),
     [
+        (
+            "# counts_per_rev=4\nt,count,edge_time,edge_count\n0.001,0,0.0005,\n",
+            r"row 1, column 'edge_count' is empty although edge_time is not",
+        ),
+        (
+            "# counts_per_rev=4\nt,count,edge_count\n0.001,0,\n",
+            r"row 1, column 'edge_count' is empty: .* this trace has no edge_time column",
+        ),
+        ("# counts_per_rev=4\nt,count,monitor_count\n0.001,0,\n", "'monitor_count' must hold integers"),
         ("t,count\n0.001,1\n", "lacks '# counts_per_rev"),
         ("# counts_per_rev=x\nt,count\n0.001,1\n", "counts_per_rev='x' is not a number"),
         ("# counts_per_rev=-4\nt,count\n0.001,1\n", "counts_per_rev must be a positive"),

@@ -33,3 +33,30 @@ def test_a_full_output_is_one_line(tmp_path: Path) -> None:
     r = _hbox("estimate", str(trace), "-e", "kf_ca", "-o", "/dev/full")
     assert r.returncode == 2
     assert r.stderr.strip() == "hbox estimate: error: cannot write '/dev/full': No space left on device"
+
+
+def test_empty_edge_cells_before_the_first_edge_are_accepted(tmp_path: Path) -> None:
+    """A user's recorder that writes nothing in either edge column before the first edge."""
+    trace = tmp_path / "t.csv"
+    assert _hbox("trace", "--seconds", "0.5", "--profile", "slow-sweep", "-o", str(trace)).returncode == 0
+    lines = trace.read_text().splitlines()
+    head = next(i for i, line in enumerate(lines) if line.startswith("t,"))
+    cols = lines[head].split(",")
+    et, ec = cols.index("edge_time"), cols.index("edge_count")
+    blanked = 0
+    for i in range(head + 1, len(lines)):
+        cells = lines[i].split(",")
+        if cells[et] == "":
+            cells[ec] = ""
+            blanked += 1
+            lines[i] = ",".join(cells)
+    assert blanked > 0, "the trace has no row before its first edge"
+    user = tmp_path / "user.csv"
+    user.write_text("\n".join(lines) + "\n")
+    outs = []
+    for src in (trace, user):
+        out = tmp_path / f"est-{src.stem}.csv"
+        r = _hbox("estimate", str(src), "-e", "kf_edge", "-o", str(out))
+        assert r.returncode == 0, r.stderr
+        outs.append(out.read_text())
+    assert outs[0] == outs[1]  # an empty edge_count before the first edge means the row's count
