@@ -20,10 +20,13 @@ time-varying filter, which starts from P0 and converges to K∞.
 
 from __future__ import annotations
 
+import math
 from typing import ClassVar
 
 import numpy as np
+import numpy.typing as npt
 from hapticbox.common import constants as C
+from hapticbox.common.errors import EstimatorError
 from hapticbox.target.device.base import DeviceReading
 from hapticbox.target.estimation.base import EncoderSpec, Estimate, Estimator, Setting
 from hapticbox.target.estimation.kalman import (
@@ -246,24 +249,70 @@ class FastEdgeKalman(EdgeKalman):
 
 
 def steady_state_gain(model: KinematicModel) -> list[float]:
-    """K∞ of the stationary filter: iterate ``P⁻ = Φ(I − K H)P⁻Φᵀ + Q`` to a fixed point.
+    """K∞ of the stationary filter, from the discrete algebraic Riccati equation (DARE).
 
-    Iterates the Riccati recursion (robust for the tiny R = Δ²/12) until the gain
-    changes by less than 1e-12 relative, at most 10⁶ steps.
+    For a scalar measurement z = H x + v, var(v) = R = r, the stationary a-priori
+    covariance P⁻ solves the filter's DARE::
+
+        P⁻ = Φ P⁻ Φᵀ − Φ P⁻ Hᵀ (H P⁻ Hᵀ + R)⁻¹ H P⁻ Φᵀ + Q,     K∞ = P⁻ Hᵀ (H P⁻ Hᵀ + R)⁻¹,
+
+    the control DARE of the dual pair (Φᵀ, Hᵀ): ``scipy.linalg.solve_discrete_are(Φᵀ, Hᵀ, Q, R)``.
+    It is solved in scaled units, position in σ = √r and time in the period T = Φ[0, 1]:
+    x' = S x with S = diag(1/σ, T/σ, T²/σ), z' = z/σ, so that Φ' = S Φ S⁻¹ has unit
+    entries, H' = H S⁻¹/σ (= H for the position), Q' = S Q Sᵀ, R' = 1, and K∞ = S⁻¹ K'/σ.
+    In rad, rad/s and rad/s² (R ≈ 1e-8 rad² beside Q up to 1e12) the solver loses up to
+    1e-8 of K∞; scaled, K∞ agrees to ≲ 1e-12 relative with the α–β filter's closed form
+    (CV) and with the Riccati recursion's fixed point in 80-bit arithmetic (CA) for
+    q ≥ 1e-3 (every setting the tests and benches use). Filters with a far smaller q (a
+    memory of ~10⁵ ticks and more) are ill-conditioned: ≈ 4e-6 of K∞ lost at q = 1e-18 and
+    T = 0.1 ms, 3e-3 at q = 1e-30 and 1 ms.
+
+    Raises ``numpy.linalg.LinAlgError`` where there is no stabilising solution (the pair
+    (Φ, H) not detectable, or a Q too small to excite every state: K∞ → 0 and the filter
+    would never forget its start), or where the gain found does not make Φ(I − K∞H) stable.
     """
     F, H, Q, R = model.F, model.H, model.Q, model.R
-    P = model.P0.copy()
-    K = np.zeros((model.dim, 1))
-    for _ in range(1_000_000):
-        Pp = F @ P @ F.T + Q
-        S = H @ Pp @ H.T + R
-        K_new = Pp @ H.T / S[0, 0]
-        P = (np.eye(model.dim) - K_new @ H) @ Pp
-        if np.all(np.abs(K_new - K) <= 1e-12 * np.abs(K_new) + 1e-300):
-            K = K_new
-            break
-        K = K_new
-    return [float(k) for k in K[:, 0]]
+    d = model.dim
+    if H.shape != (1, d):
+        raise np.linalg.LinAlgError(f"the measurement must be a scalar (H of shape (1, {d})), not {H.shape}")
+    sigma = math.sqrt(float(R[0, 0]))
+    T = float(F[0, 1])
+    s = np.array([1.0 / sigma, T / sigma, T * T / sigma][:d])
+    try:
+        K = _dare_gain(F, H, Q, R, s, sigma)
+    except (ValueError, np.linalg.LinAlgError):
+        # the scaled pencil can be too ill-conditioned for the solver's reordering where the
+        # unscaled one is not (a Q of ≈ 1e-30): try that before giving up
+        try:
+            K = _dare_gain(F, H, Q, R, np.ones(d), 1.0)
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            raise np.linalg.LinAlgError(f"the DARE has no stabilising solution ({exc})") from exc
+    closed = F @ (np.eye(d) - np.outer(K, H[0]))
+    rho = float(np.max(np.abs(np.linalg.eigvals(closed)))) if np.all(np.isfinite(K)) else math.inf
+    if not rho < 1.0:
+        raise np.linalg.LinAlgError(f"the gain {K} leaves the filter unstable (|λ| = {rho:.6g})")
+    return [float(k) for k in K]
+
+
+def _dare_gain(
+    F: npt.NDArray[np.float64],
+    H: npt.NDArray[np.float64],
+    Q: npt.NDArray[np.float64],
+    R: npt.NDArray[np.float64],
+    s: npt.NDArray[np.float64],
+    sigma: float,
+) -> npt.NDArray[np.float64]:
+    """K∞ from the DARE solved for x' = diag(s)·x, z' = z/σ (see :func:`steady_state_gain`)."""
+    from scipy.linalg import solve_discrete_are  # at construction only: scipy is slow to import
+
+    Fs = F * s[:, None] / s[None, :]
+    Hs = H / s[None, :] / sigma
+    Qs = Q * s[:, None] * s[None, :]
+    Rs = R / (sigma * sigma)
+    with np.errstate(all="ignore"):  # a failing solve may pass NaN about: judged by the caller
+        P = solve_discrete_are(Fs.T, Hs.T, Qs, Rs)
+    Ks: npt.NDArray[np.float64] = (P @ Hs.T)[:, 0] / ((Hs @ P @ Hs.T)[0, 0] + Rs[0, 0])
+    return Ks / s / sigma
 
 
 class SteadyStateKalman(Estimator):
@@ -271,7 +320,7 @@ class SteadyStateKalman(Estimator):
 
         x⁻ = Φ x,    x = x⁻ + K∞ (c_k·Δ − x⁻[0])
 
-    K∞ from :func:`steady_state_gain`. Differs from the time-varying filter
+    K∞ from :func:`steady_state_gain` (the DARE, at construction). Differs from the time-varying filter
     during the transient (it starts with the final gain instead of P0's).
     """
 
@@ -280,7 +329,14 @@ class SteadyStateKalman(Estimator):
     def __init__(self, spec: EncoderSpec, q: float) -> None:
         super().__init__(spec)
         model = principled_model(self.dim, spec, q)
-        self.gain = steady_state_gain(model)
+        try:
+            self.gain = steady_state_gain(model)
+        except np.linalg.LinAlgError as exc:
+            raise EstimatorError(
+                f"estimator.q: {q!r} gives {self.name} no steady-state gain: {exc}; "
+                "choose a larger q (or the time-varying filter, "
+                f"{'kf_cv' if self.dim == 2 else 'kf_ca'})"
+            ) from exc
         self._T = spec.period
         self._step = spec.step
         self.reset()
