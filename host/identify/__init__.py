@@ -1,0 +1,10 @@
+"""Plant identification (``hbox identify``): excite the knob, fit the rigid-body model and the
+first compliant mode, write a parameter-set fragment that makes the simulator its twin.
+
+- :mod:`.signals`: the excitation, a pure function of time, and the runtime guard that keeps it
+  within the torque and velocity limits;
+- :mod:`.driver`: "play this excitation on a device and give me the record" (the simulator
+  today; a target-side excitation mode later feeds the same record);
+- :mod:`.fit`: least-squares estimates with standard errors from the residuals;
+- :mod:`.twin`: the ``[sim.plant]`` fragment, the twin's replay and the report (markdown + PNG).
+"""

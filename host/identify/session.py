@@ -1,0 +1,92 @@
+"""One identification from start to end: design the plays from the set's limits, play them on a
+:class:`~.driver.Player`, fit, build the twin and replay it. ``hbox identify`` and the tests use
+:func:`identify_sim`; a target-side player will use :func:`run`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from hapticbox.common.params import ParameterSet
+from hapticbox.host.identify import fit, signals, twin
+from hapticbox.host.identify.driver import Player, Progress, Record, SimPlayer
+from hapticbox.target.device.plant import PlantModel
+
+
+@dataclass(frozen=True, slots=True)
+class Outcome:
+    """Everything one identification produced."""
+
+    identified: fit.Identified
+    free: Record
+    held: Record | None
+    fragment: str
+    twin: ParameterSet
+    replay: Record
+    error: float  # twin replay's normalised RMS velocity error
+
+
+def plays(pset: ParameterSet, *, inertia_min: float = signals.DEFAULT_INERTIA_MIN) -> tuple[signals.Excitation, signals.Excitation]:
+    """The free and held plays within the set's ``safety.torque_limit`` and ``velocity_limit``."""
+    kw = {
+        "torque_limit": pset.safety.torque_limit,
+        "velocity_limit": pset.safety.velocity_limit,
+        "rate": pset.loop.rate,
+        "inertia_min": inertia_min,
+    }
+    return signals.design(**kw), signals.design(held=True, **kw)  # type: ignore[arg-type]
+
+
+def run(player: Player, pset: ParameterSet, *, held: bool = True, progress: Progress | None = None) -> tuple[fit.Identified, Record, Record | None]:
+    """Play and fit (no twin): the part a real device needs."""
+    free_x, held_x = plays(pset)
+    say = progress or (lambda _m: None)
+    say(f"identify: free play, {free_x.duration:.1f} s (nobody touches the knob)")
+    free = player.play(free_x, progress)
+    rec_h = None
+    if held:
+        say(f"identify: held play, {held_x.duration:.1f} s (the knob held)")
+        rec_h = player.play(held_x, progress)
+    say("identify: fitting")
+    return fit.identify(free, rec_h), free, rec_h
+
+
+def identify_sim(
+    pset: ParameterSet, *, transducer: bool = True, held: bool = True, progress: Progress | None = None
+) -> Outcome:
+    """Identify the simulated plant of ``pset`` in-process and replay its twin."""
+    player = SimPlayer(pset.sim, rate=pset.loop.rate, transducer=transducer)
+    ident, free, rec_h = run(player, pset, held=held and transducer, progress=progress)
+    frag = twin.fragment(ident, pset)
+    tw = twin.twin_set(frag, pset)
+    if progress:
+        progress("identify: replaying the twin")
+    rep = twin.replay(tw, free)
+    return Outcome(ident, free, rec_h, frag, tw, rep, twin.response_error(free, rep))
+
+
+def truth(pset: ParameterSet) -> dict[str, float]:
+    """The simulator's own figures for the report and the tests (never read by the fit)."""
+    m = PlantModel(pset.sim)
+    p = pset.sim.plant
+    J = sum(m.J)
+    fc = p.motor_friction + p.chain_friction
+    out = {
+        "J": J,
+        "J_k": p.knob_inertia,
+        "K": m.torque_per_volt(),
+        "b": p.viscous_friction,
+        "f_c": fc,
+        "breakaway": fc * p.stiction_ratio,
+        "lag": p.current_lag,
+    }
+    if p.chain_compliance:
+        import math
+
+        jr = p.rotor_inertia * p.gear_ratio**2
+        js = J - jr
+        m_eff = jr * js / J
+        out["f_n"] = math.sqrt(p.chain_stiffness / m_eff) / (2.0 * math.pi)
+        out["zeta"] = p.chain_damping / (2.0 * math.sqrt(p.chain_stiffness * m_eff))
+        out["k"] = p.chain_stiffness
+    return out
