@@ -1,17 +1,20 @@
 """``hbox foxglove [ID]``: a target's live telemetry, status, events and parameters in Foxglove.
 
 Serves a Foxglove WebSocket (``hapticbox.host.foxglove.FoxgloveBridge``) on
-``ws://127.0.0.1:8765`` by default until Ctrl-C (or ``--seconds``), and ends 1 when the target
-goes away. The server has no authentication and a client may change the parameter set, so an
-address that is not loopback is refused unless ``--listen-any`` says it is meant.
+``ws://127.0.0.1:8765`` by default until Ctrl-C (exit 130, after the server is stopped),
+SIGTERM or ``--seconds`` (exit 0), and ends 1 when the target goes away. The server has no
+authentication and a client may change the parameter set, so an address that is not loopback
+is refused unless ``--listen-any`` says it is meant.
 """
 
 from __future__ import annotations
 
 import argparse
 import ipaddress
+import signal
 import sys
 import threading
+from collections.abc import Callable
 
 from hapticbox.common.errors import ParameterError
 from hapticbox.host.cli.connect import add_network_options, check_positive, client, int_in, target_of
@@ -99,21 +102,48 @@ def run(args: argparse.Namespace) -> int:
         )
     with client(args) as c:
         target = target_of(c, args)
-        gone = threading.Event()
-        c.watch_liveliness(target, lambda _id: gone.set())
+        stop, gone = threading.Event(), threading.Event()
+        interrupted: list[int] = []
+
+        def on_gone(_id: str) -> None:
+            gone.set()
+            stop.set()
+
+        c.watch_liveliness(target, on_gone)
         with FoxgloveBridge(c, target, host=args.host, port=args.port, every=args.every) as bridge:
             print(f"{target}: Foxglove WebSocket on {bridge.url} (Ctrl-C to end)", flush=True)
             link = bridge.app_url()
             if link:
                 print(f"  open in Foxglove: {link}", flush=True)
             print(f"  layout: {LAYOUT}", flush=True)
+            restore = _stop_on_signals(stop, interrupted)
             try:
-                ended = gone.wait(args.seconds) if args.seconds is not None else gone.wait()
-            except KeyboardInterrupt:
-                ended = False
+                stop.wait(args.seconds)
+            finally:
+                restore()
             applied, refused = bridge.sets_applied, bridge.sets_refused
-    if ended:
+    if gone.is_set():
         print(f"{target}: error: the target is gone (its liveliness token was withdrawn)", file=sys.stderr)
         return 1
     print(f"{target}: Foxglove server stopped ({applied} edits applied, {refused} refused)")
-    return 0
+    return 130 if interrupted else 0  # Ctrl-C: 130, as every hbox command; SIGTERM: a clean stop
+
+
+def _stop_on_signals(stop: threading.Event, interrupted: list[int]) -> Callable[[], None]:
+    """SIGINT and SIGTERM set ``stop`` (SIGINT noted in ``interrupted``); the function returned
+    puts the old handlers back. Only the main thread may set handlers: elsewhere, nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def on_signal(signum: int, _frame: object) -> None:
+        if signum == signal.SIGINT:
+            interrupted.append(signum)
+        stop.set()
+
+    old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def restore() -> None:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+
+    return restore

@@ -321,18 +321,29 @@ def test_a_bind_beyond_loopback_is_refused_with_the_reason(
     assert "--listen-any" in err
 
 
-def test_hbox_foxglove_serves_until_interrupted(rig: Rig) -> None:
+def _serve(endpoint: str, target: str = "fox") -> tuple[subprocess.Popen[str], str]:
+    """``hbox foxglove`` as its own process; and the URL it says it serves."""
     exe = Path(sys.executable).parent / "hbox"
     proc = subprocess.Popen(
-        [str(exe), "foxglove", "fox", "--connect", rig.endpoint, "--port", "0"],
+        [str(exe), "foxglove", target, "--connect", endpoint, "--port", "0"],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
     )
+    assert proc.stdout is not None
     try:
-        assert proc.stdout is not None
         line = read_line_with(proc.stdout, "Foxglove WebSocket on", 60.0)
-        url = line.split(" on ", 1)[1].split()[0]
+    except BaseException:
+        proc.kill()
+        proc.communicate()
+        raise
+    return proc, line.split(" on ", 1)[1].split()[0]
+
+
+@pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 0)])
+def test_hbox_foxglove_serves_until_a_signal(rig: Rig, sig: signal.Signals, code: int) -> None:
+    proc, url = _serve(rig.endpoint)
+    try:
         assert url.startswith("ws://127.0.0.1:")
 
         async def scenario() -> None:
@@ -345,14 +356,27 @@ def test_hbox_foxglove_serves_until_interrupted(rig: Rig) -> None:
                 c.close()
 
         asyncio.run(scenario())
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         out, _ = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
-    assert proc.returncode == 0, out
+    assert proc.returncode == code, out
     assert "Foxglove server stopped" in out
+
+
+def test_hbox_foxglove_ends_1_when_the_target_goes() -> None:
+    with Rig(ParameterSet.load(SET), device_id="brief", loop_in_process=True) as short:
+        proc, _ = _serve(short.endpoint, "brief")
+    try:
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 1, out
+    assert "brief: error: the target is gone" in out
 
 
 def _leaves(node: Any) -> list[str]:
