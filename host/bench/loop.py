@@ -284,15 +284,18 @@ class LoopBench:
 
 
 # --------------------------------------------------------------------------- running: helpers
-def bench_params(rate: float, device: str | None = None) -> ParameterSet:
+def bench_params(
+    rate: float, device: str | None = None, overrides: Mapping[str, Any] | None = None
+) -> ParameterSet:
     """The default set at ``rate`` Hz, watchdog on, the operator moving the knob (``regions``),
-    on ``device`` (``NAME[:ARG]``, default the simulator)."""
+    on ``device`` (``NAME[:ARG]``, default the simulator), then ``overrides`` (``--set``)."""
     values: dict[str, Any] = {"loop.rate": rate, "safety.watchdog": True, "sim.operator.script": "regions"}
     if device is not None:
         from hapticbox.target.device import registry
 
         values["device.name"], values["device.arg"] = registry.parse(device)
-    return ParameterSet.default().with_values(values)
+    pset = ParameterSet.default().with_values(values)
+    return pset.with_values(dict(overrides)) if overrides else pset
 
 
 def _say(progress: TextIO | None, text: str) -> None:
@@ -381,6 +384,7 @@ def run_target_phase(
     clock: str = "realtime",
     progress: TextIO | None = None,
     device: str | None = None,
+    overrides: Mapping[str, Any] | None = None,
 ) -> Phase:
     """The deployed loop: hbox-target, started, heartbeats, telemetry, ``hbox record`` in another process."""
     from hapticbox.common.messages import CommandKind
@@ -389,7 +393,7 @@ def run_target_phase(
     from hapticbox.host.recording import load
 
     out.mkdir(parents=True, exist_ok=True)
-    pset = bench_params(rate, device)
+    pset = bench_params(rate, device, overrides)
     params_file = out / "params.toml"
     params_file.write_text(pset.to_toml())
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -497,11 +501,12 @@ def run_loop_phase(
     clock: str = "realtime",
     progress: TextIO | None = None,
     device: str | None = None,
+    overrides: Mapping[str, Any] | None = None,
 ) -> Phase:
     """The same loop process, no daemon, no Zenoh, no publishing, no recorder: the bench drains the ring."""
     from hapticbox.target.loop.process import LoopProcess
 
-    pset = bench_params(rate, device)
+    pset = bench_params(rate, device, overrides)
     n = round(seconds * rate)
     late = np.full(n, np.nan)
     body = np.full(n, np.nan)
@@ -659,15 +664,27 @@ def run_bench(
     command: str = "",
     progress: TextIO | None = None,
     device: str | None = None,
+    overrides: Mapping[str, Any] | None = None,
 ) -> LoopBench:
     t0 = time.perf_counter()
     started = time.strftime("%Y-%m-%d %H:%M:%S %z")
     phases = [
-        run_target_phase(rate, seconds, out, record=record, clock=clock, progress=progress, device=device)
+        run_target_phase(
+            rate,
+            seconds,
+            out,
+            record=record,
+            clock=clock,
+            progress=progress,
+            device=device,
+            overrides=overrides,
+        )
     ]
     _say(progress, "[target] " + _one_line(phases[-1]))
     if "loop" in baselines:
-        phases.append(run_loop_phase(rate, seconds, clock=clock, progress=progress, device=device))
+        phases.append(
+            run_loop_phase(rate, seconds, clock=clock, progress=progress, device=device, overrides=overrides)
+        )
         _say(progress, "[loop] " + _one_line(phases[-1]))
     if "clock" in baselines and clock == "realtime":
         phases.append(run_clock_phase(rate, seconds, progress=progress))

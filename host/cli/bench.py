@@ -194,6 +194,7 @@ def _register_loop(benches: argparse._SubParsersAction[argparse.ArgumentParser])
         metavar="NAME[:ARG]",
         help="device backend of the target and the loop baseline (default sim; `hbox devices`)",
     )
+    add_set_option(p, "device.settings.watchdog_ms=20")
     p.add_argument("--no-plots", action="store_true", help="skip the histogram PNG")
     p.add_argument("-o", "--output", default="bench-loop", metavar="DIR", help="output directory")
     p.set_defaults(func=run_loop)
@@ -209,6 +210,8 @@ def _loop_command(args: argparse.Namespace) -> str:
         parts += ["--baseline", args.baseline]
     if args.device is not None:
         parts += ["--device", args.device]
+    for o in args.overrides:
+        parts += ["--set", o]
     if args.no_plots:
         parts.append("--no-plots")
     parts += ["-o", args.output]
@@ -232,6 +235,8 @@ def run_loop(args: argparse.Namespace) -> int:
         from hapticbox.target.device import registry
 
         registry.parse(args.device)  # an unknown backend is refused before anything starts
+    overrides = parse_assignments(args.overrides)
+    bl.bench_params(args.rate, args.device, overrides)  # a bad --set is refused before anything starts
     output.check_folder(args.output)
     signal.signal(signal.SIGTERM, _interrupt)  # stop the children (target, recorder) on the way out
     out = Path(args.output)
@@ -245,6 +250,7 @@ def run_loop(args: argparse.Namespace) -> int:
         command=_loop_command(args),
         progress=sys.stderr,
         device=args.device,
+        overrides=overrides,
     )
     written = bl.write_all(bench, out, plots=not args.no_plots)
     target = bench.phase("target")
