@@ -85,9 +85,10 @@ def _column(ids: Sequence[str]) -> Any:
 def layout() -> dict[str, Any]:
     """The layout as Foxglove's layout JSON (a dict)."""
     config: dict[str, Any] = {pid: _plot(title, paths) for pid, title, paths in PLOTS}
-    config["Parameters!params"] = {"title": "Parameters (hbox set)"}
+    config["Parameters!params"] = {"foxglovePanelTitle": "Parameters (edits as hbox set)"}
     for pid, topic in _RAW:
         config[pid] = {
+            "foxglovePanelTitle": f"Latest {topic}",
             "topicPath": topic,
             "diffEnabled": False,
             "diffMethod": "custom",
