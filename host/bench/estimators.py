@@ -32,7 +32,8 @@ Metrics (:func:`region_metrics`):
   ticks with ``|v̂| > ZERO_V`` = 1e-6 rad/s), ``settle_ms`` (after each stop of
   the truth lasting ≥ ``MIN_REST`` = 0.2 s, the time until ``|v̂|`` stays ≤ ZERO_V
   for the rest of the stop; the worst stop; NaN = some stop never settled),
-  ``still_pos_err`` (max ``|θ̂ − θ_true|`` at standstill, counts: drift);
+  ``still_pos_err`` (max ``|θ̂ − θ_true|`` at standstill, counts: drift), ``rule_ms``
+  (the estimator's documented standstill time at the trace's period, :func:`rule_ms`);
 * ``window_at_limit`` (adaptive window only): fraction of low-velocity ticks at
   which the window reached its limit m.
 
@@ -413,6 +414,7 @@ def run_bench(
                     )
                     continue
                 res.metrics = region_metrics(res.run, tr, regions, window=window)
+                res.metrics["standstill.rule_ms"] = rule_ms(name, tr.period)
     # costs: on the first case's full trace (edge estimators on the edge copy)
     cost_trace = cases[0].trace
     cost: dict[str, float] = {}
@@ -434,7 +436,7 @@ def run_bench(
     return Bench(list(cases), results, cost, baseline, fp_ca, repeats, command)
 
 
-# --- choosing and judging --------------------------------------------------------
+# --- choosing (judging the targets is benchmarks/estimators/targets.py) -----------
 
 
 def _score(r: Result) -> float:
@@ -461,38 +463,11 @@ def best(bench: Bench, case: str, inp: str, *, uses_edges: bool | None = None) -
     return min(pool, key=_score) if pool else None
 
 
-def best_acc(bench: Bench, case: str, inp: str) -> Result | None:
-    """The estimator with the lowest geometric-mean acceleration RMS on ``case``/``inp``."""
-
-    def score(r: Result) -> float:
-        lo, hi = r.metrics.get("low.acc_rms", math.nan), r.metrics.get("high.acc_rms", math.nan)
-        return math.sqrt(lo * hi) if lo > 0 and hi > 0 else math.inf
-
-    pool = [r for r in bench.results if r.case == case and r.input == inp and r.metrics]
-    pool = [r for r in pool if math.isfinite(score(r))]
-    return min(pool, key=score) if pool else None
-
-
-@dataclass
-class Check:
-    """One target of the issue, judged on one case."""
-
-    case: str
-    target: str
-    met: bool | None  # None: cannot be judged on this trace
-    detail: str
-
-
 def _m(r: Result | None, key: str) -> float:
     return r.metrics.get(key, math.nan) if r is not None else math.nan
 
 
-def _period(bench: Bench, case: str) -> float:
-    """The sample period of a bench case's trace, s."""
-    return next((c.trace.period for c in bench.cases if c.name == case), 1e-3)
-
-
-def _rule_ms(name: str, period: float = 1e-3) -> float:
+def rule_ms(name: str, period: float = 1e-3) -> float:
     """The documented standstill time of an estimator: its ``timeout``, ``m`` or window, ms
     (windows counted in samples are converted at ``period`` s)."""
     info = registry.info(name)
@@ -513,131 +488,6 @@ def _rule_ms(name: str, period: float = 1e-3) -> float:
     return math.nan  # Kalman filters without a standstill rule decay asymptotically
 
 
-def checks(bench: Bench) -> list[Check]:
-    """Judge the issue's targets on every case with ground truth."""
-    out: list[Check] = []
-    for case in bench.cases:
-        c = case.name
-        ref = bench.get(c, REFERENCE, "edges")
-        if ref is None or not ref.metrics:
-            continue
-        lpp = bench.get(c, "lpp", "edges")
-        if lpp is not None and lpp.metrics:
-            fz = _m(lpp, "low.false_zero")
-            out.append(
-                Check(
-                    c,
-                    "thesis: LPP false zeros at low speed",
-                    fz > 0.05,
-                    f"{100 * fz:.1f} % of moving low-speed ticks read 0",
-                )
-            )
-        ad = bench.get(c, "adaptive", "edges")
-        if ad is not None and ad.metrics:
-            lim = _m(ad, "low.window_at_limit")
-            out.append(
-                Check(
-                    c,
-                    "thesis: adaptive hits its 50 ms limit at low speed",
-                    lim > 0.05,
-                    f"window at the limit on {100 * lim:.1f} % of low-speed moving ticks",
-                )
-            )
-        cv = bench.get(c, "kf_cv_thesis", "edges")
-        for label, r, key, want in (
-            ("thesis: KF-CV velocity lag ≈ 4 ms", cv, "vel_lag_ms", 4.0),
-            ("thesis: KF-CA velocity lag ≈ 2 ms", ref, "vel_lag_ms", 2.0),
-            ("thesis: KF-CA acceleration lag ≈ 5 ms", ref, "acc_lag_ms", 5.0),
-        ):
-            lo, hi = _m(r, f"low.{key}"), _m(r, f"high.{key}")
-            ok = all(abs(x - want) <= max(1.0, 0.35 * want) for x in (lo, hi))
-            out.append(
-                Check(
-                    c, label, ok, f"low {lo:.1f} ms, high {hi:.1f} ms (within ±max(1 ms, 35 %) counts as ≈)"
-                )
-            )
-        be = best(bench, c, "edges", uses_edges=True)
-        if be is not None:
-            for reg in ("low", "high"):
-                ratio = _m(be, f"{reg}.vel_rms") / _m(ref, f"{reg}.vel_rms")
-                lag = _m(be, f"{reg}.vel_lag_ms")
-                out.append(
-                    Check(
-                        c,
-                        f"edges: best velocity RMS ≤ 0.1× KF-CA at lag ≤ 1 ms ({reg})",
-                        ratio <= 0.1 and abs(lag) <= 1.0,
-                        f"{be.estimator}: {_m(be, f'{reg}.vel_rms'):.4g} vs "
-                        f"{_m(ref, f'{reg}.vel_rms'):.4g} rad/s = {ratio:.3f}×, lag {lag:.2f} ms",
-                    )
-                )
-        ba = best_acc(bench, c, "edges")
-        if ba is not None:
-            for reg, limit in (("high", 0.2), ("low", 0.5)):
-                ratio = _m(ba, f"{reg}.acc_rms") / _m(ref, f"{reg}.acc_rms")
-                lag = _m(ba, f"{reg}.acc_lag_ms")
-                out.append(
-                    Check(
-                        c,
-                        f"edges: best acceleration RMS ≤ {limit}× KF-CA at lag ≤ 2 ms ({reg})",
-                        ratio <= limit and abs(lag) <= 2.0,
-                        f"{ba.estimator}: {_m(ba, f'{reg}.acc_rms'):.4g} vs "
-                        f"{_m(ref, f'{reg}.acc_rms'):.4g} rad/s² = {ratio:.3f}×, lag {lag:.2f} ms",
-                    )
-                )
-        bc = best(bench, c, "counts")
-        if bc is not None:
-            parts, ok = [], True
-            for reg in ("low", "high"):
-                ratio = _m(bc, f"{reg}.vel_rms") / _m(ref, f"{reg}.vel_rms")
-                lag = _m(bc, f"{reg}.vel_lag_ms")
-                ok = ok and ratio <= 0.6 and abs(lag) <= 1.0
-                parts.append(f"{reg} {ratio:.3f}× lag {lag:.2f} ms")
-            out.append(
-                Check(
-                    c,
-                    "counts only: best velocity RMS ≤ 0.6× KF-CA at lag ≤ 1 ms",
-                    ok,
-                    f"{bc.estimator}: " + ", ".join(parts),
-                )
-            )
-        bad: list[str] = []
-        for r in bench.results:
-            if r.case != c or r.input != "edges" or not r.metrics:
-                continue
-            rule = _rule_ms(r.estimator, _period(bench, r.case))
-            if math.isnan(rule):
-                continue
-            st = r.metrics["standstill.settle_ms"]
-            drift = r.metrics["standstill.pos_err_counts"]
-            if not (st <= rule + 1e-6) or drift > 1.0:
-                bad.append(
-                    f"{r.estimator} settles in {st:.0f} ms (rule {rule:.0f} ms), pos. error "
-                    f"{drift:.2f} counts"
-                )
-        out.append(
-            Check(
-                c,
-                "standstill: every estimator with a rule settles to 0 within it; none drifts",
-                not bad,
-                "; ".join(bad) or "all settle within their rule",
-            )
-        )
-    if "kf_ca" in bench.cost_ns:
-        ca = bench.cost_ns["kf_ca"] / 1e3
-        out.append(
-            Check(
-                "(timing)",
-                "cost: Kalman CA update ≤ 3 µs median (fast path)",
-                ca <= 3.0,
-                f"kf_ca fast {ca:.2f} µs; filterpy KalmanFilter predict+update "
-                f"{bench.baseline_ns / 1e3:.2f} µs "
-                f"(ratio {bench.baseline_ns / bench.cost_ns['kf_ca']:.1f}×); kf_ca impl=filterpy "
-                f"{bench.filterpy_kf_ca_ns / 1e3:.2f} µs",
-            )
-        )
-    return out
-
-
 # --- outputs -------------------------------------------------------------------
 
 METRIC_UNITS = {
@@ -652,6 +502,7 @@ METRIC_UNITS = {
     "settle_ms": "ms",
     "pos_err_counts": "counts",
     "window_at_limit": "1",
+    "rule_ms": "ms",
 }
 
 
@@ -721,7 +572,11 @@ def _f(v: float, digits: int = 4) -> str:
 
 
 def markdown(bench: Bench, figures: Iterable[str] = ()) -> str:
-    """The results as markdown: settings, per-region tables, standstill, cost, targets."""
+    """The results as markdown: settings, per-region tables, standstill, cost, figures.
+
+    Numbers only: whether they meet the issue's targets is judged outside the package,
+    by ``benchmarks/estimators/targets.py`` on ``metrics.csv``.
+    """
     L: list[str] = ["# Motion-estimation bench results", ""]
     if bench.command:
         L += [f"Command: `{bench.command}`", ""]
@@ -785,7 +640,7 @@ def markdown(bench: Bench, figures: Iterable[str] = ()) -> str:
                 f"| {r.estimator} | {r.input} | {_f(r.metrics['standstill.max_v'], 3)} | "
                 f"{100 * r.metrics['standstill.nonzero']:.1f} % | "
                 f"{'never' if math.isnan(st) else f'{st:.0f}'} | "
-                f"{_f(_rule_ms(r.estimator, _period(bench, r.case)), 3)} | "
+                f"{_f(r.metrics['standstill.rule_ms'], 3)} | "
                 f"{_f(r.metrics['standstill.pos_err_counts'], 3)} |"
             )
         skipped = [r.estimator for r in rows if r.input == "counts" and not r.metrics]
@@ -816,13 +671,9 @@ def markdown(bench: Bench, figures: Iterable[str] = ()) -> str:
         f"| kf_ca impl=filterpy (same logic on filterpy) | {bench.filterpy_kf_ca_ns / 1e3:.2f} |",
         "",
     ]
-    L += ["## Targets", "", "| case | target | met | numbers |", "|---|---|---|---|"]
-    for ch in checks(bench):
-        met = "n/a" if ch.met is None else ("**met**" if ch.met else "**not met**")
-        L.append(f"| {ch.case} | {ch.target} | {met} | {ch.detail} |")
     figs = list(figures)
     if figs:
-        L += ["", "## Figures", ""] + [f"- `{f}`" for f in figs]
+        L += ["## Figures", ""] + [f"- `{f}`" for f in figs]
     return "\n".join(L) + "\n"
 
 
