@@ -5,18 +5,55 @@ during the previous tick (zero-order hold) and returns the sensors at the new
 instant, so a loop of read → compute → write sees the one-sample delay a real
 DAQ loop has. Ground truth is available from :meth:`truth` for evaluation
 only; nothing on the control path may call it.
+
+**The operator's script restarts on START.** The script gives the hand's intent
+θ_i(τ), ω_i(τ) and grasp at *script time* τ = t − t₀, where t is the device time (s)
+and t₀ the device time at which the device was last activated (INACTIVE → ACTIVE:
+the safety layer's START, :meth:`SimDevice.activate`); before the first activation
+t₀ = 0, so a device that is never activated (``hbox trace``, the batch sweeps) or is
+activated at t = 0 runs the script on the device clock, bit for bit as before. A
+target booted long before its START thus still sees the whole script from its start
+(``flick-release`` no longer ends a second after boot). Only the script's time origin
+moves: the plant step, the device clock t and the fault schedule (``sim.faults[].at``,
+device time) are unchanged. A set deployed while running keeps the current t₀.
 """
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 from hapticbox.common import constants as C
 from hapticbox.common.errors import DeviceError, ParameterError
 from hapticbox.common.params import ParameterSet, SimParams
 from hapticbox.target.device import plant
-from hapticbox.target.device.base import Device, DeviceReading, GroundTruth
+from hapticbox.target.device.base import Device, DeviceReading, GroundTruth, Lifecycle
+from hapticbox.target.device.operator import Intent, OperatorScript
 from hapticbox.target.device.plant import PlantModel, SimCommand, SimState
+
+
+class RestartedScript:
+    """An operator script on its own clock: ``script(t)`` is the set's script at τ = t − t₀.
+
+    ``origin`` is t₀, s of device time (see the module docstring).
+    """
+
+    __slots__ = ("inner", "origin")
+
+    def __init__(self, inner: OperatorScript, origin: float = 0.0) -> None:
+        self.inner = inner
+        self.origin = origin
+
+    def __call__(self, t: float) -> Intent:
+        return self.inner(t - self.origin)
+
+
+@dataclass(frozen=True)
+class _Prepared:
+    """A deploy's device-side part, built off the tick: the new model and its script's clock."""
+
+    model: PlantModel
+    script: OperatorScript
+    restarted: RestartedScript
 
 
 class SimDevice(Device):
@@ -36,11 +73,29 @@ class SimDevice(Device):
         self.transducer_gain = self.model.K_t
         self.reference_limit = self.model.ref_limit
         self.state: SimState = self.model.initial_state()
+        #: device time t₀ at which the operator's script last restarted, s (0: never)
+        self.script_origin = 0.0
+        self._script: OperatorScript = self.model.script
+        self._restarted = RestartedScript(self._script)
         self._reference = 0.0
         self._enable = False
         self._command = SimCommand()
         self._reading = DeviceReading()
         self._fill(self._reading, self.state)
+
+    # --- lifecycle ----------------------------------------------------------
+    def activate(self) -> None:
+        """INACTIVE → ACTIVE (a START), and the operator's script starts again: t₀ = t now."""
+        was = self.lifecycle
+        super().activate()
+        if was is Lifecycle.INACTIVE:
+            self._restart_script(self.state.t)
+
+    def _restart_script(self, origin: float) -> None:
+        # the plain script while t₀ = 0 (the same calls as ever), the shifted one after
+        self.script_origin = origin
+        self._restarted.origin = origin
+        self.model.script = self._restarted if origin != 0.0 else self._script
 
     # --- hooks --------------------------------------------------------------
     def _read(self) -> DeviceReading:
@@ -70,7 +125,7 @@ class SimDevice(Device):
         r.estop = s.estop
 
     # --- optional hooks -----------------------------------------------------
-    def prepare(self, pset: ParameterSet, running: ParameterSet) -> PlantModel | None:
+    def prepare(self, pset: ParameterSet, running: ParameterSet) -> _Prepared | None:
         """A new operator script, fault schedule or seed is swapped in at a tick; the plant
         itself is fixed while the target runs."""
         if pset.sim == running.sim:
@@ -85,11 +140,16 @@ class SimDevice(Device):
                     )
                 ]
             )
-        return PlantModel(pset.sim)
+        model = PlantModel(pset.sim)
+        return _Prepared(model, model.script, RestartedScript(model.script))
 
     def reconfigure(self, prepared: object) -> None:
-        if isinstance(prepared, PlantModel):
-            self.model = prepared
+        """On the tick: the new model and script, on the script clock already running (t₀ kept)."""
+        if isinstance(prepared, _Prepared):
+            self.model = prepared.model
+            self._script = prepared.script
+            self._restarted = prepared.restarted
+            self._restart_script(self.script_origin)
 
     def ground_truth(self) -> GroundTruth:
         s, g = self.state, self._truth
