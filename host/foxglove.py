@@ -31,7 +31,7 @@ import logging
 import math
 import queue
 import threading
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, Final
 
 import foxglove
@@ -118,12 +118,22 @@ class _Listener(ServerListener):
     def on_get_parameters(
         self, client: Client, param_names: list[str], request_id: str | None = None
     ) -> list[Parameter]:
-        return self._bridge._get_parameters(param_names)
+        return self._guarded(lambda: self._bridge._get_parameters(param_names), param_names)
 
     def on_set_parameters(
         self, client: Client, parameters: list[Parameter], request_id: str | None = None
     ) -> list[Parameter]:
-        return self._bridge._set_parameters(parameters)
+        names = [p.name for p in parameters]
+        return self._guarded(lambda: self._bridge._set_parameters(parameters), names)
+
+    def _guarded(self, call: Callable[[], list[Parameter]], names: list[str]) -> list[Parameter]:
+        """A failure of ours is logged and said to the clients (the SDK would only drop the answer)."""
+        try:
+            return call()
+        except Exception as exc:
+            _log.exception("foxglove parameter request failed")
+            self._bridge._say(f"hbox foxglove: internal error: {exc!r}", StatusLevel.Error)
+            return self._bridge._current(names)
 
 
 class FoxgloveBridge:
