@@ -9,9 +9,18 @@ both build their keys here. The layout, for a device id ``<id>`` (see
     hbox/<id>/events      put/subscribe  Event: deploys, faults, e-stops, start/stop/reset
     hbox/<id>/alive       liveliness token, held by the daemon while it runs
     hbox/<id>/params      queryable      get (no payload) -> ParameterSet, the current set
-    hbox/<id>/deploy      queryable      get with a ParameterSet -> Reply
-    hbox/<id>/command     queryable      get with a Command -> Reply
+    hbox/<id>/deploy/<host>   queryable  get with a Deploy sent by <host> -> Reply
+    hbox/<id>/command/<host>  queryable  get with a Command sent by <host> -> Reply
     hbox/<id>/estop       queryable      get with a Command (kind estop) -> Reply
+    hbox/<id>/host/<host>/<zid>  liveliness token of a host session <zid> that takes the lease
+
+The sender's name ``<host>`` (see :func:`validate_host_id`) is part of the key of a
+deploy or command, so that Zenoh's access control, which sees keys and not
+payloads, can let the certificate ``operator:alice`` send only as ``alice``
+(:mod:`hapticbox.common.security`). The target declares its queryables on
+``hbox/<id>/deploy/**`` and ``hbox/<id>/command/**``: a request on the bare
+``hbox/<id>/command`` (no name) still reaches it and takes the name from the
+payload (schema-2 clients; no TLS profile lets anyone send there).
 
 For discovery, :data:`ALL_ALIVE` (every device's liveliness token),
 :data:`ALL_STATUS`, :data:`ALL_EVENTS` and :data:`ALL_TELEMETRY` match that
@@ -47,6 +56,13 @@ DEVICE_ID_RULE: Final = f"1-{DEVICE_ID_MAX_LEN} characters of A-Z a-z 0-9 _ -"
 _ID_CHARS = re.compile(r"[A-Za-z0-9_-]+")
 _BAD_CHARS = re.compile(r"[^A-Za-z0-9_-]")
 
+#: the longest host id allowed in a key, characters (the wire's Command.host_id bound).
+HOST_ID_MAX_LEN: Final = 128
+#: the rule a host id in a key obeys, in words.
+HOST_ID_RULE: Final = f"1-{HOST_ID_MAX_LEN} characters of A-Z a-z 0-9 _ - . @, not starting with @ or ."
+_HOST_CHARS = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.@-]*")
+_BAD_HOST_CHARS = re.compile(r"[^A-Za-z0-9_.@-]")
+
 
 class Topic(enum.StrEnum):
     """The last chunk of each per-device key."""
@@ -59,6 +75,36 @@ class Topic(enum.StrEnum):
     DEPLOY = "deploy"
     COMMAND = "command"
     ESTOP = "estop"
+    HOST = "host"
+
+
+#: the topics whose key carries the sender's name as one more chunk.
+NAMED: Final = frozenset({Topic.DEPLOY, Topic.COMMAND})
+
+
+def validate_host_id(host_id: object) -> str:
+    """Return ``host_id`` if it may be a key chunk naming a host, else raise KeyExprError.
+
+    A host id in a key is 1-128 of ``A-Z a-z 0-9 _ - . @`` and does not start with
+    ``@`` (zenoh's verbatim chunks) or ``.``: one chunk, no wildcard. A certificate's
+    name (the device-id rule) and ``user@hostname`` both fit.
+    """
+    if not isinstance(host_id, str):
+        raise KeyExprError(
+            f"invalid host id {host_id!r}: must be a str ({HOST_ID_RULE}), got {type(host_id).__name__}"
+        )
+    if not host_id:
+        raise KeyExprError(f"invalid host id {host_id!r}: empty ({HOST_ID_RULE})")
+    if len(host_id) > HOST_ID_MAX_LEN:
+        raise KeyExprError(
+            f"invalid host id {host_id[:16]!r}...: {len(host_id)} characters is too long ({HOST_ID_RULE})"
+        )
+    if _HOST_CHARS.fullmatch(host_id) is None:
+        bad = "".join(sorted(set(_BAD_HOST_CHARS.findall(host_id)))) or host_id[0]
+        raise KeyExprError(
+            f"invalid host id {host_id!r}: character(s) {bad!r} not allowed there ({HOST_ID_RULE})"
+        )
+    return host_id
 
 
 def validate_device_id(device_id: object) -> str:
@@ -168,6 +214,32 @@ class DeviceKeys:
         """Queryable: e-stop only, open to every host that may read (a viewer too)."""
         return self.key(Topic.ESTOP)
 
+    def command_as(self, host_id: str) -> str:
+        """``hbox/<id>/command/<host_id>``: where ``host_id`` sends its commands."""
+        return f"{self.key(Topic.COMMAND)}/{validate_host_id(host_id)}"
+
+    def deploy_as(self, host_id: str) -> str:
+        """``hbox/<id>/deploy/<host_id>``: where ``host_id`` sends its deploys."""
+        return f"{self.key(Topic.DEPLOY)}/{validate_host_id(host_id)}"
+
+    def served(self, topic: Topic) -> str:
+        """What the target declares its queryable on: ``hbox/<id>/<topic>/**`` for a named
+        topic (deploy, command: every sender's key and the bare one), else the key itself."""
+        return f"{self.key(topic)}/**" if Topic(topic) in NAMED else self.key(topic)
+
+    def host_token(self, host_id: str, zid: str) -> str:
+        """``hbox/<id>/host/<host_id>/<zid>``: the liveliness token a host session ``zid``
+        holds while it may hold this target's control lease."""
+        z = str(zid)
+        if _ID_CHARS.fullmatch(z) is None:
+            raise KeyExprError(f"invalid session id {z!r}: expected the zenoh id's hex digits")
+        return f"{self.key(Topic.HOST)}/{validate_host_id(host_id)}/{z}"
+
+    @property
+    def hosts(self) -> str:
+        """``hbox/<id>/host/**``: every host session's token for this target (the target watches it)."""
+        return f"{self.key(Topic.HOST)}/**"
+
 
 class ParsedKey(NamedTuple):
     """A concrete hapticbox key taken apart."""
@@ -198,6 +270,38 @@ def parse_key(key: object) -> ParsedKey:
             f"not a hapticbox key {text!r}: unknown topic {parts[2]!r} (one of {known})"
         ) from None
     return ParsedKey(device_id, topic)
+
+
+def sender_of(key: object, device_id: str, topic: Topic) -> str | None:
+    """The host named by a request key: ``alice`` for ``hbox/<device_id>/<topic>/alice``,
+    None for the bare ``hbox/<device_id>/<topic>``; KeyExprError for anything else (another
+    device or topic, a wildcard, more chunks, a name that is not a host id)."""
+    text = key if isinstance(key, str) else str(key)
+    base = DeviceKeys(device_id).key(topic)
+    if text == base:
+        return None
+    head, sep, name = text.rpartition("/")
+    if head != base or not sep:
+        raise KeyExprError(
+            f"not a {Topic(topic).value} key of {device_id!r}: {text!r} (expected {base}/<host>)"
+        )
+    try:
+        return validate_host_id(name)
+    except KeyExprError as exc:
+        raise KeyExprError(f"{text!r}: {exc}") from None
+
+
+def host_of_token(key: object, device_id: str) -> tuple[str, str]:
+    """``(host_id, zid)`` of a token key ``hbox/<device_id>/host/<host_id>/<zid>``; KeyExprError else."""
+    text = key if isinstance(key, str) else str(key)
+    prefix = DeviceKeys(device_id).key(Topic.HOST) + "/"
+    host, sep, zid = text.removeprefix(prefix).partition("/")
+    if not text.startswith(prefix) or not sep or _ID_CHARS.fullmatch(zid) is None:
+        raise KeyExprError(f"not a host token of {device_id!r}: {text!r} (expected {prefix}<host>/<zid>)")
+    try:
+        return validate_host_id(host), zid
+    except KeyExprError as exc:
+        raise KeyExprError(f"{text!r}: {exc}") from None
 
 
 def device_id_from_key(key: object) -> str:

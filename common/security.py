@@ -9,8 +9,10 @@ role       what it may do (enforced by the listening node's access control)
 target     listens on TLS (peer, ``tls/127.0.0.1:7447`` by default); may publish,
            declare queryables and liveliness tokens and reply on its own keys only
            (``hbox/<id>/**``)
-operator   client; may subscribe (telemetry, status, events, liveliness) and query
-           ``params``, ``deploy``, ``command`` and ``estop`` of any target
+operator   client; may subscribe (telemetry, status, events, liveliness), query
+           ``params`` and ``estop`` of any target, and ``deploy/<name>`` and
+           ``command/<name>`` under its own certificate's name only; may hold the
+           liveliness token ``hbox/*/host/<name>/*`` (the lease follows it)
 viewer     client; may subscribe, query ``params`` and e-stop (``estop``) only: its
            deploys and other commands never reach a target (the get returns no reply)
 router     listens on TLS (router mode); enforces the same rules between all of them
@@ -70,9 +72,10 @@ DEFAULT_TLS_ENDPOINT: Final = "tls/127.0.0.1:7447"
 _TLS: Final = "transport/link/tls"
 
 _PUBLISHED: Final = (Topic.TELEMETRY, Topic.STATUS, Topic.EVENTS)
-_REQUESTS: Final = (Topic.PARAMS, Topic.DEPLOY, Topic.COMMAND, Topic.ESTOP)
 #: a viewer reads, and may e-stop ("e-stop is accepted from every authenticated host, always")
 _READ_REQUESTS: Final = (Topic.PARAMS, Topic.ESTOP)
+#: what an operator also sends, each on ``hbox/*/<topic>/<its own name>`` only
+_NAMED_REQUESTS: Final = (Topic.DEPLOY, Topic.COMMAND)
 
 
 def _keys(device: str, topics: Sequence[Topic]) -> list[str]:
@@ -122,11 +125,21 @@ def access_control(
             _rule(
                 f"target-{target}-in",
                 "ingress",
-                ["put", "delete", "reply", "declare_queryable", "liveliness_token"],
+                [
+                    "put",
+                    "delete",
+                    "reply",
+                    "declare_queryable",
+                    "liveliness_token",
+                    # it watches the host tokens on its own keys (the lease follows them)
+                    "declare_liveliness_subscriber",
+                    "liveliness_query",
+                ],
                 [own],
             )
         )
-        rules.append(_rule(f"target-{target}-queries", "egress", ["query"], [own]))
+        # queries to it, and the host tokens on its keys (through a router)
+        rules.append(_rule(f"target-{target}-queries", "egress", ["query", "liveliness_token"], [own]))
         subjects.append({"id": f"target-{target}", "cert_common_names": [cn]})
         policies.append(
             {
@@ -148,17 +161,33 @@ def access_control(
     if operators or viewers:
         rules.append(reader_out)
         rules.append(_rule("reader-in", "ingress", reader_in, [everything]))
-    for role, names, requests in (
-        (Role.OPERATOR, operators, _REQUESTS),
-        (Role.VIEWER, viewers, _READ_REQUESTS),
-    ):
-        if not names:
-            continue
-        group = f"{role.value}s"
-        rule = f"{role.value}-requests"
-        rules.append(_rule(rule, "ingress", ["query"], [f"{ROOT}/*/{t.value}" for t in requests]))
-        subjects.append({"id": group, "cert_common_names": [certs.common_name(role, n) for n in names]})
-        policies.append({"id": group, "rules": ["reader-in", "reader-out", rule], "subjects": [group]})
+    if operators or viewers:
+        # every reader may read params and e-stop any target
+        rules.append(_rule("read-requests", "ingress", ["query"], _keys("*", _READ_REQUESTS)))
+    if viewers:
+        subjects.append(
+            {"id": "viewers", "cert_common_names": [certs.common_name(Role.VIEWER, n) for n in viewers]}
+        )
+        policies.append(
+            {"id": "viewers", "rules": ["reader-in", "reader-out", "read-requests"], "subjects": ["viewers"]}
+        )
+    for name in operators:
+        # an operator deploys and commands under its own certificate's name only: the key names
+        # the sender (hbox/<id>/command/<name>), and Zenoh's ACL checks keys, not payloads
+        who = f"operator-{name}"
+        named = [f"{ROOT}/*/{t.value}/{name}" for t in _NAMED_REQUESTS]
+        rules.append(_rule(f"{who}-requests", "ingress", ["query"], named))
+        rules.append(
+            _rule(f"{who}-token", "ingress", ["liveliness_token"], [f"{ROOT}/*/{Topic.HOST.value}/{name}/*"])
+        )
+        subjects.append({"id": who, "cert_common_names": [certs.common_name(Role.OPERATOR, name)]})
+        policies.append(
+            {
+                "id": who,
+                "rules": ["reader-in", "reader-out", "read-requests", f"{who}-requests", f"{who}-token"],
+                "subjects": [who],
+            }
+        )
     if routers:
         every_message = [
             "put",

@@ -17,7 +17,26 @@ error                       when
                             own internal error)
 ``DeployRefusedError``      the parameter set is invalid: ``.errors`` lists (field, message)
 ``CommandRefusedError``     the target refused a command (e.g. start while faulted)
+``TargetIdentityError``     two zenoh sessions answer, or publish, for one target id
 ==========================  ================================================================
+
+Who this host is. Deploys and commands go to ``hbox/<id>/deploy/<host_id>`` and
+``hbox/<id>/command/<host_id>``: the key names the sender, so under mutual TLS the
+target's access control lets the certificate ``operator:alice`` send only as
+``alice``. With a TLS config (one naming ``transport/link/tls/connect_certificate``)
+the host id is the certificate's name, and another ``host_id`` is refused here at
+once. Without TLS the key names whatever the host says (no security claim).
+
+Before its first deploy or command to a target, the client declares the liveliness
+token ``hbox/<id>/host/<host_id>/<zid>`` and holds it until :meth:`close`: when its
+process dies the target sees the token go and releases the control lease at once.
+
+Impostors. A reply or a publication for a target id from a second zenoh session is
+never believed: queries ask every queryable and refuse two answerers; status, events
+and telemetry carry the publishing session's zid in their attachment, and a
+subscription that sees samples from a source other than the one that answers the
+target's queries (or, before any query, the first it saw) stops delivering and keeps a
+:class:`TargetIdentityError` (``Subscription.identity_error``). :meth:`record` raises it.
 
 Use::
 
@@ -33,8 +52,10 @@ from __future__ import annotations
 
 import getpass
 import itertools
+import json
 import logging
 import os
+import re
 import socket
 import threading
 import time
@@ -55,7 +76,14 @@ from hapticbox.common.errors import (
     TargetIdentityError,
     TargetNotFoundError,
 )
-from hapticbox.common.keys import ALL_ALIVE, DeviceKeys, device_id_from_key, validate_device_id
+from hapticbox.common.keys import (
+    ALL_ALIVE,
+    HOST_ID_MAX_LEN,
+    DeviceKeys,
+    device_id_from_key,
+    validate_device_id,
+    validate_host_id,
+)
 from hapticbox.common.messages import (
     ENCODING,
     Command,
@@ -91,7 +119,25 @@ def _default_host_id() -> str:
         user = getpass.getuser()
     except (KeyError, OSError):  # no login name (a container's uid without a passwd entry)
         user = f"uid{os.getuid()}"
-    return f"{user[:40]}@{socket.gethostname()[:80]}"
+    # the id is a key chunk (keys.validate_host_id): anything else becomes "_"
+    text = re.sub(r"[^A-Za-z0-9_.@-]", "_", f"{user[:40]}@{socket.gethostname()[:80]}")
+    return ("_" + text if text[0] in "@." else text)[:HOST_ID_MAX_LEN]
+
+
+def _certificate_name(config: zenoh.Config) -> str | None:
+    """The name in a TLS config's own certificate (``CN=<role>:<name>``), None without one."""
+    try:
+        path = json.loads(config.get_json("transport/link/tls/connect_certificate"))
+    except (zenoh.ZError, ValueError):
+        return None
+    if not isinstance(path, str) or not path:
+        return None
+    from hapticbox.common.certs import CertificateError, identity_of
+
+    try:
+        return identity_of(path).name
+    except (CertificateError, OSError, ValueError):
+        return None
 
 
 class Subscription:
@@ -102,7 +148,37 @@ class Subscription:
         self.received = 0
         self.decode_errors = 0
         self.callback_errors = 0
+        #: samples not delivered because they came from another source than the target's
+        self.refused = 0
+        #: set once samples from two sources were seen: from then on nothing is delivered
+        self.identity_error: TargetIdentityError | None = None
+        self._source: str | None = None
         self._sub: Any = None
+
+    def _admit(self, target_id: str, source: str, known: str | None) -> bool:
+        """Whether a sample from ``source`` (its attachment) may be delivered. The source is the
+        zid that answered the target's queries (``known``), else the first one seen."""
+        if self.identity_error is not None:
+            self.refused += 1
+            return False
+        expected = known or self._source
+        if expected is None:
+            self._source = source
+            return True
+        if source == expected:
+            return True
+        self.refused += 1
+        self.identity_error = TargetIdentityError(
+            f"two sessions publish for target {target_id!r} on {self.key} "
+            f"({expected[:12]} and {(source or '(no source)')[:12]}): refusing to record or show "
+            f"them; use mutual TLS with access control (deploy/zenoh/README.md)"
+        )
+        return False
+
+    def raise_identity_error(self) -> None:
+        """Raise :attr:`identity_error` if samples came from two sources (else nothing)."""
+        if self.identity_error is not None:
+            raise self.identity_error
 
     def close(self) -> None:
         """Undeclare the subscriber (idempotent)."""
@@ -122,12 +198,17 @@ class HostClient:
             ``zenoh.Config`` (opened and closed here), or None for
             :func:`~hapticbox.common.netconfig.host_config` defaults (client of
             ``tcp/127.0.0.1:7447``).
-        host_id: who this host is in commands (default ``<hostname>-<pid>``).
+        host_id: who this host is in commands and deploys (default: the name in the TLS
+            config's certificate, else ``<user>@<hostname>``); a key chunk
+            (:func:`~hapticbox.common.keys.validate_host_id`).
         timeout: default request timeout, s.
 
     Raises:
         NetworkError: the session could not be opened, e.g. nothing listens on
             the endpoint (a client fails at once).
+        ParameterError: ``host_id`` is not a valid host id, or it differs from the name in
+            the TLS config's certificate (the target's access control would drop every
+            request).
     """
 
     def __init__(
@@ -137,9 +218,27 @@ class HostClient:
         host_id: str | None = None,
         timeout: float = DEFAULT_TIMEOUT,
     ) -> None:
-        self.host_id = host_id or _default_host_id()
+        certified = _certificate_name(session) if isinstance(session, zenoh.Config) else None
+        if host_id is not None and certified is not None and host_id != certified:
+            raise ParameterError(
+                [
+                    (
+                        "host_id",
+                        f"{host_id!r} is not the name in this TLS config's certificate "
+                        f"({certified!r}): a host sends only under its certificate's name",
+                    )
+                ]
+            )
+        self.host_id = host_id or certified or _default_host_id()
+        try:
+            validate_host_id(self.host_id)
+        except KeyExprError as exc:
+            raise ParameterError([("host_id", str(exc))]) from None
         Command(CommandKind.HEARTBEAT, self.host_id, 0)  # validates host_id early
         self.timeout = float(timeout)
+        #: the zid that answered each target's queries (alone): its publications' source
+        self._sources: dict[str, str] = {}
+        self._tokens: dict[str, Any] = {}  # target id -> this session's host token for it
         self._seq = itertools.count(1)
         self._lock = threading.Lock()
         self._subs: list[Subscription] = []
@@ -260,6 +359,8 @@ class HostClient:
                 f"({', '.join(sorted(r[:12] for r in repliers))}): at most one of them is the target, "
                 f"so none is believed; use mutual TLS with access control (deploy/zenoh/README.md)"
             )
+        if len(repliers) == 1:
+            self._sources[target_id] = next(iter(repliers))
         if any_ok:  # an e-stop: the first reply that says it was taken
             replies.sort(key=lambda r: r.ok is None)
         if not replies:
@@ -268,7 +369,7 @@ class HostClient:
                 raise RequestRejectedError(
                     f"target {target_id!r} is on the network but nothing answered {key}: access "
                     f"control refused it (with --tls, this host's role may not do that: a viewer "
-                    f"may only read)"
+                    f"may only read, and an operator sends only under its certificate's name)"
                 )
             raise TargetNotFoundError(self._not_found_text(target_id, found), target_id, found)
         errors: list[str] = []
@@ -311,7 +412,9 @@ class HostClient:
                 (field, message) pairs.
         """
         payload = Deploy(toml_text, self.host_id, force).encode()
-        reply = self._request(target_id, DeviceKeys(target_id).deploy, payload, Reply, timeout, probe=True)
+        keys = DeviceKeys(target_id)
+        self._hold_token(keys)
+        reply = self._request(target_id, keys.deploy_as(self.host_id), payload, Reply, timeout, probe=True)
         if not reply.ok:
             raise DeployRefusedError(
                 reply.message or f"target {target_id!r} refused the parameter set", reply.errors, reply
@@ -335,7 +438,11 @@ class HostClient:
         """
         cmd = Command(CommandKind(kind), self.host_id, next(self._seq), force)
         keys = DeviceKeys(target_id)
-        key = keys.estop if cmd.kind is CommandKind.ESTOP else keys.command  # the e-stop's own key
+        if cmd.kind is CommandKind.ESTOP:
+            key = keys.estop  # the e-stop's own key, open to every role; it takes no lease
+        else:
+            key = keys.command_as(self.host_id)  # the key names the sender (TLS binds it)
+            self._hold_token(keys)
         # a start or reset is not sent where an impostor answers too (heartbeats are not probed:
         # they follow a start that was); an e-stop or stop always goes, and counts if taken
         probe = cmd.kind in (CommandKind.START, CommandKind.RESET)
@@ -346,6 +453,19 @@ class HostClient:
                 f"target {target_id!r} refused {cmd.kind.value}: {reply.message or 'no reason given'}", reply
             )
         return reply
+
+    def _hold_token(self, keys: DeviceKeys) -> None:
+        """Declare this session's host token for the target (once): while it lives the target
+        knows this host's process is there; when it goes (exit, kill) the lease is released."""
+        with self._lock:
+            if keys.device_id in self._tokens or self._closed:
+                return
+            key = keys.host_token(self.host_id, str(self._session.zid()))
+            try:
+                self._tokens[keys.device_id] = self._session.liveliness().declare_token(key)
+            except zenoh.ZError as exc:  # the request still goes: the lease then lapses by silence
+                _log.warning("cannot declare the host token %s: %s", key, exc)
+                self._tokens[keys.device_id] = None
 
     # --- heartbeat -----------------------------------------------------------------
 
@@ -390,10 +510,17 @@ class HostClient:
 
     # --- subscriptions -----------------------------------------------------------------
 
-    def _subscribe(self, key: str, cls: type[_M], callback: Callable[[_M], object]) -> Subscription:
+    def _subscribe(
+        self, key: str, cls: type[_M], callback: Callable[[_M], object], target_id: str | None = None
+    ) -> Subscription:
         sub = Subscription(key)
 
         def on_sample(sample: zenoh.Sample) -> None:
+            if target_id is not None:
+                att = sample.attachment
+                source = att.to_bytes().decode("utf-8", "replace") if att is not None else ""
+                if not sub._admit(target_id, source, self._sources.get(target_id)):
+                    return
             try:
                 msg = cls.decode(sample.payload.to_bytes())
             except MessageError:
@@ -416,11 +543,11 @@ class HostClient:
 
     def subscribe_status(self, target_id: str, callback: Callable[[Status], object]) -> Subscription:
         """Call ``callback(Status)`` for each status of the target (about 10 Hz), on a zenoh thread."""
-        return self._subscribe(DeviceKeys(target_id).status, Status, callback)
+        return self._subscribe(DeviceKeys(target_id).status, Status, callback, target_id)
 
     def subscribe_events(self, target_id: str, callback: Callable[[Event], object]) -> Subscription:
         """Call ``callback(Event)`` for each event of the target, in order, on a zenoh thread."""
-        return self._subscribe(DeviceKeys(target_id).events, Event, callback)
+        return self._subscribe(DeviceKeys(target_id).events, Event, callback, target_id)
 
     def subscribe_telemetry(
         self, target_id: str, callback: Callable[[TelemetryBatch], object]
@@ -429,7 +556,37 @@ class HostClient:
 
         The callback should be quick (copy and hand off): it delays later batches.
         """
-        return self._subscribe(DeviceKeys(target_id).telemetry, TelemetryBatch, callback)
+        return self._subscribe(DeviceKeys(target_id).telemetry, TelemetryBatch, callback, target_id)
+
+    def record(self, target_id: str, seconds: float, on_batch: Callable[[TelemetryBatch], object]) -> int:
+        """Deliver ``seconds`` of the target's telemetry to ``on_batch``; the batches delivered.
+
+        The target's source is learned first (a params query: two answerers raise), and a
+        batch from any other session is never delivered.
+
+        Raises:
+            TargetIdentityError: two sessions publish telemetry for ``target_id`` (checked at
+                the end, and as soon as it is seen).
+        """
+        if not (isinstance(seconds, int | float) and not isinstance(seconds, bool) and seconds > 0):
+            raise ParameterError([("seconds", f"{seconds!r}: must be a number of s > 0")])
+        self.get_params(target_id)  # who the target is: its zid answers alone, or this raises
+        done = threading.Event()
+        count = [0]
+
+        def deliver(batch: TelemetryBatch) -> None:
+            count[0] += 1
+            on_batch(batch)
+
+        sub = self.subscribe_telemetry(target_id, deliver)
+        try:
+            deadline = time.monotonic() + float(seconds)
+            while (left := deadline - time.monotonic()) > 0 and sub.identity_error is None:
+                done.wait(min(left, 0.05))
+        finally:
+            sub.close()
+        sub.raise_identity_error()
+        return count[0]
 
     def watch_liveliness(self, target_id: str, on_gone: Callable[[str], object]) -> Subscription:
         """Call ``on_gone(target_id)`` when the target's liveliness token goes away.
@@ -465,8 +622,15 @@ class HostClient:
         self.stop_heartbeat()
         with self._lock:
             subs, self._subs = self._subs, []
+            tokens, self._tokens = self._tokens, {}
         for sub in subs:
             sub.close()
+        for token in tokens.values():
+            if token is not None:
+                try:
+                    token.undeclare()
+                except Exception:
+                    _log.debug("token undeclare failed", exc_info=True)
         if self._owns_session:
             try:
                 self._session.close()  # type: ignore[no-untyped-call]

@@ -177,6 +177,22 @@ class TargetDaemon:
             return "", f"{host} took the control lease from {holder} (forced)"
         return "", f"{host} took the control lease"
 
+    def host_gone(self, host: str) -> None:
+        """The last zenoh session of ``host`` is gone (its liveliness token went away: the
+        process died, was killed or closed): if it holds the control lease, release it now,
+        with a ``lease`` event, instead of waiting for the lease to lapse by silence.
+
+        Called on zenoh's thread (:class:`~hapticbox.target.net.node.TargetNode`). It takes
+        only ``_control_lock``, which is held for counter bumps and never by the loop's tick
+        (the loop runs in its own process); the watchdog is untouched: it still ramps a running
+        loop to zero within ``safety.heartbeat_timeout`` of the holder's last heartbeat.
+        """
+        with self._control_lock:
+            if not host or self.owner() != host:
+                return
+            self._lease = ("", 0.0)
+        self._lease_event(f"{host} lost the control lease: its session is gone")
+
     def _lease_event(self, detail: str) -> None:
         if detail:
             self.publish_event(Event(self.device_id, "lease", detail, self._t))

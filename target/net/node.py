@@ -7,13 +7,25 @@
 * queryables ``params`` (no payload -> :class:`ParamsMessage`), ``deploy``
   (:class:`Deploy` -> :class:`Reply`), ``command`` (:class:`Command`
   -> :class:`Reply`) and ``estop`` (a :class:`Command` of kind estop only).
+  A deploy or command is sent on ``.../deploy/<host>`` or ``.../command/<host>``:
+  the key names the sender (so TLS access control, which sees keys, binds it to
+  the certificate), and a request whose payload names another ``host_id`` is
+  refused; on the bare key (no name) the payload's ``host_id`` is taken as is;
+* a liveliness subscriber on ``hbox/<id>/host/**``: each host session that may
+  hold the control lease holds a token ``hbox/<id>/host/<host>/<zid>``; when the
+  last one of a host goes (its process died or closed), ``service.host_gone(host)``
+  is called (if the service has it), on zenoh's thread;
   A request that does not decode (malformed, over the 1 MiB cap, wrong
   schema version or type) gets ``reply_err`` with an encoded
   ``Reply(ok=False, message=...)``; so does a service that raises. The
   service is never called with garbage, and no callback lets an exception
   escape into zenoh;
 * publishers ``status`` (a thread calls ``service.status()`` every
-  ``status_period`` s, 0.1 s by default), ``events`` and ``telemetry``.
+  ``status_period`` s, 0.1 s by default), ``events`` and ``telemetry``. Every
+  publication's zenoh attachment is this session's zid (its text, UTF-8), the one
+  that answers the target's queries: a host refuses samples for this id from
+  another source (an impostor session; without TLS that is a check, not a proof:
+  a forger can copy the zid).
 
 Hand-off. :meth:`publish_telemetry` and :meth:`publish_event` are called by
 the daemon's telemetry pump (the loop itself runs in another process and never
@@ -60,7 +72,7 @@ from typing import Any, Final, Protocol, TypeVar, runtime_checkable
 
 import zenoh
 from hapticbox.common.errors import MessageError, NetworkError, ParameterError
-from hapticbox.common.keys import DeviceKeys, Topic
+from hapticbox.common.keys import DeviceKeys, Topic, host_of_token, sender_of
 from hapticbox.common.messages import (
     ENCODING,
     MAX_MESSAGE_BYTES,
@@ -76,7 +88,7 @@ from hapticbox.common.messages import (
 )
 from hapticbox.common.netconfig import _reason
 
-__all__ = ["NodeStats", "TargetNode", "TargetService"]
+__all__ = ["NodeStats", "TargetNode", "TargetService", "WatchesHosts"]
 
 _log = logging.getLogger(__name__)
 
@@ -118,6 +130,15 @@ class TargetService(Protocol):
         ...
 
 
+@runtime_checkable
+class WatchesHosts(Protocol):
+    """A service that releases the control lease when its holder's sessions are all gone."""
+
+    def host_gone(self, host_id: str) -> None:
+        """The last liveliness token of ``host_id`` went away (called on zenoh's thread)."""
+        ...
+
+
 @dataclass
 class NodeStats:
     """Counters of a :class:`TargetNode` (counts; single writers, read anywhere).
@@ -135,6 +156,7 @@ class NodeStats:
     bad_requests: int = 0
     service_errors: int = 0
     publish_errors: int = 0
+    hosts_gone: int = 0
 
 
 def _payload_bytes(query: zenoh.Query) -> bytes | None:
@@ -194,6 +216,10 @@ class TargetNode:
         self._closed = False
         self._close_lock = threading.Lock()  # taken by close() only
         self._encoding = zenoh.Encoding(ENCODING)
+        # host id -> zids of its sessions whose token is alive; written on zenoh's liveliness
+        # thread only (one subscriber's callbacks do not overlap), under its own lock
+        self._host_sessions: dict[str, set[str]] = {}
+        self._hosts_lock = threading.Lock()
 
         if isinstance(session, zenoh.Session):
             self._session = session
@@ -213,6 +239,7 @@ class TargetNode:
 
         s = self._session
         self._declared: list[Any] = []
+        self._attachment = str(s.zid()).encode()
         try:
             self._status_pub = s.declare_publisher(
                 self.keys.status,
@@ -238,13 +265,17 @@ class TargetNode:
                 express=telemetry_express,
             )
             self._declared += [self._status_pub, self._event_pub, self._telemetry_pub]
-            for key, handler in (
-                (self.keys.params, self._on_params),
-                (self.keys.deploy, self._on_deploy),
-                (self.keys.command, self._on_command),
-                (self.keys.estop, self._on_estop),
+            for topic, handler in (
+                (Topic.PARAMS, self._on_params),
+                (Topic.DEPLOY, self._on_deploy),
+                (Topic.COMMAND, self._on_command),
+                (Topic.ESTOP, self._on_estop),
             ):
+                key = self.keys.served(topic)
                 self._declared.append(s.declare_queryable(key, self._guard(key, handler), complete=True))
+            self._declared.append(
+                s.liveliness().declare_subscriber(self.keys.hosts, self._on_host_token, history=True)
+            )
             self._token: Any = s.liveliness().declare_token(self.keys.alive)
         except BaseException:
             self._undeclare_all()
@@ -317,6 +348,8 @@ class TargetNode:
     def _guard(self, key: str, handler: Callable[[zenoh.Query], Message]) -> Callable[[zenoh.Query], None]:
         """Wrap a handler: reply with its answer, or reply_err; always finalize the query."""
 
+        named = key.endswith("/**")
+
         def callback(query: zenoh.Query) -> None:
             try:
                 with query:
@@ -335,7 +368,8 @@ class TargetNode:
                             query, f"internal error on {self.device_id!r}: {type(exc).__name__}: {exc}"
                         )
                         return
-                    query.reply(key, payload, encoding=self._encoding)
+                    # a named request is answered on its own (concrete, checked) key
+                    query.reply(str(query.key_expr) if named else key, payload, encoding=self._encoding)
             except Exception:  # never into zenoh
                 _log.exception("%s: cannot reply", key)
 
@@ -362,13 +396,54 @@ class TargetNode:
             raise TypeError(f"service.params() returned {type(params).__name__}, not ParamsMessage")
         return params
 
+    def _sender(self, query: zenoh.Query, topic: Topic, host_id: str) -> None:
+        """Check that the key's name (if any) is the payload's ``host_id``: under TLS the key is
+        what access control bound to the certificate, so a payload naming another host is
+        refused, never believed."""
+        try:
+            name = sender_of(query.key_expr, self.device_id, topic)
+        except Exception as exc:
+            raise _BadRequestError(f"bad {topic.value} request: {exc}") from None
+        if name is not None and name != host_id:
+            raise _BadRequestError(
+                f"{topic.value} refused: sent on {query.key_expr} as {name!r}, but its host_id "
+                f"says {host_id!r}: a host sends only under its own name"
+            )
+
     def _on_deploy(self, query: zenoh.Query) -> Reply:
         msg = self._decode(query, Deploy, "deploy")
+        self._sender(query, Topic.DEPLOY, msg.host_id)
         return self._checked(self._service.deploy(msg.toml, msg.host_id, msg.force), "deploy")
 
     def _on_command(self, query: zenoh.Query) -> Reply:
         msg = self._decode(query, Command, "command")
+        self._sender(query, Topic.COMMAND, msg.host_id)
         return self._checked(self._service.command(msg), "command")
+
+    def _on_host_token(self, sample: zenoh.Sample) -> None:
+        """A host session's token came or went; the last of a host gone: ``service.host_gone``.
+        On zenoh's thread: takes only this node's own small lock (never one the loop holds)."""
+        try:
+            host, zid = host_of_token(sample.key_expr, self.device_id)
+        except Exception:
+            return
+        gone = False
+        with self._hosts_lock:
+            sessions = self._host_sessions.setdefault(host, set())
+            if sample.kind == zenoh.SampleKind.DELETE:
+                if zid in sessions:
+                    sessions.discard(zid)
+                    gone = not sessions
+                if not sessions:
+                    del self._host_sessions[host]
+            else:
+                sessions.add(zid)
+        if gone and isinstance(self._service, WatchesHosts):
+            self.stats.hosts_gone += 1
+            try:
+                self._service.host_gone(host)
+            except Exception:
+                _log.exception("host_gone(%r) failed", host)
 
     def _on_estop(self, query: zenoh.Query) -> Reply:
         """The e-stop's own key: access control may open it to every host (a viewer too), and
@@ -397,7 +472,7 @@ class TargetNode:
             if item is _STOP:
                 return
             try:
-                pub.put(item.encode())
+                pub.put(item.encode(), attachment=self._attachment)
                 self.stats.telemetry_sent += 1
             except Exception:
                 self.stats.publish_errors += 1
@@ -425,7 +500,7 @@ class TargetNode:
             if item is _STOP:
                 return
             try:
-                self._event_pub.put(item.encode())
+                self._event_pub.put(item.encode(), attachment=self._attachment)
                 self.stats.events_sent += 1
             except Exception:
                 self.stats.publish_errors += 1
@@ -434,7 +509,7 @@ class TargetNode:
     def _publish_status(self) -> None:
         try:
             status = self._service.status()
-            self._status_pub.put(status.encode())
+            self._status_pub.put(status.encode(), attachment=self._attachment)
             self.stats.status_sent += 1
         except Exception:
             self.stats.publish_errors += 1

@@ -19,9 +19,12 @@ from hapticbox.common.keys import (
     ParsedKey,
     Topic,
     device_id_from_key,
+    host_of_token,
     parse_key,
     pattern,
+    sender_of,
     validate_device_id,
+    validate_host_id,
 )
 from hypothesis import given
 from hypothesis import strategies as st
@@ -58,7 +61,67 @@ def test_every_builder_spells_the_documented_key(prop: str, expected: str) -> No
 
 
 def test_every_topic_has_a_property() -> None:
-    assert {t.value for t in Topic} == set(EXPECTED)
+    # "host" is a prefix only: each host session's token is hbox/<id>/host/<host>/<zid>
+    assert {t.value for t in Topic} == {*EXPECTED, "host"}
+
+
+# --- the sender's name in the key (TLS access control binds it to the certificate) ----------
+
+
+def test_named_request_keys_and_the_host_token() -> None:
+    dk = DeviceKeys("box-1")
+    assert dk.command_as("alice") == "hbox/box-1/command/alice"
+    assert dk.deploy_as("root@lab-1.example") == "hbox/box-1/deploy/root@lab-1.example"
+    assert dk.served(Topic.COMMAND) == "hbox/box-1/command/**"
+    assert dk.served(Topic.DEPLOY) == "hbox/box-1/deploy/**"
+    assert dk.served(Topic.ESTOP) == "hbox/box-1/estop"  # the e-stop names nobody: open to all
+    assert dk.host_token("alice", "ab12") == "hbox/box-1/host/alice/ab12"
+    assert dk.hosts == "hbox/box-1/host/**"
+    for key in (dk.command_as("alice"), dk.host_token("alice", "ab12")):
+        ke(key)  # zenoh takes them as canonical keys
+        assert zenoh.KeyExpr(dk.hosts if "host/" in key else dk.served(Topic.COMMAND)).includes(ke(key))
+
+
+def test_sender_and_token_keys_parse_back() -> None:
+    assert sender_of("hbox/b/command/alice", "b", Topic.COMMAND) == "alice"
+    assert sender_of(ke("hbox/b/deploy/u@h.x"), "b", Topic.DEPLOY) == "u@h.x"
+    assert sender_of("hbox/b/command", "b", Topic.COMMAND) is None  # the bare key: the payload says
+    assert host_of_token("hbox/b/host/alice/ab12", "b") == ("alice", "ab12")
+
+
+@pytest.mark.parametrize(
+    "key",
+    [
+        "hbox/b/command/*",  # a wildcard never names a sender
+        "hbox/b/command/**",
+        "hbox/b/command/a$*",
+        "hbox/*/command",
+        "hbox/b/command/alice/more",
+        "hbox/c/command/alice",  # another device
+        "hbox/b/deploy/alice",  # another topic
+        "hbox/b/command/@alice",
+    ],
+)
+def test_a_sender_key_that_names_no_single_host_is_refused(key: str) -> None:
+    with pytest.raises(KeyExprError):
+        sender_of(key, "b", Topic.COMMAND)
+
+
+@pytest.mark.parametrize(
+    ("host_id", "why"),
+    [("", "empty"), ("a/b", "'/'"), ("*", "'*'"), ("@a", "'@'"), (".a", "'.'"), ("a" * 129, "too long")],
+)
+def test_invalid_host_ids_say_why(host_id: str, why: str) -> None:
+    with pytest.raises(KeyExprError, match=why):
+        validate_host_id(host_id)
+    with pytest.raises(KeyExprError):
+        DeviceKeys("b").command_as(host_id)
+
+
+@pytest.mark.parametrize("key", ["hbox/b/host/alice", "hbox/b/host/alice/x/y", "hbox/c/host/a/1", "x"])
+def test_a_bad_token_key_is_refused(key: str) -> None:
+    with pytest.raises(KeyExprError):
+        host_of_token(key, "b")
 
 
 def test_prefix_and_everything() -> None:

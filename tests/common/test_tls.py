@@ -348,7 +348,7 @@ def test_through_a_router_nobody_poses_as_another_target(
             hits.append(str(q.key_expr))
             q.reply(q.key_expr, Reply.success(99, "fake").encode())
 
-        for topic in ("params", "deploy", "command"):
+        for topic in ("params", "deploy/**", "command/**"):
             fake.declare_queryable(f"hbox/box1/{topic}", answer)
             fake.declare_queryable(f"hbox/box3/{topic}", answer)
         fake.liveliness().declare_token("hbox/box3/alive")
@@ -360,7 +360,9 @@ def test_through_a_router_nobody_poses_as_another_target(
         with pytest.raises(TargetNotFoundError):
             op.command("box3", "start")
         # every reply to box1's deploy comes from the real target (a fake reply would say revision 99)
-        replies = list(op._session.get("hbox/box1/deploy", payload=Deploy("", "op").encode(), timeout=1.0))
+        replies = list(
+            op._session.get("hbox/box1/deploy/alice", payload=Deploy("", "alice").encode(), timeout=1.0)
+        )
         assert [Reply.decode(r.ok.payload.to_bytes()).revision for r in replies if r.ok is not None] == [2]
         assert hits == []
     finally:
