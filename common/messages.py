@@ -25,8 +25,10 @@ Zenoh has no msgpack encoding constant: pass ``zenoh.Encoding(ENCODING)``.
 Validation is the same at both ends: a constructor refuses what ``decode``
 refuses, so a message that cannot be valid cannot be built. Every refusal is a
 :class:`~hapticbox.common.errors.MessageError` whose text names the message
-type, the field and the reason, e.g. ``Command.seq: expected an int, got bool
-True``. ``decode`` never raises anything else, whatever the bytes. A type's
+type, the field and the reason, e.g. ``Command.seq: bool True is not a number:
+must be an integer >= 0 and <= 18446744073709551615`` (scalars are checked by
+:class:`hapticbox.common.settings.Rule`, the checker and wording parameter sets
+and settings use). ``decode`` never raises anything else, whatever the bytes. A type's
 ``decode`` refuses payloads above :data:`MAX_MESSAGE_BYTES` (1 MiB) before
 unpacking; telemetry batches have their own cap, :data:`MAX_TELEMETRY_BYTES`
 (16 MiB); ``decode_any`` reads up to that cap, then applies the type's.
@@ -39,7 +41,6 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-import math
 import re
 import reprlib
 import typing
@@ -53,6 +54,7 @@ import numpy as np
 import numpy.typing as npt
 from hapticbox.common.errors import FieldError, KeyExprError, MessageError
 from hapticbox.common.keys import validate_device_id
+from hapticbox.common.settings import Rule, SettingValue
 
 __all__ = [
     "ENCODING",
@@ -166,55 +168,50 @@ class _Spec:
         return self.check(self.from_wire(value))
 
 
+def _scalar(rule: Rule, value: object) -> SettingValue:
+    """``value`` checked with the one scalar-rule checker (:class:`~hapticbox.common.settings.Rule`,
+    as parameter sets and settings are), a numpy scalar taken as its Python value; the error in
+    the one wording, the value shown with its type (``bool True is not a number: ...``)."""
+    plain = value.item() if isinstance(value, np.generic) else value
+    what, checked = rule.problem(plain)
+    if what:
+        raise _RuleError(rule.message(value, what, shown=_describe(value)))
+    return checked
+
+
 class _Bool(_Spec):
     __slots__ = ()
+    RULE: Final = Rule("bool")
 
     def check(self, value: object) -> bool:
-        if isinstance(value, bool | np.bool_):
-            return bool(value)
-        raise _RuleError(f"expected a bool, got {_describe(value)}")
+        return bool(_scalar(self.RULE, value))
 
 
 class _Int(_Spec):
-    """An int in [lo, hi]; bool is refused."""
+    """An int in [lo, hi]; bool (and 1.0) is refused."""
 
-    __slots__ = ("hi", "lo")
+    __slots__ = ("hi", "lo", "rule")
 
     def __init__(self, lo: int, hi: int) -> None:
         self.lo = lo
         self.hi = hi
+        self.rule = Rule("int", lo, hi, strict=True)
 
     def check(self, value: object) -> int:
-        if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
-            raise _RuleError(f"expected an int, got {_describe(value)}")
-        v = int(value)
-        if not self.lo <= v <= self.hi:
-            raise _RuleError(f"{v} is out of range [{self.lo}, {self.hi}]")
-        return v
+        return int(_scalar(self.rule, value))
 
 
 class _Float(_Spec):
     """A finite float (an int is accepted and converted; bool is refused), optionally >= minimum."""
 
-    __slots__ = ("minimum",)
+    __slots__ = ("minimum", "rule")
 
     def __init__(self, minimum: float | None = None) -> None:
         self.minimum = minimum
+        self.rule = Rule("float", minimum)
 
     def check(self, value: object) -> float:
-        if isinstance(value, bool | np.bool_) or not isinstance(
-            value, int | float | np.integer | np.floating
-        ):
-            raise _RuleError(f"expected a float, got {_describe(value)}")
-        try:
-            v = float(value)
-        except OverflowError:
-            raise _RuleError(f"{_describe(value)} is too large for a float") from None
-        if not math.isfinite(v):
-            raise _RuleError(f"must be finite, got {v}")
-        if self.minimum is not None and v < self.minimum:
-            raise _RuleError(f"must be >= {self.minimum}, got {v}")
-        return v
+        return float(_scalar(self.rule, value))
 
 
 class _Str(_Spec):
@@ -570,9 +567,7 @@ def _header(body: dict[Any, Any]) -> str:
     """Check the schema version and return the type tag."""
     if "v" not in body:
         raise _RuleError("missing field 'v' (schema version)")
-    v = body["v"]
-    if type(v) is not int:
-        raise _RuleError(f"expected an int, got {_describe(v)}").under("v")
+    v = _at("v", _Int(INT64_MIN, INT64_MAX).check, body["v"])
     if v != SCHEMA_VERSION:
         raise _RuleError(f"unsupported schema version {v} (expected {SCHEMA_VERSION})").under("v")
     if "type" not in body:

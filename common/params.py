@@ -52,6 +52,7 @@ the thesis.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import difflib
@@ -74,6 +75,7 @@ from typing import Any, Final, Protocol, TypeVar, cast
 from hapticbox.common import constants as C
 from hapticbox.common.errors import ParameterError
 from hapticbox.common.messages import MAX_MESSAGE_BYTES
+from hapticbox.common.settings import Rule
 
 Scalar = float | int | bool | str
 
@@ -505,12 +507,31 @@ T = TypeVar("T")
 
 
 # --------------------------------------------------------------------------- validation
-def _rule_text(meta: Mapping[str, Any]) -> str:
-    parts = []
-    for key, sym in (("ge", "≥"), ("gt", ">"), ("le", "≤"), ("lt", "<")):
-        if meta.get(key) is not None:
-            parts.append(f"{sym} {meta[key]:g}")
-    return " and ".join(parts)
+_KIND_NAMES: Final[Mapping[type, str]] = {bool: "bool", int: "int", float: "float", str: "str"}
+
+
+def _rule(meta: Mapping[str, Any], kind: type = float) -> Rule:
+    """A field's scalar rule (its ``ge``/``gt``/``le``/``lt`` and choices): the one checker
+    the settings and the wire codec use too. A set's integers are strict (``2.0`` is not one)."""
+    gt, lt = meta.get("gt"), meta.get("lt")
+    return Rule(
+        _KIND_NAMES[kind],
+        gt if gt is not None else meta.get("ge"),
+        lt if lt is not None else meta.get("le"),
+        exclusive_minimum=gt is not None,
+        exclusive_maximum=lt is not None,
+        choices=_choices(meta) or (),
+        strict=True,
+    )
+
+
+def _rule_text(meta: Mapping[str, Any], kind: type = float) -> str:
+    """A numeric field's rule in words (``""`` for one without bounds, and for strings and
+    flags unless they have choices): the words of every error about it."""
+    bounded = any(meta.get(k) is not None for k in ("ge", "gt", "le", "lt"))
+    if (kind in (int, float) and bounded) or (kind is str and _choices(meta)):
+        return _rule(meta, kind).text()
+    return ""
 
 
 def _choices(meta: Mapping[str, Any]) -> tuple[str, ...] | None:
@@ -519,50 +540,23 @@ def _choices(meta: Mapping[str, Any]) -> tuple[str, ...] | None:
     return tuple(choices) if choices is not None else None
 
 
-def _in_range(value: float, meta: Mapping[str, Any]) -> bool:
-    return not (
-        (meta.get("ge") is not None and value < meta["ge"])
-        or (meta.get("gt") is not None and value <= meta["gt"])
-        or (meta.get("le") is not None and value > meta["le"])
-        or (meta.get("lt") is not None and value >= meta["lt"])
-    )
-
-
 def _check_scalar(
     path: str, value: Any, kind: type, meta: Mapping[str, Any], errors: list[tuple[str, str]]
 ) -> Any:
-    if kind is bool:
-        if not isinstance(value, bool):
-            errors.append((path, f"{value!r} is not a boolean (true or false)"))
-            return None
-        return value
-    if kind is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            errors.append((path, f"{value!r} is not an integer"))
-            return None
-    elif kind is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            errors.append((path, f"{value!r} is not a number"))
-            return None
-        value = float(value)
-        if not math.isfinite(value):
-            errors.append((path, f"{value!r} is not finite (NaN and Inf are refused)"))
-            return None
-    elif kind is str:
-        if not isinstance(value, str):
-            errors.append((path, f"{value!r} is not a string"))
-            return None
-        choices = _choices(meta)
-        if choices and value not in choices:
-            errors.append((path, f"{value!r} is not one of {', '.join(choices)}"))
-            return None
-        return value
-    if not _in_range(value, meta):
-        name = path.rsplit(".", 1)[-1]
-        what = "negative inertia" if "inertia" in name and value < 0 else "out of range"
-        errors.append((path, f"{value!r} is {what}: must be {_rule_text(meta)}"))
-        return None
-    return value
+    """``value`` checked against the field's :class:`~hapticbox.common.settings.Rule` and
+    normalised (an int for a float field gives a float); None, with the error appended, if not."""
+    rule = _rule(meta, kind)
+    what, checked = rule.problem(value)
+    if not what:
+        return checked
+    shown = value
+    if kind is float and isinstance(value, int) and not isinstance(value, bool) and what != "is not a number":
+        with contextlib.suppress(OverflowError):
+            shown = float(value)  # as the set will hold it: 5000 is shown 5000.0
+    if what == "is out of range" and "inertia" in path.rsplit(".", 1)[-1] and shown < 0:
+        what = "is negative inertia"
+    errors.append((path, rule.message(shown, what)))
+    return None
 
 
 def _unknown(path: str, key: str, valid: list[str]) -> tuple[str, str]:
@@ -788,7 +782,7 @@ def _parse_operator_csv(data: bytes) -> dict[str, list[Any]]:
     t: list[float] = []
     theta: list[float] = []
     grasped: list[bool] = []
-    rules = {name: _csv_meta(name) for name in ("t", "theta")}
+    rules = {name: _rule(_csv_meta(name)) for name in ("t", "theta")}
     try:
         header = [h.strip() for h in next(reader, [])]
         if "t" not in header or "theta" not in header:
@@ -810,10 +804,8 @@ def _parse_operator_csv(data: bytes) -> dict[str, list[Any]]:
             except (ValueError, IndexError):
                 raise _FileRefusedError(f"line {line}: t and theta (and grasped) must be numbers") from None
             for col, v in values.items():
-                if not math.isfinite(v) or not _in_range(v, rules[col]):
-                    raise _FileRefusedError(
-                        f"line {line}: {col} must be a finite number {_rule_text(rules[col])}"
-                    )
+                if rules[col].problem(v)[0]:
+                    raise _FileRefusedError(f"line {line}: {col} must be {rules[col].text()}")
             if t and values["t"] <= t[-1]:
                 raise _FileRefusedError(f"line {line}: t must increase")
             t.append(values["t"])
@@ -1127,8 +1119,8 @@ def describe() -> list[tuple[str, str, str, str, str]]:
                 walk(typing.get_args(hint)[0], f"{path}{f.name}[].")
             elif f.metadata:
                 m = f.metadata
-                choices = _choices(m)
-                rule = _rule_text(m) or ("one of " + ", ".join(choices) if choices else "")
+                kind = hint if hint in _KIND_NAMES else typing.get_args(hint)[0]
+                rule = _rule_text(m, kind)
                 if m.get("max_items") is not None:
                     rule = f"array of at most {m['max_items']}" + (f", each {rule}" if rule else "")
                 default = "[]" if f.default == () else repr(f.default)

@@ -26,6 +26,7 @@ from typing import Final
 
 from hapticbox.common.errors import ParameterError
 from hapticbox.common.params import EnvironmentParams
+from hapticbox.common.settings import Rule
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,5 +100,6 @@ def from_params(p: EnvironmentParams) -> Environment:
     """The environment a parameter set describes."""
     kind = KINDS.get(p.kind)
     if kind is None:
-        raise ParameterError([("environment.kind", f"{p.kind!r} is not one of {', '.join(KINDS)}")])
+        rule = Rule("str", choices=kind_names())
+        raise ParameterError([("environment.kind", rule.message(p.kind, "is not allowed"))])
     return kind.build(p)

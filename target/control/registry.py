@@ -39,7 +39,7 @@ from typing import Any, Final
 
 from hapticbox.common.errors import ParameterError, RegistryError
 from hapticbox.common.params import ControllerParams
-from hapticbox.common.settings import resolve
+from hapticbox.common.settings import Rule, resolve
 from hapticbox.common.telemetry import MODE_CODES
 from hapticbox.target.control import modes
 from hapticbox.target.control.environment import Environment
@@ -171,10 +171,11 @@ def broken() -> list[BrokenMode]:
 
 
 def unknown_message(name: object) -> str:
-    """The one wording of an unknown mode: the known ones listed (and why a broken one is not)."""
+    """The one wording of an unknown mode (a string rule's): the known ones listed, and why a
+    broken plug-in is not among them."""
     known = _load()
     why = f" ({_REG.broken[name].error})" if isinstance(name, str) and name in _REG.broken else ""
-    return f"{name!r} is not one of {', '.join(known)}{why}"
+    return Rule("str", choices=tuple(known)).message(name, "is not allowed") + why
 
 
 def get(name: str, field: str = "controller.mode") -> type[Controller]:

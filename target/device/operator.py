@@ -54,6 +54,7 @@ from typing import Final
 
 from hapticbox.common.errors import ParameterError
 from hapticbox.common.params import MAX_OPERATOR_ROWS, OperatorRows
+from hapticbox.common.settings import Rule
 
 TWO_PI = 2.0 * math.pi
 
@@ -213,7 +214,8 @@ class OperatorScript:
     def __init__(self, name: str, scale: float = 1.0, rows: OperatorRows | None = None) -> None:
         script = SCRIPTS.get(name)
         if script is None:
-            raise ParameterError([("sim.operator.script", f"{name!r} is not one of {', '.join(SCRIPTS)}")])
+            rule = Rule("str", choices=script_names())
+            raise ParameterError([("sim.operator.script", rule.message(name, "is not allowed"))])
         self._fn: Callable[[float], Intent] = script.build(rows)
         self.name = name
         self.scale = scale

@@ -411,7 +411,7 @@ def test_batch_constructor_rejections() -> None:
     assert TelemetryBatch("box1", UINT64_MAX, 1, {"x": np.zeros(1)}).seq == UINT64_MAX
     with pytest.raises(MessageError, match=r"TelemetryBatch\.channels: expected a mapping"):
         TelemetryBatch("box1", 0, 0, [])  # type: ignore[arg-type]
-    with pytest.raises(MessageError, match=r"TelemetryBatch\.n: -1 is out of range"):
+    with pytest.raises(MessageError, match=r"TelemetryBatch\.n: int -1 is out of range"):
         TelemetryBatch("box1", 0, -1, {})
     with pytest.raises(MessageError, match=r"TelemetryBatch\.device_id: invalid device id '\*'"):
         TelemetryBatch("*", 0, 0, {})
@@ -448,8 +448,11 @@ def tampered_batch(**changes: Any) -> bytes:
             tampered_batch(channels={b"t": b"\x00" * 24}),
             r"TelemetryBatch\.channels: channel name bytes b't' is not",
         ),
-        (tampered_batch(seq=-1), r"TelemetryBatch\.seq: -1 is out of range \[0, 18446744073709551615\]"),
-        (tampered_batch(n=True), r"TelemetryBatch\.n: expected an int, got bool True"),
+        (
+            tampered_batch(seq=-1),
+            r"TelemetryBatch\.seq: int -1 is out of range: must be an integer >= 0 and <= 18446744073709551615",
+        ),
+        (tampered_batch(n=True), r"TelemetryBatch\.n: bool True is not a number: must be an integer"),
         (tampered_batch(device_id="a/b"), r"TelemetryBatch\.device_id: invalid device id 'a/b'"),
     ],
 )
@@ -480,25 +483,33 @@ def make(cls: type[Message], base: Message, **changes: Any) -> Message:
 
 
 REJECTIONS: list[tuple[Message, dict[str, Any], str]] = [
-    (SAMPLE, {"count": True}, r"DeviceSample\.count: expected an int, got bool True"),
-    (SAMPLE, {"count": 1.0}, r"DeviceSample\.count: expected an int, got float 1\.0"),
-    (SAMPLE, {"count": "1"}, r"DeviceSample\.count: expected an int, got str '1'"),
-    (SAMPLE, {"count": 2**63}, r"DeviceSample\.count: 9223372036854775808 is out of range"),
-    (SAMPLE, {"edge_ticks": -2}, r"DeviceSample\.edge_ticks: -2 is out of range \[-1, "),
-    (SAMPLE, {"t": math.nan}, r"DeviceSample\.t: must be finite, got nan"),
-    (SAMPLE, {"t": math.inf}, r"DeviceSample\.t: must be finite, got inf"),
+    (SAMPLE, {"count": True}, r"DeviceSample\.count: bool True is not a number: must be an integer"),
+    (SAMPLE, {"count": 1.0}, r"DeviceSample\.count: float 1\.0 is not an integer: must be an integer"),
+    (SAMPLE, {"count": "1"}, r"DeviceSample\.count: str '1' is not a number: must be an integer"),
+    (SAMPLE, {"count": 2**63}, r"DeviceSample\.count: int 9223372036854775808 is out of range"),
+    (
+        SAMPLE,
+        {"edge_ticks": -2},
+        r"DeviceSample\.edge_ticks: int -2 is out of range: must be an integer >= -1 and",
+    ),
+    (SAMPLE, {"t": math.nan}, r"DeviceSample\.t: float nan is not finite: must be a finite number"),
+    (SAMPLE, {"t": math.inf}, r"DeviceSample\.t: float inf is not finite: must be a finite number"),
     (SAMPLE, {"t": 10**400}, r"DeviceSample\.t: int .* is too large for a float"),
-    (SAMPLE, {"t": True}, r"DeviceSample\.t: expected a float, got bool True"),
-    (SAMPLE, {"t": None}, r"DeviceSample\.t: expected a float, got NoneType None"),
-    (SAMPLE, {"transducer_v": -math.inf}, r"DeviceSample\.transducer_v: must be finite, got -inf"),
-    (SAMPLE, {"amp_fault": 1}, r"DeviceSample\.amp_fault: expected a bool, got int 1"),
-    (SAMPLE, {"estop": "no"}, r"DeviceSample\.estop: expected a bool, got str 'no'"),
+    (SAMPLE, {"t": True}, r"DeviceSample\.t: bool True is not a number: must be a finite number"),
+    (SAMPLE, {"t": None}, r"DeviceSample\.t: NoneType None is not a number: must be a finite number"),
+    (
+        SAMPLE,
+        {"transducer_v": -math.inf},
+        r"DeviceSample\.transducer_v: float -inf is not finite: must be a finite number",
+    ),
+    (SAMPLE, {"amp_fault": 1}, r"DeviceSample\.amp_fault: int 1 is not allowed: must be true or false"),
+    (SAMPLE, {"estop": "no"}, r"DeviceSample\.estop: str 'no' is not allowed: must be true or false"),
     (STATUS, {"device_id": ""}, r"Status\.device_id: invalid device id '': empty"),
     (STATUS, {"device_id": "box#1"}, r"Status\.device_id: invalid device id 'box#1'.*'#' not allowed"),
     (STATUS, {"state": ""}, r"Status\.state: must not be empty"),
     (STATUS, {"state": "x" * 65}, r"Status\.state: 65 characters is more than 64"),
-    (STATUS, {"revision": -1}, r"Status\.revision: -1 is out of range"),
-    (STATUS, {"revision": False}, r"Status\.revision: expected an int, got bool False"),
+    (STATUS, {"revision": -1}, r"Status\.revision: int -1 is out of range"),
+    (STATUS, {"revision": False}, r"Status\.revision: bool False is not a number: must be an integer"),
     (STATUS, {"param_hash": "ABCD"}, r"Status\.param_hash: 'ABCD' is not lowercase hex digits"),
     (STATUS, {"param_hash": "a" * 129}, r"Status\.param_hash: 129 characters is more than 128"),
     (STATUS, {"faults": ("ok", "")}, r"Status\.faults\[1\]: must not be empty"),
@@ -506,13 +517,17 @@ REJECTIONS: list[tuple[Message, dict[str, Any], str]] = [
     (STATUS, {"faults": "overheat"}, r"Status\.faults: expected a list, got str 'overheat'"),
     (STATUS, {"faults": ("f",) * 65}, r"Status\.faults: 65 items is more than 64"),
     (STATUS, {"loop": {"ticks": 1}}, r"Status\.loop: expected a LoopStats, got dict"),
-    (STATUS, {"t": math.nan}, r"Status\.t: must be finite, got nan"),
+    (STATUS, {"t": math.nan}, r"Status\.t: float nan is not finite: must be a finite number"),
     (COMMAND, {"kind": "launch"}, r"Command\.kind: unknown CommandKind 'launch' \(one of 'start', 'stop'"),
     (COMMAND, {"kind": 1}, r"Command\.kind: expected a str, got int 1"),
     (COMMAND, {"host_id": ""}, r"Command\.host_id: must not be empty"),
-    (COMMAND, {"seq": True}, r"Command\.seq: expected an int, got bool True"),
-    (COMMAND, {"seq": -1}, r"Command\.seq: -1 is out of range \[0, 18446744073709551615\]"),
-    (COMMAND, {"seq": 2**64}, r"Command\.seq: 18446744073709551616 is out of range"),
+    (COMMAND, {"seq": True}, r"Command\.seq: bool True is not a number: must be an integer"),
+    (
+        COMMAND,
+        {"seq": -1},
+        r"Command\.seq: int -1 is out of range: must be an integer >= 0 and <= 18446744073709551615",
+    ),
+    (COMMAND, {"seq": 2**64}, r"Command\.seq: int 18446744073709551616 is out of range"),
     (PARAMS, {"toml": b"x = 1"}, r"ParamsMessage\.toml: expected a str, got bytes"),
     (
         PARAMS,
@@ -521,11 +536,11 @@ REJECTIONS: list[tuple[Message, dict[str, Any], str]] = [
     ),
     (PARAMS, {"hash": ""}, r"ParamsMessage\.hash: must not be empty"),
     (PARAMS, {"hash": "xyz"}, r"ParamsMessage\.hash: 'xyz' is not lowercase hex digits"),
-    (PARAMS, {"revision": 1.5}, r"ParamsMessage\.revision: expected an int, got float 1\.5"),
-    (REPLY, {"ok": 0}, r"Reply\.ok: expected a bool, got int 0"),
+    (PARAMS, {"revision": 1.5}, r"ParamsMessage\.revision: float 1\.5 is not an integer: must be an integer"),
+    (REPLY, {"ok": 0}, r"Reply\.ok: int 0 is not allowed: must be true or false"),
     (REPLY, {"ok": True}, r"Reply\.errors: an ok reply cannot carry errors"),
-    (REPLY, {"revision": -3}, r"Reply\.revision: -3 is out of range"),
-    (REPLY, {"revision": True}, r"Reply\.revision: expected an int, got bool True"),
+    (REPLY, {"revision": -3}, r"Reply\.revision: int -3 is out of range"),
+    (REPLY, {"revision": True}, r"Reply\.revision: bool True is not a number: must be an integer"),
     (
         REPLY,
         {"errors": (("a", "b", "c"),)},
@@ -536,7 +551,7 @@ REJECTIONS: list[tuple[Message, dict[str, Any], str]] = [
     (REPLY, {"message": None}, r"Reply\.message: expected a str, got NoneType None"),
     (EVENT, {"kind": ""}, r"Event\.kind: must not be empty"),
     (EVENT, {"detail": 5}, r"Event\.detail: expected a str, got int 5"),
-    (EVENT, {"t": -math.inf}, r"Event\.t: must be finite, got -inf"),
+    (EVENT, {"t": -math.inf}, r"Event\.t: float -inf is not finite: must be a finite number"),
     (EVENT, {"device_id": None}, r"Event\.device_id: invalid device id None: must be a str"),
 ]
 
@@ -578,11 +593,17 @@ def test_most_rejections_are_checked_on_the_wire_too() -> None:
 
 
 def test_loop_stats_rejections() -> None:
-    with pytest.raises(MessageError, match=r"LoopStats\.body_max: must be >= 0\.0, got -1e-06"):
+    with pytest.raises(
+        MessageError, match=r"LoopStats\.body_max: float -1e-06 is out of range: must be a finite number >= 0"
+    ):
         LoopStats(body_max=-1e-6)
-    with pytest.raises(MessageError, match=r"LoopStats\.ticks: expected an int, got bool True"):
+    with pytest.raises(
+        MessageError, match=r"LoopStats\.ticks: bool True is not a number: must be an integer"
+    ):
         LoopStats(ticks=True)
-    with pytest.raises(MessageError, match=r"LoopStats\.lateness_p99: must be finite, got nan"):
+    with pytest.raises(
+        MessageError, match=r"LoopStats\.lateness_p99: float nan is not finite: must be a finite number"
+    ):
         LoopStats(lateness_p99=math.nan)
     assert LoopStats(lateness_p50=-1e-6).lateness_p50 == -1e-6  # early wake-ups are not an error
 
@@ -592,10 +613,13 @@ def test_loop_stats_rejections() -> None:
     [
         ({"ticks": 1}, r"Status\.loop: missing field\(s\) 'misses', 'lateness_p50'"),
         ("fast", r"Status\.loop: expected a map, got str 'fast'"),
-        ({**body_of(STATUS)["loop"], "ticks": True}, r"Status\.loop\.ticks: expected an int, got bool True"),
+        (
+            {**body_of(STATUS)["loop"], "ticks": True},
+            r"Status\.loop\.ticks: bool True is not a number: must be an integer",
+        ),
         (
             {**body_of(STATUS)["loop"], "lateness_max": math.nan},
-            r"Status\.loop\.lateness_max: must be finite",
+            r"Status\.loop\.lateness_max: float nan is not finite: must be a finite number",
         ),
         ({**body_of(STATUS)["loop"], "jitter": 0.0}, r"Status\.loop: unknown field\(s\) 'jitter'"),
         ({**body_of(STATUS)["loop"], "v": 1}, r"Status\.loop: unknown field\(s\) 'v'"),
@@ -635,9 +659,9 @@ def test_wrong_type_is_refused(cls: type[Message]) -> None:
         (pack({"type": "status"}), r"Message: missing field 'v' \(schema version\)"),
         (pack({"v": 1, "type": "status"}), r"Message\.v: unsupported schema version 1 \(expected 2\)"),
         (pack({"v": 0, "type": "status"}), r"Message\.v: unsupported schema version 0"),
-        (pack({"v": True, "type": "status"}), r"Message\.v: expected an int, got bool True"),
-        (pack({"v": "2", "type": "status"}), r"Message\.v: expected an int, got str '2'"),
-        (pack({"v": 1.0, "type": "status"}), r"Message\.v: expected an int, got float 1\.0"),
+        (pack({"v": True, "type": "status"}), r"Message\.v: bool True is not a number: must be an integer"),
+        (pack({"v": "2", "type": "status"}), r"Message\.v: str '2' is not a number: must be an integer"),
+        (pack({"v": 1.0, "type": "status"}), r"Message\.v: float 1\.0 is not an integer: must be an integer"),
         (pack({"v": 2}), r"Message: missing field 'type' \(message type tag\)"),
         (pack({"v": 2, "type": 3}), r"Message\.type: expected a str, got int 3"),
         (pack({"v": 2, "type": "bogus"}), r"Message\.type: unknown message type 'bogus' \(one of 'command'"),

@@ -50,22 +50,42 @@ def test_defaults_are_valid_and_documented() -> None:
     ("toml", "field", "reason"),
     [
         ("[environment]\nstifness = 1.0", "environment.stifness", "unknown key.*did you mean 'stiffness'"),
-        ("[environment]\ninertia = -0.001", "environment.inertia", "negative inertia: must be ≥ 0"),
-        ("[environment]\ndamping = nan", "environment.damping", "nan is not finite"),
+        (
+            "[environment]\ninertia = -0.001",
+            "environment.inertia",
+            "-0.001 is negative inertia: must be a finite number >= 0 and <= 1",
+        ),
+        (
+            "[environment]\ndamping = nan",
+            "environment.damping",
+            "nan is not finite: must be a finite number >= 0 and <= 100",
+        ),
         ("[safety]\ntorque_limit = inf", "safety.torque_limit", "inf is not finite"),
         (
             "[safety]\ntorque_limit = 5000.0",
             "safety.torque_limit",
-            "5000.0 is out of range: must be > 0 and ≤ 1000",
+            "5000.0 is out of range: must be a finite number > 0 and <= 1000",
         ),
-        ("[device]\nname = 3", "device.name", "3 is not a string"),
-        ("[safety]\nwatchdog = 1", "safety.watchdog", "1 is not a boolean"),
-        ("[loop]\noverrun_storm = 2.5", "loop.overrun_storm", "2.5 is not an integer"),
+        ("[device]\nname = 3", "device.name", "3 is not allowed: must be a string"),
+        ("[safety]\nwatchdog = 1", "safety.watchdog", "1 is not allowed: must be true or false"),
+        (
+            "[loop]\noverrun_storm = 2.5",
+            "loop.overrun_storm",
+            "2.5 is not an integer: must be an integer >= 1 and <= 10000",
+        ),
         ("[loop]\nrate = true", "loop.rate", "True is not a number"),
-        ('[controller]\nmode = "fast"', "controller.mode", "'fast' is not one of impedance"),
+        (
+            '[controller]\nmode = "fast"',
+            "controller.mode",
+            "'fast' is not allowed: must be one of 'impedance', 'impedance-ff', 'admittance'",
+        ),
         ("[sim.plant]\nsubsteps = 2", "sim.plant.substeps", "integrates below 10 kHz: must be ≥ 10"),
         ('[sim.operator]\nscript = "csv"', "sim.operator.rows", "needs rows"),
-        ('[[sim.faults]]\nkind = "meteor"', r"sim.faults\[0\].kind", "'meteor' is not one of"),
+        (
+            '[[sim.faults]]\nkind = "meteor"',
+            r"sim.faults\[0\].kind",
+            "'meteor' is not allowed: must be one of 'encoder-glitch'",
+        ),
         ("sim = 3", "sim", "expected a table"),
         ("[estimator.settings]\nq = nan", "estimator.settings.q", "not finite"),
         ("[environment\n", "<toml>", "not valid TOML"),
@@ -361,7 +381,11 @@ def test_a_csv_and_rows_together_are_refused(data_dir: Path) -> None:
         ('t = [0, "x"]\ntheta = [0, 1]', r"sim.operator.rows.t\[1\]", "not a number"),
         ("t = 3\ntheta = [0]", "sim.operator.rows.t", "expected an array"),
         ("t = [-1]\ntheta = [0]", r"sim.operator.rows.t\[0\]", "out of range"),
-        ("t = [0]\ntheta = [0]\ngrasped = [1]", r"sim.operator.rows.grasped\[0\]", "not a boolean"),
+        (
+            "t = [0]\ntheta = [0]\ngrasped = [1]",
+            r"sim.operator.rows.grasped\[0\]",
+            "1 is not allowed: must be true or false",
+        ),
     ],
 )
 def test_bad_rows_are_field_errors(rows: str, field: str, why: str) -> None:
@@ -453,7 +477,13 @@ def test_names_come_from_the_one_table_of_each_kind() -> None:
             ParameterSet.default().with_values({"environment.kind": kind}).environment
         )
         assert env.kind == kind
-    with pytest.raises(ParameterError, match=r"sim.operator.script: 'wave' is not one of hold, slow-sweep, "):
+    with pytest.raises(
+        ParameterError,
+        match=r"sim.operator.script: 'wave' is not allowed: must be one of 'hold', 'slow-sweep', ",
+    ):
         ParameterSet.default().with_values({"sim.operator.script": "wave"})
-    with pytest.raises(ParameterError, match=r"environment.kind: 'cube' is not one of disk, rack, wall"):
+    with pytest.raises(
+        ParameterError,
+        match=r"environment.kind: 'cube' is not allowed: must be one of 'disk', 'rack', 'wall'",
+    ):
         ParameterSet.default().with_values({"environment.kind": "cube"})

@@ -83,7 +83,9 @@ def test_register_refuses_an_incomplete_or_clashing_mode(toy: type[Toy]) -> None
 
 
 def test_validation_takes_the_mode_and_its_settings_from_the_registry(toy: type[Toy]) -> None:
-    with pytest.raises(ParameterError, match=r"controller.mode: 'nope' is not one of impedance, "):
+    with pytest.raises(
+        ParameterError, match=r"controller.mode: 'nope' is not allowed: must be one of 'impedance', "
+    ):
         ParameterSet.from_toml('[controller]\nmode = "nope"\n')
     pset = ParameterSet.from_toml('[controller]\nmode = "toy"\n[controller.settings]\nk = 3\n')
     assert pset.controller.mode == "toy"
@@ -98,7 +100,7 @@ def test_validation_takes_the_mode_and_its_settings_from_the_registry(toy: type[
     with pytest.raises(ParameterError, match="controller.settings.k: 1 is not a setting of mode 'impedance'"):
         ParameterSet.from_toml("[controller.settings]\nk = 1\n")
     registry.unregister("toy")
-    with pytest.raises(ParameterError, match="controller.mode: 'toy' is not one of"):
+    with pytest.raises(ParameterError, match="controller.mode: 'toy' is not allowed: must be one of"):
         ParameterSet.from_toml('[controller]\nmode = "toy"\n')
     registry.register(Toy)
 
@@ -197,7 +199,9 @@ def test_a_mode_from_an_entry_point(plugin: Path, capsys: pytest.CaptureFixture[
     assert "code 3 is reserved for hapticbox: use 16 or more" in why["reserved"]
     assert "is not a Controller subclass" in why["broken"]
     assert "ModuleNotFoundError" in why["missing"]
-    with pytest.raises(ParameterError, match=r"'broken' is not one of impedance, .*damper \(42 is not"):
+    with pytest.raises(
+        ParameterError, match=r"'broken' is not allowed: must be one of 'impedance', .*'damper' \(42 is not"
+    ):
         registry.get("broken")
     pset = ParameterSet.from_toml('[controller]\nmode = "damper"\n[controller.settings]\nb = 0.5\n')
     loop = make_loop(
