@@ -438,8 +438,9 @@ class TargetNode:
                     del self._host_sessions[host]
             else:
                 sessions.add(zid)
-        if gone and isinstance(self._service, WatchesHosts):
+        if gone:
             self.stats.hosts_gone += 1
+        if gone and isinstance(self._service, WatchesHosts):
             try:
                 self._service.host_gone(host)
             except Exception:
