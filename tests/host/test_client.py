@@ -411,3 +411,58 @@ def test_an_impostor_answering_for_a_target_is_refused_not_believed(target: Targ
         q.undeclare()
     finally:
         impostor.close()  # type: ignore[no-untyped-call]
+
+
+def test_an_impostor_publishing_for_a_target_is_refused_not_recorded(target: Target) -> None:
+    """Issue 13: fake telemetry went into `hbox record` (tau_out = 1e6) and a fake status showed
+    "running". Every publication carries its session's zid (attachment); a host refuses samples
+    for a target id from any other session than the one that answers its queries."""
+    stop = threading.Event()
+
+    def real() -> None:  # the target's own batches through its node, seq 0, 10, 20, ...
+        seq = 0
+        while not stop.is_set():
+            if target.node.publish_telemetry(
+                TelemetryBatch.from_arrays("box1", seq, {"tau_out": np.zeros(10)})
+            ):
+                seq += 10
+            stop.wait(0.005)
+
+    feeder = threading.Thread(target=real, daemon=True)
+    feeder.start()
+    impostor = zenoh.open(host_config(connect=endpoint(target.port)))  # a client, as in the attack
+    try:
+        with HostClient(host_config(connect=endpoint(target.port)), host_id="h", timeout=2.0) as c:
+            # control: the real target alone is recorded
+            clean: list[TelemetryBatch] = []
+            assert c.record("box1", 0.3, clean.append) == len(clean) > 0
+            key = DeviceKeys("box1")
+            fake = TelemetryBatch.from_arrays("box1", 10**9, {"tau_out": np.full(10, 1e6)})
+            fake_status = Status("box1", "running", 99, "f" * 64, (), LoopStats(), 0.0)
+
+            def impostor_puts() -> None:
+                while not stop.is_set():
+                    impostor.put(key.telemetry, fake.encode())
+                    impostor.put(key.status, fake_status.encode())
+                    # one that copies a real attachment's shape but names itself
+                    impostor.put(key.status, fake_status.encode(), attachment=str(impostor.zid()).encode())
+                    stop.wait(0.005)
+
+            faker = threading.Thread(target=impostor_puts, daemon=True)
+            faker.start()
+            got: list[TelemetryBatch] = []
+            with pytest.raises(TargetIdentityError, match="two sessions publish for target 'box1'"):
+                c.record("box1", 5.0, got.append)
+            assert all(b.seq < 10**9 for b in got), "an impostor's batch was recorded"
+            assert all(float(np.max(b.channels["tau_out"])) == 0.0 for b in got)
+            statuses: list[Status] = []
+            sub = c.subscribe_status("box1", statuses.append)
+            assert wait_until(lambda: sub.identity_error is not None, 5.0)
+            assert sub.refused > 0
+            assert all(s.revision != 99 for s in statuses), "the impostor's status was shown"
+            with pytest.raises(TargetIdentityError, match="refusing to record or show them"):
+                sub.raise_identity_error()
+    finally:
+        stop.set()
+        feeder.join(5.0)
+        impostor.close()  # type: ignore[no-untyped-call]
