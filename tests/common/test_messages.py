@@ -450,7 +450,8 @@ def tampered_batch(**changes: Any) -> bytes:
         ),
         (
             tampered_batch(seq=-1),
-            r"TelemetryBatch\.seq: int -1 is out of range: must be an integer >= 0 and <= 18446744073709551615",
+            r"TelemetryBatch\.seq: int -1 is out of range: must be an integer >= 0 "
+            r"and <= 18446744073709551615",
         ),
         (tampered_batch(n=True), r"TelemetryBatch\.n: bool True is not a number: must be an integer"),
         (tampered_batch(device_id="a/b"), r"TelemetryBatch\.device_id: invalid device id 'a/b'"),
