@@ -46,51 +46,57 @@ V = TypeVar("V", float, Array)
 
 
 # --- elementwise primitives: a float path and an array path of one operation --------------
+# ``type(x) is np.ndarray``, not isinstance: the cheapest test on the tick's float path (a
+# float, bool or numpy scalar takes the float path; an ndarray subclass is not expected)
+
+
 def where(cond: Any, a: V, b: V | float) -> V:
     """``a`` where ``cond`` holds, else ``b``: ``a if cond else b`` on floats, ``np.where`` on arrays.
 
     Both ``a`` and ``b`` are evaluated (as ``np.where`` evaluates them): neither may raise."""
-    if isinstance(cond, np.ndarray):
+    if type(cond) is np.ndarray:
         return cast("V", np.where(cond, a, b))
     return a if cond else b  # type: ignore[return-value]  # a float b stands for its array
 
 
 def minimum(a: V, b: float) -> V:
     """``min(a, b)`` elementwise; a NaN ``a`` stays NaN (``np.minimum``; on a float ``b if a > b else a``)."""
-    if isinstance(a, np.ndarray):
+    if type(a) is np.ndarray:
         return cast("V", np.minimum(a, b))
-    return b if a > b else a  # (reached on a float only)
+    return b if a > b else a  # type: ignore[return-value]  # a float here
 
 
 def saturate(x: V, limit: float) -> V:
     """``x`` clipped to ``[−limit, limit]`` (``np.clip``; on a float the same comparisons). NaN stays NaN."""
-    if isinstance(x, np.ndarray):
+    if type(x) is np.ndarray:
         return cast("V", np.clip(x, -limit, limit))
-    return limit if x > limit else -limit if x < -limit else x  # (reached on a float only)
+    return limit if x > limit else -limit if x < -limit else x  # type: ignore[return-value]  # a float here
 
 
 def nan_to_zero(x: V) -> V:
     """``x``, or 0 where it is NaN (a missing reading contributes nothing)."""
-    return where(x == x, x, 0.0)
+    if type(x) is np.ndarray:
+        return cast("V", np.where(x == x, x, 0.0))
+    return x if x == x else 0.0  # type: ignore[return-value]  # a float here
 
 
 def zeros_like(x: Any) -> Any:
     """0.0 for a scalar, an array of zeros shaped as ``x`` for an array."""
-    if isinstance(x, np.ndarray):
+    if type(x) is np.ndarray:
         return np.zeros(x.shape)
     return 0.0
 
 
 def anyof(cond: Any) -> bool:
     """Does ``cond`` hold anywhere (a bool, or any element of a bool array)?"""
-    if isinstance(cond, np.ndarray):
+    if type(cond) is np.ndarray:
         return bool(cond.any())
     return bool(cond)
 
 
 def allof(cond: Any) -> bool:
     """Does ``cond`` hold everywhere (a bool, or every element of a bool array)?"""
-    if isinstance(cond, np.ndarray):
+    if type(cond) is np.ndarray:
         return bool(cond.all())
     return bool(cond)
 
