@@ -22,12 +22,11 @@ from dataclasses import dataclass, replace
 from typing import Protocol
 
 import numpy as np
-from numpy.typing import NDArray
-
 from hapticbox.common.errors import IdentificationError
 from hapticbox.common.params import ParameterSet, SimParams
 from hapticbox.host.identify.signals import Excitation, Guard
 from hapticbox.target.device.plant import PlantModel, SimCommand, step
+from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -113,7 +112,7 @@ class SimPlayer:
     def play(self, excitation: Excitation, progress: Progress | None = None) -> Record:
         m = self.model(excitation.held)
         dt = 1.0 / self.rate
-        n = int(round(excitation.duration * self.rate))
+        n = round(excitation.duration * self.rate)
         t = np.arange(n, dtype=np.float64) * dt
         tau_sig = excitation.torque(t)
         guard = Guard(excitation, counts_per_rev=m.counts_per_rev, period=dt)
@@ -138,7 +137,9 @@ class SimPlayer:
                     progress(f"identify: {what} play {t[k] + dt:.0f} s of {excitation.duration:.0f} s")
         except KeyboardInterrupt:
             step(state, SimCommand(0.0, False), m, dt)  # zero torque, amplifier disabled
-            raise IdentificationError(f"interrupted at t = {state.t:.3f} s: excitation stopped at zero torque") from None
+            raise IdentificationError(
+                f"interrupted at t = {state.t:.3f} s: excitation stopped at zero torque"
+            ) from None
         return Record(
             t=t,
             tau_cmd=tau,

@@ -23,15 +23,20 @@ cov = σ̂²·(XᵀX)⁻¹, σ̂² = RSS/(n − p), on samples decimated to the 
 residuals are near uncorrelated; derived quantities by the delta method; a 95 % interval is
 ±1.96 σ):
 
-1. free play, equation (1)/J with τ_t/J moved in through J_k/J (stage 2): regression of θ̈ on
-   (ī, −θ̇, −[θ̇>0], [θ̇<0], ...) → K_τ/J, b/J, f₊/J, f₋/J. θ̇, θ̈ come from the encoder angle
+1. free play, equation (1)/J (on a free knob J_b·θ̈ − τ_t = J·θ̈): regression of θ̈ on
+   (ī, −θ̇, −[θ̇>0], [θ̇<0]) → K_τ/J, b/J, f₊/J, f₋/J. θ̇, θ̈ come from the encoder angle
    through a zero-phase Butterworth low-pass (``cutoff``, forward-backward) and five-point
    differences; the same filter is applied to every regressor, so the linear parts of (1) hold
-   exactly after filtering. τ_i by minimising the residual over τ_i (variable projection).
-   Samples within the filter's reach of a standstill (the count unchanged for ≥ 5 ticks:
-   stuck, static friction unknown) are left out.
+   exactly after filtering; ī and the direction indicators are averaged over each tick's
+   window (:func:`lagged`, :func:`direction_fractions`). τ_i by minimising the residual over
+   τ_i (variable projection). Samples within the filter's reach of a standstill (the count
+   unchanged for ≥ 5 ticks: static friction unknown) are left out. Then **friction from the
+   coast-downs alone** (b/J, f₊/J, f₋/J: the knob slows to a stop without a reversal, so its
+   direction is certain; during the multisine the knob also turns back *within* a count,
+   which no encoder sees and which biases friction), and K_τ/J again with that friction.
 2. J_k from the free play's transducer, τ_t = −J_k·θ̈; J from the held play,
-   τ_t + J_k·θ̈ = J·(θ̈ − (K_τ/J)·ī + (b/J)·θ̇ + ...) (one coefficient, noise in τ_t only).
+   τ_t + J_k·θ̈ = J·(θ̈ − (K_τ/J)·ī + (b/J)·θ̇ + ...) + c·θ⃛ (noise in τ_t only; c takes up the
+   transducer's timing against the encoder for the inertia in front of it).
 3. frequency response over the steady periods of the free play (DFT at the excited lines,
    averaged over periods, spread across periods → weights): encoder Δθ/u and τ_t/u are
    fitted with the exact zero-order-hold discretisation of a two-mass model (rotor J_r with
@@ -45,16 +50,16 @@ residuals are near uncorrelated; derived quantities by the delta method; a 95 % 
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
-from scipy import linalg, optimize, signal
-
 from hapticbox.common.errors import IdentificationError
 from hapticbox.host.identify.driver import Record
+from numpy.typing import NDArray
+from scipy import linalg, optimize, signal
 
 FloatArray = NDArray[np.float64]
 Z95 = 1.96
@@ -167,14 +172,20 @@ def lagged(u: FloatArray, tau: float, h: float) -> FloatArray:
     return out
 
 
-def direction_fractions(rec: Record) -> tuple[FloatArray, FloatArray]:
+def direction_fractions(
+    rec: Record, push: FloatArray | None = None, f_over_j: tuple[float, float] = (0.0, 0.0)
+) -> tuple[FloatArray, FloatArray]:
     """Fractions of each tick window [t_k − h/2, t_k + h/2] the knob moved towards +θ and −θ.
 
     The direction comes from the encoder alone: between two count changes of the same sign it
     is that sign; at a reversal (a change of the other sign) the knob crossed the same
-    boundary twice, going and coming back, so with a constant acceleration the turn is at the
-    mean of the two edge times (time-stamped edges: within nanoseconds; without: the sample
-    times, within half a tick). Averaged over the window like :func:`lagged`.
+    boundary twice, going and coming back. Coulomb friction helps the approach and hinders
+    the way back: with the applied acceleration ``push`` = (K_τ/J)·ī (rad/s², per sample) and
+    f/J per direction, the approach decelerates at a₁ = |push| + f_in/J and the return
+    accelerates at a₂ = |push| − f_out/J, so the turn is at t₁ + (t₂ − t₁)·√a₂/(√a₁ + √a₂)
+    (each leg covers the same distance, t ∝ 1/√a); without ``push`` at the mean of the two
+    edge times. Time-stamped edges give those within nanoseconds; without them the sample
+    times do, within half a tick. Averaged over the window like :func:`lagged`.
     """
     h = rec.period
     ks = np.flatnonzero(np.diff(rec.count) != 0) + 1
@@ -190,7 +201,16 @@ def direction_fractions(rec: Record) -> tuple[FloatArray, FloatArray]:
     signs = [float(d[0])]
     rev = np.flatnonzero(d[1:] != d[:-1]) + 1
     for j in rev:
-        times.append(0.5 * float(te[j - 1] + te[j]))
+        t1, t2 = float(te[j - 1]), float(te[j])
+        w = 0.5
+        if push is not None:
+            a = abs(float(np.interp(0.5 * (t1 + t2), rec.t, push)))
+            f_in = f_over_j[0] if d[j - 1] > 0 else f_over_j[1]
+            f_out = f_over_j[0] if d[j] > 0 else f_over_j[1]
+            a1 = a + max(f_in, 0.0)
+            a2 = max(a - max(f_out, 0.0), 0.0)
+            w = math.sqrt(a2) / (math.sqrt(a1) + math.sqrt(a2)) if a1 > 0.0 else 0.5
+        times.append(t1 + w * (t2 - t1))
         signs.append(float(d[j]))
     tt = np.asarray(times)
     sg = np.asarray(signs)
@@ -227,17 +247,24 @@ def _check(rec: Record, what: str) -> None:
     n = rec.t.size
     if n < MIN_SECONDS / rec.period:
         raise IdentificationError(
-            f"{what} record: {n} samples ({n * rec.period:.2f} s) is too short: at least {MIN_SECONDS:g} s needed"
+            f"{what} record: {n} samples ({n * rec.period:.2f} s) is too short: "
+            f"at least {MIN_SECONDS:g} s needed"
         )
     if not np.all(np.isfinite(rec.u)) or not np.all(np.isfinite(rec.t)):
         raise IdentificationError(f"{what} record: u and t must be finite")
     if np.ptp(rec.u) == 0.0:
-        raise IdentificationError(f"{what} record: the reference u is constant ({rec.u[0]:g} V): no excitation")
+        raise IdentificationError(
+            f"{what} record: the reference u is constant ({rec.u[0]:g} V): no excitation"
+        )
     if np.ptp(rec.count) < 10:
-        raise IdentificationError(f"{what} record: the encoder moved {int(np.ptp(rec.count))} counts: the knob did not move")
+        raise IdentificationError(
+            f"{what} record: the encoder moved {int(np.ptp(rec.count))} counts: the knob did not move"
+        )
 
 
-def _prep(rec: Record, cutoff: float) -> _Prep:
+def _prep(
+    rec: Record, cutoff: float, push: FloatArray | None = None, f_over_j: tuple[float, float] = (0.0, 0.0)
+) -> _Prep:
     h = rec.period
     fs = 1.0 / h
     if not 0.0 < cutoff < 0.45 * fs:
@@ -253,14 +280,14 @@ def _prep(rec: Record, cutoff: float) -> _Prep:
     change = np.flatnonzero(np.diff(rec.count) != 0)
     stuck = np.zeros(theta.size, dtype=bool)
     bounds = np.concatenate([[-1], change, [theta.size - 1]])
-    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+    for a, b in itertools.pairwise(bounds):
         if b - a >= STUCK_TICKS:
             stuck[a + 1 : b + 1] = True
-    reach = int(math.ceil(1.2 * fs / cutoff))
+    reach = math.ceil(1.2 * fs / cutoff)
     bad = np.convolve(stuck.astype(np.float64), np.ones(2 * reach + 1), mode="same") > 0.0
     bad[:reach] = True
     bad[-reach:] = True
-    fp, fn = direction_fractions(rec)
+    fp, fn = direction_fractions(rec, push, f_over_j)
     s_pos = filt(fp)
     s_neg = filt(fn)
     th_f = filt(theta)
@@ -284,18 +311,24 @@ def _ls(X: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray, FloatArra
     """Ordinary least squares: coefficients, their covariance σ̂²(XᵀX)⁻¹, residuals."""
     n, p = X.shape
     if n <= p + 2:
-        raise IdentificationError(f"too few usable samples for the fit: {n} for {p} parameters (the knob stood still?)")
+        raise IdentificationError(
+            f"too few usable samples for the fit: {n} for {p} parameters (the knob stood still?)"
+        )
     coef, *_ = np.linalg.lstsq(X, y, rcond=None)
     r = y - X @ coef
     s2 = float(r @ r) / (n - p)
     xtx = X.T @ X
     if np.linalg.cond(xtx) > 1e14:
-        raise IdentificationError("the regressors are collinear: the play did not excite the model (constant signal?)")
+        raise IdentificationError(
+            "the regressors are collinear: the play did not excite the model (constant signal?)"
+        )
     cov = s2 * np.linalg.inv(xtx)
     return coef, cov, r
 
 
-def _propagate(fun: Callable[[FloatArray], FloatArray], p: FloatArray, cov: FloatArray) -> tuple[FloatArray, FloatArray]:
+def _propagate(
+    fun: Callable[[FloatArray], FloatArray], p: FloatArray, cov: FloatArray
+) -> tuple[FloatArray, FloatArray]:
     """Values and standard errors of ``fun(p)`` by the delta method (numerical Jacobian)."""
     v = fun(p)
     jac = np.zeros((v.size, p.size))
@@ -360,10 +393,10 @@ class _Frf:
 def _frf(rec: Record) -> _Frf:
     x = rec.excitation
     h = rec.period
-    n_per = int(round(x.period / h))
+    n_per = round(x.period / h)
     t0, t1 = x.steady()
-    k0 = int(round(t0 / h))
-    n_p = int(round((t1 - t0) / h)) // n_per
+    k0 = round(t0 / h)
+    n_p = round((t1 - t0) / h) // n_per
     if n_p < 2:
         raise IdentificationError("free record: fewer than 2 steady periods of the multisine")
     bins = np.round(np.asarray(x.lines) * x.period).astype(int)
@@ -530,7 +563,31 @@ def _stage3(
 
 
 # --------------------------------------------------------------------------- stage 4: breakaway
-def _breakaway(rec: Record, pr: _Prep, a1: float, f_over_j: tuple[float, float], lag: float) -> dict[int, float]:
+def _edge_resid(
+    q: FloatArray,
+    te: FloatArray,
+    ne: FloatArray,
+    d: int,
+    fj: float,
+    jerk: float,
+    a1: float,
+    t: FloatArray,
+    ub: FloatArray,
+    delta: float,
+) -> FloatArray:
+    """Edges (in counts) of the motion that starts at t_b = q[0] from q[1] below the first
+    boundary: θ = c + ½·a₀·s² + j·s³/6, s = t − t_b, a₀ = d·(K/J)·ī(t_b) − f/J (the stiction
+    step), j the ramp's jerk."""
+    tb, c = q
+    acc0 = max(d * a1 * float(np.interp(tb, t, ub)) - fj, 0.0)
+    s = np.maximum(te - tb, 0.0)
+    out: FloatArray = (c + 0.5 * acc0 * s**2 + jerk * s**3 / 6.0 - (ne - 1.0) * delta) / delta
+    return out
+
+
+def _breakaway(
+    rec: Record, pr: _Prep, a1: float, f_over_j: tuple[float, float], lag: float
+) -> dict[int, float]:
     """Breakaway per direction, as K_τ·ī(t_b)/J (rad/s²); multiply by J for N·m."""
     out: dict[int, float] = {}
     delta = 2.0 * math.pi / rec.counts_per_rev
@@ -538,8 +595,8 @@ def _breakaway(rec: Record, pr: _Prep, a1: float, f_over_j: tuple[float, float],
     for seg in rec.excitation.segments:
         if seg.kind != "ramp":
             continue
-        k0 = int(round(seg.start / rec.period))
-        k1 = min(int(round(seg.end / rec.period)), rec.t.size - 1)
+        k0 = round(seg.start / rec.period)
+        k1 = min(round(seg.end / rec.period), rec.t.size - 1)
         c0 = rec.count[k0]
         moved = np.flatnonzero(rec.count[k0:k1] != c0)
         if moved.size == 0:
@@ -563,20 +620,15 @@ def _breakaway(rec: Record, pr: _Prep, a1: float, f_over_j: tuple[float, float],
         # acceleration per J towards d after t_b: d·(K/J)·ī(t) − f/J; ī follows the ramp
         jerk = a1 * rec.excitation.ramp_rate / rec.torque_per_volt_declared  # rad/s³, > 0
 
-        def theta_model(q: FloatArray, tt: FloatArray) -> FloatArray:
-            tb, c = q
-            acc0 = max(d * a1 * float(np.interp(tb, rec.t, ub)) - fj, 0.0)
-            s = np.maximum(tt - tb, 0.0)
-            out_: FloatArray = c + 0.5 * acc0 * s**2 + jerk * s**3 / 6.0
-            return out_
-
-        def resid(q: FloatArray) -> FloatArray:
-            return (theta_model(q, te) - (ne - 1.0) * delta) / delta
-
+        args = (te, ne, d, fj, jerk, a1, rec.t, ub, delta)
         tb0 = max(seg.start, te[0] - 0.02)
         try:
             res = optimize.least_squares(
-                resid, [tb0, 0.5 * delta], bounds=([seg.start, 0.0], [te[0], delta]), x_scale=[1e-3, delta]
+                _edge_resid,
+                [tb0, 0.5 * delta],
+                bounds=([seg.start, 0.0], [te[0], delta]),
+                x_scale=[1e-3, delta],
+                args=args,
             )
             tb = float(res.x[0])
         except ValueError:
@@ -602,10 +654,37 @@ def identify(
     notes: list[str] = []
     pr = _prep(free, cutoff)
     coef, cov, lag_td, lag_td_se, r1 = _stage1(pr, 0.0)
+    for _ in range(2):  # again with the turns placed by the friction just found
+        push = float(coef[0]) * lagged(free.u, lag_td, free.period)
+        pr = _prep(free, cutoff, push, (float(coef[2]), float(coef[3])))
+        coef, cov, lag_td, lag_td_se, r1 = _stage1(pr, 0.0)
+    # friction from the coast-downs alone (no reversal: the direction is certain), then K_τ/J
+    # again with that friction: reversals a count cannot resolve bias friction seen elsewhere
+    coast = np.zeros(free.t.size, dtype=bool)
+    for seg in free.excitation.segments:
+        if seg.kind == "kick":
+            coast |= (free.t >= seg.start) & (free.t < seg.end)
+    sel_c = np.flatnonzero((pr.mask > 0.0) & coast)[:: pr.decim]
+    y1 = _stage1_design(pr, lag_td)[1]
+    if sel_c.size > 20:
+        ub = pr.filt(lagged(pr.u, lag_td, pr.h))
+        Xc = np.column_stack([-pr.omega, -pr.s_pos, pr.s_neg])[sel_c]
+        c_f, cov_f, _ = _ls(Xc, pr.alpha[sel_c] - coef[0] * ub[sel_c])
+        sel_a = np.flatnonzero(pr.mask > 0.0)[:: pr.decim]
+        ya = pr.alpha[sel_a] + c_f[0] * pr.omega[sel_a] + c_f[1] * pr.s_pos[sel_a] - c_f[2] * pr.s_neg[sel_a]
+        c_a, cov_a, r1 = _ls(ub[sel_a, None], ya)
+        y1 = ya
+        coef = np.concatenate([c_a, c_f])
+        cov = np.zeros((4, 4))
+        cov[0, 0] = cov_a[0, 0]
+        cov[1:, 1:] = cov_f
+    else:
+        notes.append(
+            "no coast-down in the free play: friction from the multisine (biased by unseen reversals)"
+        )
     a1, a2, a3, a4 = (float(c) for c in coef)
     if not (a3 > 0.0 or a4 > 0.0):
         notes.append("Coulomb friction came out ≤ 0 in both directions: the fit is doubtful")
-    y1 = _stage1_design(pr, lag_td)[1]
     resid = {
         "stage1_rms": float(np.sqrt(np.mean(r1**2))),
         "stage1_r2": float(1.0 - np.sum(r1**2) / np.sum((y1 - y1.mean()) ** 2)),
@@ -630,8 +709,10 @@ def identify(
     if held is not None:
         _check(held, "held")
         if held.transducer is None or pr.tau_t is None or jk is None:
-            raise IdentificationError("held record: a held play gives the scale only through a transducer, and there is none")
-        ph = _prep(held, cutoff)
+            raise IdentificationError(
+                "held record: a held play gives the scale only through a transducer, and there is none"
+            )
+        ph = _prep(held, cutoff, a1 * lagged(held.u, lag_td, held.period), (a3, a4))
         if ph.tau_t is None:
             raise IdentificationError("held record: no transducer")
         ub = ph.filt(lagged(ph.u, lag_td, ph.h))
@@ -639,10 +720,16 @@ def identify(
         Xr = np.column_stack([ub, -ph.omega, -ph.s_pos, ph.s_neg])[sel]
         x = ph.alpha[sel] - Xr @ coef
         y = ph.tau_t[sel] + jk.value * ph.alpha[sel]
-        cj, cov_j, rj = _ls(x[:, None], y)
+        # θ⃛ takes up the transducer's timing against the encoder for the part it reads of the
+        # inertia in front of it (J_f·δ·θ⃛; the simulator's reading is half a sub-step old)
+        jerk = _d1(ph.alpha, ph.h)[sel]
+        cj, cov_jj, rj = _ls(np.column_stack([x, jerk]), y)
+        cov_j = cov_jj[:1, :1]
         jv = float(cj[0])
         if jv <= 0.0:
-            raise IdentificationError(f"held record: the inertia came out {jv:g} kg·m² ≤ 0: the held play did not load the knob")
+            raise IdentificationError(
+                f"held record: the inertia came out {jv:g} kg·m² ≤ 0: the held play did not load the knob"
+            )
         sxx = float(x @ x)
         dJ = np.array([-jv * float(x @ (-Xr[:, i])) / sxx for i in range(4)])
         cov_p[4, 4] = float(cov_j[0, 0]) + float(dJ @ cov @ dJ)
@@ -708,7 +795,11 @@ def identify(
                 mode.damping,
                 mode.rotor_fraction,
                 Estimate(k, k * rel_k, "N·m/rad"),
-                Estimate(c, c * math.hypot(mode.damping.se / max(mode.damping.value, 1e-12), rel_k / 2.0), "N·m·s/rad"),
+                Estimate(
+                    c,
+                    c * math.hypot(mode.damping.se / max(mode.damping.value, 1e-12), rel_k / 2.0),
+                    "N·m·s/rad",
+                ),
             )
     else:
         if +1 in brk:

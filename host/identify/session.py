@@ -26,7 +26,9 @@ class Outcome:
     error: float  # twin replay's normalised RMS velocity error
 
 
-def plays(pset: ParameterSet, *, inertia_min: float = signals.DEFAULT_INERTIA_MIN) -> tuple[signals.Excitation, signals.Excitation]:
+def plays(
+    pset: ParameterSet, *, inertia_min: float = signals.DEFAULT_INERTIA_MIN
+) -> tuple[signals.Excitation, signals.Excitation]:
     """The free and held plays within the set's ``safety.torque_limit`` and ``velocity_limit``."""
     kw = {
         "torque_limit": pset.safety.torque_limit,
@@ -37,8 +39,16 @@ def plays(pset: ParameterSet, *, inertia_min: float = signals.DEFAULT_INERTIA_MI
     return signals.design(**kw), signals.design(held=True, **kw)  # type: ignore[arg-type]
 
 
-def run(player: Player, pset: ParameterSet, *, held: bool = True, progress: Progress | None = None) -> tuple[fit.Identified, Record, Record | None]:
-    """Play and fit (no twin): the part a real device needs."""
+def run(
+    player: Player,
+    pset: ParameterSet,
+    *,
+    held: bool = True,
+    assume_torque_per_volt: float | None = None,
+    progress: Progress | None = None,
+) -> tuple[fit.Identified, Record, Record | None]:
+    """Play and fit (no twin): the part a real device needs. Without a held play,
+    ``assume_torque_per_volt`` gives absolute values (marked as assumed)."""
     free_x, held_x = plays(pset)
     say = progress or (lambda _m: None)
     say(f"identify: free play, {free_x.duration:.1f} s (nobody touches the knob)")
@@ -48,15 +58,22 @@ def run(player: Player, pset: ParameterSet, *, held: bool = True, progress: Prog
         say(f"identify: held play, {held_x.duration:.1f} s (the knob held)")
         rec_h = player.play(held_x, progress)
     say("identify: fitting")
-    return fit.identify(free, rec_h), free, rec_h
+    return (
+        fit.identify(free, rec_h, assume_torque_per_volt=None if held else assume_torque_per_volt),
+        free,
+        rec_h,
+    )
 
 
 def identify_sim(
     pset: ParameterSet, *, transducer: bool = True, held: bool = True, progress: Progress | None = None
 ) -> Outcome:
-    """Identify the simulated plant of ``pset`` in-process and replay its twin."""
+    """Identify the simulated plant of ``pset`` in-process and replay its twin. Without a
+    transducer (or a held play) the twin's absolute values assume the declared torque per volt."""
     player = SimPlayer(pset.sim, rate=pset.loop.rate, transducer=transducer)
-    ident, free, rec_h = run(player, pset, held=held and transducer, progress=progress)
+    ident, free, rec_h = run(
+        player, pset, held=held and transducer, assume_torque_per_volt=player.k_declared, progress=progress
+    )
     frag = twin.fragment(ident, pset)
     tw = twin.twin_set(frag, pset)
     if progress:

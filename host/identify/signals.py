@@ -4,7 +4,9 @@ Two plays (the fit needs both for absolute units, see :mod:`.fit`):
 
 - **free** (nobody touches the knob): rest, a multisine faded in over one period
   ``P``, ``periods`` whole periods, faded out over one period, rest; then a slow torque
-  ramp towards +θ, rest, a ramp towards −θ, rest (breakaway, each direction);
+  ramp towards +θ, rest, a ramp towards −θ, rest (breakaway, each direction); then ``kicks``
+  short torque pulses, alternately towards +θ and −θ, each followed by a coast to a stop
+  (coast-down: viscous and Coulomb friction without a reversal in sight);
 - **held** (an operator holds the knob, any way they like; the transducer measures
   their torque): the low band of the multisine only, faded in and out.
 
@@ -24,6 +26,8 @@ equal amplitudes) excites the first compliant mode and the current-loop lag.
   (``inertia_min``; default half the nominal Haptic Box's 8.3e-4 kg·m²) and scales the low
   band so that max|(1/J_min)∫τ| ≤ ``speed_fraction`` × ω_lim. Friction and damping only slow
   the knob down; a heavier knob turns slower. A ramp stops as soon as the knob moves (below).
+- A kick of torque τ_k for t_k gives at most Δω = τ_k·t_k/J_min: t_k is chosen so that this is
+  ``speed_fraction`` × ω_lim.
 - Velocity, at run time: :class:`Guard` (applied by the caller on every tick) estimates
   ω̂ = Δθ/Δt over the last 5 ticks; beyond 0.8·ω_lim it trips and ramps the torque to zero
   over ``stop_ramp`` and keeps it there (the record says when). During a ramp segment it
@@ -37,9 +41,8 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
-
 from hapticbox.common.errors import IdentificationError
+from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
 
@@ -76,6 +79,8 @@ class Excitation:
     phases: tuple[float, ...]  # rad
     ramp_rate: float  # N·m/s
     ramp_peak: float  # N·m
+    kick_torque: float  # N·m
+    kick_time: float  # s
     torque_limit: float  # N·m
     velocity_limit: float  # rad/s
     inertia_min: float  # kg·m²
@@ -113,6 +118,8 @@ class Excitation:
             x = tt[sel] - s.start
             if s.kind == "multisine":
                 out[sel] = self._envelope(x, s.duration) * self._sum(x)
+            elif s.kind == "kick":
+                out[sel] = s.direction * np.where(x < self.kick_time, self.kick_torque, 0.0)
             elif s.kind == "ramp":
                 out[sel] = s.direction * np.minimum(self.ramp_rate * x, self.ramp_peak)
         return out
@@ -139,7 +146,9 @@ def _schroeder(n: int) -> FloatArray:
     return -math.pi * k * (k - 1) / n
 
 
-def _peaks(lines: FloatArray, amps: FloatArray, phases: FloatArray, P: float, total: float) -> tuple[float, float]:
+def _peaks(
+    lines: FloatArray, amps: FloatArray, phases: FloatArray, P: float, total: float
+) -> tuple[float, float]:
     """max|τ| and max|∫τ dt| (N·m, N·m·s) of the enveloped multisine, on a 10 kHz grid."""
     t = np.arange(0.0, total, 1e-4)
     w = np.ones_like(t)
@@ -170,6 +179,8 @@ def design(
     ramp_rate: float = 0.04,
     ramp_peak: float = 0.25,
     rest: float = 1.0,
+    kicks: int = 12,
+    kick_coast: float = 0.7,
 ) -> Excitation:
     """Design a play within ``torque_limit`` (N·m) and ``velocity_limit`` (rad/s).
 
@@ -184,7 +195,12 @@ def design(
         ("inertia_min", inertia_min, inertia_min > 0.0, "must be > 0 kg·m²"),
         ("speed_fraction", speed_fraction, 0.0 < speed_fraction <= TRIP_FRACTION, "must be in (0, 0.8]"),
         ("periods", periods, periods >= 3, "must be ≥ 3 (one settles, the rest are averaged)"),
-        ("period", period, period > 0.0 and abs(period - round(period)) < 1e-9, "must be a whole number of s"),
+        (
+            "period",
+            period,
+            period > 0.0 and abs(period - round(period)) < 1e-9,
+            "must be a whole number of s",
+        ),
         ("ramp_rate", ramp_rate, ramp_rate > 0.0, "must be > 0 N·m/s"),
         ("ramp_peak", ramp_peak, ramp_peak > 0.0, "must be > 0 N·m"),
         ("high_share", high_share, 0.0 <= high_share < 1.0, "must be in [0, 1)"),
@@ -194,7 +210,9 @@ def design(
             raise IdentificationError(f"excitation: {name}: {value!r} {rule}")
     low = np.asarray(LOW_BAND, dtype=np.float64)
     nyq = 0.5 * rate
-    high = np.arange(high_start, 0.9 * nyq + 1e-9, high_step) if not held and high_share > 0.0 else np.zeros(0)
+    high = (
+        np.arange(high_start, 0.9 * nyq + 1e-9, high_step) if not held and high_share > 0.0 else np.zeros(0)
+    )
     total = (2 + periods) * period
     # low band alone, scaled to the velocity budget (frictionless J_min: the conservative bound)
     a_low = np.sqrt(low / low[0])
@@ -208,7 +226,7 @@ def design(
     if high.size:
         a_high = np.ones_like(high)
         ph_high = _schroeder(high.size) + 0.5
-        peak_low, _ = _peaks(low, a_low, ph_low, period, total)
+        _peak_low, _ = _peaks(low, a_low, ph_low, period, total)
         peak_high, _ = _peaks(high, a_high, ph_high, period, total)
         a_high *= high_share * TORQUE_FRACTION * torque_limit / peak_high
         lines = np.concatenate([low, high])
@@ -220,6 +238,8 @@ def design(
     amps = amps * scale
     design_speed = area * scale / inertia_min
     peak_r = min(ramp_peak, TORQUE_FRACTION * torque_limit)
+    kick_tau = 0.5 * TORQUE_FRACTION * torque_limit
+    kick_t = v_budget * inertia_min / kick_tau
     segs: list[Segment] = []
     t = 0.0
 
@@ -236,6 +256,8 @@ def design(
         add("rest", rest)
         add("ramp", peak_r / ramp_rate, -1)
         add("rest", rest)
+        for j in range(kicks):
+            add("kick", kick_coast, 1 if j % 2 == 0 else -1)
     return Excitation(
         held=held,
         period=period,
@@ -245,6 +267,8 @@ def design(
         phases=tuple(float(x) for x in phases),
         ramp_rate=ramp_rate,
         ramp_peak=peak_r,
+        kick_torque=kick_tau,
+        kick_time=kick_t,
         torque_limit=torque_limit,
         velocity_limit=velocity_limit,
         inertia_min=inertia_min,

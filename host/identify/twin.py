@@ -28,7 +28,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
 from hapticbox.common.errors import IdentificationError
 from hapticbox.common.params import ParameterSet, dumps_toml
 from hapticbox.host.identify.driver import FloatArray, Record, SimPlayer
@@ -39,7 +38,12 @@ MAX_STICTION = 5.0
 
 def plant_fields(ident: Identified, base: ParameterSet) -> dict[str, Any]:
     """The identified ``sim.plant`` fields (see the module). Refuses a fit without absolute units."""
-    if ident.inertia is None or ident.torque_per_volt is None or ident.coulomb is None or ident.viscous is None:
+    if (
+        ident.inertia is None
+        or ident.torque_per_volt is None
+        or ident.coulomb is None
+        or ident.viscous is None
+    ):
         raise IdentificationError(
             "no absolute values (no held play with a transducer, no assumed torque per volt): "
             "a simulator twin needs J, K_τ, b and f_c"
@@ -49,7 +53,11 @@ def plant_fields(ident: Identified, base: ParameterSet) -> dict[str, Any]:
     J = ident.inertia.value
     jk = ident.knob_inertia.value if ident.knob_inertia is not None else p.knob_inertia
     out: dict[str, Any] = {}
-    if ident.mode is not None and ident.mode.stiffness is not None and ident.mode.damping_coefficient is not None:
+    if (
+        ident.mode is not None
+        and ident.mode.stiffness is not None
+        and ident.mode.damping_coefficient is not None
+    ):
         jr = ident.mode.rotor_fraction.value * J
         js = J - jr - jk
         out["chain_compliance"] = True
@@ -209,7 +217,6 @@ def figure(measured: Record, predicted: Record, path: str | Path) -> None:
 
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
-
     from hapticbox.host.identify.fit import _frf
 
     t0, _ = measured.excitation.steady()
