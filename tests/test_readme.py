@@ -50,3 +50,23 @@ def test_every_assumed_default_is_listed() -> None:
 def test_trace_columns_are_documented() -> None:
     for col in COLUMNS:
         assert f"`{col}`" in README, col
+
+
+def test_the_error_examples_are_what_hbox_prints(tmp_path: Path) -> None:
+    """Every ``$ hbox ...`` example in README.md followed by an error line prints that line."""
+    import shlex
+    import sys
+
+    lines = README.splitlines()
+    examples = [
+        (lines[i][2:], lines[i + 1])
+        for i in range(len(lines) - 1)
+        if lines[i].startswith("$ hbox ") and lines[i + 1].startswith("hbox ")
+    ]
+    assert examples, "README.md has no error example"
+    hbox = str(Path(sys.executable).parent / "hbox")
+    for command, expected in examples:
+        argv = shlex.split(command)
+        r = subprocess.run([hbox, *argv[1:]], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+        assert r.stderr.strip() == expected, command
+        assert r.returncode == 2, command
