@@ -312,11 +312,14 @@ def issue(
     hosts: Sequence[str] = (),
     force: bool = False,
     now: dt.datetime | None = None,
+    valid_until: dt.datetime | None = None,
 ) -> tuple[Path, Path]:
     """Sign a certificate for ``name`` in ``role`` with ``directory``'s CA; ``(cert, key)`` paths.
 
     The certificate is valid from ``now`` (default: now, less :data:`BACKDATE`) for ``days``
-    days, for TLS server and client use, with SANs :data:`DEFAULT_HOSTS` plus ``hosts``.
+    days, or until ``valid_until`` (an aware datetime after the start; e.g. a few seconds from
+    now, to see a live link close when it expires), for TLS server and client use, with SANs
+    :data:`DEFAULT_HOSTS` plus ``hosts``.
     """
     r = _role(role)
     n = _name(r, name)
@@ -330,6 +333,13 @@ def issue(
     ca_cert, ca_key = _read_ca(d)
     start = (now or _now()) - BACKDATE
     end = start + dt.timedelta(days=life)
+    if valid_until is not None:
+        if valid_until.tzinfo is None or valid_until <= start:
+            raise CertificateError(
+                f"valid_until {valid_until!r}: must be a time zone-aware datetime after the start "
+                f"of validity ({start:%Y-%m-%d %H:%M:%S} UTC)"
+            )
+        end = valid_until
     key = ec.generate_private_key(ec.SECP256R1())
     subject = x509.Name(
         [
