@@ -46,6 +46,11 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument("-o", "--output", required=True, metavar="PLANT.toml", help="the fragment to write")
     p.add_argument("--report", metavar="REPORT.md", help="write the report here, and its PNG beside it")
+    p.add_argument(
+        "--no-stability",
+        action="store_true",
+        help="leave the predicted hbox stability limits (b_max, I_max, k_max of the twin) out of the report",
+    )
     p.set_defaults(func=run)
 
 
@@ -70,12 +75,19 @@ def run(args: argparse.Namespace) -> int:
         rp = Path(args.report)
         png = rp.with_suffix(".png")
         twin.figure(out.free, out.replay, png)
+        stab = ""
+        if not args.no_stability:
+            from hapticbox.host.identify import stability
+
+            rows = stability.predict(twin.plant_fields(out.identified, base), progress=progress)
+            stab = stability.markdown(rows)
         text = twin.report(
             out.identified,
             fragment_text=out.fragment,
             error=out.error,
             truth=session.truth(base),
             png=png.name,
+            stability_md=stab,
             context=(
                 f"Simulated plant of set {base.hash[:12]} (seed {base.sim.seed}), "
                 f"loop {base.loop.rate:g} Hz, torque limit {base.safety.torque_limit:g} N·m, "

@@ -150,6 +150,7 @@ def report(
     truth: dict[str, float] | None = None,
     png: str | None = None,
     context: str = "",
+    stability_md: str = "",
 ) -> str:
     """The report as markdown: estimates with 95 % intervals, residuals, notes, the fragment."""
     rows: list[tuple[str, str, Estimate | None, float, str]] = [
@@ -204,6 +205,14 @@ def report(
         "",
     ]
     lines += [f"- {n}" for n in ident.notes]
+    if stability_md:
+        lines += [
+            "",
+            "Predicted `hbox stability` limits of the twin (thesis estimator kf_ca_thesis, K_p = −0.2, "
+            "no passivity controller; criterion and grids as `hbox stability`):",
+            "",
+            stability_md,
+        ]
     if png:
         lines += ["", f"![measured vs twin]({png})"]
     lines += ["", "Fragment:", "", "```toml", fragment_text.rstrip(), "```", ""]
