@@ -1105,9 +1105,30 @@ def _is_table(v: Any) -> bool:
     return isinstance(v, Mapping) or (isinstance(v, list) and bool(v) and isinstance(v[0], Mapping))
 
 
-def describe() -> list[tuple[str, str, str, str, str]]:
-    """Every field as ``(path, default, unit, rule, source)``: for docs and ``hbox params``."""
-    rows: list[tuple[str, str, str, str, str]] = []
+@dataclasses.dataclass(frozen=True)
+class FieldInfo:
+    """One field of a parameter set, as ``hbox params --describe`` lists it."""
+
+    path: str  #: dotted name, as ``--set`` takes it (``[]``: an entry of an array of tables)
+    kind: str  #: bool, int, float, str, or "array of <kind>"
+    default: str  #: the default, as Python writes it
+    unit: str  #: SI unit ("" for none)
+    rule: str  #: what a value must be
+    source: str  #: where the default comes from (thesis section, datasheet, [assumed])
+    meaning: str = ""  #: what the field is
+
+
+#: the open tables of a set, each checked against what its owner declares
+_SETTINGS_TABLES: Final[Mapping[str, str]] = {
+    "controller.settings": "the mode's own settings, as the mode declares them (none for the built-in modes)",
+    "estimator.settings": "the estimator's settings: `hbox estimators` lists them with defaults and rules",
+    "device.settings": "the device backend's settings: `hbox devices` lists them",
+}
+
+
+def fields_info() -> list[FieldInfo]:
+    """Every field of a parameter set, in file order."""
+    rows: list[FieldInfo] = []
 
     def walk(cls: type, path: str) -> None:
         hints = typing.get_type_hints(cls)
@@ -1117,14 +1138,27 @@ def describe() -> list[tuple[str, str, str, str, str]]:
                 walk(hint, f"{path}{f.name}.")  # type: ignore[arg-type]
             elif typing.get_origin(hint) is tuple and dataclasses.is_dataclass(typing.get_args(hint)[0]):
                 walk(typing.get_args(hint)[0], f"{path}{f.name}[].")
+            elif f"{path}{f.name}" in _SETTINGS_TABLES:
+                rows.append(
+                    FieldInfo(f"{path}{f.name}", "table", "{}", "", _SETTINGS_TABLES[f"{path}{f.name}"], "")
+                )
             elif f.metadata:
                 m = f.metadata
                 kind = hint if hint in _KIND_NAMES else typing.get_args(hint)[0]
                 rule = _rule_text(m, kind)
+                kind_name = _KIND_NAMES.get(kind, getattr(kind, "__name__", str(kind)))
                 if m.get("max_items") is not None:
                     rule = f"array of at most {m['max_items']}" + (f", each {rule}" if rule else "")
+                    kind_name = f"array of {kind_name}"
                 default = "[]" if f.default == () else repr(f.default)
-                rows.append((f"{path}{f.name}", default, m["unit"], rule, m["source"]))
+                rows.append(
+                    FieldInfo(f"{path}{f.name}", kind_name, default, m["unit"], rule, m["source"], m["doc"])
+                )
 
     walk(_Body, "")
     return rows
+
+
+def describe() -> list[tuple[str, str, str, str, str]]:
+    """Every field as ``(path, default, unit, rule, source)``: for docs and ``hbox params``."""
+    return [(f.path, f.default, f.unit, f.rule, f.source) for f in fields_info() if f.kind != "table"]

@@ -31,9 +31,17 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     _add_json(p, "the status message as JSON (SI units: s)")
     p.set_defaults(func=run_status)
 
-    p = sub.add_parser("params", help="print the target's active parameter set as TOML")
+    p = sub.add_parser(
+        "params",
+        help="print the target's active parameter set as TOML (--describe: every field, offline)",
+        description="Print the active parameter set of a target. With --describe, print every field "
+        "a parameter set has, with its type, default, unit, rule and meaning (no target needed).",
+    )
     add_network_options(p)
-    _add_json(p, "JSON: revision, hash, the TOML text and the set as a table")
+    p.add_argument(
+        "--describe", action="store_true", help="list every field of a set (type, default, unit, rule)"
+    )
+    _add_json(p, "JSON: revision, hash, the TOML text and the set as a table (with --describe: the fields)")
     p.set_defaults(func=run_params)
 
     p = sub.add_parser("deploy", help="validate a parameter set (TOML) and deploy it to a target")
@@ -152,7 +160,36 @@ def run_status(args: argparse.Namespace) -> int:
     return 0
 
 
+def describe_fields(as_json: bool) -> str:
+    """``hbox params --describe``: every field of a parameter set, as text or JSON."""
+    from hapticbox.common.params import fields_info
+
+    rows = fields_info()
+    if as_json:
+        return json.dumps([dataclasses.asdict(f) for f in rows], indent=2, ensure_ascii=False)
+    out: list[str] = ["# every field of a parameter set: path (type) = default unit: rule. meaning (source)"]
+    section = ""
+    for f in rows:
+        top = f.path.split(".")[0] if "." in f.path else ""
+        if top != section:
+            section = top
+            out.append(f"[{section}]")
+        unit = f" {f.unit}" if f.unit and f.unit != "1" else ""
+        line = f"  {f.path} ({f.kind}) = {f.default}{unit}"
+        if f.rule:
+            line += f": {f.rule}"
+        if f.meaning:
+            line += f". {f.meaning}"
+        if f.source:
+            line += f" (source: {f.source})"
+        out.append(line)
+    return "\n".join(out)
+
+
 def run_params(args: argparse.Namespace) -> int:
+    if args.describe:  # offline: what any set may hold, no target asked
+        print(describe_fields(args.json))
+        return 0
     with client(args) as c:
         msg = c.get_params(target_of(c, args))
     if args.json:
