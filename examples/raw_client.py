@@ -14,6 +14,13 @@ scouting off, and, printing each step:
    says ``running``) and e-stops it, then waits for the status to say ``estop``,
    and gives the control lease back (``release``; docs/protocol.md section 6.4).
 
+Commands go to ``hbox/<id>/command/<host>``, the key naming the sender
+(docs/protocol.md section 2), and before the first one the client declares its
+host token ``hbox/<id>/host/<host>/<zid>``, so the target releases its lease at
+once if this process dies. Status and telemetry are taken only from the session
+that answered the params query (each sample's attachment is its publisher's zid;
+section 6.5).
+
 The target is left e-stopped: ``reset`` it (``hbox reset``) to use it again.
 
 Run::
@@ -123,6 +130,34 @@ def request(session: zenoh.Session, key_expr: str, payload: bytes | None, tag: s
     raise StepError(f"{key_expr}: error reply: {'; '.join(errors)}")
 
 
+def target_source(session: zenoh.Session, device_id: str) -> str:
+    """The zid of the one session that answers the target's params query (section 6.5): its
+    publications' attachment. StepError when none or several answer."""
+    replies = list(
+        session.get(
+            key(device_id, "params"),
+            timeout=REQUEST_TIMEOUT,
+            target=zenoh.QueryTarget.ALL,
+            consolidation=zenoh.ConsolidationMode.NONE,
+        )
+    )
+    zids = {str(r.replier_id.zid) for r in replies if r.ok is not None and r.replier_id is not None}
+    if len(zids) != 1:
+        raise StepError(f"{len(zids)} sessions answer {key(device_id, 'params')}: expected the target alone")
+    return zids.pop()
+
+
+def from_source(sample: zenoh.Sample, source: str) -> bool:
+    """Whether ``sample`` was published by the target's session (its attachment is the zid)."""
+    att = sample.attachment
+    if att is None or att.to_bytes().decode("utf-8", "replace") != source:
+        raise StepError(
+            f"two sessions publish for the target on {sample.key_expr}: "
+            f"{att.to_bytes()[:32] if att is not None else 'no attachment'!r}, not {source[:12]}"
+        )
+    return True
+
+
 def error_text(reply: zenoh.Reply) -> str:
     """The text of an error reply: a ``reply`` message's ``message``, or zenoh's own text."""
     data = reply.err.payload.to_bytes() if reply.err is not None else b""
@@ -133,12 +168,15 @@ def error_text(reply: zenoh.Reply) -> str:
 
 
 class Command:
-    """Sends commands, numbering them (``seq``) from 1."""
+    """Sends commands on this host's own key, numbering them (``seq``) from 1; holds the host
+    token while it lives."""
 
     def __init__(self, session: zenoh.Session, device_id: str) -> None:
         self.session = session
-        self.key = key(device_id, "command")
+        self.key = f"{key(device_id, 'command')}/{HOST_ID}"
         self.seq = 0
+        # the lease follows this token: the target releases it when this session goes
+        self.token = session.liveliness().declare_token(f"{key(device_id, 'host')}/{HOST_ID}/{session.zid()}")
 
     def __call__(self, kind: str) -> dict[str, Any]:
         self.seq += 1
@@ -170,13 +208,14 @@ def qos(sample: zenoh.Sample) -> str:
 # --- steps --------------------------------------------------------------------------
 
 
-def read_status(session: zenoh.Session, device_id: str) -> dict[str, Any]:
+def read_status(session: zenoh.Session, device_id: str, source: str) -> dict[str, Any]:
     got: queue.Queue[zenoh.Sample] = queue.Queue()
     with subscribed(session, key(device_id, "status"), got.put):
         try:
             sample = got.get(timeout=WAIT_TIMEOUT)
         except queue.Empty:
             raise StepError(f"no status within {WAIT_TIMEOUT:g} s") from None
+    from_source(sample, source)
     status = decode(sample.payload.to_bytes(), "status")
     loop = status["loop"]
     print(
@@ -203,7 +242,10 @@ def show_refusal(session: zenoh.Session, device_id: str) -> None:
     )
     replies = list(
         session.get(
-            key(device_id, "command"), payload=bad, encoding=zenoh.Encoding(ENCODING), timeout=REQUEST_TIMEOUT
+            f"{key(device_id, 'command')}/{HOST_ID}",
+            payload=bad,
+            encoding=zenoh.Encoding(ENCODING),
+            timeout=REQUEST_TIMEOUT,
         )
     )
     if len(replies) != 1 or replies[0].err is None:
@@ -225,7 +267,7 @@ def decode_channels(raw: dict[str, bytes], n: int) -> dict[str, array[float]]:
     return out
 
 
-def record(session: zenoh.Session, device_id: str, seconds: float) -> None:
+def record(session: zenoh.Session, device_id: str, seconds: float, source: str) -> None:
     """Telemetry for ``seconds`` of wall time after the first batch: per-channel arrays, gaps."""
     batches: queue.Queue[zenoh.Sample] = queue.Queue()
     channels: dict[str, array[float]] = {}
@@ -242,6 +284,7 @@ def record(session: zenoh.Session, device_id: str, seconds: float) -> None:
         deadline = time.monotonic() + seconds
         sample: zenoh.Sample | None = first
         while sample is not None:
+            from_source(sample, source)
             sample_qos = qos(sample)
             batch = decode(sample.payload.to_bytes(), "telemetry")
             seq, n = int(batch["seq"]), int(batch["n"])
@@ -378,10 +421,12 @@ def main(argv: list[str] | None = None) -> int:
             device_id = targets[0]
         else:
             raise StepError(f"{len(targets)} targets: name one with --target")
-        read_status(session, device_id)
+        source = target_source(session, device_id)
+        print(f"source: the target's session is {source}")
+        read_status(session, device_id, source)
         read_params(session, device_id)
         show_refusal(session, device_id)
-        record(session, device_id, args.seconds)
+        record(session, device_id, args.seconds, source)
         start_then_estop(session, device_id)
     except StepError as exc:
         print(f"error: {exc}", flush=True)

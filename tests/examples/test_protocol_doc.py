@@ -14,6 +14,7 @@ import typing
 from typing import Any
 
 import pytest
+import zenoh
 from hapticbox.common import keys, messages
 from hapticbox.common.messages import CommandKind, EventKind, LoopStats, Message
 from hapticbox.common.telemetry import MODE_CODES, NAMES, UNITS, Fault, SafetyState
@@ -47,13 +48,49 @@ def _registered_messages() -> dict[str, type[Message]]:
 # --- keys ---------------------------------------------------------------------------
 
 
+def _documented_key(topic: keys.Topic) -> str:
+    """How the doc writes ``topic``'s key: a deploy or command names its sender, a host token
+    its host and session."""
+    base = f"{keys.ROOT}/<id>/{topic.value}"
+    if topic in keys.NAMED:
+        return f"{base}/<host>"
+    if topic is keys.Topic.HOST:
+        return f"{base}/<host>/<zid>"
+    return base
+
+
+def _built(topic: keys.Topic) -> str:
+    dk = keys.DeviceKeys("box1")
+    if topic is keys.Topic.COMMAND:
+        return dk.command_as("alice")
+    if topic is keys.Topic.DEPLOY:
+        return dk.deploy_as("alice")
+    if topic is keys.Topic.HOST:
+        return dk.host_token("alice", "ab12")
+    return dk.key(topic)
+
+
 def test_per_device_keys_are_every_topic() -> None:
     documented = [code(row["key expression"]) for row in TABLES["keys"]]
-    expected = [f"{keys.ROOT}/<id>/{topic.value}" for topic in keys.Topic]
+    expected = [_documented_key(topic) for topic in keys.Topic]
     assert sorted(documented) == sorted(expected)
-    # the same strings the code builds, with a real id in place of <id>
-    built = {keys.DeviceKeys("box1").key(t) for t in keys.Topic}
-    assert {k.replace("<id>", "box1") for k in documented} == built
+    # the same strings the code builds, with a real id, host and zid in their places
+    built = {_built(t) for t in keys.Topic}
+    fill = {"<id>": "box1", "<host>": "alice", "<zid>": "ab12"}
+    filled = set()
+    for k in documented:
+        for hole, value in fill.items():
+            k = k.replace(hole, value)
+        filled.add(k)
+    assert filled == built
+
+
+def test_the_target_serves_the_named_and_the_bare_request_keys() -> None:
+    dk = keys.DeviceKeys("box1")
+    for topic in keys.NAMED:
+        served = zenoh.KeyExpr(dk.served(topic))
+        assert served.includes(zenoh.KeyExpr(dk.key(topic)))  # the bare key (schema-2 hosts)
+        assert served.includes(zenoh.KeyExpr(f"{dk.key(topic)}/alice"))
 
 
 def test_key_payloads_name_real_message_tags() -> None:
