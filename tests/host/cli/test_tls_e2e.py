@@ -66,6 +66,8 @@ def test_an_operator_deploys_and_commands(
     code, out, err = hbox(capsys, "start", "--seconds", "0.5", *net)
     assert code == 0, err
     assert "tbox: running" in out
+    # the lease is in the certificate's name (the key of every command names it, the ACL checks it)
+    assert "alice took the control lease" in out + err
 
 
 def test_a_viewer_reads_but_cannot_deploy_or_command(
@@ -79,10 +81,10 @@ def test_a_viewer_reads_but_cannot_deploy_or_command(
     assert code == 0
     code, _, err = hbox(capsys, "set", "environment.stiffness=99", *net)
     assert code != 0
-    assert "nothing answered hbox/tbox/deploy: access control refused it" in err
+    assert "nothing answered hbox/tbox/deploy/bob: access control refused it" in err
     code, _, err = hbox(capsys, "start", "--detach", *net)
     assert code != 0
-    assert "nothing answered hbox/tbox/command: access control refused it" in err
+    assert "nothing answered hbox/tbox/command/bob: access control refused it" in err
     code, out, _ = hbox(capsys, "params", *net)
     assert "stiffness = 99" not in out  # nothing changed
     code, after, _ = hbox(capsys, "status", *net)
