@@ -1,32 +1,48 @@
-"""Figures of a recording: motion, torques, safety and passivity, loop timing (PNG, matplotlib Agg).
+"""Figures of a recording: motion, torques, safety and passivity, loop timing (matplotlib Agg).
 
-:func:`plot_recording` writes four PNGs into a folder and returns their paths:
+:func:`plot_recording` writes four figures into a folder, as PNG, PDF or SVG
+(:data:`FORMATS`), and returns their paths:
 
-* ``<stem>-motion.png``: position, velocity and acceleration, estimated vs
+* ``<stem>-motion.<fmt>``: position, velocity and acceleration, estimated vs
   the simulator's truth (or vs the monitor encoder when there is no truth);
-* ``<stem>-torque.png``: reference, commanded, output and measured torque;
-* ``<stem>-safety.png``: safety state and fault code, passivity observer
+* ``<stem>-torque.<fmt>``: reference, commanded, output and measured torque;
+* ``<stem>-safety.<fmt>``: safety state and fault code, passivity observer
   energy and added damping;
-* ``<stem>-timing.png``: histograms of wake lateness and body time (log
-  count scale), the deadline-miss threshold T/2 drawn and the misses counted.
+* ``<stem>-timing.<fmt>``: histograms of wake lateness and body time (log
+  count scale), the deadline-miss threshold T/2 drawn and the misses counted
+  (:func:`deadline_misses`: recorded ticks late by more than T/2, the loop's
+  own rule; ``hbox demo``'s summary gives the same count).
 
-Every title names the run: file name, parameter set name, hash prefix.
-Sequence gaps are marked on the time plots. Matplotlib is imported inside
-the functions, with the Agg backend, so importing this module is cheap.
+**One time base**: every time axis is :func:`time_axis`, the recording's device
+time t from its first sample, t − t[0] in s (the demo's summary uses it too).
+
+Every title names the run: file name, parameter set name, hash prefix; the
+caption at the foot says which plant, operator and settings made it
+(:func:`caption`). Sequence gaps and **parameter-set revisions** (a deploy or a
+live ``hbox set``: a change of the ``revision`` channel) are marked on the time
+plots, each revision line labelled ``rev N`` (artist gid ``revision-N``); the
+caption then lists what each revision changed, from the set the recording
+stores for it (``params_toml_r<N>``, written by :meth:`Recorded.save
+<hapticbox.host.recorded.Recorded.save>`), or says that the recording does not
+store it (``hbox record`` keeps the set in force at its start only). Legends sit
+outside the axes, to the right, so they never cover data. Matplotlib is
+imported inside the functions, with the Agg backend, so importing this module
+is cheap.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
-from hapticbox.common.errors import HapticBoxError, RecordingError
+from hapticbox.common.errors import HapticBoxError, ParameterError, RecordingError
 from hapticbox.common.params import ParameterSet
 from hapticbox.common.telemetry import Fault, SafetyState
+from hapticbox.host.recorded import revision_sets
 from hapticbox.host.recording import Recording, load
 
 if TYPE_CHECKING:
@@ -34,13 +50,17 @@ if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
 FloatArray = npt.NDArray[np.float64]
+#: a drawn figure, its title and its caption (what :func:`_finish` lays out and saves)
+Drawn = tuple["Figure", str, str]
 
 # the safety layer's codes, by value (the names are the enums', not a copy of them)
 SAFETY_STATES = tuple(s.name for s in sorted(SafetyState))
 FAULTS = tuple(f.name for f in sorted(Fault))
 
-_FIGSIZE = (11.0, 7.5)
+_FIGSIZE = (12.5, 7.5)
 _DPI = 110
+#: figure file formats, by their file suffix
+FORMATS = ("png", "pdf", "svg")
 
 
 def _pyplot() -> Any:
@@ -52,7 +72,9 @@ def _pyplot() -> Any:
     return plt
 
 
-def _time(rec: Recording) -> tuple[FloatArray, str]:
+def time_axis(rec: Recording) -> tuple[FloatArray, str]:
+    """The time base of every figure and summary: device time from the first sample, t − t[0] (s);
+    from ``seq`` at the telemetry rate when ``t`` is missing or not finite. Its axis label too."""
     t = rec.channels.get("t")
     if t is not None and len(t) and np.isfinite(t).all():
         return t - t[0], "time since the first sample, s"
@@ -60,6 +82,30 @@ def _time(rec: Recording) -> tuple[FloatArray, str]:
     if not math.isfinite(rate) or rate <= 0:
         rate = 1000.0
     return (rec.seq - (rec.seq[0] if len(rec.seq) else 0)) / rate, "time from seq, s"
+
+
+def deadline_misses(rec: Recording) -> int:
+    """Recorded ticks whose wake-up lateness exceeds T/2 (the loop's deadline-miss rule), T from
+    the recording's ``loop_rate`` (1 ms if it has none); 0 without a ``lateness`` channel."""
+    late = rec.channels.get("lateness")
+    if late is None:
+        return 0
+    return int(np.count_nonzero(late[np.isfinite(late)] > 0.5 * _period(rec)))
+
+
+def _period(rec: Recording) -> float:
+    rate = float(rec.attrs.get("loop_rate", math.nan))
+    return 1.0 / rate if math.isfinite(rate) and rate > 0 else 1e-3
+
+
+def revision_changes(rec: Recording) -> list[tuple[int, int]]:
+    """(sample index, revision) at every change of the ``revision`` channel (not the first sample)."""
+    rev = rec.channels.get("revision")
+    if rev is None or len(rev) < 2:
+        return []
+    ok = np.isfinite(rev)
+    idx = np.flatnonzero(ok[1:] & ok[:-1] & (rev[1:] != rev[:-1])) + 1
+    return [(int(i), int(rev[i])) for i in idx]
 
 
 def _mark_gaps(ax: Axes, rec: Recording, t: FloatArray, *, label: bool) -> None:
@@ -76,14 +122,50 @@ def _mark_gaps(ax: Axes, rec: Recording, t: FloatArray, *, label: bool) -> None:
             first = False
 
 
-def _legend(ax: Axes, **kwargs: Any) -> None:
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(**kwargs)
+def _mark_revisions(ax: Axes, rec: Recording, t: FloatArray, *, label: bool) -> None:
+    """A line at every revision change, labelled ``rev N`` at the top of the axes (gid revision-N)."""
+    first = True
+    for index, rev in revision_changes(rec):
+        x = float(t[index])
+        ax.axvline(
+            x,
+            color="tab:purple",
+            lw=1.0,
+            ls="-.",
+            gid=f"revision-{rev}",
+            label="parameter set: new revision (deploy or set)" if first and label else None,
+        )
+        ax.text(
+            x,
+            0.98,
+            f" rev {rev}",
+            transform=ax.get_xaxis_transform(),
+            ha="left",
+            va="top",
+            fontsize=7,
+            color="tab:purple",
+            gid=f"revision-{rev}-label",
+        )
+        first = False
+
+
+def _legend(ax: Axes, extra: Axes | None = None, **kwargs: Any) -> None:
+    """A legend outside the axes, to their right, so it never covers data (``extra``: a twin
+    axes whose entries join it)."""
+    handles, labels = ax.get_legend_handles_labels()
+    if extra is not None:
+        h2, l2 = extra.get_legend_handles_labels()
+        handles, labels = handles + h2, labels + l2
+    if handles:
+        kwargs.pop("loc", None)
+        kwargs.pop("ncol", None)
+        ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, **kwargs)
 
 
 def settings_caption(rec: Recording) -> str:
     """What produced a recording, for a figure's foot: for the simulator, the plant, the
-    operator and the settings (from the set stored in the file); else the set's summary.
+    operator and the settings (from the set stored in the file, the one in force at its
+    first sample); else the set's summary.
 
     Empty when the file carries no readable set.
     """
@@ -94,6 +176,11 @@ def settings_caption(rec: Recording) -> str:
         ps = ParameterSet.from_toml(text)
     except HapticBoxError:
         return ""
+    return describe_set(ps, simulated=rec.has("theta_true"))
+
+
+def describe_set(ps: ParameterSet, *, simulated: bool) -> str:
+    """One set in words: plant and operator (``simulated``), then mode, estimator, environment."""
     env = ps.environment
     pc = "on" if ps.passivity.enabled else "off"
     if env.kind == "rack":
@@ -115,7 +202,7 @@ def settings_caption(rec: Recording) -> str:
         f"{ps.controller.mode}, estimator {ps.estimator.name}, environment {what}, "
         f"passivity {pc}, {ps.loop.rate:g} Hz"
     )
-    if not rec.has("theta_true"):  # a real device: no plant or operator to name
+    if not simulated:  # a real device: no plant or operator to name
         return render
     pl, op = ps.sim.plant, ps.sim.operator
     links = [n for n, on in (("chain", pl.chain_compliance), ("transducer", pl.transducer_compliance)) if on]
@@ -126,18 +213,96 @@ def settings_caption(rec: Recording) -> str:
     )
 
 
-def _finish(fig: Figure, path: Path, title: str, caption: str = "") -> Path:
-    """Title the figure, lay it out and save it; the title also goes in the PNG's ``Title`` text,
-    the caption (what produced the data) at the foot and in ``Description``."""
+def _flat(d: Any, prefix: str = "") -> dict[str, Any]:
+    if not isinstance(d, dict):
+        return {prefix: d}
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        out.update(_flat(v, f"{prefix}.{k}" if prefix else str(k)))
+    return out
+
+
+def set_differences(old: ParameterSet, new: ParameterSet, limit: int = 4) -> str:
+    """``field old → new, ...`` for the fields that differ (at most ``limit``, then how many more)."""
+    a, b = _flat(old.to_dict()), _flat(new.to_dict())
+    diffs = [f"{k} {a.get(k)!r} → {b.get(k)!r}" for k in sorted(a.keys() | b.keys()) if a.get(k) != b.get(k)]
+    if not diffs:
+        return "no field changed"
+    more = len(diffs) - limit
+    return ", ".join(diffs[:limit]) + (f" and {more} more" if more > 0 else "")
+
+
+def revision_notes(rec: Recording) -> list[str]:
+    """One line per revision change: when (s from the first sample), which revision, what changed
+    (from the sets the recording stores), or that the recording does not store that set."""
+    changes = revision_changes(rec)
+    if not changes:
+        return []
+    t, _ = time_axis(rec)
+    sets = revision_sets(rec.attrs)
+    psets: dict[int, ParameterSet] = {}
+    for rev, text in sets.items():
+        try:
+            psets[rev] = ParameterSet.from_toml(text)
+        except HapticBoxError:
+            continue
+    rev_now = rec.channels["revision"][0]
+    prev = psets.get(int(rev_now)) if np.isfinite(rev_now) else None
+    out = []
+    for index, rev in changes:
+        new = psets.get(rev)
+        when = f"at {float(t[index]):.2f} s revision {rev}"
+        if new is None:
+            out.append(f"{when}: set not stored in this recording (hbox record keeps the set at its start)")
+        elif prev is None:
+            out.append(f"{when}: {new.name or 'unnamed set'} ({new.hash[:8]})")
+        else:
+            out.append(f"{when}: {set_differences(prev, new)}")
+        prev = new
+    return out
+
+
+def caption(rec: Recording) -> str:
+    """The figures' caption: :func:`settings_caption` (the set at the first sample), then, if the
+    set changed during the recording, ``"; then "`` and :func:`revision_notes` joined by ``"; "``."""
+    first = settings_caption(rec)
+    notes = revision_notes(rec)
+    if not notes:
+        return first
+    return (first + "; " if first else "") + "then " + "; ".join(notes)
+
+
+def _metadata(fmt: str, title: str, text: str) -> dict[str, str]:
+    """The file's own title and description fields, as each format names them."""
+    if fmt == "pdf":
+        return {"Title": title, "Creator": "hapticbox", "Subject": text}
+    if fmt == "svg":
+        return {"Title": title, "Creator": "hapticbox", "Description": text}
+    return {"Title": title, "Software": "hapticbox", "Description": text}
+
+
+def lay_out(fig: Figure, title: str, text: str) -> Figure:
+    """Title the figure and lay it out, the caption (what produced the data) at the foot: the
+    plant and operator, the rendering, then what each revision changed."""
     fig.suptitle(title)
-    if caption:
-        foot = caption.replace("; ", "\n", 1)  # the plant and operator, then the rendering
+    if text:
+        head, _, tail = ("; " + text).partition("; then ")
+        foot = head[2:].replace("; ", "\n", 1)  # the plant and operator, then the rendering
+        if tail:
+            foot = (foot + "\n" if foot else "") + "then " + tail
         fig.text(0.5, 0.005, foot, ha="center", va="bottom", fontsize=7, color="0.3")
-        fig.tight_layout(rect=(0.0, 0.04, 1.0, 1.0))
+        fig.tight_layout(rect=(0.0, 0.02 * (foot.count("\n") + 1) + 0.005, 1.0, 1.0))
     else:
         fig.tight_layout()
-    meta = {"Title": title, "Software": "hapticbox", "Description": caption}
-    fig.savefig(path, dpi=_DPI, metadata=meta)
+    return fig
+
+
+def _finish(fig: Figure, title: str, text: str, path: Path) -> Path:
+    """:func:`lay_out`, then save in the format of ``path``'s suffix; the title and the caption
+    also go in the file's title and description fields."""
+    lay_out(fig, title, text)
+    fmt = path.suffix.lstrip(".").lower()
+    fig.savefig(path, dpi=_DPI, metadata=_metadata(fmt, title, text), format=fmt)
     return path
 
 
@@ -145,10 +310,10 @@ def _channel(rec: Recording, name: str) -> FloatArray | None:
     return rec.channels[name] if rec.has(name) else None
 
 
-def plot_motion(rec: Recording, out: Path) -> Path:
+def draw_motion(rec: Recording) -> Drawn:
     """Position, velocity, acceleration: estimate vs truth (or vs the monitor encoder)."""
     plt = _pyplot()
-    t, tlabel = _time(rec)
+    t, tlabel = time_axis(rec)
     fig, axes = plt.subplots(3, 1, figsize=_FIGSIZE, sharex=True)
     ref_name = "truth (simulator)"
     refs: list[FloatArray | None] = [
@@ -179,11 +344,12 @@ def plot_motion(rec: Recording, out: Path) -> Path:
         if ref is None and name == "position":
             ax.text(0.01, 0.9, "no reference (truth or monitor)", transform=ax.transAxes, fontsize=8)
         _mark_gaps(ax, rec, t, label=name == "position")
+        _mark_revisions(ax, rec, t, label=name == "position")
         ax.set_ylabel(ylabel)
         ax.grid(True, alpha=0.3)
         _legend(ax, loc="upper right", fontsize=8)
     axes[-1].set_xlabel(tlabel)
-    return _finish(fig, out, f"Motion: estimated vs {ref_name} — {rec.title}", settings_caption(rec))
+    return fig, f"Motion: estimated vs {ref_name} — {rec.title}", caption(rec)
 
 
 def torque_differences(rec: Recording) -> dict[str, FloatArray]:
@@ -209,10 +375,10 @@ def torque_differences(rec: Recording) -> dict[str, FloatArray]:
     return out
 
 
-def plot_torque(rec: Recording, out: Path) -> Path:
+def draw_torque(rec: Recording) -> Drawn:
     """τ_ref, τ_cmd, τ_out and the transducer (raw and filtered), N·m."""
     plt = _pyplot()
-    t, tlabel = _time(rec)
+    t, tlabel = time_axis(rec)
     fig, (ax, ax2) = plt.subplots(2, 1, figsize=_FIGSIZE, sharex=True, height_ratios=(3, 1))
     series = (
         ("tau_meas_raw", "measured, raw transducer", "0.75", 0.7),
@@ -226,6 +392,7 @@ def plot_torque(rec: Recording, out: Path) -> Path:
         if y is not None:
             ax.plot(t, y, color=color, lw=lw, label=label)
     _mark_gaps(ax, rec, t, label=True)
+    _mark_revisions(ax, rec, t, label=True)
     ax.set_ylabel("knob torque, N·m")
     ax.grid(True, alpha=0.3)
     _legend(ax, loc="upper right", fontsize=8, ncol=2)
@@ -235,13 +402,13 @@ def plot_torque(rec: Recording, out: Path) -> Path:
     ax2.set_ylabel("error, N·m")
     ax2.set_xlabel(tlabel)
     ax2.grid(True, alpha=0.3)
-    return _finish(fig, out, f"Torques — {rec.title}", settings_caption(rec))
+    return fig, f"Torques — {rec.title}", caption(rec)
 
 
-def plot_safety(rec: Recording, out: Path) -> Path:
+def draw_safety(rec: Recording) -> Drawn:
     """Safety state and fault (codes, named), passivity energy (J) and added damping (N·m·s/rad)."""
     plt = _pyplot()
-    t, tlabel = _time(rec)
+    t, tlabel = time_axis(rec)
     fig, axes = plt.subplots(3, 1, figsize=_FIGSIZE, sharex=True)
     ax = axes[0]
     st = _channel(rec, "safety_state")
@@ -249,6 +416,7 @@ def plot_safety(rec: Recording, out: Path) -> Path:
         ax.step(t, st, where="post", color="tab:blue", lw=1.2, label="safety state")
     flt = _channel(rec, "fault")
     top = max(len(SAFETY_STATES), len(FAULTS)) - 0.5
+    axf: Axes | None = None
     if flt is not None:  # on its own axis, with its own names: a code is not a state
         axf = ax.twinx()
         axf.step(t, flt, where="post", color="tab:red", lw=1.0, ls="--", label="fault code")
@@ -256,7 +424,6 @@ def plot_safety(rec: Recording, out: Path) -> Path:
         axf.set_yticklabels([f"{i} {s}" for i, s in enumerate(FAULTS)], fontsize=8, color="tab:red")
         axf.set_ylim(-0.5, top)
         axf.set_ylabel("fault", color="tab:red")
-        _legend(axf, loc="upper center", fontsize=8)
     ax.set_yticks(range(len(SAFETY_STATES)))
     ax.set_yticklabels([f"{i} {s}" for i, s in enumerate(SAFETY_STATES)], fontsize=8)
     ax.set_ylim(-0.5, top)
@@ -272,7 +439,8 @@ def plot_safety(rec: Recording, out: Path) -> Path:
             color="tab:red",
         )
     _mark_gaps(ax, rec, t, label=True)
-    _legend(ax, loc="upper right", fontsize=8)
+    _mark_revisions(ax, rec, t, label=True)
+    _legend(ax, axf, fontsize=8)
     ax.grid(True, alpha=0.3)
     for ax, name, label, unit in (
         (axes[1], "pc_energy", "passivity observer energy", "energy, J"),
@@ -289,15 +457,14 @@ def plot_safety(rec: Recording, out: Path) -> Path:
         ax.set_ylabel(unit)
         ax.grid(True, alpha=0.3)
     axes[-1].set_xlabel(tlabel)
-    return _finish(fig, out, f"Safety and passivity — {rec.title}", settings_caption(rec))
+    return fig, f"Safety and passivity — {rec.title}", caption(rec)
 
 
-def plot_timing(rec: Recording, out: Path) -> Path:
+def draw_timing(rec: Recording) -> Drawn:
     """Histograms of lateness and body time, µs, log count scale; deadline misses (> T/2) marked."""
     plt = _pyplot()
-    rate = float(rec.attrs.get("loop_rate", math.nan))
-    period = 1.0 / rate if math.isfinite(rate) and rate > 0 else 1e-3
-    fig, axes = plt.subplots(1, 2, figsize=(_FIGSIZE[0], 5.0))
+    period = _period(rec)
+    fig, axes = plt.subplots(2, 1, figsize=_FIGSIZE)
     for ax, name, what in (
         (axes[0], "lateness", "wake-up lateness"),
         (axes[1], "body", "body (work) time"),
@@ -317,21 +484,63 @@ def plot_timing(rec: Recording, out: Path) -> Path:
         ax.hist(us, bins=bins, color="tab:blue", alpha=0.8, label=f"{what} ({len(us)} ticks)")
         if name == "lateness":
             misses = us[us > limit]
+            n_miss = deadline_misses(rec)  # the same ticks: the one count, as the demo's summary says it
             ax.axvline(limit, color="tab:red", lw=1.2, ls="--", label=f"deadline miss > T/2 = {limit:.0f} µs")
             if len(misses):
-                ax.hist(misses, bins=bins, color="tab:red", label=f"misses: {len(misses)}")
+                ax.hist(misses, bins=bins, color="tab:red", label=f"misses: {n_miss}")
                 ax.plot(misses, np.ones_like(misses), "v", color="tab:red", ms=6)
-            ax.set_title(f"misses: {len(misses)}, max {us.max() if len(us) else 0:.0f} µs", fontsize=10)
+            worst = us.max() if len(us) else 0.0
+            ax.set_title(
+                f"deadline misses: {n_miss} recorded ticks late by > T/2, max {worst:.0f} µs", fontsize=10
+            )
         else:
             ax.axvline(period * 1e6, color="0.3", lw=1.0, ls=":", label=f"period T = {period * 1e6:.0f} µs")
             p99 = float(np.percentile(us, 99)) if len(us) else 0.0
             ax.set_title(f"p99 {p99:.0f} µs, max {us.max() if len(us) else 0:.0f} µs", fontsize=10)
         _legend(ax, loc="upper right", fontsize=8)
-    return _finish(fig, out, f"Loop timing at {1 / period:g} Hz — {rec.title}", settings_caption(rec))
+    return fig, f"Loop timing at {1 / period:g} Hz — {rec.title}", caption(rec)
 
 
-def plot_recording(rec_or_path: Recording | str | Path, out_dir: str | Path) -> list[Path]:
-    """Write the four figures of a recording into ``out_dir``; return their paths."""
+def plot_motion(rec: Recording, out: Path) -> Path:
+    """:func:`draw_motion`, saved to ``out`` (its suffix is the format)."""
+    return _finish(*draw_motion(rec), out)
+
+
+def plot_torque(rec: Recording, out: Path) -> Path:
+    """:func:`draw_torque`, saved to ``out``."""
+    return _finish(*draw_torque(rec), out)
+
+
+def plot_safety(rec: Recording, out: Path) -> Path:
+    """:func:`draw_safety`, saved to ``out``."""
+    return _finish(*draw_safety(rec), out)
+
+
+def plot_timing(rec: Recording, out: Path) -> Path:
+    """:func:`draw_timing`, saved to ``out``."""
+    return _finish(*draw_timing(rec), out)
+
+
+#: the figures of a recording, in order: file-name suffix, drawing function
+FIGURES: Sequence[tuple[str, Callable[[Recording], Drawn]]] = (
+    ("motion", draw_motion),
+    ("torque", draw_torque),
+    ("safety", draw_safety),
+    ("timing", draw_timing),
+)
+
+
+def check_format(fmt: str) -> str:
+    """``fmt`` if it is one of :data:`FORMATS`, else a ParameterError naming ``--format``."""
+    if fmt not in FORMATS:
+        raise ParameterError([("--format", f"{fmt!r}: must be one of {', '.join(FORMATS)}")])
+    return fmt
+
+
+def plot_recording(rec_or_path: Recording | str | Path, out_dir: str | Path, fmt: str = "png") -> list[Path]:
+    """Write the four figures of a recording into ``out_dir`` as ``fmt`` (png, pdf or svg); return
+    their paths."""
+    check_format(fmt)
     rec = rec_or_path if isinstance(rec_or_path, Recording) else load(rec_or_path)
     if rec.n == 0:
         raise RecordingError(f"{rec.path.name} holds no samples: nothing to plot")
@@ -343,15 +552,9 @@ def plot_recording(rec_or_path: Recording | str | Path, out_dir: str | Path) -> 
     plt = _pyplot()
     stem = rec.path.stem
     paths: list[Path] = []
-    makers: Sequence[tuple[str, Any]] = (
-        ("motion", plot_motion),
-        ("torque", plot_torque),
-        ("safety", plot_safety),
-        ("timing", plot_timing),
-    )
     try:
-        for suffix, fn in makers:
-            paths.append(fn(rec, out / f"{stem}-{suffix}.png"))
+        for suffix, draw in FIGURES:
+            paths.append(_finish(*draw(rec), out / f"{stem}-{suffix}.{fmt}"))
             plt.close("all")
     finally:
         plt.close("all")

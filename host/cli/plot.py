@@ -1,4 +1,4 @@
-"""``hbox plot``: figures of a recording (PNG)."""
+"""``hbox plot``: figures of a recording (PNG, PDF or SVG)."""
 
 from __future__ import annotations
 
@@ -10,12 +10,14 @@ from pathlib import Path
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "plot",
-        help="draw a recording's figures (motion, torques, safety, timing) as PNG",
+        help="draw a recording's figures (motion, torques, safety, timing) as PNG, PDF or SVG",
         description=(
             "Read a telemetry recording (HDF5, also one cut short by a killed writer) and write "
-            "four PNGs into DIR: position/velocity/acceleration estimated vs truth (or the monitor "
+            "four figures into DIR: position/velocity/acceleration estimated vs truth (or the monitor "
             "encoder), reference/commanded/output/measured torque, safety state and passivity "
-            "energy/damping, and the loop-timing histograms with deadline misses marked. A damaged "
+            "energy/damping, and the loop-timing histograms with deadline misses marked. Time is "
+            "device time from the first sample; every new parameter-set revision (a deploy or a live "
+            "`hbox set`) is marked on the time axes and the caption says what it changed. A damaged "
             "recording (cut short by a copy, a crash or a full disk; bytes changed) is refused within a "
             "second with a one-line error naming the damage: `hbox export --salvage` recovers the "
             "samples that are intact. A figure that cannot be written is an error naming the folder."
@@ -23,6 +25,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument("recording", metavar="RUN.h5", help="recording to plot")
     p.add_argument("-o", "--output", default=".", metavar="DIR", help="output folder (default: .)")
+    p.add_argument(
+        "--format",
+        choices=("png", "pdf", "svg"),
+        default="png",
+        help="file format of the figures (default png)",
+    )
     p.set_defaults(func=run)
 
 
@@ -35,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     output.check_folder(args.output)
     rec = load(args.recording)
     try:
-        paths = plot_recording(rec, Path(args.output))
+        paths = plot_recording(rec, Path(args.output), args.format)
     except OSError as e:
         where = e.filename or args.output
         raise RecordingError(f"cannot write figures to {str(where)!r}: {e.strerror or e}") from None

@@ -4,12 +4,22 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import matplotlib.pyplot as plt
 import numpy as np
 import pytest
-from hapticbox.common.errors import RecordingError
+from hapticbox.common.errors import ParameterError, RecordingError
 from hapticbox.common.params import ParameterSet
 from hapticbox.host.cli.main import main as hbox
-from hapticbox.host.plots import plot_recording, settings_caption, torque_differences
+from hapticbox.host.plots import (
+    FIGURES,
+    caption,
+    lay_out,
+    plot_recording,
+    revision_changes,
+    settings_caption,
+    time_axis,
+    torque_differences,
+)
 from hapticbox.host.recording import Recorder, RunInfo, load
 from hapticbox.target.device.sim import SimDevice
 from hapticbox.target.loop.loop import Loop
@@ -145,3 +155,111 @@ def test_hbox_plot_bad_file_exits_2(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert "not a readable HDF5" in err
     assert hbox(["plot", str(tmp_path / "none.h5")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+# --- formats, revision markers, captions that follow the set, legends off the data ----------
+
+MAGIC = {"png": b"\x89PNG\r\n\x1a\n", "pdf": b"%PDF-"}
+
+
+@pytest.fixture(scope="module")
+def deployed_file(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, int]:
+    """A run with a live set at tick 1200 (stiffness 2 → 5, revision 2), once with revision 2's
+    set stored (as Recorded.save stores it) and once without (as hbox record has it)."""
+    pset = ParameterSet.load(THESIS_SET).with_values({"safety.watchdog": False})
+    loop = Loop(SimDevice(pset.sim, 1.0 / pset.loop.rate), pset)
+    loop.start()
+    loop.run(ticks=1200)
+    stiffer = pset.with_values({"environment.stiffness": 5.0})
+    loop.deploy(stiffer, 2)
+    loop.run(ticks=1300)
+    first, rows = loop.ring.drain()
+    where = tmp_path_factory.mktemp("revisions")
+    paths = []
+    for name, extra in (("stored", {"params_toml_r2": stiffer.to_toml()}), ("bare", {})):
+        path = where / f"{name}.h5"
+        with Recorder(path, CHANNELS, RunInfo.from_params(pset, device_id="sim", extra=extra)) as r:
+            r.append_rows(first, rows, CHANNELS)
+        paths.append(path)
+    change = int(np.flatnonzero(np.diff(rows[:, CHANNELS.index("revision")]))[0]) + 1
+    return paths[0], paths[1], change
+
+
+@pytest.mark.parametrize("fmt", ["png", "pdf", "svg"])
+def test_figures_in_each_format(deployed_file: tuple[Path, Path, int], tmp_path: Path, fmt: str) -> None:
+    path, _, _ = deployed_file
+    paths = plot_recording(path, tmp_path, fmt)
+    assert [p.name for p in paths] == [f"stored-{k}.{fmt}" for k in KINDS]
+    for p in paths:
+        head = p.read_bytes()[:400]
+        if fmt == "svg":
+            assert b"<svg" in head, head
+        else:
+            assert head.startswith(MAGIC[fmt]), head[:10]
+        assert p.stat().st_size > 10_000
+
+
+def test_a_bad_format_is_refused_naming_it(deployed_file: tuple[Path, Path, int], tmp_path: Path) -> None:
+    with pytest.raises(ParameterError, match="--format") as info:
+        plot_recording(deployed_file[0], tmp_path, "jpeg")
+    assert "png, pdf, svg" in info.value.errors[0][1]
+    assert list(tmp_path.iterdir()) == []  # refused before anything was drawn
+
+
+def test_hbox_plot_format_svg(
+    deployed_file: tuple[Path, Path, int], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert hbox(["plot", str(deployed_file[0]), "-o", str(tmp_path), "--format", "svg"]) == 0
+    listed = capsys.readouterr().out.split()
+    assert [Path(p).suffix for p in listed] == [".svg"] * 4
+    assert 'id="revision-2"' in Path(listed[0]).read_text(encoding="utf-8")  # the marker, in the file
+
+
+def test_a_live_set_is_marked_on_every_time_axis(deployed_file: tuple[Path, Path, int]) -> None:
+    path, _, change = deployed_file
+    rec = load(path)
+    t, _ = time_axis(rec)
+    assert revision_changes(rec) == [(change, 2)]
+    assert t[change] == pytest.approx(1.2, abs=2e-3)
+    for kind in ("motion", "torque", "safety"):
+        fig, _, _ = dict(FIGURES)[kind](rec)
+        try:
+            marked = [ax for ax in fig.axes if any(ln.get_gid() == "revision-2" for ln in ax.get_lines())]
+            assert marked, kind
+            for ax in marked:
+                (line,) = [ln for ln in ax.get_lines() if ln.get_gid() == "revision-2"]
+                assert line.get_xdata()[0] == pytest.approx(t[change])
+                assert any(x.get_gid() == "revision-2-label" and "rev 2" in x.get_text() for x in ax.texts)
+        finally:
+            plt.close(fig)
+
+
+def test_the_caption_follows_the_set_in_force(deployed_file: tuple[Path, Path, int], tmp_path: Path) -> None:
+    stored, bare, change = deployed_file
+    rec = load(stored)
+    t, _ = time_axis(rec)
+    text = caption(rec)
+    assert text.startswith(settings_caption(rec))  # the first set, as before
+    assert "k 2 N·m/rad" in text  # ... which it names
+    assert f"then at {t[change]:.2f} s revision 2: environment.stiffness 2.0 → 5.0" in text
+    png = plot_recording(stored, tmp_path / "png")[1]
+    assert _description(png) == text
+    unknown = caption(load(bare))
+    assert f"then at {t[change]:.2f} s revision 2: set not stored in this recording" in unknown
+
+
+def test_legends_are_outside_the_data(deployed_file: tuple[Path, Path, int]) -> None:
+    rec = load(deployed_file[0])
+    for kind, draw in FIGURES:
+        fig = lay_out(*draw(rec))  # as saved
+        try:
+            fig.canvas.draw()
+            boxes = [ax.get_window_extent() for ax in fig.axes]
+            legends = [ax.get_legend() for ax in fig.axes if ax.get_legend() is not None]
+            assert legends, kind
+            for lg in legends:
+                lb = lg.get_window_extent()
+                assert not any(lb.overlaps(b) for b in boxes), f"{kind}: a legend covers an axes"
+                assert lb.x1 <= fig.bbox.x1 + 1, f"{kind}: a legend is cut off"
+        finally:
+            plt.close(fig)
