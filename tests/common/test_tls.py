@@ -490,3 +490,18 @@ def test_the_shipped_profiles_work(certs_dir: Path, tmp_path: Path, clients: lis
     rport = free_port()
     router = open_session(_profile("router", certs_dir, rport, tmp_path))
     router.close()  # type: ignore[no-untyped-call]
+
+
+@pytest.mark.parametrize(("name", "targets"), [("target", ["box1"]), ("router", ["box1", "box2"])])
+def test_the_shipped_access_rules_are_the_generated_ones(
+    certs_dir: Path, tmp_path: Path, name: str, targets: list[str]
+) -> None:
+    """deploy/zenoh/tls/*.json5 cannot drift from common/security.py: the same rules, names aside."""
+    config = _profile(name, certs_dir, free_port(), tmp_path)
+    shipped = json.loads(config.get_json("access_control"))
+    made = access_control(targets=targets, operators=["alice"], viewers=["bob"], routers=["r1"])
+    for block in ("rules", "subjects", "policies"):
+        # zenoh spells out the fields left unset as null
+        given = [{k: v for k, v in entry.items() if v is not None} for entry in shipped[block]]
+        assert given == made[block], block
+    assert (shipped["enabled"], shipped["default_permission"]) == (True, "deny")
