@@ -10,7 +10,13 @@ for a :class:`~hapticbox.target.net.node.TargetNode`:
   refused one;
 * ``command(cmd)``: start, stop, e-stop, reset and heartbeat become counter
   bumps in the loop's shared control block (no wait on the loop);
-* ``status()``: safety state, revision, hash, faults and loop statistics.
+* ``status()``: safety state, revision, hash, faults and loop statistics;
+* ``host_gone(host)``: the last session of ``host`` went (the node watches the host
+  tokens): the control lease is released at once if ``host`` holds it.
+
+Identity: the node passes on a deploy or command only when its key's sender is
+the payload's ``host_id`` (under TLS, the certificate's name), so the lease holder,
+``status.owner`` and the events name who really sent it.
 
 The loop runs in its own process by default (``in_process=True`` puts it
 on a thread, for tests and notebooks). A pump thread (never the loop's) drains the loop's
@@ -53,7 +59,8 @@ _STATS_WINDOW = 10_000  # ticks kept for the status percentiles
 STALL_TIMEOUT = 1.5
 #: the control lease lapses this long (s) after its holder's last command or heartbeat (or
 #: safety.heartbeat_timeout + 0.5 s, if longer: always after the watchdog), so a holder that
-#: dies releases it by silence
+#: goes silent releases it by silence; one whose sessions are all gone (their liveliness
+#: tokens, see host_gone) releases it at once
 LEASE_TERM = 2.0
 
 
