@@ -281,3 +281,31 @@ def test_a_watchdog_stop_is_an_event_naming_the_silent_holder() -> None:
         assert detail == "no heartbeat for 0.05 s while running (alice held control): stopping"
     finally:
         daemon.close()
+
+
+def test_the_lease_goes_at_once_when_its_holders_last_session_is_gone() -> None:
+    """Issue 13: a dead holder kept the lease for 2 s of silence. host_gone (called by the node
+    when a host's last liveliness token goes) releases it now, with an event; the watchdog is not
+    involved (it still stops a running loop on its own timeout)."""
+    daemon = TargetDaemon("gone", ParameterSet.default(), realtime=False, in_process=True)
+    events: list[Event] = []
+    daemon.publish_event = events.append
+    daemon.start()
+    try:
+        assert daemon.command(_cmd("heartbeat", "alice")).ok
+        daemon.host_gone("bob")  # not the holder: nothing
+        daemon.host_gone("")
+        assert daemon.owner() == "alice"
+        daemon.host_gone("alice")
+        assert daemon.owner() == ""
+        assert daemon.status().owner == ""
+        assert daemon.command(_cmd("heartbeat", "bob")).ok  # taken without --force
+        daemon.host_gone("alice")  # alice holds nothing any more: no second event
+        leases = [e.detail for e in events if e.kind == "lease"]
+        assert leases == [
+            "alice took the control lease",
+            "alice lost the control lease: its session is gone",
+            "bob took the control lease",
+        ]
+    finally:
+        daemon.close()
