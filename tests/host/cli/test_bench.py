@@ -21,7 +21,7 @@ def test_short_run_writes_table_csv_and_figures(tmp_path: Path, capsys: pytest.C
     assert code == 0
     md = (out / "results.md").read_text()
     assert "| kf_edge | edges |" in md
-    assert "## Targets" in md
+    assert "## Targets" not in md  # numbers only: benchmarks/estimators/targets.py judges them
     with open(out / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
     names = {r["estimator"] for r in rows}
