@@ -140,10 +140,16 @@ def _one_status(c: HostClient, target: str, timeout: float) -> Status:
         got.append(s)
         done.set()
 
+    # who the target is first: the one session that answers its queries (two raise
+    # TargetIdentityError); a status from any other session is then never shown
+    c.get_params(target, timeout=timeout)
     sub = c.subscribe_status(target, on)
     try:
-        if not done.wait(timeout):
-            raise RequestTimeoutError(f"no status from {target!r} within {timeout:g} s")
+        deadline = time.monotonic() + timeout
+        while not done.wait(min(0.05, max(deadline - time.monotonic(), 0.0))):
+            sub.raise_identity_error()  # an impostor publishes for this id: say so, show nothing
+            if time.monotonic() >= deadline:
+                raise RequestTimeoutError(f"no status from {target!r} within {timeout:g} s")
     finally:
         sub.close()
     return got[0]

@@ -466,3 +466,38 @@ def test_an_impostor_publishing_for_a_target_is_refused_not_recorded(target: Tar
         stop.set()
         feeder.join(5.0)
         impostor.close()  # type: ignore[no-untyped-call]
+
+
+def test_hbox_status_refuses_a_target_id_two_sessions_publish_for(
+    target: Target, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Issue 13: a fake status made `hbox status` show "running" for an e-stopped target."""
+    from hapticbox.host.cli.main import main
+
+    net = ["--connect", endpoint(target.port), "--timeout", "3"]
+    assert main(["status", "box1", *net]) == 0  # control: the real target alone
+    assert "box1: inactive" in capsys.readouterr().out
+    impostor = zenoh.open(host_config(connect=endpoint(target.port)))
+    stop = threading.Event()
+    fake = Status("box1", "running", 99, "f" * 64, (), LoopStats(), 0.0).encode()
+
+    def puts() -> None:
+        while not stop.is_set():
+            impostor.put(DeviceKeys("box1").status, fake)
+            stop.wait(0.002)
+
+    faker = threading.Thread(target=puts, daemon=True)
+    faker.start()
+    try:
+        code = main(["status", "box1", *net])
+        cap = capsys.readouterr()
+        assert "running" not in cap.out
+        # the impostor's status is refused; the real one may win the race (then none came yet)
+        if code != 0:
+            assert "two sessions publish for target 'box1'" in cap.err
+        else:
+            assert "box1: inactive" in cap.out
+    finally:
+        stop.set()
+        faker.join(5.0)
+        impostor.close()  # type: ignore[no-untyped-call]
