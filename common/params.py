@@ -144,6 +144,9 @@ OPERATOR_SCRIPTS: Final = RegistryNames("hapticbox.target.device.operator", "scr
 #: The most rows a simulated operator's table (``sim.operator.rows``) may have: 10 s of a
 #: 1 kHz recording, or hours of breakpoints; written out, it fits a deploy message.
 MAX_OPERATOR_ROWS: Final = 10_000
+#: The most rows an excitation table (``controller.excitation``) may have: as many as an
+#: operator's table, 10 s of breakpoints at 1 kHz.
+MAX_EXCITATION_ROWS: Final = MAX_OPERATOR_ROWS
 #: The largest set file :meth:`ParameterSet.load` reads, and the largest operator CSV, bytes:
 #: the wire's cap on a message (a set that big could not be deployed anyway).
 MAX_FILE_BYTES: Final = MAX_MESSAGE_BYTES
@@ -197,6 +200,37 @@ class LoopParams:
 
 
 @dataclass(frozen=True, slots=True)
+class ExcitationParams:
+    """controller.mode = excitation: the knob torque τ(t) as a table, t from the last START.
+
+    τ(t) is piecewise linear between the rows (t_i, τ_i), zero before the first row and
+    after the last. ``velocity_guard``: once |θ̂̇| exceeds it the mode's output is zero
+    until the next START (a free knob never runs away). The safety layer's limits apply
+    on top, as for every mode.
+    """
+
+    t: tuple[float, ...] = _f(
+        (), "s", "breakpoint times from START, increasing", ge=0.0, le=1e6, max_items=MAX_EXCITATION_ROWS
+    )
+    torque: tuple[float, ...] = _f(
+        (),
+        "N·m",
+        "knob torque at each time (|τ| ≤ safety.torque_limit)",
+        ge=-1000.0,
+        le=1000.0,
+        max_items=MAX_EXCITATION_ROWS,
+    )
+    velocity_guard: float = _f(
+        10.0,
+        "rad/s",
+        "|θ̂̇| above this zeroes the mode's output until the next START",
+        gt=0.0,
+        le=C.MOTOR_MAX_SPEED_KNOB,
+        source="[assumed]",
+    )
+
+
+@dataclass(frozen=True, slots=True)
 class ControllerParams:
     """How the virtual environment is rendered."""
 
@@ -220,6 +254,8 @@ class ControllerParams:
     )
     #: a mode's own settings (``[controller.settings]``), checked against what the mode declares
     settings: Mapping[str, Scalar] = field(default_factory=lambda: types.MappingProxyType({}))
+    #: the excitation mode's torque table (``[controller.excitation]``)
+    excitation: ExcitationParams = field(default_factory=ExcitationParams)
 
 
 @dataclass(frozen=True, slots=True)
@@ -405,6 +441,21 @@ class PlantParams:
     )
     adc_bits: int = _f(C.ADC_BITS, "bit", "ADC resolution over ±adc_range", ge=1, le=32, source="[seed] B.5")
     adc_range: float = _f(C.ADC_RANGE, "V", "ADC ± range", gt=0.0, le=100.0, source="[seed] B.5")
+    encoder_sign: int = _f(
+        1,
+        "1",
+        "+1, or -1: the encoder counts down where a positive knob torque turns (a wiring fault to test)",
+        ge=-1,
+        le=1,
+    )
+    amplifier_sign: int = _f(
+        1,
+        "1",
+        "+1, or -1: multiplies amp_gain, a swapped motor lead (a wiring fault to test; the device "
+        "still describes itself with amp_gain)",
+        ge=-1,
+        le=1,
+    )
     substeps: int = _f(
         C.SIM_SUBSTEPS,
         "1",
@@ -665,6 +716,10 @@ def _cross_checks(body: _Body, errors: list[tuple[str, str]]) -> None:
                 f"{plant.substeps} at {body.loop.rate:g} Hz integrates below 10 kHz: must be ≥ {need}",
             )
         )
+    for sign in ("encoder_sign", "amplifier_sign"):
+        if getattr(plant, sign) == 0:
+            errors.append((f"sim.plant.{sign}", "0 is not allowed: must be 1 or -1"))
+    errors.extend(_excitation_errors(body.controller.excitation, body.safety.torque_limit))
     op = body.sim.operator
     errors.extend(_rows_errors(op.rows))
     if op.script == "csv" and not op.rows.t and not any(f == _CSV for f, _ in errors):
@@ -690,6 +745,31 @@ def _rows_errors(rows: OperatorRows) -> list[tuple[str, str]]:
         if rows.t[i] <= rows.t[i - 1]:
             out.append(
                 ("sim.operator.rows.t", f"t[{i}] = {rows.t[i]!r} does not increase: times must increase")
+            )
+            break
+    return out
+
+
+def _excitation_errors(x: ExcitationParams, torque_limit: float) -> list[tuple[str, str]]:
+    """The excitation table: one torque per time, times increasing, |τ| within the set's limit."""
+    out = []
+    n = len(x.t)
+    if len(x.torque) != n:
+        out.append(("controller.excitation.torque", f"{len(x.torque)} values for {n} times: one per time"))
+    for i in range(1, n):
+        if x.t[i] <= x.t[i - 1]:
+            out.append(
+                ("controller.excitation.t", f"t[{i}] = {x.t[i]!r} does not increase: times must increase")
+            )
+            break
+    for i, tau in enumerate(x.torque):
+        if abs(tau) > torque_limit:
+            out.append(
+                (
+                    f"controller.excitation.torque[{i}]",
+                    f"{tau!r} N·m is beyond the torque limit: must be within ±safety.torque_limit "
+                    f"= {torque_limit:g} N·m",
+                )
             )
             break
     return out

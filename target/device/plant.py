@@ -37,6 +37,11 @@ way with its own resolution. The transducer reads the torque the knob puts
 into the shaft (positive when the operator twists towards +θ), /K_t, plus
 white noise, through the ADC.
 
+**Wiring faults** (for commissioning tests, ``hbox check``): ``amplifier_sign`` = −1
+multiplies K_av (a swapped motor lead: the knob turns against the command) and
+``encoder_sign`` = −1 makes the count ⌊−θ_rotor·c/2π + φ⌋ (a swapped encoder channel); at
+their defaults (+1) both multiply by one, exactly.
+
 **Faults.** encoder-glitch (counts added at once), stuck-encoder (no counts
 while active: counts are lost), amp-fault (fault line up, no current),
 transducer-disconnect (reads only noise), estop (line up, amplifier
@@ -159,7 +164,10 @@ class PlantModel:
         self.back_emf = p.torque_constant * N  # V per knob rad/s
         self.R = p.motor_resistance
         self.V_bus = p.supply_voltage
-        self.amp_gain = p.amp_gain
+        #: the gain the amplifier really has, A/V: K_av·s_amp (s_amp = ``amplifier_sign``, −1 for a
+        #: swapped motor lead); the device still describes itself with K_av (``torque_per_volt``)
+        self.amp_gain = p.amp_gain * p.amplifier_sign
+        self.nominal_amp_gain = p.amp_gain
         self.ref_limit = p.reference_limit
         self.dac_lsb = 2.0 * p.reference_limit / (1 << p.dac_bits)
         self.dac_code_max = (1 << (p.dac_bits - 1)) - 1
@@ -170,7 +178,9 @@ class PlantModel:
         # sensors
         self.counts_per_rev = p.encoder_counts * N
         self.monitor_counts_per_rev = p.monitor_counts * N
-        self.enc_scale = self.counts_per_rev / TWO_PI  # counts per knob rad
+        # counts per knob rad, signed: s_enc = ``encoder_sign`` (−1: the encoder counts down
+        # where the knob turns to +θ, a swapped channel); counts_per_rev stays what the device says
+        self.enc_scale = self.counts_per_rev / TWO_PI * p.encoder_sign
         self.mon_scale = self.monitor_counts_per_rev / TWO_PI
         self.phase = p.encoder_phase
         self.timebase = p.timebase
@@ -181,8 +191,9 @@ class PlantModel:
         self.faults: tuple[FaultParams, ...] = sim.faults
 
     def torque_per_volt(self) -> float:
-        """Steady-state knob torque per reference volt, N·m/V (negative on the Haptic Box)."""
-        return self.torque_per_amp * self.amp_gain
+        """Steady-state knob torque per reference volt the device describes, N·m/V (negative on
+        the Haptic Box): from K_av, whatever ``amplifier_sign`` has done to the real gain."""
+        return self.torque_per_amp * self.nominal_amp_gain
 
     def initial_state(self) -> SimState:
         """At rest at θ = 0, the counters at zero, the hand as the script starts."""
