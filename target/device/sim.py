@@ -9,13 +9,18 @@ only; nothing on the control path may call it.
 **The operator's script restarts on START.** The script gives the hand's intent
 θ_i(τ), ω_i(τ) and grasp at *script time* τ = t − t₀, where t is the device time (s)
 and t₀ the device time at which the device was last activated (INACTIVE → ACTIVE:
-the safety layer's START, :meth:`SimDevice.activate`); before the first activation
-t₀ = 0, so a device that is never activated (``hbox trace``, the batch sweeps) or is
-activated at t = 0 runs the script on the device clock, bit for bit as before. A
-target booted long before its START thus still sees the whole script from its start
-(``flick-release`` no longer ends a second after boot). Only the script's time origin
-moves: the plant step, the device clock t and the fault schedule (``sim.faults[].at``,
-device time) are unchanged. A set deployed while running keeps the current t₀.
+the safety layer's START, :meth:`SimDevice.activate`). A restart (t₀ > 0) also
+re-anchors the hand where the knob is: θ_i'(τ) = θ_i(τ) + θ_knob(t₀) − θ_i(0) (rad),
+the operator grasps the knob where it lies and runs the script from there, so the
+grasp spring K_g·(θ_i − θ_knob) does not jump at START. Before the first activation,
+and for an activation at t = 0 (nothing has moved yet), t₀ = 0 and there is no offset:
+a device that is never activated (``hbox trace``, the estimator bench) or is started
+at once (the batch sweeps, ``Loop.start`` before the first tick) runs the script on
+the device clock, bit for bit as before. A target booted long before its START thus
+still sees the whole script (``flick-release`` no longer ends a second after boot).
+Only the script's origin moves: the plant step, the device clock t and the fault
+schedule (``sim.faults[].at``, device time) are unchanged. A set deployed while
+running keeps t₀ and the offset.
 """
 
 from __future__ import annotations
@@ -32,19 +37,22 @@ from hapticbox.target.device.plant import PlantModel, SimCommand, SimState
 
 
 class RestartedScript:
-    """An operator script on its own clock: ``script(t)`` is the set's script at τ = t − t₀.
+    """An operator script on its own clock and anchor: ``script(t)`` is the set's script at
+    τ = t − t₀, its angle moved by ``offset`` (see the module docstring).
 
-    ``origin`` is t₀, s of device time (see the module docstring).
+    ``origin`` is t₀, s of device time; ``offset`` rad.
     """
 
-    __slots__ = ("inner", "origin")
+    __slots__ = ("inner", "offset", "origin")
 
-    def __init__(self, inner: OperatorScript, origin: float = 0.0) -> None:
+    def __init__(self, inner: OperatorScript, origin: float = 0.0, offset: float = 0.0) -> None:
         self.inner = inner
         self.origin = origin
+        self.offset = offset
 
     def __call__(self, t: float) -> Intent:
-        return self.inner(t - self.origin)
+        th, om, grasped = self.inner(t - self.origin)
+        return th + self.offset, om, grasped
 
 
 @dataclass(frozen=True)
@@ -75,6 +83,8 @@ class SimDevice(Device):
         self.state: SimState = self.model.initial_state()
         #: device time t₀ at which the operator's script last restarted, s (0: never)
         self.script_origin = 0.0
+        #: the restarted script's angle offset θ_knob(t₀) − θ_i(0), rad
+        self.script_offset = 0.0
         self._script: OperatorScript = self.model.script
         self._restarted = RestartedScript(self._script)
         self._reference = 0.0
@@ -88,13 +98,16 @@ class SimDevice(Device):
         """INACTIVE → ACTIVE (a START), and the operator's script starts again: t₀ = t now."""
         was = self.lifecycle
         super().activate()
-        if was is Lifecycle.INACTIVE:
-            self._restart_script(self.state.t)
+        if was is Lifecycle.INACTIVE and self.state.t > 0.0:
+            origin = self.state.t
+            self._restart_script(origin, self.state.theta[2] - self._script(0.0)[0])
 
-    def _restart_script(self, origin: float) -> None:
-        # the plain script while t₀ = 0 (the same calls as ever), the shifted one after
+    def _restart_script(self, origin: float, offset: float) -> None:
+        # the plain script while t₀ = 0 (the same calls as ever), the restarted one after
         self.script_origin = origin
+        self.script_offset = offset
         self._restarted.origin = origin
+        self._restarted.offset = offset
         self.model.script = self._restarted if origin != 0.0 else self._script
 
     # --- hooks --------------------------------------------------------------
@@ -149,7 +162,7 @@ class SimDevice(Device):
             self.model = prepared.model
             self._script = prepared.script
             self._restarted = prepared.restarted
-            self._restart_script(self.script_origin)
+            self._restart_script(self.script_origin, self.script_offset)
 
     def ground_truth(self) -> GroundTruth:
         s, g = self.state, self._truth

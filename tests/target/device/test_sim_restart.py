@@ -28,7 +28,8 @@ def _counts(dev: SimDevice, ticks: int) -> list[int]:
 
 def test_the_script_starts_again_at_activation() -> None:
     """flick-release: hold 0.5 s, ease to −0.3 rad by 1 s, flick and let go. Idle for 3 s the
-    knob has long come to rest; activated then, the hand grasps and turns it again at once."""
+    knob has long come to rest; activated then, the hand grasps it where it lies and turns it
+    again at once."""
     sim = sim_params(operator={"script": "flick-release"})
     idle = SimDevice(sim, PERIOD)
     _counts(idle, 3000)
@@ -38,14 +39,19 @@ def test_the_script_starts_again_at_activation() -> None:
     dev = SimDevice(sim, PERIOD)
     _counts(dev, 3000)
     t_start = dev.truth().t
+    knob = dev.truth().theta[2]
     dev.activate()  # a START: the safety layer activates, then enables (outputs stay 0 V here)
     assert dev.script_origin == t_start
+    # the hand grasps the knob where it lies (the flick left it away from 0): no jump of θ_i
+    assert knob != 0.0
+    assert dev.script_offset == knob  # θ_knob(t₀) − θ_i(0), θ_i(0) = 0
+    assert dev.model.script(t_start)[0] == knob
     moved = _counts(dev, 1000)
     assert len(set(moved)) > 100  # eased to −0.3 rad (≈ 680 counts) within the first second
     assert min(moved) < moved[0] - 500
     # and the hand's intent at script time τ = t − t₀ is the script's from zero
     script = OperatorScript("flick-release")
-    assert dev.truth().theta_i == script(dev.truth().t - t_start)[0]
+    assert dev.truth().theta_i == script(dev.truth().t - t_start)[0] + knob
 
 
 def test_activation_at_zero_and_no_activation_are_bit_identical() -> None:
@@ -80,7 +86,7 @@ def test_reactivation_restarts_it_again_and_a_deploy_keeps_the_clock() -> None:
     dev.reconfigure(prepared)
     assert dev.script_origin == t1
     dev.read()
-    assert dev.truth().theta_i == 0.0  # hold: θ_i = 0 at any τ
+    assert dev.truth().theta_i == dev.script_offset  # hold: θ_i = 0 at any τ, where it was grasped
 
 
 def test_a_target_started_seconds_after_boot_records_motion_in_its_first_second() -> None:
