@@ -7,7 +7,8 @@
    ``demo`` script: grasp, turn, flick, release, in 5 s cycles;
 3. the meshcat scene of the case study follows the run (its URL is printed,
    and opened in a browser unless ``--no-browser``);
-4. the run is recorded to ``DIR/demo.h5`` and plotted into ``DIR``;
+4. the run is recorded to ``DIR/demo.h5`` and plotted into ``DIR`` (PNG, PDF
+   or SVG: ``fmt``);
 5. a summary says what happened: torques, safety faults, deadline misses,
    samples lost and **stability** per operator phase (grasped, released: from
    the simulated operator's script; the whole run on other devices), judged
@@ -15,6 +16,14 @@
    written torque τ_out: "stable", or "unstable: chattered at the torque
    limit for X s of Y s". A run with no safety fault can be unstable (a
    limit cycle at ±2.5 N·m trips nothing), and the summary says so.
+
+The summary and the plots agree: **one time base**, the recording's device time
+from its first sample, t − t[0] in s (:func:`hapticbox.host.plots.time_axis`: a
+fault "at 7.59 s" is at 7.59 s on the plots' axes), and **one miss count**, the
+recorded ticks late by more than T/2 (:func:`hapticbox.host.plots.deadline_misses`,
+the loop's own deadline-miss rule applied to the samples in the file; the loop's
+MISSES counter also counts the ticks before the recording started, so it is not
+used). A value that cannot be computed is printed as "n/a", never "nan".
 
 Ctrl-C stops everything: the target's loop ends with zero torque, the
 scene's server and the target process are gone when the command returns.
@@ -41,7 +50,8 @@ from hapticbox.common.params import ParameterSet
 from hapticbox.common.telemetry import FAULT_TEXT, NAMES, Fault, SafetyState
 from hapticbox.host.client import HostClient
 from hapticbox.host.launch import TargetProcess, free_port, module_command
-from hapticbox.host.recording import Recorder, RunInfo, load
+from hapticbox.host.plots import check_format, deadline_misses, time_axis
+from hapticbox.host.recording import Recorder, Recording, RunInfo, load
 from hapticbox.host.zwidth import chatter
 
 DEVICE_ID: Final = "demo"
@@ -126,6 +136,7 @@ class DemoResult:
     summary: str
     samples: int
     lost: int
+    #: recorded ticks late by more than T/2 (module doc: the one miss count)
     misses: int
     faults: list[str]
     #: one report per operator phase (module doc); empty if nothing was recorded
@@ -136,15 +147,22 @@ class DemoResult:
         return all(r.stable for r in self.stability)
 
 
+def fmt_number(value: float, spec: str = ".3f", missing: str = "n/a") -> str:
+    """``value`` formatted with ``spec``, or ``missing`` when it is NaN or infinite."""
+    return format(value, spec) if math.isfinite(value) else missing
+
+
 def describe_faults(channels: Mapping[str, np.ndarray]) -> list[str]:
     """Each entry into FAULT or ESTOP (or change of reason there): state, reason and time, in order.
 
     ``channels`` needs ``t`` (s), ``safety_state`` and ``fault`` (the safety
-    layer's codes, :class:`~hapticbox.common.telemetry.Fault`).
+    layer's codes, :class:`~hapticbox.common.telemetry.Fault`). Times are s from the
+    first sample (the plots' time base).
     """
     states = np.asarray(channels["safety_state"])
     codes = np.asarray(channels["fault"])
     t = np.asarray(channels["t"])
+    t = t - t[0] if len(t) else t
     bad = (states == SafetyState.FAULT) | (states == SafetyState.ESTOP)
     changed = np.concatenate(([True], (states[1:] != states[:-1]) | (codes[1:] != codes[:-1])))
     entries = np.flatnonzero(bad & changed)
@@ -158,11 +176,31 @@ def describe_faults(channels: Mapping[str, np.ndarray]) -> list[str]:
     return out
 
 
+def script_time(t: np.ndarray, running: np.ndarray, period: float) -> np.ndarray:
+    """The simulated operator's script time τ = t − t₀ of every sample, s.
+
+    The simulator restarts the script when a START activates the device
+    (:mod:`hapticbox.target.device.sim`): t₀ is the device time of the tick that took the
+    START, one period before the first RUNNING sample after it. Samples before the first
+    START seen in ``running`` keep τ = t (t₀ = 0: a recording that begins while running
+    cannot tell when that run started).
+    """
+    t = np.asarray(t, dtype=np.float64)
+    running = np.asarray(running, dtype=bool)
+    entries = np.flatnonzero(running & ~np.concatenate(([False], running[:-1])))
+    if len(running) and running[0]:
+        entries = entries[1:]  # already running at the first sample: its t₀ is unknown
+    origin = np.zeros(len(t))
+    for k in entries:
+        origin[k:] = t[k] - period
+    return t - origin
+
+
 def phases(pset: ParameterSet, t: np.ndarray, running: np.ndarray) -> dict[str, np.ndarray]:
     """Sample masks of the operator phases, within ``running``.
 
     On the simulator: "grasped" and "released" from the set's operator script at
-    the device time ``t`` (the simulator's script runs on that clock); a phase with no
+    its script time (:func:`script_time`: it restarts at every START); a phase with no
     sample is left out. Elsewhere (no script drives the hand): the whole run, "run".
     """
     running = np.asarray(running, dtype=bool)
@@ -172,7 +210,8 @@ def phases(pset: ParameterSet, t: np.ndarray, running: np.ndarray) -> dict[str, 
 
     op = pset.sim.operator
     script = OperatorScript(op.script, op.scale, op.rows)
-    grasped = np.fromiter((script(float(x))[2] for x in t), dtype=bool, count=len(t))
+    tau = script_time(t, running, 1.0 / pset.loop.rate)
+    grasped = np.fromiter((script(float(x))[2] for x in tau), dtype=bool, count=len(t))
     out = {"grasped": grasped & running, "released": ~grasped & running}
     return {k: v for k, v in out.items() if v.any()}
 
@@ -196,33 +235,41 @@ def stability_lines(reports: list[chatter.PhaseReport]) -> list[str]:
     return [f"  stability, {r.name}: {r.verdict()}" for r in reports]
 
 
-def _summary(
-    path: Path, status: Status | None, mode: str, pset: ParameterSet
-) -> tuple[str, int, int, list[str], list[chatter.PhaseReport]]:
-    rec = load(path)
+def summary(
+    rec: Recording, mode: str, pset: ParameterSet
+) -> tuple[str, list[str], list[chatter.PhaseReport]]:
+    """The demo's summary of a recording (times from its first sample, misses as the timing
+    plot counts them; module doc), its fault lines and its stability reports."""
     ch = rec.channels
     tau = ch["tau_out"]
     vel = ch["velocity"]
     states = ch["safety_state"]
-    t = ch["t"]
+    t, _ = time_axis(rec)
     running = states == SafetyState.RUNNING
     faults = describe_faults(ch)
-    end = t[-1] if len(t) else 0.0
-    tail = (t > end - 0.5) & running
+    duration = float(t[-1]) if len(t) else 0.0
+    tail = (t > duration - 0.5) & running
     rest = float(np.sqrt(np.mean(vel[tail] ** 2))) if tail.any() else math.nan
-    misses = status.loop.misses if status is not None else -1
+    misses = deadline_misses(rec)
+    late = ch.get("lateness")
+    late = late[np.isfinite(late)] if late is not None else np.zeros(0)
+    p99 = float(np.percentile(late, 99)) if len(late) else math.nan
+    worst = float(late.max()) if len(late) else math.nan
     where = "the simulated Haptic Box" if pset.device.name == "sim" else f"device {pset.device.name}"
     limit = pset.safety.torque_limit
     reports = stability_reports(ch, pset)
+    peak = float(np.max(np.abs(tau))) if len(tau) else math.nan
+    rms = float(np.sqrt(np.mean(tau**2))) if len(tau) else math.nan
+    saturated = float(np.sum(np.abs(tau[running]) >= chatter.SATURATION_LEVEL * limit)) / pset.loop.rate
     lines = [
         f"demo: {mode} on {where}, set {pset.name} ({pset.hash[:12]}), "
-        f"operator 'demo' (grasp, turn, flick, release), {end:.1f} s",
-        f"  torque at the knob: max |τ| {np.max(np.abs(tau)) if len(tau) else 0:.3f} N·m, "
-        f"rms {np.sqrt(np.mean(tau**2)) if len(tau) else 0:.3f} N·m (limit {limit:g}), "
-        f"at ≥ {chatter.SATURATION_LEVEL:.0%} of the limit for "
-        f"{float(np.sum(np.abs(tau[running]) >= chatter.SATURATION_LEVEL * limit)) / pset.loop.rate:.2f} s",
+        f"operator 'demo' (grasp, turn, flick, release), {duration:.1f} s recorded "
+        "(times below are s from the first sample, as on the plots)",
+        f"  torque at the knob: max |τ| {fmt_number(peak)} N·m, rms {fmt_number(rms)} N·m "
+        f"(limit {limit:g}), "
+        f"at ≥ {chatter.SATURATION_LEVEL:.0%} of the limit for {saturated:.2f} s",
         f"  safety: {'no fault' if not faults else 'FAULTS: ' + ', '.join(faults)}; "
-        f"rms velocity over the last 0.5 s {rest:.3f} rad/s",
+        f"rms velocity over the last 0.5 s running {fmt_number(rest)} rad/s",
         *stability_lines(reports),
         *(
             [
@@ -234,16 +281,12 @@ def _summary(
             if any(FAULT_TEXT[Fault.OVERRUN] in f for f in faults)
             else []
         ),
-        f"  loop: {misses} deadline misses"
-        + (
-            f", lateness p99 {status.loop.lateness_p99 * 1e6:.1f} µs, max "
-            f"{status.loop.lateness_max * 1e6:.0f} µs"
-            if status is not None
-            else ""
-        ),
-        f"  recording: {rec.n} samples, {rec.lost} lost in {len(rec.gaps)} gaps -> {path}",
+        f"  loop: {misses} deadline misses (recorded ticks late by more than T/2, as the timing plot "
+        f"counts them), lateness p99 {fmt_number(p99 * 1e6, '.1f')} µs, "
+        f"max {fmt_number(worst * 1e6, '.0f')} µs",
+        f"  recording: {rec.n} samples, {rec.lost} lost in {len(rec.gaps)} gaps -> {rec.path}",
     ]
-    return "\n".join(lines), rec.n, rec.lost, faults, reports
+    return "\n".join(lines), faults, reports
 
 
 def run_demo(
@@ -255,11 +298,14 @@ def run_demo(
     listen: str = "127.0.0.1",
     log: IO[str] = sys.stderr,
     device: str | None = None,
+    fmt: str = "png",
 ) -> DemoResult:
     """Run the demo; see the module docstring. Returns paths and the summary. ``device`` is
-    ``NAME[:ARG]`` as for ``hbox-target --device`` (default: the simulator)."""
+    ``NAME[:ARG]`` as for ``hbox-target --device`` (default: the simulator); ``fmt`` the
+    figures' format (png, pdf, svg)."""
     if not (math.isfinite(seconds) and 0.5 <= seconds <= 3600):
         raise HapticBoxError(f"--seconds {seconds!r}: must be between 0.5 and 3600")
+    check_format(fmt)
     pset = demo_set(mode)
     if device is not None:
         from hapticbox.target.device import registry
@@ -282,8 +328,8 @@ def run_demo(
     )
     client: HostClient | None = None
     view = None
-    status: Status | None = None
     path = out / "demo.h5"
+    half_period = 0.5 / pset.loop.rate
     try:
         target.wait_ready()
         print(f"demo: target {DEVICE_ID!r} running on {endpoint}", file=log, flush=True)
@@ -314,16 +360,19 @@ def run_demo(
             client.start_heartbeat(DEVICE_ID)
             t0 = time.monotonic()
             next_report = t0 + 1.0
+            misses = 0  # recorded ticks late by > T/2: the summary's count, as it grows
             try:
                 while (left := t0 + seconds - time.monotonic()) > 0:
                     with contextlib.suppress(queue.Empty):
-                        rec.append_batch(batches.get(timeout=min(left, 0.1)))
+                        batch = batches.get(timeout=min(left, 0.1))
+                        rec.append_batch(batch)
+                        misses += int(np.count_nonzero(batch.channels["lateness"] > half_period))
                     if time.monotonic() >= next_report and statuses:
                         s = statuses[-1]
                         why = f" ({', '.join(s.faults)})" if s.faults else ""
                         print(
                             f"demo: {time.monotonic() - t0:4.1f} s, {s.state}{why}, {rec.n} samples, "
-                            f"{s.loop.misses} misses",
+                            f"{misses} deadline misses",
                             file=log,
                             flush=True,
                         )
@@ -336,7 +385,6 @@ def run_demo(
                     sub.close()
                 while not batches.empty():
                     rec.append_batch(batches.get_nowait())
-                status = statuses[-1] if statuses else None
     finally:
         if view is not None:
             view.close()
@@ -345,15 +393,9 @@ def run_demo(
         target.stop()
     from hapticbox.host.plots import plot_recording
 
-    plots = plot_recording(path, out)
-    summary, n, lost, faults, reports = _summary(path, status, mode, pset)
+    recording = load(path)
+    plots = plot_recording(recording, out, fmt)
+    text, faults, reports = summary(recording, mode, pset)
     return DemoResult(
-        path,
-        list(plots),
-        summary,
-        n,
-        lost,
-        status.loop.misses if status is not None else -1,
-        faults,
-        reports,
+        path, list(plots), text, recording.n, recording.lost, deadline_misses(recording), faults, reports
     )

@@ -33,6 +33,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         metavar="DIR",
         help="where the recording and plots go (default demo-out)",
     )
+    p.add_argument(
+        "--format",
+        choices=("png", "pdf", "svg"),
+        default="png",
+        help="file format of the plots (default png)",
+    )
     p.add_argument("--no-browser", action="store_true", help="print the scene's URL, open nothing")
     p.add_argument(
         "--listen",
@@ -65,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
         open_browser=not args.no_browser,
         listen=args.listen,
         device=args.device,
+        fmt=args.format,
     )
     print(result.summary)
     print("plots: " + ", ".join(str(p) for p in result.plots))

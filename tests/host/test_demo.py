@@ -13,12 +13,16 @@ from hapticbox.host.demo import (
     DEMO_SETS,
     demo_set,
     describe_faults,
+    fmt_number,
     run_demo,
+    script_time,
     stability_lines,
     stability_reports,
+    summary,
     thesis_set,
 )
-from hapticbox.host.recording import load
+from hapticbox.host.plots import FIGURES, deadline_misses, lay_out, time_axis
+from hapticbox.host.recording import Recorder, RunInfo, load
 from hapticbox.target.safety.layer import Fault, SafetyState
 
 REPO = Path(__file__).resolve().parents[2]
@@ -122,3 +126,108 @@ def test_summary_says_the_impedance_demo_is_stable() -> None:
     assert [r.name for r in reports] == ["grasped", "released"]
     assert all(r.stable for r in reports)
     assert np.abs(ch["tau_out"]).max() > 0.2  # torque was rendered
+
+
+# --- the summary and the plots: one time base, one miss count, no "nan" ---------------------
+
+
+def _late_start_recording(tmp_path: Path, mode: str = "impedance") -> tuple[Path, dict[str, np.ndarray]]:
+    """The demo set on the real-time Loop (virtual clock): 3 s idle after boot (not recorded from
+    its start: the file begins at 2 s), START, 5 s running, an amplifier fault at 6.5 s of device
+    time; a few ticks marked late by more than T/2."""
+    from hapticbox.target.device.sim import SimDevice
+    from hapticbox.target.loop.loop import Loop
+    from hapticbox.target.loop.telemetry import CHANNELS, INDEX, TelemetryRing
+
+    pset = ParameterSet.from_dict(
+        {
+            **demo_set(mode).with_values({"safety.watchdog": False}).to_dict(),
+            "sim": {
+                **demo_set(mode).to_dict()["sim"],
+                "faults": [{"kind": "amp-fault", "at": 6.5}],
+            },
+        }
+    )
+    loop = Loop(SimDevice(pset.sim, period=1e-3), pset, ring=TelemetryRing(capacity=9000))
+    loop.run(ticks=3000)
+    loop.start()
+    loop.run(ticks=5000)
+    rows = loop.ring.latest(6000)  # from 2 s of device time
+    rows[::500, INDEX["lateness"]] = 0.8e-3  # 12 late ticks
+    path = tmp_path / "late.h5"
+    with Recorder(path, CHANNELS, RunInfo.from_params(pset, device_id="sim")) as r:
+        r.append_rows(int(rows[0, INDEX["seq"]]), rows, CHANNELS)
+    return path, {c: rows[:, INDEX[c]] for c in CHANNELS}
+
+
+def test_the_summary_and_the_plots_share_one_time_base_and_one_miss_count(tmp_path: Path) -> None:
+    path, ch = _late_start_recording(tmp_path)
+    rec = load(path)
+    assert rec.channels["t"][0] == pytest.approx(2.001)  # the file does not start at boot
+    pset = demo_set("impedance")
+    text, faults, _ = summary(rec, "impedance", pset)
+    t, _ = time_axis(rec)
+    k = int(np.flatnonzero(ch["safety_state"] == SafetyState.FAULT)[0])
+    assert ch["t"][k] == pytest.approx(6.501, abs=2e-3)  # the fault, at 6.5 s of device time
+    assert faults == [f"fault (device fault) at {t[k]:.2f} s"]  # = 4.50 s from the first sample
+    assert f"at {t[k]:.2f} s" in text
+    assert f"{t[-1]:.1f} s recorded" in text
+    assert deadline_misses(rec) == 12
+    assert "loop: 12 deadline misses" in text
+    fig = lay_out(*dict(FIGURES)["timing"](rec))
+    try:
+        assert "deadline misses: 12 " in fig.axes[0].get_title()  # the timing plot says the same
+    finally:
+        import matplotlib.pyplot as plt
+
+        plt.close(fig)
+    assert "nan" not in text.lower()
+
+
+def test_the_summary_never_prints_nan(tmp_path: Path) -> None:
+    """Nothing ran (no RUNNING sample: no rest velocity) and the lateness is missing."""
+    path = tmp_path / "idle.h5"
+    n = 300
+    cols = {name: np.zeros(n) for name in ("t", "tau_out", "velocity", "safety_state", "fault", "revision")}
+    cols["t"] = np.arange(n) * 1e-3 + 5.0
+    cols["velocity"][:] = np.nan
+    pset = demo_set("impedance")
+    with Recorder(path, list(cols), RunInfo.from_params(pset)) as r:
+        r.append(0, cols)
+    text, _, _ = summary(load(path), "impedance", pset)
+    assert "nan" not in text.lower()
+    assert "n/a" in text
+    assert fmt_number(float("nan")) == "n/a"
+    assert fmt_number(float("inf"), ".1f") == "n/a"
+    assert fmt_number(1.25, ".1f") == "1.2"
+
+
+def test_the_phases_follow_the_script_restarted_at_start(tmp_path: Path) -> None:
+    """The admittance demo set started 3 s after boot: the script restarts at START, so the grasped
+    phase of the first 5 s cycle is 2.4 s (on the device clock it would be 1.4 + 2.4 s)."""
+    from hapticbox.target.device.sim import SimDevice
+    from hapticbox.target.loop.loop import Loop
+    from hapticbox.target.loop.telemetry import CHANNELS, INDEX, TelemetryRing
+
+    pset = demo_set("admittance").with_values({"safety.watchdog": False})
+    loop = Loop(SimDevice(pset.sim, period=1e-3), pset, ring=TelemetryRing(capacity=9000))
+    loop.run(ticks=3000)
+    loop.start()
+    loop.run(ticks=5000)
+    rows = loop.ring.latest(8000)
+    ch = {c: rows[:, INDEX[c]] for c in CHANNELS}
+    running = ch["safety_state"] == SafetyState.RUNNING
+    tau = script_time(ch["t"], running, 1e-3)
+    first = int(np.flatnonzero(running)[0])
+    assert tau[first] == pytest.approx(1e-3)  # one tick into the restarted script
+    grasped, released = stability_reports(ch, pset)
+    assert grasped.duration == pytest.approx(2.4, abs=0.01)
+    assert released.duration == pytest.approx(2.6, abs=0.01)
+
+
+def test_demo_plots_in_another_format(tmp_path: Path) -> None:
+    result = run_demo("impedance", 1.0, tmp_path, open_browser=False, log=io.StringIO(), fmt="svg")
+    assert [p.suffix for p in result.plots] == [".svg"] * 4
+    assert all(b"<svg" in p.read_bytes()[:400] for p in result.plots)
+    assert result.misses == deadline_misses(load(result.recording))
+    assert f"loop: {result.misses} deadline misses" in result.summary
