@@ -216,7 +216,7 @@ def direction_fractions(
     sg = np.asarray(signs)
     grid = np.concatenate([rec.t - 0.5 * h, [rec.t[-1] + 0.5 * h]])
 
-    def frac(sel: FloatArray) -> FloatArray:
+    def frac(sel: NDArray[np.bool_]) -> FloatArray:
         # ∫ of the indicator, piecewise linear between the change times
         knots = np.concatenate([[grid[0] - h], tt, [grid[-1] + h]])
         on = np.concatenate([[0.0], sel.astype(np.float64)])
@@ -322,8 +322,9 @@ def _ls(X: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray, FloatArra
         raise IdentificationError(
             "the regressors are collinear: the play did not excite the model (constant signal?)"
         )
-    cov = s2 * np.linalg.inv(xtx)
-    return coef, cov, r
+    cov: FloatArray = s2 * np.linalg.inv(xtx)
+    c: FloatArray = np.asarray(coef, dtype=np.float64)
+    return c, cov, r
 
 
 def _propagate(
@@ -475,7 +476,7 @@ def _model_frf(
 
 def _frf_residual(
     frf: _Frf,
-    sel: FloatArray,
+    sel: NDArray[np.bool_],
     h: float,
     a1: float,
     a2: float,

@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from hapticbox.common.params import ParameterSet
@@ -83,7 +84,10 @@ def identify_sim(
 
 
 def truth(pset: ParameterSet) -> dict[str, float]:
-    """The simulator's own figures for the report and the tests (never read by the fit)."""
+    """The simulator's own figures for the report and the tests (never read by the fit).
+
+    ``breakaway`` is (motor + chain friction) × stiction_ratio: the rigid plant's. A
+    chain-compliant plant sticks per body and breaks away below it (the rotor first)."""
     m = PlantModel(pset.sim)
     p = pset.sim.plant
     J = sum(m.J)
@@ -98,8 +102,6 @@ def truth(pset: ParameterSet) -> dict[str, float]:
         "lag": p.current_lag,
     }
     if p.chain_compliance:
-        import math
-
         jr = p.rotor_inertia * p.gear_ratio**2
         js = J - jr
         m_eff = jr * js / J

@@ -37,7 +37,12 @@ def test_rigid_body_figures_within_tolerance(identified, seed: int, chain: bool)
     assert _rel(i.lag.value, tr["lag"]) < 0.15, (i.lag, tr["lag"])
     for b in (i.breakaway_pos, i.breakaway_neg):
         assert b is not None
-        assert _rel(b.value, tr["breakaway"]) < 0.10, (b, tr["breakaway"])
+        if not chain:
+            assert _rel(b.value, tr["breakaway"]) < 0.10, (b, tr["breakaway"])
+        else:
+            # per body: the rotor breaks away first and its momentum frees the sprocket below
+            # the sum of the stictions, which is only the rigid plant's figure: an upper bound
+            assert 0.95 * tr["f_c"] <= b.value <= 1.05 * tr["breakaway"], (b, tr["f_c"], tr["breakaway"])
 
 
 @pytest.mark.parametrize(("seed", "chain"), CASES)
