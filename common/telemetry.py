@@ -68,7 +68,7 @@ UNITS: Final[Mapping[str, str]] = {c.name: c.unit for c in CHANNELS}
 N_CHANNELS: Final = len(CHANNELS)
 
 #: the ``mode`` channel's codes
-MODE_CODES: Final[Mapping[str, int]] = {"impedance": 0, "impedance-ff": 1, "admittance": 2}
+MODE_CODES: Final[Mapping[str, int]] = {"impedance": 0, "impedance-ff": 1, "admittance": 2, "excitation": 3}
 
 
 class SafetyState(enum.IntEnum):

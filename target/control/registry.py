@@ -16,7 +16,7 @@ name and its object the Controller subclass::
     mymode = "mypackage.control:MyMode"
 
 A mode's ``code`` (the value of the telemetry ``mode`` channel) must be unique:
-0, 1 and 2 are the built-ins' (:data:`hapticbox.common.telemetry.MODE_CODES`),
+0 to 3 are the built-ins' (:data:`hapticbox.common.telemetry.MODE_CODES`),
 :data:`MIN_PLUGIN_CODE` and above are for other packages. An entry point that
 cannot be loaded, or declares a taken name or code, is listed by
 :func:`broken` with why, and never used.
@@ -41,7 +41,7 @@ from hapticbox.common.errors import ParameterError, RegistryError
 from hapticbox.common.params import ControllerParams
 from hapticbox.common.settings import Rule, resolve
 from hapticbox.common.telemetry import MODE_CODES
-from hapticbox.target.control import modes
+from hapticbox.target.control import excitation, modes
 from hapticbox.target.control.environment import Environment
 from hapticbox.target.control.modes import Controller
 
@@ -226,6 +226,7 @@ CATALOGUE: Final = _Catalogue()
 register(modes.OpenLoopImpedance)
 register(modes.ForceFeedbackImpedance)
 register(modes.Admittance)
+register(excitation.Excitation)
 
 if {n: c.code for n, c in _REG.builtin.items()} != dict(MODE_CODES):  # pragma: no cover - a dev's slip
     raise RegistryError(f"the built-in modes' codes differ from common.telemetry.MODE_CODES {MODE_CODES}")

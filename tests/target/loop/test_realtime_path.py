@@ -13,7 +13,7 @@ import types
 from collections.abc import Callable
 
 import pytest
-from hapticbox.target.control import laws, modes, passivity
+from hapticbox.target.control import excitation, laws, modes, passivity
 from hapticbox.target.device.base import Device
 from hapticbox.target.device.serial_device import SerialDevice
 from hapticbox.target.device.sim import SimDevice
@@ -80,6 +80,7 @@ TICK_PATH: list[Callable[..., object]] = [
     modes.OpenLoopImpedance.update,
     modes.ForceFeedbackImpedance.update,
     modes.Admittance.update,
+    excitation.Excitation.update,
     passivity.PassivityController.apply,
     passivity.PassivityController.written,
     transducer.TransducerFilter.update,
