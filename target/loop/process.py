@@ -45,7 +45,7 @@ import threading
 import time
 from multiprocessing import shared_memory
 from pathlib import Path
-from typing import Any, cast
+from typing import Any, Final, cast
 
 from hapticbox.common.errors import FieldError, LoopProcessError, ParameterError
 from hapticbox.common.params import ParameterSet
@@ -191,6 +191,10 @@ def _child(
         os._exit(0)
 
 
+#: the environment variable OpenBLAS reads its thread count from (set to 1 for the loop process)
+BLAS_THREADS: Final = "OPENBLAS_NUM_THREADS"
+
+
 class LoopProcess:
     """Start the loop in a child process (the set's ``[device]`` built there) and talk to it."""
 
@@ -234,11 +238,19 @@ class LoopProcess:
         )
 
     def start(self, timeout: float = 30.0) -> None:
+        # one BLAS thread in the loop process unless the user chose otherwise: OpenBLAS workers
+        # spin beside the real-time thread, and waking them made a steady-state Kalman filter's
+        # construction (scipy's DARE) take 15 ms instead of 0.8 ms under load
+        blas = os.environ.get(BLAS_THREADS)
+        os.environ[BLAS_THREADS] = blas or "1"  # read by the spawned interpreter at its start
         try:
             self._proc.start()
         except BaseException:  # e.g. from a daemonic process: the segment is not left behind
             self.close()
             raise
+        finally:
+            if blas is None:
+                os.environ.pop(BLAS_THREADS, None)
         if not self._conn.poll(timeout):
             self.close()
             raise LoopProcessError(f"loop process did not start within {timeout:g} s")

@@ -9,6 +9,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -131,3 +132,27 @@ def test_a_late_answer_is_never_taken_for_the_next_request(lp: LoopProcess) -> N
     assert state == "IDLE"
     lp.deploy(ParameterSet.default(), 3, timeout=30.0)  # and the next deploy gets its own answer
     assert lp.revision == 3
+
+
+def _environ(pid: int) -> dict[str, str]:
+    raw = Path(f"/proc/{pid}/environ").read_bytes().decode(errors="replace")
+    return dict(item.split("=", 1) for item in raw.split("\0") if "=" in item)
+
+
+def test_the_loop_process_runs_one_blas_thread_unless_told_otherwise(
+    lp: LoopProcess, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pid = lp._proc.pid
+    assert pid is not None
+    assert _environ(pid)["OPENBLAS_NUM_THREADS"] == "1"
+    # a user's own choice is kept
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "2")
+    other = LoopProcess(ParameterSet.default().with_values({"safety.watchdog": False}), realtime=False)
+    try:
+        other.start()
+        pid = other._proc.pid
+        assert pid is not None
+        assert _environ(pid)["OPENBLAS_NUM_THREADS"] == "2"
+    finally:
+        other.close()
+    assert os.environ["OPENBLAS_NUM_THREADS"] == "2"
