@@ -7,20 +7,25 @@ DAQ loop has. Ground truth is available from :meth:`truth` for evaluation
 only; nothing on the control path may call it.
 
 **The operator's script restarts on START.** The script gives the hand's intent
-θ_i(τ), ω_i(τ) and grasp at *script time* τ = t − t₀, where t is the device time (s)
-and t₀ the device time at which the device was last activated (INACTIVE → ACTIVE:
-the safety layer's START, :meth:`SimDevice.activate`). A restart (t₀ > 0) also
-re-anchors the hand where the knob is: θ_i'(τ) = θ_i(τ) + θ_knob(t₀) − θ_i(0) (rad),
-the operator grasps the knob where it lies and runs the script from there, so the
-grasp spring K_g·(θ_i − θ_knob) does not jump at START. Before the first activation,
-and for an activation at t = 0 (nothing has moved yet), t₀ = 0 and there is no offset:
-a device that is never activated (``hbox trace``, the estimator bench) or is started
-at once (the batch sweeps, ``Loop.start`` before the first tick) runs the script on
-the device clock, bit for bit as before. A target booted long before its START thus
-still sees the whole script (``flick-release`` no longer ends a second after boot).
-Only the script's origin moves: the plant step, the device clock t and the fault
-schedule (``sim.faults[].at``, device time) are unchanged. A set deployed while
-running keeps t₀ and the offset.
+θ_i(τ), ω_i(τ) and grasp at *script time* τ (s), which is the device time t unless
+the device was started later than t = 0:
+
+* a device **opened** for a loop (:meth:`SimDevice.open`: ``hbox-target``, the Rig)
+  holds the hand at the script's first pose, τ = 0, until its first activation;
+* an **activation** at t₀ > 0 (INACTIVE → ACTIVE: the safety layer's START,
+  :meth:`SimDevice.activate`) restarts the script: τ = t − t₀, and re-anchors the hand
+  where the knob lies, θ_i'(τ) = θ_i(τ) + θ_knob(t₀) − θ_i(0) (rad), so the grasp spring
+  K_g·(θ_i − θ_knob) does not jump at START (after a hold the offset is 0: the knob was
+  held at θ_i(0)). Every later START restarts it again;
+* otherwise (never opened nor activated: ``hbox trace``, the estimator bench; started at
+  t = 0: the batch sweeps, ``Loop.start`` before the first tick) τ = t, bit for bit as
+  before.
+
+So a target booted long before its START runs the whole script from the START on
+(``flick-release`` no longer ends a second after boot, before anyone pressed start),
+whenever that is. Only the script's origin moves: the plant step, the device clock t
+and the fault schedule (``sim.faults[].at``, device time) are unchanged. A set
+deployed meanwhile keeps the hold, or t₀ and the offset.
 """
 
 from __future__ import annotations
@@ -55,13 +60,26 @@ class RestartedScript:
         return th + self.offset, om, grasped
 
 
+class HeldScript:
+    """An operator script held at its first pose: ``script(t)`` is the set's script at τ = 0."""
+
+    __slots__ = ("inner",)
+
+    def __init__(self, inner: OperatorScript) -> None:
+        self.inner = inner
+
+    def __call__(self, t: float) -> Intent:
+        return self.inner(0.0)
+
+
 @dataclass(frozen=True)
 class _Prepared:
-    """A deploy's device-side part, built off the tick: the new model and its script's clock."""
+    """A deploy's device-side part, built off the tick: the new model and its script's clocks."""
 
     model: PlantModel
     script: OperatorScript
     restarted: RestartedScript
+    held: HeldScript
 
 
 class SimDevice(Device):
@@ -85,8 +103,11 @@ class SimDevice(Device):
         self.script_origin = 0.0
         #: the restarted script's angle offset θ_knob(t₀) − θ_i(0), rad
         self.script_offset = 0.0
+        #: the hand is held at τ = 0 until the first START (set by :meth:`open`)
+        self.script_held = False
         self._script: OperatorScript = self.model.script
         self._restarted = RestartedScript(self._script)
+        self._held = HeldScript(self._script)
         self._reference = 0.0
         self._enable = False
         self._command = SimCommand()
@@ -94,21 +115,33 @@ class SimDevice(Device):
         self._fill(self._reading, self.state)
 
     # --- lifecycle ----------------------------------------------------------
+    def open(self) -> None:
+        """Opened for a loop: the hand holds the script's first pose until the first START."""
+        self.script_held = True
+        self._use_script()
+
     def activate(self) -> None:
-        """INACTIVE → ACTIVE (a START), and the operator's script starts again: t₀ = t now."""
+        """INACTIVE → ACTIVE (a START), and the operator's script starts again (module doc)."""
         was = self.lifecycle
         super().activate()
-        if was is Lifecycle.INACTIVE and self.state.t > 0.0:
-            origin = self.state.t
-            self._restart_script(origin, self.state.theta[2] - self._script(0.0)[0])
+        if was is Lifecycle.INACTIVE and (self.script_held or self.state.t > 0.0):
+            self.script_held = False
+            self.script_origin = self.state.t
+            self.script_offset = self.state.theta[2] - self._script(0.0)[0]
+            self._use_script()
 
-    def _restart_script(self, origin: float, offset: float) -> None:
-        # the plain script while t₀ = 0 (the same calls as ever), the restarted one after
-        self.script_origin = origin
-        self.script_offset = offset
-        self._restarted.origin = origin
-        self._restarted.offset = offset
-        self.model.script = self._restarted if origin != 0.0 else self._script
+    def _use_script(self) -> None:
+        """The model's script: held, restarted, or the plain one while τ = t (the same calls as
+        ever). Reference assignments only (a deploy's reconfigure calls it on the tick)."""
+        r = self._restarted
+        r.origin = self.script_origin
+        r.offset = self.script_offset
+        if self.script_held:
+            self.model.script = self._held
+        elif self.script_origin != 0.0 or self.script_offset != 0.0:
+            self.model.script = r
+        else:
+            self.model.script = self._script
 
     # --- hooks --------------------------------------------------------------
     def _read(self) -> DeviceReading:
@@ -154,15 +187,17 @@ class SimDevice(Device):
                 ]
             )
         model = PlantModel(pset.sim)
-        return _Prepared(model, model.script, RestartedScript(model.script))
+        return _Prepared(model, model.script, RestartedScript(model.script), HeldScript(model.script))
 
     def reconfigure(self, prepared: object) -> None:
-        """On the tick: the new model and script, on the script clock already running (t₀ kept)."""
+        """On the tick: the new model and script, on the script clock already running (the hold,
+        or t₀ and the offset, kept)."""
         if isinstance(prepared, _Prepared):
             self.model = prepared.model
             self._script = prepared.script
             self._restarted = prepared.restarted
-            self._restart_script(self.script_origin, self.script_offset)
+            self._held = prepared.held
+            self._use_script()
 
     def ground_truth(self) -> GroundTruth:
         s, g = self.state, self._truth

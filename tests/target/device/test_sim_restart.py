@@ -54,6 +54,19 @@ def test_the_script_starts_again_at_activation() -> None:
     assert dev.truth().theta_i == script(dev.truth().t - t_start)[0] + knob
 
 
+def test_an_opened_device_holds_the_hand_until_the_first_start() -> None:
+    """Opened for a loop (hbox-target): 3 s idle, the hand holds the script's first pose and
+    the knob does not move; at START the script runs from its start, with no offset."""
+    dev = SimDevice(sim_params(operator={"script": "flick-release"}), PERIOD)
+    dev.open()
+    assert len(set(_counts(dev, 3000))) == 1
+    assert dev.truth().theta[2] == 0.0
+    dev.activate()
+    assert (dev.script_held, dev.script_origin, dev.script_offset) == (False, dev.truth().t, 0.0)
+    moved = _counts(dev, 1000)
+    assert min(moved) < moved[0] - 500  # eased to −0.3 rad within the first second
+
+
 def test_activation_at_zero_and_no_activation_are_bit_identical() -> None:
     """t₀ = 0: the plain script, the same states bit for bit (the pinned plant digests)."""
     sim = sim_params(operator={"script": "demo"})
