@@ -93,7 +93,7 @@ def plant_fields(ident: Identified, base: ParameterSet) -> dict[str, Any]:
 def fragment(ident: Identified, base: ParameterSet) -> str:
     """The parameter-set fragment (TOML text) a simulator accepts."""
     head = "# hbox identify: the identified plant (merge onto a set; the rest keeps its values)\n"
-    return head + dumps_toml({"sim": {"plant": plant_fields(ident, base)}})
+    return head + "[sim.plant]\n" + dumps_toml(plant_fields(ident, base))
 
 
 def twin_set(fragment_text: str, base: ParameterSet) -> ParameterSet:
@@ -205,6 +205,11 @@ def report(
         "",
     ]
     lines += [f"- {n}" for n in ident.notes]
+    if truth is not None and "f_n" in truth:
+        lines.append(
+            "- the breakaway 'truth' is the rigid plant's (Coulomb × stiction_ratio): a compliant "
+            "plant sticks per body, the rotor breaks away first and frees the rest below it"
+        )
     if stability_md:
         lines += [
             "",
