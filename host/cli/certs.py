@@ -31,7 +31,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         action="append",
         default=[],
         metavar="NAME",
-        help="a user who may deploy and command (repeatable)",
+        help=(
+            "a user who may deploy and command, under this name only: the target's access control "
+            "lets the certificate send only on its own keys (hbox/<id>/command/NAME; repeatable)"
+        ),
     )
     p.add_argument(
         "--viewer",
