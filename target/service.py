@@ -189,16 +189,27 @@ class TargetDaemon:
         process died, was killed or closed): if it holds the control lease, release it now,
         with a ``lease`` event, instead of waiting for the lease to lapse by silence.
 
+        A loop that is running under the watchdog (``safety.watchdog`` on) is stopped too
+        (the stop ramp, as a ``stop`` command): nobody feeds its watchdog any more, which would
+        stop it within ``safety.heartbeat_timeout``, and a host that takes the freed lease must
+        not inherit a motor it did not start. With the watchdog off (stand-alone use, ``hbox
+        start --detach``) the run goes on. The watchdog itself is untouched.
+
         Called on zenoh's thread (:class:`~hapticbox.target.net.node.TargetNode`). It takes
         only ``_control_lock``, which is held for counter bumps and never by the loop's tick
-        (the loop runs in its own process); the watchdog is untouched: it still ramps a running
-        loop to zero within ``safety.heartbeat_timeout`` of the holder's last heartbeat.
+        (the loop runs in its own process).
         """
+        c = self.loop.control if self.loop.alive() else None
+        stopping = False
         with self._control_lock:
             if not host or self.owner() != host:
                 return
             self._lease = ("", 0.0)
-        self._lease_event(f"{host} lost the control lease: its session is gone")
+            if c is not None and self._state is SafetyState.RUNNING and self._current[0].safety.watchdog:
+                c.stop()
+                stopping = True
+        why = ": stopping the loop (nobody feeds its watchdog)" if stopping else ""
+        self._lease_event(f"{host} lost the control lease: its session is gone{why}")
 
     def _lease_event(self, detail: str) -> None:
         if detail:

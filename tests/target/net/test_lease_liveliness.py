@@ -25,6 +25,7 @@ from hapticbox.common.messages import Command, CommandKind, Event
 from hapticbox.common.netconfig import host_config, target_config
 from hapticbox.common.params import ParameterSet
 from hapticbox.host.client import HostClient
+from hapticbox.target.loop.loop import STOP
 from hapticbox.target.net import TargetNode
 from hapticbox.target.service import LEASE_TERM, TargetDaemon
 from hbox_test_io import read_line_with
@@ -32,6 +33,20 @@ from hbox_test_io import read_line_with
 from .conftest import endpoint, free_port, wait_until
 
 BOUND = 10.0  # s, generous upper bound of every wait (each takes ms when the machine is idle)
+
+RUNNER = textwrap.dedent(
+    """
+    import sys
+    from hapticbox.common.netconfig import host_config
+    from hapticbox.host.client import HostClient
+
+    client = HostClient(host_config(connect=[sys.argv[1]]), host_id=sys.argv[2])
+    client.command(sys.argv[3], "start")  # takes the lease and runs the loop
+    client.start_heartbeat(sys.argv[3])
+    print("running", flush=True)
+    sys.stdin.read()  # until killed
+    """
+)
 
 HOLDER = textwrap.dedent(
     """
@@ -50,9 +65,9 @@ HOLDER = textwrap.dedent(
 class Box:
     """A real target daemon (loop on a thread) served by a real TargetNode on its own port."""
 
-    def __init__(self, device_id: str = "lease1") -> None:
+    def __init__(self, device_id: str = "lease1", pset: ParameterSet | None = None) -> None:
         self.port = free_port()
-        self.daemon = TargetDaemon(device_id, ParameterSet.default(), realtime=False, in_process=True)
+        self.daemon = TargetDaemon(device_id, pset or ParameterSet.default(), realtime=False, in_process=True)
         self.events: queue.SimpleQueue[Event] = queue.SimpleQueue()
         self.seen: list[Event] = []
         self.session = zenoh.open(target_config(listen=endpoint(self.port)))
@@ -93,9 +108,9 @@ def box() -> Iterator[Box]:
     b.close()
 
 
-def _holder(box: Box, host_id: str) -> subprocess.Popen[str]:
+def _holder(box: Box, host_id: str, script: str = HOLDER) -> subprocess.Popen[str]:
     proc = subprocess.Popen(
-        [sys.executable, "-c", HOLDER, endpoint(box.port), host_id, box.daemon.device_id],
+        [sys.executable, "-c", script, endpoint(box.port), host_id, box.daemon.device_id],
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         text=True,
@@ -171,3 +186,40 @@ def test_a_host_without_a_token_still_loses_the_lease_by_silence_only(box: Box) 
     assert box.daemon.owner() == "erin"
     assert not [e for e in box.seen if "lost the control lease" in e.detail]
     assert LEASE_TERM >= 2.0
+
+
+@pytest.mark.parametrize("watchdog", [True, False])
+def test_a_killed_holder_of_a_running_loop_stops_it_unless_stand_alone(watchdog: bool) -> None:
+    """A freed lease must not hand a running motor to the next host: with the watchdog on, the
+    loop is stopped with the release (the watchdog would stop it anyway: its timeout here is
+    30 s, so the stop below is the release's). With the watchdog off (hbox start --detach) the
+    run goes on."""
+    pset = ParameterSet.default().with_values(
+        {"safety.heartbeat_timeout": 30.0} if watchdog else {"safety.watchdog": False}
+    )
+    box = Box("lease2", pset)
+    proc = _holder(box, "alice", RUNNER)
+    try:
+        read_line_with(proc.stdout, "running", BOUND)  # type: ignore[arg-type]
+        assert wait_until(lambda: box.daemon.status().state == "running", BOUND)
+        control = box.daemon.loop.control
+        assert control is not None
+        stops = control.slots[STOP]
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(BOUND)
+        gone = box.wait_event("lease", "alice lost the control lease: its session is gone")
+        assert box.daemon.owner() == ""
+        if watchdog:
+            assert gone.detail.endswith("stopping the loop (nobody feeds its watchdog)")
+            assert control.slots[STOP] == stops + 1
+            assert wait_until(lambda: box.daemon.status().state == "idle", BOUND)
+            assert not [e for e in box.seen if e.kind == "watchdog"]
+        else:
+            assert gone.detail.endswith("its session is gone")
+            assert control.slots[STOP] == stops
+            assert box.daemon.status().state == "running"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(BOUND)
+        box.close()
