@@ -19,6 +19,7 @@ from hapticbox.common.errors import HapticBoxError
 from hapticbox.host.cli import (
     bench,
     certs,
+    check,
     completion,
     connect,
     demo,
@@ -52,6 +53,7 @@ def _commands() -> list[ModuleType]:
         zwidth,
         stability,
         identify,
+        check,
         targets,
         record,
         scope,

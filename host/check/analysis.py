@@ -1,0 +1,337 @@
+"""What ``hbox check`` concludes from its recordings: one :class:`Result` per row of the table.
+
+All of it reads telemetry only (``common.telemetry`` channels), on *table time*
+t = (seq − seq₀)·T, seq₀ the first RUNNING sample of a step (the excitation mode's own
+time base: it restarts at START), T = 1/``loop.rate``.
+
+**Direction.** Over the first half of each doublet (+τ_p, then −τ_p) the count changes by
+Δc; a positive knob torque must count up (README, sign conventions). |Δc| < :data:`MIN_COUNTS`
+in both is "no motion". A wrong sign is either a swapped amplifier (the knob turns against
+the command) or a swapped encoder (it counts down while turning +θ): the held-knob
+transducer step tells them apart, since a held knob's transducer reads the reaction to the
+motor's real torque, τ_meas ≈ −τ_motor, whatever the encoder does:
+
+==================  ===========================  =========================
+direction           held transducer gain g        diagnosis
+==================  ===========================  =========================
+wrong               g < 0 (normal)                encoder direction swapped
+wrong               g > 0 (reversed)              amplifier sign swapped
+right               g > 0                         transducer sign swapped
+no motion           g < 0                         stuck encoder
+no motion           g ≈ 0 (or no transducer)      no torque (or both dead)
+==================  ===========================  =========================
+
+**Transducer.** Offset τ₀ = mean τ_meas,raw with the hand off at zero torque; gain
+g = (m₊ − m₋)/(τ₊ − τ₋) from the means of τ_meas,raw (m) and the written τ_out (τ) over the
+settled half of each held plateau. Expected g = −1 (a held knob), within ±:data:`GAIN_TOL`
+because friction takes up to f_s of the command before the hand feels it. |g| <
+:data:`NO_RESPONSE` is no response: a disconnected transducer (reading a constant, or only
+its noise).
+
+**Counts per revolution.** Between the rest before the first doublet and the rest after it the
+count moved Δc and the loop's position estimate moved Δθ̂ (rad, from the device's counts per
+revolution c_dev, which the loop takes from the device: INFO on a serial board), so
+c_loop = 2π·Δc/Δθ̂ is the figure the loop uses; it must agree with the set's figure where the
+set has one (the simulator's ``encoder_counts × gear_ratio``, a serial set's
+``device.settings.counts_per_rev``) within :data:`CPR_TOL`. Plausibility against physics: a
+parabola c(s) = c₀ + ω₀·s + ½·a·s² fitted to the counts of the first half-pulse gives the
+knob's acceleration α = 2π·a/c_loop, so an apparent inertia J_app = τ_p/|α| (friction
+neglected: J_app ≥ J). A wrong counts-per-revolution scales J_app by the same factor; J_app
+outside :data:`INERTIA_RANGE` (a knob to a hand wheel, at the knob) says the figure is
+implausible.
+
+**Loop timing.** Every sample's wake-up lateness: a miss is lateness > T/2 (the loop's own
+definition); the step fails above :data:`MAX_MISS_FRACTION` misses, or on an overrun fault.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from hapticbox.common.telemetry import Fault, SafetyState
+from hapticbox.host.check.plan import Play, Window
+
+PASS, FAIL, SKIP = "PASS", "FAIL", "SKIP"
+#: fewer counts than this in a half-pulse is no motion
+MIN_COUNTS = 3
+#: |g + 1| within this passes the held-knob transducer gain
+GAIN_TOL = 0.3
+#: |g| below this is no response
+NO_RESPONSE = 0.2
+#: the offset may be this fraction of τ_p
+OFFSET_FRACTION = 0.2
+#: |c_loop / c_set − 1| within this passes
+CPR_TOL = 0.02
+#: plausible inertia at the knob, kg·m² [assumed]
+INERTIA_RANGE = (1e-5, 0.1)
+#: misses above this fraction of the ticks fail the timing step
+MAX_MISS_FRACTION = 0.01
+
+
+@dataclass(frozen=True, slots=True)
+class Result:
+    """One row of the report."""
+
+    step: str
+    result: str  # PASS, FAIL or SKIP
+    measured: str
+    expected: str
+
+    def to_dict(self) -> dict[str, str]:
+        return {
+            "step": self.step,
+            "result": self.result,
+            "measured": self.measured,
+            "expected": self.expected,
+        }
+
+
+@dataclass(frozen=True, slots=True)
+class Take:
+    """One step's telemetry: channel arrays, the table time ``tt`` (s) and the period T (s)."""
+
+    play: Play
+    channels: Mapping[str, np.ndarray]
+    tt: np.ndarray
+    period: float
+
+    def mean(self, name: str, w: Window) -> float:
+        sel = (self.tt >= w.t0) & (self.tt < w.t1)
+        return float(np.mean(self.channels[name][sel])) if sel.any() else math.nan
+
+    def at(self, name: str, t: float) -> float:
+        """The channel at the first sample with table time ≥ t (NaN past the end)."""
+        i = int(np.searchsorted(self.tt, t - 1e-9))
+        return float(self.channels[name][i]) if i < len(self.tt) else math.nan
+
+    def faults(self) -> list[str]:
+        """The fault codes this take shows while RUNNING or after (names)."""
+        state = self.channels["safety_state"]
+        bad = (state == SafetyState.FAULT) | (state == SafetyState.ESTOP)
+        codes = sorted({int(c) for c in self.channels["fault"][bad] if math.isfinite(c)})
+        return [Fault(c).name.lower() for c in codes]
+
+
+@dataclass(frozen=True, slots=True)
+class Device:
+    """What the check knows of the device: its backend and the settings a lab would change."""
+
+    backend: str
+    counts_per_rev: float | None  # the set's figure, None when the set does not say
+
+    @property
+    def amplifier_fix(self) -> str:
+        if self.backend == "sim":
+            return "flip sim.plant.amplifier_sign"
+        return (
+            "swap the motor leads (or the amplifier's reference inputs), or set "
+            "device.settings.torque_per_volt to minus the board's figure"
+        )
+
+    @property
+    def encoder_fix(self) -> str:
+        if self.backend == "sim":
+            return "flip sim.plant.encoder_sign"
+        return "swap the encoder's A and B channels (or invert the board's counter direction)"
+
+
+@dataclass(frozen=True, slots=True)
+class Held:
+    """The held-knob transducer finding: gain g, offset τ₀ (N·m), noise σ (N·m)."""
+
+    gain: float
+    offset: float
+    noise: float
+
+    @property
+    def sign(self) -> str:
+        """``normal`` (g < 0, as a held knob reads), ``reversed``, or ``none`` (no response)."""
+        if not math.isfinite(self.gain) or abs(self.gain) < NO_RESPONSE:
+            return "none"
+        return "normal" if self.gain < 0 else "reversed"
+
+
+def held(take: Take | None, rest: Take) -> Held | None:
+    """The transducer's gain from the held plateaus, its offset and noise from the hand-off rest."""
+    if take is None:
+        return None
+    plus, minus = take.play.window("plus"), take.play.window("minus")
+    m = take.mean("tau_meas_raw", plus) - take.mean("tau_meas_raw", minus)
+    tau = take.mean("tau_out", plus) - take.mean("tau_out", minus)
+    w = rest.play.window("rest")
+    sel = (rest.tt >= w.t0) & (rest.tt < w.t1)
+    raw = rest.channels["tau_meas_raw"][sel]
+    return Held(
+        m / tau if tau != 0.0 else math.nan,
+        float(np.mean(raw)) if raw.size else math.nan,
+        float(np.std(raw)) if raw.size else math.nan,
+    )
+
+
+def _half_counts(take: Take, name: str) -> int:
+    w = take.play.window(name)
+    return round(take.at("count", w.t1) - take.at("count", w.t0))
+
+
+def direction(take: Take, found: Held | None, device: Device) -> Result:
+    """The direction row (module docstring's table)."""
+    dp, dm = _half_counts(take, "plus"), _half_counts(take, "minus")
+    tp = take.play.window("plus").torque
+    measured = f"Δcount {dp:+d} for +{tp:.3g} N·m, {dm:+d} for −{tp:.3g} N·m"
+    faults = take.faults()
+    if faults:
+        measured += f"; faults: {', '.join(faults)}"
+    expected = "a positive knob torque counts up (+, −)"
+    moved = abs(dp) >= MIN_COUNTS, abs(dm) >= MIN_COUNTS
+    sign = found.sign if found is not None else "unknown"
+    if not any(moved):
+        if sign == "normal":
+            why = (
+                f"stuck encoder: the held knob's transducer sees the torque (gain {found.gain:.2f}) "  # type: ignore[union-attr]
+                "but the encoder did not count; check its cable and supply"
+            )
+        elif sign == "reversed":
+            why = "stuck encoder (and the transducer reads the torque reversed): check the encoder's cable"
+        else:
+            why = (
+                "stuck encoder or no torque: no counts, and "
+                + ("no transducer to tell which" if found is None else "the transducer sees no torque either")
+                + "; check the amplifier's enable and motor leads, and the encoder's cable"
+            )
+        return Result("direction", FAIL, measured, f"{expected}; {why}")
+    if not all(moved):
+        return Result(
+            "direction",
+            FAIL,
+            measured,
+            f"{expected}; it moved one way only: friction above {tp:.3g} N·m one way, or a bad encoder",
+        )
+    right = dp > 0, dm < 0
+    if all(right):
+        if faults:
+            return Result("direction", FAIL, measured, f"{expected}; the step faulted: {', '.join(faults)}")
+        return Result("direction", PASS, measured, expected)
+    if any(right):
+        return Result("direction", FAIL, measured, f"{expected}; inconsistent signs: a glitching encoder?")
+    if sign == "reversed":
+        why = (
+            "amplifier sign is swapped (the held knob's transducer sees the motor push the other way "
+            f"too): {device.amplifier_fix}"
+        )
+    elif sign == "normal":
+        why = (
+            "encoder direction is swapped (the held knob's transducer sees the motor push the right way): "
+            f"{device.encoder_fix}"
+        )
+    else:
+        why = (
+            f"amplifier sign or encoder direction is swapped: {device.amplifier_fix}, or "
+            f"{device.encoder_fix} (without a working transducer the check cannot tell which: flip one, "
+            "check again)"
+        )
+    return Result("direction", FAIL, measured, f"{expected}; positive feedback if rendered: {why}")
+
+
+def transducer(take: Take | None, found: Held | None, rest: Take, direction_ok: bool) -> Result:
+    """The transducer row: offset, sign and gain against the commanded torque (held knob)."""
+    if take is None or found is None:
+        return Result(
+            "transducer", SKIP, "—", "skipped: no transducer (--no-transducer), or the knob not held"
+        )
+    tp = rest.play.window("plus").torque
+    measured = f"offset {found.offset:+.4f} N·m, noise σ {found.noise:.4f} N·m, gain {found.gain:+.3f}"
+    expected = (
+        f"held knob: τ_meas ≈ −τ_cmd, gain −1 ± {GAIN_TOL:g} (friction); "
+        f"|offset| ≤ {OFFSET_FRACTION * tp:.3g} N·m"
+    )
+    if found.sign == "none":
+        reading = (
+            "reads a constant"
+            if found.noise == 0.0
+            else f"reads only noise (σ {found.noise:.3g} N·m) or a constant, no response to the torque"
+        )
+        return Result("transducer", FAIL, measured, f"{expected}; transducer disconnected: it {reading}")
+    if found.sign == "reversed":
+        why = (
+            "sign reversed: explained by the swapped amplifier (see direction)"
+            if not direction_ok
+            else "transducer sign reversed: swap its signal leads"
+        )
+        return Result("transducer", FAIL, measured, f"{expected}; {why}")
+    problems = []
+    if abs(found.gain + 1.0) > GAIN_TOL:
+        problems.append(f"gain {-found.gain:.2f}× the command: check device.settings.transducer_gain or K_t")
+    if not abs(found.offset) <= OFFSET_FRACTION * tp:
+        problems.append("offset too large: re-zero the transducer's amplifier")
+    if problems:
+        return Result("transducer", FAIL, measured, f"{expected}; {'; '.join(problems)}")
+    return Result("transducer", PASS, measured, expected)
+
+
+def counts_per_rev(take: Take, device: Device) -> Result:
+    """The counts-per-revolution row (module docstring)."""
+    play = take.play
+    rest, after = play.window("rest"), play.window("after-plus")
+    dc = take.mean("count", after) - take.mean("count", rest)
+    dth = take.mean("position", after) - take.mean("position", rest)
+    if not (abs(dc) >= 20 and math.isfinite(dth) and dth != 0.0):
+        return Result(
+            "counts/rev", SKIP, f"Δcount {dc:+.0f}", "not measurable: the knob did not move (see direction)"
+        )
+    c_loop = 2.0 * math.pi * dc / dth
+    w = play.window("plus")
+    sel = (take.tt >= w.t0 + 0.004) & (take.tt <= w.t1)
+    s = take.tt[sel] - w.t0
+    coef = np.polyfit(s, take.channels["count"][sel], 2) if s.size >= 5 else np.array([0.0, 0.0, 0.0])
+    alpha = 2.0 * math.pi * 2.0 * float(coef[0]) / c_loop  # rad/s²
+    j_app = abs(w.torque / alpha) if alpha != 0.0 else math.inf
+    lo, hi = INERTIA_RANGE
+    measured = f"{c_loop:.6g} counts/rev used by the loop; apparent inertia {j_app:.3g} kg·m²"
+    src = (
+        f"the set's {device.counts_per_rev:.6g}"
+        if device.counts_per_rev
+        else "the board's INFO figure (not visible over the wire: no set figure to compare)"
+    )
+    expected = f"{src} within {CPR_TOL:.0%}; J_app = τ_p/|α| in [{lo:g}, {hi:g}] kg·m²"
+    problems = []
+    if device.counts_per_rev and abs(c_loop / device.counts_per_rev - 1.0) > CPR_TOL:
+        problems.append("the loop's counts/rev differ from the set's")
+    if not lo <= j_app <= hi:
+        problems.append("implausible: counts/rev (or the torque per volt) is off by the same factor")
+    if problems:
+        return Result("counts/rev", FAIL, measured, f"{expected}; {'; '.join(problems)}")
+    return Result("counts/rev", PASS, measured, expected)
+
+
+def timing(lateness: np.ndarray, faults: list[str], period: float) -> Result:
+    """The loop-timing row: misses (lateness > T/2) and the lateness p99 over the check's samples."""
+    late = lateness[np.isfinite(lateness)]
+    if late.size == 0:
+        return Result("loop timing", SKIP, "no samples", "")
+    misses = int(np.count_nonzero(late > 0.5 * period))
+    p99 = float(np.percentile(late, 99))
+    measured = (
+        f"{misses} misses in {late.size} ticks ({late.size * period:.1f} s), lateness p99 {p99 * 1e3:.3f} ms"
+    )
+    expected = f"misses ≤ {MAX_MISS_FRACTION:.0%} of ticks (a miss: lateness > T/2 = {period * 5e2:.3g} ms)"
+    if "overrun" in faults:
+        return Result("loop timing", FAIL, measured, f"{expected}; an overrun storm faulted the loop")
+    if misses > MAX_MISS_FRACTION * late.size:
+        return Result("loop timing", FAIL, measured, f"{expected}; too many misses for this machine's load")
+    return Result("loop timing", PASS, measured, expected)
+
+
+def watchdog_event(detail: str) -> float | None:
+    """The device-clock time to zero torque, ms, from an event's text ("device watchdog: outputs
+    zeroed X ms after the last command (device clock)"); None if the text says none."""
+    key = "outputs zeroed "
+    i = detail.find(key)
+    if "device watchdog" not in detail or i < 0:
+        return None
+    try:
+        return float(detail[i + len(key) :].split(" ", 1)[0])
+    except ValueError:
+        return None

@@ -1,0 +1,381 @@
+"""``hbox check`` against a running target, over Zenoh only (no target code in the host).
+
+Order: the target must be idle (not running, not faulted); its active set is fetched.
+Each excitation step (:mod:`~hapticbox.host.check.plan`) is a deploy of the active set with
+the step's table, START (with heartbeats), the table played on the target (telemetry
+recorded until its table time has passed the last row), STOP, and a wait for IDLE. The
+active set is deployed back at the end, whatever happened; on Ctrl-C a STOP (zero torque)
+goes first. Then the interactive line steps (e-stop, amplifier fault) watch the telemetry
+for the line's fault code while the operator presses, and RESET afterwards. The device
+watchdog and the loop timing are read from what was recorded. Every wait is bounded and
+waits on telemetry, never on a fixed sleep.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from hapticbox.common.errors import CommandRefusedError, RequestTimeoutError
+from hapticbox.common.messages import CommandKind, Event, Status, TelemetryBatch
+from hapticbox.common.params import ParameterSet
+from hapticbox.common.telemetry import Fault, SafetyState
+from hapticbox.host.check import analysis, plan
+from hapticbox.host.check.analysis import FAIL, PASS, SKIP, Device, Result, Take
+from hapticbox.host.client import HostClient
+
+Progress = Callable[[str], object]
+#: channels the analysis reads
+CHANNELS = ("seq", "t", "count", "position", "velocity", "tau_out", "tau_meas_raw", "safety_state", "fault")
+_KEEP = (*CHANNELS, "lateness", "revision")
+
+
+class Prompter:
+    """The operator's side of an interactive step: a message, and Enter within a timeout."""
+
+    def say(self, text: str) -> None:
+        print(text, file=sys.stderr, flush=True)
+
+    def enter(self, timeout: float, done: threading.Event) -> bool:
+        """True if the operator pressed Enter within ``timeout`` s (returns early once ``done``)."""
+        deadline = time.monotonic() + timeout
+        while (left := deadline - time.monotonic()) > 0 and not done.is_set():
+            try:
+                ready, _, _ = select.select([sys.stdin], [], [], min(left, 0.1))
+            except (OSError, ValueError):  # no terminal: nothing to read
+                done.wait(min(left, 0.1))
+                continue
+            if ready:
+                sys.stdin.readline()
+                return True
+        return False
+
+
+class _Telemetry:
+    """Every telemetry sample of the check, kept per channel; waits on a condition."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._cols: dict[str, list[np.ndarray]] = {k: [] for k in _KEEP}
+        self.n = 0
+        self.last: dict[str, float] = {}
+        self.events: list[Event] = []
+        self.status: Status | None = None
+
+    def on_batch(self, b: TelemetryBatch) -> None:
+        if not b.n:
+            return
+        with self._cond:
+            for k in _KEEP:
+                self._cols[k].append(np.array(b.channels[k], dtype=float))
+            self.n += b.n
+            self.last = {k: float(b.channels[k][-1]) for k in _KEEP}
+            self._cond.notify_all()
+
+    def on_event(self, e: Event) -> None:
+        with self._cond:
+            self.events.append(e)
+            self._cond.notify_all()
+
+    def on_status(self, s: Status) -> None:
+        with self._cond:
+            self.status = s
+            self._cond.notify_all()
+
+    def wait(self, pred: Callable[[], bool], timeout: float, what: str) -> None:
+        with self._cond:
+            if not self._cond.wait_for(pred, timeout):
+                raise RequestTimeoutError(f"hbox check: {what}: not within {timeout:g} s")
+
+    def columns(self) -> dict[str, np.ndarray]:
+        with self._cond:
+            return {k: np.concatenate(v) if v else np.empty(0) for k, v in self._cols.items()}
+
+    def since(self, seq: float, pred: Callable[[dict[str, float]], bool]) -> bool:
+        """Whether the latest sample is newer than ``seq`` and satisfies ``pred`` (under the lock)."""
+        return bool(self.last) and self.last["seq"] > seq and pred(self.last)
+
+
+@dataclass
+class Report:
+    """What one check found."""
+
+    target: str
+    device: str
+    results: list[Result] = field(default_factory=list)
+
+    @property
+    def failed(self) -> bool:
+        return any(r.result == FAIL for r in self.results)
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "target": self.target,
+            "device": self.device,
+            "passed": not self.failed,
+            "steps": [r.to_dict() for r in self.results],
+        }
+
+
+def _device(active: ParameterSet) -> Device:
+    name = active.device.name
+    if name == "sim":
+        plant = active.sim.plant
+        return Device(name, plant.encoder_counts * plant.gear_ratio)
+    cpr = active.device.settings.get("counts_per_rev", 0.0)
+    return Device(name, float(cpr) if isinstance(cpr, int | float) and cpr else None)
+
+
+class Check:
+    """One ``hbox check`` of ``target`` through ``client`` (see the module docstring).
+
+    ``interactive``: ask the operator to press the e-stop and fault lines (else skipped);
+    ``transducer``: the device has one (the held-knob step runs); ``press_timeout``: s.
+    """
+
+    def __init__(
+        self,
+        client: HostClient,
+        target: str,
+        *,
+        interactive: bool = True,
+        transducer: bool = True,
+        press_timeout: float = 20.0,
+        progress: Progress | None = None,
+        prompter: Prompter | None = None,
+    ) -> None:
+        self.client = client
+        self.target = target
+        self.interactive = interactive
+        self.with_transducer = transducer
+        self.press_timeout = press_timeout
+        self.say = progress or (lambda _m: None)
+        self.prompter = prompter or Prompter()
+        self.tel = _Telemetry()
+        self.active: ParameterSet | None = None
+        self.active_toml = ""
+        self._running = False
+
+    # --- the whole check ------------------------------------------------------------------
+    def run(self) -> Report:
+        c, tid = self.client, self.target
+        msg = c.get_params(tid)
+        self.active_toml = msg.toml
+        active = self.active = ParameterSet.from_toml(msg.toml)
+        device = _device(active)
+        period = 1.0 / active.loop.rate
+        subs = [
+            c.subscribe_telemetry(tid, self.tel.on_batch),
+            c.subscribe_events(tid, self.tel.on_event),
+            c.subscribe_status(tid, self.tel.on_status),
+        ]
+        try:
+            self.tel.wait(
+                lambda: self.tel.n > 0 and self.tel.status is not None, 10.0, "telemetry and status"
+            )
+            self._idle_or_refuse()
+            takes: dict[str, Take] = {}
+            try:
+                plays = [plan.direction(active)]
+                if self.with_transducer:
+                    plays.append(plan.transducer(active))
+                for p in plays:
+                    takes[p.step] = self._play(p, active, period, device)
+            except BaseException:
+                self._stop_now()
+                raise
+            finally:
+                self._restore()
+            report = Report(tid, device.backend)
+            rest = takes["direction"]
+            found = analysis.held(takes.get("transducer"), rest)
+            d = analysis.direction(rest, found, device)
+            report.results.append(d)
+            report.results.append(analysis.counts_per_rev(rest, device))
+            report.results.append(analysis.transducer(takes.get("transducer"), found, rest, d.result == PASS))
+            report.results.append(
+                self._line("e-stop line", Fault.ESTOP_LINE, "press the e-stop", "release it")
+            )
+            report.results.append(
+                self._line(
+                    "amp-fault line",
+                    Fault.DEVICE,
+                    "assert the amplifier's fault line (e.g. its inhibit input)",
+                    "release it",
+                )
+            )
+            report.results.append(self._watchdog(active, device))
+            cols = self.tel.columns()
+            faults = sorted({f for t in takes.values() for f in t.faults()})
+            report.results.append(analysis.timing(cols["lateness"], faults, period))
+            return report
+        finally:
+            for s in subs:
+                s.close()
+
+    # --- the steps ----------------------------------------------------------------------------
+    def _idle_or_refuse(self) -> None:
+        state = int(self.tel.last["safety_state"])
+        if state != SafetyState.IDLE:
+            name = SafetyState(state).name.lower()
+            hint = "hbox stop" if state in (SafetyState.RUNNING, SafetyState.STOPPING) else "hbox reset"
+            raise CommandRefusedError(
+                f"hbox check: target {self.target!r} is {name}: the check starts from idle ({hint} first)"
+            )
+
+    def _play(self, p: plan.Play, active: ParameterSet, period: float, device: Device) -> Take:
+        c, tid, tel = self.client, self.target, self.tel
+        hand = "keep your hand off the knob" if p.hand == "off" else "hold the knob firmly"
+        if p.hand == "on" and device.backend != "sim":
+            if not self.interactive:
+                raise CommandRefusedError(
+                    "hbox check: the transducer step needs a hand on the knob: run interactively, "
+                    "or give --no-transducer"
+                )
+            self.prompter.say(f"check: {p.step}: {hand}, then press Enter (within {self.press_timeout:g} s)")
+            if not self.prompter.enter(self.press_timeout, threading.Event()):
+                raise CommandRefusedError("hbox check: nobody confirmed holding the knob")
+        self.say(
+            f"check: {p.step}: {p.duration:.2f} s, pulses ≤ {p.longest_pulse():.2f} s of "
+            f"±{plan.pulse_torque(active):.3g} N·m ({hand})"
+        )
+        reply = c.deploy(tid, plan.step_set(active, p).to_toml())
+        rev = float(reply.revision or 0)
+        tel.wait(lambda: tel.last.get("revision") == rev, 10.0, f"revision {rev:g} in force")
+        mark = tel.last["seq"]
+        self._running = True
+        c.command(tid, CommandKind.START)
+        c.start_heartbeat(tid)
+        n_rows = math.ceil((p.duration + 0.05) / period)
+        first: list[float] = []
+
+        def done() -> bool:
+            if not first:
+                cols = tel.columns()
+                run = np.flatnonzero((cols["seq"] > mark) & (cols["safety_state"] == SafetyState.RUNNING))
+                if run.size:
+                    first.append(float(cols["seq"][run[0]]))
+                elif tel.since(mark, lambda s: s["safety_state"] in (SafetyState.FAULT, SafetyState.ESTOP)):
+                    first.append(math.nan)
+                    return True
+                else:
+                    return False
+            return not math.isfinite(first[0]) or tel.last["seq"] >= first[0] + n_rows
+
+        tel.wait(done, p.duration + 15.0, f"the {p.step} table played")
+        self._stop_now()
+        stop_mark = tel.last["seq"]
+        tel.wait(
+            lambda: tel.since(
+                stop_mark,
+                lambda s: (
+                    s["safety_state"] != SafetyState.STOPPING and s["safety_state"] != SafetyState.RUNNING
+                ),
+            ),
+            10.0,
+            "the target stopped",
+        )
+        if tel.last["safety_state"] == SafetyState.FAULT:
+            c.command(tid, CommandKind.RESET, check=False)
+        cols = tel.columns()
+        seq0 = first[0] if math.isfinite(first[0]) else mark + 1
+        sel = (cols["seq"] >= seq0) & (cols["seq"] < seq0 + n_rows) & (cols["revision"] == rev)
+        chans = {k: cols[k][sel] for k in CHANNELS}
+        return Take(p, chans, (chans["seq"] - seq0) * period, period)
+
+    def _stop_now(self) -> None:
+        """STOP (the torque ramps to zero) and no more heartbeats; never raises."""
+        if not self._running:
+            return
+        self._running = False
+        self.client.stop_heartbeat()
+        try:
+            self.client.command(self.target, CommandKind.STOP, check=False)
+        except Exception as e:  # the target's watchdog stops it anyway once the beats stop
+            self.say(f"check: STOP not confirmed ({e}); the heartbeat watchdog stops the target")
+
+    def _restore(self) -> None:
+        """Deploy the set that was active before the check."""
+        if not self.active_toml:
+            return
+        try:
+            self.client.deploy(self.target, self.active_toml)
+            self.say("check: the previous parameter set is deployed again")
+        except Exception as e:
+            self.say(f"check: could not deploy the previous set back ({e}): `hbox deploy` it by hand")
+
+    def _line(self, name: str, code: Fault, press: str, release: str) -> Result:
+        expected = f"the loop sees it (fault code {code.name.lower()}) and a reset clears it"
+        if not self.interactive:
+            return Result(name, SKIP, "—", f"skipped (--no-interactive): {expected}")
+        c, tid, tel = self.client, self.target, self.tel
+        mark = tel.last["seq"]
+        seen = threading.Event()
+
+        def hit(s: dict[str, float]) -> bool:
+            return s["fault"] == code and s["safety_state"] in (SafetyState.FAULT, SafetyState.ESTOP)
+
+        def watch() -> None:
+            try:
+                tel.wait(lambda: tel.since(mark, hit), self.press_timeout, name)
+                seen.set()
+            except RequestTimeoutError:
+                pass
+
+        watcher = threading.Thread(target=watch, daemon=True)
+        watcher.start()
+        self.prompter.say(f"check: {name}: {press} within {self.press_timeout:g} s (Enter: skip this step)")
+        skipped = self.prompter.enter(self.press_timeout, seen)
+        watcher.join(self.press_timeout + 1.0)
+        if not seen.is_set():
+            if skipped:
+                return Result(name, SKIP, "—", f"skipped by the operator: {expected}")
+            return Result(
+                name, FAIL, "not seen", f"{expected}; nothing reached the loop in {self.press_timeout:g} s"
+            )
+        t_seen = tel.last["t"]
+        self.prompter.say(f"check: {name}: seen by the loop; {release}: the check resets the target")
+        deadline = time.monotonic() + self.press_timeout
+        while time.monotonic() < deadline:
+            c.command(tid, CommandKind.RESET, check=False)
+            reset_mark = tel.last["seq"]
+            try:
+                tel.wait(
+                    lambda m=reset_mark: tel.since(m, lambda s: s["safety_state"] == SafetyState.IDLE),
+                    1.0,
+                    "idle",
+                )
+                return Result(name, PASS, f"seen at t = {t_seen:.3f} s (device clock), reset", expected)
+            except RequestTimeoutError:
+                continue
+        return Result(
+            name, FAIL, f"seen at t = {t_seen:.3f} s", f"{expected}; still latched after {release!r}"
+        )
+
+    def _watchdog(self, active: ParameterSet, device: Device) -> Result:
+        name = "device watchdog"
+        if device.backend == "sim":
+            return Result(name, SKIP, "—", "no device-side watchdog (simulator)")
+        for e in self.tel.events:
+            ms = analysis.watchdog_event(e.detail)
+            if ms is not None:
+                return Result(
+                    name, PASS, f"outputs zeroed {ms:g} ms after the last command (device clock)", ""
+                )
+        wd = active.device.settings.get("watchdog_ms", 0.0)
+        configured = (
+            f"{wd:g} ms" if isinstance(wd, int | float) and wd else "3 periods (the firmware's default)"
+        )
+        return Result(
+            name,
+            SKIP,
+            f"configured: {configured}",
+            "not measurable over the wire yet: the target has no request to stop commanding, and the "
+            "serial backend's device events (the device-clock time to zero) are not published",
+        )
