@@ -270,14 +270,15 @@ def file_case(path: str | Path) -> Case:
 
 
 def select(names: Sequence[str] | None) -> list[str]:
-    """The estimators to run: all registered ones, or ``names`` checked against the registry."""
+    """The estimators to run: all registered ones, or ``names`` checked against the registry, with
+    :data:`REFERENCE` added when they leave it out (every ×KF-CA ratio and target is against it)."""
     known = registry.names()
     if not names:
         return known
     bad = [n for n in names if n not in known]
     if bad:
         raise BenchError(f"--estimators: {', '.join(bad)} not known: choose from {', '.join(known)}")
-    return list(dict.fromkeys(names))
+    return list(dict.fromkeys([*names, REFERENCE]))
 
 
 def region_metrics(
@@ -600,8 +601,12 @@ def markdown(bench: Bench, figures: Iterable[str] = ()) -> str:
             L += [f"**No metrics**: {rows[0].status if rows else 'no results'}.", ""]
             continue
         ref = bench.get(c, REFERENCE, "edges")
+        counted = next(r for r in rows if r.metrics)  # the regions are the trace's, not an estimator's
+        if ref is None or not ref.metrics:
+            why = ref.status if ref is not None and ref.status else "it was not run"
+            L += [f"No ×KF-CA ratios in this case: the reference {REFERENCE} has no metrics ({why}).", ""]
         for reg in ("low", "high"):
-            n = int(ref.metrics.get(f"{reg}.ticks", 0)) if ref and ref.metrics else 0
+            n = int(counted.metrics.get(f"{reg}.ticks", 0))
             L += [
                 f"### {reg} velocity ({n} ticks)",
                 "",
@@ -624,7 +629,7 @@ def markdown(bench: Bench, figures: Iterable[str] = ()) -> str:
                     f"{100 * r.metrics[f'{reg}.false_zero']:.1f} % |"
                 )
             L.append("")
-        n = int(ref.metrics.get("standstill.ticks", 0)) if ref and ref.metrics else 0
+        n = int(counted.metrics.get("standstill.ticks", 0))
         L += [
             f"### standstill ({n} ticks)",
             "",
