@@ -30,7 +30,7 @@ from hapticbox.common import constants as C
 from hapticbox.common.errors import ParameterError
 from hapticbox.target.estimation import registry
 from hapticbox.target.estimation.base import EncoderSpec, SettingValue
-from hapticbox.target.estimation.kalman import KinematicKalman
+from hapticbox.target.estimation.kalman import KinematicKalman, ThesisMeasurement
 from hapticbox.target.estimation.kalman_fast import PlainCore
 from hapticbox.target.estimation.transducer import TransducerFilter
 
@@ -71,7 +71,7 @@ class BatchKalman(BatchEstimator):
         self.core = PlainCore(model)
         self.dim = model.dim
         self.gives_acceleration = model.dim == 3
-        self._thesis = model.measure == "thesis"
+        self._meas = ThesisMeasurement(spec, model.accel_lag) if model.measure == "thesis" else None
         self._r = float(model.R[0, 0])
         self._step = spec.step
         self._n_lag = model.accel_lag
@@ -84,23 +84,8 @@ class BatchKalman(BatchEstimator):
     def update(self, count: Array, t: float) -> None:
         core: Any = self.core  # PlainCore with arrays in place of floats (module doc)
         x: list[Any] = core.x  # arrays in place of floats: the same recursions element-wise
-        if self._thesis:
-            c = count.astype(float)
-            n = self._n_lag
-            size = 2 * n + 1
-            if self._hist is None:  # history before the first sample: the first count at rest
-                self._hist = np.repeat(c[None, :], size, axis=0)
-                self._head = size - 1
-            else:
-                self._head = (self._head + 1) % size
-                self._hist[self._head] = c
-            hist = self._hist
-            hd = self._head
-            z = [
-                c * self._step,
-                (c - hist[(hd - 1) % size]) * self._kv,
-                (c - 2.0 * hist[(hd - n) % size] + hist[(hd - 2 * n) % size]) * self._ka,
-            ]
+        if self._meas is not None:
+            z = self._meas.update(count)  # the sequential filters' own builder, on arrays
             if not self._started:
                 core.start([z[0], np.zeros(self.n), np.zeros(self.n)])
                 self._started = True

@@ -159,7 +159,7 @@ class ThesisMeasurement:
         self._ring.clear()
 
     def update(self, count: int) -> list[float]:
-        c = float(count)
+        c = count * 1.0  # a float from an int count; an array of counts stays an array (the batch)
         ring = self._ring
         if ring.filled == 0:
             ring.fill(c)
