@@ -235,12 +235,13 @@ def direction(take: Take, found: Held | None, device: Device) -> Result:
     return Result("direction", FAIL, measured, f"{expected}; positive feedback if rendered: {why}")
 
 
-def transducer(take: Take | None, found: Held | None, rest: Take, direction_ok: bool) -> Result:
-    """The transducer row: offset, sign and gain against the commanded torque (held knob)."""
+def transducer(
+    take: Take | None, found: Held | None, rest: Take, direction_ok: bool, skipped: str = ""
+) -> Result:
+    """The transducer row: offset, sign and gain against the commanded torque (held knob);
+    ``skipped`` says why there is no held take."""
     if take is None or found is None:
-        return Result(
-            "transducer", SKIP, "—", "skipped: no transducer (--no-transducer), or the knob not held"
-        )
+        return Result("transducer", SKIP, "—", skipped or "skipped: the knob was not held")
     tp = rest.play.window("plus").torque
     measured = f"offset {found.offset:+.4f} N·m, noise σ {found.noise:.4f} N·m, gain {found.gain:+.3f}"
     expected = (

@@ -136,7 +136,8 @@ class Check:
     """One ``hbox check`` of ``target`` through ``client`` (see the module docstring).
 
     ``interactive``: ask the operator to press the e-stop and fault lines (else skipped);
-    ``transducer``: the device has one (the held-knob step runs); ``press_timeout``: s.
+    ``transducer``: the device has one (the held-knob step runs); ``press_timeout``: s;
+    ``timing_seconds``: the loop-timing row covers at least this many seconds of ticks.
     """
 
     def __init__(
@@ -147,6 +148,7 @@ class Check:
         interactive: bool = True,
         transducer: bool = True,
         press_timeout: float = 20.0,
+        timing_seconds: float = 3.0,
         progress: Progress | None = None,
         prompter: Prompter | None = None,
     ) -> None:
@@ -155,6 +157,7 @@ class Check:
         self.interactive = interactive
         self.with_transducer = transducer
         self.press_timeout = press_timeout
+        self.timing_seconds = timing_seconds
         self.say = progress or (lambda _m: None)
         self.prompter = prompter or Prompter()
         self.tel = _Telemetry()
@@ -183,7 +186,7 @@ class Check:
             takes: dict[str, Take] = {}
             try:
                 plays = [plan.direction(active)]
-                if self.with_transducer:
+                if self.with_transducer and (device.backend == "sim" or self.interactive):
                     plays.append(plan.transducer(active))
                 for p in plays:
                     takes[p.step] = self._play(p, active, period, device)
@@ -198,7 +201,15 @@ class Check:
             d = analysis.direction(rest, found, device)
             report.results.append(d)
             report.results.append(analysis.counts_per_rev(rest, device))
-            report.results.append(analysis.transducer(takes.get("transducer"), found, rest, d.result == PASS))
+            if not self.with_transducer:
+                why = "skipped (--no-transducer): the device has none"
+            elif "transducer" not in takes:
+                why = "skipped (--no-interactive): the step needs a hand holding the knob"
+            else:
+                why = ""
+            report.results.append(
+                analysis.transducer(takes.get("transducer"), found, rest, d.result == PASS, why)
+            )
             report.results.append(
                 self._line("e-stop line", Fault.ESTOP_LINE, "press the e-stop", "release it")
             )
@@ -211,6 +222,11 @@ class Check:
                 )
             )
             report.results.append(self._watchdog(active, device))
+            n_timing = math.ceil(self.timing_seconds / period)
+            self.say(f"check: loop timing over at least {self.timing_seconds:g} s of ticks")
+            self.tel.wait(
+                lambda: self.tel.n >= n_timing, self.timing_seconds + 10.0, "telemetry for the timing"
+            )
             cols = self.tel.columns()
             faults = sorted({f for t in takes.values() for f in t.faults()})
             report.results.append(analysis.timing(cols["lateness"], faults, period))
@@ -221,23 +237,20 @@ class Check:
 
     # --- the steps ----------------------------------------------------------------------------
     def _idle_or_refuse(self) -> None:
-        state = int(self.tel.last["safety_state"])
-        if state != SafetyState.IDLE:
-            name = SafetyState(state).name.lower()
-            hint = "hbox stop" if state in (SafetyState.RUNNING, SafetyState.STOPPING) else "hbox reset"
-            raise CommandRefusedError(
-                f"hbox check: target {self.target!r} is {name}: the check starts from idle ({hint} first)"
-            )
+        status = self.tel.status
+        if status is None or status.state == "idle":
+            return
+        hint = "hbox stop" if status.state in ("running", "stopping") else "hbox reset"
+        why = f" ({'; '.join(status.faults)})" if status.faults else ""
+        raise CommandRefusedError(
+            f"hbox check: target {self.target!r} is {status.state}{why}: the check starts from idle "
+            f"({hint} first)"
+        )
 
     def _play(self, p: plan.Play, active: ParameterSet, period: float, device: Device) -> Take:
         c, tid, tel = self.client, self.target, self.tel
         hand = "keep your hand off the knob" if p.hand == "off" else "hold the knob firmly"
         if p.hand == "on" and device.backend != "sim":
-            if not self.interactive:
-                raise CommandRefusedError(
-                    "hbox check: the transducer step needs a hand on the knob: run interactively, "
-                    "or give --no-transducer"
-                )
             self.prompter.say(f"check: {p.step}: {hand}, then press Enter (within {self.press_timeout:g} s)")
             if not self.prompter.enter(self.press_timeout, threading.Event()):
                 raise CommandRefusedError("hbox check: nobody confirmed holding the knob")

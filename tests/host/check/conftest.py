@@ -1,0 +1,24 @@
+"""A simulated target (host/rig.py's Rig: real Zenoh on loopback, the loop in its own process)
+checked by ``hbox check``'s :class:`~hapticbox.host.check.session.Check`, non-interactive."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from hapticbox.common.params import ParameterSet
+from hapticbox.host.check.session import Check, Report
+from hapticbox.host.rig import Rig
+
+
+def check_sim(data: dict[str, Any] | None = None, **kw: Any) -> tuple[Report, ParameterSet, ParameterSet]:
+    """Boot a Rig on the set ``data`` (plain), check it; the report, the boot set and the set
+    in force after the check."""
+    pset = ParameterSet.from_dict(data or {})
+    with Rig(pset) as rig:
+        report = Check(rig.client, rig.device_id, interactive=False, **kw).run()
+        after = rig.params()
+    return report, pset, after
+
+
+def rows(report: Report) -> dict[str, tuple[str, str, str]]:
+    return {r.step: (r.result, r.measured, r.expected) for r in report.results}
