@@ -32,9 +32,10 @@ the target's :class:`~hapticbox.target.net.node.TargetNode` listens on
   per channel, its unit, sequence gaps counted.
 * :meth:`Rig.run` is :meth:`record` with a **script**: a list of ``(t, fields)`` steps,
   each applied by :meth:`set` once the recording's device time from its first sample
-  reaches ``t`` s (in increasing t). It starts the target first if it is idle (and
-  stops it at the end if it started it). What each step asked for, and the revision it
-  became, is in :attr:`Recorded.changes`; the ``revision`` channel says from which tick.
+  reaches ``t`` s (in increasing t). It starts the target if it is idle, once the
+  recording has begun (so it holds the START), and stops it at the end if it started
+  it. What each step asked for, and the revision it became, is in
+  :attr:`Recorded.changes`; the ``revision`` channel says from which tick.
 * :meth:`Rig.start` / :meth:`Rig.stop`: START plus a heartbeat (the watchdog is fed), and
   STOP. On the simulator a START restarts the operator's script
   (:mod:`hapticbox.target.device.sim`).
@@ -263,17 +264,16 @@ class Rig:
         steps = check_script(script)
         if seconds is None:
             seconds = (steps[-1][0] if steps else 0.0) + 1.0
-        started = False
-        if not self._started or self.state() != "running":
-            self.start()
-            started = True
+        start = not self._started or self.state() != "running"
         try:
-            return self._record(seconds, steps, timeout)
+            return self._record(seconds, steps, timeout, start=start)
         finally:
-            if started:
+            if start and self._started:
                 self.stop()
 
-    def _record(self, seconds: float, steps: list[Step], timeout: float | None) -> Recorded:
+    def _record(
+        self, seconds: float, steps: list[Step], timeout: float | None, *, start: bool = False
+    ) -> Recorded:
         if isinstance(seconds, bool) or not isinstance(seconds, int | float) or not 0 < seconds <= 3600:
             raise ParameterError([("seconds", f"{seconds!r}: must be > 0 and ≤ 3600 s")])
         pset = self.params()
@@ -285,6 +285,8 @@ class Rig:
         sub = self.client.subscribe_telemetry(self.device_id, got)
         asked: list[SetChange] = []
         try:
+            if start:  # after subscribing: the recording holds the START and what follows it
+                self.start()
             for t, fields in steps:
                 if not got.wait_time(t, max(0.0, deadline - time.monotonic())):
                     raise RecordingError(f"rig.run: device time never reached the step at {t:g} s")
