@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import queue
 import sys
 import time
@@ -35,7 +36,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "samples are safe in it, exit code 2; the file stays readable up to them.",
     )
     add_network_options(p)
-    p.add_argument("--seconds", type=float, required=True, help="how long to record, s")
+    p.add_argument("--seconds", type=float, help="how long to record, s (default: until Ctrl-C)")
     p.add_argument("-o", "--output", required=True, metavar="RUN.h5")
     p.add_argument(
         "--format",
@@ -70,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
             pset, device_id=target, revision=params.revision, zenoh_config=_zenoh_text(args)
         )
         batches: queue.SimpleQueue[TelemetryBatch] = queue.SimpleQueue()
+        interrupted = False
         mcap = (args.format or ("mcap" if args.output.endswith(".mcap") else "hdf5")) == "mcap"
         rec = McapRecorder(args.output, info) if mcap else Recorder(args.output, NAMES, info)
         try:
@@ -82,16 +84,18 @@ def run(args: argparse.Namespace) -> int:
             if args.start:
                 c.command(target, CommandKind.START)
                 c.start_heartbeat(target)
-            print(f"recording {target} to {args.output} for {args.seconds:g} s", file=sys.stderr)
-            end = time.monotonic() + args.seconds
+            how_long = "until Ctrl-C" if args.seconds is None else f"for {args.seconds:g} s"
+            print(f"recording {target} to {args.output} {how_long}", file=sys.stderr)
+            end = math.inf if args.seconds is None else time.monotonic() + args.seconds
             try:
                 while (left := end - time.monotonic()) > 0:
+                    sub.raise_identity_error()  # a second source for this id: stop, say so
                     try:
                         rec.append_batch(batches.get(timeout=min(left, 0.1)))
                     except queue.Empty:
                         continue
             except KeyboardInterrupt:
-                pass
+                interrupted = True
             except RecordingError:
                 if rec.failure is None:
                     raise
@@ -122,4 +126,6 @@ def run(args: argparse.Namespace) -> int:
         f"{args.output}: {n} samples, {lost} lost in {gaps} gaps"
         + ("" if n else " (no telemetry arrived: is the target running?)")
     )
+    if interrupted:
+        return 130  # Ctrl-C, as every hbox command: the file is closed and complete up to here
     return 0 if n else 1

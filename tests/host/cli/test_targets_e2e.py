@@ -13,6 +13,7 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -44,7 +45,7 @@ def target() -> Iterator[str]:
             "e2e",
             "--listen",
             endpoint,
-            "--set",
+            "--params",
             str(REPO / "deploy" / "params" / "thesis-disk-impedance.toml"),
         ],
         stdout=subprocess.PIPE,
@@ -159,6 +160,43 @@ def test_record_while_started_then_estop_and_reset(
     code, out, _ = hbox(capsys, target, "scope", "--seconds", "0.5", "--channels", "t,safety_state")
     assert code == 0
     assert "safety_state=0" in out  # idle after the reset
+
+
+def test_record_without_seconds_records_until_ctrl_c(target: str, tmp_path: Path) -> None:
+    run = tmp_path / "run.h5"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hapticbox.host.cli.main", "record", "-o", str(run), "--connect", target],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stderr is not None
+        read_line_with(proc.stderr, "until Ctrl-C", 60.0)
+        # wait on the file itself: samples flushed (SWMR, at least every 100 ms) before Ctrl-C
+        deadline = time.monotonic() + 60.0
+        while not (run.exists() and _samples(run) > 200):
+            assert time.monotonic() < deadline, "no samples flushed within 60 s"
+            assert proc.poll() is None, proc.communicate()
+            time.sleep(0.05)  # polling a file another process writes
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate(timeout=10)
+    assert proc.returncode == 130, err
+    rec = load(run)
+    assert rec.complete  # closed properly after Ctrl-C
+    assert rec.n > 200
+    assert f"{run}: {rec.n} samples" in out
+
+
+def _samples(path: Path) -> int:
+    try:
+        return load(path).n
+    except Exception:  # being written: not readable yet
+        return 0
 
 
 def test_start_keeps_the_watchdog_fed(target: str, capsys: pytest.CaptureFixture[str]) -> None:
