@@ -99,9 +99,9 @@ class Recorded:
             raise KeyError(f"no channel {name!r}: one of {', '.join(self.channels)}") from None
 
     def __getattr__(self, name: str) -> FloatArray:
-        channels = self.__dict__.get("channels")
+        channels: dict[str, FloatArray] | None = self.__dict__.get("channels")
         if channels is not None and name in channels:
-            return channels[name]  # type: ignore[no-any-return]
+            return channels[name]
         raise AttributeError(f"{type(self).__name__} has no attribute or channel {name!r}")
 
     @property
@@ -113,7 +113,8 @@ class Recorded:
     def time(self) -> FloatArray:
         """t − t[0], s: device time from the first sample."""
         t = self.channels["t"]
-        return t - t[0]
+        out: FloatArray = t - t[0]
+        return out
 
     @property
     def gaps(self) -> IntArray:

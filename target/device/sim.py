@@ -41,17 +41,19 @@ from hapticbox.target.device.operator import Intent, OperatorScript
 from hapticbox.target.device.plant import PlantModel, SimCommand, SimState
 
 
-class RestartedScript:
+class RestartedScript(OperatorScript):
     """An operator script on its own clock and anchor: ``script(t)`` is the set's script at
     τ = t − t₀, its angle moved by ``offset`` (see the module docstring).
 
-    ``origin`` is t₀, s of device time; ``offset`` rad.
+    ``origin`` is t₀, s of device time; ``offset`` rad. It is an :class:`OperatorScript`
+    (the plant calls it as one), built around one rather than from a name.
     """
 
-    __slots__ = ("inner", "offset", "origin")
-
     def __init__(self, inner: OperatorScript, origin: float = 0.0, offset: float = 0.0) -> None:
+        # not OperatorScript.__init__: the script is ``inner``'s, already built
         self.inner = inner
+        self.name = inner.name
+        self.scale = inner.scale
         self.origin = origin
         self.offset = offset
 
@@ -60,13 +62,14 @@ class RestartedScript:
         return th + self.offset, om, grasped
 
 
-class HeldScript:
+class HeldScript(OperatorScript):
     """An operator script held at its first pose: ``script(t)`` is the set's script at τ = 0."""
 
-    __slots__ = ("inner",)
-
     def __init__(self, inner: OperatorScript) -> None:
+        # not OperatorScript.__init__: the script is ``inner``'s, already built
         self.inner = inner
+        self.name = inner.name
+        self.scale = inner.scale
 
     def __call__(self, t: float) -> Intent:
         return self.inner(0.0)

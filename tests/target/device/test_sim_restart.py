@@ -77,7 +77,7 @@ def test_activation_at_zero_and_no_activation_are_bit_identical() -> None:
         b.read()
     assert a.truth() == b.truth()
     assert b.script_origin == 0.0
-    assert isinstance(b.model.script, OperatorScript)  # the plain script, not a shifted one
+    assert type(b.model.script) is OperatorScript  # the plain script, not a restarted one
 
 
 def test_reactivation_restarts_it_again_and_a_deploy_keeps_the_clock() -> None:
