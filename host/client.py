@@ -59,7 +59,7 @@ import re
 import socket
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any, Final, TypeVar
 
 import zenoh
@@ -97,6 +97,7 @@ from hapticbox.common.messages import (
     TelemetryBatch,
 )
 from hapticbox.common.netconfig import _reason, endpoints_of, host_config
+from hapticbox.common.params import ParameterSet, Scalar
 
 __all__ = ["DEFAULT_TIMEOUT", "DISCOVERY_TIMEOUT", "HostClient", "Subscription"]
 
@@ -420,6 +421,21 @@ class HostClient:
                 reply.message or f"target {target_id!r} refused the parameter set", reply.errors, reply
             )
         return reply
+
+    def set_fields(
+        self, target_id: str, updates: Mapping[str, Scalar], *, force: bool = False
+    ) -> tuple[ParameterSet, Reply]:
+        """Live tuning (``hbox set``, Foxglove's parameters): fetch the active set, replace the
+        fields, revalidate the whole set as a file is validated, deploy it (the target validates
+        again). Returns the set deployed and the target's reply.
+
+        Raises:
+            ParameterError: a field is unknown or its value breaks its rule (``.errors``).
+            DeployRefusedError: the target refused the set, or another host holds its lease.
+        """
+        current = ParameterSet.from_toml(self.get_params(target_id).toml)
+        pset = current.with_values(dict(updates))  # same validation as a file
+        return pset, self.deploy(target_id, pset.to_toml(), force=force)
 
     def command(
         self,

@@ -90,16 +90,9 @@ def parameter_fields(pset: ParameterSet) -> dict[str, Scalar]:
 def set_fields(
     client: HostClient, target: str, updates: Mapping[str, Any], *, force: bool = False
 ) -> tuple[ParameterSet, Reply]:
-    """What ``hbox set KEY=VALUE ...`` does, for values already typed: fetch the active set,
-    replace the fields, revalidate the whole set, deploy it (the target validates again).
-
-    Raises:
-        ParameterError: a field is unknown or its value breaks its rule (``.errors``).
-        DeployRefusedError: the target refused the set, or another host holds its lease.
-    """
-    current = ParameterSet.from_toml(client.get_params(target).toml)
-    pset = current.with_values(updates)  # same validation as a file
-    return pset, client.deploy(target, pset.to_toml(), force=force)
+    """What ``hbox set KEY=VALUE ...`` does, for values already typed: :meth:`HostClient.set_fields`
+    (the one implementation both use)."""
+    return client.set_fields(target, updates, force=force)
 
 
 def _parameter(name: str, value: Scalar) -> Parameter:

@@ -224,9 +224,7 @@ def run_set(args: argparse.Namespace) -> int:
     updates = parse_assignments(args.assignments)
     with client(args) as c:
         target = target_of(c, args)
-        current = ParameterSet.from_toml(c.get_params(target).toml)
-        pset = current.with_values(updates)  # same validation as a file
-        reply = c.deploy(target, pset.to_toml(), force=args.force)
+        pset, reply = c.set_fields(target, updates, force=args.force)
     changed = ", ".join(f"{k}={pset.get(k)!r}" for k in updates)
     print(f"{target}: revision {reply.revision}: {changed}")
     return 0
