@@ -47,6 +47,7 @@ HOST_MAY_IMPORT_TARGET: Mapping[str, str] = {
     "host/rig.py": "the rig is a target and a host in one process (TargetDaemon, TargetNode)",
     "host/demo.py": "`hbox demo` applies --device to its set and reads the operator's script",
     "host/identify/driver.py": "identification on the simulator steps the plant (target.device.plant)",
+    "host/identify/session.py": "`hbox identify --sim` reports the simulator's own figures (PlantModel)",
 }
 
 
