@@ -184,6 +184,10 @@ def direction(take: Take, found: Held | None, device: Device) -> Result:
     faults = take.faults()
     if faults:
         measured += f"; faults: {', '.join(faults)}"
+    guard = take.play.velocity_guard
+    fast = float(np.nanmax(np.abs(take.channels["velocity"]), initial=0.0))
+    if fast > guard:
+        measured += f"; the velocity guard ({guard:g} rad/s) stopped the step at {fast:.3g} rad/s"
     expected = "a positive knob torque counts up (+, −)"
     moved = abs(dp) >= MIN_COUNTS, abs(dm) >= MIN_COUNTS
     sign = found.sign if found is not None else "unknown"
@@ -203,12 +207,13 @@ def direction(take: Take, found: Held | None, device: Device) -> Result:
             )
         return Result("direction", FAIL, measured, f"{expected}; {why}")
     if not all(moved):
-        return Result(
-            "direction",
-            FAIL,
-            measured,
-            f"{expected}; it moved one way only: friction above {tp:.3g} N·m one way, or a bad encoder",
+        why = (
+            "the knob ran faster than the guard: a lighter knob than the check assumes, or a "
+            "positive-feedback estimate"
+            if fast > guard
+            else f"it moved one way only: friction above {tp:.3g} N·m one way, or a bad encoder"
         )
+        return Result("direction", FAIL, measured, f"{expected}; {why}")
     right = dp > 0, dm < 0
     if all(right):
         if faults:
@@ -307,8 +312,11 @@ def counts_per_rev(take: Take, device: Device) -> Result:
     return Result("counts/rev", PASS, measured, expected)
 
 
-def timing(lateness: np.ndarray, faults: list[str], period: float) -> Result:
-    """The loop-timing row: misses (lateness > T/2) and the lateness p99 over the check's samples."""
+def timing(
+    lateness: np.ndarray, faults: list[str], period: float, max_fraction: float = MAX_MISS_FRACTION
+) -> Result:
+    """The loop-timing row: misses (lateness > T/2) and the lateness p99 over the check's samples;
+    more than ``max_fraction`` of the ticks missed fails."""
     late = lateness[np.isfinite(lateness)]
     if late.size == 0:
         return Result("loop timing", SKIP, "no samples", "")
@@ -317,10 +325,10 @@ def timing(lateness: np.ndarray, faults: list[str], period: float) -> Result:
     measured = (
         f"{misses} misses in {late.size} ticks ({late.size * period:.1f} s), lateness p99 {p99 * 1e3:.3f} ms"
     )
-    expected = f"misses ≤ {MAX_MISS_FRACTION:.0%} of ticks (a miss: lateness > T/2 = {period * 5e2:.3g} ms)"
+    expected = f"misses ≤ {max_fraction:.3g} of ticks (a miss: lateness > T/2 = {period * 5e2:.3g} ms)"
     if "overrun" in faults:
         return Result("loop timing", FAIL, measured, f"{expected}; an overrun storm faulted the loop")
-    if misses > MAX_MISS_FRACTION * late.size:
+    if misses > max_fraction * late.size:
         return Result("loop timing", FAIL, measured, f"{expected}; too many misses for this machine's load")
     return Result("loop timing", PASS, measured, expected)
 

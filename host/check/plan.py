@@ -7,14 +7,16 @@ and short:
 
 * pulse height τ_p = 0.1·``safety.torque_limit`` (≤ 10 % of the limit, issue 12);
 * no pulse (time at non-zero torque) lasts more than 0.5 s;
-* the mode's velocity guard ω_g = min(10 rad/s, ``safety.velocity_limit``/2): above it the
+* the mode's velocity guard ω_g = min(15 rad/s, ``safety.velocity_limit``/2): above it the
   output is zero until the next START, so a free knob cannot run away.
 
 **direction** (hand off the knob): 0.3 s at zero torque (the transducer's offset), then two
 doublets, +τ_p for T_p then −τ_p for T_p, and after a pause −τ_p then +τ_p
 (T_p = :data:`PULSE`). A doublet gives the knob no net impulse: the free knob (inertia J,
 Coulomb friction f) moves Δθ ≈ (τ_p − f)·T_p²/(2J) in the first half and is stopped by the
-second. The count's change over each first half gives the direction.
+second; on the Haptic Box (J = 8.3e-4 kg·m², f = 40 mN·m, τ_p = 0.25 N·m) that is 0.05 rad,
+115 counts, at a peak speed of 5 rad/s, a third of ω_g. The count's change over each first
+half gives the direction.
 
 **transducer** (hand on the knob: the simulated hand's ``hold`` script on the simulator):
 0.3 s at zero, a ramp to +τ_p over 0.1 s, 0.3 s at +τ_p, a ramp down, a pause, the same to
@@ -33,11 +35,11 @@ TORQUE_FRACTION = 0.1
 #: the longest time any pulse of a step keeps a non-zero torque, s
 MAX_PULSE = 0.5
 #: half a doublet of the direction step, s
-PULSE = 0.03
+PULSE = 0.02
 #: an edge of a table (zero to τ_p), s
 EDGE = 0.002
 #: the velocity guard, rad/s (at most half the set's velocity limit)
-GUARD = 10.0
+GUARD = 15.0
 
 
 @dataclass(frozen=True, slots=True)

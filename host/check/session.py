@@ -137,7 +137,8 @@ class Check:
 
     ``interactive``: ask the operator to press the e-stop and fault lines (else skipped);
     ``transducer``: the device has one (the held-knob step runs); ``press_timeout``: s;
-    ``timing_seconds``: the loop-timing row covers at least this many seconds of ticks.
+    ``timing_seconds``: the loop-timing row covers at least this many seconds of ticks, and
+    fails above ``max_miss_fraction`` of them missed.
     """
 
     def __init__(
@@ -149,6 +150,7 @@ class Check:
         transducer: bool = True,
         press_timeout: float = 20.0,
         timing_seconds: float = 3.0,
+        max_miss_fraction: float = analysis.MAX_MISS_FRACTION,
         progress: Progress | None = None,
         prompter: Prompter | None = None,
     ) -> None:
@@ -158,6 +160,7 @@ class Check:
         self.with_transducer = transducer
         self.press_timeout = press_timeout
         self.timing_seconds = timing_seconds
+        self.max_miss_fraction = max_miss_fraction
         self.say = progress or (lambda _m: None)
         self.prompter = prompter or Prompter()
         self.tel = _Telemetry()
@@ -229,7 +232,7 @@ class Check:
             )
             cols = self.tel.columns()
             faults = sorted({f for t in takes.values() for f in t.faults()})
-            report.results.append(analysis.timing(cols["lateness"], faults, period))
+            report.results.append(analysis.timing(cols["lateness"], faults, period, self.max_miss_fraction))
             return report
         finally:
             for s in subs:

@@ -44,6 +44,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         metavar="S",
         help="how long an interactive step waits for you, s (default 20)",
     )
+    p.add_argument(
+        "--max-misses",
+        type=float_in(0.0, 100.0, lo_open=False, unit="%"),
+        default=1.0,
+        metavar="PERCENT",
+        help="the loop-timing step fails above this share of ticks missed (lateness > T/2), %% (default 1)",
+    )
     p.set_defaults(func=run)
 
 
@@ -62,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
             interactive=not args.no_interactive,
             transducer=not args.no_transducer,
             press_timeout=args.press_timeout,
+            max_miss_fraction=args.max_misses / 100.0,
             progress=progress,
         )
         try:

@@ -1,5 +1,9 @@
 """A simulated target (host/rig.py's Rig: real Zenoh on loopback, the loop in its own process)
-checked by ``hbox check``'s :class:`~hapticbox.host.check.session.Check`, non-interactive."""
+checked by ``hbox check``'s :class:`~hapticbox.host.check.session.Check`, non-interactive.
+
+The loop-timing step is judged here at :data:`MAX_MISSES` (the command's default is 1 %):
+CI shares two loaded cores with other work, and these tests judge the check, not the machine
+(test_analysis.py holds the criterion itself to its threshold)."""
 
 from __future__ import annotations
 
@@ -9,12 +13,16 @@ from hapticbox.common.params import ParameterSet
 from hapticbox.host.check.session import Check, Report
 from hapticbox.host.rig import Rig
 
+#: the share of missed ticks the tests' loop-timing step allows
+MAX_MISSES = 0.1
+
 
 def check_sim(data: dict[str, Any] | None = None, **kw: Any) -> tuple[Report, ParameterSet, ParameterSet]:
     """Boot a Rig on the set ``data`` (plain), check it; the report, the boot set and the set
     in force after the check."""
     pset = ParameterSet.from_dict(data or {})
     with Rig(pset) as rig:
+        kw.setdefault("max_miss_fraction", MAX_MISSES)
         report = Check(rig.client, rig.device_id, interactive=False, **kw).run()
         after = rig.params()
     return report, pset, after

@@ -20,7 +20,7 @@ from hapticbox.common.params import ParameterSet
 from hapticbox.host.check.session import Check
 from hapticbox.host.rig import Rig
 
-from .conftest import check_sim, rows
+from .conftest import MAX_MISSES, check_sim, rows
 
 
 def test_the_default_simulator_passes_every_step_it_can_check() -> None:
@@ -92,7 +92,7 @@ def test_ctrl_c_stops_first_and_deploys_the_previous_set_back() -> None:
         sub = rig.client.subscribe_telemetry(rig.device_id, on_batch)
         rig.client.subscribe_events(rig.device_id, events.append)
         with pytest.raises(KeyboardInterrupt):
-            Check(rig.client, rig.device_id, interactive=False).run()
+            Check(rig.client, rig.device_id, interactive=False, max_miss_fraction=MAX_MISSES).run()
         sub.close()
         assert running.is_set()
         msg = rig.client.get_params(rig.device_id)
@@ -135,6 +135,8 @@ def test_the_command_prints_json_and_exits_1_on_a_failure() -> None:
                 rig.endpoint,
                 "--no-interactive",
                 "--json",
+                "--max-misses",
+                str(100 * MAX_MISSES),
             ],
             capture_output=True,
             text=True,
