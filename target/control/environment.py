@@ -27,6 +27,7 @@ from typing import Final
 from hapticbox.common.errors import ParameterError
 from hapticbox.common.params import EnvironmentParams
 from hapticbox.common.settings import Rule
+from hapticbox.target.control.laws import disk_reference
 
 
 @dataclass(frozen=True, slots=True)
@@ -52,8 +53,7 @@ class Environment:
                 return 0.0
             tau = self.sign * (self.k * p) + self.b * omega
             return tau if self.sign * tau > 0.0 else 0.0  # never sticky: no pull into the wall
-        inertial = self.I * alpha if self.I != 0.0 else 0.0  # NaN α is fine when I = 0
-        return inertial + self.b * omega + self.k * (theta - self.rest)
+        return disk_reference(self.I, self.b, self.k, self.rest, theta, omega, alpha)  # NaN α: fine if I = 0
 
 
 @dataclass(frozen=True)
