@@ -13,6 +13,7 @@ waits on telemetry, never on a fixed sleep.
 
 from __future__ import annotations
 
+import functools
 import math
 import select
 import sys
@@ -96,6 +97,10 @@ class _Telemetry:
     def columns(self) -> dict[str, np.ndarray]:
         with self._cond:
             return {k: np.concatenate(v) if v else np.empty(0) for k, v in self._cols.items()}
+
+    def idle_since(self, seq: float) -> bool:
+        """Whether the latest sample is newer than ``seq`` and IDLE."""
+        return self.since(seq, lambda s: s["safety_state"] == SafetyState.IDLE)
 
     def since(self, seq: float, pred: Callable[[dict[str, float]], bool]) -> bool:
         """Whether the latest sample is newer than ``seq`` and satisfies ``pred`` (under the lock)."""
@@ -362,11 +367,7 @@ class Check:
             c.command(tid, CommandKind.RESET, check=False)
             reset_mark = tel.last["seq"]
             try:
-                tel.wait(
-                    lambda m=reset_mark: tel.since(m, lambda s: s["safety_state"] == SafetyState.IDLE),
-                    1.0,
-                    "idle",
-                )
+                tel.wait(functools.partial(tel.idle_since, reset_mark), 1.0, "idle")
                 return Result(name, PASS, f"seen at t = {t_seen:.3f} s (device clock), reset", expected)
             except RequestTimeoutError:
                 continue

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from hapticbox.common.messages import Event, TelemetryBatch
 from hapticbox.common.params import ParameterSet
-from hapticbox.host.check.session import Check
+from hapticbox.host.check.session import Check, Prompter
 from hapticbox.host.rig import Rig
 
 from .conftest import MAX_MISSES, check_sim, rows
@@ -150,3 +150,45 @@ def test_the_command_prints_json_and_exits_1_on_a_failure() -> None:
     assert steps["direction"]["result"] == "FAIL"
     assert "flip sim.plant.encoder_sign" in steps["direction"]["expected"]
     assert "check: direction" in proc.stderr  # progress on stderr
+
+
+class _Hand(Prompter):
+    """The operator of the interactive steps, played by the simulator: asked to press a line, it
+    deploys the set in force with that line's fault scheduled 0.2 s ahead for 0.5 s (device
+    time), as a finger on the button would."""
+
+    def __init__(self, rig: Rig, press: bool = True, skip: bool = False) -> None:
+        self.rig, self.press, self.skip = rig, press, skip
+        self.said: list[str] = []
+        self.t = 0.0
+
+    def say(self, text: str) -> None:
+        self.said.append(text)
+        kind = "estop" if "press the e-stop" in text else "amp-fault" if "fault line" in text else ""
+        if kind and self.press:
+            now = self.rig.record(0.01).t[-1]
+            self.rig.set({"sim.faults": [{"kind": kind, "at": now + 0.2, "duration": 0.5}]})
+
+    def enter(self, timeout: float, done: threading.Event) -> bool:
+        if self.skip:
+            return True
+        done.wait(timeout)
+        return False
+
+
+@pytest.mark.parametrize(
+    ("press", "skip", "result"), [(True, False, "PASS"), (False, False, "FAIL"), (False, True, "SKIP")]
+)
+def test_the_interactive_lines_reach_the_loop(press: bool, skip: bool, result: str) -> None:
+    with Rig(ParameterSet.default()) as rig:
+        hand = _Hand(rig, press, skip)
+        check = Check(
+            rig.client, rig.device_id, prompter=hand, press_timeout=5.0, max_miss_fraction=MAX_MISSES
+        )
+        got = rows(check.run())
+        state = rig.state()
+    assert got["e-stop line"][0] == got["amp-fault line"][0] == result
+    if press:
+        assert "seen at t =" in got["e-stop line"][1]
+        assert state == "idle"  # reset once the line was released
+    assert any("press the e-stop within 5 s" in s for s in hand.said)
