@@ -487,3 +487,34 @@ def test_names_come_from_the_one_table_of_each_kind() -> None:
         match=r"environment.kind: 'cube' is not allowed: must be one of 'disk', 'rack', 'wall'",
     ):
         ParameterSet.default().with_values({"environment.kind": "cube"})
+
+
+def test_the_excitation_table_round_trips_and_is_described() -> None:
+    p = ParameterSet.default().with_values(
+        {
+            "controller.mode": "excitation",
+            "controller.excitation.t": [0.0, 0.5, 1.0],
+            "controller.excitation.torque": [0.0, -0.25, 0],
+            "controller.excitation.velocity_guard": 4,
+        }
+    )
+    assert p.controller.excitation.torque == (0.0, -0.25, 0.0)
+    assert p.controller.excitation.velocity_guard == 4.0
+    assert ParameterSet.from_toml(p.to_toml()).hash == p.hash
+    rows = {r[0]: r for r in describe()}
+    assert rows["controller.excitation.t"][2] == "s"
+    assert rows["controller.excitation.torque"][2] == "N·m"
+    assert "at most 10000" in rows["controller.excitation.torque"][3]
+    assert rows["controller.excitation.velocity_guard"][2] == "rad/s"
+
+
+@pytest.mark.parametrize("name", ["encoder_sign", "amplifier_sign"])
+def test_the_plant_signs_are_plus_or_minus_one(name: str) -> None:
+    assert getattr(ParameterSet.default().sim.plant, name) == 1
+    assert getattr(ParameterSet.default().with_values({f"sim.plant.{name}": -1}).sim.plant, name) == -1
+    with pytest.raises(ParameterError, match=rf"sim\.plant\.{name}: 0 is not allowed: must be 1 or -1"):
+        ParameterSet.default().with_values({f"sim.plant.{name}": 0})
+    with pytest.raises(ParameterError, match=rf"sim\.plant\.{name}: 2 is out of range"):
+        ParameterSet.default().with_values({f"sim.plant.{name}": 2})
+    with pytest.raises(ParameterError, match=rf"sim\.plant\.{name}: .*must be an integer"):
+        ParameterSet.default().with_values({f"sim.plant.{name}": -1.0})
