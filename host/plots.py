@@ -157,8 +157,6 @@ def _legend(ax: Axes, extra: Axes | None = None, **kwargs: Any) -> None:
         h2, l2 = extra.get_legend_handles_labels()
         handles, labels = handles + h2, labels + l2
     if handles:
-        kwargs.pop("loc", None)
-        kwargs.pop("ncol", None)
         ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, **kwargs)
 
 
@@ -347,7 +345,7 @@ def draw_motion(rec: Recording) -> Drawn:
         _mark_revisions(ax, rec, t, label=name == "position")
         ax.set_ylabel(ylabel)
         ax.grid(True, alpha=0.3)
-        _legend(ax, loc="upper right", fontsize=8)
+        _legend(ax, fontsize=8)
     axes[-1].set_xlabel(tlabel)
     return fig, f"Motion: estimated vs {ref_name} — {rec.title}", caption(rec)
 
@@ -395,10 +393,10 @@ def draw_torque(rec: Recording) -> Drawn:
     _mark_revisions(ax, rec, t, label=True)
     ax.set_ylabel("knob torque, N·m")
     ax.grid(True, alpha=0.3)
-    _legend(ax, loc="upper right", fontsize=8, ncol=2)
+    _legend(ax, fontsize=8)
     for (label, diff), color in zip(torque_differences(rec).items(), ("tab:purple", "tab:red"), strict=False):
         ax2.plot(t, diff, color=color, lw=0.8, label=label)
-    _legend(ax2, loc="upper right", fontsize=8)
+    _legend(ax2, fontsize=8)
     ax2.set_ylabel("error, N·m")
     ax2.set_xlabel(tlabel)
     ax2.grid(True, alpha=0.3)
@@ -449,7 +447,7 @@ def draw_safety(rec: Recording) -> Drawn:
         y = _channel(rec, name)
         if y is not None:
             ax.plot(t, y, color="tab:green" if name == "pc_energy" else "tab:orange", lw=1.0, label=label)
-            _legend(ax, loc="upper right", fontsize=8)
+            _legend(ax, fontsize=8)
         else:
             ax.text(0.5, 0.5, "passivity controller off in this run", transform=ax.transAxes, ha="center")
         if name == "pc_energy":
@@ -497,7 +495,7 @@ def draw_timing(rec: Recording) -> Drawn:
             ax.axvline(period * 1e6, color="0.3", lw=1.0, ls=":", label=f"period T = {period * 1e6:.0f} µs")
             p99 = float(np.percentile(us, 99)) if len(us) else 0.0
             ax.set_title(f"p99 {p99:.0f} µs, max {us.max() if len(us) else 0:.0f} µs", fontsize=10)
-        _legend(ax, loc="upper right", fontsize=8)
+        _legend(ax, fontsize=8)
     return fig, f"Loop timing at {1 / period:g} Hz — {rec.title}", caption(rec)
 
 
