@@ -226,7 +226,6 @@ class ExcitationParams:
         "|θ̂̇| above this zeroes the mode's output until the next START",
         gt=0.0,
         le=C.MOTOR_MAX_SPEED_KNOB,
-        source="[assumed]",
     )
 
 

@@ -325,7 +325,7 @@ def timing(
     measured = (
         f"{misses} misses in {late.size} ticks ({late.size * period:.1f} s), lateness p99 {p99 * 1e3:.3f} ms"
     )
-    expected = f"misses ≤ {max_fraction:.3g} of ticks (a miss: lateness > T/2 = {period * 5e2:.3g} ms)"
+    expected = f"misses ≤ {100 * max_fraction:g} % of ticks (a miss: lateness > T/2 = {period * 5e2:.3g} ms)"
     if "overrun" in faults:
         return Result("loop timing", FAIL, measured, f"{expected}; an overrun storm faulted the loop")
     if misses > max_fraction * late.size:
