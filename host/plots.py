@@ -150,13 +150,25 @@ def _mark_revisions(ax: Axes, rec: Recording, t: FloatArray, *, label: bool) -> 
 
 
 def _legend(ax: Axes, extra: Axes | None = None, **kwargs: Any) -> None:
-    """A legend outside the axes, to their right, so it never covers data (``extra``: a twin
-    axes whose entries join it)."""
+    """A legend outside the axes, so it never covers data: to their right, or, with a twin axes
+    ``extra`` (whose tick labels take the right side, and whose entries join it), above them."""
     handles, labels = ax.get_legend_handles_labels()
     if extra is not None:
         h2, l2 = extra.get_legend_handles_labels()
         handles, labels = handles + h2, labels + l2
-    if handles:
+    if not handles:
+        return
+    if extra is not None:
+        ax.legend(
+            handles,
+            labels,
+            loc="lower left",
+            bbox_to_anchor=(0.0, 1.02),
+            ncol=len(handles),
+            borderaxespad=0.0,
+            **kwargs,
+        )
+    else:
         ax.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, **kwargs)
 
 

@@ -255,11 +255,14 @@ def test_legends_are_outside_the_data(deployed_file: tuple[Path, Path, int]) -> 
         try:
             fig.canvas.draw()
             boxes = [ax.get_window_extent() for ax in fig.axes]
+            boxes += [t.get_window_extent() for ax in fig.axes for t in ax.get_yticklabels() if t.get_text()]
             legends = [ax.get_legend() for ax in fig.axes if ax.get_legend() is not None]
             assert legends, kind
             for lg in legends:
                 lb = lg.get_window_extent()
-                assert not any(lb.overlaps(b) for b in boxes), f"{kind}: a legend covers an axes"
+                assert not any(lb.overlaps(b) for b in boxes), (
+                    f"{kind}: a legend covers an axes or its tick labels"
+                )
                 assert lb.x1 <= fig.bbox.x1 + 1, f"{kind}: a legend is cut off"
         finally:
             plt.close(fig)
