@@ -135,7 +135,9 @@ def test_the_batch_commands_refuse_it_by_name_and_their_help_says_so(
         with pytest.raises(SystemExit):
             hbox([command, "--help"])
         out = " ".join(capsys.readouterr().out.split()).replace("- ", "-")  # argparse wraps at a hyphen
-        assert "impedance, impedance-ff, admittance (no batch-loop version, so not here: toy)" in out
+        assert (
+            "impedance, impedance-ff, admittance (no batch-loop version, so not here: excitation, toy)" in out
+        )
 
 
 # --------------------------------------------------------------------------- entry points
@@ -215,7 +217,7 @@ def test_a_mode_from_an_entry_point(plugin: Path, capsys: pytest.CaptureFixture[
     assert pset.controller.settings["b"] == 0.5
     with pytest.raises(SystemExit):
         hbox(["zwidth", "--help"])
-    assert "so not here: damper" in " ".join(capsys.readouterr().out.split())
+    assert "so not here: excitation, damper" in " ".join(capsys.readouterr().out.split())
 
 
 def test_a_mode_from_an_entry_point_runs_in_the_loop_process(plugin: Path) -> None:
