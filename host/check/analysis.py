@@ -191,10 +191,11 @@ def direction(take: Take, found: Held | None, device: Device) -> Result:
     expected = "a positive knob torque counts up (+, −)"
     moved = abs(dp) >= MIN_COUNTS, abs(dm) >= MIN_COUNTS
     sign = found.sign if found is not None else "unknown"
+    gain = found.gain if found is not None else math.nan
     if not any(moved):
         if sign == "normal":
             why = (
-                f"stuck encoder: the held knob's transducer sees the torque (gain {found.gain:.2f}) "  # type: ignore[union-attr]
+                f"stuck encoder: the held knob's transducer sees the torque (gain {gain:.2f}) "
                 "but the encoder did not count; check its cable and supply"
             )
         elif sign == "reversed":
