@@ -1,6 +1,6 @@
 """Play an excitation on a device and give back the record: the interface the fit consumes.
 
-:class:`Player` is the whole contract: ``play(excitation) -> Record``. :class:`SimPlayer`
+:class:`~.record.Player` is the whole contract: ``play(excitation) -> Record``. :class:`SimPlayer`
 implements it on the simulated Haptic Box directly through the pure plant step
 (:func:`hapticbox.target.device.plant.step`), seeded, in-process: the offline path of
 ``hbox identify --sim`` and of the tests. A target-side excitation mode (not built yet) will
@@ -17,60 +17,16 @@ u_k = τ_k / K_τ,declared (V), with K_τ,declared the torque per volt the devic
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from dataclasses import dataclass, replace
-from typing import Protocol
+from dataclasses import replace
 
 import numpy as np
 from hapticbox.common.errors import IdentificationError
 from hapticbox.common.params import ParameterSet, SimParams
+from hapticbox.host.identify.record import FloatArray, IntArray, Player, Progress, Record
 from hapticbox.host.identify.signals import Excitation, Guard
 from hapticbox.target.device.plant import PlantModel, SimCommand, step
-from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
-Progress = Callable[[str], None]
-
-
-@dataclass(frozen=True, slots=True)
-class Record:
-    """What a play measured, one entry per tick (see the module for the timing).
-
-    ``edge_time`` is the time stamp (s) of the latest encoder edge (NaN before the first);
-    ``transducer`` the transducer's torque, N·m (None on a device without one);
-    ``omega_true`` the knob's true velocity, rad/s (simulator only, for checks; the fit never
-    reads it). ``tripped_at``: when the velocity guard tripped (s), −1 if it did not.
-    """
-
-    t: FloatArray
-    tau_cmd: FloatArray
-    u: FloatArray
-    count: IntArray
-    edge_time: FloatArray
-    transducer: FloatArray | None
-    period: float
-    counts_per_rev: float
-    torque_per_volt_declared: float
-    excitation: Excitation
-    tripped_at: float = -1.0
-    omega_true: FloatArray | None = None
-
-    @property
-    def held(self) -> bool:
-        return self.excitation.held
-
-    @property
-    def theta(self) -> FloatArray:
-        """Encoder angle at the knob, rad (the count times the resolution)."""
-        out: FloatArray = self.count.astype(np.float64) * (2.0 * math.pi / self.counts_per_rev)
-        return out
-
-
-class Player(Protocol):
-    """Anything that can play an excitation on a device and record it."""
-
-    def play(self, excitation: Excitation, progress: Progress | None = None) -> Record: ...
+__all__ = ["FloatArray", "IntArray", "Player", "Progress", "Record", "SimPlayer", "nominal_torque_per_volt"]
 
 
 def nominal_torque_per_volt() -> float:

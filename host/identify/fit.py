@@ -57,7 +57,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from hapticbox.common.errors import IdentificationError
-from hapticbox.host.identify.driver import Record
+from hapticbox.host.identify.record import Record
 from numpy.typing import NDArray
 from scipy import linalg, optimize, signal
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 from hapticbox.common.params import ParameterSet
 from hapticbox.host.identify import fit, signals, twin
@@ -28,16 +29,18 @@ class Outcome:
 
 
 def plays(
-    pset: ParameterSet, *, inertia_min: float = signals.DEFAULT_INERTIA_MIN
+    pset: ParameterSet, *, inertia_min: float = signals.DEFAULT_INERTIA_MIN, **design: Any
 ) -> tuple[signals.Excitation, signals.Excitation]:
-    """The free and held plays within the set's ``safety.torque_limit`` and ``velocity_limit``."""
-    kw = {
+    """The free and held plays within the set's ``safety.torque_limit`` and ``velocity_limit``;
+    ``design``: further arguments of :func:`.signals.design` (``periods``, ``kicks``, ...)."""
+    kw: dict[str, Any] = {
         "torque_limit": pset.safety.torque_limit,
         "velocity_limit": pset.safety.velocity_limit,
         "rate": pset.loop.rate,
         "inertia_min": inertia_min,
+        **design,
     }
-    return signals.design(**kw), signals.design(held=True, **kw)  # type: ignore[arg-type]
+    return signals.design(**kw), signals.design(held=True, **kw)
 
 
 def run(
@@ -45,19 +48,32 @@ def run(
     pset: ParameterSet,
     *,
     held: bool = True,
+    held_first: bool = False,
     assume_torque_per_volt: float | None = None,
     progress: Progress | None = None,
+    design: dict[str, Any] | None = None,
 ) -> tuple[fit.Identified, Record, Record | None]:
     """Play and fit (no twin): the part a real device needs. Without a held play,
-    ``assume_torque_per_volt`` gives absolute values (marked as assumed)."""
-    free_x, held_x = plays(pset)
+    ``assume_torque_per_volt`` gives absolute values (marked as assumed). ``held_first``:
+    the held play before the free one (a hand that holds the knob first, then lets go)."""
+    free_x, held_x = plays(pset, **(design or {}))
     say = progress or (lambda _m: None)
-    say(f"identify: free play, {free_x.duration:.1f} s (nobody touches the knob)")
-    free = player.play(free_x, progress)
-    rec_h = None
-    if held:
+    free: Record | None = None
+    rec_h: Record | None = None
+
+    def play_free() -> Record:
+        say(f"identify: free play, {free_x.duration:.1f} s (nobody touches the knob)")
+        return player.play(free_x, progress)
+
+    def play_held() -> Record:
         say(f"identify: held play, {held_x.duration:.1f} s (the knob held)")
-        rec_h = player.play(held_x, progress)
+        return player.play(held_x, progress)
+
+    if held and held_first:
+        rec_h = play_held()
+    free = play_free()
+    if held and not held_first:
+        rec_h = play_held()
     say("identify: fitting")
     return (
         fit.identify(free, rec_h, assume_torque_per_volt=None if held else assume_torque_per_volt),
@@ -74,6 +90,36 @@ def identify_sim(
     player = SimPlayer(pset.sim, rate=pset.loop.rate, transducer=transducer)
     ident, free, rec_h = run(
         player, pset, held=held and transducer, assume_torque_per_volt=player.k_declared, progress=progress
+    )
+    frag = twin.fragment(ident, pset)
+    tw = twin.twin_set(frag, pset)
+    if progress:
+        progress("identify: replaying the twin")
+    rep = twin.replay(tw, free)
+    return Outcome(ident, free, rec_h, frag, tw, rep, twin.response_error(free, rep))
+
+
+def identify_played(
+    player: Player,
+    pset: ParameterSet,
+    *,
+    held: bool = True,
+    held_first: bool = False,
+    assume_torque_per_volt: float | None = None,
+    design: dict[str, Any] | None = None,
+    progress: Progress | None = None,
+) -> Outcome:
+    """Identify through any :class:`Player` (a running target's :class:`~.remote.TargetPlayer`)
+    with the plays designed from ``pset`` (its limits and rate), and replay the twin
+    (offline, on the simulator) against the free record."""
+    ident, free, rec_h = run(
+        player,
+        pset,
+        held=held,
+        held_first=held_first,
+        assume_torque_per_volt=assume_torque_per_volt,
+        progress=progress,
+        design=design,
     )
     frag = twin.fragment(ident, pset)
     tw = twin.twin_set(frag, pset)
