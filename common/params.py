@@ -307,6 +307,47 @@ class SafetyParams:
     stop_ramp: float = _f(
         0.1, "s", "commanded stop: torque ramps to zero over this", ge=0.0, le=5.0, source="[assumed]"
     )
+    limit_cycle: bool = _f(
+        True,
+        "",
+        "a limit cycle at the torque limit (the written torque reversing between ±limit_cycle_level "
+        "of the limit, limit_cycle_reversals times, each within limit_cycle_gap) is a fault, zero torque",
+    )
+    limit_cycle_reversals: int = _f(
+        10,
+        "1",
+        "reversals of the written torque's sign beyond ±limit_cycle_level × the limit, in one chain, "
+        "that make a limit cycle (10: five cycles, 90 ms at the 56 Hz of a released admittance)",
+        ge=2,
+        le=10000,
+        source="[assumed]",
+    )
+    limit_cycle_gap: float = _f(
+        0.05,
+        "s",
+        "a reversal chains on when it follows the last within this (0.05 s: the half-period of 10 Hz, "
+        "above voluntary hand motion, 5-10 Hz)",
+        gt=0.0,
+        le=1.0,
+        source="[assumed]",
+    )
+    limit_cycle_level: float = _f(
+        0.95,
+        "1",
+        "the level of the limit-cycle and saturation checks, as a fraction of the torque limit",
+        gt=0.0,
+        le=1.0,
+        source="[assumed]",
+    )
+    saturation_time: float = _f(
+        0.0,
+        "s",
+        "|torque| at or above limit_cycle_level × the limit without a break for this long is a fault; "
+        "0 = off (a user pushing into a stiff wall holds the limit as long as they push)",
+        ge=0.0,
+        le=3600.0,
+        source="[assumed]",
+    )
 
 
 @dataclass(frozen=True, slots=True)

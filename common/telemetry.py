@@ -91,6 +91,8 @@ class Fault(enum.IntEnum):
     VELOCITY = 4
     OVERRUN = 5
     NONFINITE = 6
+    LIMIT_CYCLE = 7
+    SATURATION = 8
 
 
 #: one line of text per fault code, as events and summaries say it
@@ -102,6 +104,8 @@ FAULT_TEXT: Final[Mapping[Fault, str]] = {
     Fault.VELOCITY: "velocity limit",
     Fault.OVERRUN: "overrun storm",
     Fault.NONFINITE: "non-finite torque",
+    Fault.LIMIT_CYCLE: "limit cycle at the torque limit",
+    Fault.SATURATION: "torque held at the limit (safety.saturation_time)",
 }
 
 __all__ = [

@@ -14,7 +14,9 @@ velocity ω (simulator ground truth, evaluation only):
 The cell is **unstable** if any of:
 
 1. the safety layer tripped (velocity estimate above ``safety.velocity_limit``, 30 rad/s by
-   default, or a non-finite torque);
+   default, a non-finite torque, or its limit-cycle fault: ``safety.limit_cycle_reversals``
+   = 10 reversals of the written torque between ±95 % of the limit, each within 50 ms of the
+   last, :class:`~hapticbox.target.safety.limits.LimitCycle`);
 2. the torque was saturated for ≥ :data:`SATURATION_TIME` (50 ms) within the tail window;
 3. sustained oscillation: ``ω_t ≥ OSCILLATION_FLOOR`` (0.05 rad/s) and
    ``ω_t ≥ DECAY_RATIO·ω_e`` (0.25): after the excitation the motion did not die out;
@@ -48,7 +50,8 @@ OSCILLATION_FLOOR = 0.05
 DECAY_RATIO = 0.25
 
 CRITERION_TEXT = (
-    "unstable = safety trip (velocity limit / non-finite torque), or torque saturated ≥ 50 ms in the "
+    "unstable = safety trip (velocity limit / non-finite torque / limit cycle: 10 reversals of the "
+    "written torque between ±95 % of the limit, each within 50 ms), or torque saturated ≥ 50 ms in the "
     "tail window (last 0.5 s), or tail RMS of the knob velocity ≥ 0.05 rad/s and ≥ 0.25 × its RMS over "
     "the excitation window [0.10, 0.40) s, or chatter at the torque limit (τ reversing between ±95 % of "
     "the limit at ≥ 10 Hz) for ≥ 0.1 s after the excitation's end (0.15 s)"

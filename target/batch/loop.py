@@ -26,7 +26,10 @@ on its first tick and never stopped, for G points at once:
 * **safety → write**: :mod:`hapticbox.target.safety.limits`, the functions
   :class:`~hapticbox.target.safety.layer.SafetyLayer` calls in RUNNING: a velocity
   estimate above the limit (or NaN) or a non-finite torque trips the point
-  (latched: zero torque from that tick, enable off); otherwise the torque is
+  (latched: zero torque from that tick, enable off), and so does the layer's
+  limit-cycle (or sustained-saturation) check on the torque about to be written
+  (:class:`~hapticbox.target.safety.limits.LimitCycle`, one per point; the code in
+  ``fault``); otherwise the torque is
   saturated at min(torque limit, device maximum) and written as ``τ/(N·m per V)``,
   clipped to the reference range; during the first ``controller.switch_ramp`` the
   torque moves at most at the soft start's rate, and an admittance reference starts
@@ -50,6 +53,7 @@ import numpy as np
 import numpy.typing as npt
 from hapticbox.common.errors import ParameterError
 from hapticbox.common.params import ParameterSet
+from hapticbox.common.telemetry import Fault
 from hapticbox.target.batch import estimators as best
 from hapticbox.target.batch.plant import Array, BatchPlant, Script
 from hapticbox.target.control import environment as envmod
@@ -260,8 +264,19 @@ class BatchLoop:
         self.switch_until = ramp if ramp > 0 else -1.0
         self.switch_rate = limits.switch_rate(self.limit, period, ramp)
         self.velocity_limit = pset.safety.velocity_limit
+        sp = pset.safety
+        self.cycle = limits.LimitCycle(
+            self.limit,
+            enabled=sp.limit_cycle,
+            level=sp.limit_cycle_level,
+            reversals=sp.limit_cycle_reversals,
+            gap=sp.limit_cycle_gap,
+            saturation_time=sp.saturation_time,
+            like=np.zeros(n),
+        )
         self.tripped = np.zeros(n, dtype=bool)
         self.trip_tick = np.full(n, -1)
+        self.fault = np.zeros(n, dtype=np.int64)  # the Fault code a point latched (0: none)
         self.reference = np.zeros(n)
         self.enable = np.ones(n, dtype=bool)
         self.tau_ref: Array = np.zeros(n)
@@ -291,16 +306,22 @@ class BatchLoop:
             tau = self._passivity(tau, pl.count, tau_meas_raw)
         self.tau_cmd = tau
         # safety: trip on the velocity limit (NaN too) or a non-finite torque; saturate; write
-        bad = limits.velocity_trips(est.velocity, self.velocity_limit) | limits.torque_nonfinite(tau)
+        fast = limits.velocity_trips(est.velocity, self.velocity_limit)
+        bad = fast | limits.torque_nonfinite(tau)
         new = bad & ~self.tripped
         if new.any():
-            self.trip_tick[new] = self.ticks + 1
-            self.tripped |= new
-            self.enable = ~self.tripped
+            code = np.where(fast & (est.velocity == est.velocity), Fault.VELOCITY, Fault.NONFINITE)
+            self._trip(new, code)
         lim = self.limit
         out = limits.saturate(tau, lim)
         if pl.t < self.switch_until:  # soft start (SafetyLayer.apply's rate limit)
             out = limits.rate_limited(out, self.tau_out, self.switch_rate, lim)
+        cyc = self.cycle  # the layer's limit-cycle / saturation check on what is about to be written
+        cyc.observe(pl.t, out)
+        cycling = cyc.cycling()
+        new = (cycling | cyc.held(pl.t)) & ~self.tripped
+        if new.any():
+            self._trip(new, np.where(cycling, Fault.LIMIT_CYCLE, Fault.SATURATION))
         out = np.where(self.tripped, 0.0, out)
         self.tau_out = out
         pc: Any = self.pc  # PassivityController with arrays in place of floats
@@ -310,6 +331,13 @@ class BatchLoop:
         self.ticks += 1
         if self.record:
             self._record()
+
+    def _trip(self, new: npt.NDArray[np.bool_], code: npt.NDArray[np.int64]) -> None:
+        """Latch the points ``new`` with their fault codes: zero torque, enable off from this tick."""
+        self.trip_tick[new] = self.ticks + 1
+        self.fault[new] = code[new]
+        self.tripped |= new
+        self.enable = ~self.tripped
 
     # --- the laws of the modes (BATCH_LAWS): (θ̂, θ̂̇, θ̂̈, τ_meas) → τ_knob, N·m ----------------
     def _reference(self, pos: Array, vel: Array, acc: Array) -> Array:

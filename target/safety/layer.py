@@ -3,7 +3,7 @@
 States::
 
     IDLE ──start──▶ RUNNING ──stop / watchdog──▶ STOPPING ──ramp done──▶ IDLE
-      ▲                │ fault, velocity limit, overrun storm, device fault
+      ▲                │ fault, velocity limit, overrun storm, device fault, limit cycle
       │                ▼
       └──reset── FAULT (latched)          ESTOP (latched; also the device's line)
 
@@ -15,6 +15,13 @@ States::
   the same tick**: the device is put in FAULT, which drops enable and zeroes
   the reference. Only a commanded stop or the host watchdog ramps (over
   ``stop_ramp``) and then goes IDLE.
+* A **limit cycle at the torque limit** (``safety.limit_cycle``, on by default:
+  ``limit_cycle_reversals`` sign reversals of the written torque beyond
+  ±``limit_cycle_level`` of the limit, each within ``limit_cycle_gap`` of the
+  last) is the fault ``LIMIT_CYCLE``, and, if ``safety.saturation_time`` > 0, a
+  torque held at that level that long is ``SATURATION``: both zero the torque on
+  the tick that completes them (:class:`~hapticbox.target.safety.limits.LimitCycle`).
+  A steady push into a wall at the limit never reverses, so it is not a limit cycle.
 * The host-heartbeat watchdog (on by default) ramps to zero and idles the
   loop when no host has been seen for ``heartbeat_timeout``.
 * Leaving FAULT or ESTOP takes an explicit :meth:`reset`; the torque then
@@ -37,6 +44,7 @@ from hapticbox.common.telemetry import Fault as Fault
 from hapticbox.common.telemetry import SafetyState as SafetyState
 from hapticbox.target.device.base import Device, DeviceReading, Lifecycle
 from hapticbox.target.safety.limits import (
+    LimitCycle,
     rate_limited,
     saturate,
     switch_rate,
@@ -64,6 +72,7 @@ class SafetyLayer:
         self._stop_ramp = 0.0
         self._switch_until = -1.0
         self._last_heartbeat = -math.inf
+        self.cycle = LimitCycle(1.0)  # thresholds set by configure
         self.configure(params, switch_ramp)
 
     # --- configuration (at a tick boundary) ---------------------------------
@@ -74,6 +83,14 @@ class SafetyLayer:
         )
         self.switch_ramp = switch_ramp
         self._rate = switch_rate(self.limit, self.period, switch_ramp)  # N·m per tick
+        self.cycle.configure(
+            self.limit,
+            enabled=params.limit_cycle,
+            level=params.limit_cycle_level,
+            reversals=params.limit_cycle_reversals,
+            gap=params.limit_cycle_gap,
+            saturation_time=params.saturation_time,
+        )
         if now is not None and switch_ramp > 0:
             self._switch_until = now + switch_ramp
 
@@ -87,6 +104,7 @@ class SafetyLayer:
         self.device.write_enable(True)
         self.tau_out = 0.0
         self._last_heartbeat = now
+        self.cycle.reset(now)  # a new run: no reversal, not saturated
         self.state = SafetyState.RUNNING
         if self.switch_ramp > 0:  # soft start: the torque rises from 0 at most at the switch rate
             self._switch_until = now + self.switch_ramp
@@ -180,6 +198,14 @@ class SafetyLayer:
         out = saturate(tau, lim)
         if now < self._switch_until:  # bumpless switch: rate limit, then the limit again
             out = rate_limited(out, self.tau_out, self._rate, lim)
+        cyc = self.cycle
+        cyc.observe(now, out)  # what is about to be written
+        if cyc.cycling():
+            self._trip(SafetyState.FAULT, Fault.LIMIT_CYCLE)
+            return 0.0
+        if cyc.held(now):
+            self._trip(SafetyState.FAULT, Fault.SATURATION)
+            return 0.0
         dev = self.device
         dev.write_reference(volts(out, dev.torque_per_volt, dev.reference_limit))
         self.tau_out = out

@@ -14,10 +14,12 @@ from hapticbox.target.device.operator import OperatorScript
 Run = tuple[np.ndarray, np.ndarray, np.ndarray, float, np.ndarray]
 
 
-def _demo_run(mode: str, seconds: float = 5.0) -> Run:
+def _demo_run(mode: str, seconds: float = 5.0, limit_cycle: bool = False) -> Run:
     """The demo's set for ``mode`` on the batch loop (the demo script: grasp, turn, flick, let go at
-    2.4 s, free until 5 s): t, τ_out, the grasp flag, the torque limit and the streaming chatter ticks."""
-    pset = demo_set(mode)
+    2.4 s, free until 5 s): t, τ_out, the grasp flag, the torque limit and the streaming chatter ticks.
+    The safety layer's limit-cycle fault is off unless ``limit_cycle`` (the detector here is judged
+    on what the torque does when nothing stops it)."""
+    pset = demo_set(mode).with_values({"safety.limit_cycle": limit_cycle})
     loop = BatchLoop(pset, 1, record=("t", "tau_out"))
     stream = chatter.Streaming(1, loop.limit, loop.period)
     loop.run(round(seconds / loop.period), lambda lp: stream.observe(lp.ticks, lp.tau_out))
@@ -49,6 +51,19 @@ def test_admittance_demo_chatters_at_the_limit_only_after_the_hand_lets_go(admit
     assert free.at_limit < free.chatter  # it swings through: only part of the time at the limit
     assert "unstable: chattered at the torque limit for" in free.verdict()
     assert grasp.verdict().startswith("stable")
+
+
+def test_the_safety_layer_stops_the_admittance_demos_chatter_soon_after_the_release() -> None:
+    """With the layer's limit-cycle check on (the default), the same run faults a few cycles after
+    the hand lets go (2.4 s) and writes zero torque from then on: the host detector sees no chatter."""
+    t, tau, _, limit, _ = _demo_run("admittance", limit_cycle=True)
+    zero = np.flatnonzero(np.abs(tau) > 0.0)
+    last = t[zero[-1]]
+    assert 2.4 < last < 2.8
+    assert (tau[t > last] == 0.0).all()
+    (whole,) = chatter.analyse(t, tau, limit)
+    assert whole.chatter < chatter.CHATTER_UNSTABLE  # stopped before it counts as chatter
+    assert np.abs(tau[(t > 2.4) & (t <= last)]).max() >= chatter.SATURATION_LEVEL * limit
 
 
 def test_streaming_detector_agrees_with_the_offline_one(admittance: Run) -> None:
@@ -99,8 +114,12 @@ def test_zwidth_criterion_counts_chatter_at_the_limit() -> None:
     cell has no chatter and is stable."""
     cells = {"k": np.array([2.0]), "b": np.array([0.0]), "I": np.array([0.0])}
     cfg = {"mode": "admittance", "estimator": "kf_ca", "seconds": 2.0}
-    rel = sweep.run(sweep.Config(case="released", **cfg), cells, workers=1)  # type: ignore[arg-type]
-    firm = sweep.run(sweep.Config(case="firm", **cfg), cells, workers=1)  # type: ignore[arg-type]
+    off = {"overrides": {"safety.limit_cycle": False}}  # rule 4 judged without the layer's own check
+    rel = sweep.run(sweep.Config(case="released", **cfg, **off), cells, workers=1)  # type: ignore[arg-type]
+    firm = sweep.run(sweep.Config(case="firm", **cfg, **off), cells, workers=1)  # type: ignore[arg-type]
+    on = sweep.run(sweep.Config(case="released", **cfg), cells, workers=1)  # type: ignore[arg-type]
+    assert bool(on.metrics.tripped[0])  # by default the layer faults on it: rule 1
+    assert not bool(on.stable[0])
     assert rel.metrics.chatter[0] >= 1.0  # most of the 1.85 s after the excitation
     assert not bool(rel.stable[0])
     m = dataclasses.replace(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import re
 from pathlib import Path
 
@@ -18,8 +19,14 @@ def test_criterion_known_stable_and_unstable_cells() -> None:
     res = sweep.run(cfg, cells, workers=1)
     assert bool(res.stable[0])
     assert not bool(res.stable[1])
-    assert res.metrics.tail_rms[1] > 1.0  # a sustained limit cycle, not a marginal call
+    assert bool(res.metrics.tripped[1])  # the safety layer's limit-cycle fault caught it
+    assert not bool(res.metrics.tripped[0])
     assert res.metrics.excitation_rms[0] > 0.1  # the stable cell was excited
+    # without the layer's check the same cell is a sustained limit cycle, not a marginal call
+    off = sweep.run(dataclasses.replace(cfg, overrides={"safety.limit_cycle": False}), cells, workers=1)
+    assert not bool(off.stable[1])
+    assert not bool(off.metrics.tripped[1])
+    assert off.metrics.tail_rms[1] > 1.0
 
 
 def test_grid_parses_and_orders_cells() -> None:
