@@ -166,7 +166,8 @@ def multisine_periods(rate: float, *, period: float = 1.0, most: int = 8, lead: 
     n = math.floor(seconds / period + 1e-9) - 2
     if n < 3:
         raise IdentificationError(
-            f"loop.rate: {rate:g} Hz leaves room for {n} multisine periods in one excitation table "
+            f"loop.rate: {rate:g} Hz leaves room for "
+            f"{f'{n} multisine periods' if n > 0 else 'no multisine period'} in one excitation table "
             f"({MAX_EXCITATION_ROWS} rows): at least 3 are needed"
         )
     return min(most, n)
@@ -178,7 +179,8 @@ def estimate_timebase(t: FloatArray, edge_ticks: FloatArray) -> float:
     A sample read at device time t carries the latest edge's stamp e ≤ f_tb·t (the same
     clock, an edge is never later than the read), so f_tb ≥ e/t for every sample, with
     equality for an edge right at a read. With edges at random phases, max(e/t) is within
-    T/(N·t) of f_tb (relative) over N edges: far below a microsecond's worth of edge time.
+    the order of T/(N·t) of f_tb (relative) over N edges (a few 1e-9 for 10⁴ edges at 30 s):
+    the edge times it gives are within a microsecond.
     """
     ok = (edge_ticks >= 0) & (t > 0.0)
     if np.count_nonzero(ok) < 10:

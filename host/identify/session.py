@@ -1,6 +1,7 @@
 """One identification from start to end: design the plays from the set's limits, play them on a
 :class:`~.driver.Player`, fit, build the twin and replay it. ``hbox identify`` and the tests use
-:func:`identify_sim`; a target-side player will use :func:`run`.
+:func:`identify_sim`; a running target's :class:`~.remote.TargetPlayer` goes through
+:func:`identify_played`.
 """
 
 from __future__ import annotations
@@ -54,7 +55,8 @@ def run(
     design: dict[str, Any] | None = None,
 ) -> tuple[fit.Identified, Record, Record | None]:
     """Play and fit (no twin): the part a real device needs. Without a held play,
-    ``assume_torque_per_volt`` gives absolute values (marked as assumed). ``held_first``:
+    ``assume_torque_per_volt`` (default: the free record's declared one) gives absolute values
+    (marked as assumed). ``held_first``:
     the held play before the free one (a hand that holds the knob first, then lets go)."""
     free_x, held_x = plays(pset, **(design or {}))
     say = progress or (lambda _m: None)
@@ -75,6 +77,8 @@ def run(
     if held and not held_first:
         rec_h = play_held()
     say("identify: fitting")
+    if not held and assume_torque_per_volt is None:  # the torque per volt the record declares
+        assume_torque_per_volt = free.torque_per_volt_declared
     return (
         fit.identify(free, rec_h, assume_torque_per_volt=None if held else assume_torque_per_volt),
         free,
@@ -83,13 +87,23 @@ def run(
 
 
 def identify_sim(
-    pset: ParameterSet, *, transducer: bool = True, held: bool = True, progress: Progress | None = None
+    pset: ParameterSet,
+    *,
+    transducer: bool = True,
+    held: bool = True,
+    progress: Progress | None = None,
+    design: dict[str, Any] | None = None,
 ) -> Outcome:
     """Identify the simulated plant of ``pset`` in-process and replay its twin. Without a
     transducer (or a held play) the twin's absolute values assume the declared torque per volt."""
     player = SimPlayer(pset.sim, rate=pset.loop.rate, transducer=transducer)
     ident, free, rec_h = run(
-        player, pset, held=held and transducer, assume_torque_per_volt=player.k_declared, progress=progress
+        player,
+        pset,
+        held=held and transducer,
+        assume_torque_per_volt=player.k_declared,
+        progress=progress,
+        design=design,
     )
     frag = twin.fragment(ident, pset)
     tw = twin.twin_set(frag, pset)

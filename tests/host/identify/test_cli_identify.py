@@ -1,4 +1,5 @@
-"""``hbox identify``: the --sim path end to end, and a plain refusal for the path not built yet."""
+"""``hbox identify``: the --sim path end to end, and what the target path refuses before it
+connects (the target path itself: test_remote.py)."""
 
 from __future__ import annotations
 
@@ -7,12 +8,15 @@ from hapticbox.common.params import ParameterSet
 from hapticbox.host.cli.main import main
 
 
-def test_without_sim_it_says_what_is_missing(tmp_path, capsys) -> None:
-    rc = main(["identify", "box1", "-o", str(tmp_path / "p.toml")])
+def test_params_belong_to_sim_and_an_id_does_not(tmp_path, capsys) -> None:
+    out = tmp_path / "p.toml"
+    rc = main(["identify", "box1", "--params", "x.toml", "-o", str(out)])
     assert rc == 2
-    err = capsys.readouterr().err
-    assert "needs a target-side excitation mode, which is not built yet" in err
-    assert not (tmp_path / "p.toml").exists()
+    assert "--params is for --sim: a target's plays start from its active set" in capsys.readouterr().err
+    rc = main(["identify", "box1", "--sim", "-o", str(out)])
+    assert rc == 2
+    assert "--sim identifies the set's simulated plant: give no ID with it" in capsys.readouterr().err
+    assert not out.exists()
 
 
 @pytest.mark.slow
