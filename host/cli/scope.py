@@ -67,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
             count[0] += batch.n
 
     tty = sys.stdout.isatty()
+    interrupted = False
     with client(args) as c:
         target = target_of(c, args)
         sub = c.subscribe_telemetry(target, on)
@@ -80,9 +81,11 @@ def run(args: argparse.Namespace) -> int:
                 out = f"{target} [{n} samples] {line}"
                 print(("\r" + out + "\x1b[K") if tty else out, end="" if tty else "\n", flush=True)
         except KeyboardInterrupt:
-            pass
+            interrupted = True
         finally:
             sub.close()
     if tty:
         print()
+    if interrupted:
+        return 130  # Ctrl-C, as every hbox command
     return 0 if count[0] else 1

@@ -266,7 +266,9 @@ def run_start(args: argparse.Namespace) -> int:
         c.watch_liveliness(target, lambda _id: notices.put(("gone", None)))
         rc = 1
         started = False
-        restore = _stop_on_signals()  # SIGTERM and SIGHUP end it like Ctrl-C: stop, then release
+        ctrl_c = False
+        signalled: list[int] = []
+        restore = _stop_on_signals(signalled)  # SIGTERM and SIGHUP end it like Ctrl-C: stop, release
         try:
             rc = _ready_to_start(target, notices)
             if rc == 0:
@@ -278,21 +280,25 @@ def run_start(args: argparse.Namespace) -> int:
                 rc = _watch(c, target, notices, args.seconds)
         except KeyboardInterrupt:
             rc = 0 if started else 1
+            ctrl_c = not signalled  # Ctrl-C itself, not SIGTERM/SIGHUP (a supervisor's clean stop)
         finally:
             restore()
             c.stop_heartbeat()
             if started:
                 rc = _stop_and_release(c, target, rc)
-    return rc
+    return 130 if ctrl_c and rc == 0 else rc  # Ctrl-C: 130 once stopped, as every hbox command
 
 
-def _stop_on_signals() -> Callable[[], None]:
+def _stop_on_signals(signalled: list[int] | None = None) -> Callable[[], None]:
     """SIGTERM and SIGHUP raise KeyboardInterrupt (a closed terminal or `timeout` stops the motor
-    as Ctrl-C does); the function returned puts the old handlers back. Main thread only."""
+    as Ctrl-C does), noting the signal in ``signalled``; the function returned puts the old
+    handlers back. Main thread only."""
     if threading.current_thread() is not threading.main_thread():
         return lambda: None
 
-    def interrupt(_signum: int, _frame: object) -> None:
+    def interrupt(signum: int, _frame: object) -> None:
+        if signalled is not None:
+            signalled.append(signum)
         raise KeyboardInterrupt
 
     old = {sig: signal.signal(sig, interrupt) for sig in (signal.SIGTERM, signal.SIGHUP)}

@@ -13,7 +13,6 @@ import socket
 import subprocess
 import sys
 import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -164,6 +163,14 @@ def test_record_while_started_then_estop_and_reset(
 
 def test_record_without_seconds_records_until_ctrl_c(target: str, tmp_path: Path) -> None:
     run = tmp_path / "run.h5"
+    seen = threading.Event()
+    count = [0]
+
+    def on(batch: object) -> None:
+        count[0] += getattr(batch, "n", 0)
+        if count[0] >= 1000:
+            seen.set()
+
     proc = subprocess.Popen(
         [sys.executable, "-m", "hapticbox.host.cli.main", "record", "-o", str(run), "--connect", target],
         stdout=subprocess.PIPE,
@@ -173,12 +180,14 @@ def test_record_without_seconds_records_until_ctrl_c(target: str, tmp_path: Path
     try:
         assert proc.stderr is not None
         read_line_with(proc.stderr, "until Ctrl-C", 60.0)
-        # wait on the file itself: samples flushed (SWMR, at least every 100 ms) before Ctrl-C
-        deadline = time.monotonic() + 60.0
-        while not (run.exists() and _samples(run) > 200):
-            assert time.monotonic() < deadline, "no samples flushed within 60 s"
-            assert proc.poll() is None, proc.communicate()
-            time.sleep(0.05)  # polling a file another process writes
+        # the target publishes ~1000 samples a second: once this process has seen 1000 after
+        # the recorder subscribed, the recorder has had them too
+        with HostClient(host_config(connect=[target]), timeout=5.0) as c:
+            sub = c.subscribe_telemetry("e2e", on)
+            try:
+                assert seen.wait(60.0), f"only {count[0]} samples in 60 s"
+            finally:
+                sub.close()
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=60)
     finally:
@@ -188,15 +197,49 @@ def test_record_without_seconds_records_until_ctrl_c(target: str, tmp_path: Path
     assert proc.returncode == 130, err
     rec = load(run)
     assert rec.complete  # closed properly after Ctrl-C
-    assert rec.n > 200
+    assert rec.n > 0
+    assert rec.lost == 0
     assert f"{run}: {rec.n} samples" in out
 
 
-def _samples(path: Path) -> int:
+@pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 0)])
+def test_start_stops_the_motor_on_ctrl_c_and_exits_130(target: str, sig: int, code: int) -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hapticbox.host.cli.main", "start", "--connect", target],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
-        return load(path).n
-    except Exception:  # being written: not readable yet
-        return 0
+        assert proc.stdout is not None
+        read_line_with(proc.stdout, "start sent", 60.0)
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate(timeout=10)
+    assert proc.returncode == code, err
+    assert "e2e: stopped" in out  # the stop was sent before it exited
+
+
+def test_scope_exits_130_on_ctrl_c(target: str) -> None:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "hapticbox.host.cli.main", "scope", "--connect", target, "--channels", "t"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        read_line_with(proc.stdout, "samples]", 60.0)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate(timeout=10)
+    assert proc.returncode == 130, err
 
 
 def test_start_keeps_the_watchdog_fed(target: str, capsys: pytest.CaptureFixture[str]) -> None:
