@@ -13,7 +13,12 @@ from hapticbox.host.cli.connect import check_positive
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser("router", help="run a Zenoh router that targets and hosts connect to")
+    p = sub.add_parser(
+        "router",
+        help="run a Zenoh router that targets and hosts connect to",
+        description="Run a Zenoh router session listening on --listen, for setups across machines "
+        "(deploy/zenoh/README.md); Ctrl-C (exit 130) or SIGTERM (exit 0) stops it.",
+    )
     p.add_argument(
         "--listen",
         action="append",

@@ -30,7 +30,12 @@ def _fmt(name: str, v: float) -> str:
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser("scope", help="live terminal view of a target's telemetry channels")
+    p = sub.add_parser(
+        "scope",
+        help="live terminal view of a target's telemetry channels",
+        description="Show the latest value of some telemetry channels, refreshed --rate times a second, "
+        "until Ctrl-C or --seconds (one line per refresh when stdout is not a terminal).",
+    )
     add_network_options(p)
     p.add_argument(
         "--channels",

@@ -21,12 +21,22 @@ from hapticbox.host.client import HostClient
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser("list", help="list the targets on the Zenoh network")
+    p = sub.add_parser(
+        "list",
+        help="list the targets on the Zenoh network",
+        description="List the ids of the targets whose liveliness tokens this host sees (exit 1 if none).",
+    )
     add_network_options(p, target="none")
     _add_json(p, "a JSON array of target ids")
     p.set_defaults(func=run_list)
 
-    p = sub.add_parser("status", help="a target's state, parameter revision and loop statistics")
+    p = sub.add_parser(
+        "status",
+        help="a target's state, parameter revision and loop statistics",
+        description="Print one status of a target: safety state, the revision and hash of the set in "
+        "force, active faults, who holds the control lease, and the loop's ticks, misses, lateness "
+        "and body time.",
+    )
     add_network_options(p)
     _add_json(p, "the status message as JSON (SI units: s)")
     p.set_defaults(func=run_status)
@@ -44,14 +54,24 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     _add_json(p, "JSON: revision, hash, the TOML text and the set as a table (with --describe: the fields)")
     p.set_defaults(func=run_params)
 
-    p = sub.add_parser("deploy", help="validate a parameter set (TOML) and deploy it to a target")
+    p = sub.add_parser(
+        "deploy",
+        help="validate a parameter set (TOML) and deploy it to a target",
+        description="Validate FILE here (every field, with its rule), then send it; the target validates "
+        "it again and switches at a tick boundary (bumpless), or refuses it and keeps its set. Takes "
+        "the target's control lease (--force takes it over from another host).",
+    )
     p.add_argument("file", metavar="FILE", help="parameter set, TOML")
     add_network_options(p, target="option")
     _add_force(p)
     p.set_defaults(func=run_deploy)
 
     p = sub.add_parser(
-        "set", help="live tuning: change fields of the active set, e.g. environment.stiffness=2"
+        "set",
+        help="live tuning: change fields of the active set, e.g. environment.stiffness=2",
+        description="Fetch the target's active set, replace the fields given, validate the whole set "
+        "as a file is validated, and deploy it (see `hbox deploy`). `hbox params --describe` lists "
+        "the fields.",
     )
     p.add_argument("assignments", nargs="+", metavar="KEY=VALUE")
     add_network_options(p, target="option")
@@ -71,12 +91,20 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     _add_force(p)
     p.set_defaults(func=run_start)
 
-    for name, text in (
-        ("stop", "ramp the torque to zero and idle"),
-        ("estop", "e-stop: zero torque now, latched until reset"),
-        ("reset", "clear a latched fault or e-stop (the target stays idle)"),
+    for name, text, more in (
+        ("stop", "ramp the torque to zero and idle", "Takes the control lease."),
+        (
+            "estop",
+            "e-stop: zero torque now, latched until reset",
+            "Accepted from every host, always (no lease); the loop writes zero torque at its next tick.",
+        ),
+        (
+            "reset",
+            "clear a latched fault or e-stop (the target stays idle)",
+            "The torque restarts from zero in idle; `hbox start` runs it again. Takes the control lease.",
+        ),
     ):
-        p = sub.add_parser(name, help=text)
+        p = sub.add_parser(name, help=text, description=f"{text[0].upper()}{text[1:]}. {more}")
         add_network_options(p)
         if name != "estop":  # an e-stop is taken from any host, always: no lease to force
             _add_force(p)
