@@ -13,6 +13,7 @@ both build their keys here. The layout, for a device id ``<id>`` (see
     hbox/<id>/command/<host>  queryable  get with a Command sent by <host> -> Reply
     hbox/<id>/estop       queryable      get with a Command (kind estop) -> Reply
     hbox/<id>/host/<host>/<zid>  liveliness token of a host session <zid> that takes the lease
+    hbox/<id>/teleop/state  put/subscribe  teleoperation: this side's state, every tick
 
 The sender's name ``<host>`` (see :func:`validate_host_id`) is part of the key of a
 deploy or command, so that Zenoh's access control, which sees keys and not
@@ -234,6 +235,12 @@ class DeviceKeys:
         if _ID_CHARS.fullmatch(z) is None:
             raise KeyExprError(f"invalid session id {z!r}: expected the zenoh id's hex digits")
         return f"{self.key(Topic.HOST)}/{validate_host_id(host_id)}/{z}"
+
+    @property
+    def teleop_state(self) -> str:
+        """``hbox/<id>/teleop/state``: a teleoperating target's own state, published every tick
+        (its peer subscribes; see docs/protocol.md "Teleoperation")."""
+        return f"{self.prefix}/teleop/state"
 
     @property
     def hosts(self) -> str:

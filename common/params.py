@@ -557,6 +557,24 @@ class FaultParams:
 
 
 @dataclass(frozen=True, slots=True)
+class WallParams:
+    """A stiff wall on the simulated knob (the remote environment of a teleoperation follower).
+
+    One-sided spring-damper at the knob, in front of the transducer: with penetration
+    p = θ − θ_w (side above) or θ_w − θ (below), τ_w = ∓(K_w·p + B_w·θ̇) while p > 0, never
+    pulling; zero when ``enabled`` is false (the plant is then unchanged, bit for bit).
+    """
+
+    enabled: bool = _f(False, "", "put the wall on the simulated knob")
+    angle: float = _f(0.5, "rad", "the wall's surface angle θ_w", ge=-1000.0, le=1000.0)
+    side: str = _f("above", "", "the forbidden side: above or below angle", choices=("above", "below"))
+    stiffness: float = _f(50.0, "N·m/rad", "K_w, the wall's stiffness", ge=0.0, le=1e5, source="[assumed]")
+    damping: float = _f(
+        0.05, "N·m·s/rad", "B_w, the wall's damping while in contact", ge=0.0, le=100.0, source="[assumed]"
+    )
+
+
+@dataclass(frozen=True, slots=True)
 class SimParams:
     """Everything the simulated device needs."""
 
@@ -564,6 +582,7 @@ class SimParams:
     plant: PlantParams = field(default_factory=PlantParams)
     operator: OperatorParams = field(default_factory=OperatorParams)
     faults: tuple[FaultParams, ...] = ()
+    wall: WallParams = field(default_factory=WallParams)
 
 
 @dataclass(frozen=True, slots=True)
@@ -581,6 +600,89 @@ class DeviceParams:
 
 
 @dataclass(frozen=True, slots=True)
+class TeleopParams:
+    """Bilateral teleoperation (``controller.mode`` = teleop-position-position or
+    teleop-position-force): the peer target, the coupling's gains, the time-domain passivity
+    controller, peer-loss handling and the delay line (a test facility, see docs/protocol.md)."""
+
+    peer: str = _f("", "", "the peer target's device id (empty: no teleoperation)")
+    role: str = _f(
+        "leader",
+        "",
+        "leader | follower (position-force: the follower tracks)",
+        choices=("leader", "follower"),
+    )
+    coupling_stiffness: float = _f(
+        2.0,
+        "N·m/rad",
+        "K_c: position-position spring, and the position-force follower's P gain",
+        ge=0.0,
+        le=1000.0,
+        source="[assumed]",
+    )
+    coupling_damping: float = _f(
+        0.02,
+        "N·m·s/rad",
+        "B_c: position-position damper, and the position-force follower's D gain",
+        ge=0.0,
+        le=100.0,
+        source="[assumed]",
+    )
+    force_gain: float = _f(
+        1.0,
+        "1",
+        "position-force: the leader feels force_gain × the follower's interaction force",
+        ge=0.0,
+        le=100.0,
+    )
+    force_source: str = _f(
+        "transducer",
+        "",
+        "position-force follower's interaction force: transducer (measured) or coupling (−τ_PD, estimated)",
+        choices=("transducer", "coupling"),
+    )
+    passivity: bool = _f(
+        False, "", "time-domain passivity: energy observers on both sides, damping the excess"
+    )
+    max_damping: float = _f(
+        2.0,
+        "N·m·s/rad",
+        "the largest damping the passivity controller adds",
+        ge=0.0,
+        le=100.0,
+        source="[assumed]",
+    )
+    peer_loss_periods: int = _f(
+        50,
+        "ticks",
+        "no new peer sample for this many periods: the coupling ramps to zero",
+        ge=1,
+        le=100000,
+        source="[assumed]",
+    )
+    loss_ramp: float = _f(
+        0.02,
+        "s",
+        "the coupling torque's ramp to zero (peer lost) and back",
+        ge=0.0,
+        le=5.0,
+        source="[assumed]",
+    )
+    delay: float = _f(
+        0.0,
+        "s",
+        "test facility: round-trip delay added on the peer path (half in each direction)",
+        ge=0.0,
+        le=10.0,
+    )
+    jitter: float = _f(
+        0.0, "s", "test facility: extra one-way delay, uniform in [0, jitter]", ge=0.0, le=10.0
+    )
+    loss: float = _f(0.0, "1", "test facility: fraction of peer samples dropped", ge=0.0, le=0.99)
+    seed: int = _f(0, "", "test facility: seed of the delay line's jitter and loss", ge=0, le=2**63 - 1)
+
+
+@dataclass(frozen=True, slots=True)
 class _Body:
     name: str = _f("", "", "a short name for the set")
     description: str = _f("", "", "what the set is for")
@@ -592,6 +694,7 @@ class _Body:
     passivity: PassivityParams = field(default_factory=PassivityParams)
     sim: SimParams = field(default_factory=SimParams)
     device: DeviceParams = field(default_factory=DeviceParams)
+    teleop: TeleopParams = field(default_factory=TeleopParams)
 
 
 T = TypeVar("T")
@@ -740,6 +843,7 @@ def _settings(path: str, value: Any, errors: list[tuple[str, str]]) -> Mapping[s
 
 def _cross_checks(body: _Body, errors: list[tuple[str, str]]) -> None:
     errors.extend(mode_catalogue().check(body.controller))  # the mode's own settings
+    errors.extend(_teleop_errors(body))
     plant = body.sim.plant
     if plant.continuous_current > plant.peak_current:
         errors.append(
@@ -770,6 +874,36 @@ def _cross_checks(body: _Body, errors: list[tuple[str, str]]) -> None:
                 "(or sim.operator.csv naming a file, in a set file loaded from disk)",
             )
         )
+
+
+#: the prefix of the teleoperation modes' names (their registry is hapticbox.target.teleop)
+TELEOP_MODE_PREFIX: Final = "teleop-"
+
+
+def _teleop_errors(body: _Body) -> list[tuple[str, str]]:
+    """[teleop]: a teleoperation mode needs a peer, a peer needs a teleoperation mode, and the
+    peer is a device id."""
+    tp = body.teleop
+    teleop_mode = body.controller.mode.startswith(TELEOP_MODE_PREFIX)
+    if teleop_mode and not tp.peer:
+        return [("teleop.peer", f"controller.mode {body.controller.mode!r} needs the peer target's id")]
+    if tp.peer and not teleop_mode:
+        return [
+            (
+                "teleop.peer",
+                f"{tp.peer!r} is set, but controller.mode {body.controller.mode!r} is no teleoperation "
+                "mode (teleop-position-position or teleop-position-force)",
+            )
+        ]
+    if tp.peer:
+        from hapticbox.common.errors import KeyExprError
+        from hapticbox.common.keys import validate_device_id
+
+        try:
+            validate_device_id(tp.peer)
+        except KeyExprError as e:
+            return [("teleop.peer", str(e))]
+    return []
 
 
 def _rows_errors(rows: OperatorRows) -> list[tuple[str, str]]:
@@ -1083,6 +1217,10 @@ class ParameterSet:
     @property
     def passivity(self) -> PassivityParams:
         return self.body.passivity
+
+    @property
+    def teleop(self) -> TeleopParams:
+        return self.body.teleop
 
     @property
     def sim(self) -> SimParams:

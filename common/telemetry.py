@@ -58,6 +58,13 @@ CHANNELS: Final[tuple[Channel, ...]] = (
     Channel("theta_true", "rad", "simulator ground truth angle (NaN on hardware)"),
     Channel("omega_true", "rad/s", "simulator ground truth velocity (NaN on hardware)"),
     Channel("alpha_true", "rad/s²", "simulator ground truth acceleration (NaN on hardware)"),
+    Channel("peer_position", "rad", "teleoperation: the peer's latest knob angle (NaN in other modes)"),
+    Channel("peer_force", "N·m", "teleoperation: the peer's latest interaction torque (NaN in other modes)"),
+    Channel("peer_age", "ticks", "teleoperation: periods since the latest new peer sample", "int64"),
+    Channel("coupling_gain", "1", "teleoperation: the coupling's ramp, 0 (peer lost) to 1"),
+    Channel("channel_energy_in", "J", "teleoperation: energy this side put into the channel, E_in"),
+    Channel("channel_energy_out", "J", "teleoperation: energy the channel gave this side, E_out"),
+    Channel("round_trip", "s", "teleoperation: device time now − this side's time the peer echoed"),
 )
 #: channel names in row order
 NAMES: Final[tuple[str, ...]] = tuple(c.name for c in CHANNELS)
@@ -68,7 +75,14 @@ UNITS: Final[Mapping[str, str]] = {c.name: c.unit for c in CHANNELS}
 N_CHANNELS: Final = len(CHANNELS)
 
 #: the ``mode`` channel's codes
-MODE_CODES: Final[Mapping[str, int]] = {"impedance": 0, "impedance-ff": 1, "admittance": 2, "excitation": 3}
+MODE_CODES: Final[Mapping[str, int]] = {
+    "impedance": 0,
+    "impedance-ff": 1,
+    "admittance": 2,
+    "excitation": 3,
+    "teleop-position-position": 4,
+    "teleop-position-force": 5,
+}
 
 
 class SafetyState(enum.IntEnum):

@@ -23,6 +23,12 @@ on a thread, for tests and notebooks). A pump thread (never the loop's) drains t
 telemetry ring every ``batch_period`` seconds into
 :class:`~hapticbox.common.messages.TelemetryBatch` messages, watches the
 safety state for transitions and publishes them as events.
+
+Teleoperation (issue 17): once the node has a session it calls :meth:`attach_teleop`,
+and a :class:`~hapticbox.target.teleop.link.TeleopLink` carries this side's state to the
+peer named by the set's ``teleop.peer`` and the peer's back, through the loop's
+teleoperation port (shared memory); each deploy reconfigures it. A set naming this target
+as its own peer is refused; a peer that e-stops while this side runs e-stops it too.
 """
 
 from __future__ import annotations
@@ -34,8 +40,9 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import zenoh
 from hapticbox.common import __version__
-from hapticbox.common.errors import FieldError, HapticBoxError
+from hapticbox.common.errors import FieldError, HapticBoxError, ParameterError
 from hapticbox.common.messages import (
     Command,
     CommandKind,
@@ -51,6 +58,7 @@ from hapticbox.target.loop.process import LoopProcess
 from hapticbox.target.loop.telemetry import CHANNELS, INDEX, MAX_LATENESS, MISSES, TICKS, WATCHDOG_TRIPS
 from hapticbox.target.loop.thread import LoopThread
 from hapticbox.target.safety.layer import Fault, SafetyState
+from hapticbox.target.teleop.link import TeleopLink
 
 #: telemetry channels published (all of them).
 PUBLISHED = CHANNELS
@@ -117,6 +125,8 @@ class TargetDaemon:
         self._pump = threading.Thread(target=self._pump_loop, name="hbox-telemetry-pump", daemon=True)
         self.batches = 0
         self.rows = 0
+        #: the teleoperation link, once the network is attached (attach_teleop)
+        self.teleop: TeleopLink | None = None
 
     # --- lifecycle ---------------------------------------------------------------
     def start(self) -> None:
@@ -128,10 +138,46 @@ class TargetDaemon:
         control = self.loop.control
         if control is not None and self.loop.alive():
             control.exit()
+        if self.teleop is not None:
+            self.teleop.close()
         self._stop.set()
         if self._pump.is_alive():
             self._pump.join(2.0)
         self.loop.close()
+
+    def attach_teleop(self, session: zenoh.Session) -> None:
+        """The network is up (called by the node with its zenoh session): start the
+        teleoperation link over the loop's port and configure it for the set in force."""
+        loop = self.loop
+        # the loop process's port over its segment, or (a loop thread) the loop's own
+        port = loop.teleop if isinstance(loop, LoopProcess) else loop.loop.teleop
+        if port is None or self.teleop is not None:
+            return
+        self.teleop = TeleopLink(
+            session,
+            self.device_id,
+            port,
+            on_event=lambda text: self.publish_event(Event(self.device_id, "teleop", text, self._t)),
+            on_peer_estop=self._peer_estop,
+        )
+        self.teleop.configure(self._current[0])
+
+    def _peer_estop(self, peer: str) -> None:
+        """The teleoperation peer went to e-stop: this side too, if it runs (zenoh's thread; the
+        control lock is held for a counter bump only)."""
+        c = self.loop.control if self.loop.alive() else None
+        if c is None or self._state not in (SafetyState.RUNNING, SafetyState.STOPPING):
+            return
+        with self._control_lock:
+            c.estop()
+        self.publish_event(
+            Event(
+                self.device_id,
+                "teleop",
+                f"teleop: peer {peer} e-stopped: e-stopping {self.device_id}",
+                self._t,
+            )
+        )
 
     @property
     def report(self) -> list[str]:
@@ -226,6 +272,10 @@ class TargetDaemon:
             try:
                 # a set file that names no device is deployed to this target's own
                 pset = ParameterSet.from_toml(toml_text, device=old.device, data_dir=self.data_dir)
+                if pset.teleop.peer == self.device_id:
+                    raise ParameterError(
+                        [("teleop.peer", f"{pset.teleop.peer!r} is this target itself: name the other one")]
+                    )
                 self.loop.deploy(pset, rev + 1)
             except FieldError as e:  # the (field, message) pairs travel as pairs
                 return Reply.from_parameter_error(e, revision=rev)
@@ -237,6 +287,8 @@ class TargetDaemon:
                 taken = ""
             rev += 1
             self._current = (pset, rev)
+            if self.teleop is not None:
+                self.teleop.configure(pset)
         self._lease_event(taken)
         self.publish_event(
             Event(

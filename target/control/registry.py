@@ -44,6 +44,7 @@ from hapticbox.common.telemetry import MODE_CODES
 from hapticbox.target.control import excitation, modes
 from hapticbox.target.control.environment import Environment
 from hapticbox.target.control.modes import Controller
+from hapticbox.target.teleop import coupling
 
 #: the entry-point group third-party modes register under
 ENTRY_POINT_GROUP: Final = "hapticbox.modes"
@@ -227,6 +228,8 @@ register(modes.OpenLoopImpedance)
 register(modes.ForceFeedbackImpedance)
 register(modes.Admittance)
 register(excitation.Excitation)
+register(coupling.PositionPosition)
+register(coupling.PositionForce)
 
 if {n: c.code for n, c in _REG.builtin.items()} != dict(MODE_CODES):  # pragma: no cover - a dev's slip
     raise RegistryError(f"the built-in modes' codes differ from common.telemetry.MODE_CODES {MODE_CODES}")

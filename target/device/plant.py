@@ -42,6 +42,12 @@ multiplies K_av (a swapped motor lead: the knob turns against the command) and
 ``encoder_sign`` = −1 makes the count ⌊−θ_rotor·c/2π + φ⌋ (a swapped encoder channel); at
 their defaults (+1) both multiply by one, exactly.
 
+**Wall** (``[sim.wall]``, the follower's environment in teleoperation): a one-sided
+spring-damper on the knob, in front of the transducer; with penetration p = θ_knob − θ_w
+(side above) or θ_w − θ_knob (below), τ_w = −s·(K_w·p + B_w·θ̇_knob)·[p > 0] with s = +1
+above and −1 below, clipped so that it only ever pushes out (never pulls). Off (the
+default), nothing of it is computed: the plant is the same, bit for bit.
+
 **Faults.** encoder-glitch (counts added at once), stuck-encoder (no counts
 while active: counts are lost), amp-fault (fault line up, no current),
 transducer-disconnect (reads only noise), estop (line up, amplifier
@@ -189,6 +195,11 @@ class PlantModel:
         self.adc_lsb = 2.0 * p.adc_range / (1 << p.adc_bits)
         self.adc_code_max = (1 << (p.adc_bits - 1)) - 1
         self.faults: tuple[FaultParams, ...] = sim.faults
+        w = sim.wall
+        #: the wall (θ_w rad, s = ±1, K_w N·m/rad, B_w N·m·s/rad), or None when off
+        self.wall: tuple[float, float, float, float] | None = (
+            (w.angle, 1.0 if w.side == "above" else -1.0, w.stiffness, w.damping) if w.enabled else None
+        )
 
     def torque_per_volt(self) -> float:
         """Steady-state knob torque per reference volt the device describes, N·m/V (negative on
@@ -285,6 +296,19 @@ def current_step(
     return i_cmd + (i - i_cmd) * decay
 
 
+def wall_torque(model: PlantModel, theta: float, omega: float) -> float:
+    """The wall's torque on the knob at angle θ and velocity ω, N·m (0 out of contact or off)."""
+    w = model.wall
+    if w is None:
+        return 0.0
+    angle, side, k, b = w
+    p = side * (theta - angle)
+    if p <= 0.0:
+        return 0.0
+    push = k * p + b * side * omega  # along the penetration, ≥ 0 pushes out
+    return -side * push if push > 0.0 else 0.0
+
+
 def forces(
     model: PlantModel, x: list[float], v: list[float], t: float, i: float, grasped: bool
 ) -> tuple[list[float], float]:
@@ -304,6 +328,8 @@ def forces(
         th_i, om_i, _ = m.script(t)
         tau_h = m.grasp_k * (th_i - x[gk]) + m.grasp_b * (om_i - v[gk])
         F[gk] += tau_h
+    if m.wall is not None:
+        F[gk] += wall_torque(m, x[gk], v[gk])
     for p, q, kk, cc in m.links:
         tl = kk * (x[p] - x[q]) + cc * (v[p] - v[q])
         F[p] -= tl
@@ -446,14 +472,18 @@ def transducer_torque(model: PlantModel, mo: Motion, alpha: float) -> float:
     """The torque the knob puts into the shaft, N·m (positive when the operator twists to +θ).
 
     With a compliant transducer its link's k·(θ_knob − θ_shaft) + c·(θ̇_knob − θ̇_shaft);
-    rigid, the hand's torque less what accelerates the knob in front of it (and the
-    hand's inertia while it grasps): τ_hand − (J_front + J_h)·α.
+    rigid, the hand's torque (and the wall's, when it is on) less what accelerates the knob in
+    front of it (and the hand's inertia while it grasps): τ_hand + τ_w − (J_front + J_h)·α.
     """
     m = model
     if m.transducer_link:
         p_, q_, kk, cc = m.links[-1]
         return kk * (mo.x[q_] - mo.x[p_]) + cc * (mo.v[q_] - mo.v[p_])
-    return mo.tau_h - (m.knob_front_inertia + (m.hand_inertia if mo.grasped else 0.0)) * alpha
+    tau = mo.tau_h - (m.knob_front_inertia + (m.hand_inertia if mo.grasped else 0.0)) * alpha
+    if m.wall is not None:
+        gk = m.g_knob
+        tau += wall_torque(m, mo.x[gk], mo.v[gk])
+    return tau
 
 
 def transducer_reading(model: PlantModel, tau_t: float, disconnected: bool, k1: int) -> float:

@@ -51,6 +51,9 @@ from hapticbox.target.loop.telemetry import (
     TelemetryRing,
 )
 from hapticbox.target.safety.layer import Fault, SafetyLayer, SafetyState
+from hapticbox.target.teleop.coupling import CHANNELS as TELEOP_CHANNELS
+from hapticbox.target.teleop.coupling import Coupling
+from hapticbox.target.teleop.slot import TeleopPort
 
 #: control-block slots: each is a counter another thread or process increments
 CONTROL_SLOTS = 8
@@ -110,6 +113,7 @@ class Bundle:
     passivity: PassivityController | None
     mode_code: float
     device_part: object | None = None  # the device's own part of the set (Device.prepare), if changed
+    teleop: Coupling | None = None  # the controller, when it is a teleoperation coupling
 
 
 def _refuse_relaxing(old: ParameterSet, new: ParameterSet) -> None:
@@ -226,6 +230,7 @@ def compile_set(pset: ParameterSet, device: Device, revision: int, previous: Bun
         pc,
         float(controller.code),
         device_part,
+        controller if isinstance(controller, Coupling) else None,
     )
 
 
@@ -252,8 +257,11 @@ class Loop:
         ring: TelemetryRing | None = None,
         control: LoopControl | None = None,
         cpu: int | None = None,
+        teleop: TeleopPort | None = None,
     ) -> None:
         self.device = device
+        #: the teleoperation slots (this side's state out, the peer's in), see target/teleop
+        self.teleop = teleop if teleop is not None else TeleopPort()
         self.period = 1.0 / pset.loop.rate
         self.clock: RealtimeClock | VirtualClock | PacedClock = (
             PacedClock(
@@ -264,7 +272,7 @@ class Loop:
             if realtime
             else VirtualClock(self.period)
         )
-        self.bundle = compile_set(pset, device, revision)
+        self.bundle = self._bind(compile_set(pset, device, revision))
         self.safety = SafetyLayer(device, pset.safety, self.period, pset.controller.switch_ramp)
         self.ring = ring if ring is not None else TelemetryRing()
         self.ticks = 0
@@ -305,9 +313,15 @@ class Loop:
         state = self.safety.state
         if state is SafetyState.RUNNING or state is SafetyState.STOPPING:
             _refuse_relaxing(current.pset, pset)
-        b = compile_set(pset, self.device, revision, previous=current)
+        b = self._bind(compile_set(pset, self.device, revision, previous=current))
         self._latest = b
         self._pending = b
+        return b
+
+    def _bind(self, b: Bundle) -> Bundle:
+        """A teleoperation coupling gets this loop's port and the set's ``[teleop]`` (off the tick)."""
+        if b.teleop is not None:
+            b.teleop.bind(self.teleop, b.pset.teleop)
         return b
 
     def start(self) -> None:
@@ -493,6 +507,12 @@ class Loop:
         f[s + _I["pc_energy"]] = pc.energy if pc is not None else math.nan
         f[s + _I["pc_damping"]] = pc.alpha if pc is not None else math.nan
         f[s + _I["revision"]] = b.revision
+        tp = b.teleop
+        if tp is not None:  # this side's state to the daemon, and the coupling's channels
+            tp.publish(f, s, self._t_last, safety.state)
+        else:
+            for j in TELEOP_CHANNELS:
+                f[s + j] = math.nan
         if self._truth:
             g = self.device.ground_truth()
             if g is not None:

@@ -6,7 +6,10 @@ daemon runs :class:`~hapticbox.target.loop.loop.Loop` in a child process
 (started with ``spawn``: a fresh interpreter with no Zenoh threads), and the
 two share one memory segment::
 
-    [ LoopControl: CONTROL_SLOTS float64 ] [ TelemetryRing: header + rows ]
+    [ LoopControl: CONTROL_SLOTS float64 ] [ TelemetryRing: header + rows ] [ TeleopPort ]
+
+(the teleoperation port: this side's state and the peer's, two seqlock slots; see
+:mod:`hapticbox.target.teleop.slot`).
 
 Commands (start, stop, reset, e-stop, heartbeat, exit) are counters the
 parent bumps and the loop reads at each tick; telemetry rows are written by
@@ -53,6 +56,7 @@ from hapticbox.target.device import registry
 from hapticbox.target.device.base import DeviceInfo
 from hapticbox.target.loop.loop import CONTROL_SLOTS, Loop, LoopControl
 from hapticbox.target.loop.telemetry import TelemetryRing, ring_bytes
+from hapticbox.target.teleop.slot import PORT_BYTES, TeleopPort
 
 _CONTROL_BYTES = 8 * CONTROL_SLOTS
 #: the loop process's GIL switch interval, s (CPython's default is 5 ms)
@@ -138,11 +142,21 @@ def _child(
     buf = cast(memoryview, shm.buf)
     control = LoopControl(buf[:_CONTROL_BYTES], attach=True)
     ring = TelemetryRing(capacity, buf[_CONTROL_BYTES:], attach=True)
+    teleop = TeleopPort(buf[_CONTROL_BYTES + ring_bytes(capacity) :], attach=True)
     pset = ParameterSet.from_toml(toml)
     try:  # the device is built and opened here, in the process that drives it
         device = registry.create(pset)
         device.open()
-        loop = Loop(device, pset, realtime=realtime, revision=revision, ring=ring, control=control, cpu=cpu)
+        loop = Loop(
+            device,
+            pset,
+            realtime=realtime,
+            revision=revision,
+            ring=ring,
+            control=control,
+            cpu=cpu,
+            teleop=teleop,
+        )
     except Exception as e:
         # field errors stay (field, message) pairs across the pipe; anything else is the device's
         errors = e.errors if isinstance(e, FieldError) else [("device", f"{type(e).__name__}: {e}")]
@@ -213,11 +227,13 @@ class LoopProcess:
         self._shm = shared_memory.SharedMemory(
             name=f"{SEGMENT_PREFIX}{os.getpid()}-{secrets.token_hex(6)}",
             create=True,
-            size=_CONTROL_BYTES + ring_bytes(capacity),
+            size=_CONTROL_BYTES + ring_bytes(capacity) + PORT_BYTES,
         )
         buf = cast(memoryview, self._shm.buf)
         self.control = LoopControl(buf[:_CONTROL_BYTES])
         self.ring = TelemetryRing(capacity, buf[_CONTROL_BYTES:])
+        #: the loop's teleoperation port (the daemon's side of it)
+        self.teleop: TeleopPort | None = TeleopPort(buf[_CONTROL_BYTES + ring_bytes(capacity) :])
         ctx = multiprocessing.get_context("spawn")
         self._conn, child_conn = ctx.Pipe()
         self._lock = threading.Lock()  # one request at a time on the pipe (never the loop's)
@@ -346,6 +362,7 @@ class LoopProcess:
             self._conn.close()
         self.control = None  # type: ignore[assignment]
         self.ring = None  # type: ignore[assignment]
+        self.teleop = None
         import gc
 
         gc.collect()  # drop the numpy views over the segment before closing it

@@ -88,7 +88,7 @@ from hapticbox.common.messages import (
 )
 from hapticbox.common.netconfig import _reason
 
-__all__ = ["NodeStats", "TargetNode", "TargetService", "WatchesHosts"]
+__all__ = ["CouplesPeers", "NodeStats", "TargetNode", "TargetService", "WatchesHosts"]
 
 _log = logging.getLogger(__name__)
 
@@ -136,6 +136,15 @@ class WatchesHosts(Protocol):
 
     def host_gone(self, host_id: str) -> None:
         """The last liveliness token of ``host_id`` went away (called on zenoh's thread)."""
+        ...
+
+
+@runtime_checkable
+class CouplesPeers(Protocol):
+    """A service that couples its loop to a teleoperation peer over this node's session."""
+
+    def attach_teleop(self, session: zenoh.Session) -> None:
+        """The node's session is open (called once, after its keys are declared)."""
         ...
 
 
@@ -277,6 +286,8 @@ class TargetNode:
                 s.liveliness().declare_subscriber(self.keys.hosts, self._on_host_token, history=True)
             )
             self._token: Any = s.liveliness().declare_token(self.keys.alive)
+            if isinstance(service, CouplesPeers):  # teleoperation: the daemon's link uses this session
+                service.attach_teleop(s)
         except BaseException:
             self._undeclare_all()
             if self._owns_session:

@@ -21,6 +21,7 @@ from hapticbox.target.estimation import edge_fit, kalman, kalman_fast, transduce
 from hapticbox.target.loop.loop import Loop
 from hapticbox.target.safety import limits
 from hapticbox.target.safety.layer import SafetyLayer
+from hapticbox.target.teleop import coupling, slot
 
 #: opcodes that build a container (or a function, for a comprehension or lambda)
 BUILDS = frozenset(
@@ -86,6 +87,15 @@ TICK_PATH: list[Callable[..., object]] = [
     modes.ForceFeedbackImpedance.update,
     modes.Admittance.update,
     excitation.Excitation.update,
+    coupling.Coupling.update,
+    coupling.Coupling.publish,
+    coupling.PositionPosition.coupling,
+    coupling.PositionForce.coupling,
+    slot.Slot.begin,
+    slot.Slot.set,
+    slot.Slot.end,
+    slot.Slot.read_into,
+    slot.TeleopPort.link_up.fget,  # type: ignore[attr-defined]
     passivity.PassivityController.apply,
     passivity.PassivityController.written,
     transducer.TransducerFilter.update,

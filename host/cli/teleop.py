@@ -1,0 +1,260 @@
+"""``hbox teleop LEADER FOLLOWER``: couple two running targets for bilateral teleoperation.
+
+The coupling runs target to target, inside their loops (``hbox/<id>/teleop/state``, see
+docs/protocol.md "Teleoperation"); this command only prepares and supervises it:
+
+1. reads both targets' sets and refuses the pair, naming both, when their loop rates
+   differ (the device units are checked by the targets on every state they exchange:
+   the host does not receive them);
+2. deploys to each its own set with ``controller.mode = teleop-<architecture>``,
+   ``teleop.peer`` = the other one and ``teleop.role``, plus ``--set`` (both sides),
+   ``--leader-set`` and ``--follower-set`` (one side);
+3. starts the follower, then the leader, and feeds both watchdogs (as ``hbox start``);
+4. watches both: a fault, an e-stop, a stop by someone else or a target gone on either
+   side stops the other (an e-stop of either side e-stops the other: the targets do it
+   themselves, and this command too), and it exits 1; Ctrl-C (or SIGTERM, SIGHUP) stops
+   both and exits 130; ``--seconds`` stops both after that long and exits 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import queue
+import sys
+import time
+
+import zenoh
+from hapticbox.common.errors import HapticBoxError, NetworkError, ParameterError
+from hapticbox.common.messages import CommandKind, Event, Status
+from hapticbox.common.netconfig import _reason
+from hapticbox.common.params import TELEOP_MODE_PREFIX, ParameterSet, parse_assignments
+from hapticbox.host.cli.connect import add_network_options, check_positive, network_config
+from hapticbox.host.cli.targets import _stop_on_signals
+from hapticbox.host.client import HostClient
+
+ARCHITECTURES = ("position-position", "position-force")
+#: no status from a running side for this long (s): it is gone
+STATUS_SILENCE = 2.0
+#: how long both sides may take to show "running", s
+START_TIMEOUT = 3.0
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser(
+        "teleop",
+        help="couple two targets (leader, follower) for bilateral teleoperation over Zenoh",
+        description="Deploy a teleoperation coupling to two running targets, start both and feed "
+        "their watchdogs until Ctrl-C (or --seconds); either side faulting, e-stopping or going "
+        "stops both. The coupling runs target to target, not through this host.",
+    )
+    p.add_argument("leader", metavar="LEADER", help="the leader target's id (the operator's side)")
+    p.add_argument("follower", metavar="FOLLOWER", help="the follower target's id (the remote side)")
+    p.add_argument(
+        "--architecture",
+        choices=ARCHITECTURES,
+        default="position-position",
+        help="position-position (virtual spring-damper) or position-force (default: %(default)s)",
+    )
+    for flag, who in (
+        ("--set", "both sides"),
+        ("--leader-set", "the leader"),
+        ("--follower-set", "the follower"),
+    ):
+        p.add_argument(
+            flag,
+            dest=flag.lstrip("-").replace("-", "_"),
+            action="append",
+            default=[],
+            metavar="KEY=VALUE",
+            help=f"a field of {who}' set, e.g. teleop.passivity=true (repeatable)",
+        )
+    p.add_argument("--seconds", type=float, help="run this long, then stop both (default: until Ctrl-C)")
+    p.add_argument("--force", action="store_true", help="take the control leases over")
+    add_network_options(p, target="none")
+    p.set_defaults(func=run_teleop)
+
+
+def coupled_sets(
+    leader: str,
+    follower: str,
+    lead_set: ParameterSet,
+    follow_set: ParameterSet,
+    architecture: str,
+    both: dict[str, object],
+    lead_only: dict[str, object],
+    follow_only: dict[str, object],
+) -> tuple[ParameterSet, ParameterSet]:
+    """The two sets to deploy (each target's own set with the coupling): ParameterError naming
+    both targets when their loop rates differ, or a field that is wrong."""
+    if architecture not in ARCHITECTURES:
+        raise ParameterError([("--architecture", f"{architecture!r}: one of {', '.join(ARCHITECTURES)}")])
+    out = []
+    for me, peer, role, pset, own in (
+        (leader, follower, "leader", lead_set, lead_only),
+        (follower, leader, "follower", follow_set, follow_only),
+    ):
+        updates = {
+            "controller.mode": TELEOP_MODE_PREFIX + architecture,
+            "teleop.peer": peer,
+            "teleop.role": role,
+            **both,
+            **own,
+        }
+        try:
+            out.append(pset.with_values(updates))
+        except ParameterError as e:
+            raise ParameterError([(f"{me}: {f}", m) for f, m in e.errors]) from None
+    a, b = out
+    if a.loop.rate != b.loop.rate:
+        raise ParameterError(
+            [
+                (
+                    "loop.rate",
+                    f"{leader} runs at {a.loop.rate:g} Hz and {follower} at {b.loop.rate:g} Hz: "
+                    "a coupling needs the same loop rate on both targets",
+                )
+            ]
+        )
+    return a, b
+
+
+def run_teleop(args: argparse.Namespace) -> int:
+    check_positive("--seconds", args.seconds)
+    leader, follower = args.leader, args.follower
+    if leader == follower:
+        raise ParameterError([("FOLLOWER", f"{follower!r} is the leader too: name two targets")])
+    config = network_config(args)
+    try:
+        session = zenoh.open(config)
+    except zenoh.ZError as exc:
+        raise NetworkError(f"cannot open the zenoh session: {_reason(exc)}") from None
+    identity = getattr(args, "identity", None) or ""
+    host_id = identity.partition(":")[2] or None
+    lc = HostClient(session, host_id=host_id, timeout=args.timeout)
+    fc = HostClient(session, host_id=lc.host_id, timeout=args.timeout)
+    try:
+        return _run(args, lc, fc, leader, follower)
+    finally:
+        lc.close()
+        fc.close()
+        session.close()  # type: ignore[no-untyped-call]
+
+
+def _run(args: argparse.Namespace, lc: HostClient, fc: HostClient, leader: str, follower: str) -> int:
+    for t in (leader, follower):
+        lc.resolve(t, timeout=min(args.timeout, 2.0))
+    lead_set = ParameterSet.from_toml(lc.get_params(leader).toml)
+    follow_set = ParameterSet.from_toml(fc.get_params(follower).toml)
+    a, b = coupled_sets(
+        leader,
+        follower,
+        lead_set,
+        follow_set,
+        args.architecture,
+        parse_assignments(args.set),
+        parse_assignments(args.leader_set),
+        parse_assignments(args.follower_set),
+    )
+    fc.deploy(follower, b.to_toml(), force=args.force)
+    lc.deploy(leader, a.to_toml(), force=args.force)
+    print(
+        f"{leader} → {follower}: {args.architecture} deployed (revision hashes {a.hash[:12]}, {b.hash[:12]})"
+    )
+    notices: queue.SimpleQueue[tuple[str, str, object]] = queue.SimpleQueue()
+    for c, t in ((lc, leader), (fc, follower)):
+        c.subscribe_status(t, lambda s, t=t: notices.put((t, "status", s)))
+        c.subscribe_events(t, lambda e, t=t: notices.put((t, "event", e)))
+        c.watch_liveliness(t, lambda _id, t=t: notices.put((t, "gone", None)))
+    started: list[tuple[HostClient, str]] = []
+    signalled: list[int] = []
+    restore = _stop_on_signals(signalled)
+    rc = 1
+    ctrl_c = False
+    try:
+        for c, t in ((fc, follower), (lc, leader)):
+            c.command(t, CommandKind.START, force=args.force)
+            started.append((c, t))
+            c.start_heartbeat(t)
+        print(f"{leader}, {follower}: started; heartbeats every 0.1 s; Ctrl-C to stop both", flush=True)
+        rc = _watch(lc, fc, leader, follower, notices, args.seconds)
+    except KeyboardInterrupt:
+        rc = 0 if started else 1
+        ctrl_c = not signalled
+    finally:
+        restore()
+        for c, _ in started:
+            c.stop_heartbeat()
+        for c, t in started:
+            try:
+                if rc == 0:
+                    c.command(t, CommandKind.STOP, check=False)
+                    print(f"{t}: stopped")
+                c.command(t, CommandKind.RELEASE, check=False)
+            except HapticBoxError as e:
+                print(f"{t}: error: could not stop: {e}", file=sys.stderr)
+                rc = 1
+    return 130 if ctrl_c and rc == 0 else rc
+
+
+def _watch(
+    lc: HostClient,
+    fc: HostClient,
+    leader: str,
+    follower: str,
+    notices: queue.SimpleQueue[tuple[str, str, object]],
+    seconds: float | None,
+) -> int:
+    """Until ``seconds`` pass (0), or either side leaves the running state (1, both stopped)."""
+    t0 = time.monotonic()
+    end = None if seconds is None else t0 + seconds
+    last = {leader: t0, follower: t0}
+    state = {leader: "", follower: ""}
+    running = {leader: False, follower: False}
+    clients = {leader: lc, follower: fc}
+    while True:
+        now = time.monotonic()
+        if end is not None and now >= end and notices.empty():
+            return 0
+        for t in (leader, follower):
+            if now - last[t] > STATUS_SILENCE:
+                return _stop_other(clients, t, f"no status for {STATUS_SILENCE:g} s: the target is gone")
+            if not running[t] and now - t0 > START_TIMEOUT:
+                return _stop_other(clients, t, f"did not start within {START_TIMEOUT:g} s")
+        try:
+            t, kind, item = notices.get(timeout=0.1)
+        except queue.Empty:
+            continue
+        if kind == "gone":
+            return _stop_other(clients, t, "the target is gone (its liveliness token was withdrawn)")
+        if isinstance(item, Event):
+            if not item.detail.startswith(f"from {lc.host_id}"):
+                print(f"{t}: event {item.kind}: {item.detail}", flush=True)
+            continue
+        if not isinstance(item, Status):
+            continue
+        last[t] = time.monotonic()
+        if item.state != state[t]:
+            faults = f" (faults: {', '.join(item.faults)})" if item.faults else ""
+            print(f"{t}: {item.state}{faults}", flush=True)
+            state[t] = item.state
+        if item.state == "running":
+            running[t] = True
+        elif item.state in ("fault", "estop"):
+            why = ", ".join(item.faults) or item.state
+            return _stop_other(clients, t, f"in {item.state}: {why}", estop=item.state == "estop")
+        elif running[t] and item.state in ("idle", "stopping"):
+            return _stop_other(clients, t, "stopped, not by this command (another host, or its watchdog)")
+
+
+def _stop_other(clients: dict[str, HostClient], t: str, why: str, *, estop: bool = False) -> int:
+    """Say why ``t`` ended the run; stop (e-stop, if ``t`` e-stopped) the other side. 1."""
+    print(f"{t}: error: {why}; stopping both", file=sys.stderr)
+    for other, c in clients.items():
+        if other == t:
+            continue
+        try:
+            c.command(other, CommandKind.ESTOP if estop else CommandKind.STOP, check=False)
+            print(f"{other}: {'e-stopped' if estop else 'stopped'}", file=sys.stderr)
+        except HapticBoxError as e:
+            print(f"{other}: error: could not stop: {e}", file=sys.stderr)
+    return 1

@@ -1,0 +1,266 @@
+"""The coupling modes: position-position and position-force, with the time-domain passivity controller.
+
+Each side of a teleoperation runs one of these as its control mode; it reads the peer's
+latest state from its :class:`~hapticbox.target.teleop.slot.TeleopPort` at each tick and
+writes its own after the safety layer (:meth:`Coupling.publish`). Angles rad, velocities
+rad/s, torques N·m (at the knob, positive towards +θ), energies J, T the period in s.
+
+**Position-position** (a virtual coupling spring-damper between the two knobs; the same law
+on both sides, each with the peer's delayed state θ_p, ω_p)::
+
+    τ = −K_c·(θ − θ_p) − B_c·(ω − ω_p)
+
+**Position-force**: the follower tracks the leader's position with a PD,
+τ_F = K_c·(θ_L − θ_F) + B_c·(ω_L − ω_F); the leader feels the follower's interaction
+torque, τ_L = K_f·F_F, with F_F the follower's filtered transducer torque (measured;
+the wall's torque on the follower's knob reads negative when it pushes towards −θ) or
+−τ_F (``teleop.force_source = "coupling"``: estimated, exact in a steady contact).
+
+**Peer loss.** The coupling torque is g·τ with g ramping at T/``teleop.loss_ramp`` per tick
+towards 1 while the peer is present and running, and towards 0 when no new peer sample
+came for ``teleop.peer_loss_periods`` periods, when its liveliness token went away, or when
+it does not run (g jumps when the ramp is 0).
+
+**Time-domain passivity** (Ryu, Kwon and Hannaford 2004; Artigas, Ryu, Preusche 2010: the
+time-delay power network). Each side's energy observer splits the power at its port,
+P(n) = τ(n)·ω(n), by direction::
+
+    E_out(n) = E_out(n−1) + T·max(P(n), 0)     (energy the channel gave this side)
+    E_in(n)  = E_in(n−1)  + T·max(−P(n), 0)    (energy this side put into the channel)
+
+and publishes E_in with its state. The channel, delays included, is passive when each
+side never takes out more than the other put in: E_out,this(n) ≤ E_in,peer(n − d), with
+E_in,peer as received (late, so smaller: conservative). With ``teleop.passivity`` on, a
+side about to break that adds damping for this tick (the passivity controller),
+
+    β = min((E_out(n−1) + T·P(n) − E_in,peer) / (T·ω²), β_max),    τ ← τ − β·ω
+
+so that its E_out ends at E_in,peer (up to the β_max bound). The observers run either
+way: with passivity off, E_out − E_in summed over both sides is the energy the channel
+generated (telemetry ``channel_energy_in``/``_out``). Nothing here allocates per tick.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, MutableSequence
+from typing import ClassVar
+
+from hapticbox.common.params import ControllerParams, TeleopParams
+from hapticbox.common.settings import SettingValue
+from hapticbox.common.telemetry import INDEX
+from hapticbox.target.control import laws
+from hapticbox.target.control.environment import Environment
+from hapticbox.target.control.modes import Controller
+from hapticbox.target.estimation.base import Estimate
+from hapticbox.target.teleop.slot import (
+    ECHO_T,
+    ENERGY_IN,
+    ENERGY_OUT,
+    FORCE,
+    N_FIELDS,
+    PEER_AGE,
+    POSITION,
+    SAFETY_STATE,
+    SEQ,
+    VELOCITY,
+    TeleopPort,
+)
+from hapticbox.target.teleop.slot import T as T_FIELD
+
+_RUNNING = 1.0  # SafetyState.RUNNING, as the slot carries it
+_I_PEER_POSITION = INDEX["peer_position"]
+_I_PEER_FORCE = INDEX["peer_force"]
+_I_PEER_AGE = INDEX["peer_age"]
+_I_GAIN = INDEX["coupling_gain"]
+_I_E_IN = INDEX["channel_energy_in"]
+_I_E_OUT = INDEX["channel_energy_out"]
+_I_RTT = INDEX["round_trip"]
+_I_PC_DAMPING = INDEX["pc_damping"]
+#: the telemetry channels only a coupling writes (NaN in every other mode)
+CHANNELS: range = range(_I_PEER_POSITION, _I_RTT + 1)
+
+
+class Coupling(Controller):
+    """What both coupling modes share: the peer's state, peer loss, the energy observers and
+    the passivity controller. A subclass gives :meth:`coupling`, the torque before both."""
+
+    settings = ()
+    gains = ()
+    batch = False
+    uses_acceleration = False
+    #: the value of ``teleop.architecture`` this mode is (for messages)
+    architecture: ClassVar[str] = ""
+
+    @classmethod
+    def from_params(
+        cls, p: ControllerParams, settings: Mapping[str, SettingValue], env: Environment, period: float
+    ) -> Controller:
+        return cls(env, period)
+
+    def __init__(self, env: Environment, period: float) -> None:
+        super().__init__(env, period)
+        self.port: TeleopPort | None = None
+        self.peer: MutableSequence[float] = [math.nan] * N_FIELDS  # the peer's latest state
+        self.kc = 0.0
+        self.bc = 0.0
+        self.kf = 1.0
+        self.follower = False
+        self.coupling_force = False  # the follower's force: −τ (estimated) instead of τ_meas
+        self.passive = False
+        self.beta_max = 0.0
+        self.n_loss = 1
+        self.ramp_step = 1.0
+        self._peer_seq = -1.0
+        self.age = 0  # ticks since the latest new peer sample
+        self.ever = False
+        self.lost = True
+        self.gain = 0.0
+        self.e_in = 0.0
+        self.e_out = 0.0
+        self.beta = 0.0
+        self.force = math.nan
+        self.rtt = math.nan
+        self._fresh = False
+        self.seq = 0
+        self._theta = math.nan
+        self._omega = math.nan
+
+    def bind(self, port: TeleopPort, tp: TeleopParams) -> None:
+        """Attach the loop's port and take the set's ``[teleop]`` (off the tick, at compile)."""
+        self.port = port
+        self.kc = tp.coupling_stiffness
+        self.bc = tp.coupling_damping
+        self.kf = tp.force_gain
+        self.follower = tp.role == "follower"
+        self.coupling_force = tp.force_source == "coupling"
+        self.passive = tp.passivity
+        self.beta_max = tp.max_damping
+        self.n_loss = tp.peer_loss_periods
+        self.ramp_step = self.period / tp.loss_ramp if tp.loss_ramp > 0.0 else 1.0
+
+    def coupling(self, theta: float, omega: float, tau_meas: float) -> float:
+        """The coupling torque before the ramp and the passivity controller, N·m."""
+        raise NotImplementedError
+
+    def update(self, est: Estimate, tau_meas: float) -> float:
+        port = self.port
+        if port is None:
+            self.tau_ref = 0.0
+            return 0.0
+        peer = self.peer
+        port.peer.read_into(peer)
+        seq = peer[SEQ]
+        if seq >= 0.0 and seq != self._peer_seq:
+            self._peer_seq = seq
+            self.age = 0
+            self.ever = True
+            self._fresh = True
+        else:
+            self.age += 1
+            self._fresh = False
+        lost = (not self.ever) or self.age >= self.n_loss or not port.link_up
+        self.lost = lost
+        target = 1.0 if (not lost and peer[SAFETY_STATE] == _RUNNING) else 0.0
+        g = self.gain
+        if g < target:
+            g = min(target, g + self.ramp_step)
+        elif g > target:
+            g = max(target, g - self.ramp_step)
+        self.gain = g
+        theta = est.position
+        omega = laws.nan_to_zero(est.velocity)
+        self._theta = theta
+        self._omega = omega
+        tau = 0.0
+        if g > 0.0:
+            tau = laws.nan_to_zero(g * self.coupling(theta, omega, tau_meas))
+        T = self.period
+        power = tau * omega
+        beta = 0.0
+        if self.passive and power > 0.0:
+            excess = self.e_out + T * power - laws.nan_to_zero(peer[ENERGY_IN])
+            if excess > 0.0:
+                beta = min(excess / (T * omega * omega), self.beta_max)
+                tau -= beta * omega
+                power = tau * omega
+        self.beta = beta
+        if power > 0.0:
+            self.e_out += T * power
+        else:
+            self.e_in -= T * power
+        self.force = -tau if (self.follower and self.coupling_force) else tau_meas
+        self.tau_ref = tau
+        self.theta_ref = peer[POSITION]
+        return tau
+
+    def publish(self, f: MutableSequence[float], s: int, t: float, state: float) -> None:
+        """After the safety layer: this side's state into the port's own slot (the daemon
+        publishes it) and the coupling's telemetry into the ring's row at ``s``."""
+        port = self.port
+        if self._fresh:
+            self.rtt = t - self.peer[ECHO_T]
+        self.seq += 1
+        if port is not None:
+            own = port.own
+            own.begin()
+            own.set(SEQ, self.seq)
+            own.set(T_FIELD, t)
+            own.set(POSITION, self._theta)
+            own.set(VELOCITY, self._omega)
+            own.set(FORCE, self.force)
+            own.set(ENERGY_IN, self.e_in)
+            own.set(ENERGY_OUT, self.e_out)
+            own.set(SAFETY_STATE, state)
+            own.set(ECHO_T, self.peer[T_FIELD])
+            own.set(PEER_AGE, self.age)
+            own.end()
+        peer = self.peer
+        f[s + _I_PEER_POSITION] = peer[POSITION]
+        f[s + _I_PEER_FORCE] = peer[FORCE]
+        f[s + _I_PEER_AGE] = self.age
+        f[s + _I_GAIN] = self.gain
+        f[s + _I_E_IN] = self.e_in
+        f[s + _I_E_OUT] = self.e_out
+        f[s + _I_RTT] = self.rtt
+        if self.passive:
+            f[s + _I_PC_DAMPING] = self.beta
+
+    def internals(self) -> dict[str, float]:
+        return {
+            "tau_ref": self.tau_ref,
+            "theta_ref": self.theta_ref,
+            "gain": self.gain,
+            "energy_in": self.e_in,
+            "energy_out": self.e_out,
+        }
+
+
+class PositionPosition(Coupling):
+    """A virtual spring-damper between the knobs: τ = −K_c·(θ − θ_p) − B_c·(ω − ω_p)."""
+
+    name = "teleop-position-position"
+    description = "teleoperation, position-position: τ = −K_c·(θ − θ_peer) − B_c·(ω − ω_peer)"
+    code = 4
+    architecture = "position-position"
+
+    def coupling(self, theta: float, omega: float, tau_meas: float) -> float:
+        peer = self.peer
+        return -self.kc * (theta - peer[POSITION]) - self.bc * (omega - laws.nan_to_zero(peer[VELOCITY]))
+
+
+class PositionForce(Coupling):
+    """Follower: τ_F = K_c·(θ_L − θ_F) + B_c·(ω_L − ω_F); leader: τ_L = K_f·F_F."""
+
+    name = "teleop-position-force"
+    description = (
+        "teleoperation, position-force: the follower tracks θ_leader (PD), the leader feels F_follower"
+    )
+    code = 5
+    architecture = "position-force"
+
+    def coupling(self, theta: float, omega: float, tau_meas: float) -> float:
+        peer = self.peer
+        if self.follower:
+            return self.kc * (peer[POSITION] - theta) + self.bc * (laws.nan_to_zero(peer[VELOCITY]) - omega)
+        return self.kf * peer[FORCE]
