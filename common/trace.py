@@ -40,6 +40,7 @@ import csv
 import io
 import math
 import os
+import sys
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -141,14 +142,23 @@ def _remove_partial(path: Path) -> None:
             os.unlink(path)
 
 
+#: the output name that means standard output
+STDOUT: Final = "-"
+
+
 @contextlib.contextmanager
 def output(dest: str | Path, error: Callable[[str], HapticBoxError] = TraceError) -> Iterator[TextIO]:
-    """``dest`` opened for writing UTF-8 text (newlines as written).
+    """``dest`` opened for writing UTF-8 text (newlines as written); ``-`` is standard output
+    (flushed, not closed), as ``-o -`` means in every hbox command.
 
     An :class:`OSError` while opening, writing or closing it (the last buffer is written at
     close: ``/dev/full`` fails there) raises ``error("cannot write 'DEST': REASON")``; on any
     failure a partly written regular file is removed.
     """
+    if str(dest) == STDOUT:
+        yield sys.stdout
+        sys.stdout.flush()  # a reader gone (BrokenPipeError) is the caller's to handle
+        return
     path = Path(dest)
     try:
         fh = open(path, "w", newline="", encoding="utf-8")  # noqa: SIM115 - closed below, errors mapped

@@ -12,7 +12,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from hapticbox.common.errors import HapticBoxError
+from hapticbox.common.errors import HapticBoxError, ParameterError
+from hapticbox.host.cli import output
 from hapticbox.host.cli.connect import positive_float
 
 
@@ -54,7 +55,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "out, gaps are recomputed from the sequence); prints how many samples were recovered",
     )
     p.add_argument(
-        "-o", "--output", metavar="OUT.csv", help="output file (default: RUN.csv, or RUN.mcap, beside RUN.h5)"
+        "-o",
+        "--output",
+        metavar="OUT.csv",
+        help="output file ('-': stdout, for --csv and --trace; default: RUN.csv, or RUN.mcap, beside RUN.h5)",
     )
     p.set_defaults(func=run)
 
@@ -69,6 +73,11 @@ def run(args: argparse.Namespace) -> int:
     cpr = args.counts_per_rev
     suffix = ".mcap" if args.mcap else ".csv"
     out = Path(args.output) if args.output else Path(args.recording).with_suffix(suffix)
+    to_stdout = args.output == output.STDOUT
+    if to_stdout and args.mcap:
+        raise ParameterError([("-o", "'-': MCAP is binary: name a file (stdout takes --csv or --trace)")])
+    if not to_stdout:
+        output.check_file(out)  # before reading the recording, not after
     rec = load(args.recording, salvage=args.salvage)
     if args.salvage:
         if rec.n == 0:
@@ -76,12 +85,12 @@ def run(args: argparse.Namespace) -> int:
         what = rec.damage or "the file is intact"
         print(f"{args.recording}: salvaged {rec.n} of {rec.stored} samples ({what})", file=sys.stderr)
     if args.trace:
-        trace.write(to_trace(rec, cpr), out)  # a failed write: TraceError naming the file
+        trace.write(to_trace(rec, cpr), args.output if to_stdout else out)  # a failed write: named
     elif args.mcap:
         from hapticbox.host.mcap_export import export_mcap
 
         export_mcap(rec, out)  # a failed write: RecordingError naming the file, no partial file
     else:
-        export_csv(rec, out)
-    print(f"wrote {out}", file=sys.stderr)
+        export_csv(rec, args.output if to_stdout else out)
+    print(f"wrote {'stdout' if to_stdout else out}", file=sys.stderr)
     return 0

@@ -294,6 +294,24 @@ def test_hbox_export_writes_csv_beside_the_file(tmp_path: Path, capsys: pytest.C
     assert (tmp_path / "run.csv").read_text().splitlines()[-1] == "1,2.0"
     assert hbox(["export", str(path), "--csv", "-o", str(tmp_path / "o.csv")]) == 0
     assert (tmp_path / "o.csv").exists()
+    capsys.readouterr()
+    assert hbox(["export", str(path), "--csv", "-o", "-"]) == 0  # '-' is stdout, as in every command
+    cap = capsys.readouterr()
+    assert cap.out == (tmp_path / "o.csv").read_text()
+    assert "wrote stdout" in cap.err
+    assert not (Path.cwd() / "-").exists()
+
+
+def test_hbox_export_refuses_a_bad_output_before_reading(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "run.h5"
+    with Recorder(path, ["x"]) as r:
+        r.append(0, {"x": [1.0, 2.0]})
+    assert hbox(["export", str(path), "--csv", "-o", str(tmp_path / "nope" / "o.csv")]) == 2
+    assert "-o: " in capsys.readouterr().err
+    assert hbox(["export", str(path), "--mcap", "-o", "-"]) == 2
+    assert "MCAP is binary" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(
