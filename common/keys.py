@@ -73,6 +73,7 @@ class Topic(enum.StrEnum):
     EVENTS = "events"
     ALIVE = "alive"
     PARAMS = "params"
+    DEVICE = "device"
     DEPLOY = "deploy"
     COMMAND = "command"
     ESTOP = "estop"
@@ -199,6 +200,11 @@ class DeviceKeys:
     def params(self) -> str:
         """Queryable: the current parameter set."""
         return self.key(Topic.PARAMS)
+
+    @property
+    def device(self) -> str:
+        """Queryable: what the device said of itself at connect (counts/rev, time base, ...)."""
+        return self.key(Topic.DEVICE)
 
     @property
     def deploy(self) -> str:

@@ -64,6 +64,7 @@ __all__ = [
     "Command",
     "CommandKind",
     "Deploy",
+    "DeviceMessage",
     "DeviceSample",
     "Event",
     "EventKind",
@@ -885,6 +886,39 @@ class ParamsMessage(Message):
     toml: Annotated[str, _TEXT]
     revision: Annotated[int, _REVISION]
     hash: Annotated[str, _HASH]
+
+
+@_message("device")
+@dataclass(frozen=True, slots=True)
+class DeviceMessage(Message):
+    """What the target's device said of itself at connect; the answer to a query on ``device``.
+
+    The recorder stores these figures with every recording, so a trace exported from it
+    carries the device's own encoder resolution and time base, never a constant.
+
+    Attributes:
+        backend: the device backend's name, e.g. ``sim`` or ``serial`` (1-64 characters).
+        description: one line about the device (may be empty).
+        counts_per_rev: position encoder, 4X counts per knob revolution (finite, >= 0; 0: unknown).
+        timebase_hz: the clock of the edge time stamps, Hz (finite, >= 0).
+        torque_per_volt: knob torque per reference volt, N·m/V (finite; its sign is the amplifier's).
+        transducer_gain: K_t, N·m/V (finite; 0 when the device has no transducer).
+        reference_limit: the reference range, ±V (finite, >= 0).
+        paced: the device's own timer paces the loop.
+        simulated: ground truth is available (the simulator).
+        extra: backend-specific ``(key, value)`` pairs (firmware version, port, ...; up to 64).
+    """
+
+    backend: Annotated[str, _Str(1, 64)]
+    description: Annotated[str, _Str(0, 1024)]
+    counts_per_rev: Annotated[float, _NONNEG]
+    timebase_hz: Annotated[float, _NONNEG]
+    torque_per_volt: Annotated[float, _FINITE]
+    transducer_gain: Annotated[float, _FINITE]
+    reference_limit: Annotated[float, _NONNEG]
+    paced: Annotated[bool, _BOOL] = False
+    simulated: Annotated[bool, _BOOL] = False
+    extra: Annotated[tuple[tuple[str, str], ...], _Tuple(_Record(_Str(0, 256), _Str(0, 1024)), 64)] = ()
 
 
 @_message("reply")

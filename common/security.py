@@ -10,10 +10,10 @@ target     listens on TLS (peer, ``tls/127.0.0.1:7447`` by default); may publish
            declare queryables and liveliness tokens and reply on its own keys only
            (``hbox/<id>/**``)
 operator   client; may subscribe (telemetry, status, events, liveliness), query
-           ``params`` and ``estop`` of any target, and ``deploy/<name>`` and
+           ``params``, ``device`` and ``estop`` of any target, and ``deploy/<name>`` and
            ``command/<name>`` under its own certificate's name only; may hold the
            liveliness token ``hbox/*/host/<name>/*`` (the lease follows it)
-viewer     client; may subscribe, query ``params`` and e-stop (``estop``) only: its
+viewer     client; may subscribe, query ``params`` and ``device`` and e-stop (``estop``) only: its
            deploys and other commands never reach a target (the get returns no reply)
 router     listens on TLS (router mode); enforces the same rules between all of them
 =========  =========================================================================
@@ -73,7 +73,7 @@ _TLS: Final = "transport/link/tls"
 
 _PUBLISHED: Final = (Topic.TELEMETRY, Topic.STATUS, Topic.EVENTS)
 #: a viewer reads, and may e-stop ("e-stop is accepted from every authenticated host, always")
-_READ_REQUESTS: Final = (Topic.PARAMS, Topic.ESTOP)
+_READ_REQUESTS: Final = (Topic.PARAMS, Topic.DEVICE, Topic.ESTOP)
 #: what an operator also sends, each on ``hbox/*/<topic>/<its own name>`` only
 _NAMED_REQUESTS: Final = (Topic.DEPLOY, Topic.COMMAND)
 

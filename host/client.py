@@ -89,6 +89,7 @@ from hapticbox.common.messages import (
     Command,
     CommandKind,
     Deploy,
+    DeviceMessage,
     Event,
     Message,
     ParamsMessage,
@@ -399,6 +400,10 @@ class HostClient:
     def get_params(self, target_id: str, timeout: float | None = None) -> ParamsMessage:
         """The parameter set in force on the target."""
         return self._request(target_id, DeviceKeys(target_id).params, None, ParamsMessage, timeout)
+
+    def get_device(self, target_id: str, timeout: float | None = None) -> DeviceMessage:
+        """What the target's device said of itself at connect (counts/rev, time base, ...)."""
+        return self._request(target_id, DeviceKeys(target_id).device, None, DeviceMessage, timeout)
 
     def deploy(
         self, target_id: str, toml_text: str, timeout: float | None = None, *, force: bool = False

@@ -883,8 +883,10 @@ def to_trace(rec: Recording, counts_per_rev: float | None = None, timebase_hz: f
     the first edge) with ``edge_count`` = ``count`` (the count just after the latest
     edge is the count at the read: no edge came after it); the truth columns when the
     recording has them (simulator). The encoder's resolution and the counter's
-    timebase: as given; else, for a simulator run (truth columns), the simulated
-    plant's from the set stored in the file; else the Haptic Box's. A recording with
+    timebase: as given; else the device's own (``device_*`` attributes, which ``hbox
+    record`` stores from the target's ``device`` answer); else, for a simulator run
+    (truth columns), the simulated plant's from the set stored in the file; else the
+    Haptic Box's. A recording with
     sequence gaps is refused (an estimator replay would see missing ticks).
     """
     if len(rec.gaps):
@@ -897,6 +899,11 @@ def to_trace(rec: Recording, counts_per_rev: float | None = None, timebase_hz: f
     for name in ("t", "count"):
         if name not in rec.channels:
             raise RecordingError(f"{rec.path.name}: no {name!r} channel: cannot make a trace")
+    # the device's own figures, as the target said them when it was recorded (hbox record)
+    if counts_per_rev is None and float(rec.attrs.get("device_counts_per_rev", 0.0) or 0.0) > 0:
+        counts_per_rev = float(rec.attrs["device_counts_per_rev"])
+    if timebase_hz is None and float(rec.attrs.get("device_timebase_hz", 0.0) or 0.0) > 0:
+        timebase_hz = float(rec.attrs["device_timebase_hz"])
     if (
         (counts_per_rev is None or timebase_hz is None)
         and rec.has("theta_true")

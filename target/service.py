@@ -46,6 +46,7 @@ from hapticbox.common.errors import FieldError, HapticBoxError, ParameterError
 from hapticbox.common.messages import (
     Command,
     CommandKind,
+    DeviceMessage,
     Event,
     LoopStats,
     ParamsMessage,
@@ -192,6 +193,24 @@ class TargetDaemon:
     def params(self) -> ParamsMessage | None:
         pset, rev = self._current
         return ParamsMessage(pset.to_toml(), rev, pset.hash)
+
+    def device(self) -> DeviceMessage | None:
+        """What the device said of itself when the loop connected it (None before that)."""
+        info = self.loop.device_info
+        if info is None:
+            return None
+        return DeviceMessage(
+            info.backend,
+            info.description[:1024],
+            info.counts_per_rev,
+            info.timebase_hz,
+            info.torque_per_volt,
+            info.transducer_gain,
+            info.reference_limit,
+            info.paced,
+            info.simulated,
+            tuple((str(k)[:256], str(v)[:1024]) for k, v in info.extra[:64]),
+        )
 
     # --- the control lease ---------------------------------------------------------------
     def _lease_term(self) -> float:

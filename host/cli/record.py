@@ -15,12 +15,13 @@ import queue
 import sys
 import time
 
-from hapticbox.common.errors import RecordingError
+from hapticbox.common.errors import HapticBoxError, RecordingError
 from hapticbox.common.messages import CommandKind, TelemetryBatch
 from hapticbox.common.netconfig import config_source, host_config
 from hapticbox.common.params import ParameterSet
 from hapticbox.common.telemetry import NAMES
 from hapticbox.host.cli.connect import add_network_options, check_positive, client, target_of
+from hapticbox.host.client import HostClient
 from hapticbox.host.mcap_export import McapRecorder
 from hapticbox.host.recording import Recorder, RunInfo
 
@@ -60,6 +61,26 @@ def _zenoh_text(args: argparse.Namespace) -> str:
     return json.dumps({"defaults": "hapticbox host_config", "connect": args.connect or []})
 
 
+def device_attrs(c: HostClient, target: str) -> dict[str, str | float | int | bool]:
+    """The device's own figures as recording attributes (``device_*``): a trace exported from the
+    file then has the device's counts/rev and time base. A target too old to say: none (noted)."""
+    try:
+        d = c.get_device(target)
+    except HapticBoxError as e:
+        print(f"hbox record: the target gives no device information ({e}); the recording carries "
+              "none", file=sys.stderr)  # fmt: skip
+        return {}
+    return {
+        "device_backend": d.backend,
+        "device_counts_per_rev": d.counts_per_rev,
+        "device_timebase_hz": d.timebase_hz,
+        "device_torque_per_volt": d.torque_per_volt,
+        "device_transducer_gain": d.transducer_gain,
+        "device_reference_limit": d.reference_limit,
+        "device_simulated": d.simulated,
+    }
+
+
 def run(args: argparse.Namespace) -> int:
     check_positive("--seconds", args.seconds)
     host_config(args.zenoh, connect=args.connect)  # a bad config fails before the file is created
@@ -68,7 +89,11 @@ def run(args: argparse.Namespace) -> int:
         params = c.get_params(target)
         pset = ParameterSet.from_toml(params.toml)
         info = RunInfo.from_params(
-            pset, device_id=target, revision=params.revision, zenoh_config=_zenoh_text(args)
+            pset,
+            device_id=target,
+            revision=params.revision,
+            zenoh_config=_zenoh_text(args),
+            extra=device_attrs(c, target),
         )
         batches: queue.SimpleQueue[TelemetryBatch] = queue.SimpleQueue()
         interrupted = False

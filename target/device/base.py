@@ -113,8 +113,9 @@ class DeviceInfo:
     """What a device says about itself at connect (picklable: it crosses the process boundary).
 
     The estimators and the safety limit take these figures from the device, never
-    from the Haptic Box constants. (Recordings do not carry them yet: the host
-    does not receive them over Zenoh.)
+    from the Haptic Box constants; the host gets them over Zenoh (the ``device``
+    queryable, :class:`~hapticbox.common.messages.DeviceMessage`) and ``hbox
+    record`` stores them with every recording (``device_*`` attributes).
     """
 
     backend: str

@@ -79,6 +79,7 @@ from hapticbox.common.messages import (
     Command,
     CommandKind,
     Deploy,
+    DeviceMessage,
     Event,
     Message,
     ParamsMessage,
@@ -127,6 +128,15 @@ class TargetService(Protocol):
 
     def status(self) -> Status:
         """The daemon's current status (called about every 0.1 s)."""
+        ...
+
+
+@runtime_checkable
+class DescribesDevice(Protocol):
+    """A service that can say what its device said of itself at connect."""
+
+    def device(self) -> DeviceMessage | None:
+        """The device's figures, or None before the loop connected it."""
         ...
 
 
@@ -276,6 +286,7 @@ class TargetNode:
             self._declared += [self._status_pub, self._event_pub, self._telemetry_pub]
             for topic, handler in (
                 (Topic.PARAMS, self._on_params),
+                (Topic.DEVICE, self._on_device),
                 (Topic.DEPLOY, self._on_deploy),
                 (Topic.COMMAND, self._on_command),
                 (Topic.ESTOP, self._on_estop),
@@ -406,6 +417,13 @@ class TargetNode:
         if not isinstance(params, ParamsMessage):
             raise TypeError(f"service.params() returned {type(params).__name__}, not ParamsMessage")
         return params
+
+    def _on_device(self, query: zenoh.Query) -> DeviceMessage:
+        service = self._service
+        info = service.device() if isinstance(service, DescribesDevice) else None
+        if info is None:
+            raise _BadRequestError(f"{self.device_id!r} has no device information yet")
+        return info
 
     def _sender(self, query: zenoh.Query, topic: Topic, host_id: str) -> None:
         """Check that the key's name (if any) is the payload's ``host_id``: under TLS the key is

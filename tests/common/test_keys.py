@@ -39,6 +39,7 @@ EXPECTED = {
     "events": "hbox/box-1/events",
     "alive": "hbox/box-1/alive",
     "params": "hbox/box-1/params",
+    "device": "hbox/box-1/device",
     "deploy": "hbox/box-1/deploy",
     "command": "hbox/box-1/command",
     "estop": "hbox/box-1/estop",

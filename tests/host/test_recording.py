@@ -332,3 +332,21 @@ def test_hbox_export_errors_exit_2_with_one_line(
     err = capsys.readouterr().err
     assert err.startswith("hbox export: error: ")
     assert message in err
+
+
+def test_a_trace_takes_the_devices_own_counts_and_time_base(tmp_path: Path) -> None:
+    """A recording made by ``hbox record`` carries the device's figures (``device_*``, from the
+    target's ``device`` answer); the exported trace uses them, not the Haptic Box's constants."""
+    path = tmp_path / "run.h5"
+    info = RunInfo(device_id="board", extra={"device_counts_per_rev": 2000.0, "device_timebase_hz": 1e6})
+    with Recorder(path, ["t", "count", "edge_ticks"], info) as r:
+        r.append(
+            0, {"t": [0.001, 0.002, 0.003], "count": [0.0, 1.0, 3.0], "edge_ticks": [-1.0, 1500.0, 2900.0]}
+        )
+    from hapticbox.host.recording import to_trace
+
+    tr = to_trace(load(path))
+    assert (tr.counts_per_rev, tr.timebase_hz) == (2000.0, 1e6)
+    assert tr.edge_time is not None
+    assert tr.edge_time[1] == pytest.approx(1.5e-3)
+    assert to_trace(load(path), counts_per_rev=500.0).counts_per_rev == 500.0  # as given wins

@@ -148,6 +148,10 @@ def test_record_while_started_then_estop_and_reset(
     assert rec.lost == 0
     assert rec.attrs["device_id"] == "e2e"
     assert "thesis-disk-impedance" in rec.attrs["params_toml"]
+    # the device's own figures, from the target's `device` answer
+    assert rec.attrs["device_backend"] == "sim"
+    assert rec.attrs["device_counts_per_rev"] == pytest.approx(14222.2222)
+    assert rec.attrs["device_timebase_hz"] == 80e6
     states = rec.channels["safety_state"]
     assert (states == 1).any()  # it ran
     code, out, _ = hbox(capsys, target, "estop")
