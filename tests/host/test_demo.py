@@ -87,12 +87,13 @@ def test_demo_refuses_bad_flags(capsys: pytest.CaptureFixture[str], tmp_path: Pa
 
 def _virtual_demo(mode: str, seconds: float = 5.0) -> dict[str, np.ndarray]:
     """The demo's set for ``mode`` on the real-time Loop over SimDevice, virtual clock: the telemetry
-    the demo records (no daemon, no wall clock; the watchdog off, as no host sends heartbeats)."""
+    the demo records (no daemon, no wall clock; the watchdog off, as no host sends heartbeats; the
+    safety layer's limit-cycle trip off, so that the summary's own chatter detector is what judges)."""
     from hapticbox.target.device.sim import SimDevice
     from hapticbox.target.loop.loop import Loop
     from hapticbox.target.loop.telemetry import CHANNELS, INDEX, TelemetryRing
 
-    pset = demo_set(mode).with_values({"safety.watchdog": False})
+    pset = demo_set(mode).with_values({"safety.watchdog": False, "safety.limit_cycle": False})
     period = 1.0 / pset.loop.rate
     ticks = round(seconds / period)
     loop = Loop(SimDevice(pset.sim, period=period), pset, ring=TelemetryRing(capacity=ticks + 1))
@@ -209,7 +210,8 @@ def test_the_phases_follow_the_script_restarted_at_start(tmp_path: Path) -> None
     from hapticbox.target.loop.loop import Loop
     from hapticbox.target.loop.telemetry import CHANNELS, INDEX, TelemetryRing
 
-    pset = demo_set("admittance").with_values({"safety.watchdog": False})
+    # the limit-cycle trip off: the released phase chatters, and the phases are what is tested
+    pset = demo_set("admittance").with_values({"safety.watchdog": False, "safety.limit_cycle": False})
     loop = Loop(SimDevice(pset.sim, period=1e-3), pset, ring=TelemetryRing(capacity=9000))
     loop.run(ticks=3000)
     loop.start()
