@@ -84,6 +84,7 @@ def _cell(x: float) -> str:
 def run(args: argparse.Namespace) -> int:
     name: str = args.estimator
     output.check_file(args.output, stdout=True)  # before the replay, not after it
+    output.check_not_input(args.output, [args.trace])
     settings = parse_settings(name, args.settings)
     tr = trace_format.read(args.trace)
     est = registry.make(name, spec_of(tr), settings)

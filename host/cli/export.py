@@ -78,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
         raise ParameterError([("-o", "'-': MCAP is binary: name a file (stdout takes --csv or --trace)")])
     if not to_stdout:
         output.check_file(out)  # before reading the recording, not after
+        output.check_not_input(out, [args.recording])
     rec = load(args.recording, salvage=args.salvage)
     if args.salvage:
         if rec.n == 0:

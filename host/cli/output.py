@@ -42,9 +42,27 @@ def check_file(path: str | Path, flag: str = "-o", *, stdout: bool = False) -> N
         raise _refuse(flag, path, "not a file name")
     if p.is_dir():
         raise _refuse(flag, path, "is a folder, not a file")
-    if p.exists() and not os.access(p, os.W_OK):
-        raise _refuse(flag, path, "exists and is not writable")
+    if p.exists():  # written in place (a device such as /dev/null too): its folder does not matter
+        if os.access(p, os.W_OK):
+            return
+        try:  # access() answers for the real uid; an open is the truth (non-blocking: a FIFO)
+            os.close(os.open(p, os.O_WRONLY | os.O_APPEND | os.O_NONBLOCK))
+        except OSError as e:
+            raise _refuse(flag, path, f"exists and cannot be written ({e.strerror or e})") from None
+        return
     _writable_folder(flag, path, p.parent if str(p.parent) else Path("."))
+
+
+def check_not_input(output: str | Path, inputs: list[str | Path], flag: str = "-o") -> None:
+    """Refuse an output that is one of the command's inputs (it would be truncated before it is read
+    again, or removed by a failed write)."""
+    out = Path(output)
+    if not out.exists():
+        return
+    for src in inputs:
+        s = Path(src)
+        if s.exists() and os.path.samefile(out, s):
+            raise _refuse(flag, output, f"is the input {str(src)!r}: writing it would destroy it")
 
 
 def check_folder(path: str | Path, flag: str = "-o") -> None:

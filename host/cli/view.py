@@ -125,6 +125,7 @@ def _replay(args: argparse.Namespace) -> int:
     from hapticbox.host.cli import output
 
     output.check_file(out)
+    output.check_not_input(out, [args.replay])
     write_static_html(args.replay, out, fps=args.fps, repetitions=args.repeat)
     print(f"wrote {out}", file=sys.stderr)
     return 0

@@ -85,3 +85,35 @@ def test_trace_writes_to_stdout_with_a_dash(capsys: pytest.CaptureFixture[str], 
     assert len(rows) == 1 + 20  # header + 20 ticks at 1 kHz
     assert "wrote stdout:" in cap.err
     assert not (Path.cwd() / "-").exists()
+
+
+def test_an_existing_writable_target_passes_whatever_its_folder(tmp_path: Path) -> None:
+    output.check_file("/dev/null")  # the folder /dev is not writable for a user; the device is
+    f = tmp_path / "ro" / "out.csv"
+    f.parent.mkdir()
+    f.write_text("old")
+    f.parent.chmod(0o500)
+    try:
+        output.check_file(f)  # written in place: the folder's mode does not matter
+    finally:
+        f.parent.chmod(0o700)
+
+
+def test_an_output_that_is_the_input_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from hapticbox.host.recording import Recorder, load
+
+    run = tmp_path / "run.h5"
+    with Recorder(run, ["x"]) as r:
+        r.append(0, {"x": [1.0, 2.0]})
+    before = run.read_bytes()
+    assert main(["export", str(run), "--csv", "-o", str(run)]) == 2
+    assert "is the input" in capsys.readouterr().err
+    assert run.read_bytes() == before
+    assert load(run).n == 2
+    trace = tmp_path / "t.csv"
+    assert main(["trace", "--seconds", "0.05", "-o", str(trace)]) == 0
+    capsys.readouterr()
+    text = trace.read_text()
+    assert main(["estimate", str(trace), "-e", "kf_ca", "-o", str(trace)]) == 2
+    assert "is the input" in capsys.readouterr().err
+    assert trace.read_text() == text
