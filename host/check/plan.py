@@ -145,7 +145,7 @@ def transducer(pset: ParameterSet) -> Play:
 
 def step_set(active: ParameterSet, play: Play) -> ParameterSet:
     """The active set playing ``play``: the excitation mode and its table, the passivity
-    controller off (it would change the torque), and on the simulator the simulated hand
+    controller off (it would change the torque), the host watchdog on, and on the simulator the simulated hand
     where the step wants it (``release``: off the knob, ``hold``: holding it)."""
     fields: dict[str, object] = {
         "controller.mode": "excitation",
@@ -153,6 +153,9 @@ def step_set(active: ParameterSet, play: Play) -> ParameterSet:
         "controller.excitation.torque": list(play.torque),
         "controller.excitation.velocity_guard": play.velocity_guard,
         "passivity.enabled": False,
+        # an open-loop table must end with its host: a set with the watchdog off (a stand-alone
+        # set) would keep playing after hbox check is killed
+        "safety.watchdog": True,
     }
     if active.device.name == "sim":
         fields["sim.operator.script"] = "release" if play.hand == "off" else "hold"

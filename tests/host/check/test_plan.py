@@ -36,7 +36,13 @@ def test_the_step_set_keeps_the_active_set_and_puts_the_simulated_hand_where_the
     assert h.sim.operator.script == "hold"
     assert d.controller.excitation.velocity_guard == 6.0  # half the velocity limit, below 10 rad/s
     assert not d.passivity.enabled
-    assert d.safety == active.safety
+    assert d.safety == active.safety  # the default set has the watchdog on already
     assert d.device == active.device
     assert d.sim.plant == active.sim.plant
     assert d.estimator == active.estimator
+
+
+def test_the_step_set_turns_the_host_watchdog_on() -> None:
+    """A table plays open loop: it must end when its host dies, whatever the active set says."""
+    active = ParameterSet.default().with_values({"safety.watchdog": False})
+    assert plan.step_set(active, plan.direction(active)).safety.watchdog
