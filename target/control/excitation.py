@@ -23,6 +23,7 @@ per update; the table's cursor only moves forward, so an update costs O(1) amort
 
 from __future__ import annotations
 
+import bisect
 from collections.abc import Mapping, Sequence
 
 from hapticbox.common.params import ControllerParams
@@ -75,6 +76,16 @@ class Excitation(Controller):
         self.row = 0  # the segment cursor i (t_i ≤ t)
         self.guarded = False  # the velocity guard has tripped since the last START
         self.torque = 0.0  # τ(t) of the last update (before the guard), N·m
+
+    def carry_over(self, previous: Controller) -> None:
+        """A live deploy (``hbox set``) while a table plays: its clock runs on and a tripped
+        velocity guard stays tripped until the next START (a new set must not replay the table
+        on a knob the guard stopped). The segment cursor is found again in the new table."""
+        if isinstance(previous, Excitation):
+            self.ticks = previous.ticks
+            self.guarded = previous.guarded
+            t = self.ticks * self.period
+            self.row = max(0, bisect.bisect_right(self.times, t) - 1) if self.n_rows else 0
 
     def update(self, est: Estimate, tau_meas: float) -> float:
         t = self.ticks * self.period

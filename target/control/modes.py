@@ -70,6 +70,12 @@ class Controller(abc.ABC):
     def reset(self) -> None:
         self.tau_ref = 0.0
 
+    def carry_over(self, previous: Controller) -> None:
+        """A live deploy replaces ``previous`` by this controller at a tick boundary, without a
+        START: keep whatever must not restart (nothing, by default; called on the real-time
+        path: no allocation)."""
+        return None
+
     @abc.abstractmethod
     def update(self, est: Estimate, tau_meas: float) -> float:
         """One tick: the knob torque to apply, N·m (positive towards +θ)."""

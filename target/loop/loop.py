@@ -371,6 +371,7 @@ class Loop:
             )
             if pending.device_part is not None:
                 self.device.reconfigure(pending.device_part)
+            pending.controller.carry_over(self.bundle.controller)  # e.g. a playing table's clock
             self.bundle = pending
         return self.bundle
 

@@ -142,3 +142,48 @@ def test_the_torque_limit_the_table_is_checked_against_is_the_sets() -> None:
     ParameterSet.from_dict({"controller": {"excitation": fields}})  # within the default 2.5 N·m
     with pytest.raises(ParameterError, match=r"torque\[1\]: 0.6 N·m is beyond .*= 0.5 N·m"):
         ParameterSet.from_dict({"controller": {"excitation": fields}, "safety": {"torque_limit": 0.5}})
+
+
+def test_a_live_deploy_keeps_the_tables_clock_and_a_tripped_guard() -> None:
+    """Review finding: a live `hbox set` built a fresh controller and replayed the table with the
+    guard re-armed, on a knob the guard had stopped."""
+    old = _mode([0.0, 10.0], [0.15, 0.15], guard=2.0)
+    _play(m := old, 100)
+    assert _play(m, 1, velocity=5.0)[0] == 0.0  # tripped
+    new = _mode([0.0, 10.0], [0.15, 0.15], guard=2.0)  # the same table, deployed live
+    new.carry_over(old)
+    assert new.ticks == old.ticks
+    assert _play(new, 1)[0] == 0.0  # still tripped: no torque until the next START
+    new.reset()  # START
+    assert _play(new, 1)[0] == pytest.approx(0.15)
+    # a new table: the clock runs on, the cursor is found in the new one
+    mid = _mode([0.0, 10.0], [0.1, 0.1])
+    _play(mid, 150)
+    longer = _mode([0.0, 0.05, 0.2, 10.0], [0.0, 0.1, 0.2, 0.2])
+    longer.carry_over(mid)
+    assert longer.row == 1  # t = 0.15 s lies in [0.05, 0.2)
+    assert _play(longer, 1)[0] == pytest.approx(0.1 + 0.1 * (0.15 - 0.05) / 0.15)
+
+
+def test_a_live_deploy_in_the_loop_does_not_replay_a_stopped_table() -> None:
+    pset = ParameterSet.default().with_values(
+        {
+            "safety.watchdog": False,
+            "controller.mode": "excitation",
+            "controller.excitation.t": [0.0, 20.0],
+            "controller.excitation.torque": [0.15, 0.15],
+            "controller.excitation.velocity_guard": 2.0,
+            "sim.operator.script": "release",
+        }
+    )
+    loop = Loop(SimDevice(pset.sim, period=T), pset)
+    loop.start()
+    loop.run(ticks=4000)  # the free knob speeds up past 2 rad/s: the guard trips
+    assert loop.ring.latest(1)[0, INDEX["tau_cmd"]] == 0.0
+    assert np.any(loop.ring.latest(4000)[:, INDEX["tau_cmd"]] > 0.1)  # it did play first
+    loop.deploy(pset.with_values({"environment.stiffness": 3.0}), 2)  # an unrelated live change
+    loop.run(ticks=200)
+    rows = loop.ring.latest(200)
+    assert rows[-1, INDEX["revision"]] == 2
+    assert np.all(rows[:, INDEX["tau_cmd"]] == 0.0)  # not one tick of torque again
+    loop.shutdown()

@@ -87,6 +87,8 @@ TICK_PATH: list[Callable[..., object]] = [
     modes.ForceFeedbackImpedance.update,
     modes.Admittance.update,
     excitation.Excitation.update,
+    excitation.Excitation.carry_over,
+    modes.Controller.carry_over,
     coupling.Coupling.update,
     coupling.Coupling.publish,
     coupling.PositionPosition.coupling,
