@@ -80,6 +80,14 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="how long a prompt waits for Enter, s (default 60)",
     )
     p.add_argument(
+        "--retries",
+        type=int_in(0, 10),
+        default=0,
+        metavar="N",
+        help="a target: play a table spoiled by a fault (reset first; never an e-stop), lost telemetry "
+        "or a skipped device sample again, up to N times (default 0: stop with the reason)",
+    )
+    p.add_argument(
         "--counts-per-rev",
         type=float_in(0.0, 1e9),
         metavar="N",
@@ -181,6 +189,7 @@ def _identify_target(args: argparse.Namespace, c: Any, tid: str) -> int:
         timebase_hz=args.timebase,
         transducer=not args.no_transducer,
         hand=hand,
+        retries=args.retries,
         progress=_say,
     ) as player:
         base = player.base

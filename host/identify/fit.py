@@ -43,7 +43,8 @@ residuals are near uncorrelated; derived quantities by the delta method; a 95 % 
    the encoder and the motor, the rest J − J_r, a chain spring k and damper c) and with the
    rigid one: τ_i from the phase at the high-band lines; the mode (f_n = √(k/m)/2π,
    m = J_r(J − J_r)/J, ζ = c/(2√(k·m))) is reported only when it explains the response far
-   better than the rigid model and lies inside the excited band.
+   better than the rigid model (half the χ²), lies inside the excited band and splits the
+   inertia (the rotor share J_r/J not at a bound of its fit: 0.02, 0.995).
 4. breakaway, per direction: the first encoder edges of each slow ramp, fitted with the motion
    that starts at t_b (constant-jerk from the ramp, plus the stiction step): τ_break = K_τ·ī(t_b).
 """
@@ -544,11 +545,13 @@ def _stage3(
     cm = cov_of(mod, 4)
     se = np.sqrt(np.abs(np.diag(cm)))
     fn_v, fn_se = float(mod.x[2]), float(se[2])
+    r_v = float(mod.x[1])
     accepted = (
         chi_mode < 0.5 * chi_rigid
         and f_lo <= fn_v <= min(f_hi * 1.05, 0.95 * nyq)
         and math.isfinite(fn_se)
         and fn_se < 0.1 * fn_v
+        and 1.01 * lb[1] < r_v < ub[1] / 1.001  # a rotor share at its bound is no two-mass split
     )
     if not accepted:
         cr = cov_of(rig, 1)

@@ -24,17 +24,20 @@ Each table is: deploy the target's active set with the table (same device, estim
 limits; ``passivity.enabled = false``; on the simulator ``sim.operator.script`` =
 ``release`` for a free play, ``hold`` for a held one), wait for its revision in the
 telemetry, START with heartbeats, record until the table's last tick has been played,
-STOP, wait for idle. The set that was active is deployed back by :meth:`TargetPlayer.close`
+STOP, wait for idle (a table spoiled by a fault, lost telemetry or a skipped device sample is
+played again up to ``retries`` times, after a RESET of the fault; an e-stop ends it all). The set
+that was active is deployed back by :meth:`TargetPlayer.close`
 (the ``with`` block's end), and an interruption (Ctrl-C, SIGTERM turned into one by the
 CLI, any error) sends STOP first.
 
 **The record.** Per table, the samples from the first RUNNING tick (table time 0) for
 the table's length, checked: consecutive ``seq`` (no telemetry lost), all RUNNING (a fault
-is an error naming it), the device clock advancing by T per sample (a serial device that
-skipped a sample is an error). Then t = k·T on the staged play's time axis, τ_cmd =
-``tau_out`` (the torque written, after safety), u = ``volts`` (the reference written),
-``count``, the transducer ``tau_meas_raw`` (K_t·V, unfiltered), and the edge time
-``edge_ticks``/f_tb moved onto the same axis. Figures the wire does not carry:
+is an error naming it), the device clock advancing by T per sample (a paced device whose loop fell
+behind skips samples and holds the last command: within the lead, at rest and zero torque,
+that is filled exactly (:func:`fill_lead`); later it spoils the table). Then t = k·T on
+the staged play's time axis, τ_cmd = ``tau_out`` (the torque written, after safety),
+u = ``volts`` (the reference written), ``count``, the transducer ``tau_meas_raw`` (K_t·V,
+unfiltered), and the edge time ``edge_ticks``/f_tb moved onto the same axis. Figures the wire does not carry:
 
 * counts per revolution: ``counts_per_rev`` if given, else the set's (simulator:
   ``sim.plant.encoder_counts × gear_ratio``; otherwise ``device.settings.counts_per_rev``
@@ -56,7 +59,7 @@ from types import TracebackType
 
 import numpy as np
 from hapticbox.common.errors import IdentificationError, RequestTimeoutError
-from hapticbox.common.messages import CommandKind, Status, TelemetryBatch
+from hapticbox.common.messages import CommandKind, Event, Status, TelemetryBatch
 from hapticbox.common.params import MAX_EXCITATION_ROWS, ParameterSet
 from hapticbox.common.telemetry import FAULT_TEXT, Fault, SafetyState
 from hapticbox.host.client import HostClient
@@ -212,6 +215,38 @@ def loop_counts_per_rev(count: FloatArray, position: FloatArray, rest_ticks: int
     return 2.0 * math.pi / slope
 
 
+def fill_lead(
+    part: dict[str, FloatArray], period: float, lead_ticks: int, kind: str = "table", most: int = 20
+) -> dict[str, FloatArray] | str:
+    """A table's samples on the device clock: every sample one period T after the one before.
+
+    A paced device whose loop fell behind skips samples (the loop serves the newest), and the
+    device holds the last command over the skipped periods. Within the lead (the first
+    ``lead_ticks`` samples: zero torque, the knob at rest) that is filled exactly: each skipped
+    period repeats the sample before it, then the first (filled) samples are dropped so that the
+    series has its original length and sample k is table time k·T from the gap on (the table
+    runs on loop ticks). At most ``most`` skipped periods; a skip after the lead spoils the
+    table (the reason is returned as a str)."""
+    t = part["t"]
+    steps = np.rint(np.diff(t) / period).astype(np.int64)
+    if np.all(steps == 1):
+        return part
+    bad = np.flatnonzero(steps != 1)
+    late = bad[bad + 1 >= lead_ticks]
+    skipped = int(np.sum(steps[bad] - 1))
+    if late.size or np.any(steps[bad] < 1) or skipped > most:
+        k = int((late if late.size else bad)[0])
+        return (
+            f"the {kind} table: the device clock stepped {(t[k + 1] - t[k]) * 1e3:.3f} ms at sample "
+            f"{k + 1} (period {period * 1e3:g} ms): the device skipped a sample"
+        )
+    reps = np.ones(t.size, dtype=np.int64)
+    reps[bad] = steps[bad]  # sample k stands for itself and the skipped periods after it
+    out = {k: np.repeat(v, reps)[skipped:] for k, v in part.items()}
+    out["t"] = t[0] + (skipped + np.arange(t.size)) * period
+    return out
+
+
 def set_counts_per_rev(pset: ParameterSet) -> float | None:
     """Counts per revolution the set gives (module docstring), None if it gives none."""
     if pset.device.name == "sim":
@@ -230,6 +265,7 @@ class _Telemetry:
         self.n = 0
         self.last: dict[str, float] = {}
         self.status: Status | None = None
+        self.events: list[Event] = []
 
     def on_batch(self, b: TelemetryBatch) -> None:
         if not b.n:
@@ -245,6 +281,16 @@ class _Telemetry:
         with self._cond:
             self.status = s
             self._cond.notify_all()
+
+    def on_event(self, e: Event) -> None:
+        with self._cond:
+            self.events.append(e)
+            del self.events[:-20]
+
+    def recent_events(self, since: float) -> str:
+        """The target's events from device time ``since`` on, as one line."""
+        with self._cond:
+            return "; ".join(f"{e.kind}: {e.detail}" for e in self.events if e.t >= since)
 
     def wait(self, pred: Callable[[], bool], timeout: float, what: str) -> None:
         with self._cond:
@@ -269,7 +315,9 @@ class TargetPlayer:
     ``overrides``: fields set on the active set for the plays (e.g. a device setting);
     ``hand(held)`` is called before each play on a device that is not the simulator, to get
     the operator's hand on (``True``) or off the knob, and returns when it is; ``transducer``:
-    the device has one (else the records carry none). Use it as a context manager: the
+    the device has one (else the records carry none); ``retries``: a table spoiled by a fault
+    (RESET first; never an e-stop), lost telemetry or a skipped device sample is played again
+    up to this many times. Use it as a context manager: the
     active set is deployed back at the end, after a STOP if a play was running.
     """
 
@@ -284,6 +332,7 @@ class TargetPlayer:
         transducer: bool = True,
         hand: Hand | None = None,
         lead: float = LEAD,
+        retries: int = 0,
         progress: Progress | None = None,
     ) -> None:
         for name, v in (("counts_per_rev", counts_per_rev), ("timebase_hz", timebase_hz)):
@@ -295,10 +344,14 @@ class TargetPlayer:
         self.hand = hand
         self.transducer = transducer
         self.lead = lead
+        if retries < 0:
+            raise IdentificationError(f"retries: {retries!r} must be ≥ 0")
+        self.retries = retries
         self.tel = _Telemetry()
         self._subs = [
             client.subscribe_telemetry(target, self.tel.on_batch),
             client.subscribe_status(target, self.tel.on_status),
+            client.subscribe_events(target, self.tel.on_event),
         ]
         self._running = False
         self.active_toml = ""
@@ -347,7 +400,18 @@ class TargetPlayer:
                     f"{tb.n * self.period:.1f} s, {len(tb.t)} rows, "
                     f"velocity guard {tb.velocity_guard:g} rad/s)"
                 )
-                parts.append(self._play_table(tb, excitation.held))
+                for attempt in range(self.retries + 1):
+                    if attempt and self.hand is not None and not self.sim:
+                        self.hand(excitation.held)  # the hand where the table needs it, again
+                    got = self._play_table(tb, excitation.held)
+                    if not isinstance(got, str):
+                        parts.append(got)
+                        break
+                    if attempt == self.retries:
+                        tries = f" ({attempt + 1} attempts)" if attempt else ""
+                        raise IdentificationError(got + tries)
+                    self.say(f"identify: {got}; the table again (retry {attempt + 1} of {self.retries})")
+                    self._reset_fault()
         except BaseException:
             self._stop_now()
             raise
@@ -367,7 +431,22 @@ class TargetPlayer:
             fields["sim.operator.script"] = "hold" if held else "release"
         return self.base.with_values(fields)
 
-    def _play_table(self, tb: Table, held: bool) -> dict[str, FloatArray]:
+    def _reset_fault(self) -> None:
+        """RESET a target the spoiled table left in FAULT (never an e-stop), and wait for idle."""
+        tel = self.tel
+        if tel.last.get("safety_state") != SafetyState.FAULT:
+            return
+        mark = tel.last["seq"]
+        self.client.command(self.target, CommandKind.RESET, check=False)
+        tel.wait(
+            lambda: tel.last["seq"] > mark and tel.last["safety_state"] == SafetyState.IDLE,
+            10.0,
+            "idle after the reset",
+        )
+
+    def _play_table(self, tb: Table, held: bool) -> dict[str, FloatArray] | str:
+        """The table's samples, or why they are spoiled (a fault, samples lost or skipped: the
+        caller may play it again). An e-stop is raised at once."""
         c, tid, tel = self.client, self.target, self.tel
         reply = c.deploy(tid, self.table_set(tb, held).to_toml())
         self.deployed += 1
@@ -376,7 +455,15 @@ class TargetPlayer:
         mark = tel.last["seq"]
         tel.drop_before(mark)
         self._running = True
-        c.command(tid, CommandKind.START)
+        reply = c.command(tid, CommandKind.START, check=False)
+        if not reply.ok:
+            self._running = False
+            why = f"the target refused the START of the {tb.kind} table: {reply.message or 'no reason given'}"
+            ev = tel.recent_events(-math.inf)
+            why += f" (target events: {ev})" if ev else ""
+            if "fault" in (reply.message or ""):
+                return why  # a fault latched while idle (e.g. a device watchdog): may be reset
+            raise IdentificationError(why)
         c.start_heartbeat(tid)
         first: list[float] = []
 
@@ -406,16 +493,23 @@ class TargetPlayer:
             "the target stopped",
         )
         cols = tel.columns()
+        if tel.last["safety_state"] == SafetyState.ESTOP:
+            raise IdentificationError(
+                f"the target is e-stopped (during the {tb.kind} table): zero torque; identification "
+                "abandoned (hbox reset once it is safe)"
+            )
         if not math.isfinite(first[0]):
             code = Fault(int(tel.last["fault"]))
-            raise IdentificationError(
+            ev = tel.recent_events(-math.inf)
+            return (
                 f"the target faulted at the START of the {tb.kind} table: {FAULT_TEXT[code] or code.name}"
+                + (f" (target events: {ev})" if ev else "")
             )
         sel = (cols["seq"] >= first[0]) & (cols["seq"] < first[0] + tb.n)
         part = {k: v[sel] for k, v in cols.items()}
         seq = part["seq"]
         if seq.size != tb.n or np.any(np.diff(seq) != 1.0):
-            raise IdentificationError(
+            return (
                 f"the {tb.kind} table: {tb.n - seq.size} of {tb.n} telemetry samples lost: the record "
                 "must have every tick (a loaded network or host?)"
             )
@@ -424,18 +518,13 @@ class TargetPlayer:
             k = int(bad[0])
             code = Fault(int(part["fault"][k]))
             state = SafetyState(int(part["safety_state"][k])).name.lower()
-            raise IdentificationError(
+            ev = tel.recent_events(float(part["t"][0]))
+            return (
                 f"the {tb.kind} table: the target left RUNNING at {k * self.period:.3f} s into it "
-                f"({state}{': ' + FAULT_TEXT[code] if code else ''}): zero torque, play abandoned"
+                f"({state}{': ' + FAULT_TEXT[code] if code else ''}): zero torque, table abandoned"
+                + (f" (target events: {ev})" if ev else "")
             )
-        dt = np.diff(part["t"])
-        if np.any(np.abs(dt - self.period) > 0.25 * self.period):
-            k = int(np.flatnonzero(np.abs(dt - self.period) > 0.25 * self.period)[0])
-            raise IdentificationError(
-                f"the {tb.kind} table: the device clock stepped {dt[k] * 1e3:.3f} ms at sample {k + 1} "
-                f"(period {self.period * 1e3:g} ms): the device skipped a sample"
-            )
-        return part
+        return fill_lead(part, self.period, round(0.8 * self.lead / self.period), tb.kind)
 
     def _stop_now(self) -> None:
         """STOP (the torque ramps to zero) and no more heartbeats; never raises."""

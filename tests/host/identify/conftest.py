@@ -56,3 +56,9 @@ class _Cache:
 @pytest.fixture(scope="session")
 def identified() -> _Cache:
     return _Cache()
+
+
+@pytest.fixture(scope="session")
+def plants() -> object:
+    """:func:`random_plant`, for test modules (conftest is not importable by name here)."""
+    return random_plant

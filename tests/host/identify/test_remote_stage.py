@@ -111,3 +111,30 @@ def test_the_target_player_loads_no_target_code() -> None:
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
     )
     assert out.stdout.strip() == ""
+
+
+def test_skipped_samples_in_the_lead_are_filled_and_later_ones_spoil_the_table() -> None:
+    """A paced device skipped samples 3 and 7..8 (its loop fell behind, the device held the last
+    command): the series comes back on the device clock, as long as it was, aligned from the gap
+    on; a skip after the lead is a reason, not a record."""
+    T = 1e-3
+    dev_k = np.array([0, 1, 2, 4, 5, 6, 9, 10, 11, 12, 13, 14], dtype=np.float64)  # device periods
+    part = {
+        "t": 5.0 + dev_k * T,
+        "count": 100.0 + dev_k,  # any column: it is repeated over the skipped periods
+        "seq": np.arange(dev_k.size, dtype=np.float64),
+    }
+    out = remote.fill_lead(part, T, lead_ticks=8)
+    assert isinstance(out, dict)
+    assert out["t"].size == dev_k.size
+    np.testing.assert_allclose(np.diff(out["t"]), T)
+    # from the last gap on, sample k is the same loop tick as before (table time k·T)
+    np.testing.assert_array_equal(out["seq"][-6:], part["seq"][-6:])
+    np.testing.assert_allclose(out["t"][-1], part["t"][-1])
+    # before it, the skipped periods repeat the sample before them
+    assert list(out["count"][:6]) == [102.0, 104.0, 105.0, 106.0, 106.0, 106.0]
+    spoiled = remote.fill_lead(part, T, lead_ticks=3, kind="multisine")
+    assert isinstance(spoiled, str)
+    assert "the multisine table: the device clock stepped 2.000 ms at sample 3" in spoiled
+    steady = {k: v[6:] for k, v in part.items()}  # no skip: the samples as they are
+    assert remote.fill_lead(steady, T, lead_ticks=3) is steady

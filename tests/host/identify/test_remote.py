@@ -1,0 +1,260 @@
+"""``hbox identify`` against a running target: the target's excitation mode plays the signal, the
+telemetry is the record. Real parts only: a simulated target (:class:`~hapticbox.host.rig.Rig`,
+its loop in its own process, Zenoh on loopback), the serial software-in-the-loop device
+(``hbox emulate --link`` in a child process: the firmware's C core on a pty), and an
+``hbox identify`` child process interrupted with SIGINT.
+
+Plants are drawn at random within plausible ranges (``conftest.random_plant``, seeded).
+The plays are shorter than the command's defaults to keep the tests' runtime modest
+(:data:`SHORT`: 4 multisine periods instead of 6, 6 kicks instead of 12, ramps to 0.15 N·m:
+about 37 s of plays per identification). What that costs: the frequency response averages 3
+steady periods instead of 5 (the lag and the mode are noisier; with 2 the spread across
+periods, which weights the lines, is too poorly known and a rigid plant was once given a
+spurious mode) and the coast-downs that fix friction are half as many; the rigid-body
+figures keep the issue's tolerances (J, b, f_c within 5 %, K_τ within 2 %) on these plants,
+as the assertions show.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hapticbox.common.messages import CommandKind, Status
+from hapticbox.common.params import ParameterSet
+from hapticbox.common.telemetry import SafetyState
+from hapticbox.host.identify import fit, remote, session
+from hapticbox.host.rig import Rig
+from hbox_test_io import read_line_with
+
+SHORT = {"periods": 4, "kicks": 6, "ramp_peak": 0.15}
+TOL = {"J": 0.05, "b": 0.05, "f_c": 0.05, "K": 0.02}
+#: a table spoiled by the shared machine (an overrun storm, a device watchdog trip, lost
+#: telemetry) is played again: the tests check the identification, not the machine's timing
+RETRIES = 2
+
+pytestmark = pytest.mark.slow
+Plants = Callable[[int, bool], ParameterSet]
+
+
+def _on_a_shared_machine(pset: ParameterSet) -> ParameterSet:
+    """The set with room for a loaded CI machine (2 shared cores): a stall of up to 0.5 s is
+    not an overrun fault and heartbeats may be 2 s apart. On the simulator the device's time
+    advances one period per tick whenever the tick runs, so a late tick leaves the record as
+    it is; what the tests check is the identification, not the machine's timing."""
+    return pset.with_values({"loop.overrun_storm": 500, "safety.heartbeat_timeout": 2.0})
+
+
+def _reset_if_faulted(rig: Rig) -> None:
+    """A device watchdog of 50 ms can trip on a loaded machine while the target idles: RESET it
+    (the first thing an operator would do) before the identification starts."""
+    for _ in range(5):
+        if rig.state() != "fault":
+            return
+        rig.client.command(rig.device_id, CommandKind.RESET, check=False)
+    assert rig.state() == "idle"
+
+
+def _errors(i: fit.Identified, truth: dict[str, float]) -> dict[str, float]:
+    got = {"J": i.inertia, "b": i.viscous, "f_c": i.coulomb, "K": i.torque_per_volt}
+    out = {}
+    for k, e in got.items():
+        assert e is not None, f"{k} not identified"
+        out[k] = e.value / truth[k] - 1.0
+    return out
+
+
+def _assert_within(i: fit.Identified, truth: dict[str, float]) -> dict[str, float]:
+    err = _errors(i, truth)
+    bad = {k: f"{v:+.2%}" for k, v in err.items() if abs(v) > TOL[k]}
+    assert not bad, f"outside the tolerances {TOL}: {bad} (all: {err})"
+    return err
+
+
+@pytest.mark.parametrize(("seed", "chain"), [(41, False), (42, True)])
+def test_a_running_simulated_target_is_identified(seed: int, chain: bool, plants: Plants) -> None:
+    pset = _on_a_shared_machine(plants(seed, chain))
+    with Rig(pset) as rig:
+        before = rig.params().hash
+        with remote.TargetPlayer(rig.client, rig.device_id, retries=RETRIES) as player:
+            out = session.identify_played(player, player.base, design=SHORT)
+        assert player.counts_source == "the set's"
+        assert player.timebase_source == "the set's"
+        assert player.deployed == 5  # multisine, ramp +, ramp −, kicks; held multisine
+        assert rig.params().hash == before  # the previous set is back
+        assert rig.state() == "idle"
+    truth = session.truth(pset)
+    _assert_within(out.identified, truth)
+    if chain and out.identified.mode is not None:
+        assert out.identified.mode.frequency.value == pytest.approx(truth["f_n"], rel=0.10)
+    # within the set's torque limit (the design's 0.9 of it), and the record is the played torque
+    assert np.max(np.abs(out.free.tau_cmd)) <= 0.9 * pset.safety.torque_limit + 1e-9
+    assert out.identified.torque_per_volt is not None
+    assert out.free.torque_per_volt_declared == pytest.approx(truth["K"], rel=1e-6)
+    ms = out.free.excitation.multisine
+    sel = (out.free.t >= ms.start) & (out.free.t < ms.end)
+    np.testing.assert_allclose(out.free.tau_cmd[sel], out.free.excitation.torque(out.free.t[sel]), atol=1e-6)
+    assert out.error < 0.05
+
+
+# --------------------------------------------------------------------------- serial SIL
+T_RELEASE = 45.0  # s of device time: the emulator's hand holds the knob until then (a loaded
+# machine took 18 s from the emulator's start to the first play)
+
+
+class _Emulate:
+    """``hbox emulate --link`` as a child process (as tests/target/device/test_serial_device.py)."""
+
+    def __init__(self, link: Path, params: Path) -> None:
+        self.proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "hapticbox.host.cli.main",
+                "emulate",
+                "--link",
+                str(link),
+                "--params",
+                str(params),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=dict(os.environ, PYTHONUNBUFFERED="1"),
+        )
+        assert self.proc.stdout is not None
+        read_line_with(self.proc.stdout, "->", 60.0)
+        self.board = read_line_with(self.proc.stdout, "software-in-the-loop device", 30.0)
+        threading.Thread(target=self.proc.stdout.read, daemon=True).start()  # keep the pipe drained
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(20)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+
+
+def test_over_the_serial_sil_device(tmp_path: Path, plants: Plants) -> None:
+    """The same identification through the firmware's core on a pty. The emulator's hand holds
+    the knob until T_RELEASE s of device time, then lets go: the held play comes first. The host
+    knows neither the board's counts/rev nor its timer: the loop's counts/rev (position against
+    count) and the edge clock estimated from the samples are checked against what the board says."""
+    plant = plants(43, False).with_values(
+        {
+            "sim.operator.script": "csv",
+            "sim.operator.rows.t": [0.0, T_RELEASE],
+            "sim.operator.rows.theta": [0.0, 0.0],
+            "sim.operator.rows.grasped": [True, False],
+        }
+    )
+    params = tmp_path / "plant.toml"
+    params.write_text(plant.to_toml())
+    link = tmp_path / "link"
+    emu = _Emulate(link, params)
+    try:
+        target_set = _on_a_shared_machine(ParameterSet.default()).with_values(
+            {
+                "device.name": "serial",
+                "device.arg": str(link),
+                "device.settings.watchdog_ms": 50.0,
+                "device.settings.stall_periods": 500,  # a loaded machine: 0.5 s without a sample
+                "safety.torque_limit": 2.0,  # within what the board's ±10 V give this plant
+            }
+        )
+        with Rig(target_set) as rig:
+            players: list[remote.TargetPlayer] = []
+            held_seconds = session.plays(target_set, **SHORT)[1].duration + remote.LEAD
+
+            def hand(held: bool) -> None:
+                tel = players[0].tel
+                if held:
+                    left = T_RELEASE - tel.last["t"]
+                    if left < held_seconds + 5.0:
+                        pytest.fail(f"the target came up too late: {left:.1f} s of the emulator's hold left")
+                else:
+                    tel.wait(lambda: tel.last["t"] > T_RELEASE + 0.5, T_RELEASE + 60.0, "the hand let go")
+
+            _reset_if_faulted(rig)
+            with remote.TargetPlayer(
+                rig.client, rig.device_id, hand=hand, retries=RETRIES, progress=print
+            ) as player:
+                players.append(player)
+                out = session.identify_played(player, player.base, held_first=True, design=SHORT)
+            assert rig.state() == "idle"
+            assert rig.params().hash == target_set.hash
+    finally:
+        emu.close()
+    truth = session.truth(plant)
+    err = _assert_within(out.identified, truth)
+    assert player.counts_source.startswith("the loop's")
+    assert player.counts_per_rev == pytest.approx(
+        plant.sim.plant.encoder_counts * plant.sim.plant.gear_ratio, rel=1e-3
+    )
+    assert player.timebase_source == "estimated"
+    assert player.timebase_hz == pytest.approx(plant.sim.plant.timebase, rel=1e-7)
+    assert out.free.torque_per_volt_declared == pytest.approx(truth["K"], rel=1e-4)  # the board's, in µN·m/V
+    print(f"serial SIL: {err}")
+
+
+# --------------------------------------------------------------------------- Ctrl-C
+def test_ctrl_c_stops_at_zero_torque_and_puts_the_set_back(tmp_path: Path, plants: Plants) -> None:
+    """SIGINT to an ``hbox identify`` child while the target plays a table: exit 130, the target
+    idle at zero torque, its previous set in force again."""
+    pset = _on_a_shared_machine(plants(44, False))
+    with Rig(pset) as rig:
+        before = rig.params().hash
+        running = threading.Event()
+
+        def on_status(s: Status) -> None:
+            if s.state == "running":
+                running.set()
+
+        sub = rig.client.subscribe_status(rig.device_id, on_status)
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "hapticbox.host.cli.main",
+                "identify",
+                rig.device_id,
+                "--connect",
+                rig.endpoint,
+                "--periods",
+                "3",
+                "-o",
+                str(tmp_path / "p.toml"),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=dict(os.environ, PYTHONUNBUFFERED="1"),
+        )
+        try:
+            assert proc.stderr is not None
+            read_line_with(proc.stderr, "table 1 of", 60.0)
+            assert running.wait(30.0), "the target never ran the first table"
+            proc.send_signal(signal.SIGINT)
+            _, err = proc.communicate(timeout=60)
+        finally:
+            sub.close()
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(5)
+        assert proc.returncode == 130, err
+        assert "interrupted: stopped at zero torque" in err
+        assert rig.state() == "idle"
+        assert rig.params().hash == before
+        rec = rig.record(0.2)
+        assert np.all(rec.channels["tau_out"] == 0.0)
+        assert np.all(rec.channels["safety_state"] == SafetyState.IDLE)
+    assert not (tmp_path / "p.toml").exists()
