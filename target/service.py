@@ -270,9 +270,12 @@ class TargetDaemon:
             if not host or self.owner() != host:
                 return
             self._lease = ("", 0.0)
-            if c is not None and self._state is SafetyState.RUNNING and self._current[0].safety.watchdog:
+            # not judged by self._state, the pump's view (up to a batch old): a START taken just
+            # before the holder died would be missed. A stop of a loop that is not running is
+            # nothing (the safety layer ignores it).
+            if c is not None and self._current[0].safety.watchdog:
                 c.stop()
-                stopping = True
+                stopping = self._state is not SafetyState.IDLE
         why = ": stopping the loop (nobody feeds its watchdog)" if stopping else ""
         self._lease_event(f"{host} lost the control lease: its session is gone{why}")
 
