@@ -80,6 +80,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             while end is None or time.monotonic() < end:
                 time.sleep(1.0 / args.rate)
+                sub.raise_identity_error()  # two sources publish for this id: say so, stop
                 with lock:
                     line = "  ".join(f"{n}={_fmt(n, latest.get(n, float('nan')))}" for n in names)
                     n = count[0]
