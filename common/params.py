@@ -645,9 +645,10 @@ class TeleopParams:
         False, "", "time-domain passivity: energy observers on both sides, damping the excess"
     )
     max_damping: float = _f(
-        2.0,
+        0.5,
         "N·m·s/rad",
-        "the largest damping the passivity controller adds",
+        "the largest damping the passivity controller adds (a damper of β·T/J ≥ 2 is itself "
+        "unstable in discrete time: 0.5 keeps below 1 on the Haptic Box at 1 kHz)",
         ge=0.0,
         le=100.0,
         source="[assumed]",

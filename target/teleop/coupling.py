@@ -8,13 +8,18 @@ rad/s, torques N·m (at the knob, positive towards +θ), energies J, T the perio
 **Position-position** (a virtual coupling spring-damper between the two knobs; the same law
 on both sides, each with the peer's delayed state θ_p, ω_p)::
 
-    τ = −K_c·(θ − θ_p) − B_c·(ω − ω_p)
+    τ = −K_c·(θ − (θ_p − Δ)) − B_c·(ω − ω_p)
 
 **Position-force**: the follower tracks the leader's position with a PD,
 τ_F = K_c·(θ_L − θ_F) + B_c·(ω_L − ω_F); the leader feels the follower's interaction
 torque, τ_L = K_f·F_F, with F_F the follower's filtered transducer torque (measured;
 the wall's torque on the follower's knob reads negative when it pushes towards −θ) or
 −τ_F (``teleop.force_source = "coupling"``: estimated, exact in a steady contact).
+
+**Indexing.** Each time the coupling engages (g leaves 0: at START, and again after a peer
+loss) it takes the knobs' offset then, Δ = θ_p − θ, and couples to θ_p − Δ from there on
+(``theta_ref``): knobs left apart (a fault, a loss) are not yanked together at the torque
+limit, as a clutch would not. Both sides take theirs, ±Δ up to the channel's delay.
 
 **Peer loss.** The coupling torque is g·τ with g ramping at T/``teleop.loss_ramp`` per tick
 towards 1 while the peer is present and running, and towards 0 when no new peer sample
@@ -116,6 +121,7 @@ class Coupling(Controller):
         self.ever = False
         self.lost = True
         self.gain = 0.0
+        self.offset = 0.0  # Δ = θ_p − θ when the coupling engaged, rad
         self.e_in = 0.0
         self.e_out = 0.0
         self.beta = 0.0
@@ -163,12 +169,14 @@ class Coupling(Controller):
         self.lost = lost
         target = 1.0 if (not lost and peer[SAFETY_STATE] == _RUNNING) else 0.0
         g = self.gain
+        theta = est.position
+        if g == 0.0 and target == 1.0:  # engaging: index the knobs where they are
+            self.offset = laws.nan_to_zero(peer[POSITION] - theta)
         if g < target:
             g = min(target, g + self.ramp_step)
         elif g > target:
             g = max(target, g - self.ramp_step)
         self.gain = g
-        theta = est.position
         omega = laws.nan_to_zero(est.velocity)
         self._theta = theta
         self._omega = omega
@@ -191,7 +199,7 @@ class Coupling(Controller):
             self.e_in -= T * power
         self.force = -tau if (self.follower and self.coupling_force) else tau_meas
         self.tau_ref = tau
-        self.theta_ref = peer[POSITION]
+        self.theta_ref = peer[POSITION] - self.offset
         return tau
 
     def publish(self, f: MutableSequence[float], s: int, t: float, state: float) -> None:
@@ -246,11 +254,12 @@ class PositionPosition(Coupling):
 
     def coupling(self, theta: float, omega: float, tau_meas: float) -> float:
         peer = self.peer
-        return -self.kc * (theta - peer[POSITION]) - self.bc * (omega - laws.nan_to_zero(peer[VELOCITY]))
+        ref = peer[POSITION] - self.offset
+        return -self.kc * (theta - ref) - self.bc * (omega - laws.nan_to_zero(peer[VELOCITY]))
 
 
 class PositionForce(Coupling):
-    """Follower: τ_F = K_c·(θ_L − θ_F) + B_c·(ω_L − ω_F); leader: τ_L = K_f·F_F."""
+    """Follower: τ_F = K_c·(θ_L − Δ − θ_F) + B_c·(ω_L − ω_F); leader: τ_L = K_f·F_F."""
 
     name = "teleop-position-force"
     description = (
@@ -262,5 +271,6 @@ class PositionForce(Coupling):
     def coupling(self, theta: float, omega: float, tau_meas: float) -> float:
         peer = self.peer
         if self.follower:
-            return self.kc * (peer[POSITION] - theta) + self.bc * (laws.nan_to_zero(peer[VELOCITY]) - omega)
+            ref = peer[POSITION] - self.offset
+            return self.kc * (ref - theta) + self.bc * (laws.nan_to_zero(peer[VELOCITY]) - omega)
         return self.kf * peer[FORCE]

@@ -1,0 +1,148 @@
+"""The coupling modes on their own (a local port, no network): the laws, peer loss ramping to
+zero within N periods plus the ramp, and the passivity controller's energy bound."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hapticbox.common.params import ParameterSet
+from hapticbox.target.control import environment, registry
+from hapticbox.target.estimation.base import Estimate
+from hapticbox.target.teleop.coupling import Coupling
+from hapticbox.target.teleop.slot import (
+    ENERGY_IN,
+    FORCE,
+    N_FIELDS,
+    POSITION,
+    SAFETY_STATE,
+    SEQ,
+    VELOCITY,
+    TeleopPort,
+)
+from hapticbox.target.teleop.slot import T as T_FIELD
+
+T = 1e-3
+
+
+def _coupling(mode: str, **teleop: object) -> tuple[Coupling, TeleopPort]:
+    pset = ParameterSet.from_dict({"controller": {"mode": mode}, "teleop": {"peer": "other", **teleop}})
+    c = registry.make(pset.controller, environment.from_params(pset.environment), T)
+    assert isinstance(c, Coupling)
+    port = TeleopPort()
+    c.bind(port, pset.teleop)
+    return c, port
+
+
+def _peer(port: TeleopPort, seq: int, theta: float = 0.0, omega: float = 0.0, **more: float) -> None:
+    values = [math.nan] * N_FIELDS
+    values[SEQ], values[T_FIELD], values[POSITION], values[VELOCITY] = seq, seq * T, theta, omega
+    values[SAFETY_STATE] = 1.0  # running
+    values[FORCE] = more.get("force", 0.0)
+    values[ENERGY_IN] = more.get("energy_in", 1e9)
+    slot = port.peer
+    slot.begin()
+    for i, v in enumerate(values):
+        slot.set(i, v)
+    slot.end()
+
+
+def _est(theta: float, omega: float = 0.0) -> Estimate:
+    e = Estimate()
+    e.position, e.velocity = theta, omega
+    return e
+
+
+def _engage(c: Coupling, port: TeleopPort, ticks: int = 50) -> int:
+    """The peer at this knob's angle (0) until the coupling is fully on, indexed at Δ = 0; the next seq."""
+    for k in range(1, ticks):
+        _peer(port, k)
+        c.update(_est(0.0), 0.0)
+    assert c.gain == 1.0
+    assert c.offset == 0.0
+    return ticks
+
+
+def test_engaging_indexes_the_knobs_where_they_are() -> None:
+    c, port = _coupling("teleop-position-position", coupling_stiffness=3.0, loss_ramp=0.0)
+    _peer(port, 1, theta=10.0)  # the peer's knob was left 10 rad away
+    assert c.update(_est(0.0), 0.0) == 0.0  # no yank at engagement
+    assert c.offset == 10.0
+    _peer(port, 2, theta=10.1)
+    assert c.update(_est(0.0), 0.0) == pytest.approx(3.0 * 0.1)  # then it follows the motion
+
+
+def test_position_position_is_a_spring_damper_between_the_knobs() -> None:
+    c, port = _coupling(
+        "teleop-position-position", coupling_stiffness=3.0, coupling_damping=0.1, loss_ramp=0.0
+    )
+    _peer(port, _engage(c, port), theta=0.2, omega=1.0)
+    tau = c.update(_est(0.5, 2.0), 0.0)
+    assert tau == pytest.approx(-3.0 * (0.5 - 0.2) - 0.1 * (2.0 - 1.0))
+
+
+def test_position_force_follower_tracks_and_leader_feels() -> None:
+    f, fport = _coupling("teleop-position-force", role="follower", coupling_stiffness=4.0, loss_ramp=0.0)
+    _peer(fport, _engage(f, fport), theta=0.3)
+    assert f.update(_est(0.1), -0.7) == pytest.approx(4.0 * 0.2 - 0.02 * 0.0)
+    assert f.force == -0.7  # the follower sends its transducer torque
+    lead, lport = _coupling("teleop-position-force", role="leader", force_gain=2.0, loss_ramp=0.0)
+    _peer(lport, _engage(lead, lport), theta=0.3, force=-0.7)
+    assert lead.update(_est(0.1), 0.0) == pytest.approx(2.0 * -0.7)
+
+
+@pytest.mark.parametrize("n_loss", [5, 50])
+def test_peer_loss_ramps_the_torque_to_zero_within_n_periods_and_the_ramp(n_loss: int) -> None:
+    ramp = 0.01
+    c, port = _coupling("teleop-position-position", peer_loss_periods=n_loss, loss_ramp=ramp)
+    k0 = _engage(c, port)
+    for k in range(k0, k0 + 200):  # the peer, 0.1 rad away, present for 0.2 s: full coupling
+        _peer(port, k, theta=0.1)
+        tau = c.update(_est(0.0), 0.0)
+    assert c.gain == 1.0
+    assert tau == pytest.approx(0.2)
+    ticks = 0
+    while tau != 0.0:  # the peer is silent from here
+        tau = c.update(_est(0.0), 0.0)
+        ticks += 1
+        assert ticks < 10_000
+    assert c.lost
+    assert c.gain == 0.0
+    assert n_loss <= ticks <= n_loss + round(ramp / T) + 1
+
+
+def test_liveliness_lost_ramps_to_zero_at_once() -> None:
+    c, port = _coupling("teleop-position-position", peer_loss_periods=1000, loss_ramp=0.005)
+    k = _engage(c, port)
+    for k in range(k, k + 100):
+        _peer(port, k, theta=0.1)
+        c.update(_est(0.0), 0.0)
+    port.set_link(False)  # the daemon saw the peer's token go
+    n = 0
+    while c.gain > 0.0:
+        k += 1
+        _peer(port, k, theta=0.1)  # samples still in flight do not hold it up
+        c.update(_est(0.0), 0.0)
+        n += 1
+    assert n <= 6
+
+
+def test_the_passivity_controller_never_takes_out_more_than_the_peer_put_in() -> None:
+    # the peer claims it put in 1 mJ; the coupling pulls this knob along its motion (active)
+    for passive in (False, True):
+        c, port = _coupling(
+            "teleop-position-position",
+            passivity=passive,
+            coupling_stiffness=5.0,
+            loss_ramp=0.0,
+            max_damping=50.0,
+        )
+        k0 = _engage(c, port)
+        for k in range(k0, k0 + 499):
+            _peer(port, k, theta=1.0, energy_in=1e-3)
+            c.update(_est(0.0, 0.5), 0.0)  # τ = 5 N·m·rad⁻¹ × 1 rad along ω = 0.5 rad/s
+        if passive:
+            assert c.e_out <= 1e-3 + 1e-12
+            assert c.beta > 0.0
+        else:
+            assert c.e_out == pytest.approx(499 * T * (5.0 - 0.02 * 0.5) * 0.5)
