@@ -34,7 +34,9 @@ CLI, any error) sends STOP first.
 the table's length, checked: consecutive ``seq`` (no telemetry lost), all RUNNING (a fault
 is an error naming it), the device clock advancing by T per sample (a paced device whose loop fell
 behind skips samples and holds the last command: within the lead, at rest and zero torque,
-that is filled exactly (:func:`fill_lead`); later it spoils the table). Then t = k·T on
+that is filled exactly, after it by interpolation over a gap of up to 3 periods
+(:func:`fill_skips`); a longer gap spoils the table, and so does a trip of the velocity guard
+outside a ramp table). Then t = k·T on
 the staged play's time axis, τ_cmd = ``tau_out`` (the torque written, after safety),
 u = ``volts`` (the reference written), ``count``, the transducer ``tau_meas_raw`` (K_t·V,
 unfiltered), and the edge time ``edge_ticks``/f_tb moved onto the same axis. Figures the wire does not carry:
@@ -215,34 +217,58 @@ def loop_counts_per_rev(count: FloatArray, position: FloatArray, rest_ticks: int
     return 2.0 * math.pi / slope
 
 
-def fill_lead(
-    part: dict[str, FloatArray], period: float, lead_ticks: int, kind: str = "table", most: int = 20
+#: channels interpolated over a skipped period after the lead (the rest repeat the sample before)
+_INTERPOLATED = ("count", "position", "tau_meas_raw")
+
+
+def fill_skips(
+    part: dict[str, FloatArray],
+    period: float,
+    lead_ticks: int,
+    kind: str = "table",
+    longest: int = 3,
+    most: int = 20,
 ) -> dict[str, FloatArray] | str:
     """A table's samples on the device clock: every sample one period T after the one before.
 
     A paced device whose loop fell behind skips samples (the loop serves the newest), and the
-    device holds the last command over the skipped periods. Within the lead (the first
-    ``lead_ticks`` samples: zero torque, the knob at rest) that is filled exactly: each skipped
-    period repeats the sample before it, then the first (filled) samples are dropped so that the
-    series has its original length and sample k is table time k·T from the gap on (the table
-    runs on loop ticks). At most ``most`` skipped periods; a skip after the lead spoils the
-    table (the reason is returned as a str)."""
+    device holds the last command over the skipped periods. Each skipped period gets the
+    sample before it (the command held, as the device held it); within the lead (the first
+    ``lead_ticks`` samples: zero torque, the knob at rest) that is exact; after it the count,
+    the angle and the transducer are interpolated linearly between the samples around the gap
+    (the count rounded: within a count while |θ̈|·(3T)²/8 is below a count's angle) and the edge
+    time stamp is left out (no edge seen). Then as many samples are dropped at the start as
+    were filled, so that the series keeps its length and sample k is table time k·T after the
+    last gap (the table runs on loop ticks). A gap longer than ``longest`` periods after the
+    lead, or more than ``most`` filled in all, spoils the table (the reason is returned)."""
     t = part["t"]
     steps = np.rint(np.diff(t) / period).astype(np.int64)
     if np.all(steps == 1):
         return part
     bad = np.flatnonzero(steps != 1)
-    late = bad[bad + 1 >= lead_ticks]
     skipped = int(np.sum(steps[bad] - 1))
+    late = bad[(bad + 1 >= lead_ticks) & (steps[bad] > longest + 1)]
     if late.size or np.any(steps[bad] < 1) or skipped > most:
         k = int((late if late.size else bad)[0])
         return (
             f"the {kind} table: the device clock stepped {(t[k + 1] - t[k]) * 1e3:.3f} ms at sample "
-            f"{k + 1} (period {period * 1e3:g} ms): the device skipped a sample"
+            f"{k + 1} (period {period * 1e3:g} ms): the device skipped samples"
         )
     reps = np.ones(t.size, dtype=np.int64)
     reps[bad] = steps[bad]  # sample k stands for itself and the skipped periods after it
-    out = {k: np.repeat(v, reps)[skipped:] for k, v in part.items()}
+    full = {k: np.repeat(v, reps) for k, v in part.items()}
+    dev = np.concatenate([[0], np.cumsum(steps)])  # device period of each sample
+    grid = np.arange(int(dev[-1]) + 1)
+    filled = np.ones(grid.size, dtype=bool)
+    filled[dev] = False
+    after = filled & (grid >= lead_ticks)
+    for name in _INTERPOLATED:
+        if name in full:
+            v = np.interp(grid, dev, part[name])
+            full[name][after] = np.rint(v[after]) if name == "count" else v[after]
+    if "edge_ticks" in full:
+        full["edge_ticks"][after] = -1.0
+    out = {k: v[skipped:] for k, v in full.items()}
     out["t"] = t[0] + (skipped + np.arange(t.size)) * period
     return out
 
@@ -524,7 +550,19 @@ class TargetPlayer:
                 f"({state}{': ' + FAULT_TEXT[code] if code else ''}): zero torque, table abandoned"
                 + (f" (target events: {ev})" if ev else "")
             )
-        return fill_lead(part, self.period, round(0.8 * self.lead / self.period), tb.kind)
+        filled = fill_skips(part, self.period, round(0.8 * self.lead / self.period), tb.kind)
+        if isinstance(filled, str) or tb.kind == "ramp":
+            return filled
+        # the mode's velocity guard (zero until the next START) must not have tripped outside a ramp
+        want = np.interp(np.arange(tb.n) * self.period, np.asarray(tb.t), np.asarray(tb.torque))
+        cut = (np.abs(want) > 1e-3 * max(np.max(np.abs(want)), 1e-12)) & (filled["tau_out"] == 0.0)
+        if np.count_nonzero(cut) > 5:
+            k = int(np.flatnonzero(cut)[0])
+            return (
+                f"the {tb.kind} table: the velocity guard ({tb.velocity_guard:g} rad/s) cut the torque "
+                f"at {k * self.period:.3f} s into it"
+            )
+        return filled
 
     def _stop_now(self) -> None:
         """STOP (the torque ramps to zero) and no more heartbeats; never raises."""

@@ -38,7 +38,7 @@ SHORT = {"periods": 4, "kicks": 6, "ramp_peak": 0.15}
 TOL = {"J": 0.05, "b": 0.05, "f_c": 0.05, "K": 0.02}
 #: a table spoiled by the shared machine (an overrun storm, a device watchdog trip, lost
 #: telemetry) is played again: the tests check the identification, not the machine's timing
-RETRIES = 2
+RETRIES = 3
 
 pytestmark = pytest.mark.slow
 Plants = Callable[[int, bool], ParameterSet]

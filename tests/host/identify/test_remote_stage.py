@@ -113,28 +113,34 @@ def test_the_target_player_loads_no_target_code() -> None:
     assert out.stdout.strip() == ""
 
 
-def test_skipped_samples_in_the_lead_are_filled_and_later_ones_spoil_the_table() -> None:
-    """A paced device skipped samples 3 and 7..8 (its loop fell behind, the device held the last
-    command): the series comes back on the device clock, as long as it was, aligned from the gap
-    on; a skip after the lead is a reason, not a record."""
+def test_skipped_samples_are_filled_on_the_device_clock_and_long_gaps_spoil_the_table() -> None:
+    """A paced device skipped period 3 (in the lead) and periods 7..8 (after it): the series comes
+    back on the device clock, as long as it was, aligned from the last gap on; the lead's gap
+    repeats the sample before it, the later one interpolates the count and has no edge; a gap of
+    more than 3 periods after the lead is a reason, not a record."""
     T = 1e-3
     dev_k = np.array([0, 1, 2, 4, 5, 6, 9, 10, 11, 12, 13, 14], dtype=np.float64)  # device periods
     part = {
         "t": 5.0 + dev_k * T,
-        "count": 100.0 + dev_k,  # any column: it is repeated over the skipped periods
+        "count": 100.0 + 2.0 * dev_k,  # the knob turning at 2 counts per period
+        "edge_ticks": 1000.0 * dev_k,
+        "tau_out": dev_k / 10.0,
         "seq": np.arange(dev_k.size, dtype=np.float64),
     }
-    out = remote.fill_lead(part, T, lead_ticks=8)
+    out = remote.fill_skips(part, T, lead_ticks=4)
     assert isinstance(out, dict)
     assert out["t"].size == dev_k.size
     np.testing.assert_allclose(np.diff(out["t"]), T)
     # from the last gap on, sample k is the same loop tick as before (table time k·T)
     np.testing.assert_array_equal(out["seq"][-6:], part["seq"][-6:])
     np.testing.assert_allclose(out["t"][-1], part["t"][-1])
-    # before it, the skipped periods repeat the sample before them
-    assert list(out["count"][:6]) == [102.0, 104.0, 105.0, 106.0, 106.0, 106.0]
-    spoiled = remote.fill_lead(part, T, lead_ticks=3, kind="multisine")
+    # three samples filled, three dropped at the start: device periods 3..14 remain
+    assert list(out["count"][:6]) == [104.0, 108.0, 110.0, 112.0, 114.0, 116.0]  # 3 repeats 2
+    assert list(out["edge_ticks"][:6]) == [2000.0, 4000.0, 5000.0, 6000.0, -1.0, -1.0]
+    assert list(out["tau_out"][:6]) == [0.2, 0.4, 0.5, 0.6, 0.6, 0.6]  # the command held
+    long_gap = dict(part, t=part["t"] + np.where(dev_k >= 9, 2 * T, 0.0))  # 7..10 skipped
+    spoiled = remote.fill_skips(long_gap, T, lead_ticks=4, kind="multisine")
     assert isinstance(spoiled, str)
-    assert "the multisine table: the device clock stepped 2.000 ms at sample 3" in spoiled
+    assert "the multisine table: the device clock stepped 5.000 ms at sample 6" in spoiled
     steady = {k: v[6:] for k, v in part.items()}  # no skip: the samples as they are
-    assert remote.fill_lead(steady, T, lead_ticks=3) is steady
+    assert remote.fill_skips(steady, T, lead_ticks=3) is steady
