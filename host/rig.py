@@ -20,13 +20,14 @@ the target's :class:`~hapticbox.target.net.node.TargetNode` listens on
 
 **Experiment methods.**
 
-* :meth:`Rig.set` changes fields of the set in force, validated as ``hbox set`` does
-  (the target's current set, :meth:`~hapticbox.common.params.ParameterSet.with_values`,
-  a deploy). Field names are the set's dotted names; as keyword arguments a double
-  underscore stands for the dot (``environment__stiffness=2``), or pass them as they
-  are (``rig.set(**{"environment.stiffness": 2})`` or ``rig.set({"environment.stiffness":
-  2})``). A refused set raises :class:`~hapticbox.common.errors.DeployRefusedError`
-  naming the field and the reason, or a ParameterError before anything is sent.
+* :meth:`Rig.set` changes fields of the set in force as ``hbox set`` does
+  (:meth:`~hapticbox.host.client.HostClient.set_fields`: the target's current set, the
+  fields replaced, the whole set revalidated, a deploy). Field names are the set's
+  dotted names; as keyword arguments a double underscore stands for the dot
+  (``environment__stiffness=2``), or pass them as they are
+  (``rig.set(**{"environment.stiffness": 2})`` or ``rig.set({"environment.stiffness": 2})``).
+  A bad value raises a ParameterError naming the field before anything is sent; a set the
+  target refuses, :class:`~hapticbox.common.errors.DeployRefusedError`.
 * :meth:`Rig.record` returns the next ``seconds`` of telemetry (``seconds × loop rate``
   sequence numbers) as a :class:`~hapticbox.host.recorded.Recorded`: one numpy array
   per channel, its unit, sequence gaps counted.
@@ -217,8 +218,7 @@ class Rig:
     def set(self, changes: Mapping[str, object] | None = None, /, **fields: object) -> int:
         """Change fields of the set in force (module docstring); the new revision."""
         updates = field_names(changes, fields)
-        pset = self.params().with_values(updates)  # the same validation as hbox set
-        reply = self.client.deploy(self.device_id, pset.to_toml())
+        pset, reply = self.client.set_fields(self.device_id, updates)  # hbox set's own path
         rev = int(reply.revision or 0)
         self.sets[rev] = pset.to_toml()
         return rev
