@@ -231,7 +231,7 @@ class Coupling(Controller):
         f[s + _I_E_IN] = self.e_in
         f[s + _I_E_OUT] = self.e_out
         f[s + _I_RTT] = self.rtt
-        if self.passive:
+        if self.passive and f[s + _I_PC_DAMPING] != f[s + _I_PC_DAMPING]:  # the device port's PC is off
             f[s + _I_PC_DAMPING] = self.beta
 
     def internals(self) -> dict[str, float]:

@@ -96,7 +96,9 @@ def test_a_leader_estop_stops_both(pair: Pair) -> None:
 def test_a_peer_with_another_rate_is_refused(pair: Pair) -> None:
     slow = start_side(
         "tslow",
-        teleop_set(pair.lead.id, "follower", "release", loop={"rate": 500.0}),
+        teleop_set(
+            pair.lead.id, "follower", "release", loop={"rate": 500.0}, sim={"plant": {"substeps": 20}}
+        ),
         free_port(),
         pair.lead_port,
     )
