@@ -1,0 +1,78 @@
+"""The linearised sampled loop (host/zwidth/theory.py) against the simulator, friction-free.
+
+With Coulomb friction off and a 10^8-count encoder the simulated Haptic Box is the
+linear plant the model describes, so its stability boundary must be the model's:
+for each of three estimators and two operator cases, a cell 10 % inside the model's
+b_max, I_max and k_max decays on the batch loop and a cell 10 % beyond grows
+(judged by the envelope's growth over the last two of 4 s, theory.growth).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hapticbox.common.errors import ParameterError
+from hapticbox.host.zwidth import sweep, theory
+
+FRICTION_FREE = {
+    "sim.plant.motor_friction": 0.0,
+    "sim.plant.chain_friction": 0.0,
+    "sim.plant.encoder_counts": 100000000,
+}
+
+
+@pytest.mark.parametrize("case", ["firm", "light"])
+@pytest.mark.parametrize("estimator", ["kf_ca_thesis", "kf_ca", "lpp"])
+def test_the_friction_free_simulator_is_within_10_percent_of_the_linear_model(
+    estimator: str, case: str
+) -> None:
+    cfg = sweep.Config(mode="impedance", estimator=estimator, case=case, overrides=FRICTION_FREE)
+    model = theory.model_limits(cfg)
+    axes = [("b", model.b_max), ("k", model.k_max)]
+    if estimator != "lpp":
+        axes.append(("I", model.I_max))
+    else:
+        assert math.isnan(model.I_max)  # lpp gives no acceleration: no inertia to render
+    cells: dict[str, list[float]] = {"k": [], "b": [], "I": []}
+    for axis, limit in axes:
+        assert 0.0 < limit < math.inf
+        for f in (0.9, 1.1):
+            for name in cells:
+                cells[name].append(f * limit if name == axis else 0.0)
+    g, late = theory.growth(cfg, {n: np.array(v) for n, v in cells.items()})
+    stable = (g < 1.0) | (late < theory.REST_RMS)
+    for i, (axis, limit) in enumerate(axes):
+        inside, beyond = 2 * i, 2 * i + 1
+        assert stable[inside], f"{axis} = 0.9 × {limit:.4g} grows (growth {g[inside]:.3f})"
+        assert not stable[beyond], f"{axis} = 1.1 × {limit:.4g} decays (growth {g[beyond]:.3f})"
+        assert late[inside] > 0.0  # the flick moved the knob: the verdict is about a moving knob
+
+
+def test_the_model_sees_friction_the_simulator_does_not() -> None:
+    """With the default Coulomb friction the simulator's 2 s criterion calls far stiffer springs stable
+    than the linear loop allows (a knob held by friction looks stable): the model is not friction's."""
+    cfg = sweep.Config(mode="impedance", estimator="kf_ca_thesis", case="firm")
+    k_model = theory.model_limits(cfg).k_max
+    from hapticbox.host.zwidth import limits
+
+    k_sim = limits.limits(cfg, b_values=np.array([0.0]), I_values=np.array([0.0])).k_max
+    assert k_sim > 2.0 * k_model
+
+
+def test_colgate_schenkel_bound() -> None:
+    T = 1e-3
+    assert theory.passivity_k(0.0, 0.041, T)[()] == pytest.approx(82.0)
+    assert theory.passivity_k(0.02, 0.041, T)[()] == pytest.approx(42.0)
+    assert theory.passivity_k(0.05, 0.041, T)[()] == 0.0
+    cfg = sweep.Config(case="firm")
+    assert theory.physical_damping(cfg) == pytest.approx(0.001 + 0.04)
+    assert theory.physical_damping(sweep.Config(case="released")) == pytest.approx(0.001)
+
+
+def test_refusals_name_the_field() -> None:
+    with pytest.raises(ParameterError, match="controller.mode"):
+        theory.model_limits(sweep.Config(mode="admittance"))
+    with pytest.raises(ParameterError, match="sim.plant"):
+        theory.model_limits(sweep.Config(overrides={"sim.plant.chain_compliance": True}))
