@@ -11,7 +11,7 @@ import argparse
 import sys
 import time
 
-from hapticbox.host.cli.zwidth import batch_modes_text
+from hapticbox.host.cli.zwidth import batch_modes_text, rate_hz
 from hapticbox.host.zwidth import cases, chatter, criterion, table
 
 
@@ -35,6 +35,15 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         metavar="CASE",
         help=f"operator case: {', '.join(cases.cases())}, or all (every case side by side)",
     )
+    p.add_argument(
+        "--rate",
+        type=rate_hz,
+        default=None,
+        metavar="HZ",
+        help="loop rate (default: the set's, 1000 Hz); the estimators' per-sample tunings are re-derived "
+        "for the period (hapticbox.host.zwidth.sweep.at_rate), the controllers and the passivity "
+        "controller use 1/HZ",
+    )
     p.set_defaults(func=run)
 
 
@@ -44,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     if args.operator == "all":
-        multi = table.compute_all(progress=progress)
+        multi = table.compute_all(progress=progress, rate=args.rate)
         print(table.render_all(multi))
         print()
         print(table.WEAKEST_TEXT)
@@ -52,9 +61,11 @@ def run(args: argparse.Namespace) -> int:
         print("Cases: " + "; ".join(f"{c.name}: {c.description}" for c in cases.cases().values()) + ".")
     else:
         cases.get(args.operator)
-        rows = table.compute(case=args.operator, progress=progress)
+        rows = table.compute(case=args.operator, progress=progress, rate=args.rate)
         print(table.render(rows))
         print()
         print(table.SETTINGS_TEXT.replace("'firm'", repr(args.operator)))
+    if args.rate is not None:
+        print(f"Loop rate {args.rate:g} Hz (not 1 kHz as above), estimators re-derived for the period.")
     print(f"({time.perf_counter() - t0:.1f} s)")
     return 0

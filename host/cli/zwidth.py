@@ -17,7 +17,7 @@ from pathlib import Path
 from hapticbox.common.errors import ParameterError
 from hapticbox.common.params import parse_assignments
 from hapticbox.host.cli.connect import int_in
-from hapticbox.host.zwidth import cases, criterion, grid, plot, sweep
+from hapticbox.host.zwidth import cases, criterion, grid, plot, sweep, theory
 from hapticbox.target.batch.estimators import NAMES as BATCH_ESTIMATORS
 from hapticbox.target.control import registry as modes
 
@@ -58,6 +58,17 @@ def _seconds(text: str) -> float:
 
 
 _workers = int_in(1, 256)
+
+
+def rate_hz(text: str) -> float:
+    """``--rate HZ``: a loop rate within loop.rate's rule (50 to 20 000 Hz)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (50.0 <= v <= 20000.0):
+        raise argparse.ArgumentTypeError(f"{text!r} is out of range: must be ≥ 50 and ≤ 20000 Hz")
+    return v
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -114,6 +125,22 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         metavar="KEY=VALUE",
         help="any other parameter, e.g. sim.plant.chain_compliance=true",
     )
+    p.add_argument(
+        "--rate",
+        type=rate_hz,
+        default=None,
+        metavar="HZ",
+        help="loop rate (default: the set's, 1000 Hz); the estimator's per-sample tunings are re-derived "
+        "for the period (hapticbox.host.zwidth.sweep.at_rate); --set loop.rate=HZ sets the rate alone",
+    )
+    p.add_argument(
+        "--theory",
+        action="store_true",
+        help="draw the Colgate-Schenkel passivity boundary b_phys > k*T/2 + |b| (b_phys: the device's "
+        "viscous friction, plus the grasp damping while the hand holds) and, for open-loop impedance on "
+        "the rigid plant, the stability boundary of the linearised sampled loop (ZOH, current lag, the "
+        "estimator's own transfer function; hapticbox.host.zwidth.theory)",
+    )
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="output directory")
     p.set_defaults(func=run)
 
@@ -136,6 +163,7 @@ def run(args: argparse.Namespace) -> int:
         seconds=args.seconds,
         seed=args.seed,
         overrides=overrides,
+        rate=args.rate,
     )
     cfg.pset()  # refuses a bad set here, naming the field
     out = Path(args.output)
@@ -189,7 +217,8 @@ def run(args: argparse.Namespace) -> int:
                     f"{m.chatter[i]:.4g}",
                 ]
             )
-    png = plot.stability_map(res, g, out / "zwidth.png")
+    overlay = theory.overlay(cfg, g, progress) if args.theory else None
+    png = plot.stability_map(res, g, out / "zwidth.png", overlay=overlay)
     n_st = int(res.stable.sum())
     progress(f"{n_st}/{res.stable.size} cells stable; {wall:.2f} s wall; wrote {csv_path} and {png}")
     return 0

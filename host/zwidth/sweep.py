@@ -56,6 +56,8 @@ class Config:
     overrides: Mapping[str, Scalar] = field(default_factory=dict)
     #: (J_h, B_g, K_g) in place of the case's hand (the calibration varies it)
     hand: tuple[float, float, float] | None = None
+    #: the loop rate, Hz (None: the set's, 1 kHz), with the estimator re-derived for it (:func:`at_rate`)
+    rate: float | None = None
 
     def operator(self) -> casemod.OperatorCase:
         case = casemod.get(self.case)
@@ -82,8 +84,13 @@ class Config:
         values.update(case.settings())
         if self.kp_force is not None:
             values["controller.kp_force"] = self.kp_force
-        for key, v in self.settings.items():
+        settings = (
+            at_rate(self.estimator, self.settings, self.rate) if self.rate is not None else self.settings
+        )
+        for key, v in settings.items():
             values[f"estimator.settings.{key}"] = v
+        if self.rate is not None:
+            values["loop.rate"] = float(self.rate)
         if cell is not None:
             values["environment.stiffness"] = float(cell["k"])
             values["environment.damping"] = float(cell["b"])
@@ -101,7 +108,44 @@ class Config:
         )
         kp = f", K_p={self.kp_force:g}" if self.mode == "impedance-ff" and self.kp_force is not None else ""
         pc = f", passivity on ({self.passivity_port} port)" if self.passivity else ""
-        return f"{self.mode}{kp}, {est}{pc}, operator {self.case}"
+        rate = f", {self.rate:g} Hz" if self.rate is not None else ""
+        return f"{self.mode}{kp}, {est}{pc}, operator {self.case}{rate}"
+
+
+#: the period the estimators' per-sample tunings were made for (the thesis' 1 kHz), s
+TUNED_PERIOD = 1e-3
+
+
+def at_rate(estimator: str, settings: Mapping[str, Scalar], rate: float) -> dict[str, Scalar]:
+    """The estimator's settings re-derived for the period T = 1/``rate`` from their 1 kHz values
+    (r = T/T₀, T₀ = 1 ms), so that the filter keeps its behaviour in time, not in samples:
+
+    * ``kf_ca_thesis``, ``kf_cv_thesis``: Q = q²·I per sample is a random walk, whose variance
+      per sample scales with T: q ← q·√r (``square_q``; q·r otherwise); the acceleration's
+      second difference keeps its span n·T = 20 ms: ``accel_lag`` ← max(1, round(n/r));
+    * ``kf_ca``, ``kf_cv``: q is the variance of the white jerk's (acceleration's) increment
+      per period: q ← q·r. R = Δ²/12 (quantisation) is per sample already;
+    * ``lpp``: nothing to re-derive.
+
+    Not re-derived (per-sample constants in their modules): the thesis filter's R =
+    diag(0.01, 0.1, 1) (its velocity and acceleration measurements' noise grows as 1/T and 1/T²,
+    which R does not follow) and the transducer filter's Q = 0.0005, R = 0.1. Settings given
+    explicitly are the user's and kept as given."""
+    from hapticbox.target.estimation import registry
+
+    given = dict(settings)
+    full = registry.resolve(estimator, given)
+    r = (1.0 / rate) / TUNED_PERIOD
+    out: dict[str, Scalar] = dict(given)
+    if estimator in ("kf_ca_thesis", "kf_cv_thesis"):
+        if "q" not in given:
+            q = float(full["q"])
+            out["q"] = q * math.sqrt(r) if full.get("square_q", True) else q * r
+        if "accel_lag" in full and "accel_lag" not in given:
+            out["accel_lag"] = max(1, round(int(full["accel_lag"]) / r))
+    elif estimator in ("kf_ca", "kf_cv") and "q" not in given:
+        out["q"] = float(full["q"]) * r
+    return out
 
 
 @dataclass

@@ -50,7 +50,9 @@ class Row:
     limits: limits.Limits
 
 
-def configurations(seconds: float = 2.0, case: str = "firm") -> list[tuple[str, sweep.Config]]:
+def configurations(
+    seconds: float = 2.0, case: str = "firm", rate: float | None = None
+) -> list[tuple[str, sweep.Config]]:
     out = []
     for label, (est, settings) in (("thesis", THESIS_ESTIMATOR), ("ours", BEST)):
         for mode in ("impedance", "impedance-ff", "admittance"):
@@ -64,16 +66,20 @@ def configurations(seconds: float = 2.0, case: str = "firm") -> list[tuple[str, 
                     passivity_port=pc or "motor",
                     case=case,
                     seconds=seconds,
+                    rate=rate,
                 )
                 out.append((label, cfg))
     return out
 
 
 def compute(
-    seconds: float = 2.0, case: str = "firm", progress: Callable[[str], None] | None = None
+    seconds: float = 2.0,
+    case: str = "firm",
+    progress: Callable[[str], None] | None = None,
+    rate: float | None = None,
 ) -> list[Row]:
     rows = []
-    for label, cfg in configurations(seconds, case):
+    for label, cfg in configurations(seconds, case, rate):
         if progress is not None:
             progress(f"{label}: {cfg.describe()}")
         rows.append(Row(cfg.mode, label, cfg, limits.limits(cfg)))
@@ -160,9 +166,10 @@ def compute_all(
     seconds: float = 2.0,
     case_names: tuple[str, ...] = ALL_CASES,
     progress: Callable[[str], None] | None = None,
+    rate: float | None = None,
 ) -> list[MultiRow]:
     """The table's configurations, each measured in every case of ``case_names``."""
-    per_case = {c: configurations(seconds, c) for c in case_names}
+    per_case = {c: configurations(seconds, c, rate) for c in case_names}
     rows = []
     for i, (label, cfg) in enumerate(per_case[case_names[0]]):
         lims = {}

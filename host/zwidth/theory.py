@@ -52,6 +52,7 @@ import numpy as np
 import numpy.typing as npt
 from hapticbox.common.errors import ParameterError
 from hapticbox.host.zwidth import sweep
+from hapticbox.host.zwidth.grid import Grid
 from hapticbox.target.batch import estimators as best
 from hapticbox.target.device.plant import PlantModel
 from hapticbox.target.estimation.base import EncoderSpec
@@ -336,6 +337,74 @@ def measured_limit(cfg: sweep.Config, axis: str, values: Array, seconds: float =
     g, late = growth(cfg, cells, seconds)
     stable = (g < 1.0) | (late < REST_RMS)
     return limit_of(v, stable)
+
+
+@dataclass(frozen=True)
+class Overlay:
+    """Lines to draw on a Z-width map, in its axes' units: (label, xs, ys) for a 2-D map; for a 1-D
+    map ys is empty and xs holds one value (a vertical line). ``notes`` says what was left out."""
+
+    lines: tuple[tuple[str, tuple[float, ...], tuple[float, ...]], ...]
+    notes: tuple[str, ...]
+
+
+def overlay(cfg: sweep.Config, g: Grid, progress: Callable[[str], None] | None = None) -> Overlay:
+    """The Colgate–Schenkel boundary and (open-loop impedance, rigid plant, no PC) the linear loop's
+    stability boundary on the map of ``g`` (``hbox zwidth --theory``)."""
+    pset = cfg.pset()
+    T = 1.0 / pset.loop.rate
+    bp = physical_damping(cfg)
+    sw = [a.name for a in g.swept]
+    fixed = {n: g.value(n)[0] for n in ("k", "b", "I") if n not in sw}
+    lines: list[tuple[str, tuple[float, ...], tuple[float, ...]]] = []
+    notes: list[str] = []
+    cs = f"passive (Colgate–Schenkel, b_phys = {bp:.3g})"
+
+    def xy(pts: dict[str, Array]) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        return tuple(float(v) for v in pts[sw[0]]), tuple(float(v) for v in pts[sw[1]])
+
+    # --- Colgate–Schenkel: k·T/2 + |b| < b_phys (inertia plays no part)
+    if len(sw) == 2 and set(sw) == {"k", "b"}:
+        b = np.linspace(0.0, bp, 50)
+        lines.append((cs, *xy({"b": b, "k": passivity_k(b, bp, T)})))
+    elif len(sw) >= 1:
+        lim = {
+            "k": float(passivity_k(fixed.get("b", 0.0), bp, T)),
+            "b": bp - fixed.get("k", 0.0) * T / 2.0,
+        }
+        for i, name in enumerate(sw):
+            if name in lim and lim[name] >= 0.0:
+                if len(sw) == 1:
+                    lines.append((cs, (lim[name],), ()))
+                else:
+                    other = g.swept[1 - i].values
+                    span = (float(min(other)), float(max(other)))
+                    pts = {name: np.full(2, lim[name]), sw[1 - i]: np.array(span)}
+                    lines.append((cs, *xy(pts)))
+    # --- the linear loop
+    try:
+        plant = plant_of(cfg)
+        if cfg.mode != "impedance" or cfg.passivity:
+            raise ParameterError([("controller.mode", "the linear model covers open-loop impedance only")])
+        taps = estimator_taps(cfg)
+        lin = "linear sampled loop: stable below"
+        if len(sw) == 1:
+            lines.append((lin, (boundary(plant, taps, sw[0], fixed),), ()))
+        elif len(sw) == 2:
+            x, y = g.swept[0], g.swept[1]
+            y_top = boundary(plant, taps, y.name, fixed)
+            hi = min(float(max(y.values)), 0.999 * y_top)
+            ys = np.linspace(float(min(y.values)), hi, 13) if hi > float(min(y.values)) else np.zeros(0)
+            xs = []
+            for i, yv in enumerate(ys):
+                if progress is not None and i % 4 == 0:
+                    progress(f"  theory: {x.name} boundary at {y.name} = {yv:.4g}")
+                xs.append(boundary(plant, taps, x.name, {**fixed, y.name: float(yv)}))
+            xa = np.minimum(np.array(xs), float(max(x.values)) * 1.05)
+            lines.append((lin, tuple(float(v) for v in xa), tuple(float(v) for v in ys)))
+    except ParameterError as e:
+        notes.append("no linear-loop boundary: " + "; ".join(f"{f}: {m}" for f, m in e.errors))
+    return Overlay(tuple(lines), tuple(notes))
 
 
 #: the friction-free plant of the agreement check (``--set`` overrides)

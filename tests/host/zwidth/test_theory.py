@@ -10,6 +10,7 @@ b_max, I_max and k_max decays on the batch loop and a cell 10 % beyond grows
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -76,3 +77,59 @@ def test_refusals_name_the_field() -> None:
         theory.model_limits(sweep.Config(mode="admittance"))
     with pytest.raises(ParameterError, match="sim.plant"):
         theory.model_limits(sweep.Config(overrides={"sim.plant.chain_compliance": True}))
+
+
+def test_overlay_lines_on_a_1d_and_a_2d_map() -> None:
+    from hapticbox.host.zwidth import grid
+
+    cfg = sweep.Config(mode="impedance", estimator="lpp", case="firm")
+    one = theory.overlay(cfg, grid.parse("k=0:150:4"))
+    (cs_label, cs_x, _), (lin_label, lin_x, _) = one.lines
+    assert "Colgate" in cs_label
+    assert cs_x[0] == pytest.approx(2 * 0.041 / 1e-3)
+    assert "linear" in lin_label
+    assert lin_x[0] == pytest.approx(theory.model_limits(cfg).k_max)
+    two = theory.overlay(cfg, grid.parse("k=0:150:4,b=0:3:4"))
+    (_, cx, cy), (_, lx, ly) = two.lines
+    assert cx[0] == pytest.approx(82.0)
+    assert cy[0] == 0.0
+    assert cy[-1] == pytest.approx(0.041)
+    assert cx[-1] == pytest.approx(0.0)
+    assert ly[0] == 0.0
+    assert lx[0] == pytest.approx(lin_x[0])  # at b = 0 the curve is the 1-D limit
+    assert len(lx) == len(ly) > 3
+    adm = theory.overlay(sweep.Config(mode="admittance"), grid.parse("k=0:150:4"))
+    assert len(adm.lines) == 1  # the passivity bound only
+    assert "impedance only" in adm.notes[0]
+
+
+def test_cli_theory_and_rate(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from hapticbox.host.cli.main import main
+
+    args = ["zwidth", "--estimator", "lpp", "--grid", "k=0:150:3", "--seconds", "0.6", "--workers", "1"]
+    assert main([*args, "-o", str(tmp_path / "plain")]) == 0
+    assert main([*args, "--theory", "-o", str(tmp_path / "theory")]) == 0
+    plain = (tmp_path / "plain" / "zwidth.png").read_bytes()
+    drawn = (tmp_path / "theory" / "zwidth.png").read_bytes()
+    assert drawn[:8] == b"\x89PNG\r\n\x1a\n"
+    assert drawn != plain  # the boundaries were drawn
+    assert main([*args, "--rate", "2000", "-o", str(tmp_path / "fast")]) == 0
+    head = (tmp_path / "fast" / "zwidth.csv").read_text()
+    assert "2000 Hz" in head
+    capsys.readouterr()
+    for cmd in (["zwidth", "--grid", "k=0:1:2", "-o", str(tmp_path)], ["stability"]):
+        with pytest.raises(SystemExit):
+            main([*cmd, "--rate", "10"])
+        assert "--rate" in capsys.readouterr().err
+
+
+def test_rate_rederives_the_estimators_for_the_period() -> None:
+    assert sweep.Config(rate=2000.0).pset().loop.rate == 2000.0
+    s = sweep.at_rate("kf_ca_thesis", {}, 10000.0)
+    assert s["accel_lag"] == 200  # the second difference still spans 20 ms
+    assert s["q"] == pytest.approx(0.1 * math.sqrt(0.1))
+    assert sweep.at_rate("kf_ca", {}, 5000.0)["q"] == pytest.approx(20.0 * 0.2)
+    assert sweep.at_rate("kf_ca", {"q": 7.0}, 5000.0)["q"] == 7.0  # the user's own value is kept
+    assert sweep.at_rate("lpp", {}, 5000.0) == {}
+    pset = sweep.Config(estimator="kf_ca_thesis", rate=5000.0).pset()
+    assert pset.estimator.settings["accel_lag"] == 100
