@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from hapticbox.host.zwidth.grid import UNITS, Grid
@@ -50,7 +51,8 @@ def stability_map(
     if overlay is not None:
         styles = ["#1f1f1f", "#1f77b4"]
         for i, (label, xs, ys) in enumerate(overlay.lines):
-            color, dash = styles[i % 2], ("--" if i % 2 == 0 else "-")
+            color = styles[i % 2]
+            dash: Literal["--", "-"] = "--" if i % 2 == 0 else "-"
             if ys:
                 ax.plot(xs, ys, color=color, linestyle=dash, linewidth=1.6)
             elif np.isfinite(xs[0]):

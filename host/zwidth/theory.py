@@ -262,7 +262,8 @@ def model_limits(cfg: sweep.Config) -> ModelLimits:
 def passivity_k(b: Array | float, b_phys: float, period: float) -> Array:
     """Colgate–Schenkel: the largest passive K (N·m/rad) for rendered damping ``b``:
     K < 2·(b_phys − |b|)/T, clipped at 0 where |b| ≥ b_phys."""
-    return np.maximum(2.0 * (b_phys - np.abs(np.asarray(b, dtype=float))) / period, 0.0)
+    k: Array = np.maximum(2.0 * (b_phys - np.abs(np.asarray(b, dtype=float))) / period, 0.0)
+    return k
 
 
 def physical_damping(cfg: sweep.Config) -> float:
