@@ -185,7 +185,7 @@ class SimDevice(Device):
                     (
                         "sim.plant",
                         "the simulated plant is fixed while the target runs: "
-                        "restart hbox-target with --set to change it",
+                        "restart hbox-target with --params to change it",
                     )
                 ]
             )

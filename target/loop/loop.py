@@ -164,7 +164,7 @@ def compile_set(pset: ParameterSet, device: Device, revision: int, previous: Bun
                     (
                         "device",
                         "the device is fixed for the life of the target: "
-                        "restart hbox-target with --device or --set to change it",
+                        "restart hbox-target with --device or --params to change it",
                     )
                 ]
             )

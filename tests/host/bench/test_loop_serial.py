@@ -31,7 +31,7 @@ def test_the_loop_bench_runs_over_the_serial_line(tmp_path: Path, capsys: pytest
                 "bench", "loop", "--device", f"serial:{link}", "--seconds", "2", "--baseline", "none",
                 # a shared 2-core machine stalls for a few ms: a generous device watchdog and
                 # stall bound (the default 3 periods would trip: see BENCHMARKS.md "Serial device")
-                "--set", "device.settings.watchdog_ms=50", "--set", "device.settings.stall_periods=50",
+                "--set", "device.settings.watchdog_ms=200", "--set", "device.settings.stall_periods=200",
                 "--no-plots", "-o", str(out),
             ]
         )  # fmt: skip
@@ -39,7 +39,7 @@ def test_the_loop_bench_runs_over_the_serial_line(tmp_path: Path, capsys: pytest
         assert code == 0, err
         res = json.loads((out / "results.json").read_text())
         assert "--device serial:" in res["command"]
-        assert "--set device.settings.watchdog_ms=50" in res["command"]
+        assert "--set device.settings.watchdog_ms=200" in res["command"]
         target = {p["name"]: p for p in res["phases"]}["target"]
         assert 1500 <= target["lateness"]["ticks"] <= 2100  # about 2 s at 1 kHz, paced by the device
         assert target["recording"]["samples"] == target["lateness"]["ticks"]
@@ -50,7 +50,7 @@ def test_the_loop_bench_runs_over_the_serial_line(tmp_path: Path, capsys: pytest
         assert target["target_exit"] == 0
         params = (out / "params.toml").read_text()
         assert 'name = "serial"' in params
-        assert "watchdog_ms = 50" in params
+        assert "watchdog_ms = 200" in params
     finally:
         emu.send_signal(signal.SIGTERM)
         try:

@@ -24,7 +24,8 @@ from hbox_test_io import read_line_with
 
 from .conftest import MAX_MISSES, rows
 
-WATCHDOG_MS = 50.0
+WATCHDOG_MS = 200.0  # generous: a 2-core machine under load stalls a Python target for tens of ms, and a
+# tripped device watchdog would then mask the fault a test waits for
 
 
 class Emulate:
@@ -84,7 +85,8 @@ def test_check_over_the_serial_sil_device(emulate: Emulate, tmp_path: Path) -> N
             "device.name": "serial",
             "device.arg": str(tmp_path / "link"),
             "device.settings.watchdog_ms": WATCHDOG_MS,
-            "device.settings.stall_periods": 50,
+            "device.settings.stall_periods": 200,
+            "loop.overrun_storm": 10000,  # the check, not the loop's overload response, under load
         }
     )
     with Rig(pset, loop_in_process=False) as rig:

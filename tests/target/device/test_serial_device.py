@@ -31,7 +31,8 @@ from hapticbox.target.device.emulator import Emulator
 from hapticbox.target.device.serial_device import SerialDevice
 from hbox_test_io import read_line_with
 
-WATCHDOG_MS = 50.0
+WATCHDOG_MS = 200.0  # generous: a 2-core machine under load stalls a Python target for tens of ms, and a
+# tripped device watchdog would then mask the fault a test waits for
 
 
 def _serial_set(link: Path, **values: object) -> ParameterSet:
@@ -41,7 +42,10 @@ def _serial_set(link: Path, **values: object) -> ParameterSet:
             "device.name": "serial",
             "device.arg": str(link),
             "device.settings.watchdog_ms": WATCHDOG_MS,
-            "device.settings.stall_periods": 50,
+            "device.settings.stall_periods": 200,
+            # these tests are about the serial path: on a loaded machine an overrun storm (a
+            # fault latched when the loop falls behind, tested elsewhere) would end them first
+            "loop.overrun_storm": 10000,
             **values,
         }
     )
@@ -134,10 +138,14 @@ def test_the_loop_runs_over_the_serial_line(emulate: EmulateProcess, tmp_path: P
         plain = (Path(__file__).parents[3] / "deploy/params/thesis-disk-impedance.toml").read_text()
         assert "[device]" not in plain
         assert c.deploy(dev, plain).revision == 3
+        # (and back to a storm bound a loaded machine does not reach: see _serial_set)
+        assert c.deploy(dev, pset.to_toml()).revision == 4
         c.command(dev, CommandKind.START)
         c.start_heartbeat(dev)
         _wait(
-            lambda: sum(b.n for b in batches if b.channels["safety_state"][-1] == 1) >= 2000, 60, "2000 ticks"
+            lambda: sum(b.n for b in batches if b.channels["safety_state"][-1] == 1) >= 2000,
+            60,
+            f"2000 ticks running (last status: {statuses[-1] if statuses else None})",
         )
         c.command(dev, CommandKind.ESTOP)
         _wait(lambda: any(s.state == "estop" for s in statuses), 20, "the e-stop")
@@ -296,7 +304,11 @@ def test_a_silent_device_faults_the_loop_and_a_reset_brings_it_back(tmp_path: Pa
 
     emu = EmulateProcess(tmp_path / "link", "--set", "sim.operator.script=regions")
     try:
-        pset = _serial_set(tmp_path / "link", **{"device.settings.stall_periods": 20})
+        # this test is about the stall: on a loaded machine an overrun storm (the loop falling
+        # behind) would latch first and hide it, so the storm bound is the largest allowed
+        pset = _serial_set(
+            tmp_path / "link", **{"device.settings.stall_periods": 20, "loop.overrun_storm": 10000}
+        )
         with Rig(pset, loop_in_process=False) as rig:
             c, dev = rig.client, rig.device_id
             statuses: list[Status] = []
@@ -314,7 +326,11 @@ def test_a_silent_device_faults_the_loop_and_a_reset_brings_it_back(tmp_path: Pa
                 _wait(lambda: any(s.state == "fault" for s in statuses), 20, "the stall fault")
             finally:
                 os.kill(emu.proc.pid, signal.SIGCONT)
-            _wait(lambda: any("stopped streaming" in f for f in statuses[-1].faults), 20, "the reason")
+            _wait(
+                lambda: any("stopped streaming" in f for f in statuses[-1].faults),
+                20,
+                f"the reason (faults: {statuses[-1].faults if statuses else None})",
+            )
             # the device's own words reach the host: "device: the device stopped streaming: ..."
             assert statuses[-1].faults[0].startswith("device: the device stopped streaming")
             c.stop_heartbeat()
