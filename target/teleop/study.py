@@ -32,6 +32,7 @@ import numpy as np
 from hapticbox.common.messages import Command, CommandKind, Event, TelemetryBatch
 from hapticbox.common.netconfig import target_config
 from hapticbox.common.params import ParameterSet
+from hapticbox.common.telemetry import Fault
 from hapticbox.target.net.node import TargetNode
 from hapticbox.target.service import TargetDaemon
 
@@ -123,7 +124,14 @@ def _cell(lead: _Side, foll: _Side, seconds: float) -> tuple[dict[str, np.ndarra
         rows = s.take()
         ran = rows["safety_state"] == 1.0
         faulted = bool(np.any(rows["safety_state"] >= 3))
-        out.append({**{k: v[ran] for k, v in rows.items()}, "faulted": np.array([faulted])})
+        codes = rows["fault"][np.isfinite(rows["fault"]) & (rows["fault"] > 0)]
+        out.append(
+            {
+                **{k: v[ran] for k, v in rows.items()},
+                "faulted": np.array([faulted]),
+                "codes": np.unique(codes),
+            }
+        )
         if faulted:
             s.command(CommandKind.RESET)
             with s.cond:
@@ -131,7 +139,7 @@ def _cell(lead: _Side, foll: _Side, seconds: float) -> tuple[dict[str, np.ndarra
     return out[0], out[1]
 
 
-def metrics(lead: dict[str, np.ndarray], foll: dict[str, np.ndarray], limit: float) -> dict[str, float]:
+def metrics(lead: dict[str, np.ndarray], foll: dict[str, np.ndarray], limit: float) -> dict[str, Any]:
     """The cell's figures (see the module doc)."""
     faulted = bool(lead["faulted"][0] or foll["faulted"][0])
     sat = max(
@@ -145,7 +153,11 @@ def metrics(lead: dict[str, np.ndarray], foll: dict[str, np.ndarray], limit: flo
     energy = sum(
         float(r["channel_energy_out"][-1] - r["channel_energy_in"][-1]) for r in (lead, foll) if len(r["t"])
     )
+    why = ", ".join(
+        f"{side}: {Fault(int(c)).name.lower()}" for side, r in (("L", lead), ("F", foll)) for c in r["codes"]
+    )
     return {
+        "why": why,
         "stable": float(not faulted and sat <= 0.05),
         "faulted": float(faulted),
         "tracking": float(np.sqrt(np.mean(err**2))) if err.size else float("nan"),
@@ -197,11 +209,9 @@ def main(argv: list[str] | None = None) -> int:
                             _set("study-foll", "leader", "demo", False, tp, arch).to_toml(), "study"
                         )
                         m = metrics(*_cell(lead, foll, args.seconds), float(limit))
-                        verdict = (
-                            "stable"
-                            if m["stable"]
-                            else ("unstable (fault)" if m["faulted"] else "unstable (saturated)")
-                        )
+                        verdict = "stable" if m["stable"] else "unstable (saturated)"
+                        if m["faulted"]:
+                            verdict = f"unstable ({m['why']})"
                         on = "on" if passive else "off"
                         print(
                             f"| {arch} | {on} | {d * 1000:g} ms | {p * 100:g} % | {verdict} "

@@ -32,8 +32,10 @@ def free_port() -> int:
 
 
 def teleop_set(peer: str, role: str, script: str, **sections: dict[str, Any]) -> ParameterSet:
-    """A coupling's set: no watchdog (the test is the host), ``sections`` merged over it."""
+    """A coupling's set: no watchdog (the test is the host), an overrun storm of 0.5 s (the tests
+    share a loaded 2-vCPU machine: a stall there is not what they test), ``sections`` over it."""
     data: dict[str, Any] = {
+        "loop": {"overrun_storm": 500},
         "controller": {"mode": "teleop-position-position"},
         "safety": {"watchdog": False},
         "teleop": {"peer": peer, "role": role},
@@ -156,6 +158,10 @@ class Pair:
         """Both sides' sets with ``sections`` (``leader=``/``follower=`` tables: one side)."""
         own_l = sections.pop("leader", {})
         own_f = sections.pop("follower", {})
+        for s in (self.lead, self.foll):  # a test that failed half-way leaves no latch behind
+            if s.state() >= 3:
+                s.command(CommandKind.RESET)
+                assert s.wait(lambda s=s: s.state() == 0.0, 5.0)
         self.foll.deploy(teleop_set(self.lead.id, "follower", "release", **sections, **own_f))
         self.lead.deploy(teleop_set(self.foll.id, "leader", "demo", **sections, **own_l))
 
@@ -179,7 +185,8 @@ class Pair:
         assert ok, (
             f"the run did not complete: ran {self.lead.n_running - running[0]} and "
             f"{self.foll.n_running - running[1]} of {n} ticks; {self.lead!r}, {self.foll!r}; "
-            f"events {[e.detail for e in self.lead.events[-5:]]} {[e.detail for e in self.foll.events[-5:]]}"
+            f"events {[(e.kind, e.detail) for e in self.lead.events[-3:]]} "
+            f"{[(e.kind, e.detail) for e in self.foll.events[-3:]]}"
         )
         for s in (self.lead, self.foll):
             assert s.wait(lambda s=s: s.state() != 1.0 and s.state() != 2.0, 5.0)

@@ -113,8 +113,9 @@ def test_peer_loss_ramps_the_torque_to_zero_within_n_periods_and_the_ramp(n_loss
 
 def test_liveliness_lost_ramps_to_zero_at_once() -> None:
     c, port = _coupling("teleop-position-position", peer_loss_periods=1000, loss_ramp=0.005)
-    k = _engage(c, port)
-    for k in range(k, k + 100):
+    k0 = _engage(c, port)
+    k = k0
+    for k in range(k0, k0 + 100):
         _peer(port, k, theta=0.1)
         c.update(_est(0.0), 0.0)
     port.set_link(False)  # the daemon saw the peer's token go

@@ -59,26 +59,20 @@ def test_the_delay_line_delays_by_what_it_says_on_the_device_clock(pair: Pair) -
     assert 0.045 < added < 0.060, f"round trip {medians}"
 
 
-def test_passivity_keeps_a_delayed_coupling_stable_where_it_is_not_without(pair: Pair) -> None:
-    coupling = {"delay": 0.05, "coupling_stiffness": 2.0, "coupling_damping": 0.02}
-    pair.deploy(teleop={**coupling, "passivity": False})
-    lead, foll = pair.run(4.0, until_fault=True)
-    off_gen = generated(lead, foll)
-    off_faulted = pair.lead.state() >= 3 or pair.foll.state() >= 3
-    if off_faulted:
-        pair.reset()
-    pair.deploy(teleop={**coupling, "passivity": True})
+def test_passivity_keeps_a_50_ms_coupling_stable_and_the_channel_passive(pair: Pair) -> None:
+    """K_c = 2 N·m/rad, B_c = 0.02 N·m·s/rad, 50 ms round trip, passivity on: no fault, the
+    channel generates no energy, and its controller did act. (Without passivity the same
+    coupling went unstable in some runs and not in others: BENCHMARKS.md "Teleoperation".)"""
+    pair.deploy(
+        teleop={"coupling_stiffness": 2.0, "coupling_damping": 0.02, "delay": 0.05, "passivity": True}
+    )
     lead, foll = pair.run(4.0)
     on_gen = generated(lead, foll)
-    assert not np.any(lead["fault"] != 0)
-    assert not np.any(foll["fault"] != 0)
+    assert set(lead["fault"].tolist()) == {0.0}
+    assert set(foll["fault"].tolist()) == {0.0}
     assert on_gen <= 0.0, f"with passivity the channel generated {on_gen:.4f} J"
-    # without it the same coupling under 50 ms is unstable: the channel generates energy
-    assert off_gen > 0.0, (
-        f"without passivity the channel generated {off_gen:.4f} J in {len(lead['t'])} ticks; faults "
-        f"{set(lead['fault'].tolist())} {set(foll['fault'].tolist())}; {pair.lead.events[-3:]} {pair.foll.events[-3:]}"
-    )
-    assert off_faulted, "without passivity the delayed coupling did not go unstable"
+    # the passivity controller did act (on one side or both)
+    assert max(np.nanmax(lead["pc_damping"]), np.nanmax(foll["pc_damping"])) > 0.0
 
 
 def test_a_leader_estop_stops_both(pair: Pair) -> None:
