@@ -70,6 +70,8 @@ from hapticbox.host.identify.signals import TRIP_FRACTION, Excitation, Segment
 
 #: a ramp table's velocity guard, rad/s (at most 0.1·velocity_limit)
 RAMP_GUARD = 0.5
+#: how long a table's deploy may take to be answered, s
+DEPLOY_TIMEOUT = 20.0
 #: zero torque at the start of every table, s
 LEAD = 0.3
 #: the channels a play keeps
@@ -474,7 +476,9 @@ class TargetPlayer:
         """The table's samples, or why they are spoiled (a fault, samples lost or skipped: the
         caller may play it again). An e-stop is raised at once."""
         c, tid, tel = self.client, self.target, self.tel
-        reply = c.deploy(tid, self.table_set(tb, held).to_toml())
+        # a table of thousands of rows is parsed and checked twice (daemon, loop process): a
+        # loaded target takes longer than the default request timeout to answer
+        reply = c.deploy(tid, self.table_set(tb, held).to_toml(), timeout=max(c.timeout, DEPLOY_TIMEOUT))
         self.deployed += 1
         rev = float(reply.revision or 0)
         tel.wait(lambda: tel.last.get("revision") == rev, 10.0, f"revision {rev:g} in force")
@@ -585,7 +589,12 @@ class TargetPlayer:
         if self.timebase_hz is None:
             self.timebase_hz = estimate_timebase(cat["t"], cat["edge_ticks"])
         if self.counts_per_rev is None:
-            self.counts_per_rev = loop_counts_per_rev(cat["count"], cat["position"])
+            try:
+                self.counts_per_rev = loop_counts_per_rev(cat["count"], cat["position"])
+            except IdentificationError:
+                if not staged.held:
+                    raise
+                # a held knob rests at one angle: the free play gives the figure (see settle)
         edge = np.full(n, math.nan)
         off = 0
         for tb, p in zip(tables, parts, strict=True):
@@ -616,10 +625,22 @@ class TargetPlayer:
             edge_time=edge,
             transducer=trans,
             period=T,
-            counts_per_rev=float(self.counts_per_rev),
+            counts_per_rev=float(self.counts_per_rev) if self.counts_per_rev else math.nan,
             torque_per_volt_declared=k_decl,
             excitation=staged,
         )
+
+    def settle(self, rec: Record) -> Record:
+        """``rec`` with the loop's counts per revolution, when it was played before the figure was
+        known (a held play first: the held knob rests at one angle); the free play gave it."""
+        if not math.isnan(rec.counts_per_rev):
+            return rec
+        if self.counts_per_rev is None:
+            raise IdentificationError(
+                "counts_per_rev: unknown (the loop's figure comes from the free play's rests): "
+                "set device.settings.counts_per_rev (or give it)"
+            )
+        return replace(rec, counts_per_rev=float(self.counts_per_rev))
 
     # --- the end -------------------------------------------------------------------------------
     def close(self) -> None:

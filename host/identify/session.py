@@ -76,6 +76,10 @@ def run(
     free = play_free()
     if held and not held_first:
         rec_h = play_held()
+    settle = getattr(player, "settle", None)  # a figure the later play gave (TargetPlayer)
+    if settle is not None:
+        free = settle(free)
+        rec_h = settle(rec_h) if rec_h is not None else None
     say("identify: fitting")
     if not held and assume_torque_per_volt is None:  # the torque per volt the record declares
         assume_torque_per_volt = free.torque_per_volt_declared
