@@ -445,11 +445,43 @@ def _ratio(v: float, lim: float) -> str:
     return "< 0.80" if v == 0.0 else ("> 1.20" if math.isinf(v) else f"{v / lim:.2f}")
 
 
+def rate_table(rates: list[float], case: str = "firm") -> list[str]:
+    """The thesis configuration's model and simulator (decay) limits at each loop rate (Hz),
+    friction-free plant, the estimator re-derived for the period (:func:`sweep.at_rate`)."""
+    lines = [
+        "| rate | b: model / sim | I: model / sim | k: model / sim | k_max / k_max(first rate): model, sim |",
+        "|---|---|---|---|---|",
+    ]
+    first: tuple[float, float] | None = None
+    for rate in rates:
+        cfg = sweep.Config(
+            mode="impedance", estimator="kf_ca_thesis", case=case, overrides=dict(FRICTION_FREE), rate=rate
+        )
+        m = model_limits(cfg)
+        grid = np.round(np.arange(0.8, 1.2 + 1e-9, 0.02), 4)
+        got = {
+            ax: measured_limit(cfg, ax, lim * grid)
+            for ax, lim in (("b", m.b_max), ("I", m.I_max), ("k", m.k_max))
+        }
+        if first is None:
+            first = (m.k_max, got["k"])
+        lines.append(
+            f"| {rate:g} Hz | {m.b_max:.4g} / {got['b']:.4g} | {m.I_max:.4g} / {got['I']:.4g} | "
+            f"{m.k_max:.4g} / {got['k']:.4g} | {m.k_max / first[0]:.2f}, {got['k'] / first[1]:.2f} |"
+        )
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
-    """``python -m hapticbox.host.zwidth.theory [CASE ...]``: the agreement table (BENCHMARKS.md)."""
+    """``python -m hapticbox.host.zwidth.theory [CASE ...]``: the agreement table (BENCHMARKS.md);
+    ``--rates HZ ...``: the thesis configuration's limits against the loop rate (firm)."""
     import sys
 
-    cases = (argv if argv is not None else sys.argv[1:]) or ["firm", "light", "released"]
+    args = argv if argv is not None else sys.argv[1:]
+    if args[:1] == ["--rates"]:
+        print("\n".join(rate_table([float(a) for a in args[1:]] or [1000.0, 2000.0, 5000.0, 10000.0])))
+        return 0
+    cases = args or ["firm", "light", "released"]
     print(
         "| estimator | case | axis | model | simulator (decay) | ratio | simulator (2 s criterion) | ratio |"
     )
