@@ -3,8 +3,9 @@ first compliant mode, write a parameter-set fragment that makes the simulator it
 
 - :mod:`.signals`: the excitation, a pure function of time, and the runtime guard that keeps it
   within the torque and velocity limits;
-- :mod:`.driver`: "play this excitation on a device and give me the record" (the simulator
-  today; a target-side excitation mode later feeds the same record);
+- :mod:`.record`: "play this excitation on a device and give me the record" (the interface);
+  :mod:`.driver` plays it on the simulator in-process, :mod:`.remote` on a running target over
+  Zenoh (its excitation mode);
 - :mod:`.fit`: least-squares estimates with standard errors from the residuals;
 - :mod:`.twin`: the ``[sim.plant]`` fragment, the twin's replay and the report (markdown + PNG).
 """

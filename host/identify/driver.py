@@ -3,10 +3,10 @@
 :class:`~.record.Player` is the whole contract: ``play(excitation) -> Record``. :class:`SimPlayer`
 implements it on the simulated Haptic Box directly through the pure plant step
 (:func:`hapticbox.target.device.plant.step`), seeded, in-process: the offline path of
-``hbox identify --sim`` and of the tests. A target-side excitation mode (not built yet) will
-implement the same call over Zenoh — the loop plays :meth:`Excitation.torque` through
-:class:`~.signals.Guard` and the host turns the telemetry recording into a :class:`Record` —
-and :mod:`.fit` will not know the difference.
+``hbox identify --sim`` and of the tests. :class:`~.remote.TargetPlayer` implements the same
+call on a running target over Zenoh (the target's excitation mode plays the signal as tables,
+its velocity guard in place of :class:`~.signals.Guard`, and the telemetry becomes the
+:class:`Record`), and :mod:`.fit` does not know the difference.
 
 Timing convention (as the real loop): sample k is read at t_k = k·T, then the command
 τ_k (N·m at the knob) is written and held until t_{k+1}. The reference sent is
