@@ -98,7 +98,7 @@ from hapticbox.common.messages import (
     TelemetryBatch,
 )
 from hapticbox.common.netconfig import _reason, endpoints_of, host_config
-from hapticbox.common.params import ParameterSet, Scalar
+from hapticbox.common.params import ParameterSet
 
 __all__ = ["DEFAULT_TIMEOUT", "DISCOVERY_TIMEOUT", "HostClient", "Subscription"]
 
@@ -428,7 +428,7 @@ class HostClient:
         return reply
 
     def set_fields(
-        self, target_id: str, updates: Mapping[str, Scalar], *, force: bool = False
+        self, target_id: str, updates: Mapping[str, object], *, force: bool = False
     ) -> tuple[ParameterSet, Reply]:
         """Live tuning (``hbox set``, Foxglove's parameters): fetch the active set, replace the
         fields, revalidate the whole set as a file is validated, deploy it (the target validates

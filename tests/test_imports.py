@@ -48,6 +48,7 @@ HOST_MAY_IMPORT_TARGET: Mapping[str, str] = {
     "host/demo.py": "`hbox demo` applies --device to its set and reads the operator's script",
     "host/identify/driver.py": "identification on the simulator steps the plant (target.device.plant)",
     "host/identify/session.py": "`hbox identify --sim` reports the simulator's own figures (PlantModel)",
+    "host/zwidth/theory.py": "the linear model identifies the batch loop's own estimator and plant",
 }
 
 

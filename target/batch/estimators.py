@@ -84,8 +84,9 @@ class BatchKalman(BatchEstimator):
     def update(self, count: Array, t: float) -> None:
         core: Any = self.core  # PlainCore with arrays in place of floats (module doc)
         x: list[Any] = core.x  # arrays in place of floats: the same recursions element-wise
-        if self._meas is not None:
-            z = self._meas.update(count)  # the sequential filters' own builder, on arrays
+        meas: Any = self._meas  # ThesisMeasurement, with an array of counts in place of an int
+        if meas is not None:
+            z = meas.update(count)  # the sequential filters' own builder, on arrays
             if not self._started:
                 core.start([z[0], np.zeros(self.n), np.zeros(self.n)])
                 self._started = True
