@@ -53,10 +53,11 @@ def run(
     assume_torque_per_volt: float | None = None,
     progress: Progress | None = None,
     design: dict[str, Any] | None = None,
+    assume_declared: bool = False,
 ) -> tuple[fit.Identified, Record, Record | None]:
     """Play and fit (no twin): the part a real device needs. Without a held play,
-    ``assume_torque_per_volt`` (default: the free record's declared one) gives absolute values
-    (marked as assumed). ``held_first``:
+    ``assume_torque_per_volt`` (or, with ``assume_declared``, the free record's declared one)
+    gives absolute values (marked as assumed). ``held_first``:
     the held play before the free one (a hand that holds the knob first, then lets go)."""
     free_x, held_x = plays(pset, **(design or {}))
     say = progress or (lambda _m: None)
@@ -81,8 +82,8 @@ def run(
         free = settle(free)
         rec_h = settle(rec_h) if rec_h is not None else None
     say("identify: fitting")
-    if not held and assume_torque_per_volt is None:  # the torque per volt the record declares
-        assume_torque_per_volt = free.torque_per_volt_declared
+    if not held and assume_declared and assume_torque_per_volt is None:
+        assume_torque_per_volt = free.torque_per_volt_declared  # what the record declares
     return (
         fit.identify(free, rec_h, assume_torque_per_volt=None if held else assume_torque_per_volt),
         free,
@@ -129,7 +130,8 @@ def identify_played(
 ) -> Outcome:
     """Identify through any :class:`Player` (a running target's :class:`~.remote.TargetPlayer`)
     with the plays designed from ``pset`` (its limits and rate), and replay the twin
-    (offline, on the simulator) against the free record."""
+    (offline, on the simulator) against the free record. Without a held play the absolute
+    values assume the torque per volt the record declares (unless one is given)."""
     ident, free, rec_h = run(
         player,
         pset,
@@ -138,6 +140,7 @@ def identify_played(
         assume_torque_per_volt=assume_torque_per_volt,
         progress=progress,
         design=design,
+        assume_declared=True,
     )
     frag = twin.fragment(ident, pset)
     tw = twin.twin_set(frag, pset)
