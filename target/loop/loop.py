@@ -133,6 +133,22 @@ def _refuse_relaxing(old: ParameterSet, new: ParameterSet) -> None:
         errors.append(
             ("loop.overrun_storm", f"{why} ({old.loop.overrun_storm} → {new.loop.overrun_storm} ticks)")
         )
+    o, n = old.safety, new.safety
+    if o.limit_cycle and not n.limit_cycle:
+        errors.append(("safety.limit_cycle", f"{why} (true → false)"))
+    if o.limit_cycle and n.limit_cycle:  # a check that is on may not be made harder to trip
+        for name, before, after in (
+            ("limit_cycle_reversals", o.limit_cycle_reversals, n.limit_cycle_reversals),
+            ("limit_cycle_level", o.limit_cycle_level, n.limit_cycle_level),
+        ):
+            if after > before:
+                errors.append((f"safety.{name}", f"{why} ({before:g} → {after:g})"))
+        if n.limit_cycle_gap < o.limit_cycle_gap:
+            gap = f"{o.limit_cycle_gap:g} → {n.limit_cycle_gap:g} s"
+            errors.append(("safety.limit_cycle_gap", f"{why} ({gap})"))
+    if o.saturation_time > 0 and not 0 < n.saturation_time <= o.saturation_time:
+        sat = f"{o.saturation_time:g} → {n.saturation_time:g} s"
+        errors.append(("safety.saturation_time", f"{why} ({sat})"))
     if errors:
         raise ParameterError(errors)
 

@@ -238,6 +238,10 @@ def test_the_transducer_filter_carries_over_a_deploy() -> None:
         ({"safety.watchdog": False}, "safety.watchdog"),
         ({"safety.heartbeat_timeout": 30.0}, "safety.heartbeat_timeout"),
         ({"loop.overrun_storm": 1000}, "loop.overrun_storm"),
+        ({"safety.limit_cycle": False}, "safety.limit_cycle"),
+        ({"safety.limit_cycle_reversals": 1000}, "safety.limit_cycle_reversals"),
+        ({"safety.limit_cycle_level": 0.99}, "safety.limit_cycle_level"),
+        ({"safety.limit_cycle_gap": 0.01}, "safety.limit_cycle_gap"),
     ],
 )
 def test_a_running_loop_refuses_a_set_that_weakens_its_safeguards(
