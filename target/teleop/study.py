@@ -8,14 +8,20 @@ TargetNode` s on loopback Zenoh (multicast scouting off), the leader's simulated
 N·m/rad), and for every cell (architecture × passivity × round-trip delay × loss) deploys,
 runs both for ``--seconds``, stops, and prints a Markdown table row:
 
-* **stable**: no safety fault on either side (the velocity limit, a limit cycle at the torque
+* **stable**: no safety fault on either side (``loop.overrun_storm`` is 500 ticks here:
+  the velocity limit, a limit cycle at the torque
   limit, ...) and the written torque not at ≥ 95 % of the limit for more than 5 % of the run;
 * **tracking RMS**: θ_F − θ_L as the follower received it (rad), in free motion (the
   follower's knob more than 0.05 rad away from the wall);
 * **contact force error**: RMS of τ_L − F_F on the leader's rows while the follower's
   reported interaction torque is in contact (|F_F| > 0.05 N·m): what the leader's hand feels
   against what the wall does to the follower (N·m; the follower's F as received);
-* **channel energy**: Σ E_out − Σ E_in over both sides at the end (J; > 0: generated).
+* **channel energy**: Σ E_out − Σ E_in over both sides at the end (J; > 0: generated);
+* **round trip measured**: the median of the leader's ``round_trip`` channel (ms, on its
+  device clock: the delay line's plus zenoh's, the daemons' threads' and a tick each side).
+
+``nan`` in a column: no tick qualified (no free motion, or no contact torque above 0.05 N·m
+reached the leader).
 
 A study tool for BENCHMARKS.md "Teleoperation", not part of the target's run time.
 """
@@ -37,6 +43,9 @@ from hapticbox.target.net.node import TargetNode
 from hapticbox.target.service import TargetDaemon
 
 WALL = 0.3
+#: the loops' overrun storm, ticks: 0.5 s, so that a loaded machine's stalls (a few ms) do not
+#: end a cell as a fault (misses are still counted in telemetry; instability is what is studied)
+OVERRUN_STORM = 500
 
 
 def _port() -> int:
@@ -90,6 +99,7 @@ class _Side:
 def _set(peer: str, role: str, script: str, wall: bool, teleop: dict[str, Any], mode: str) -> ParameterSet:
     return ParameterSet.from_dict(
         {
+            "loop": {"overrun_storm": OVERRUN_STORM},
             "controller": {"mode": f"teleop-{mode}"},
             "safety": {"watchdog": False},
             "teleop": {"peer": peer, "role": role, **teleop},
@@ -163,6 +173,7 @@ def metrics(lead: dict[str, np.ndarray], foll: dict[str, np.ndarray], limit: flo
         "tracking": float(np.sqrt(np.mean(err**2))) if err.size else float("nan"),
         "force": float(np.sqrt(np.mean(ferr**2))) if ferr.size else float("nan"),
         "energy": energy,
+        "rtt": float(np.nanmedian(lead["round_trip"])) if len(lead["t"]) else float("nan"),
         "seconds": len(lead["t"]) / 1000.0,
     }
 
@@ -189,9 +200,9 @@ def main(argv: list[str] | None = None) -> int:
         time.sleep(1.0)  # both links up (a study, not a test: nothing asserts on this)
         print(
             "| architecture | passivity | round trip | loss | stable | tracking RMS (rad) "
-            "| contact force error (N·m) | channel energy (J) | run (s) |"
+            "| contact force error (N·m) | channel energy (J) | round trip measured (ms) | run (s) |"
         )
-        print("|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|")
         for arch in args.architectures.split(","):
             gains = (
                 base
@@ -216,6 +227,7 @@ def main(argv: list[str] | None = None) -> int:
                         print(
                             f"| {arch} | {on} | {d * 1000:g} ms | {p * 100:g} % | {verdict} "
                             f"| {m['tracking']:.4f} | {m['force']:.3f} | {m['energy']:+.3f} "
+                            f"| {m['rtt'] * 1000:.0f} "
                             f"| {m['seconds']:.1f} |",
                             flush=True,
                         )
