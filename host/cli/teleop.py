@@ -22,6 +22,7 @@ import argparse
 import queue
 import sys
 import time
+from collections.abc import Mapping
 
 import zenoh
 from hapticbox.common.errors import HapticBoxError, NetworkError, ParameterError
@@ -80,9 +81,9 @@ def coupled_sets(
     lead_set: ParameterSet,
     follow_set: ParameterSet,
     architecture: str,
-    both: dict[str, object],
-    lead_only: dict[str, object],
-    follow_only: dict[str, object],
+    both: Mapping[str, object],
+    lead_only: Mapping[str, object],
+    follow_only: Mapping[str, object],
 ) -> tuple[ParameterSet, ParameterSet]:
     """The two sets to deploy (each target's own set with the coupling): ParameterError naming
     both targets when their loop rates differ, or a field that is wrong."""
@@ -162,9 +163,7 @@ def _run(args: argparse.Namespace, lc: HostClient, fc: HostClient, leader: str, 
     )
     notices: queue.SimpleQueue[tuple[str, str, object]] = queue.SimpleQueue()
     for c, t in ((lc, leader), (fc, follower)):
-        c.subscribe_status(t, lambda s, t=t: notices.put((t, "status", s)))
-        c.subscribe_events(t, lambda e, t=t: notices.put((t, "event", e)))
-        c.watch_liveliness(t, lambda _id, t=t: notices.put((t, "gone", None)))
+        _notify(c, t, notices)
     started: list[tuple[HostClient, str]] = []
     signalled: list[int] = []
     restore = _stop_on_signals(signalled)
@@ -194,6 +193,23 @@ def _run(args: argparse.Namespace, lc: HostClient, fc: HostClient, leader: str, 
                 print(f"{t}: error: could not stop: {e}", file=sys.stderr)
                 rc = 1
     return 130 if ctrl_c and rc == 0 else rc
+
+
+def _notify(c: HostClient, target: str, notices: queue.SimpleQueue[tuple[str, str, object]]) -> None:
+    """``target``'s status, events and liveliness into ``notices``, tagged with its id."""
+
+    def on_status(s: Status) -> None:
+        notices.put((target, "status", s))
+
+    def on_event(e: Event) -> None:
+        notices.put((target, "event", e))
+
+    def on_gone(_id: str) -> None:
+        notices.put((target, "gone", None))
+
+    c.subscribe_status(target, on_status)
+    c.subscribe_events(target, on_event)
+    c.watch_liveliness(target, on_gone)
 
 
 def _watch(

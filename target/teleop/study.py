@@ -86,6 +86,11 @@ class _Side:
         self.n += 1
         self.daemon.command(Command(kind, "study", self.n))
 
+    def settle(self, states: tuple[float, ...], timeout: float = 5.0) -> bool:
+        """Wait until this side's safety state is one of ``states``."""
+        with self.cond:
+            return self.cond.wait_for(lambda: self.state in states, timeout)
+
     def take(self) -> dict[str, np.ndarray]:
         with self.cond:
             bs, self.batches = self.batches, []
@@ -127,8 +132,7 @@ def _cell(lead: _Side, foll: _Side, seconds: float) -> tuple[dict[str, np.ndarra
     for s in (lead, foll):
         s.command(CommandKind.STOP)
     for s in (lead, foll):
-        with s.cond:
-            s.cond.wait_for(lambda s=s: s.state in (0.0, 3.0, 4.0), 5.0)
+        s.settle((0.0, 3.0, 4.0))
     out = []
     for s in (lead, foll):
         rows = s.take()
@@ -144,8 +148,7 @@ def _cell(lead: _Side, foll: _Side, seconds: float) -> tuple[dict[str, np.ndarra
         )
         if faulted:
             s.command(CommandKind.RESET)
-            with s.cond:
-                s.cond.wait_for(lambda s=s: s.state == 0.0, 5.0)
+            s.settle((0.0,))
     return out[0], out[1]
 
 

@@ -97,7 +97,7 @@ TICK_PATH: list[Callable[..., object]] = [
     slot.Slot.set,
     slot.Slot.end,
     slot.Slot.read_into,
-    slot.TeleopPort.link_up.fget,  # type: ignore[attr-defined]
+    slot.TeleopPort.link_up.fget,
     passivity.PassivityController.apply,
     passivity.PassivityController.written,
     transducer.TransducerFilter.update,
