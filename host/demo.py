@@ -144,7 +144,17 @@ class DemoResult:
 
     @property
     def stable(self) -> bool:
-        return all(r.stable for r in self.stability)
+        """Every phase stable, and no fault that is the safety layer stopping instability."""
+        return all(r.stable for r in self.stability) and not instability_faults(self.faults)
+
+
+#: fault texts that mean the safety layer stopped an instability (a limit cycle at the limit)
+_INSTABILITY: Final = (FAULT_TEXT[Fault.LIMIT_CYCLE], FAULT_TEXT[Fault.SATURATION])
+
+
+def instability_faults(faults: list[str]) -> list[str]:
+    """The faults among ``faults`` that are the safety layer stopping an instability."""
+    return [f for f in faults if any(text in f for text in _INSTABILITY)]
 
 
 def fmt_number(value: float, spec: str = ".3f", missing: str = "n/a") -> str:
@@ -271,6 +281,15 @@ def summary(
         f"  safety: {'no fault' if not faults else 'FAULTS: ' + ', '.join(faults)}; "
         f"rms velocity over the last 0.5 s running {fmt_number(rest)} rad/s",
         *stability_lines(reports),
+        *(
+            [
+                "  stability: UNSTABLE: the safety layer stopped it "
+                f"({'; '.join(instability_faults(faults))}); the phase lines above judge only the "
+                "ticks before that"
+            ]
+            if instability_faults(faults)
+            else []
+        ),
         *(
             [
                 f"  (overrun storm: {pset.loop.overrun_storm} deadlines missed in a row, or one stall that "

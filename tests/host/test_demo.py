@@ -121,6 +121,30 @@ def test_summary_says_the_admittance_demo_chatters_when_the_hand_lets_go() -> No
     assert f"of {released.duration:.2f} s" in lines[1]
 
 
+def test_with_the_limit_cycle_check_on_the_admittance_demo_faults_and_is_not_called_stable() -> None:
+    """The default set (limit-cycle check on): the safety layer stops the chatter with a fault,
+    and the demo's verdict is unstable, not "stable" over the few ticks before the fault."""
+    from hapticbox.host.demo import DemoResult, instability_faults
+    from hapticbox.target.device.sim import SimDevice
+    from hapticbox.target.loop.loop import Loop
+    from hapticbox.target.loop.telemetry import CHANNELS, INDEX, TelemetryRing
+
+    pset = demo_set("admittance").with_values({"safety.watchdog": False})
+    assert pset.safety.limit_cycle  # on by default
+    period = 1.0 / pset.loop.rate
+    ticks = round(5.0 / period)
+    loop = Loop(SimDevice(pset.sim, period=period), pset, ring=TelemetryRing(capacity=ticks + 1))
+    loop.start()
+    loop.run(ticks=ticks)
+    rows = loop.ring.latest(ticks)
+    ch = {c: rows[:, INDEX[c]] for c in CHANNELS}
+    faults = describe_faults(ch)
+    assert any("limit cycle at the torque limit" in f for f in faults), faults
+    assert instability_faults(faults) == [f for f in faults if "limit cycle" in f]
+    result = DemoResult(Path("x.h5"), [], "", ticks, 0, 0, faults, stability_reports(ch, pset))
+    assert not result.stable
+
+
 def test_summary_says_the_impedance_demo_is_stable() -> None:
     ch = _virtual_demo("impedance")
     reports = stability_reports(ch, demo_set("impedance"))
