@@ -4,7 +4,8 @@ A :class:`TeleopLink` belongs to a :class:`~hapticbox.target.service.TargetDaemo
 its zenoh session. While the set in force names a peer (``teleop.peer``):
 
 * a thread (``hbox-teleop-<id>``, never the loop's) polls the loop's own slot every
-  :data:`POLL` s and publishes each new state on ``hbox/<id>/teleop/state``;
+  :data:`POLL` s and publishes each new state on ``hbox/<id>/teleop/state`` (without a peer
+  it sleeps: a set without teleoperation costs nothing);
 * a subscriber on ``hbox/<peer>/teleop/state`` decodes the peer's states (refusing one
   whose rate or units differ from this side's, with an event) and writes the newest into
   the loop's peer slot: directly from zenoh's callback thread when the delay line is
@@ -88,6 +89,7 @@ class TeleopLink:
         self.refused = 0
         self.bad = 0
         self._stop = threading.Event()
+        self._active = threading.Event()  # a peer is configured: the thread polls; else it sleeps
         self._thread = threading.Thread(target=self._run, name=f"hbox-teleop-{device_id}", daemon=True)
         self._thread.start()
 
@@ -110,6 +112,7 @@ class TeleopLink:
             self._lost_said = False
             self._refused_said = ""
             if not tp.peer:
+                self._active.clear()
                 self.port.set_link(True)
                 return
             peer_keys = DeviceKeys(tp.peer)
@@ -126,6 +129,7 @@ class TeleopLink:
             self._subs.append(
                 s.liveliness().declare_subscriber(peer_keys.alive, self._on_alive, history=True)
             )
+            self._active.set()
 
     def _undeclare(self) -> None:
         for obj in [*self._subs, self._pub]:
@@ -138,6 +142,7 @@ class TeleopLink:
     def close(self) -> None:
         """Stop the thread and withdraw the publisher and subscribers. Idempotent."""
         self._stop.set()
+        self._active.set()  # wake the thread to see the stop
         if self._thread.is_alive() and self._thread is not threading.current_thread():
             self._thread.join(2.0)
         with self._lock:
@@ -207,6 +212,9 @@ class TeleopLink:
         own: MutableSequence[float] = [math.nan] * N_FIELDS
         last = -1.0
         while not self._stop.wait(self._poll):
+            if not self._active.is_set():  # no peer: nothing to publish or deliver (a set without
+                self._active.wait(0.5)  # teleoperation costs this target no polling)
+                continue
             try:
                 last = self._step(own, last)
             except Exception:
