@@ -7,47 +7,18 @@ knows; this one takes every method of :class:`EdgeFit`, so a piece split out of
 
 from __future__ import annotations
 
-import dis
 import inspect
-import types
 
 import pytest
 from hapticbox.target.estimation import edge_fit
 from hapticbox.target.estimation.edge_fit import EdgeFit
+from hbox_bytecode import builds
 
-BUILDS = frozenset(
-    {
-        "BUILD_TUPLE",
-        "BUILD_LIST",
-        "BUILD_SET",
-        "BUILD_MAP",
-        "BUILD_CONST_KEY_MAP",
-        "BUILD_SLICE",
-        "LIST_APPEND",
-        "LIST_EXTEND",
-        "SET_ADD",
-        "SET_UPDATE",
-        "MAP_ADD",
-        "DICT_UPDATE",
-        "DICT_MERGE",
-        "MAKE_FUNCTION",
-        "CALL_FUNCTION_EX",
-    }
-)
 #: not on the tick: construction, reset (at a deploy) and the telemetry dict (off the tick)
 OFF_TICK = {"__init__", "reset", "internals"}
 
 
-def _builds(code: types.CodeType) -> list[str]:
-    found = [
-        f"line {i.positions.lineno if i.positions else None}: {i.opname}"
-        for i in dis.get_instructions(code)
-        if i.opname in BUILDS
-    ]
-    for const in code.co_consts:
-        if isinstance(const, types.CodeType):
-            found.extend(_builds(const))
-    return found
+_builds = builds
 
 
 PER_TICK = sorted(

@@ -8,8 +8,6 @@ compiler turns two or three into stack swaps.
 
 from __future__ import annotations
 
-import dis
-import types
 from collections.abc import Callable
 
 import pytest
@@ -22,27 +20,7 @@ from hapticbox.target.loop.loop import Loop
 from hapticbox.target.safety import limits
 from hapticbox.target.safety.layer import SafetyLayer
 from hapticbox.target.teleop import coupling, slot
-
-#: opcodes that build a container (or a function, for a comprehension or lambda)
-BUILDS = frozenset(
-    {
-        "BUILD_TUPLE",
-        "BUILD_LIST",
-        "BUILD_SET",
-        "BUILD_MAP",
-        "BUILD_CONST_KEY_MAP",
-        "BUILD_SLICE",
-        "LIST_APPEND",
-        "LIST_EXTEND",
-        "SET_ADD",
-        "SET_UPDATE",
-        "MAP_ADD",
-        "DICT_UPDATE",
-        "DICT_MERGE",
-        "MAKE_FUNCTION",
-        "CALL_FUNCTION_EX",
-    }
-)
+from hbox_bytecode import builds
 
 TICK_PATH: list[Callable[..., object]] = [
     Loop.tick,
@@ -135,6 +113,8 @@ TICK_PATH: list[Callable[..., object]] = [
     kalman_fast.PlainCore.covariance,
     kalman_fast.SteadyStateKalman.update,
     edge_fit.EdgeFit.update,
+    edge_fit.EdgeFit._on_edge,
+    edge_fit.EdgeFit._from_rest1,
     edge_fit.EdgeFit._fit,
     edge_fit.EdgeFit._fit_n,
     edge_fit.EdgeFit._from_rest2,
@@ -144,16 +124,7 @@ TICK_PATH: list[Callable[..., object]] = [
 ]
 
 
-def _builds(code: types.CodeType) -> list[str]:
-    found = [
-        f"line {i.positions.lineno if i.positions else None}: {i.opname}"
-        for i in dis.get_instructions(code)
-        if i.opname in BUILDS
-    ]
-    for const in code.co_consts:  # nested code (a comprehension on older Pythons, a closure)
-        if isinstance(const, types.CodeType):
-            found.extend(_builds(const))
-    return found
+_builds = builds
 
 
 @pytest.mark.parametrize("fn", TICK_PATH, ids=lambda f: f.__qualname__)
