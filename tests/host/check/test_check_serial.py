@@ -1,18 +1,11 @@
 """``hbox check`` over the serial software-in-the-loop device: ``hbox emulate --link`` (the
 firmware's core on the simulated plant, hand off the knob) behind a real pty, a target driving
-it as ``serial:LINK`` (50 ms device watchdog, as tests/target/device/test_serial_device.py),
+it as ``serial:LINK`` (200 ms device watchdog, as tests/target/device/test_serial_device.py),
 the check over Zenoh. The same check as on the simulator; the device watchdog row says what
 the host can and cannot see of it."""
 
 from __future__ import annotations
 
-import os
-import re
-import signal
-import subprocess
-import sys
-import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -20,7 +13,7 @@ import pytest
 from hapticbox.common.params import ParameterSet
 from hapticbox.host.check.session import Check
 from hapticbox.host.rig import Rig
-from hbox_test_io import read_line_with
+from hbox_test_io import EmulateProcess
 
 from .conftest import MAX_MISSES, rows
 
@@ -28,48 +21,7 @@ WATCHDOG_MS = 200.0  # generous: a 2-core machine under load stalls a Python tar
 # tripped device watchdog would then mask the fault a test waits for
 
 
-class Emulate:
-    """``hbox emulate`` as a child process; its output lines collected on a thread."""
-
-    def __init__(self, link: Path, *extra: str) -> None:
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "hapticbox.host.cli.main", "emulate", "--link", str(link), *extra],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            env=dict(os.environ, PYTHONUNBUFFERED="1"),
-        )
-        assert self.proc.stdout is not None
-        read_line_with(self.proc.stdout, "->", 60.0)
-        self.lines: list[str] = []
-        self._new = threading.Condition()
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            with self._new:
-                self.lines.append(line.rstrip("\n"))
-                self._new.notify_all()
-
-    def wait_for(self, pattern: str, timeout: float = 30.0) -> None:
-        rx = re.compile(pattern)
-        deadline = time.monotonic() + timeout
-        with self._new:
-            while not any(rx.search(line) for line in self.lines):
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    pytest.fail(f"no emulator line matching {pattern!r}; got: {self.lines[-20:]}")
-                self._new.wait(left)
-
-    def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(20)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
+Emulate = EmulateProcess
 
 
 @pytest.fixture

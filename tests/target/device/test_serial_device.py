@@ -2,7 +2,7 @@
 on the simulated plant) behind a real pseudo-terminal, a target whose loop process drives it as
 ``serial:LINK``, and a host over Zenoh. Nothing here is mocked; nothing here is hardware.
 
-Device-side timings are generous (50 ms watchdog, 50 periods of silence before a stall fault)
+Device-side timings are generous (200 ms watchdog, 200 periods of silence before a stall fault)
 so that a loaded 2-core machine does not trip them; the watchdog's own test measures its
 zeroing time on the device clock against the configured value.
 """
@@ -11,11 +11,8 @@ from __future__ import annotations
 
 import itertools
 import os
-import re
 import signal
-import subprocess
 import sys
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -29,7 +26,7 @@ from hapticbox.host.rig import Rig
 from hapticbox.target.device import registry, wire
 from hapticbox.target.device.emulator import Emulator
 from hapticbox.target.device.serial_device import SerialDevice
-from hbox_test_io import read_line_with
+from hbox_test_io import EmulateProcess
 
 WATCHDOG_MS = 200.0  # generous: a 2-core machine under load stalls a Python target for tens of ms, and a
 # tripped device watchdog would then mask the fault a test waits for
@@ -49,56 +46,6 @@ def _serial_set(link: Path, **values: object) -> ParameterSet:
             **values,
         }
     )
-
-
-class EmulateProcess:
-    """``hbox emulate`` as a child process; its output lines collected on a thread."""
-
-    def __init__(self, link: Path, *extra: str) -> None:
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "hapticbox.host.cli.main", "emulate", "--link", str(link), *extra],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            env=dict(os.environ, PYTHONUNBUFFERED="1"),
-        )
-        assert self.proc.stdout is not None
-        read_line_with(self.proc.stdout, "->", 60.0)
-        self.lines: list[str] = []
-        self._new = threading.Condition()
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            with self._new:
-                self.lines.append(line.rstrip("\n"))
-                self._new.notify_all()
-
-    def wait_for(self, pattern: str, timeout: float = 30.0) -> re.Match[str]:
-        """The first output line matching ``pattern`` (regex), waiting up to ``timeout`` s."""
-        rx = re.compile(pattern)
-        deadline = time.monotonic() + timeout
-        with self._new:
-            while True:
-                for line in self.lines:
-                    m = rx.search(line)
-                    if m:
-                        return m
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    pytest.fail(f"no emulator line matching {pattern!r}; got: {self.lines[-20:]}")
-                self._new.wait(left)
-
-    def close(self) -> str:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(20)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-        return "\n".join(self.lines)
 
 
 @pytest.fixture
