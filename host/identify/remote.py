@@ -454,6 +454,9 @@ class TargetPlayer:
             "controller.excitation.torque": list(tb.torque),
             "controller.excitation.velocity_guard": tb.velocity_guard,
             "passivity.enabled": False,
+            # an open-loop table must end with its host: a set with the watchdog off (a
+            # stand-alone set) would keep playing after hbox identify is killed
+            "safety.watchdog": True,
         }
         if self.sim:
             fields["sim.operator.script"] = "hold" if held else "release"

@@ -144,3 +144,17 @@ def test_skipped_samples_are_filled_on_the_device_clock_and_long_gaps_spoil_the_
     assert "the multisine table: the device clock stepped 5.000 ms at sample 6" in spoiled
     steady = {k: v[6:] for k, v in part.items()}  # no skip: the samples as they are
     assert remote.fill_skips(steady, T, lead_ticks=3) is steady
+
+
+def test_every_table_plays_with_the_host_watchdog_on() -> None:
+    """An open-loop table must end with its host, whatever the active set says (review finding:
+    a stand-alone set with the watchdog off kept playing after the host was killed)."""
+    pset = ParameterSet.default().with_values({"safety.watchdog": False})
+    free, _ = session.plays(pset, periods=remote.multisine_periods(pset.loop.rate))
+    _, tables = remote.stage(free, pset.loop.rate)
+    player = remote.TargetPlayer.__new__(remote.TargetPlayer)  # the set builder only: no target
+    player.base, player.sim = pset, True
+    for tb in tables:
+        played = player.table_set(tb, held=False)
+        assert played.safety.watchdog
+        assert played.controller.mode == "excitation"
