@@ -72,20 +72,9 @@ class TraceError(HapticBoxError, ValueError):
 class EstimatorError(FieldError):
     """An estimator was asked for by an unknown name, with bad settings, or on unfit input.
 
-    Built from ``(field, message)`` pairs (the registry's checks), or from one line
-    ``"estimator.<setting>: why"`` as the estimators' own constructors raise it: such a
-    line is kept as the pair ``("estimator.<setting>", "why")`` when it starts with a
-    dotted field name, else as ``("estimator", line)``.
+    Built from ``(field, message)`` pairs, as every other field error: no text is parsed
+    back into a field.
     """
-
-    def __init__(self, errors: list[FieldMessage] | str) -> None:
-        super().__init__(_one_line(errors) if isinstance(errors, str) else errors)
-
-
-def _one_line(text: str) -> list[FieldMessage]:
-    head, sep, rest = text.partition(": ")
-    dotted = head.replace(".", "").replace("_", "").isalnum() and head.startswith("estimator")
-    return [(head, rest)] if sep and dotted else [("estimator", text)]
 
 
 class RegistryError(HapticBoxError, ValueError):

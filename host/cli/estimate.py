@@ -70,7 +70,7 @@ def parse_settings(name: str, items: list[str]) -> dict[str, SettingValue]:
         key = key.strip()
         if not sep or not key:
             raise EstimatorError(
-                f"estimator.{key or 'setting'}: {item!r} is not KEY=VALUE: write --set key=value"
+                [(f"estimator.{key or 'setting'}", f"{item!r} is not KEY=VALUE: write --set key=value")]
             )
         # a string setting takes the text as given ("5" stays a string)
         out[key] = raw.strip() if kinds.get(key) == "str" else parse_value(raw)

@@ -23,8 +23,12 @@ def _window_samples(spec: EncoderSpec, seconds: float, setting: str) -> int:
     n = round(seconds / spec.period)
     if n < 1:
         raise EstimatorError(
-            f"estimator.{setting}: {seconds!r} s is shorter than one period ({spec.period!r} s): "
-            "must be >= the period"
+            [
+                (
+                    f"estimator.{setting}",
+                    f"{seconds!r} s is shorter than one period ({spec.period!r} s): must be >= the period",
+                )
+            ]
         )
     return n
 

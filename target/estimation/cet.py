@@ -125,7 +125,7 @@ class VariableElapsedTime(ConstantElapsedTime):
     ) -> None:
         if t_el_min > t_el_max:
             raise EstimatorError(
-                f"estimator.t_el_min: {t_el_min!r} exceeds t_el_max = {t_el_max!r}: must be <= t_el_max"
+                [("estimator.t_el_min", f"{t_el_min!r} exceeds t_el_max = {t_el_max!r}: must be <= t_el_max")]
             )
         self.counts = counts
         self.t_el_min = t_el_min

@@ -182,7 +182,7 @@ class EdgeFit(Estimator):
         super().__init__(spec)
         if min_edges > max_edges:
             raise EstimatorError(
-                f"estimator.min_edges: {min_edges!r} is not allowed: must be <= max_edges ({max_edges})"
+                [("estimator.min_edges", f"{min_edges!r} is not allowed: must be <= max_edges ({max_edges})")]
             )
         self.learn_breakaway = learn_breakaway
         self.anchor_edges = anchor_edges

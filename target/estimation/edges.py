@@ -130,7 +130,12 @@ class EdgeTracker:
     @staticmethod
     def _no_edges(sample: DeviceReading) -> EstimatorError:
         return EstimatorError(
-            "estimator.name: this estimator needs edge time stamps, but the reading has none "
-            f"(edge_ticks = -1 while count = {sample.count} != edge_count = {sample.edge_count}); "
-            "use a fixed-time estimator or a source with edge time stamps"
+            [
+                (
+                    "estimator.name",
+                    "this estimator needs edge time stamps, but the reading has none "
+                    f"(edge_ticks = -1 while count = {sample.count} != edge_count = {sample.edge_count}); "
+                    "use a fixed-time estimator or a source with edge time stamps",
+                )
+            ]
         )

@@ -212,7 +212,7 @@ class LeastSquares(_FirEstimator):
         super().__init__(spec)
         if window < order + 1:
             raise EstimatorError(
-                f"estimator.window: {window} is too short for order {order}: must be >= order + 1"
+                [("estimator.window", f"{window} is too short for order {order}: must be >= order + 1")]
             )
         self.window = window
         self.order = order

@@ -558,7 +558,9 @@ class EdgeKalman(Estimator):
     ) -> None:
         super().__init__(spec)
         if model not in ("cv", "ca"):
-            raise EstimatorError(f"estimator.model: {model!r} is not allowed: must be one of 'cv', 'ca'")
+            raise EstimatorError(
+                [("estimator.model", f"{model!r} is not allowed: must be one of 'cv', 'ca'")]
+            )
         self._dim = 2 if model == "cv" else 3
         self.q = q if q > 0.0 else (EDGE_Q_CV if self._dim == 2 else EDGE_Q_CA)
         self.model = edge_model(self._dim, spec, phase)

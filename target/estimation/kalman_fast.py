@@ -333,9 +333,14 @@ class SteadyStateKalman(Estimator):
             self.gain = steady_state_gain(model)
         except np.linalg.LinAlgError as exc:
             raise EstimatorError(
-                f"estimator.q: {q!r} gives {self.name} no steady-state gain: {exc}; "
-                "choose a larger q (or the time-varying filter, "
-                f"{'kf_cv' if self.dim == 2 else 'kf_ca'})"
+                [
+                    (
+                        "estimator.q",
+                        f"{q!r} gives {self.name} no steady-state gain: {exc}; "
+                        "choose a larger q (or the time-varying filter, "
+                        f"{'kf_cv' if self.dim == 2 else 'kf_ca'})",
+                    )
+                ]
             ) from exc
         self._T = spec.period
         self._step = spec.step

@@ -31,9 +31,14 @@ def check_fits(estimator: Estimator, trace: Trace) -> None:
     """Refuse an estimator that needs edge time stamps on a trace without them."""
     if estimator.needs_edges and not trace.has_edges:
         raise EstimatorError(
-            f"estimator.name: {estimator.name!r} needs edge time stamps, but the trace has no "
-            "edge_time/edge_count columns; choose an estimator that does not need edges "
-            "(see `hbox estimators`)"
+            [
+                (
+                    "estimator.name",
+                    f"{estimator.name!r} needs edge time stamps, but the trace has no "
+                    "edge_time/edge_count columns; choose an estimator that does not need edges "
+                    "(see `hbox estimators`)",
+                )
+            ]
         )
 
 

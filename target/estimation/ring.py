@@ -16,7 +16,7 @@ class Ring:
 
     def __init__(self, size: int) -> None:
         if size < 1:
-            raise EstimatorError(f"ring size must be >= 1, got {size}")
+            raise EstimatorError([("estimator", f"ring size must be >= 1, got {size}")])
         self.size = size
         self.buf = [0.0] * size
         self.head = -1

@@ -39,7 +39,9 @@ class TransducerFilter:
     def __init__(self, q: float = C.TRANSDUCER_KF_Q, r: float = C.TRANSDUCER_KF_R, h: float = 1.0) -> None:
         for key, v in (("q", q), ("r", r), ("h", h)):
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
-                raise EstimatorError(f"estimator.{key}: {v!r} is not allowed: must be a finite number > 0")
+                raise EstimatorError(
+                    [(f"estimator.{key}", f"{v!r} is not allowed: must be a finite number > 0")]
+                )
         self.Q = float(q)
         self.R = float(r)
         self.H = float(h)
