@@ -29,6 +29,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from hapticbox.common.params import ParameterSet
+from hapticbox.host.excitation import table_set
 
 #: pulse height as a fraction of ``safety.torque_limit``
 TORQUE_FRACTION = 0.1
@@ -144,19 +145,7 @@ def transducer(pset: ParameterSet) -> Play:
 
 
 def step_set(active: ParameterSet, play: Play) -> ParameterSet:
-    """The active set playing ``play``: the excitation mode and its table, the passivity
-    controller off (it would change the torque), the host watchdog on, and on the simulator the simulated hand
-    where the step wants it (``release``: off the knob, ``hold``: holding it)."""
-    fields: dict[str, object] = {
-        "controller.mode": "excitation",
-        "controller.excitation.t": list(play.t),
-        "controller.excitation.torque": list(play.torque),
-        "controller.excitation.velocity_guard": play.velocity_guard,
-        "passivity.enabled": False,
-        # an open-loop table must end with its host: a set with the watchdog off (a stand-alone
-        # set) would keep playing after hbox check is killed
-        "safety.watchdog": True,
-    }
-    if active.device.name == "sim":
-        fields["sim.operator.script"] = "release" if play.hand == "off" else "hold"
-    return active.with_values(fields)
+    """The active set playing ``play`` (:func:`hapticbox.host.excitation.table_set`: the
+    passivity controller off, the host watchdog on, on the simulator the simulated hand where
+    the step wants it: ``off`` the knob, or holding it)."""
+    return table_set(active, play.t, play.torque, play.velocity_guard, hand=play.hand)

@@ -30,6 +30,7 @@ from hapticbox.common.telemetry import Fault, SafetyState
 from hapticbox.host.check import analysis, plan
 from hapticbox.host.check.analysis import FAIL, PASS, SKIP, Device, Result, Take
 from hapticbox.host.client import HostClient
+from hapticbox.host.excitation import stop_playing
 
 Progress = Callable[[str], object]
 #: channels the analysis reads
@@ -315,11 +316,7 @@ class Check:
         if not self._running:
             return
         self._running = False
-        self.client.stop_heartbeat()
-        try:
-            self.client.command(self.target, CommandKind.STOP, check=False)
-        except Exception as e:  # the target's watchdog stops it anyway once the beats stop
-            self.say(f"check: STOP not confirmed ({e}); the heartbeat watchdog stops the target")
+        stop_playing(self.client, self.target, self.say, "check")
 
     def _restore(self) -> None:
         """Deploy the set that was active before the check."""

@@ -65,6 +65,7 @@ from hapticbox.common.messages import CommandKind, Event, Status, TelemetryBatch
 from hapticbox.common.params import MAX_EXCITATION_ROWS, ParameterSet
 from hapticbox.common.telemetry import FAULT_TEXT, Fault, SafetyState
 from hapticbox.host.client import HostClient
+from hapticbox.host.excitation import stop_playing, table_set
 from hapticbox.host.identify.record import FloatArray, Progress, Record
 from hapticbox.host.identify.signals import TRIP_FRACTION, Excitation, Segment
 
@@ -447,20 +448,10 @@ class TargetPlayer:
 
     # --- one table ---------------------------------------------------------------------------
     def table_set(self, tb: Table, held: bool) -> ParameterSet:
-        """The set that plays ``tb``: the active set (with the overrides) in excitation mode."""
-        fields: dict[str, object] = {
-            "controller.mode": "excitation",
-            "controller.excitation.t": list(tb.t),
-            "controller.excitation.torque": list(tb.torque),
-            "controller.excitation.velocity_guard": tb.velocity_guard,
-            "passivity.enabled": False,
-            # an open-loop table must end with its host: a set with the watchdog off (a
-            # stand-alone set) would keep playing after hbox identify is killed
-            "safety.watchdog": True,
-        }
-        if self.sim:
-            fields["sim.operator.script"] = "hold" if held else "release"
-        return self.base.with_values(fields)
+        """The set that plays ``tb``: the active set (with the overrides) in excitation mode
+        (:func:`hapticbox.host.excitation.table_set`)."""
+        hand = ("on" if held else "off") if self.sim else None
+        return table_set(self.base, tb.t, tb.torque, tb.velocity_guard, hand=hand)
 
     def _reset_fault(self) -> None:
         """RESET a target the spoiled table left in FAULT (never an e-stop), and wait for idle."""
@@ -576,11 +567,7 @@ class TargetPlayer:
         if not self._running:
             return
         self._running = False
-        self.client.stop_heartbeat()
-        try:
-            self.client.command(self.target, CommandKind.STOP, check=False)
-        except Exception as e:  # the target's watchdog stops it once the beats stop
-            self.say(f"identify: STOP not confirmed ({e}); the heartbeat watchdog stops the target")
+        stop_playing(self.client, self.target, self.say, "identify")
 
     # --- the record ----------------------------------------------------------------------------
     def _record(
