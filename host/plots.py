@@ -35,7 +35,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Final
 
 import numpy as np
 import numpy.typing as npt
@@ -98,19 +98,27 @@ def _period(rec: Recording) -> float:
     return 1.0 / rate if math.isfinite(rate) and rate > 0 else 1e-3
 
 
+#: the most deploy or gap markers drawn on one axes (a damaged file can hold thousands: matplotlib
+#: then takes minutes; the rest are counted in the legend)
+MAX_MARKS: Final = 50
+
+
 def revision_changes(rec: Recording) -> list[tuple[int, int]]:
-    """(sample index, revision) at every change of the ``revision`` channel (not the first sample)."""
+    """(sample index, revision) at every new revision of the ``revision`` channel (not the first
+    sample). A target's revisions only grow, so a sample below the highest one so far (a damaged
+    or salvaged file's zeros) is not a change."""
     rev = rec.channels.get("revision")
     if rev is None or len(rev) < 2:
         return []
-    ok = np.isfinite(rev)
-    idx = np.flatnonzero(ok[1:] & ok[:-1] & (rev[1:] != rev[:-1])) + 1
+    r = np.where(np.isfinite(rev), rev, -np.inf)
+    high = np.maximum.accumulate(r)
+    idx = np.flatnonzero((high[1:] > high[:-1]) & np.isfinite(high[:-1])) + 1
     return [(int(i), int(rev[i])) for i in idx]
 
 
 def _mark_gaps(ax: Axes, rec: Recording, t: FloatArray, *, label: bool) -> None:
     first = True
-    for index in rec.gaps[:, 0].tolist():
+    for index in rec.gaps[:MAX_MARKS, 0].tolist():
         if 0 <= index < len(t):
             ax.axvline(
                 float(t[index]),
@@ -125,7 +133,7 @@ def _mark_gaps(ax: Axes, rec: Recording, t: FloatArray, *, label: bool) -> None:
 def _mark_revisions(ax: Axes, rec: Recording, t: FloatArray, *, label: bool) -> None:
     """A line at every revision change, labelled ``rev N`` at the top of the axes (gid revision-N)."""
     first = True
-    for index, rev in revision_changes(rec):
+    for index, rev in revision_changes(rec)[:MAX_MARKS]:
         x = float(t[index])
         ax.axvline(
             x,
@@ -259,7 +267,7 @@ def revision_notes(rec: Recording) -> list[str]:
     rev_now = rec.channels["revision"][0]
     prev = psets.get(int(rev_now)) if np.isfinite(rev_now) else None
     out = []
-    for index, rev in changes:
+    for index, rev in changes[:MAX_MARKS]:
         new = psets.get(rev)
         when = f"at {float(t[index]):.2f} s revision {rev}"
         if new is None:
@@ -269,6 +277,8 @@ def revision_notes(rec: Recording) -> list[str]:
         else:
             out.append(f"{when}: {set_differences(prev, new)}")
         prev = new
+    if len(changes) > MAX_MARKS:
+        out.append(f"and {len(changes) - MAX_MARKS} more revisions (not marked)")
     return out
 
 

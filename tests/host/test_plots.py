@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -266,3 +267,24 @@ def test_legends_are_outside_the_data(deployed_file: tuple[Path, Path, int]) -> 
                 assert lb.x1 <= fig.bbox.x1 + 1, f"{kind}: a legend is cut off"
         finally:
             plt.close(fig)
+
+
+def test_a_revision_channel_full_of_changes_is_marked_a_bounded_number_of_times(tmp_path: Path) -> None:
+    """A damaged or synthetic file whose revision changes every sample: the figures mark at most
+    MAX_MARKS of them and say how many more (8191 text labels took matplotlib minutes), and a
+    revision that falls back (a damaged file's zeros) is no change."""
+    from hapticbox.host.plots import MAX_MARKS, revision_changes, revision_notes
+
+    path = tmp_path / "many.h5"
+    n = 2000
+    rev = np.arange(n, dtype=float)
+    rev[100:110] = 0.0  # zeros in the middle: not ten changes back and forth
+    with Recorder(path, ["t", "revision"]) as r:
+        r.append(0, {"t": np.arange(n) * 1e-3, "revision": rev})
+    rec = load(path)
+    changes = revision_changes(rec)
+    assert [i for i, _ in changes[:3]] == [1, 2, 3]
+    assert all(b > a for (_, a), (_, b) in itertools.pairwise(changes))  # only growing
+    notes = revision_notes(rec)
+    assert len(notes) == MAX_MARKS + 1
+    assert notes[-1] == f"and {len(changes) - MAX_MARKS} more revisions (not marked)"
