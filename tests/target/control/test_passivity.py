@@ -95,6 +95,9 @@ def _run(b: float, port: str | None, sequential: bool = False) -> tuple[bool, fl
         passivity=port is not None,
         passivity_port=port or "motor",
         seconds=2.0,
+        # the limit cycle without the PC is what this test measures: the safety layer's own
+        # limit-cycle fault (on by default) would stop it first
+        overrides={"safety.limit_cycle": False},
     )
     if sequential:
         m, _ = sweep.run_sequential(cfg, {"k": 0.0, "b": b, "I": 0.0})

@@ -136,7 +136,8 @@ def test_the_batch_commands_refuse_it_by_name_and_their_help_says_so(
             hbox([command, "--help"])
         out = " ".join(capsys.readouterr().out.split()).replace("- ", "-")  # argparse wraps at a hyphen
         assert (
-            "impedance, impedance-ff, admittance (no batch-loop version, so not here: excitation, toy)" in out
+            "impedance, impedance-ff, admittance (no batch-loop version, so not here: excitation, "
+            "teleop-position-position, teleop-position-force, toy)" in out
         )
 
 
@@ -217,7 +218,8 @@ def test_a_mode_from_an_entry_point(plugin: Path, capsys: pytest.CaptureFixture[
     assert pset.controller.settings["b"] == 0.5
     with pytest.raises(SystemExit):
         hbox(["zwidth", "--help"])
-    assert "so not here: excitation, damper" in " ".join(capsys.readouterr().out.split())
+    help_text = " ".join(capsys.readouterr().out.split()).replace("- ", "-")  # argparse wraps at a hyphen
+    assert "so not here: excitation, teleop-position-position, teleop-position-force, damper" in help_text
 
 
 def test_a_mode_from_an_entry_point_runs_in_the_loop_process(plugin: Path) -> None:
