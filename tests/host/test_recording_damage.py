@@ -202,7 +202,7 @@ def test_a_file_size_limit_stops_the_recorder_with_the_safe_count(tmp_path: Path
 def test_a_full_disk_stops_the_recorder_with_the_safe_count(tmp_path: Path) -> None:
     mnt = tmp_path / "mnt"
     mnt.mkdir()
-    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(mnt)], check=False).returncode:
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4m", "tmpfs", str(mnt)], check=False).returncode:
         pytest.skip("cannot mount a tmpfs here")
     try:
         path = mnt / "full.h5"
