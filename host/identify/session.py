@@ -110,12 +110,7 @@ def identify_sim(
         progress=progress,
         design=design,
     )
-    frag = twin.fragment(ident, pset)
-    tw = twin.twin_set(frag, pset)
-    if progress:
-        progress("identify: replaying the twin")
-    rep = twin.replay(tw, free)
-    return Outcome(ident, free, rec_h, frag, tw, rep, twin.response_error(free, rep))
+    return _with_twin(ident, free, rec_h, pset, progress)
 
 
 def identify_played(
@@ -142,6 +137,13 @@ def identify_played(
         design=design,
         assume_declared=True,
     )
+    return _with_twin(ident, free, rec_h, pset, progress)
+
+
+def _with_twin(
+    ident: fit.Identified, free: Record, rec_h: Record | None, pset: ParameterSet, progress: Progress | None
+) -> Outcome:
+    """The outcome of a fit: the twin's fragment and set, and its replay against the free record."""
     frag = twin.fragment(ident, pset)
     tw = twin.twin_set(frag, pset)
     if progress:
