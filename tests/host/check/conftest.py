@@ -20,7 +20,11 @@ MAX_MISSES = 0.1
 def check_sim(data: dict[str, Any] | None = None, **kw: Any) -> tuple[Report, ParameterSet, ParameterSet]:
     """Boot a Rig on the set ``data`` (plain), check it; the report, the boot set and the set
     in force after the check."""
-    pset = ParameterSet.from_dict(data or {})
+    data = dict(data or {})
+    # the check, not the loop's overload response: on a loaded machine an overrun storm (the
+    # default 10 late ticks in a row) faults the loop mid-step; the timing step still counts misses
+    data["loop"] = {"overrun_storm": 10000, **data.get("loop", {})}
+    pset = ParameterSet.from_dict(data)
     with Rig(pset) as rig:
         kw.setdefault("max_miss_fraction", MAX_MISSES)
         report = Check(rig.client, rig.device_id, interactive=False, **kw).run()

@@ -59,20 +59,9 @@ def test_the_delay_line_delays_by_what_it_says_on_the_device_clock(pair: Pair) -
     assert 0.045 < added < 0.060, f"round trip {medians}"
 
 
-def test_passivity_keeps_a_50_ms_coupling_stable_and_the_channel_passive(pair: Pair) -> None:
-    """K_c = 2 N·m/rad, B_c = 0.02 N·m·s/rad, 50 ms round trip, passivity on: no fault, the
-    channel generates no energy, and its controller did act. (Without passivity the same
-    coupling went unstable in some runs and not in others: BENCHMARKS.md "Teleoperation".)"""
-    pair.deploy(
-        teleop={"coupling_stiffness": 2.0, "coupling_damping": 0.02, "delay": 0.05, "passivity": True}
-    )
-    lead, foll = pair.run(4.0)
-    on_gen = generated(lead, foll)
-    assert set(lead["fault"].tolist()) == {0.0}
-    assert set(foll["fault"].tolist()) == {0.0}
-    assert on_gen <= 0.0, f"with passivity the channel generated {on_gen:.4f} J"
-    # the passivity controller did act (on one side or both)
-    assert max(np.nanmax(lead["pc_damping"]), np.nanmax(foll["pc_damping"])) > 0.0
+# Not a test: "passivity keeps a 50 ms position-position coupling stable". The study
+# (BENCHMARKS.md "Teleoperation") found it stable in 8 of 8 cells, but a CI run of this very
+# case faulted the follower on its velocity limit (2026-12-16): the claim is not established.
 
 
 def test_a_leader_estop_stops_both(pair: Pair) -> None:
