@@ -152,7 +152,11 @@ def test_alice_as_alice_works_and_events_name_the_certificate(box: Box, certs_di
             assert bob.command("box1", CommandKind.ESTOP).ok  # anyone e-stops
         # the token went through the target's access control: alice's session is known
         assert box.node._host_sessions.get("alice") == {str(alice._session.zid())}
-        assert "bob" not in box.node._host_sessions  # bob's session closed: its token went
+        # bob's session closed: its token goes (its liveliness DELETE arrives asynchronously)
+        deadline = time.monotonic() + 20.0
+        while "bob" in box.node._host_sessions:
+            assert time.monotonic() < deadline, "bob's token did not go within 20 s"
+            time.sleep(0.01)
     # alice's session closed: the lease goes at once, with an event
     box.wait_event("lease", "alice lost the control lease: its session is gone")
     assert box.daemon.owner() == ""
