@@ -34,7 +34,18 @@ def secured(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, st
     assert main(["certs", str(certs), "--target", "tbox", "--operator", "alice", "--viewer", "bob"]) == 0
     endpoint = f"tls/127.0.0.1:{_free_port()}"
     proc = subprocess.Popen(
-        [str(EXE), "--id", "tbox", "--tls", str(certs), "--listen", endpoint],
+        # the largest overrun-storm bound: this test is about TLS, and a loaded machine faulted the loop
+        [
+            str(EXE),
+            "--id",
+            "tbox",
+            "--tls",
+            str(certs),
+            "--listen",
+            endpoint,
+            "--set",
+            "loop.overrun_storm=10000",
+        ],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
