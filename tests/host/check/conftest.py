@@ -17,14 +17,21 @@ from hapticbox.host.rig import Rig
 MAX_MISSES = 0.1
 
 
+def shared_set(data: dict[str, Any] | None = None) -> ParameterSet:
+    """The set ``data`` (plain) for a test on a shared machine: the check, not the loop's overload
+    response. On a loaded machine an overrun storm (the default 10 late ticks in a row) faults
+    the loop mid-step (a CI run saw a direction step with no counts); the timing step still
+    counts misses. Heartbeats may be 2 s apart for the same reason."""
+    data = dict(data or {})
+    data["loop"] = {"overrun_storm": 10000, **data.get("loop", {})}
+    data["safety"] = {"heartbeat_timeout": 2.0, **data.get("safety", {})}
+    return ParameterSet.from_dict(data)
+
+
 def check_sim(data: dict[str, Any] | None = None, **kw: Any) -> tuple[Report, ParameterSet, ParameterSet]:
     """Boot a Rig on the set ``data`` (plain), check it; the report, the boot set and the set
     in force after the check."""
-    data = dict(data or {})
-    # the check, not the loop's overload response: on a loaded machine an overrun storm (the
-    # default 10 late ticks in a row) faults the loop mid-step; the timing step still counts misses
-    data["loop"] = {"overrun_storm": 10000, **data.get("loop", {})}
-    pset = ParameterSet.from_dict(data)
+    pset = shared_set(data)
     with Rig(pset) as rig:
         kw.setdefault("max_miss_fraction", MAX_MISSES)
         report = Check(rig.client, rig.device_id, interactive=False, **kw).run()

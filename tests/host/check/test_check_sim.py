@@ -20,7 +20,7 @@ from hapticbox.common.params import ParameterSet
 from hapticbox.host.check.session import Check, Prompter
 from hapticbox.host.rig import Rig
 
-from .conftest import MAX_MISSES, check_sim, rows
+from .conftest import MAX_MISSES, check_sim, rows, shared_set
 
 
 def test_the_default_simulator_passes_every_step_it_can_check() -> None:
@@ -78,7 +78,7 @@ def test_without_a_transducer_a_sign_flip_names_both_settings() -> None:
 def test_ctrl_c_stops_first_and_deploys_the_previous_set_back() -> None:
     """SIGINT while the excitation runs: STOP first (the torque written goes to zero), then the
     set in force before the check is deployed again."""
-    pset = ParameterSet.default().with_values({"environment.stiffness": 2.0})
+    pset = shared_set({"environment": {"stiffness": 2.0}})
     with Rig(pset) as rig:
         running = threading.Event()
         events: list[Event] = []
@@ -122,7 +122,7 @@ def test_ctrl_c_stops_first_and_deploys_the_previous_set_back() -> None:
 
 
 def test_the_command_prints_json_and_exits_1_on_a_failure() -> None:
-    pset = ParameterSet.from_dict({"sim": {"plant": {"encoder_sign": -1}}})
+    pset = shared_set({"sim": {"plant": {"encoder_sign": -1}}})
     with Rig(pset, device_id="box9") as rig:
         proc = subprocess.run(
             [
@@ -180,7 +180,7 @@ class _Hand(Prompter):
     ("press", "skip", "result"), [(True, False, "PASS"), (False, False, "FAIL"), (False, True, "SKIP")]
 )
 def test_the_interactive_lines_reach_the_loop(press: bool, skip: bool, result: str) -> None:
-    with Rig(ParameterSet.default()) as rig:
+    with Rig(shared_set()) as rig:
         hand = _Hand(rig, press, skip)
         check = Check(
             rig.client, rig.device_id, prompter=hand, press_timeout=5.0, max_miss_fraction=MAX_MISSES
