@@ -4,8 +4,10 @@ The coupling runs target to target, inside their loops (``hbox/<id>/teleop/state
 docs/protocol.md "Teleoperation"); this command only prepares and supervises it:
 
 1. reads both targets' sets and refuses the pair, naming both, when their loop rates
-   differ (the device units are checked by the targets on every state they exchange:
-   the host does not receive them);
+   differ, and both devices' figures (``hbox/<id>/device``) and refuses a pair whose
+   figures make the coupling meaningless (:func:`check_devices`: a figure the coupling's
+   equations need is missing, or the torque each side can apply does not fit the
+   architecture; different counts/rev, time bases or N·m per volt are fine);
 2. deploys to each its own set with ``controller.mode = teleop-<architecture>``,
    ``teleop.peer`` = the other one and ``teleop.role``, plus ``--set`` (both sides),
    ``--leader-set`` and ``--follower-set`` (one side);
@@ -19,6 +21,7 @@ docs/protocol.md "Teleoperation"); this command only prepares and supervises it:
 from __future__ import annotations
 
 import argparse
+import math
 import queue
 import sys
 import time
@@ -26,7 +29,7 @@ from collections.abc import Mapping
 
 import zenoh
 from hapticbox.common.errors import HapticBoxError, NetworkError, ParameterError
-from hapticbox.common.messages import CommandKind, Event, Status
+from hapticbox.common.messages import CommandKind, DeviceMessage, Event, Status
 from hapticbox.common.netconfig import _reason
 from hapticbox.common.params import TELEOP_MODE_PREFIX, ParameterSet, parse_assignments
 from hapticbox.host.cli.connect import add_network_options, check_positive, network_config
@@ -119,6 +122,123 @@ def coupled_sets(
     return a, b
 
 
+#: how far the torque ranges may differ (relative) and still count as the same, 1
+RANGE_TOLERANCE = 0.01
+
+
+def torque_range(pset: ParameterSet, device: DeviceMessage) -> float:
+    """The largest knob torque a side can apply, N·m: τ_max = min(safety.torque_limit,
+    |K_τ|·V_max) with K_τ the device's N·m/V and V_max its reference range."""
+    return min(pset.safety.torque_limit, abs(device.torque_per_volt) * device.reference_limit)
+
+
+def check_devices(
+    leader: str,
+    follower: str,
+    lead_set: ParameterSet,
+    follow_set: ParameterSet,
+    lead_dev: DeviceMessage,
+    follow_dev: DeviceMessage,
+) -> None:
+    """ParameterError, naming both targets and the figure, when the two devices' figures make
+    the coupling (the sets as they will be deployed) meaningless.
+
+    The couplings work in knob units on both sides: θ in rad, ω in rad/s, τ in N·m
+    (target/teleop/coupling.py). Each device turns those into its own counts and volts with
+    its own figures, so figures that differ are fine as long as each side has them:
+
+    * counts/rev N (θ = 2π·count/N): it may differ (positions cross in rad), but N = 0
+      (unknown) leaves θ unknown in rad, and θ − θ_peer meaningless: refused;
+    * N·m/V K_τ and the reference range ±V_max (τ = K_τ·V): they may differ, but K_τ = 0 (or
+      not finite) or V_max = 0 leaves the side unable to apply a torque in N·m: refused;
+    * the edge time base (Hz): the estimator's business; the coupling never sees it;
+    * the torque range τ_max = min(safety.torque_limit, |K_τ|·V_max) (:func:`torque_range`):
+
+      - position-position, τ_L = −K_c·x − …, τ_F = +K_c·x + … (x = θ_L − θ_F): the spring's
+        two ends clip at τ_max,L and τ_max,F. With the same clip the spring stays lossless,
+        ∮(τ_L·dθ_L + τ_F·dθ_F) = −∮sat(K_c·x)·dx = 0; with different ones the work per cycle
+        is ∮(sat_F − sat_L)(K_c·x)·dθ_L, which need not be ≤ 0: the channel can generate
+        energy. Refused unless |τ_max,L − τ_max,F| ≤ 1 % of the larger (set
+        safety.torque_limit to the smaller on both);
+      - position-force, τ_L = K_f·F_F: in a steady contact |F_F| reaches τ_max,F (the
+        follower's PD pushes the wall with all it has), and a leader that clips below
+        K_f·τ_max,F lets the operator push the remote wall harder than she feels. Refused
+        unless τ_max,L ≥ K_f·τ_max,F (within 1 %);
+    * the transducer gain K_t: position-force with ``teleop.force_source = "transducer"``
+      feeds the follower's transducer torque K_t·V back, so a follower with K_t = 0 (no
+      transducer) is refused (``force_source = "coupling"`` needs none); otherwise unused.
+    """
+    errors: list[tuple[str, str]] = []
+    for t, dev in ((leader, lead_dev), (follower, follow_dev)):
+        if not (dev.counts_per_rev > 0 and math.isfinite(dev.counts_per_rev)):
+            errors.append(
+                (
+                    "device.counts_per_rev",
+                    f"{t}'s device gives no counts per revolution ({dev.counts_per_rev:g}): its position "
+                    f"is not known in rad, and coupling {leader} and {follower} compares positions in rad",
+                )
+            )
+        if not (dev.torque_per_volt != 0 and math.isfinite(dev.torque_per_volt)):
+            errors.append(
+                (
+                    "device.torque_per_volt",
+                    f"{t}'s device gives no torque per volt ({dev.torque_per_volt:g} N·m/V): it cannot "
+                    f"apply the coupling's torque in N·m (coupling {leader} and {follower})",
+                )
+            )
+        if not dev.reference_limit > 0:
+            errors.append(
+                (
+                    "device.reference_limit",
+                    f"{t}'s device has no reference range (±{dev.reference_limit:g} V): it cannot apply "
+                    f"the coupling's torque (coupling {leader} and {follower})",
+                )
+            )
+    if errors:
+        raise ParameterError(errors)
+    r_l, r_f = torque_range(lead_set, lead_dev), torque_range(follow_set, follow_dev)
+    ranges = (
+        f"{leader} can apply ±{r_l:.3g} N·m and {follower} ±{r_f:.3g} N·m (the smaller of "
+        "safety.torque_limit and the device's N·m/V × reference range)"
+    )
+    mode = lead_set.controller.mode
+    if mode == TELEOP_MODE_PREFIX + "position-position":
+        if abs(r_l - r_f) > RANGE_TOLERANCE * max(r_l, r_f):
+            errors.append(
+                (
+                    "device.torque_range",
+                    f"{ranges}: position-position's spring would clip at a different torque on each "
+                    f"side and could generate energy; set safety.torque_limit={min(r_l, r_f):.3g} "
+                    "on both (--set)",
+                )
+            )
+    elif mode == TELEOP_MODE_PREFIX + "position-force":
+        kf = lead_set.teleop.force_gain
+        if r_l < (1.0 - RANGE_TOLERANCE) * kf * r_f:
+            errors.append(
+                (
+                    "device.torque_range",
+                    f"{ranges}: position-force's leader renders teleop.force_gain ({kf:g}) × "
+                    f"{follower}'s contact torque, up to ±{kf * r_f:.3g} N·m, and would clip it; set "
+                    f"{follower}'s safety.torque_limit={r_l / kf:.3g} (--follower-set) or a smaller "
+                    "teleop.force_gain",
+                )
+            )
+        if follow_set.teleop.force_source == "transducer" and not (
+            follow_dev.transducer_gain != 0 and math.isfinite(follow_dev.transducer_gain)
+        ):
+            errors.append(
+                (
+                    "device.transducer_gain",
+                    f"{follower}'s device has no transducer (K_t = {follow_dev.transducer_gain:g} N·m/V), "
+                    f"and position-force feeds its measured interaction torque back to {leader}; "
+                    "use teleop.force_source=coupling (--set)",
+                )
+            )
+    if errors:
+        raise ParameterError(errors)
+
+
 def run_teleop(args: argparse.Namespace) -> int:
     check_positive("--seconds", args.seconds)
     leader, follower = args.leader, args.follower
@@ -156,6 +276,7 @@ def _run(args: argparse.Namespace, lc: HostClient, fc: HostClient, leader: str, 
         parse_assignments(args.leader_set),
         parse_assignments(args.follower_set),
     )
+    check_devices(leader, follower, a, b, lc.get_device(leader), fc.get_device(follower))
     fc.deploy(follower, b.to_toml(), force=args.force)
     lc.deploy(leader, a.to_toml(), force=args.force)
     print(

@@ -10,20 +10,24 @@ import subprocess
 import sys
 import threading
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 import zenoh
 from hapticbox.common.errors import ParameterError
-from hapticbox.common.messages import CommandKind, Status
+from hapticbox.common.messages import CommandKind, DeviceMessage, Status
 from hapticbox.common.netconfig import host_config, router_config
 from hapticbox.common.params import ParameterSet
 from hapticbox.host.cli.main import main
-from hapticbox.host.cli.teleop import coupled_sets
+from hapticbox.host.cli.teleop import check_devices, coupled_sets
 from hapticbox.host.client import HostClient
 from hbox_test_io import read_line_with
 
 LEAD, FOLL = "cli-lead", "cli-foll"
+#: every target here boots with room for a loaded 2-core machine (the tests are not about timing:
+#: an overrun storm or a late heartbeat mid-test is a flake, not a finding)
+ROOMY = ("--set", "loop.overrun_storm=10000", "--set", "safety.heartbeat_timeout=2.0")
 
 
 def _free_port() -> int:
@@ -72,6 +76,65 @@ def test_a_bad_field_names_its_target() -> None:
     assert e.value.errors[0][0] == "b: teleop.loss"
 
 
+#: the simulated Haptic Box's figures, as its target answers on ``hbox/<id>/device``
+SIM = DeviceMessage("sim", "simulated Haptic Box", 14222.0, 80e6, -0.274, 0.1, 10.0, simulated=True)
+
+
+def _pair(architecture: str, **both: object) -> tuple[ParameterSet, ParameterSet]:
+    base = ParameterSet.default()
+    return coupled_sets("a", "b", base, base, architecture, both, {}, {})
+
+
+def _refusal(a: ParameterSet, b: ParameterSet, da: DeviceMessage, db: DeviceMessage) -> tuple[str, str]:
+    with pytest.raises(ParameterError) as e:
+        check_devices("a", "b", a, b, da, db)
+    (field, message), *_ = e.value.errors
+    return field, message
+
+
+def test_devices_with_other_counts_time_bases_and_volts_are_fine() -> None:
+    other = replace(SIM, counts_per_rev=4000.0, timebase_hz=1e6, torque_per_volt=0.137, transducer_gain=0.2)
+    for architecture in ("position-position", "position-force"):
+        a, b = _pair(architecture)
+        # 0.137 N·m/V × 20 V = 2.74 N·m: the same range as the Haptic Box's
+        check_devices("a", "b", a, b, SIM, replace(other, reference_limit=20.0))
+        check_devices("a", "b", a, b, replace(other, reference_limit=20.0), SIM)
+
+
+def test_a_missing_figure_is_refused_naming_the_target_and_the_figure() -> None:
+    a, b = _pair("position-position")
+    for figure, value in (("counts_per_rev", 0.0), ("torque_per_volt", 0.0), ("reference_limit", 0.0)):
+        field, message = _refusal(a, b, SIM, replace(SIM, **{figure: value}))
+        assert field == f"device.{figure}"
+        assert message.startswith("b's device")
+        assert "coupling a and b" in message
+
+
+def test_position_position_needs_the_same_torque_range_on_both() -> None:
+    a, b = _pair("position-position")
+    small = replace(SIM, reference_limit=5.0)  # ±1.37 N·m, under the sets' 2.5 N·m limit
+    field, message = _refusal(a, b, SIM, small)
+    assert field == "device.torque_range"
+    assert "a can apply ±2.5 N·m and b ±1.37 N·m" in message
+    assert "safety.torque_limit=1.37 on both" in message
+    a, b = _pair("position-position", **{"safety.torque_limit": 1.3})
+    check_devices("a", "b", a, b, SIM, small)  # both clip at 1.3 N·m: the same spring
+
+
+def test_position_force_needs_a_leader_that_renders_the_followers_contact() -> None:
+    a, b = _pair("position-force")
+    check_devices("a", "b", a, b, SIM, replace(SIM, reference_limit=5.0))  # a smaller follower: fine
+    field, message = _refusal(a, b, replace(SIM, reference_limit=5.0), SIM)
+    assert field == "device.torque_range"
+    assert "a can apply ±1.37 N·m and b ±2.5 N·m" in message
+    assert "b's safety.torque_limit=1.37 (--follower-set)" in message
+    field, message = _refusal(a, b, SIM, replace(SIM, transducer_gain=0.0))
+    assert field == "device.transducer_gain"
+    assert "b's device has no transducer" in message
+    a, b = _pair("position-force", **{"teleop.force_source": "coupling"})
+    check_devices("a", "b", a, b, SIM, replace(SIM, transducer_gain=0.0))  # it needs none then
+
+
 # --- two targets -----------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def router(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
@@ -86,7 +149,7 @@ def router(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     procs = []
     for device_id in (LEAD, FOLL):
         proc = subprocess.Popen(
-            [str(exe), "--id", device_id, "--zenoh", str(conf)],
+            [str(exe), "--id", device_id, "--zenoh", str(conf), *ROOMY],
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             text=True,
@@ -208,3 +271,75 @@ def test_ctrl_c_stops_both_and_exits_130(router: str) -> None:
     assert proc.returncode == 130, out
     assert f"{LEAD}: stopped" in out
     assert f"{FOLL}: stopped" in out
+
+
+# --- a third target with other device figures -----------------------------------------------
+ODD = "cli-odd"
+
+
+@pytest.fixture(scope="module")
+def odd(router: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """A simulated target whose device has a ±5 V reference (±1.37 N·m, its set's limit 1.3 N·m)
+    and a 1000-count encoder, beside the router's two default ones."""
+    conf = tmp_path_factory.mktemp("zenoh-odd") / "client.json5"
+    conf.write_text(
+        f'{{mode: "client", connect: {{endpoints: ["{router}"]}}, listen: {{endpoints: []}},'
+        " scouting: {multicast: {enabled: false}}}"
+    )
+    exe = Path(sys.executable).parent / "hbox-target"
+    sets = ("sim.plant.reference_limit=5", "safety.torque_limit=1.3", "sim.plant.encoder_counts=1000")
+    proc = subprocess.Popen(
+        [str(exe), "--id", ODD, "--zenoh", str(conf), *(a for s in sets for a in ("--set", s)), *ROOMY],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        read_line_with(proc.stdout, "ready", 60.0)
+        yield ODD
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.communicate(timeout=20)
+
+
+def test_a_pair_whose_torque_ranges_differ_is_refused_before_anything_is_deployed(
+    router: str, odd: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    c = HostClient(host_config(connect=[router]))
+    try:
+        devices = {t: c.get_device(t) for t in (LEAD, odd)}
+        assert devices[LEAD].counts_per_rev != devices[odd].counts_per_rev
+        before = {t: c.get_params(t).revision for t in (LEAD, odd)}
+        code = main(["teleop", LEAD, odd, "--seconds", "1", "--connect", router])
+        err = capsys.readouterr().err
+        assert code == 2, err
+        assert f"hbox teleop: error: device.torque_range: {LEAD} can apply ±2.5 N·m and {odd} ±1.3 N·m" in err
+        assert "counts_per_rev" not in err  # other encoders are fine: positions cross in rad
+        assert {t: c.get_params(t).revision for t in (LEAD, odd)} == before  # nothing deployed
+    finally:
+        c.close()
+
+
+def test_the_same_pair_with_the_same_torque_limit_runs(router: str, odd: str) -> None:
+    c = HostClient(host_config(connect=[router]))
+    lead_set = c.get_params(LEAD).toml
+    try:
+        code = main(
+            [
+                "teleop",
+                LEAD,
+                odd,
+                "--seconds",
+                "1.5",
+                "--set",
+                "safety.torque_limit=1.3",
+                "--connect",
+                router,
+            ]
+        )
+        assert code == 0
+    finally:
+        c.deploy(LEAD, lead_set, force=True)  # the leader's own set back, for any test after this
+        c.command(LEAD, CommandKind.RELEASE, check=False)
+        c.close()
