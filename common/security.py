@@ -8,7 +8,9 @@ role       what it may do (enforced by the listening node's access control)
 =========  =========================================================================
 target     listens on TLS (peer, ``tls/127.0.0.1:7447`` by default); may publish,
            declare queryables and liveliness tokens and reply on its own keys only
-           (``hbox/<id>/**``)
+           (``hbox/<id>/**``); may subscribe to every listed target's teleoperation
+           state ``hbox/<peer>/teleop/state`` and liveliness ``hbox/<peer>/alive``, and
+           nothing else of another target (see "Teleoperation" below)
 operator   client; may subscribe (telemetry, status, events, liveliness), query
            ``params``, ``device`` and ``estop`` of any target, and ``deploy/<name>`` and
            ``command/<name>`` under its own certificate's name only; may hold the
@@ -39,6 +41,17 @@ with this profile). A host that connects to a target directly trusts what that
 target's own node routes; with a router, the router's rules stop a viewer or one
 target from posing as another target (its publications, queryables, replies and
 liveliness tokens on another id's keys are dropped on the way in).
+
+Teleoperation. Two coupled targets (``hbox teleop``, :mod:`hapticbox.target.teleop.link`)
+subscribe to each other's ``hbox/<peer>/teleop/state`` and watch ``hbox/<peer>/alive``. The
+block lets every target it lists read those two keys of every other target it lists (rules
+``teleop-peers-in``/``-out``): the peers are named when the certificates are, not per pair,
+because the pairing is already the operator's deploy (``teleop.peer``, which only an operator
+certificate may send), a target still publishes only its own keys (so it can move a second
+target only if an operator named it that target's peer), and what it may read of another
+target (position, velocity, torque, state) every viewer may read from telemetry anyway; a per
+pair rule would add a restart of the router and both targets to every re-pairing and protect
+nothing more.
 """
 
 from __future__ import annotations
@@ -56,7 +69,7 @@ from cryptography.exceptions import InvalidSignature
 from hapticbox.common import certs
 from hapticbox.common.certs import CertificateError, Role
 from hapticbox.common.errors import NetConfigError
-from hapticbox.common.keys import ROOT, Topic
+from hapticbox.common.keys import ROOT, DeviceKeys, Topic
 from hapticbox.common.netconfig import DEFAULT_LEASE_MS, Endpoints, _as_list, _reason
 
 __all__ = [
@@ -144,7 +157,13 @@ def access_control(
         policies.append(
             {
                 "id": f"target-{target}",
-                "rules": [f"target-{target}-in", f"target-{target}-queries", "interest-out"],
+                "rules": [
+                    f"target-{target}-in",
+                    f"target-{target}-queries",
+                    "interest-out",
+                    "teleop-peers-in",
+                    "teleop-peers-out",
+                ],
                 "subjects": [f"target-{target}"],
             }
         )
@@ -158,6 +177,19 @@ def access_control(
                 [everything],
             )
         )
+        # teleoperation: every target may read every listed target's teleop state and watch its
+        # liveliness token, nothing else of it (it still publishes only its own keys): which peer
+        # a target couples to is the operator's deploy (teleop.peer), already bound to operators
+        peer_keys = [k for t in targets for k in (DeviceKeys(t).teleop_state, DeviceKeys(t).alive)]
+        rules.append(
+            _rule(
+                "teleop-peers-in",
+                "ingress",
+                ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
+                peer_keys,
+            )
+        )
+        rules.append(_rule("teleop-peers-out", "egress", ["put", "liveliness_token"], peer_keys))
     if operators or viewers:
         rules.append(reader_out)
         rules.append(_rule("reader-in", "ingress", reader_in, [everything]))
