@@ -25,6 +25,13 @@ trip, a lost line (read error), a device that reports a latch at connect.
 Clearing the fault re-arms the device (ARM). Corrupted, truncated and
 out-of-order frames are counted (``counters``) and dropped.
 
+What the device tells (connect, a device watchdog trip with its zeroing time on the device
+clock, re-arm, device errors, the stream lost and back) goes into ``device_events``, a fixed
+ring of codes and numbers (:mod:`~hapticbox.target.device.events`) that the tick writes
+without building anything; the loop process shares it with the daemon, which reads and words
+it off the tick. :meth:`SerialDevice.fault_detail` words the fault with the device's own
+figures (e.g. the watchdog's zeroing time), off the tick.
+
 Hardware honesty: this backend has run only against the firmware core in
 software-in-the-loop (``hbox emulate``) behind a real pseudo-terminal; it has
 not met a real board.
@@ -42,6 +49,7 @@ from typing import Any
 
 from hapticbox.common.errors import DeviceError, DeviceProtocolError, DeviceStateError, ParameterError
 from hapticbox.common.settings import Setting
+from hapticbox.target.device import events as ev
 from hapticbox.target.device import wire
 from hapticbox.target.device.base import Device, DeviceInfo, DeviceReading
 from hapticbox.target.device.registry import Backend, DeviceConfig, register_builtin
@@ -164,7 +172,9 @@ class SerialDevice(Device):
         self.lateness = 0.0  # s: samples already queued behind the one being served × period
         self.counters: dict[str, int] = {"samples": 0, "stalls": 0, "watchdog_trips": 0, "commands": 0}
         self.last_watchdog: wire.WatchdogEvent | None = None
-        self.events: collections.deque[str] = collections.deque(maxlen=100)
+        #: what the device told, as numbers (written on the tick, worded off it)
+        self.device_events = ev.DeviceEvents()
+        self._lost_code = 0  # why the link went down (events.LOST_*), for its event
 
     # --- connect ------------------------------------------------------------------
     def open(self) -> None:
@@ -217,10 +227,33 @@ class SerialDevice(Device):
         tag = self._next_tag()
         self._write(wire.Config(tag, period_ticks, wd_us, int(flags)).encode())
         self._request(wire.Config, wire.Ack, tag)
-        self.events.append(
-            f"connected to {info.board_name} on {self.port}: firmware {info.fw_major}.{info.fw_minor}."
-            f"{info.fw_patch}, protocol {info.proto_major}.{info.proto_minor}, {1 / self.period:g} Hz"
+        self.device_events.push(
+            ev.CONNECTED, 1.0 / self.period, self.watchdog_ms, float(self.settings["stall_periods"])
         )
+
+    @property
+    def watchdog_ms(self) -> float:
+        """The device watchdog configured, ms (``watchdog_ms``, or 3 periods when it is 0)."""
+        return float(self.settings["watchdog_ms"]) or 3e3 * self.period
+
+    @property
+    def events(self) -> list[str]:
+        """The device's events still in the ring, worded (off the tick)."""
+        return [e.text for e in self.device_events.since(0)[0]]
+
+    def fault_detail(self) -> str:
+        """Why the device is in fault, with the device's own figures where it gave them (a
+        watchdog trip: the zeroing time on the device clock); "" when it is not (off the tick)."""
+        reason = self.fault_reason
+        wd = self.last_watchdog
+        if reason == WATCHDOG_TEXT and wd is not None and self.info_frame is not None:
+            ms = wd.elapsed_ticks / self.info_frame.timer_hz * 1e3
+            limit = wd.watchdog_ticks / self.info_frame.timer_hz * 1e3
+            return (
+                f"{reason} {ms:.3f} ms after the last valid command (device clock; "
+                f"watchdog {limit:g} ms), at sample {wd.seq}"
+            )
+        return reason
 
     @property
     def streaming(self) -> bool:
@@ -336,11 +369,13 @@ class SerialDevice(Device):
             if left <= 0.0:
                 if not self.link_down:
                     self.counters["stalls"] += 1
+                    self._lost_code = ev.LOST_STALL
                     self._lose_link(f"the device stopped streaming: no sample for {periods} periods")
                 return 0.0
             try:
                 self._pull(left)
             except DeviceError as e:
+                self._lost_code = ev.LOST_READ
                 self._lose_link(str(e))
                 time.sleep(max(0.0, deadline - time.monotonic()))  # a dead line: keep the pace, no spin
                 return 0.0
@@ -351,7 +386,7 @@ class SerialDevice(Device):
     def _lose_link(self, why: str) -> None:
         if not self.link_down:
             self.link_down = why
-            self.events.append(why)
+            self.device_events.push(ev.LINK_LOST, self._lost_code, float(self.settings["stall_periods"]))
         self.fault(why)
 
     def _read(self) -> DeviceReading:
@@ -365,6 +400,7 @@ class SerialDevice(Device):
             try:
                 self._pull(0.0)  # everything already received
             except DeviceError as e:
+                self._lost_code = ev.LOST_READ
                 self._lose_link(str(e))
             if self._queued == 0 and not self.link_down:
                 self.wait_sample()
@@ -395,7 +431,7 @@ class SerialDevice(Device):
         self._sample_seq = f.seq
         self.counters["samples"] += 1
         if self.link_down:  # samples again: the link is back (the fault stays until hbox reset)
-            self.events.append(f"the device streams again ({self.link_down})")
+            self.device_events.push(ev.LINK_BACK)
             self.link_down = ""
         st = f.status
         mask = self._mask
@@ -424,6 +460,7 @@ class SerialDevice(Device):
                 self._arm_left -= 1
                 if self._arm_left <= 0:
                     self._arming = 0
+                    self.device_events.push(ev.ARM_TIMEOUT, _ARM_PERIODS)
                     self.fault("re-arm not acknowledged: the device is still latched")
         elif st & _WD_LATCHED:
             self.fault(WATCHDOG_TEXT)
@@ -434,23 +471,22 @@ class SerialDevice(Device):
         if isinstance(f, wire.WatchdogEvent):
             self.last_watchdog = f
             self.counters["watchdog_trips"] += 1
-            hz = self.info_frame.timer_hz if self.info_frame else 1.0
-            self.events.append(
-                f"device watchdog: outputs zeroed {f.elapsed_ticks / hz * 1e3:.3f} ms after the last command "
-                f"(device clock), at sample {f.seq}"
-            )
+            ms = 1e3 / self.info_frame.timer_hz if self.info_frame else 0.0  # per timer tick
+            self.device_events.push(ev.WATCHDOG, f.elapsed_ticks * ms, f.seq, f.watchdog_ticks * ms)
             if not self._arming:
                 self.fault(WATCHDOG_TEXT)
         elif isinstance(f, wire.Ack) and f.tag == self._arming:
             self._arming = 0
-            self.events.append("device re-armed (ARM acknowledged)")
+            self.device_events.push(ev.REARMED)
         elif isinstance(f, wire.ErrorReport):
             if f.code == wire.ErrorCode.FAULT_LINE and not self._arming:
                 self.fault(LATCH_TEXT)
             if f.tag and f.tag == self._arming:
                 self._arming = 0
+                self.device_events.push(ev.ARM_REFUSED, f.code, f.detail)
                 self.fault(f"re-arm refused by the device: {f.describe()}")
-            self.events.append(f"device error: {f.describe()}")
+            else:
+                self.device_events.push(ev.DEVICE_ERROR, f.code, f.detail, f.tag)
 
     def commit(self) -> None:
         """Answer the sample just read: one COMMAND (DAC code of the reference written, enable)."""
@@ -467,6 +503,7 @@ class SerialDevice(Device):
         except BlockingIOError:  # the transmit buffer is full this instant: this COMMAND is lost
             self.counters["commands_unsent"] = self.counters.get("commands_unsent", 0) + 1
         except Exception as e:  # a lost line: the device's watchdog zeroes it; here, a fault
+            self._lost_code = ev.LOST_WRITE
             self._lose_link(f"{self.port}: write failed: {e}")
 
     def _finish(self, sent: int) -> None:
@@ -498,13 +535,14 @@ class SerialDevice(Device):
                 self._arming = tag
                 self._arm_left = _ARM_PERIODS
             except DeviceError as e:
+                self._lost_code = ev.LOST_WRITE
                 self._lose_link(str(e))
 
     # --- the rest --------------------------------------------------------------------
     def info(self) -> DeviceInfo:
         base = super().info()
         i = self.info_frame
-        extra: tuple[tuple[str, str], ...] = (("port", self.port),)
+        extra: tuple[tuple[str, str], ...] = (("port", self.port), ("watchdog_ms", f"{self.watchdog_ms:g}"))
         if i is not None:
             extra += (
                 ("board", i.board_name),

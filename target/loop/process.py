@@ -7,9 +7,13 @@ daemon runs :class:`~hapticbox.target.loop.loop.Loop` in a child process
 two share one memory segment::
 
     [ LoopControl: CONTROL_SLOTS float64 ] [ TelemetryRing: header + rows ] [ TeleopPort ]
+    [ DeviceEvents ]
 
 (the teleoperation port: this side's state and the peer's, two seqlock slots; see
-:mod:`hapticbox.target.teleop.slot`).
+:mod:`hapticbox.target.teleop.slot`; the device's events, a fixed ring of codes and numbers
+that a backend with a ``device_events`` ring writes on the tick, see
+:mod:`hapticbox.target.device.events`: :meth:`LoopProcess.device_events` reads it here, off
+the tick, and :attr:`LoopProcess.device_info` adds the last device watchdog trip's figures).
 
 Commands (start, stop, reset, e-stop, heartbeat, exit) are counters the
 parent bumps and the loop reads at each tick; telemetry rows are written by
@@ -38,6 +42,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import dataclasses
 import multiprocessing
 import multiprocessing.connection
 import os
@@ -53,7 +58,8 @@ from typing import Any, Final, cast
 from hapticbox.common.errors import FieldError, LoopProcessError, ParameterError
 from hapticbox.common.params import ParameterSet
 from hapticbox.target.device import registry
-from hapticbox.target.device.base import DeviceInfo
+from hapticbox.target.device.base import Device, DeviceInfo
+from hapticbox.target.device.events import EVENT_BYTES, WATCHDOG, DeviceEvent, DeviceEvents
 from hapticbox.target.loop.loop import CONTROL_SLOTS, Loop, LoopControl
 from hapticbox.target.loop.telemetry import TelemetryRing, ring_bytes
 from hapticbox.target.teleop.slot import PORT_BYTES, TeleopPort
@@ -105,6 +111,32 @@ def remove_stale_segments(directory: Path = SHM_DIR) -> list[str]:
     return removed
 
 
+def device_fault_detail(device: Device) -> str:
+    """Why ``device`` is in fault, in its own words and figures when the backend gives them
+    (``fault_detail()``, e.g. the serial device watchdog's zeroing time), else its
+    ``fault_reason``; "" when it is not in fault. Off the tick."""
+    detail = getattr(device, "fault_detail", None)
+    return str(detail()) if callable(detail) else device.fault_reason
+
+
+def with_watchdog_figures(info: DeviceInfo, events: DeviceEvents | None) -> DeviceInfo:
+    """``info`` with the last device watchdog trip still in ``events`` added to its ``extra``
+    (``last_watchdog_zeroed_ms``: t_zero − t_last_cmd on the device clock, ms;
+    ``last_watchdog_sample``; ``device_events``: records written). Off the tick."""
+    if events is None or events.count == 0:
+        return info
+    extra = (*info.extra, ("device_events", str(events.count)))
+    wd = events.last(WATCHDOG)
+    if wd is not None:
+        extra += (("last_watchdog_zeroed_ms", f"{wd.a:.3f}"), ("last_watchdog_sample", str(int(wd.b))))
+    return dataclasses.replace(info, extra=extra)
+
+
+def _device_ring(device: Device) -> DeviceEvents | None:
+    ring = getattr(device, "device_events", None)
+    return ring if isinstance(ring, DeviceEvents) else None
+
+
 def _set_pdeathsig() -> None:
     with contextlib.suppress(OSError, AttributeError):
         libc = ctypes.CDLL("libc.so.6", use_errno=True)
@@ -146,6 +178,9 @@ def _child(
     pset = ParameterSet.from_toml(toml)
     try:  # the device is built and opened here, in the process that drives it
         device = registry.create(pset)
+        events = _device_ring(device)
+        if events is not None:  # its events go to the segment, where the daemon reads them
+            events.move_to(buf[_events_offset(capacity) :])
         device.open()
         loop = Loop(
             device,
@@ -186,7 +221,7 @@ def _child(
                 except Exception as e:  # anything else refuses the set too, and keeps this thread alive
                     conn.send((token, ("error", rev, [("", f"{type(e).__name__}: {e}")])))
             elif msg[0] == "device":  # why the device is in fault (e.g. its watchdog), off the tick
-                conn.send((token, ("device", device.fault_reason)))
+                conn.send((token, ("device", device_fault_detail(device))))
             elif msg[0] == "stats":
                 conn.send((token, ("stats", loop.stats(), loop.safety.state.name, loop.safety.fault.name)))
 
@@ -203,6 +238,10 @@ def _child(
         # the loop's views over the segment are still exported: skip the finalizers
         # (nothing is left to flush; the outputs are safe and the parent unlinks)
         os._exit(0)
+
+
+def _events_offset(capacity: int) -> int:
+    return _CONTROL_BYTES + ring_bytes(capacity) + PORT_BYTES
 
 
 #: the environment variable OpenBLAS reads its thread count from (set to 1 for the loop process)
@@ -227,13 +266,15 @@ class LoopProcess:
         self._shm = shared_memory.SharedMemory(
             name=f"{SEGMENT_PREFIX}{os.getpid()}-{secrets.token_hex(6)}",
             create=True,
-            size=_CONTROL_BYTES + ring_bytes(capacity) + PORT_BYTES,
+            size=_events_offset(capacity) + EVENT_BYTES,
         )
         buf = cast(memoryview, self._shm.buf)
         self.control = LoopControl(buf[:_CONTROL_BYTES])
         self.ring = TelemetryRing(capacity, buf[_CONTROL_BYTES:])
         #: the loop's teleoperation port (the daemon's side of it)
         self.teleop: TeleopPort | None = TeleopPort(buf[_CONTROL_BYTES + ring_bytes(capacity) :])
+        #: the device's events (written by the loop process's device, if it has a ring)
+        self.events: DeviceEvents | None = DeviceEvents(buf[_events_offset(capacity) :])
         ctx = multiprocessing.get_context("spawn")
         self._conn, child_conn = ctx.Pipe()
         self._lock = threading.Lock()  # one request at a time on the pipe (never the loop's)
@@ -242,7 +283,7 @@ class LoopProcess:
         #: then the loop's, see the telemetry's `revision` channel)
         self.deploy_unknown = False
         self.report: list[str] = []
-        self.device_info: DeviceInfo | None = None  # what the device says of itself, once started
+        self._device_info: DeviceInfo | None = None  # what the device said of itself at start
         self._closed = False
         self.pset = pset
         self.revision = revision
@@ -278,7 +319,21 @@ class LoopProcess:
             self.close()
             raise LoopProcessError(f"loop process failed to start: {msg!r}")
         self.report = list(msg[1])
-        self.device_info = msg[2]
+        self._device_info = msg[2]
+
+    @property
+    def device_info(self) -> DeviceInfo | None:
+        """What the device says of itself (None before the loop started), with the last device
+        watchdog trip's figures once there was one (:func:`with_watchdog_figures`)."""
+        info = self._device_info
+        return None if info is None else with_watchdog_figures(info, self.events)
+
+    def device_events(self, since: int = 0) -> tuple[list[DeviceEvent], int, int]:
+        """The device's events from sequence number ``since``: ``(events, next, lost)``
+        (:meth:`~hapticbox.target.device.events.DeviceEvents.since`; nothing once closed)."""
+        if self.events is None:
+            return [], since, 0
+        return self.events.since(since)
 
     def alive(self) -> bool:
         return self._proc.is_alive()
@@ -363,6 +418,7 @@ class LoopProcess:
         self.control = None  # type: ignore[assignment]
         self.ring = None  # type: ignore[assignment]
         self.teleop = None
+        self.events = None
         import gc
 
         gc.collect()  # drop the numpy views over the segment before closing it

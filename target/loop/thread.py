@@ -13,7 +13,10 @@ import threading
 from hapticbox.common.errors import LoopProcessError
 from hapticbox.common.params import ParameterSet
 from hapticbox.target.device import registry
+from hapticbox.target.device.base import DeviceInfo
+from hapticbox.target.device.events import DeviceEvent, DeviceEvents
 from hapticbox.target.loop.loop import Loop
+from hapticbox.target.loop.process import device_fault_detail, with_watchdog_figures
 from hapticbox.target.loop.telemetry import TelemetryRing
 
 
@@ -33,7 +36,10 @@ class LoopThread:
         except BaseException:
             self.device.close()
             raise
-        self.device_info = self.device.info()
+        self._device_info = self.device.info()
+        ring = getattr(self.device, "device_events", None)
+        #: the device's events ring, if its backend has one (see LoopProcess.events)
+        self.events: DeviceEvents | None = ring if isinstance(ring, DeviceEvents) else None
         self.control = self.loop.control
         self.report: list[str] = []
         self._started = threading.Event()
@@ -67,6 +73,17 @@ class LoopThread:
         """A thread cannot be killed: ask it to exit (it ends at its next tick boundary)."""
         self.control.exit()
 
+    @property
+    def device_info(self) -> DeviceInfo:
+        """What the device says of itself, with its last watchdog trip (see LoopProcess)."""
+        return with_watchdog_figures(self._device_info, self.events)
+
+    def device_events(self, since: int = 0) -> tuple[list[DeviceEvent], int, int]:
+        """The device's events from ``since`` (see LoopProcess.device_events)."""
+        if self.events is None:
+            return [], since, 0
+        return self.events.since(since)
+
     def deploy(self, pset: ParameterSet, revision: int, timeout: float = 10.0) -> None:
         self.loop.deploy(pset, revision)  # validates and compiles here; swapped at a tick
         self.pset = pset
@@ -77,7 +94,7 @@ class LoopThread:
 
     def device_fault_reason(self, timeout: float = 2.0) -> str:
         """Why the device is in fault ("" when it is not)."""
-        return self.device.fault_reason
+        return device_fault_detail(self.device)
 
     def close(self, timeout: float = 5.0) -> None:
         self.control.exit()
