@@ -2,6 +2,7 @@
 software-in-the-loop (the Emulator, in this process) behind a real pseudo-terminal.
 
     .venv/bin/python benchmarks/serial/bench.py [--seconds 100] [--rates 1000,2000,5000] [-o DIR]
+        [--watchdog-ms 0|MS[,MS...]] [--rearm] [--watchdog-runs N]
 
 For each rate: the emulator (simulated Haptic Box, operator script ``regions``, seed 0; the
 firmware's default 3-period device watchdog) runs in this process, pinned to CPU 0; hbox-target
@@ -17,6 +18,14 @@ the target's loop process (three of each). The emulator also stamps each period'
 SAMPLE → COMMAND: from its write of the SAMPLE to the first bytes the target sends back (the
 target's wake-up on the line, read, tick and write, and the pty both ways), waiting at most
 0.9 T; a period with no answer by then is counted ("no answer in 0.9 T").
+
+``--watchdog-ms 3,5,10,20,50`` runs every rate once per device watchdog (0: the firmware's
+default, 3 periods). ``--rearm``: a device watchdog trip during the measured window is answered
+by the bench as an operator would (hbox reset, which re-arms the device, then start), so the
+window counts every trip instead of ending at the first latch; the trips are then the
+firmware's ``watchdog_trips`` over the window. The emulator's device thread also records its
+own wake-up lateness (how late after each period boundary the emulated timer "interrupt" ran),
+and the load average is read before and after each run (other work on the machine shows there).
 
 Writes DIR/results.md and DIR/results.json. This is not hardware: the line is a pty, the device
 is the C core in a Python process; what it shows is the protocol's and the backend's behaviour
@@ -70,7 +79,7 @@ def _emulator_set(rate: float) -> ParameterSet:
     )
 
 
-def _target_set(rate: float, link: Path, watchdog_ms: float) -> ParameterSet:
+def _target_set(rate: float, link: Path, watchdog_ms: float, stall_periods: int = 0) -> ParameterSet:
     base = ParameterSet.load(ROOT / "deploy/params/thesis-disk-impedance.toml")
     return base.with_values(
         {
@@ -79,8 +88,9 @@ def _target_set(rate: float, link: Path, watchdog_ms: float) -> ParameterSet:
             "device.name": "serial",
             "device.arg": str(link),
             "device.settings.watchdog_ms": watchdog_ms,
-            # the host's own no-sample check: as long as the device's watchdog (3 periods by default)
-            "device.settings.stall_periods": max(3, round(watchdog_ms * rate / 1000.0)),
+            # the host's own no-sample check: as long as the device's watchdog (3 periods by
+            # default), unless told (--stall-periods)
+            "device.settings.stall_periods": stall_periods or max(3, round(watchdog_ms * rate / 1000.0)),
         }
     )
 
@@ -138,14 +148,40 @@ def _watchdog_event(emu: Emulator, since: int, timeout: float = 10.0) -> float:
     return math.nan
 
 
+def _rearm_on_trip(c: HostClient, tripped: threading.Event, until: float, rearms: list[float]) -> None:
+    """Until ``until`` (monotonic): on each device watchdog fault, reset (re-arms the device) and
+    start again, as an operator would; the monotonic times of the re-arms in ``rearms``."""
+    while time.monotonic() < until:
+        if not tripped.wait(0.05):
+            continue
+        tripped.clear()
+        rearms.append(time.monotonic())
+        _start(c)
+
+
+def _start(c: HostClient) -> None:
+    """Reset (re-arms a latched device) and start; retried while the target refuses the start."""
+    c.command("sb", CommandKind.RESET, check=False)
+    for _ in range(100):  # the start is refused until the target's view has left the fault
+        time.sleep(0.02)
+        if c.command("sb", CommandKind.START, check=False).ok:
+            return
+
+
 def run_rate(
-    rate: float, seconds: float, tmp: Path, watchdog_runs: int, watchdog_ms: float
+    rate: float,
+    seconds: float,
+    tmp: Path,
+    watchdog_runs: int,
+    watchdog_ms: float,
+    rearm: bool = False,
+    stall_periods: int = 0,
 ) -> dict[str, Any]:
     link = tmp / f"link{int(rate)}"
     emu = Emulator(_emulator_set(rate), link=link, freeze_gc=False, measure_rtt=True).start()
     target = None
     try:
-        target = Target(_target_set(rate, link, watchdog_ms), tmp)
+        target = Target(_target_set(rate, link, watchdog_ms, stall_periods), tmp)
         rows: dict[str, list[np.ndarray]] = {"body": [], "lateness": [], "t": [], "state": []}
         seqs: list[tuple[int, int]] = []
 
@@ -160,15 +196,31 @@ def run_rate(
             c.resolve("sb", timeout=10)
             c.subscribe_telemetry("sb", on_batch)
             events: list[str] = []
-            c.subscribe_events("sb", lambda e: events.append(f"{e.t:.3f} s {e.kind} {e.detail}"))
-            c.command("sb", CommandKind.START)
+            tripped = threading.Event()
+
+            def on_event(e: Any) -> None:
+                events.append(f"{e.t:.3f} s {e.kind} {e.detail}")
+                if e.kind == "fault" and "watchdog" in e.detail:
+                    tripped.set()
+
+            c.subscribe_events("sb", on_event)
+            if rearm:  # a trip before the first start (while idle) is re-armed too
+                _start(c)
+            else:
+                c.command("sb", CommandKind.START)
             c.start_heartbeat("sb")
             time.sleep(1.0)  # settle (pacing only)
             c0 = emu.counters()
             rtt0, unanswered0 = len(emu.round_trips()[0]), emu.round_trips()[1]
+            late0 = len(emu.wake_lateness())
             load0 = loadavg()
-            time.sleep(seconds)
+            rearms: list[float] = []
+            if rearm:
+                _rearm_on_trip(c, tripped, time.monotonic() + seconds, rearms)
+            else:
+                time.sleep(seconds)
             c1 = emu.counters()
+            wake = np.asarray(emu.wake_lateness()[late0:])
             rtt, unanswered1 = emu.round_trips()
             rtt = rtt[rtt0:]
             load1 = loadavg()
@@ -206,6 +258,14 @@ def run_rate(
             "rtt_us": _pcts(np.asarray(rtt)),
             "unanswered_per_1e5": (unanswered1 - unanswered0) * per,
             "emulator_step_us": _pcts(np.asarray(emu.tick_costs()[1])),
+            "emulator_wake_late_us": _pcts(wake),
+            "emulator_wake_late_over_us": {
+                str(x): float(np.mean(wake > x)) * 1e5 if len(wake) else math.nan
+                for x in (500, 1000, 2000, 3000, 5000, 10000)
+            },
+            "rearms": len(rearms),
+            "stall_periods": stall_periods,
+            "cmd_rejected_per_1e5": (c1.get("cmd_rejected", 0) - c0.get("cmd_rejected", 0)) * per,
         }
         if watchdog_runs:
             for kind in ("sigkill", "sigstop"):
@@ -246,6 +306,12 @@ def _pcts(x: np.ndarray) -> dict[str, float]:
     }
 
 
+def _wake_cell(w: dict[str, float]) -> str:
+    if not w:
+        return "—"
+    return f"{w['p50']:.0f} / {w['p99']:.0f} / {w['p99.9']:.0f} / {w['max']:.0f}"
+
+
 def _md(results: list[dict[str, Any]], cmd: str, mach: dict[str, Any]) -> str:
     lines = [
         "# Serial device path (software-in-the-loop on a pty)",
@@ -261,8 +327,9 @@ def _md(results: list[dict[str, Any]], cmd: str, mach: dict[str, Any]) -> str:
         "",
         "| rate Hz | watchdog ms | ticks | on time /1e5 | late /1e5 | missing /1e5 | "
         "wd trips (first after s) | body p50/p99/max µs | lateness p99/max µs | running | "
-        "emulator tick p50/p99 µs | SAMPLE→COMMAND p50/p99/max µs | no answer in 0.9 T /1e5 |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "emulator tick p50/p99 µs | SAMPLE→COMMAND p50/p99/max µs | no answer in 0.9 T /1e5 | "
+        "device wake late p50/p99/p99.9/max µs | load 1 min (before, after) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
         b, la, et, rt = r["body_us"], r["lateness_us"], r["emulator_tick_us"], r["rtt_us"]
@@ -282,6 +349,8 @@ def _md(results: list[dict[str, Any]], cmd: str, mach: dict[str, Any]) -> str:
             f"{et.get('p50', math.nan):.0f} / {et.get('p99', math.nan):.0f}",
             f"{rt.get('p50', math.nan):.0f} / {rt.get('p99', math.nan):.0f} / {rt.get('max', math.nan):.0f}",
             f"{r['unanswered_per_1e5']:.0f}",
+            _wake_cell(r.get("emulator_wake_late_us", {})),
+            ", ".join(f"{x[0]:.1f}" for x in r["load"]) if r.get("load") else "?",
         ]
         lines.append("| " + " | ".join(cells) + " |")
     for r in results:
@@ -304,7 +373,15 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=100.0)
     ap.add_argument("--rates", default="1000,2000,5000")
     ap.add_argument("--watchdog-runs", type=int, default=3)
-    ap.add_argument("--watchdog-ms", type=float, default=0.0, help="device watchdog (0: 3 periods)")
+    ap.add_argument(
+        "--watchdog-ms", default="0", help="device watchdog(s), comma-separated (0: 3 periods, the default)"
+    )
+    ap.add_argument(
+        "--stall-periods", type=int, default=0, help="the target's no-sample fault (0: as the watchdog)"
+    )
+    ap.add_argument(
+        "--rearm", action="store_true", help="reset and start again after each device watchdog trip"
+    )
     ap.add_argument("-o", "--output", default=str(ROOT / "benchmarks/serial"))
     args = ap.parse_args()
     os.sched_setaffinity(0, {0})  # the emulator here, the target's loop on the other CPU
@@ -313,9 +390,17 @@ def main() -> int:
     out.mkdir(parents=True, exist_ok=True)
     results = []
     with tempfile.TemporaryDirectory() as tmp:
-        for i, rate in enumerate(float(x) for x in args.rates.split(",")):
-            print(f"[serial bench] {rate:g} Hz for {args.seconds:g} s", file=sys.stderr, flush=True)
-            r = run_rate(rate, args.seconds, Path(tmp), args.watchdog_runs if i == 0 else 0, args.watchdog_ms)
+        watchdogs = [float(x) for x in str(args.watchdog_ms).split(",")]
+        rates = [float(x) for x in args.rates.split(",")]
+        for i, (wd_ms, rate) in enumerate(itertools.product(watchdogs, rates)):
+            wd_text = f"{wd_ms or 3e3 / rate:g} ms"
+            print(
+                f"[serial bench] {rate:g} Hz, device watchdog {wd_text}, for {args.seconds:g} s",
+                file=sys.stderr,
+                flush=True,
+            )
+            runs = args.watchdog_runs if i == 0 else 0
+            r = run_rate(rate, args.seconds, Path(tmp), runs, wd_ms, args.rearm, args.stall_periods)
             print(f"[serial bench] {json.dumps(r)[:400]}", file=sys.stderr, flush=True)
             results.append(r)
     cmd = "python benchmarks/serial/bench.py " + " ".join(sys.argv[1:])

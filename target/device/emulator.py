@@ -237,7 +237,8 @@ class Emulator:
             thread runs (process-wide: for a process that only emulates).
         measure_rtt: after each period's write, the device thread waits (at
             most 0.9 T) for the host's answer and stamps the round trip
-            (:meth:`round_trips`); the bytes are still applied at the next
+            (:meth:`round_trips`), and the device thread's wake-up lateness
+            (:meth:`wake_lateness`); the bytes are still applied at the next
             period, as without it. For the bench; the default does not wait.
 
     Raises ParameterError for a plant INFO cannot express, DeviceError when
@@ -267,6 +268,8 @@ class Emulator:
         #: stamp the round trip SAMPLE → the host's next bytes (see :meth:`round_trips`)
         self.measure_rtt = measure_rtt
         self._rtt_ns = [0] * (_RTT_RING if measure_rtt else 0)
+        self._late_ns = [0] * (_RTT_RING if measure_rtt else 0)  # the device thread's wake lateness
+        self._late_n = 0
         self._rtt_n = 0
         self._rtt_timeouts = 0
         self._tx_at = 0  # perf_counter_ns() of the last write of device bytes (measure_rtt)
@@ -748,6 +751,9 @@ class Emulator:
                     with self._lock:
                         self._stats["late_wakes"] += 1
                 self._stats["max_late_us"] = max(self._stats["max_late_us"], int(late * 1e6))
+                if self.measure_rtt:
+                    self._late_ns[self._late_n % _RTT_RING] = int(late * 1e9)
+                    self._late_n += 1
                 if self._unplug:
                     self._pull_cable()
                     return
@@ -798,6 +804,12 @@ class Emulator:
         (a late or missing command)."""
         n = min(self._rtt_n, _RTT_RING)
         return [v * 1e-3 for v in self._rtt_ns[:n]], self._rtt_timeouts
+
+    def wake_lateness(self) -> list[float]:
+        """``measure_rtt``: the device thread's last wake-up latenesses (µs, up to 2^17): how
+        late after its period boundary the emulated device's timer "interrupt" ran."""
+        n = min(self._late_n, _RTT_RING)
+        return [v * 1e-3 for v in self._late_ns[:n]]
 
     def _pull_cable(self) -> None:
         with self._lock:
