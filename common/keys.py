@@ -11,17 +11,19 @@ both build their keys here. The layout, for a device id ``<id>`` (see
     hbox/<id>/params      queryable      get (no payload) -> ParameterSet, the current set
     hbox/<id>/deploy/<host>   queryable  get with a Deploy sent by <host> -> Reply
     hbox/<id>/command/<host>  queryable  get with a Command sent by <host> -> Reply
-    hbox/<id>/estop       queryable      get with a Command (kind estop) -> Reply
+    hbox/<id>/estop/<host>    queryable  get with a Command (kind estop) sent by <host> -> Reply
     hbox/<id>/host/<host>/<zid>  liveliness token of a host session <zid> that takes the lease
     hbox/<id>/teleop/state  put/subscribe  teleoperation: this side's state, every tick
 
 The sender's name ``<host>`` (see :func:`validate_host_id`) is part of the key of a
-deploy or command, so that Zenoh's access control, which sees keys and not
+deploy, command or e-stop, so that Zenoh's access control, which sees keys and not
 payloads, can let the certificate ``operator:alice`` send only as ``alice``
 (:mod:`hapticbox.common.security`). The target declares its queryables on
-``hbox/<id>/deploy/**`` and ``hbox/<id>/command/**``: a request on the bare
-``hbox/<id>/command`` (no name) still reaches it and takes the name from the
-payload (schema-2 clients; no TLS profile lets anyone send there).
+``hbox/<id>/deploy/**``, ``hbox/<id>/command/**`` and ``hbox/<id>/estop/**``: a request
+on the bare ``hbox/<id>/command`` (no name) still reaches it and takes the name from the
+payload (schema-2 clients; no TLS profile lets anyone send there). The bare
+``hbox/<id>/estop`` stays open to every role (an e-stop is never refused), and its event's
+name is then the payload's claim.
 
 For discovery, :data:`ALL_ALIVE` (every device's liveliness token),
 :data:`ALL_STATUS`, :data:`ALL_EVENTS` and :data:`ALL_TELEMETRY` match that
@@ -82,6 +84,9 @@ class Topic(enum.StrEnum):
 
 #: the topics whose key carries the sender's name as one more chunk.
 NAMED: Final = frozenset({Topic.DEPLOY, Topic.COMMAND})
+#: the topics whose queryable also takes keys naming the sender: the named ones, and the
+#: e-stop, whose bare key ``hbox/<id>/estop`` (documented as its key) stays open to every role.
+SIGNED: Final = NAMED | {Topic.ESTOP}
 
 
 def validate_host_id(host_id: object) -> str:
@@ -218,8 +223,14 @@ class DeviceKeys:
 
     @property
     def estop(self) -> str:
-        """Queryable: e-stop only, open to every host that may read (a viewer too)."""
+        """Queryable: e-stop only, open to every host that may read (a viewer too); the bare key,
+        whose sender is the payload's claim (see :meth:`estop_as`)."""
         return self.key(Topic.ESTOP)
+
+    def estop_as(self, host_id: str) -> str:
+        """``hbox/<id>/estop/<host_id>``: where ``host_id`` sends its e-stops (under TLS the
+        access control binds the name to the certificate, so the event names who pressed it)."""
+        return f"{self.key(Topic.ESTOP)}/{validate_host_id(host_id)}"
 
     def command_as(self, host_id: str) -> str:
         """``hbox/<id>/command/<host_id>``: where ``host_id`` sends its commands."""
@@ -231,8 +242,8 @@ class DeviceKeys:
 
     def served(self, topic: Topic) -> str:
         """What the target declares its queryable on: ``hbox/<id>/<topic>/**`` for a named
-        topic (deploy, command: every sender's key and the bare one), else the key itself."""
-        return f"{self.key(topic)}/**" if Topic(topic) in NAMED else self.key(topic)
+        topic (deploy, command, estop: every sender's key and the bare one), else the key itself."""
+        return f"{self.key(topic)}/**" if Topic(topic) in SIGNED else self.key(topic)
 
     def host_token(self, host_id: str, zid: str) -> str:
         """``hbox/<id>/host/<host_id>/<zid>``: the liveliness token a host session ``zid``

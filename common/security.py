@@ -12,11 +12,12 @@ target     listens on TLS (peer, ``tls/127.0.0.1:7447`` by default); may publish
            state ``hbox/<peer>/teleop/state`` and liveliness ``hbox/<peer>/alive``, and
            nothing else of another target (see "Teleoperation" below)
 operator   client; may subscribe (telemetry, status, events, liveliness), query
-           ``params``, ``device`` and ``estop`` of any target, and ``deploy/<name>`` and
-           ``command/<name>`` under its own certificate's name only; may hold the
-           liveliness token ``hbox/*/host/<name>/*`` (the lease follows it)
-viewer     client; may subscribe, query ``params`` and ``device`` and e-stop (``estop``) only: its
-           deploys and other commands never reach a target (the get returns no reply)
+           ``params``, ``device`` and the bare ``estop`` of any target, and ``deploy/<name>``,
+           ``command/<name>`` and ``estop/<name>`` under its own certificate's name only; may
+           hold the liveliness token ``hbox/*/host/<name>/*`` (the lease follows it)
+viewer     client; may subscribe, query ``params`` and ``device`` and e-stop (``estop/<name>``
+           under its own name, or the bare ``estop``) only: its deploys and other commands
+           never reach a target (the get returns no reply)
 router     listens on TLS (router mode); enforces the same rules between all of them
 =========  =========================================================================
 
@@ -60,6 +61,7 @@ import datetime as dt
 import json
 import os
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
@@ -74,7 +76,9 @@ from hapticbox.common.netconfig import DEFAULT_LEASE_MS, Endpoints, _as_list, _r
 
 __all__ = [
     "DEFAULT_TLS_ENDPOINT",
+    "AclFacts",
     "access_control",
+    "acl_facts",
     "secure_config",
     "verify_certificate",
 ]
@@ -87,8 +91,9 @@ _TLS: Final = "transport/link/tls"
 _PUBLISHED: Final = (Topic.TELEMETRY, Topic.STATUS, Topic.EVENTS)
 #: a viewer reads, and may e-stop ("e-stop is accepted from every authenticated host, always")
 _READ_REQUESTS: Final = (Topic.PARAMS, Topic.DEVICE, Topic.ESTOP)
-#: what an operator also sends, each on ``hbox/*/<topic>/<its own name>`` only
-_NAMED_REQUESTS: Final = (Topic.DEPLOY, Topic.COMMAND)
+#: what an operator also sends, each on ``hbox/*/<topic>/<its own name>`` only (an e-stop also
+#: on the bare ``hbox/*/estop``: it is never refused, its name is then a claim)
+_NAMED_REQUESTS: Final = (Topic.DEPLOY, Topic.COMMAND, Topic.ESTOP)
 
 
 def _keys(device: str, topics: Sequence[Topic]) -> list[str]:
@@ -196,16 +201,22 @@ def access_control(
     if operators or viewers:
         # every reader may read params and e-stop any target
         rules.append(_rule("read-requests", "ingress", ["query"], _keys("*", _READ_REQUESTS)))
-    if viewers:
-        subjects.append(
-            {"id": "viewers", "cert_common_names": [certs.common_name(Role.VIEWER, n) for n in viewers]}
-        )
+    for name in viewers:
+        # a viewer e-stops under its own certificate's name too (hbox/<id>/estop/<name>): the
+        # target's event then names who pressed it
+        who = f"viewer-{name}"
+        rules.append(_rule(f"{who}-estop", "ingress", ["query"], [f"{ROOT}/*/{Topic.ESTOP.value}/{name}"]))
+        subjects.append({"id": who, "cert_common_names": [certs.common_name(Role.VIEWER, name)]})
         policies.append(
-            {"id": "viewers", "rules": ["reader-in", "reader-out", "read-requests"], "subjects": ["viewers"]}
+            {
+                "id": who,
+                "rules": ["reader-in", "reader-out", "read-requests", f"{who}-estop"],
+                "subjects": [who],
+            }
         )
     for name in operators:
-        # an operator deploys and commands under its own certificate's name only: the key names
-        # the sender (hbox/<id>/command/<name>), and Zenoh's ACL checks keys, not payloads
+        # an operator deploys, commands and e-stops under its own certificate's name only: the
+        # key names the sender (hbox/<id>/command/<name>), and Zenoh's ACL checks keys, not payloads
         who = f"operator-{name}"
         named = [f"{ROOT}/*/{t.value}/{name}" for t in _NAMED_REQUESTS]
         rules.append(_rule(f"{who}-requests", "ingress", ["query"], named))
@@ -252,6 +263,29 @@ def access_control(
         "subjects": subjects,
         "policies": policies,
     }
+
+
+@dataclass(frozen=True, slots=True)
+class AclFacts:
+    """What a node's zenoh config says about who its requests come from.
+
+    Attributes:
+        enabled: its ``access_control`` is enabled (under mutual TLS: the names in request
+            keys are the certificates').
+    """
+
+    enabled: bool = False
+
+
+def acl_facts(config: zenoh.Config) -> AclFacts:
+    """Read :class:`AclFacts` from ``config`` (a config without access control: the defaults)."""
+    try:
+        block = json.loads(config.get_json("access_control"))
+    except (zenoh.ZError, ValueError, TypeError):
+        return AclFacts()
+    if not isinstance(block, dict):
+        return AclFacts()
+    return AclFacts(enabled=block.get("enabled") is True)
 
 
 def verify_certificate(

@@ -14,8 +14,8 @@ scouting off, and, printing each step:
    says ``running``) and e-stops it, then waits for the status to say ``estop``,
    and gives the control lease back (``release``; docs/protocol.md section 6.4).
 
-Commands go to ``hbox/<id>/command/<host>``, the key naming the sender
-(docs/protocol.md section 2), and before the first one the client declares its
+Commands go to ``hbox/<id>/command/<host>`` and the e-stop to ``hbox/<id>/estop/<host>``,
+the key naming the sender (docs/protocol.md section 2), and before the first one the client declares its
 host token ``hbox/<id>/host/<host>/<zid>``, so the target releases its lease at
 once if this process dies. Status and telemetry are taken only from the session
 that answered the params query (each sample's attachment is its publisher's zid;
@@ -174,6 +174,7 @@ class Command:
     def __init__(self, session: zenoh.Session, device_id: str) -> None:
         self.session = session
         self.key = f"{key(device_id, 'command')}/{HOST_ID}"
+        self.estop_key = key(device_id, "estop")
         self.seq = 0
         # the lease follows this token: the target releases it when this session goes
         self.token = session.liveliness().declare_token(f"{key(device_id, 'host')}/{HOST_ID}/{session.zid()}")
@@ -181,7 +182,9 @@ class Command:
     def __call__(self, kind: str) -> dict[str, Any]:
         self.seq += 1
         payload = encode("command", kind=kind, host_id=HOST_ID, seq=self.seq, force=False)
-        reply = request(self.session, self.key, payload, "reply")
+        # an e-stop has its own queryable, on this host's own key (hbox/<id>/estop/<host>)
+        where = f"{self.estop_key}/{HOST_ID}" if kind == "estop" else self.key
+        reply = request(self.session, where, payload, "reply")
         if not reply["ok"]:
             raise StepError(f"{kind} refused: {reply['message']} {reply['errors']}")
         return reply

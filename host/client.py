@@ -460,7 +460,9 @@ class HostClient:
         cmd = Command(CommandKind(kind), self.host_id, next(self._seq), force)
         keys = DeviceKeys(target_id)
         if cmd.kind is CommandKind.ESTOP:
-            key = keys.estop  # the e-stop's own key, open to every role; it takes no lease
+            # the e-stop's own queryable, on this host's own key (under TLS the event then names the
+            # certificate, not a claim); open to every role, it takes no lease
+            key = keys.estop_as(self.host_id)
         else:
             key = keys.command_as(self.host_id)  # the key names the sender (TLS binds it)
             self._hold_token(keys)

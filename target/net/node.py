@@ -10,7 +10,11 @@
   A deploy or command is sent on ``.../deploy/<host>`` or ``.../command/<host>``:
   the key names the sender (so TLS access control, which sees keys, binds it to
   the certificate), and a request whose payload names another ``host_id`` is
-  refused; on the bare key (no name) the payload's ``host_id`` is taken as is;
+  refused; on the bare key (no name) the payload's ``host_id`` is taken as is.
+  An e-stop on ``.../estop/<host>`` is taken as ``<host>``'s whatever its payload
+  says (a payload naming someone else is reported in the event, never refused: an
+  e-stop always acts); on the bare ``.../estop`` its payload's name is taken, and
+  under access control the event says that name is a claim;
 * a liveliness subscriber on ``hbox/<id>/host/**``: each host session that may
   hold the control lease holds a token ``hbox/<id>/host/<host>/<zid>``; when the
   last one of a host goes (its process died or closed), ``service.host_gone(host)``
@@ -88,6 +92,7 @@ from hapticbox.common.messages import (
     TelemetryBatch,
 )
 from hapticbox.common.netconfig import _reason
+from hapticbox.common.security import AclFacts, acl_facts
 
 __all__ = ["CouplesPeers", "NodeStats", "TargetNode", "TargetService", "WatchesHosts"]
 
@@ -103,6 +108,7 @@ DEFAULT_STATUS_PERIOD: Final = 0.1
 JOIN_TIMEOUT: Final = 2.0
 
 _STOP: Final = object()
+_HOST_ID_MAX: Final = 128  # Command.host_id's bound, characters
 _Req = TypeVar("_Req", bound=Message)
 
 
@@ -202,6 +208,9 @@ class TargetNode:
         event_queue: bound of the event queue, events.
         telemetry_congestion: congestion control of telemetry (default BLOCK, see the module doc).
         telemetry_express: express mode for telemetry (default off, see the module doc).
+        identified: whether the names in request keys are bound to certificates (mutual TLS
+            with access control); default: from ``session`` when it is a ``zenoh.Config``
+            (its ``access_control`` is enabled), else False.
 
     Raises:
         NetworkError: the session could not be opened (e.g. the port is taken).
@@ -218,6 +227,7 @@ class TargetNode:
         event_queue: int = DEFAULT_EVENT_QUEUE,
         telemetry_congestion: zenoh.CongestionControl | None = None,
         telemetry_express: bool = False,
+        identified: bool | None = None,
     ) -> None:
         if status_period <= 0:
             raise ParameterError([("status_period", f"{status_period!r} s: must be > 0")])
@@ -240,6 +250,9 @@ class TargetNode:
         self._host_sessions: dict[str, set[str]] = {}
         self._hosts_lock = threading.Lock()
 
+        facts = acl_facts(session) if isinstance(session, zenoh.Config) else AclFacts()
+        #: the names in request keys are the certificates' (mutual TLS with access control)
+        self.identified = facts.enabled if identified is None else bool(identified)
         if isinstance(session, zenoh.Session):
             self._session = session
             self._owns_session = False
@@ -484,7 +497,26 @@ class TargetNode:
             raise _BadRequestError(
                 f"bad estop request: Command.kind: {msg.kind.value!r}: only estop is taken here"
             )
-        return self._checked(self._service.command(msg), "command")
+        return self._checked(self._service.command(self._estop_sender(query, msg)), "command")
+
+    def _estop_sender(self, query: zenoh.Query, msg: Command) -> Command:
+        """The e-stop as the key's name sent it: ``.../estop/alice`` is alice's whatever the payload
+        says (the service's event reads ``from <host_id>``, so a payload naming someone else is
+        said there, in ``host_id``: the e-stop is never refused for it). On the bare key the
+        payload's name stands, marked as a claim when names are otherwise certificates'."""
+        try:
+            name = sender_of(query.key_expr, self.device_id, Topic.ESTOP)
+        except Exception:
+            name = None
+            who = f"{msg.host_id} (a claim: sent on {str(query.key_expr)[:40]!r})"
+        else:
+            if name is None:
+                who = f"{msg.host_id} (a claim: sent on the bare key)" if self.identified else msg.host_id
+            elif name != msg.host_id:
+                who = f"{name} (its payload says {msg.host_id!r})"
+            else:
+                who = name
+        return Command(CommandKind.ESTOP, who[:_HOST_ID_MAX], msg.seq, msg.force)
 
     @staticmethod
     def _checked(reply: object, what: str) -> Reply:

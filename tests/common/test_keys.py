@@ -75,7 +75,13 @@ def test_named_request_keys_and_the_host_token() -> None:
     assert dk.deploy_as("root@lab-1.example") == "hbox/box-1/deploy/root@lab-1.example"
     assert dk.served(Topic.COMMAND) == "hbox/box-1/command/**"
     assert dk.served(Topic.DEPLOY) == "hbox/box-1/deploy/**"
-    assert dk.served(Topic.ESTOP) == "hbox/box-1/estop"  # the e-stop names nobody: open to all
+    # the e-stop: its sender's key (TLS binds the name), and the bare key stays served (open to all)
+    assert dk.estop_as("alice") == "hbox/box-1/estop/alice"
+    assert dk.served(Topic.ESTOP) == "hbox/box-1/estop/**"
+    for k in (dk.estop, dk.estop_as("alice")):
+        assert zenoh.KeyExpr(dk.served(Topic.ESTOP)).includes(ke(k))
+    assert sender_of(dk.estop_as("alice"), "box-1", Topic.ESTOP) == "alice"
+    assert sender_of(dk.estop, "box-1", Topic.ESTOP) is None
     assert dk.host_token("alice", "ab12") == "hbox/box-1/host/alice/ab12"
     assert dk.hosts == "hbox/box-1/host/**"
     for key in (dk.command_as("alice"), dk.host_token("alice", "ab12")):

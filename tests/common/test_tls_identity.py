@@ -55,7 +55,9 @@ class Box:
         self.events: queue.SimpleQueue[Event] = queue.SimpleQueue()
         self.seen: list[Event] = []
         self.session = zenoh.open(secure_config("target", certs_dir, "box1", listen=self.endpoint))
-        self.node = TargetNode(self.session, "box1", self.daemon)
+        # the node is handed a session, so it is told that names in keys are certificates'
+        # (from a config it reads that itself: test_the_node_reads_from_its_config_...)
+        self.node = TargetNode(self.session, "box1", self.daemon, identified=True)
         self.daemon.publish_event = self._event
         self.daemon.start()
 
@@ -186,3 +188,43 @@ def test_a_viewer_neither_commands_nor_holds_a_token(box: Box, certs_dir: Path) 
         assert vic.command("box1", CommandKind.ESTOP).ok
         box.wait_event("estop", "from vic")
         assert box.node._host_sessions == {}
+
+
+def _estop_event(box: Box, words: str) -> Event:
+    return box.wait_event("estop", words)
+
+
+def test_alices_estop_shows_alice_whatever_the_payload_says(box: Box, certs_dir: Path) -> None:
+    alice = _raw(certs_dir, "operator", "alice", box)
+    try:
+        # on her own key with bob's name in the payload: taken (an e-stop always acts), as alice's
+        (r,) = _get(alice, KEYS.estop_as("alice"), Command(CommandKind.ESTOP, "bob", 1).encode())
+        assert r.ok is not None
+        assert Reply.decode(r.ok.payload.to_bytes()).ok
+        e = _estop_event(box, "from alice")
+        assert e.detail == "from alice (its payload says 'bob')"
+        # bob's key is not alice's to use: the access control drops it, no reply at all
+        assert _get(alice, KEYS.estop_as("bob"), Command(CommandKind.ESTOP, "bob", 2).encode()) == []
+        # the bare key is open to every role (an e-stop is never refused), its name a claim
+        (r,) = _get(alice, KEYS.estop, Command(CommandKind.ESTOP, "bob", 3).encode())
+        assert r.ok is not None
+        assert _estop_event(box, "from bob").detail == "from bob (a claim: sent on the bare key)"
+    finally:
+        alice.close()  # type: ignore[no-untyped-call]
+    assert not [e for e in box.seen if e.kind == "estop" and e.detail.startswith("from bob (its")]
+
+
+def test_hosts_estop_on_their_own_key_and_the_event_names_the_certificate(box: Box, certs_dir: Path) -> None:
+    for role, name in (("operator", "bob"), ("viewer", "vic")):
+        with HostClient(secure_config(role, certs_dir, name, connect=box.endpoint)) as host:
+            assert host.command("box1", CommandKind.ESTOP).ok
+        assert _estop_event(box, f"from {name}").detail == f"from {name}"
+
+
+def test_the_node_reads_from_its_config_whether_names_are_certificates(certs_dir: Path) -> None:
+    from hapticbox.common.netconfig import target_config
+    from hapticbox.common.security import acl_facts
+
+    port = _free_port()
+    assert acl_facts(secure_config("target", certs_dir, "box1", listen=f"tls/127.0.0.1:{port}")).enabled
+    assert not acl_facts(target_config(listen=[f"tcp/127.0.0.1:{port}"])).enabled
