@@ -149,8 +149,9 @@ def _watchdog_event(emu: Emulator, since: int, timeout: float = 10.0) -> float:
 
 
 def _rearm_on_trip(c: HostClient, tripped: threading.Event, until: float, rearms: list[float]) -> None:
-    """Until ``until`` (monotonic): on each device watchdog fault, reset (re-arms the device) and
-    start again, as an operator would; the monotonic times of the re-arms in ``rearms``."""
+    """Until ``until`` (monotonic): on each device fault (a watchdog trip, or a re-arm that the
+    device did not acknowledge because it tripped again), reset (re-arms the device) and start
+    again, as an operator would; the monotonic times of the re-arms in ``rearms``."""
     while time.monotonic() < until:
         if not tripped.wait(0.05):
             continue
@@ -200,7 +201,7 @@ def run_rate(
 
             def on_event(e: Any) -> None:
                 events.append(f"{e.t:.3f} s {e.kind} {e.detail}")
-                if e.kind == "fault" and "watchdog" in e.detail:
+                if e.kind == "fault" and e.detail.startswith("device"):  # a trip, or a re-arm that failed
                     tripped.set()
 
             c.subscribe_events("sb", on_event)
@@ -251,7 +252,7 @@ def run_rate(
             "lateness_us": _pcts(late[running]) if running.any() else {},
             "running_share": float(running.mean()) if len(running) else 0.0,
             "telemetry_gaps": gaps,
-            "target_events": events[:50],
+            "target_events": events[:200],
             "load": [load0, load1],
             "status": repr(status) if status is not None else "",
             "emulator_tick_us": _pcts(np.asarray(emu.tick_costs()[0])),
