@@ -141,6 +141,10 @@ CONTROLLER_MODES: Final = RegistryNames(MODE_REGISTRY, "names")
 ENVIRONMENTS: Final = RegistryNames("hapticbox.target.control.environment", "kind_names")
 #: The simulated operator's scripts: :data:`hapticbox.target.device.operator.SCRIPTS`' names.
 OPERATOR_SCRIPTS: Final = RegistryNames("hapticbox.target.device.operator", "script_names")
+#: The motion estimators (and any installed package's): the estimator registry's names.
+#: ``estimator.name`` is checked against them with the registry's own words (its ``check_name``).
+ESTIMATOR_REGISTRY: Final = "hapticbox.target.estimation.registry"
+ESTIMATORS: Final = RegistryNames(ESTIMATOR_REGISTRY, "estimator_names")
 #: The most rows a simulated operator's table (``sim.operator.rows``) may have: 10 s of a
 #: 1 kHz recording, or hours of breakpoints; written out, it fits a deploy message.
 MAX_OPERATOR_ROWS: Final = 10_000
@@ -166,13 +170,15 @@ def _f(
     choices: Sequence[str] | None = None,
     source: str = "",
     max_items: int | None = None,
+    listed: Sequence[str] | None = None,
 ) -> Any:
     """A field with its rule, unit and source, kept in dataclass metadata (``max_items``: an
     array's longest length; ``choices`` may be a :class:`RegistryNames`, read when a value is
-    checked)."""
+    checked; ``listed``: names ``hbox params --describe`` shows, checked by their registry)."""
     meta = {"unit": unit, "doc": doc, "ge": ge, "gt": gt, "le": le, "lt": lt, "choices": choices}
     meta["source"] = source
     meta["max_items"] = max_items
+    meta["listed"] = listed
     return field(default=default, metadata=meta)
 
 
@@ -280,7 +286,7 @@ class EnvironmentParams:
 class EstimatorParams:
     """Which motion estimator runs, and its settings (checked by the estimator registry)."""
 
-    name: str = _f("kf_ca", "", "estimator name; `hbox estimators` lists them")
+    name: str = _f("kf_ca", "", "estimator name; `hbox estimators` lists them", listed=ESTIMATORS)
     settings: Mapping[str, Scalar] = field(default_factory=lambda: types.MappingProxyType({}))
 
 
@@ -653,6 +659,15 @@ class TeleopParams:
         le=100.0,
         source="[assumed]",
     )
+    energy_reserve: float = _f(
+        0.02,
+        "J",
+        "the most energy the passivity controller keeps in reserve (what the peer put in and "
+        "this side has not taken out); older energy is forgotten, never spent (0: strictly passive)",
+        ge=0.0,
+        le=100.0,
+        source="[assumed]",
+    )
     peer_loss_periods: int = _f(
         50,
         "ticks",
@@ -726,6 +741,8 @@ def _rule_text(meta: Mapping[str, Any], kind: type = float) -> str:
     bounded = any(meta.get(k) is not None for k in ("ge", "gt", "le", "lt"))
     if (kind in (int, float) and bounded) or (kind is str and _choices(meta)):
         return _rule(meta, kind).text()
+    if kind is str and meta.get("listed") is not None:
+        return Rule("str", choices=tuple(meta["listed"])).text()
     return ""
 
 
@@ -844,6 +861,7 @@ def _settings(path: str, value: Any, errors: list[tuple[str, str]]) -> Mapping[s
 
 def _cross_checks(body: _Body, errors: list[tuple[str, str]]) -> None:
     errors.extend(mode_catalogue().check(body.controller))  # the mode's own settings
+    errors.extend(importlib.import_module(ESTIMATOR_REGISTRY).check_name(body.estimator.name))
     errors.extend(_teleop_errors(body))
     plant = body.sim.plant
     if plant.continuous_current > plant.peak_current:

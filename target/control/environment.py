@@ -15,7 +15,22 @@ Units: θ rad, θ̇ rad/s, θ̈ rad/s², τ N·m, I N·m·s²/rad, b N·m·s/rad
 
 The kinds are one name-keyed table, :data:`KINDS` (name, one line, how a set's
 ``[environment]`` builds it); ``environment.kind`` is validated against its names
-(:data:`hapticbox.common.params.ENVIRONMENTS` is a view of them).
+(:data:`hapticbox.common.params.ENVIRONMENTS` is a view of them, read lazily:
+``common`` does not import ``hapticbox.target`` at import).
+
+A third-party package adds a kind without touching hapticbox, through the
+entry-point group ``hapticbox.environments``: the entry point's name is the
+kind's name and its object a :class:`Kind` whose ``build`` maps the set's
+``[environment]`` fields onto an :class:`Environment` (I, b, k about a rest
+angle; every kind but ``wall`` renders the linear law, eq. 6.11, in the
+sequential and the batch loop alike)::
+
+    [project.entry-points."hapticbox.environments"]
+    spring = "mypackage.environments:SPRING"
+
+An entry point that cannot be imported, is no Kind, or whose name is taken is
+listed by :func:`broken` with why and never used (the loading is
+:class:`hapticbox.common.plugins.Plugins`, shared by every extensible table).
 """
 
 from __future__ import annotations
@@ -24,8 +39,9 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Final
 
-from hapticbox.common.errors import ParameterError
+from hapticbox.common.errors import ParameterError, RegistryError
 from hapticbox.common.params import EnvironmentParams
+from hapticbox.common.plugins import Broken, Plugins
 from hapticbox.common.settings import Rule
 from hapticbox.target.control.laws import disk_reference
 
@@ -80,26 +96,57 @@ def _wall(p: EnvironmentParams) -> Environment:
     )
 
 
-#: every kind by name: the one table
-KINDS: Final[Mapping[str, Kind]] = {
-    k.name: k
-    for k in (
-        Kind("disk", "a disk of inertia I on a spring k and a damper b to ground (eq. 6.11)", _disk),
-        Kind("rack", "a mass on a rack driven by a pinion of radius r, sprung to a wall (fig. 6.15)", _rack),
-        Kind("wall", "a one-sided wall at wall_angle: stiffness k and damping b inside it", _wall),
-    )
-}
+#: the entry-point group third-party kinds register under
+ENTRY_POINT_GROUP: Final = "hapticbox.environments"
+
+
+def _accept(name: str, obj: object, source: str, known: Mapping[str, Kind]) -> Kind:
+    """An entry point's object as a kind (RegistryError saying why not)."""
+    if not isinstance(obj, Kind):
+        raise RegistryError(f"{obj!r} is not an environment Kind")
+    if obj.name != name:
+        raise RegistryError(f"entry point {name!r} names kind {obj.name!r}")
+    if not callable(obj.build) or not obj.description:
+        raise RegistryError(f"kind {name!r} declares no description or no build")
+    return obj
+
+
+#: every kind by name: the one table (the built-ins, then the entry points of
+#: :data:`ENTRY_POINT_GROUP`)
+KINDS: Final = Plugins[Kind](ENTRY_POINT_GROUP, _accept)
+for _k in (
+    Kind("disk", "a disk of inertia I on a spring k and a damper b to ground (eq. 6.11)", _disk),
+    Kind("rack", "a mass on a rack driven by a pinion of radius r, sprung to a wall (fig. 6.15)", _rack),
+    Kind("wall", "a one-sided wall at wall_angle: stiffness k and damping b inside it", _wall),
+):
+    KINDS.add(_k.name, _k)
 
 
 def kind_names() -> tuple[str, ...]:
-    """The kinds' names, in table order."""
-    return tuple(KINDS)
+    """The kinds' names, in table order (the built-ins, then the plug-ins)."""
+    return KINDS.names()
+
+
+def broken() -> list[Broken]:
+    """Entry points of :data:`ENTRY_POINT_GROUP` that are not used, with why."""
+    return KINDS.broken()
 
 
 def from_params(p: EnvironmentParams) -> Environment:
     """The environment a parameter set describes."""
-    kind = KINDS.get(p.kind)
+    kind = KINDS.find(p.kind)
     if kind is None:
         rule = Rule("str", choices=kind_names())
-        raise ParameterError([("environment.kind", rule.message(p.kind, "is not allowed"))])
-    return kind.build(p)
+        why = rule.message(p.kind, "is not allowed") + KINDS.unknown_suffix(p.kind)
+        raise ParameterError([("environment.kind", why)])
+    env = kind.build(p)
+    if not isinstance(env, Environment):
+        raise ParameterError(
+            [
+                (
+                    "environment.kind",
+                    f"{p.kind!r} built {type(env).__name__}, not an Environment (a broken plug-in)",
+                )
+            ]
+        )
+    return env

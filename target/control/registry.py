@@ -16,10 +16,12 @@ name and its object the Controller subclass::
     mymode = "mypackage.control:MyMode"
 
 A mode's ``code`` (the value of the telemetry ``mode`` channel) must be unique:
-0 to 3 are the built-ins' (:data:`hapticbox.common.telemetry.MODE_CODES`),
+0 to 5 are the built-ins' (:data:`hapticbox.common.telemetry.MODE_CODES`: the
+three rendering modes 0 to 2, excitation 3, the teleoperation modes 4 and 5),
 :data:`MIN_PLUGIN_CODE` and above are for other packages. An entry point that
 cannot be loaded, or declares a taken name or code, is listed by
-:func:`broken` with why, and never used.
+:func:`broken` with why, and never used (the loading is
+:class:`hapticbox.common.plugins.Plugins`, shared by every extensible table).
 
 Where the names live (issue 10): :mod:`hapticbox.common.params` must not
 import ``hapticbox.target`` when it is imported (the host and the wire codec
@@ -32,13 +34,12 @@ a second list in ``common``.
 
 from __future__ import annotations
 
-import importlib.metadata
 from collections.abc import Mapping
-from dataclasses import dataclass, field
-from typing import Any, Final
+from typing import Final, cast
 
 from hapticbox.common.errors import ParameterError, RegistryError
 from hapticbox.common.params import ControllerParams
+from hapticbox.common.plugins import Broken, Plugins
 from hapticbox.common.settings import Rule, resolve
 from hapticbox.common.telemetry import MODE_CODES
 from hapticbox.target.control import excitation, modes
@@ -53,25 +54,8 @@ MIN_PLUGIN_CODE: Final = 16
 #: the largest code the ``mode`` channel (int64, through float64 rows) carries exactly
 MAX_CODE: Final = 2**31 - 1
 
-
-@dataclass(frozen=True)
-class BrokenMode:
-    """An entry point that could not be loaded (listed, never used)."""
-
-    name: str
-    source: str
-    error: str
-
-
-@dataclass
-class _Registry:
-    builtin: dict[str, type[Controller]] = field(default_factory=dict)
-    loaded: dict[str, type[Controller]] | None = None
-    sources: dict[str, str] = field(default_factory=dict)
-    broken: dict[str, BrokenMode] = field(default_factory=dict)
-
-
-_REG = _Registry()
+#: an entry point that could not be loaded (listed, never used)
+BrokenMode = Broken
 
 
 def _declaration_errors(cls: object, known: Mapping[str, type[Controller]], plugin: bool) -> str:
@@ -97,51 +81,40 @@ def _declaration_errors(cls: object, known: Mapping[str, type[Controller]], plug
     return ""
 
 
+def _accept(name: str, obj: object, source: str, known: Mapping[str, type[Controller]]) -> type[Controller]:
+    """An entry point's object as a mode (RegistryError saying why not)."""
+    why = _declaration_errors(obj, known, plugin=True)
+    cls = cast(type[Controller], obj)
+    if not why and cls.name != name:
+        why = f"entry point {name!r} names mode {cls.name!r}"
+    if why:
+        raise RegistryError(why)
+    return cls
+
+
+#: the modes: the built-ins (:func:`register`), then the group's entry points
+PLUGINS: Final = Plugins[type[Controller]](ENTRY_POINT_GROUP, _accept)
+
+
 def register(cls: type[Controller]) -> type[Controller]:
     """Add a mode that ships with hapticbox (or, in a test, a toy one); usable as a decorator.
 
     Raises :class:`~hapticbox.common.errors.RegistryError` if the class is not a complete
     mode or its name or code is taken."""
-    why = _declaration_errors(cls, _REG.builtin, plugin=False)
+    why = _declaration_errors(cls, PLUGINS.builtin, plugin=False)
     if why:
         raise RegistryError(why)
-    _REG.builtin[cls.name] = cls
-    _REG.loaded = None
+    PLUGINS.add(cls.name, cls)
     return cls
 
 
 def unregister(name: str) -> None:
     """Remove a mode added by :func:`register` (a test's toy mode)."""
-    _REG.builtin.pop(name, None)
-    _REG.loaded = None
+    PLUGINS.remove(name)
 
 
-def _load() -> dict[str, type[Controller]]:
-    if _REG.loaded is not None:
-        return _REG.loaded
-    out = dict(_REG.builtin)
-    sources = dict.fromkeys(out, "hapticbox")
-    broken: dict[str, BrokenMode] = {}
-    for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
-        source = ep.dist.name if ep.dist is not None else "?"
-        if ep.name in out and sources.get(ep.name) == source:
-            continue  # the same distribution seen twice on sys.path
-        try:
-            obj: Any = ep.load()
-            why = _declaration_errors(obj, out, plugin=True)
-            if not why and obj.name != ep.name:
-                why = f"entry point {ep.name!r} names mode {obj.name!r}"
-        except Exception as e:  # a broken plug-in is listed, never fatal
-            why = f"{type(e).__name__}: {e}"
-        if why:
-            broken[ep.name] = BrokenMode(ep.name, source, why)
-            continue
-        out[ep.name] = obj
-        sources[ep.name] = source
-    _REG.loaded = out
-    _REG.sources = sources
-    _REG.broken = broken
-    return out
+def _load() -> Mapping[str, type[Controller]]:
+    return PLUGINS
 
 
 def modes_by_name() -> dict[str, type[Controller]]:
@@ -151,7 +124,7 @@ def modes_by_name() -> dict[str, type[Controller]]:
 
 def names() -> tuple[str, ...]:
     """The usable modes' names, built-in first."""
-    return tuple(_load())
+    return PLUGINS.names()
 
 
 def batch_names() -> tuple[str, ...]:
@@ -161,22 +134,19 @@ def batch_names() -> tuple[str, ...]:
 
 def source(name: str) -> str:
     """The distribution that provides mode ``name`` (``"hapticbox"`` for the built-ins)."""
-    _load()
-    return _REG.sources.get(name, "?")
+    return PLUGINS.source(name)
 
 
-def broken() -> list[BrokenMode]:
+def broken() -> list[Broken]:
     """Entry points that failed to load, with why."""
-    _load()
-    return list(_REG.broken.values())
+    return PLUGINS.broken()
 
 
 def unknown_message(name: object) -> str:
     """The one wording of an unknown mode (a string rule's): the known ones listed, and why a
     broken plug-in is not among them."""
     known = _load()
-    why = f" ({_REG.broken[name].error})" if isinstance(name, str) and name in _REG.broken else ""
-    return Rule("str", choices=tuple(known)).message(name, "is not allowed") + why
+    return Rule("str", choices=tuple(known)).message(name, "is not allowed") + PLUGINS.unknown_suffix(name)
 
 
 def get(name: str, field: str = "controller.mode") -> type[Controller]:
@@ -231,5 +201,5 @@ register(excitation.Excitation)
 register(coupling.PositionPosition)
 register(coupling.PositionForce)
 
-if {n: c.code for n, c in _REG.builtin.items()} != dict(MODE_CODES):  # pragma: no cover - a dev's slip
+if {n: c.code for n, c in PLUGINS.builtin.items()} != dict(MODE_CODES):  # pragma: no cover - a dev's slip
     raise RegistryError(f"the built-in modes' codes differ from common.telemetry.MODE_CODES {MODE_CODES}")

@@ -33,7 +33,22 @@ csv            a user table, ``sim.operator.rows``: t (s), theta (rad) and optio
 
 The scripts are one name-keyed table, :data:`SCRIPTS` (name, one line, how it is
 built); ``sim.operator.script`` is validated against its names
-(:data:`hapticbox.common.params.OPERATOR_SCRIPTS` is a view of them).
+(:data:`hapticbox.common.params.OPERATOR_SCRIPTS` is a view of them, read lazily:
+``common`` does not import ``hapticbox.target`` at import), and ``hbox trace
+--profile`` and ``hbox bench --profile`` offer them.
+
+A third-party package adds a script without touching hapticbox, through the
+entry-point group ``hapticbox.operators``: the entry point's name is the
+script's name and its object a :class:`Script` whose ``build(rows)`` returns
+θ_i(t) as a function ``t [s] -> (θ_i [rad], ω_i [rad/s], grasped)`` (``rows``:
+the set's ``sim.operator.rows``, for scripts that read a table)::
+
+    [project.entry-points."hapticbox.operators"]
+    wobble = "mypackage.operators:WOBBLE"
+
+An entry point that cannot be imported, is no Script, or whose name is taken is
+listed by :func:`broken` with why and never used (the loading is
+:class:`hapticbox.common.plugins.Plugins`, shared by every extensible table).
 
 The ``csv`` script opens no file: the table is in the set
 (:class:`~hapticbox.common.params.OperatorRows`, at most
@@ -52,8 +67,9 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Final
 
-from hapticbox.common.errors import ParameterError
+from hapticbox.common.errors import ParameterError, RegistryError
 from hapticbox.common.params import MAX_OPERATOR_ROWS, OperatorRows
+from hapticbox.common.plugins import Broken, Plugins
 from hapticbox.common.settings import Rule
 
 TWO_PI = 2.0 * math.pi
@@ -183,39 +199,58 @@ def _fixed(fn: Callable[[float], Intent]) -> Callable[[OperatorRows | None], Cal
     return lambda _rows: fn
 
 
-#: every script by name: the one table (order: as listed by ``hbox trace --help``)
-SCRIPTS: Final[Mapping[str, Script]] = {
-    s.name: s
-    for s in (
-        Script("hold", "grasped at θ_i = 0", _fixed(lambda t: (0.0, 0.0, True))),
-        Script("slow-sweep", "θ_i = A(1 − cos 2πft), A = 0.15 rad, f = 0.2 Hz", _fixed(_sweep(0.15, 0.2))),
-        Script("fast-sweep", "θ_i = A(1 − cos 2πft), A = 1.0 rad, f = 1.5 Hz", _fixed(_sweep(1.0, 1.5))),
-        Script("flick-release", "hold, ease back, flick and let go at ≈ 10 rad/s", _fixed(_flick)),
-        Script("release", "never grasped: the knob is free", _fixed(lambda t: (0.0, 0.0, False))),
-        Script("low-velocity", "sine of peak 0.3 rad/s at 0.1 Hz, eased in", _fixed(_eased_sine(0.3, 0.1))),
-        Script("high-velocity", "sine of peak 8 rad/s at 1 Hz, eased in", _fixed(_eased_sine(8.0, 1.0))),
-        Script(
-            "regions", "the estimator bench's profile: standstill, low and high velocity", _fixed(_regions)
-        ),
-        Script("demo", "hbox demo's 5 s cycles: turn, flick, let go, grasp again", _fixed(_demo)),
-        Script("csv", "a user table, sim.operator.rows (t, theta, grasped)", _TableScript),
-    )
-}
+#: the entry-point group third-party scripts register under
+ENTRY_POINT_GROUP: Final = "hapticbox.operators"
+
+
+def _accept(name: str, obj: object, source: str, known: Mapping[str, Script]) -> Script:
+    """An entry point's object as a script (RegistryError saying why not)."""
+    if not isinstance(obj, Script):
+        raise RegistryError(f"{obj!r} is not an operator Script")
+    if obj.name != name:
+        raise RegistryError(f"entry point {name!r} names script {obj.name!r}")
+    if not callable(obj.build) or not obj.description:
+        raise RegistryError(f"script {name!r} declares no description or no build")
+    return obj
+
+
+#: every script by name: the one table (order: as listed by ``hbox trace --help``; the
+#: built-ins, then the entry points of :data:`ENTRY_POINT_GROUP`)
+SCRIPTS: Final = Plugins[Script](ENTRY_POINT_GROUP, _accept)
+for _s in (
+    Script("hold", "grasped at θ_i = 0", _fixed(lambda t: (0.0, 0.0, True))),
+    Script("slow-sweep", "θ_i = A(1 − cos 2πft), A = 0.15 rad, f = 0.2 Hz", _fixed(_sweep(0.15, 0.2))),
+    Script("fast-sweep", "θ_i = A(1 − cos 2πft), A = 1.0 rad, f = 1.5 Hz", _fixed(_sweep(1.0, 1.5))),
+    Script("flick-release", "hold, ease back, flick and let go at ≈ 10 rad/s", _fixed(_flick)),
+    Script("release", "never grasped: the knob is free", _fixed(lambda t: (0.0, 0.0, False))),
+    Script("low-velocity", "sine of peak 0.3 rad/s at 0.1 Hz, eased in", _fixed(_eased_sine(0.3, 0.1))),
+    Script("high-velocity", "sine of peak 8 rad/s at 1 Hz, eased in", _fixed(_eased_sine(8.0, 1.0))),
+    Script("regions", "the estimator bench's profile: standstill, low and high velocity", _fixed(_regions)),
+    Script("demo", "hbox demo's 5 s cycles: turn, flick, let go, grasp again", _fixed(_demo)),
+    Script("csv", "a user table, sim.operator.rows (t, theta, grasped)", _TableScript),
+):
+    SCRIPTS.add(_s.name, _s)
 
 
 def script_names() -> tuple[str, ...]:
-    """The scripts' names, in table order."""
-    return tuple(SCRIPTS)
+    """The scripts' names, in table order (the built-ins, then the plug-ins)."""
+    return SCRIPTS.names()
+
+
+def broken() -> list[Broken]:
+    """Entry points of :data:`ENTRY_POINT_GROUP` that are not used, with why."""
+    return SCRIPTS.broken()
 
 
 class OperatorScript:
     """θ_i(t), ω_i(t) and grasp state of a named script, scaled by ``scale``."""
 
     def __init__(self, name: str, scale: float = 1.0, rows: OperatorRows | None = None) -> None:
-        script = SCRIPTS.get(name)
+        script = SCRIPTS.find(name)
         if script is None:
             rule = Rule("str", choices=script_names())
-            raise ParameterError([("sim.operator.script", rule.message(name, "is not allowed"))])
+            why = rule.message(name, "is not allowed") + SCRIPTS.unknown_suffix(name)
+            raise ParameterError([("sim.operator.script", why)])
         self._fn: Callable[[float], Intent] = script.build(rows)
         self.name = name
         self.scale = scale

@@ -14,18 +14,21 @@ name and its object a :class:`Backend` (or a callable returning one)::
     [project.entry-points."hapticbox.devices"]
     mybox = "mybox.hapticbox_backend:BACKEND"
 
-``hbox devices`` lists what is installed.
+``hbox devices`` lists what is installed, and every entry point that could
+not be used (it cannot be imported, its object is no Backend, or its name is
+taken) with why; such a one is never used (the loading is
+:class:`hapticbox.common.plugins.Plugins`, shared by every extensible table).
 """
 
 from __future__ import annotations
 
-import importlib.metadata
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, Final
 
 from hapticbox.common.errors import ParameterError
 from hapticbox.common.params import ParameterSet
+from hapticbox.common.plugins import HAPTICBOX, Broken, Plugins
 from hapticbox.common.settings import Setting, SettingValue, resolve
 from hapticbox.target.device.base import Device
 
@@ -56,56 +59,27 @@ class Backend:
     source: str = "hapticbox"  # the distribution that provides it
 
 
-@dataclass(frozen=True)
-class BrokenBackend:
-    """An entry point that could not be loaded (listed by ``hbox devices``, never used)."""
-
-    name: str
-    source: str
-    error: str
+#: an entry point that could not be loaded (listed by ``hbox devices``, never used)
+BrokenBackend = Broken
 
 
-@dataclass
-class _Registry:
-    builtin: dict[str, Backend] = field(default_factory=dict)
-    loaded: dict[str, Backend] | None = None
-    broken: dict[str, BrokenBackend] = field(default_factory=dict)
+def _accept(name: str, obj: object, source: str, known: Mapping[str, Backend]) -> Backend:
+    """An entry point's object as a backend: a Backend, or a callable returning one."""
+    backend = obj if isinstance(obj, Backend) or not callable(obj) else obj()
+    if not isinstance(backend, Backend):
+        raise TypeError(f"{obj!r} is not a hapticbox Backend (got {type(backend).__name__})")
+    if backend.name != name:
+        raise ValueError(f"entry point {name!r} names backend {backend.name!r}")
+    return backend if backend.source != HAPTICBOX else _with_source(backend, source)
 
 
-_REG = _Registry()
+#: the backends: the built-ins (:func:`register_builtin`), then the group's entry points
+PLUGINS: Final = Plugins[Backend](ENTRY_POINT_GROUP, _accept)
 
 
 def register_builtin(backend: Backend) -> None:
     """Add a backend that ships with hapticbox (called by this module at import)."""
-    _REG.builtin[backend.name] = backend
-    _REG.loaded = None
-
-
-def _load() -> dict[str, Backend]:
-    if _REG.loaded is not None:
-        return _REG.loaded
-    out = dict(_REG.builtin)
-    broken: dict[str, BrokenBackend] = {}
-    for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
-        source = ep.dist.name if ep.dist is not None else "?"
-        if ep.name in out:
-            if out[ep.name].source != source:
-                broken[ep.name] = BrokenBackend(ep.name, source, f"name taken by {out[ep.name].source}")
-            continue
-        try:
-            obj: Any = ep.load()
-            backend = obj if isinstance(obj, Backend) or not callable(obj) else obj()
-            if not isinstance(backend, Backend):
-                raise TypeError(f"{ep.value} is not a hapticbox Backend (got {type(backend).__name__})")
-            if backend.name != ep.name:
-                raise ValueError(f"entry point {ep.name!r} names backend {backend.name!r}")
-        except Exception as e:  # a broken plug-in is listed, never fatal
-            broken[ep.name] = BrokenBackend(ep.name, source, f"{type(e).__name__}: {e}")
-            continue
-        out[ep.name] = backend if backend.source != "hapticbox" else _with_source(backend, source)
-    _REG.loaded = out
-    _REG.broken = broken
-    return out
+    PLUGINS.add(backend.name, backend)
 
 
 def _with_source(b: Backend, source: str) -> Backend:
@@ -114,13 +88,12 @@ def _with_source(b: Backend, source: str) -> Backend:
 
 def backends() -> dict[str, Backend]:
     """Every usable backend by name (built-in first, then entry points)."""
-    return dict(_load())
+    return dict(PLUGINS)
 
 
-def broken() -> list[BrokenBackend]:
+def broken() -> list[Broken]:
     """Entry points that failed to load, with why."""
-    _load()
-    return list(_REG.broken.values())
+    return PLUGINS.broken()
 
 
 def parse(text: str) -> tuple[str, str]:
@@ -144,13 +117,14 @@ def apply(pset: ParameterSet, text: str) -> ParameterSet:
 
 def get(name: str, field: str = "device.name") -> Backend:
     """The backend ``name``, or ParameterError naming ``field`` and listing the known ones."""
-    known = _load()
-    if name not in known:
-        why = f" ({_REG.broken[name].error})" if name in _REG.broken else ""
+    backend = PLUGINS.find(name)
+    if backend is None:
+        why = PLUGINS.unknown_suffix(name)
+        known = ", ".join(PLUGINS.names())
         raise ParameterError(
-            [(field, f"{name!r} is not an installed device backend{why}: known are {', '.join(known)}")]
+            [(field, f"{name!r} is not an installed device backend{why}: known are {known}")]
         )
-    return known[name]
+    return backend
 
 
 def check(pset: ParameterSet) -> tuple[Backend, dict[str, SettingValue]]:

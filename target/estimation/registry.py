@@ -16,6 +16,26 @@ check that the declaration tells the truth.
 The Kalman filters come in two implementations selected by the ``impl``
 setting: ``"fast"`` (plain floats, for the real-time loop; the default) and
 ``"filterpy"`` (the reference on ``filterpy.kalman.KalmanFilter``).
+
+A third-party package adds an estimator without touching hapticbox, through the
+entry-point group ``hapticbox.estimators``: the entry point's name is the
+estimator's ``name`` and its object an
+:class:`~hapticbox.target.estimation.base.Estimator` subclass (its ``name``,
+``description``, ``needs_edges``, ``settings``; constructed as
+``cls(spec, **settings)``), which declares whether it gives θ̈ with a class
+attribute ``gives_acceleration = True`` (default: it does not)::
+
+    [project.entry-points."hapticbox.estimators"]
+    myfilter = "mypackage.estimation:MyFilter"
+
+``estimator.name`` of a parameter set is validated against this table
+(:data:`hapticbox.common.params.ESTIMATORS`, read lazily: ``common`` does not
+import ``hapticbox.target`` at import), and ``hbox estimators`` lists it. An
+entry point that cannot be imported, is not a complete Estimator subclass, or
+whose name is taken is listed by :func:`broken` with why and never used (the
+loading is :class:`hapticbox.common.plugins.Plugins`, shared by every
+extensible table). A plug-in has no batch version: ``hbox zwidth`` and ``hbox
+stability`` run the batch estimators (:mod:`hapticbox.target.batch.estimators`).
 """
 
 from __future__ import annotations
@@ -23,10 +43,11 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Final
 
 from hapticbox.common import settings
-from hapticbox.common.errors import EstimatorError, ParameterError
+from hapticbox.common.errors import EstimatorError, ParameterError, RegistryError
+from hapticbox.common.plugins import HAPTICBOX, Broken, Plugins
 from hapticbox.target.estimation import (
     adaptive,
     cet,
@@ -58,6 +79,7 @@ class EstimatorInfo:
     settings: tuple[Setting, ...]
     module: str
     acceleration: str = "no"  # "yes", "no", or when, e.g. "when order >= 2"
+    source: str = HAPTICBOX  # the distribution that provides it
 
 
 #: declares, from an estimator's resolved settings, whether it gives θ̈
@@ -131,7 +153,36 @@ def _entries() -> dict[str, _Entry]:
     return out
 
 
-_ENTRIES = _entries()
+#: the entry-point group third-party estimators register under
+ENTRY_POINT_GROUP: Final = "hapticbox.estimators"
+
+
+def _accept(name: str, obj: object, source: str, known: Mapping[str, _Entry]) -> _Entry:
+    """An entry point's object as an estimator (RegistryError saying why not)."""
+    if not isinstance(obj, type) or not issubclass(obj, Estimator):
+        raise RegistryError(f"{obj!r} is not an Estimator subclass")
+    if getattr(obj, "__abstractmethods__", None):
+        raise RegistryError(f"{obj.__name__} does not implement {', '.join(sorted(obj.__abstractmethods__))}")
+    declared = getattr(obj, "name", None)
+    if declared != name:
+        raise RegistryError(f"entry point {name!r} names estimator {declared!r}")
+    if not isinstance(obj.description, str) or not obj.description:
+        raise RegistryError(f"estimator {name!r} declares no description")
+    own = obj.settings
+    if not isinstance(own, tuple) or not all(isinstance(x, Setting) for x in own):
+        raise RegistryError(f"estimator {name!r}: settings must be a tuple of Setting")
+    if len({x.name for x in own}) != len(own):
+        raise RegistryError(f"estimator {name!r}: a setting is declared twice")
+    acc = getattr(obj, "gives_acceleration", False)
+    if not isinstance(acc, bool):
+        raise RegistryError(f"estimator {name!r}: gives_acceleration must be True or False, got {acc!r}")
+    return _Entry({"default": obj}, ALWAYS if acc else NEVER)
+
+
+#: the estimators: the built-ins (the table above), then the group's entry points
+PLUGINS: Final = Plugins[_Entry](ENTRY_POINT_GROUP, _accept)
+for _name, _entry in _entries().items():
+    PLUGINS.add(_name, _entry)
 
 
 def available() -> list[EstimatorInfo]:
@@ -144,13 +195,25 @@ def available() -> list[EstimatorInfo]:
             settings=e.settings,
             module=e.primary.__module__,
             acceleration=e.acceleration.text,
+            source=PLUGINS.source(name),
         )
-        for name, e in _ENTRIES.items()
+        for name, e in PLUGINS.items()
     ]
 
 
 def names() -> list[str]:
-    return list(_ENTRIES)
+    """The usable estimators' names, built-in first."""
+    return list(PLUGINS.names())
+
+
+def estimator_names() -> tuple[str, ...]:
+    """The same, as a tuple (what :class:`hapticbox.common.params.RegistryNames` reads)."""
+    return PLUGINS.names()
+
+
+def broken() -> list[Broken]:
+    """Entry points that failed to load, with why (``hbox estimators`` lists them)."""
+    return PLUGINS.broken()
 
 
 def info(name: str) -> EstimatorInfo:
@@ -161,9 +224,16 @@ def info(name: str) -> EstimatorInfo:
 
 
 def _unknown(name: object) -> EstimatorError:
+    known = ", ".join(PLUGINS.names())
+    why = PLUGINS.unknown_suffix(name)
     return EstimatorError(
-        [("estimator.name", f"{name!r} is not a known estimator: must be one of {', '.join(_ENTRIES)}")]
+        [("estimator.name", f"{name!r} is not a known estimator{why}: must be one of {known}")]
     )
+
+
+def check_name(name: object) -> list[tuple[str, str]]:
+    """``estimator.name`` of a set checked against the table: ``[]``, or the one pair saying why."""
+    return [] if PLUGINS.find(name) is not None else list(_unknown(name).errors)
 
 
 def check_setting(s: Setting, value: object) -> SettingValue:
@@ -177,17 +247,19 @@ def check_setting(s: Setting, value: object) -> SettingValue:
 def resolve(name: str, given: Mapping[str, object] | None = None) -> dict[str, SettingValue]:
     """Every setting of estimator ``name``: ``given`` checked (all problems at once, fields
     ``estimator.<setting>``), defaults filled in."""
-    if not isinstance(name, str) or name not in _ENTRIES:
+    entry = PLUGINS.find(name)
+    if entry is None:
         raise _unknown(name)
     try:
-        return settings.resolve(_ENTRIES[name].settings, dict(given or {}), "estimator", repr(name))
+        return settings.resolve(entry.settings, dict(given or {}), "estimator", repr(name))
     except ParameterError as e:
         raise EstimatorError(e.errors) from None
 
 
 def gives_acceleration(name: str, given: Mapping[str, object] | None = None) -> bool:
     """Whether estimator ``name`` with settings ``given`` estimates θ̈ (as declared)."""
-    return _ENTRIES[name].acceleration(resolve(name, given)) if name in _ENTRIES else False
+    entry = PLUGINS.find(name)
+    return entry.acceleration(resolve(name, given)) if entry is not None else False
 
 
 def make(
@@ -198,7 +270,7 @@ def make(
     spec = spec if spec is not None else EncoderSpec()
     _check_spec(spec)
     impl = str(values.pop("impl", "default"))
-    cls = _ENTRIES[name].impls[impl]
+    cls = PLUGINS[name].impls[impl]
     return cls(spec, **values)
 
 

@@ -188,11 +188,11 @@ def plugin(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
         "missing = hbox_mode_nowhere:Mode\n"
     )
     monkeypatch.syspath_prepend(str(tmp_path))
-    registry._REG.loaded = None
+    registry.PLUGINS.reload()
     yield tmp_path
     monkeypatch.undo()
     sys.modules.pop("hbox_mode_demo", None)
-    registry._REG.loaded = None
+    registry.PLUGINS.reload()
 
 
 def test_a_mode_from_an_entry_point(plugin: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -67,11 +67,11 @@ def plugin(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
         "missing = hbox_plugin_nowhere:BACKEND\n",
     )
     monkeypatch.syspath_prepend(str(tmp_path))
-    registry._REG.loaded = None
+    registry.PLUGINS.reload()
     yield tmp_path
     monkeypatch.undo()
     sys.modules.pop("hbox_plugin_demo", None)
-    registry._REG.loaded = None
+    registry.PLUGINS.reload()
 
 
 def test_builtin_backends_and_the_error_for_an_unknown_one() -> None:
