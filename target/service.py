@@ -12,7 +12,20 @@ for a :class:`~hapticbox.target.net.node.TargetNode`:
   bumps in the loop's shared control block (no wait on the loop);
 * ``status()``: safety state, revision, hash, faults and loop statistics;
 * ``host_gone(host)``: the last session of ``host`` went (the node watches the host
-  tokens): the control lease is released at once if ``host`` holds it.
+  tokens): the control lease is released at once if ``host`` holds it, and that host's
+  deploys and commands (all but an e-stop) are refused until a new session of it shows its
+  token (the daemon watches the tokens' arrivals itself, see :meth:`TargetDaemon.attach_teleop`).
+  A host whose token was never seen is not refused: a new host's first query may arrive
+  before its token, and a schema-2 host without tokens still works (it then loses the lease
+  by silence only).
+
+What the service decides from, and what it asks the loop: a START is refused from the loop's
+own newest telemetry row (never the pump's view, which lags by up to a batch and more under
+load), unless a RESET was sent that the loop has not taken yet (it takes a reset before a start
+in the same tick). Nothing on the pump asks the loop process through its pipe (a deploy may hold
+it for seconds): the reason of a device fault is asked by a helper thread, and a deploy that
+timed out (the loop may still apply it) is settled by another one, which re-reads the loop's
+revision once the loop answers again; until then ``status.faults`` says so.
 
 Identity: the node passes on a deploy or command only when its key's sender is
 the payload's ``host_id`` (under TLS, the certificate's name), so the lease holder,
@@ -33,6 +46,7 @@ as its own peer is refused; a peer that e-stops while this side runs e-stops it 
 
 from __future__ import annotations
 
+import contextlib
 import math
 import threading
 import time
@@ -42,7 +56,8 @@ from pathlib import Path
 import numpy as np
 import zenoh
 from hapticbox.common import __version__
-from hapticbox.common.errors import FieldError, HapticBoxError, ParameterError
+from hapticbox.common.errors import FieldError, HapticBoxError, LoopProcessError, ParameterError
+from hapticbox.common.keys import DeviceKeys, host_of_token
 from hapticbox.common.messages import (
     Command,
     CommandKind,
@@ -71,6 +86,12 @@ STALL_TIMEOUT = 1.5
 #: goes silent releases it by silence; one whose sessions are all gone (their liveliness
 #: tokens, see host_gone) releases it at once
 LEASE_TERM = 2.0
+#: how long a loop-process deploy may take before its reply says it timed out, s (the loop may
+#: still apply it: see ``TargetDaemon._settle_deploys``)
+DEPLOY_TIMEOUT = 10.0
+#: how long the helper thread keeps asking the loop why its device faulted, s (the pipe may be
+#: held by a deploy for up to DEPLOY_TIMEOUT); the fault's event waits for the answer or this
+ASK_BOUND = DEPLOY_TIMEOUT + 2.0
 
 
 class TargetDaemon:
@@ -88,6 +109,7 @@ class TargetDaemon:
         stall_timeout: float = STALL_TIMEOUT,
         data_dir: Path | None = None,
         cpu: int | None = None,
+        deploy_timeout: float = DEPLOY_TIMEOUT,
     ) -> None:
         self.device_id = device_id
         #: the only folder a deployed set may name files in (an operator script's CSV); None: none
@@ -108,6 +130,7 @@ class TargetDaemon:
             else LoopProcess(pset, revision=1, realtime=realtime, capacity=capacity, cpu=cpu)
         )
         self.batch_period = batch_period
+        self.deploy_timeout = deploy_timeout
         self.stall_timeout = stall_timeout
         self.stalled = False
         self.publish_telemetry: Callable[[TelemetryBatch], object] = lambda batch: None
@@ -118,9 +141,23 @@ class TargetDaemon:
         self._state = SafetyState.IDLE
         self._fault = Fault.NONE
         self._device_reason = ""  # what the device said of its last fault
-        self._state_seen_at = 0.0  # monotonic time of the pump's latest drain with rows
         self._watchdog_trips = 0  # as last published
-        self._reset_sent_at = 0.0  # monotonic time of the last reset sent to the loop
+        # ring rows committed when the last reset was sent: rows from seq + 1 on were written by
+        # ticks that had read it (under _control_lock)
+        self._reset_seq = -2
+        # device faults whose event waits for the device's reason: (event kind, t); the asking
+        # thread runs while this is not empty (both under _ask_lock)
+        self._reasons: list[tuple[str, float]] = []
+        self._reason_thread: threading.Thread | None = None
+        # deploys that timed out, by revision: the loop may still apply them; the settling
+        # thread runs while this is not empty (both under _ask_lock)
+        self._unknown: dict[int, ParameterSet] = {}
+        self._settle_thread: threading.Thread | None = None
+        self._ask_lock = threading.Lock()
+        # hosts whose sessions are all gone (host_gone), refused until a new token of theirs
+        # shows (under _control_lock); the liveliness subscriber that sees those arrive
+        self._gone: set[str] = set()
+        self._hosts_sub: object | None = None
         self._t = 0.0
         self._stop = threading.Event()
         self._pump = threading.Thread(target=self._pump_loop, name="hbox-telemetry-pump", daemon=True)
@@ -141,14 +178,27 @@ class TargetDaemon:
             control.exit()
         if self.teleop is not None:
             self.teleop.close()
+        sub, self._hosts_sub = self._hosts_sub, None
+        undeclare = getattr(sub, "undeclare", None)
+        if callable(undeclare):
+            with contextlib.suppress(Exception):  # the session may be closed already
+                undeclare()
         self._stop.set()
         if self._pump.is_alive():
             self._pump.join(2.0)
+        for helper in (self._reason_thread, self._settle_thread):
+            if helper is not None and helper.is_alive():
+                helper.join(2.0)
         self.loop.close()
 
     def attach_teleop(self, session: zenoh.Session) -> None:
-        """The network is up (called by the node with its zenoh session): start the
-        teleoperation link over the loop's port and configure it for the set in force."""
+        """The network is up (called by the node with its zenoh session): watch the host
+        tokens' arrivals (see :meth:`host_gone`), start the teleoperation link over the loop's
+        port and configure it for the set in force."""
+        if self._hosts_sub is None:
+            self._hosts_sub = session.liveliness().declare_subscriber(
+                DeviceKeys(self.device_id).hosts, self._on_host_token, history=True
+            )
         loop = self.loop
         # the loop process's port over its segment, or (a loop thread) the loop's own
         port = loop.teleop if isinstance(loop, LoopProcess) else loop.loop.teleop
@@ -224,7 +274,11 @@ class TargetDaemon:
         return holder if holder and (time.monotonic() if now is None else now) < until else ""
 
     def _refusal(self, host: str, force: bool, what: str, now: float) -> str:
-        """Why ``host`` may not act now ("" if it may); hold _control_lock."""
+        """Why ``host`` may not act now ("" if it may); hold _control_lock. A host whose
+        sessions are all gone is refused even with ``force``."""
+        gone = self._gone_refusal(host, what)
+        if gone:
+            return gone
         holder = self.owner(now)
         if holder and holder != host and not force:
             left = self._lease[1] - now
@@ -267,6 +321,8 @@ class TargetDaemon:
         c = self.loop.control if self.loop.alive() else None
         stopping = False
         with self._control_lock:
+            if host:
+                self._gone.add(host)  # refused from now on, until a new token of it shows
             if not host or self.owner() != host:
                 return
             self._lease = ("", 0.0)
@@ -278,6 +334,30 @@ class TargetDaemon:
                 stopping = self._state is not SafetyState.IDLE
         why = ": stopping the loop (nobody feeds its watchdog)" if stopping else ""
         self._lease_event(f"{host} lost the control lease: its session is gone{why}")
+
+    def _on_host_token(self, sample: zenoh.Sample) -> None:
+        """A host session's token came (or went): one that came makes its host welcome again
+        (zenoh's thread; takes _control_lock for a set update only). Its departures are the
+        node's to report (:meth:`host_gone`, when the last one goes)."""
+        if sample.kind != zenoh.SampleKind.PUT:
+            return
+        try:
+            host, _ = host_of_token(sample.key_expr, self.device_id)
+        except HapticBoxError:
+            return
+        with self._control_lock:
+            self._gone.discard(host)
+
+    def _gone_refusal(self, host: str, what: str) -> str:
+        """Why ``host`` may not act because its sessions are gone ("" if it may); hold
+        _control_lock."""
+        if host not in self._gone:
+            return ""
+        return (
+            f"{what} refused: every session of {host} is gone (its liveliness token went away): "
+            f"a request sent as {host} now comes from a dead host or an impostor; a host that "
+            f"comes back is taken once its new session's token is seen here"
+        )
 
     def _lease_event(self, detail: str) -> None:
         if detail:
@@ -291,6 +371,8 @@ class TargetDaemon:
             return Reply.failure(refusal, revision=self._revision)
         with self._deploy_lock:  # one deploy at a time; commands never wait for it
             old, rev = self._current
+            with self._ask_lock:  # a revision a timed-out deploy may still take is not reused
+                new_rev = max([rev, *self._unknown]) + 1
             try:
                 # a set file that names no device is deployed to this target's own
                 pset = ParameterSet.from_toml(toml_text, device=old.device, data_dir=self.data_dir)
@@ -298,17 +380,31 @@ class TargetDaemon:
                     raise ParameterError(
                         [("teleop.peer", f"{pset.teleop.peer!r} is this target itself: name the other one")]
                     )
-                self.loop.deploy(pset, rev + 1)
+                if isinstance(self.loop, LoopProcess):
+                    self.loop.deploy_unknown = False  # set again if this one times out
+                self.loop.deploy(pset, new_rev, self.deploy_timeout)
             except FieldError as e:  # the (field, message) pairs travel as pairs
                 return Reply.from_parameter_error(e, revision=rev)
+            except LoopProcessError as e:
+                if not getattr(self.loop, "deploy_unknown", False):
+                    return Reply.failure(str(e), revision=rev)
+                self._unknown_deploy(pset, new_rev)
+                return Reply.failure(
+                    f"{e}: the loop may still apply it as revision {new_rev}; `hbox status` says "
+                    f"when that is known",
+                    revision=rev,
+                )
             except HapticBoxError as e:
                 return Reply.failure(str(e), revision=rev)
             with self._control_lock:  # accepted: now it takes (or renews) the lease
                 refusal, taken = self._claim(host_id, force, "deploy")
             if refusal:  # another host took the lease while this set compiled: it still applies
                 taken = ""
-            rev += 1
+            rev = new_rev
             self._current = (pset, rev)
+            with self._ask_lock:  # the loop answered this one: the earlier ones are settled too
+                for r in [r for r in self._unknown if r < rev]:
+                    del self._unknown[r]
             if self.teleop is not None:
                 self.teleop.configure(pset)
         self._lease_event(taken)
@@ -332,20 +428,10 @@ class TargetDaemon:
         if c is None or not self.loop.alive():
             return Reply.failure("the loop process is not running", revision=self._revision)
         taken = ""
-        state = self._state
-        # refuse a start the loop would drop, if the state the pump last saw is surely later than
-        # the last reset (which the loop takes at its next tick; the rows come in batches)
-        settled = self._state_seen_at - self._reset_sent_at > 2 * self.batch_period + 0.01
-        if (
-            kind is CommandKind.START
-            and (state is SafetyState.FAULT or state is SafetyState.ESTOP)
-            and settled
-        ):
-            why = ", ".join(self.status().faults) or state.name.lower()
-            return Reply.failure(
-                f"start refused: the target is in {state.name.lower()} ({why}); reset it first",
-                revision=self._revision,
-            )
+        if kind is CommandKind.START:  # a start the loop would drop is refused, said why
+            refused = self._start_refusal()
+            if refused:
+                return Reply.failure(refused, revision=self._revision)
         with self._control_lock:
             if kind is CommandKind.ESTOP:
                 c.estop()
@@ -366,12 +452,41 @@ class TargetDaemon:
                     c.stop()
                 elif kind is CommandKind.RESET:
                     c.reset()
-                    self._reset_sent_at = time.monotonic()
+                    ring = self.loop.ring
+                    self._reset_seq = ring.seq if ring is not None else -2
         rev = self._revision
         self._lease_event(taken)
         if kind is not CommandKind.HEARTBEAT and kind is not CommandKind.RELEASE:
             self.publish_event(Event(self.device_id, str(kind), f"from {command.host_id}", self._t))
         return Reply.success(rev, f"{kind} sent")
+
+    def _start_refusal(self) -> str:
+        """Why a START now would be dropped by the loop ("" if it would be taken), judged from
+        the loop's own newest telemetry row, not the pump's view (a batch old, or more when
+        the pump lags).
+
+        The ring's row count ``s`` read right after a reset was sent: a tick that was already
+        running may have read the commands before it, so row ``s`` may not show the reset, but
+        every row from ``s + 1`` on was written by a tick that started after it. Until one of
+        those is committed (``seq ≥ s + 2``) the reset is in flight, and the loop takes it
+        before a start that comes with or after it: such a start is not refused.
+        """
+        ring = self.loop.ring
+        if ring is None:
+            return ""
+        seq = ring.seq
+        if seq == 0 or seq < self._reset_seq + 2:
+            return ""
+        row = ring.latest(1)[0]
+        code, fault_code = row[INDEX["safety_state"]], row[INDEX["fault"]]
+        if not math.isfinite(code) or int(code) not in (SafetyState.FAULT, SafetyState.ESTOP):
+            return ""
+        state = SafetyState(int(code))
+        fault = Fault(int(fault_code)) if math.isfinite(fault_code) else Fault.NONE
+        why = fault.name.lower() if fault is not Fault.NONE else state.name.lower()
+        if fault is Fault.DEVICE and self._device_reason:
+            why = f"device: {self._device_reason}"
+        return f"start refused: the target is in {state.name.lower()} ({why}); reset it first"
 
     def status(self) -> Status:
         n = min(self._n_stats, _STATS_WINDOW)
@@ -396,6 +511,13 @@ class TargetDaemon:
             faults += ("loop process stalled",)
         if not self.loop.alive():
             faults += ("loop process not running",)
+        with self._ask_lock:
+            unknown = sorted(self._unknown)
+        if unknown:
+            revs = ", ".join(map(str, unknown))
+            faults += (
+                f"deploy unknown: revision {revs} timed out; not yet known whether the loop applied it",
+            )
         pset, rev = self._current
         digest = pset.hash
         return Status(
@@ -438,7 +560,6 @@ class TargetDaemon:
             self._n_stats += len(recent)
             self._t = float(rows[-1, i_t])
             self._events(rows[:, i_state], rows[:, i_fault], rows[:, i_t])
-            self._state_seen_at = last_rows
             trips = int(ring.header[WATCHDOG_TRIPS])
             if trips > self._watchdog_trips:  # the loop stopped itself: say so, and whose beats
                 self._watchdog_trips = trips
@@ -459,11 +580,101 @@ class TargetDaemon:
             self.batches += 1
             self.rows += n
 
-    def _ask_device_reason(self) -> str:
-        try:
-            return self.loop.device_fault_reason(timeout=1.0)
-        except HapticBoxError:
-            return ""
+    # --- what is asked of the loop process, off the pump ----------------------------------
+    def _start_helper(self, attr: str, target: Callable[[], None], name: str) -> None:
+        """Start the helper thread kept in ``attr`` unless it runs (hold _ask_lock: a helper
+        decides to end under it, so a job added here is never left without one)."""
+        helper: threading.Thread | None = getattr(self, attr)
+        if helper is not None and helper.is_alive():
+            return
+        helper = threading.Thread(target=target, name=name, daemon=True)
+        setattr(self, attr, helper)
+        helper.start()
+
+    def _ask_reason(self, kind: str, t: float) -> None:
+        """A device fault at device time ``t``: its event waits for the device's reason, which
+        a helper thread asks of the loop (the pump never waits on the loop's pipe)."""
+        with self._ask_lock:
+            self._reasons.append((kind, t))
+            self._start_helper("_reason_thread", self._reason_worker, "hbox-device-reason")
+
+    def _reason_worker(self) -> None:
+        """Ask the loop why its device faulted (through the pipe, which a deploy may hold for
+        up to ``deploy_timeout``): try for at most :data:`ASK_BOUND` s, then publish each waiting
+        fault's event, with the reason if it came."""
+        while True:
+            deadline = time.monotonic() + ASK_BOUND
+            reason = ""
+            while not self._stop.is_set() and self.loop.alive() and time.monotonic() < deadline:
+                try:
+                    reason = self.loop.device_fault_reason(timeout=1.0)
+                    break
+                except HapticBoxError:  # the pipe is busy (a deploy) or slow: ask again
+                    continue
+            with self._ask_lock:
+                waiting, self._reasons = self._reasons, []
+                if not waiting:
+                    self._reason_thread = None
+                    return
+            if reason:
+                self._device_reason = reason
+            for kind, t in waiting:
+                detail = f"device: {reason}" if reason else "device"
+                self.publish_event(Event(self.device_id, kind, detail, t))
+
+    def _unknown_deploy(self, pset: ParameterSet, revision: int) -> None:
+        """The loop did not answer the deploy of ``pset`` as ``revision`` in time: it may still
+        apply it. Until a helper thread settles it, ``status.faults`` says so."""
+        with self._ask_lock:
+            self._unknown[revision] = pset
+            self._start_helper("_settle_thread", self._settle_deploys, "hbox-deploy-settle")
+
+    def _settle_deploys(self) -> None:
+        """Settle the deploys that timed out: once the loop answers a request sent after them
+        (its pipe is served in order by one thread, so it is done with them), wait for two more
+        ticks (an accepted set is swapped in at the next one) and read the revision in force from
+        the loop's newest telemetry row. A timed-out set it shows is now the daemon's set in
+        force (with an event); the others were refused by the loop."""
+        ring = self.loop.ring
+        i_rev = INDEX["revision"]
+        while not self._stop.is_set():
+            with self._ask_lock:
+                asked = set(self._unknown)
+                if not asked:
+                    self._settle_thread = None
+                    return
+            if not self.loop.alive() or ring is None:
+                return  # status says the loop process is not running; nothing more to learn
+            try:
+                self.loop.stats(timeout=1.0)
+            except HapticBoxError:
+                continue  # still busy with them (or slow): ask again
+            seq0 = ring.seq
+            while ring.seq < seq0 + 2 and self.loop.alive() and not self._stop.wait(0.001):
+                pass
+            row = ring.latest(1)
+            loop_rev = int(row[0, i_rev]) if len(row) and math.isfinite(row[0, i_rev]) else -1
+            applied: tuple[ParameterSet, int] | None = None
+            with self._deploy_lock:  # against a deploy swapping _current at the same time
+                with self._ask_lock:
+                    pset = self._unknown.get(loop_rev) if loop_rev in asked else None
+                    for r in asked:
+                        self._unknown.pop(r, None)
+                    if not self._unknown and isinstance(self.loop, LoopProcess):
+                        self.loop.deploy_unknown = False
+                if pset is not None and loop_rev > self._current[1]:
+                    self._current = applied = (pset, loop_rev)
+                    if self.teleop is not None:
+                        self.teleop.configure(pset)
+            for r in sorted(asked):
+                if applied is not None and r == applied[1]:
+                    detail = (
+                        f"revision {r} {applied[0].name} {applied[0].hash[:12]} applied by the loop "
+                        f"after its deploy timed out"
+                    )
+                else:
+                    detail = f"revision {r} (its deploy timed out) was not applied by the loop"
+                self.publish_event(Event(self.device_id, "deploy", detail, self._t))
 
     def _events(self, states: np.ndarray, faults: np.ndarray, ts: np.ndarray) -> None:
         changes = np.flatnonzero(np.diff(np.concatenate([[float(self._state)], states])) != 0)
@@ -473,11 +684,12 @@ class TargetDaemon:
             if state in (SafetyState.FAULT, SafetyState.ESTOP):
                 kind = "estop" if state is SafetyState.ESTOP else "fault"
                 detail = fault.name.lower()
-                if fault is Fault.DEVICE:  # the device says why (its watchdog, a lost link, a line)
-                    self._device_reason = self._ask_device_reason()
-                    if self._device_reason:
-                        detail += f": {self._device_reason}"
-                self.publish_event(Event(self.device_id, kind, detail, float(ts[j])))
+                if fault is Fault.DEVICE:  # the device says why (its watchdog, a lost link, a
+                    # line): asked off the pump, which goes on draining; the event waits for it
+                    self._device_reason = ""
+                    self._ask_reason(kind, float(ts[j]))
+                else:
+                    self.publish_event(Event(self.device_id, kind, detail, float(ts[j])))
             self._state = state
             self._fault = fault
         if len(states):

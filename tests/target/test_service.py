@@ -10,8 +10,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from hapticbox.common.messages import Command, CommandKind, Event
+from hapticbox.common.messages import Command, CommandKind, Event, TelemetryBatch
 from hapticbox.common.params import ParameterSet
+from hapticbox.common.telemetry import INDEX, SafetyState
 from hapticbox.target.loop.process import LoopProcess
 from hapticbox.target.loop.telemetry import ESTOP_AT, ESTOPS
 from hapticbox.target.service import TargetDaemon
@@ -293,7 +294,7 @@ def test_the_lease_goes_at_once_when_its_holders_last_session_is_gone() -> None:
     daemon.start()
     try:
         assert daemon.command(_cmd("heartbeat", "alice")).ok
-        daemon.host_gone("bob")  # not the holder: nothing
+        daemon.host_gone("dave")  # not the holder: nothing (but dave is refused from now on)
         daemon.host_gone("")
         assert daemon.owner() == "alice"
         daemon.host_gone("alice")
@@ -308,4 +309,140 @@ def test_the_lease_goes_at_once_when_its_holders_last_session_is_gone() -> None:
             "bob took the control lease",
         ]
     finally:
+        daemon.close()
+
+
+def _wait_loop_state(daemon: TargetDaemon, state: SafetyState, bound: float = 30.0) -> None:
+    """Until the loop's own newest telemetry row is in ``state`` (bounded; not the pump's view)."""
+    deadline = time.monotonic() + bound
+    while time.monotonic() < deadline:
+        ring = daemon.loop.ring
+        if ring.seq and ring.latest(1)[0, INDEX["safety_state"]] == state:
+            return
+        time.sleep(0.001)
+    raise AssertionError(f"the loop never showed {state.name} within {bound} s")
+
+
+def test_a_start_is_judged_on_the_loops_own_state_not_on_the_pumps_lagging_view() -> None:
+    """Review (issue 14): START's refusal was judged from the pump's view of the loop, which
+    lags (a batch, more under load): right after a RESET a START was refused. Here the pump
+    drains once an hour, so its view is as stale as it gets, both ways."""
+    pset = ParameterSet.default().with_values({"safety.watchdog": False})
+    daemon = TargetDaemon("lag", pset, realtime=False, batch_period=3600.0)
+    daemon.start()
+    try:
+        assert daemon.command(_cmd("estop", "alice")).ok
+        _wait_loop_state(daemon, SafetyState.ESTOP)
+        assert daemon.status().state == "idle"  # the pump's view has not seen the e-stop
+        refused = daemon.command(_cmd("start", "alice"))
+        assert not refused.ok, refused  # the loop would drop it: said so, not "start sent"
+        assert "start refused: the target is in estop (estop_command); reset it first" in refused.message
+        # a stale view the other way: the pump last saw an e-stop, from before the reset
+        daemon._state = SafetyState.ESTOP
+        assert daemon.command(_cmd("reset", "alice")).ok
+        started = daemon.command(_cmd("start", "alice"))  # at once, before any tick took the reset
+        assert started.ok, started
+        _wait_loop_state(daemon, SafetyState.RUNNING)  # and the loop took it
+    finally:
+        daemon.close()
+
+
+def test_a_deploy_that_timed_out_is_shown_then_settled_from_the_loop() -> None:
+    """Review (issue 14): after a deploy timed out the loop might still apply it, and the daemon
+    never re-read the revision (status kept the old one, said nothing). The loop process is
+    stopped (SIGSTOP) so the deploy cannot be answered; a timeout of 0 s makes it time out."""
+    daemon = TargetDaemon(
+        "unknown", ParameterSet.default(), realtime=False, stall_timeout=600.0, deploy_timeout=0.0
+    )
+    events: list[Event] = []
+    daemon.publish_event = events.append
+    daemon.start()
+    try:
+        pid = daemon.loop.pid
+        assert pid is not None
+        new = ParameterSet.default().with_values({"environment.stiffness": 50.0})
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            reply = daemon.deploy(new.to_toml(), "alice")
+            assert not reply.ok
+            assert reply.revision == 1
+            assert "the loop may still apply it as revision 2" in reply.message, reply.message
+            status = daemon.status()
+            assert status.revision == 1
+            assert (
+                "deploy unknown: revision 2 timed out; not yet known whether the loop applied it"
+                in status.faults
+            ), status.faults
+            assert status.state == "idle"
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        deadline = time.monotonic() + 30.0
+        while daemon.status().revision != 2 and time.monotonic() < deadline:
+            time.sleep(0.001)
+        status = daemon.status()
+        assert (status.revision, status.param_hash) == (2, new.hash)  # re-read from the loop
+        assert not [f for f in status.faults if f.startswith("deploy unknown")], status.faults
+        params = daemon.params()
+        assert params is not None
+        assert params.revision == 2
+        assert isinstance(daemon.loop, LoopProcess)
+        assert not daemon.loop.deploy_unknown
+        settled = [e.detail for e in events if e.kind == "deploy"]
+        assert settled == [
+            f"revision 2 {new.name} {new.hash[:12]} applied by the loop after its deploy timed out"
+        ], settled
+        daemon.deploy_timeout = 10.0
+        again = daemon.deploy(ParameterSet.default().to_toml(), "alice")
+        assert again.ok, again
+        assert again.revision == 3
+    finally:
+        daemon.close()
+
+
+def test_a_device_fault_shows_at_once_while_the_device_is_slow_to_say_why() -> None:
+    """Review (issue 14): the pump asked the loop for the device's reason on its own thread,
+    through the pipe a deploy may hold for seconds: status and telemetry went stale for up to
+    2 s. Here the answer is held back until the test lets it go: the fault must show, and
+    telemetry go on, meanwhile."""
+    toml = '[safety]\nwatchdog = false\n[[sim.faults]]\nkind = "amp-fault"\nat = 0.5\n'
+    daemon = TargetDaemon("reason", ParameterSet.from_toml(toml), realtime=False)
+    asked, answer = threading.Event(), threading.Event()
+    real_reason = daemon.loop.device_fault_reason
+
+    def slow_reason(timeout: float = 2.0) -> str:
+        asked.set()
+        answer.wait(60.0)  # a deploy holding the pipe, or a slow device
+        return real_reason(timeout)
+
+    daemon.loop.device_fault_reason = slow_reason  # type: ignore[method-assign]
+    batches: list[TelemetryBatch] = []
+    events: list[Event] = []
+    daemon.publish_telemetry = batches.append
+    daemon.publish_event = events.append
+    daemon.start()
+    try:
+        assert asked.wait(30.0)  # the fault happened and its reason is being asked
+        deadline = time.monotonic() + 30.0
+        while daemon.status().state != "fault" and time.monotonic() < deadline:
+            time.sleep(0.001)
+        status = daemon.status()
+        assert status.state == "fault", status
+        assert status.faults == ("device",)
+        n = len(batches)
+        while len(batches) < n + 5 and time.monotonic() < deadline:
+            time.sleep(0.001)
+        assert len(batches) >= n + 5  # the pump drains on while the reason is asked
+        assert not answer.is_set()
+        assert not [e for e in events if e.kind == "fault"]  # its event waits for the reason
+        answer.set()
+        while not [e for e in events if e.kind == "fault"] and time.monotonic() < deadline:
+            time.sleep(0.001)
+        fault = [e for e in events if e.kind == "fault"]
+        assert len(fault) == 1, events
+        assert fault[0].detail.startswith("device"), fault
+        refused = daemon.command(_cmd("start", "alice"))
+        assert not refused.ok
+        assert "the target is in fault (device" in refused.message, refused.message
+    finally:
+        answer.set()
         daemon.close()
