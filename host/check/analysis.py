@@ -31,9 +31,12 @@ its noise).
 **Counts per revolution.** Between the rest before the first doublet and the rest after it the
 count moved Δc and the loop's position estimate moved Δθ̂ (rad, from the device's counts per
 revolution c_dev, which the loop takes from the device: INFO on a serial board), so
-c_loop = 2π·Δc/Δθ̂ is the figure the loop uses; it must agree with the set's figure where the
-set has one (the simulator's ``encoder_counts × gear_ratio``, a serial set's
-``device.settings.counts_per_rev``) within :data:`CPR_TOL`. Plausibility against physics: a
+c_loop = 2π·Δc/Δθ̂ is the figure the loop uses; it must agree with what the device says of
+itself (c_dev, from the target's ``hbox/<id>/device`` queryable) within :data:`CPR_TOL`, and
+where the set has a figure too (the simulator's ``encoder_counts × gear_ratio``, a serial set's
+``device.settings.counts_per_rev``) the set's and the device's must agree within
+:data:`CPR_TOL` (a mismatch names both); so must the set's ``device.settings.torque_per_volt``
+and the device's N·m/V where both exist (J_app below scales with it). Plausibility against physics: a
 parabola c(s) = c₀ + ω₀·s + ½·a·s² fitted to the counts of the first half-pulse gives the
 knob's acceleration α = 2π·a/c_loop, so an apparent inertia J_app = τ_p/|α| (friction
 neglected: J_app ≥ J). A wrong counts-per-revolution scales J_app by the same factor; J_app
@@ -47,6 +50,7 @@ definition); the step fails above :data:`MAX_MISS_FRACTION` misses, or on an ove
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -121,6 +125,15 @@ class Device:
 
     backend: str
     counts_per_rev: float | None  # the set's figure, None when the set does not say
+    #: what the device says of itself (hbox/<id>/device), None when it was not available
+    device_counts_per_rev: float | None = None
+    torque_per_volt: float | None = None  # the device's N·m/V
+    set_torque_per_volt: float | None = None  # the set's N·m/V, None when the set does not say
+    timebase_hz: float | None = None  # the device's edge time stamp clock, Hz
+    #: the device watchdog configured (ms), as the device backend reports it; None: not known
+    watchdog_ms: float | None = None
+    #: the last device watchdog trip's zeroing time on the device clock (ms) before the check
+    last_watchdog_ms: float | None = None
 
     @property
     def amplifier_fix(self) -> str:
@@ -289,6 +302,7 @@ def counts_per_rev(take: Take, device: Device) -> Result:
             "counts/rev", SKIP, f"Δcount {dc:+.0f}", "not measurable: the knob did not move (see direction)"
         )
     c_loop = 2.0 * math.pi * dc / dth
+    c_set, c_dev = device.counts_per_rev, device.device_counts_per_rev
     w = play.window("plus")
     sel = (take.tt >= w.t0 + 0.004) & (take.tt <= w.t1)
     s = take.tt[sel] - w.t0
@@ -297,15 +311,29 @@ def counts_per_rev(take: Take, device: Device) -> Result:
     j_app = abs(w.torque / alpha) if alpha != 0.0 else math.inf
     lo, hi = INERTIA_RANGE
     measured = f"{c_loop:.6g} counts/rev used by the loop; apparent inertia {j_app:.3g} kg·m²"
-    src = (
-        f"the set's {device.counts_per_rev:.6g}"
-        if device.counts_per_rev
-        else "the board's INFO figure (not visible over the wire: no set figure to compare)"
-    )
+    ref = c_dev or c_set
+    if c_dev:
+        src = f"the device's {c_dev:.6g} (hbox/<id>/device)"
+        src += f" and the set's {c_set:.6g}" if c_set else ""
+    elif c_set:
+        src = f"the set's {c_set:.6g} (the device's own figure was not available)"
+    else:
+        src = "nothing to compare with (neither the device nor the set gave a figure)"
     expected = f"{src} within {CPR_TOL:.0%}; J_app = τ_p/|α| in [{lo:g}, {hi:g}] kg·m²"
     problems = []
-    if device.counts_per_rev and abs(c_loop / device.counts_per_rev - 1.0) > CPR_TOL:
-        problems.append("the loop's counts/rev differ from the set's")
+    if c_dev and c_set and abs(c_set / c_dev - 1.0) > CPR_TOL:
+        problems.append(
+            f"the set says {c_set:.6g} counts/rev, the device says {c_dev:.6g}: fix the set "
+            "(device.settings.counts_per_rev) or the board"
+        )
+    if ref and abs(c_loop / ref - 1.0) > CPR_TOL:
+        problems.append(f"the loop's counts/rev differ from the {'device' if c_dev else 'set'}'s")
+    t_set, t_dev = device.set_torque_per_volt, device.torque_per_volt
+    if t_set and t_dev and abs(t_set / t_dev - 1.0) > CPR_TOL:
+        problems.append(
+            f"the set says {t_set:.6g} N·m/V, the device says {t_dev:.6g}: fix the set "
+            "(device.settings.torque_per_volt) or the board"
+        )
     if not lo <= j_app <= hi:
         problems.append("implausible: counts/rev (or the torque per volt) is off by the same factor")
     if problems:
@@ -334,14 +362,45 @@ def timing(
     return Result("loop timing", PASS, measured, expected)
 
 
+_WATCHDOG_TEXT = re.compile(r"([0-9]+(?:\.[0-9]*)?) ms after the last (?:valid )?command \(device clock")
+
+
 def watchdog_event(detail: str) -> float | None:
-    """The device-clock time to zero torque, ms, from an event's text ("device watchdog: outputs
-    zeroed X ms after the last command (device clock)"); None if the text says none."""
-    key = "outputs zeroed "
-    i = detail.find(key)
-    if "device watchdog" not in detail or i < 0:
+    """The device-clock time to zero torque, ms, from an event's text: the target's fault event
+    ("device: the device watchdog tripped (...): outputs zeroed in the device X ms after the last
+    valid command (device clock; ...)") or the serial backend's own words ("device watchdog
+    tripped: outputs zeroed X ms after the last valid command (device clock; ...)"); None if the
+    text says none."""
+    if "watchdog" not in detail:
         return None
-    try:
-        return float(detail[i + len(key) :].split(" ", 1)[0])
-    except ValueError:
-        return None
+    m = _WATCHDOG_TEXT.search(detail)
+    return float(m.group(1)) if m else None
+
+
+def watchdog(device: Device, seen_ms: float | None, period: float) -> Result:
+    """The device-watchdog row. On the simulator there is none. Elsewhere a device watchdog trip's
+    zeroing time on the device clock t_z (ms; one seen during the check, else the device's last
+    one before it) passes when t_z ≤ t_wd + T (docs/device-protocol.md §3.4: the trip is found at
+    the first device tick at or past t_wd); without a trip the row is SKIP: the target has no
+    command yet to stop commanding on purpose (a drill)."""
+    name = "device watchdog"
+    if device.backend == "sim":
+        return Result(name, SKIP, "—", "no device-side watchdog (simulator)")
+    wd = device.watchdog_ms
+    configured = f"{wd:g} ms" if wd else "3 periods (the firmware's default)"
+    limit = (wd or 3e3 * period) + 1e3 * period
+    t_z, when = (seen_ms, "during the check") if seen_ms is not None else (device.last_watchdog_ms, "")
+    if t_z is None:
+        return Result(
+            name,
+            SKIP,
+            f"configured: {configured}",
+            "no trip seen: a drill (the target stops commanding on purpose) needs a target command "
+            "that does not exist yet",
+        )
+    when = when or "last trip, before the check"
+    measured = f"outputs zeroed {t_z:g} ms after the last valid command (device clock; {when})"
+    expected = f"≤ the watchdog {configured} + one period ({limit:g} ms)"
+    if t_z > limit + 1e-6:
+        return Result(name, FAIL, measured, f"{expected}; the device zeroes late")
+    return Result(name, PASS, measured, expected)

@@ -23,8 +23,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-from hapticbox.common.errors import CommandRefusedError, RequestTimeoutError
-from hapticbox.common.messages import CommandKind, Event, Status, TelemetryBatch
+from hapticbox.common.errors import CommandRefusedError, HapticBoxError, RequestTimeoutError
+from hapticbox.common.messages import CommandKind, DeviceMessage, Event, Status, TelemetryBatch
 from hapticbox.common.params import ParameterSet
 from hapticbox.common.telemetry import Fault, SafetyState
 from hapticbox.host.check import analysis, plan
@@ -129,13 +129,40 @@ class Report:
         }
 
 
-def _device(active: ParameterSet) -> Device:
+def _setting(active: ParameterSet, name: str) -> float | None:
+    v = active.device.settings.get(name, 0.0)
+    return float(v) if isinstance(v, int | float) and v else None
+
+
+def _extra(msg: DeviceMessage | None, key: str) -> float | None:
+    v = dict(msg.extra).get(key) if msg is not None else None
+    try:
+        return float(v) if v is not None else None
+    except ValueError:
+        return None
+
+
+def _device(active: ParameterSet, msg: DeviceMessage | None = None) -> Device:
+    """What the check knows of the device: the set's figures, and what the device says of itself
+    (``msg``, the ``hbox/<id>/device`` queryable) where the target answered."""
     name = active.device.name
     if name == "sim":
         plant = active.sim.plant
-        return Device(name, plant.encoder_counts * plant.gear_ratio)
-    cpr = active.device.settings.get("counts_per_rev", 0.0)
-    return Device(name, float(cpr) if isinstance(cpr, int | float) and cpr else None)
+        cpr: float | None = plant.encoder_counts * plant.gear_ratio
+        tpv = None
+    else:
+        cpr = _setting(active, "counts_per_rev")
+        tpv = _setting(active, "torque_per_volt")
+    return Device(
+        name,
+        cpr,
+        device_counts_per_rev=(msg.counts_per_rev or None) if msg is not None else None,
+        torque_per_volt=(msg.torque_per_volt or None) if msg is not None else None,
+        set_torque_per_volt=tpv,
+        timebase_hz=(msg.timebase_hz or None) if msg is not None else None,
+        watchdog_ms=_extra(msg, "watchdog_ms") or _setting(active, "watchdog_ms"),
+        last_watchdog_ms=_extra(msg, "last_watchdog_zeroed_ms"),
+    )
 
 
 class Check:
@@ -180,7 +207,12 @@ class Check:
         msg = c.get_params(tid)
         self.active_toml = msg.toml
         active = self.active = ParameterSet.from_toml(msg.toml)
-        device = _device(active)
+        try:  # what the device says of itself (counts/rev, N·m/V, its watchdog)
+            described: DeviceMessage | None = c.get_device(tid)
+        except HapticBoxError as e:
+            self.say(f"check: the target did not say what its device is ({e}): the set's figures only")
+            described = None
+        device = _device(active, described)
         period = 1.0 / active.loop.rate
         subs = [
             c.subscribe_telemetry(tid, self.tel.on_batch),
@@ -230,7 +262,7 @@ class Check:
                     "release it",
                 )
             )
-            report.results.append(self._watchdog(active, device))
+            report.results.append(self._watchdog(device, period))
             n_timing = math.ceil(self.timing_seconds / period)
             self.say(f"check: loop timing over at least {self.timing_seconds:g} s of ticks")
             self.tel.wait(
@@ -372,24 +404,12 @@ class Check:
             name, FAIL, f"seen at t = {t_seen:.3f} s", f"{expected}; still latched after {release!r}"
         )
 
-    def _watchdog(self, active: ParameterSet, device: Device) -> Result:
-        name = "device watchdog"
-        if device.backend == "sim":
-            return Result(name, SKIP, "—", "no device-side watchdog (simulator)")
+    def _watchdog(self, device: Device, period: float) -> Result:
+        """The device-watchdog row: a trip seen during the check (its event), else the device's
+        last one (see :func:`~hapticbox.host.check.analysis.watchdog`)."""
+        seen = None
         for e in self.tel.events:
             ms = analysis.watchdog_event(e.detail)
             if ms is not None:
-                return Result(
-                    name, PASS, f"outputs zeroed {ms:g} ms after the last command (device clock)", ""
-                )
-        wd = active.device.settings.get("watchdog_ms", 0.0)
-        configured = (
-            f"{wd:g} ms" if isinstance(wd, int | float) and wd else "3 periods (the firmware's default)"
-        )
-        return Result(
-            name,
-            SKIP,
-            f"configured: {configured}",
-            "not measurable over the wire yet: the target has no request to stop commanding, and the "
-            "serial backend's device events (the device-clock time to zero) are not published",
-        )
+                seen = ms
+        return analysis.watchdog(device, seen, period)

@@ -70,3 +70,78 @@ def test_a_serial_device_is_told_what_to_rewire() -> None:
     row = analysis.direction(_direction_take(-50.0), Held(-1.0, 0.0, 0.01), analysis.Device("serial", None))
     assert "swap the encoder's A and B channels" in row.expected
     assert "sim.plant" not in row.expected
+
+
+def test_the_targets_fault_event_gives_the_device_watchdog_time() -> None:
+    text = (
+        "device: the device watchdog tripped (no valid command in time): outputs zeroed in the device "
+        "200.125 ms after the last valid command (device clock; watchdog 200 ms), at sample 4711"
+    )
+    assert analysis.watchdog_event(text) == 200.125
+    assert analysis.watchdog_event("device: the device stopped streaming: no sample for 3 periods") is None
+
+
+def _free_knob_take(c_dev: float, inertia: float = 1e-3) -> Take:
+    """A free knob (inertia J, no friction) on the direction table, counted at ``c_dev`` counts/rev
+    and estimated by a loop that uses the same figure."""
+    play = plan.direction(ParameterSet.default())
+    tt = np.arange(0.0, play.duration, T)
+    tau = np.interp(tt, play.t, play.torque)
+    theta = np.cumsum(np.cumsum(tau / inertia) * T) * T
+    count = np.round(theta * c_dev / (2 * np.pi))
+    zeros = np.zeros_like(tt)
+    ch = {
+        "count": count,
+        "position": count * 2 * np.pi / c_dev,
+        "tau_out": tau,
+        "velocity": zeros,
+        "safety_state": zeros + 1,
+        "fault": zeros,
+    }
+    return Take(play, ch, tt, T)
+
+
+@pytest.mark.parametrize(
+    ("set_cpr", "dev_cpr", "set_tpv", "result", "words"),
+    [
+        (None, 14222.2, None, "PASS", "the device's 14222.2"),
+        (14222.2, 14222.2, None, "PASS", "and the set's 14222.2"),
+        (10000.0, 14222.2, None, "FAIL", "the set says 10000 counts/rev, the device says 14222.2"),
+        (14222.2, None, None, "PASS", "the set's 14222.2 (the device's own figure was not available)"),
+        (None, 14222.2, 0.2, "FAIL", "the set says 0.2 N·m/V, the device says -0.273789"),
+    ],
+)
+def test_counts_per_rev_compares_the_sets_figures_with_the_devices(
+    set_cpr: float | None, dev_cpr: float | None, set_tpv: float | None, result: str, words: str
+) -> None:
+    device = analysis.Device(
+        "serial",
+        set_cpr,
+        device_counts_per_rev=dev_cpr,
+        torque_per_volt=-0.273789,
+        set_torque_per_volt=set_tpv,
+    )
+    row = analysis.counts_per_rev(_free_knob_take(14222.2), device)
+    assert row.result == result, row
+    assert words in row.expected
+
+
+def test_the_device_watchdog_row() -> None:
+    sim = analysis.Device("sim", 14222.2)
+    assert analysis.watchdog(sim, None, T).result == "SKIP"
+    serial = analysis.Device("serial", None, watchdog_ms=200.0)
+    row = analysis.watchdog(serial, None, T)
+    assert (row.result, row.measured) == ("SKIP", "configured: 200 ms")
+    assert "no trip seen" in row.expected
+    assert analysis.watchdog(serial, 200.5, T).result == "PASS"
+    late = analysis.watchdog(serial, 203.0, T)
+    assert late.result == "FAIL"
+    assert "≤ the watchdog 200 ms + one period (201 ms)" in late.expected
+    before = analysis.watchdog(
+        analysis.Device("serial", None, watchdog_ms=200.0, last_watchdog_ms=200.0), None, T
+    )
+    assert before.result == "PASS"
+    assert "last trip, before the check" in before.measured
+    default = analysis.watchdog(analysis.Device("serial", None), 3.0, T)
+    assert default.result == "PASS"
+    assert "3 periods" in default.expected

@@ -1,18 +1,25 @@
 """``hbox check`` over the serial software-in-the-loop device: ``hbox emulate --link`` (the
 firmware's core on the simulated plant, hand off the knob) behind a real pty, a target driving
 it as ``serial:LINK`` (200 ms device watchdog, as tests/target/device/test_serial_device.py),
-the check over Zenoh. The same check as on the simulator; the device watchdog row says what
-the host can and cannot see of it."""
+the check over Zenoh. The same check as on the simulator; counts/rev is judged against what the
+device says of itself (``hbox/<id>/device``); the device watchdog row is SKIP until a trip has
+happened, and then reports the trip's zeroing time on the device clock (a trip made here by
+stopping the target's loop process, SIGSTOP: the check has no drill of its own yet)."""
 
 from __future__ import annotations
 
+import os
+import signal
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from hapticbox.common.messages import CommandKind, DeviceMessage, Status
 from hapticbox.common.params import ParameterSet
-from hapticbox.host.check.session import Check
+from hapticbox.host.check.session import Check, _device
 from hapticbox.host.rig import Rig
+from hapticbox.target.loop.process import LoopProcess
 from hbox_test_io import EmulateProcess
 
 from .conftest import MAX_MISSES, rows
@@ -39,23 +46,84 @@ def test_check_over_the_serial_sil_device(emulate: Emulate, tmp_path: Path) -> N
             "device.settings.watchdog_ms": WATCHDOG_MS,
             "device.settings.stall_periods": 200,
             "loop.overrun_storm": 10000,  # the check, not the loop's overload response, under load
+            "safety.heartbeat_timeout": 2.0,
         }
     )
     with Rig(pset, loop_in_process=False) as rig:
         emulate.wait_for(r"streaming: first sample")
         report = Check(rig.client, rig.device_id, interactive=False, max_miss_fraction=MAX_MISSES).run()
         after = rig.params()
+        # a device watchdog trip: the loop process stops commanding, the device zeroes by itself
+        loop = rig.daemon.loop
+        assert isinstance(loop, LoopProcess)
+        assert loop.pid is not None
+        os.kill(loop.pid, signal.SIGSTOP)
+        try:
+            m = emulate.wait_for(r"watchdog tripped: outputs zeroed ([0-9.]+) ms", 1.2)
+        finally:
+            os.kill(loop.pid, signal.SIGCONT)
+        statuses: list[Status] = []
+        sub = rig.client.subscribe_status(rig.device_id, statuses.append)
+        deadline = time.monotonic() + 20
+        while not any("watchdog" in f for s in statuses for f in s.faults):  # the trip is seen
+            if time.monotonic() > deadline:
+                pytest.fail(f"no device watchdog fault in the status: {statuses[-1:]}")
+            time.sleep(0.05)
+        while statuses[-1].state != "idle":  # a reset re-arms the device
+            rig.client.command(rig.device_id, CommandKind.RESET, check=False)
+            if time.monotonic() > deadline:
+                pytest.fail(f"the target did not come back to idle: {statuses[-1]}")
+            time.sleep(0.2)
+        sub.close()
+        again = Check(rig.client, rig.device_id, interactive=False, max_miss_fraction=MAX_MISSES).run()
     got = rows(report)
     assert report.device == "serial"
     assert not report.failed, got
     assert got["direction"][0] == "PASS"
     assert got["counts/rev"][0] == "PASS"
     assert "14222.2 counts/rev" in got["counts/rev"][1]  # the board's INFO figure, as the loop uses it
-    assert "not visible over the wire" in got["counts/rev"][2]
+    assert "the device's 14222.2 (hbox/<id>/device)" in got["counts/rev"][2]  # compared with it
     assert got["transducer"][0] == "SKIP"  # needs a hand on a real knob: not without --interactive
     assert got["loop timing"][0] == "PASS"
-    # the device watchdog: configured, not measured (see the report's reason)
+    # the device watchdog: configured (as the device reports it), no trip yet: nothing measured
     assert got["device watchdog"][0] == "SKIP"
     assert got["device watchdog"][1] == f"configured: {WATCHDOG_MS:g} ms"
-    assert "no request to stop commanding" in got["device watchdog"][2]
+    assert "no trip seen" in got["device watchdog"][2]
     assert after.hash == pset.hash
+    # after a trip: its zeroing time on the device clock, the figure the emulator printed
+    wd = rows(again)["device watchdog"]
+    assert wd[0] == "PASS", wd
+    assert f"outputs zeroed {float(m.group(1)):g} ms after the last valid command (device clock" in wd[1]
+    assert "last trip, before the check" in wd[1]
+
+
+def _described(**fields: object) -> DeviceMessage:
+    base: dict[str, object] = {
+        "backend": "serial",
+        "description": "HB-SIL",
+        "counts_per_rev": 14222.2222,
+        "timebase_hz": 80e6,
+        "torque_per_volt": -0.273789,
+        "transducer_gain": 1.0,
+        "reference_limit": 10.0,
+        "paced": True,
+        "extra": (("watchdog_ms", "20"), ("last_watchdog_zeroed_ms", "20.000")),
+    }
+    base.update(fields)
+    return DeviceMessage(**base)  # type: ignore[arg-type]
+
+
+def test_the_check_takes_the_devices_own_figures_and_the_sets_beside_them() -> None:
+    serial = ParameterSet.default().with_values(
+        {"device.name": "serial", "device.arg": "/dev/ttyACM0", "device.settings.counts_per_rev": 10000.0}
+    )
+    d = _device(serial, _described())
+    assert (d.counts_per_rev, d.device_counts_per_rev) == (10000.0, 14222.2222)
+    assert (d.torque_per_volt, d.timebase_hz) == (-0.273789, 80e6)
+    assert (d.watchdog_ms, d.last_watchdog_ms) == (20.0, 20.0)
+    bare = _device(serial, None)  # a target that did not answer: the set's figures only
+    assert bare.device_counts_per_rev is None
+    assert bare.watchdog_ms is None
+    unknown = _device(serial, _described(counts_per_rev=0.0, extra=()))
+    assert unknown.device_counts_per_rev is None
+    assert unknown.last_watchdog_ms is None
