@@ -921,6 +921,10 @@ class DeviceMessage(Message):
     extra: Annotated[tuple[tuple[str, str], ...], _Tuple(_Record(_Str(0, 256), _Str(0, 1024)), 64)] = ()
 
 
+#: the most ``(field, message)`` pairs a Reply carries.
+_MAX_ERRORS: Final = 1024
+
+
 @_message("reply")
 @dataclass(frozen=True, slots=True)
 class Reply(Message):
@@ -936,7 +940,9 @@ class Reply(Message):
     ok: Annotated[bool, _BOOL]
     revision: Annotated[int | None, _Optional(_REVISION)] = None
     message: Annotated[str, _TEXT] = ""
-    errors: Annotated[tuple[tuple[str, str], ...], _Tuple(_Record(_Str(0, 256), _Str(0, 4096)), 1024)] = ()
+    errors: Annotated[
+        tuple[tuple[str, str], ...], _Tuple(_Record(_Str(0, 256), _Str(0, 4096)), _MAX_ERRORS)
+    ] = ()
 
     def _check(self) -> None:
         if self.ok and self.errors:
@@ -955,14 +961,36 @@ class Reply(Message):
     @classmethod
     def from_parameter_error(cls, exc: FieldError, revision: int | None = None) -> Reply:
         """A failed reply listing a ParameterError's (or any FieldError's) ``(field, message)``
-        pairs, kept as pairs on the wire (at most 1024,
-        each cut to the wire's bounds with an ellipsis: a long refused value is still a field error)."""
+        pairs, kept as pairs on the wire, each cut to the wire's bounds (256 and 4096
+        characters) with an ellipsis: a long refused value is still a field error.
+
+        The reply always encodes within :data:`MAX_MESSAGE_BYTES`: those bounds are in
+        characters, and 1024 pairs of 4096 four-byte UTF-8 characters are 16 MiB. Pairs are
+        kept in order while their msgpack size fits (and at most 1023 when more are left);
+        what is dropped from the end is counted by a last pair ``("", "(N more errors)")``.
+        """
 
         def cut(text: str, n: int) -> str:
             return text if len(text) <= n else text[: n - 1] + "…"
 
-        pairs = tuple((cut(str(f), 256), cut(str(m), 4096)) for f, m in exc.errors[:1024])
-        return cls(False, revision, "invalid parameter set", pairs)
+        message = "invalid parameter set"
+        errors = exc.errors
+        # the reply without its pairs, plus the array's largest header (5 bytes) and the
+        # counting pair's largest size: what the kept pairs may not use
+        budget = MAX_MESSAGE_BYTES - len(cls(False, revision, message).encode()) - 5
+        budget -= len(msgpack.packb(("", f"({len(errors)} more errors)"), use_bin_type=True))
+        room = _MAX_ERRORS if len(errors) <= _MAX_ERRORS else _MAX_ERRORS - 1
+        kept: list[tuple[str, str]] = []
+        for f, m in errors[:room]:
+            pair = (cut(str(f), 256), cut(str(m), 4096))
+            size = len(msgpack.packb(pair, use_bin_type=True))
+            if size > budget:
+                break
+            budget -= size
+            kept.append(pair)
+        if len(kept) < len(errors):
+            kept.append(("", f"({len(errors) - len(kept)} more errors)"))
+        return cls(False, revision, message, tuple(kept))
 
 
 class EventKind(enum.StrEnum):

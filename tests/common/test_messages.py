@@ -255,6 +255,35 @@ def test_reply_helpers() -> None:
     assert reply.errors == (("safety.torque_limit", "must be <= 2.74"), ("loop.period", "must be > 0"))
 
 
+def test_a_reply_of_many_long_non_ascii_field_errors_stays_under_the_byte_cap() -> None:
+    """Review (issue 14): the field bounds are characters, and UTF-8 takes up to 4 bytes each:
+    1024 errors of 4096 four-byte characters made a 16 MiB reply that could not be encoded."""
+    wide = "\U0001d11e"  # 𝄞, 4 bytes in UTF-8
+    errors = [(f"sim.operator.rows[{i}]", wide * 4096) for i in range(1024)]
+    reply = Reply.from_parameter_error(ParameterError(errors), revision=2)
+    data = reply.encode()
+    assert len(data) <= M.MAX_MESSAGE_BYTES
+    back = Reply.decode(data)
+    kept, last = back.errors[:-1], back.errors[-1]
+    assert len(kept) > 0
+    # the kept ones are the first, in order, whole (4096 characters is within the field bound)
+    assert kept == tuple(errors[: len(kept)])
+    assert last == ("", f"({1024 - len(kept)} more errors)")
+    # the budget is used: one more pair would not have fitted
+    assert len(data) + len(msgpack.packb(kept[0])) > M.MAX_MESSAGE_BYTES - 64
+
+
+def test_a_reply_counts_the_errors_beyond_its_1024_pairs() -> None:
+    many = [(f"f{i}", "bad") for i in range(2000)]
+    reply = Reply.from_parameter_error(ParameterError(many))
+    assert len(reply.errors) == 1024
+    assert reply.errors[:1023] == tuple(many[:1023])
+    assert reply.errors[-1] == ("", "(977 more errors)")
+    exactly = Reply.from_parameter_error(ParameterError(many[:1024]))
+    assert exactly.errors == tuple(many[:1024])  # all of them fit: nothing to count
+    Reply.decode(reply.encode())
+
+
 def test_sample_from_device_reading() -> None:
     reading = DeviceReading()
     reading.t, reading.count, reading.edge_ticks, reading.edge_count = 0.25, 42, 123456, 41
