@@ -8,6 +8,8 @@ layout of a certificate directory::
     DIR/<role>/<name>.crt      a leaf certificate, <role> one of target, operator, viewer, router
     DIR/<role>/<name>.key      its private key (0600)
 
+    DIR/revoked.json           the revocation list (``hbox certs DIR --revoke NAME``), if any
+
 A leaf's subject is ``CN=<role>:<name>, OU=<role>, O=hapticbox``. Zenoh's access
 control matches a TLS peer by its certificate's common name only
 (``cert_common_names``), so the role is part of the CN: an operator named
@@ -22,6 +24,16 @@ address a client connects to against the listener's SANs
 :data:`DEFAULT_CA_DAYS` days, a leaf :data:`DEFAULT_DAYS`; an existing file is
 never overwritten unless ``force`` is given, and an existing CA is reused (pass
 ``new_ca`` to replace it, which invalidates every certificate it signed).
+
+Revocation. :func:`revoke` (``hbox certs DIR --revoke NAME``) adds a certificate's CN to
+``DIR/revoked.json`` (with its serial number and SHA-256 fingerprint, for the record);
+:func:`revoked_in` reads it back, and :func:`hapticbox.common.security.secure_config` honours
+it: the CN leaves every allow list of the generated access control and joins its deny
+list, and a node refuses to run on a revoked certificate of its own. Zenoh matches a TLS
+peer by its CN only and (1.10) takes no certificate revocation list, so a revoked CN stays
+locked out as a name: a new certificate for the same person needs a new name. A node reads
+the list when it starts: restart the targets and routers after a revocation (zenoh's
+access control cannot change at run time).
 """
 
 from __future__ import annotations
@@ -29,6 +41,7 @@ from __future__ import annotations
 import datetime as dt
 import enum
 import ipaddress
+import json
 import os
 import tempfile
 from collections.abc import Iterable, Sequence
@@ -49,6 +62,7 @@ __all__ = [
     "DEFAULT_CA_DAYS",
     "DEFAULT_DAYS",
     "DEFAULT_HOSTS",
+    "REVOKED",
     "CertificateError",
     "Identity",
     "Role",
@@ -60,11 +74,15 @@ __all__ = [
     "make_certs",
     "names_in",
     "parse_common_name",
+    "revoke",
+    "revoked_in",
 ]
 
 #: the CA's certificate and key, relative to the certificate directory.
 CA_CERT: Final = "ca.crt"
 CA_KEY: Final = "ca.key"
+#: the revocation list, relative to the certificate directory.
+REVOKED: Final = "revoked.json"
 #: default lifetimes, days.
 DEFAULT_CA_DAYS: Final = 3650
 DEFAULT_DAYS: Final = 365
@@ -439,6 +457,13 @@ def make_certs(
             if item in wanted:
                 raise CertificateError(f"{role.value} {name!r} given twice")
             wanted.append(item)
+    revoked = revoked_in(d) if d.is_dir() else frozenset()
+    for role, name in wanted:
+        if common_name(role, name) in revoked:
+            raise CertificateError(
+                f"{common_name(role, name)} is revoked ({d / REVOKED}): zenoh tells certificates "
+                "apart by name only, so a new certificate needs a new name"
+            )
     has_ca = (d / CA_CERT).exists() or (d / CA_KEY).exists()
     make_new_ca = new_ca or not has_ca
     existing: list[Path] = []
@@ -460,3 +485,79 @@ def make_certs(
     for role, name in wanted:
         written += issue(d, role, name, days=days, hosts=hosts, force=force)
     return written
+
+
+def _revocations(directory: Path) -> list[dict[str, str]]:
+    """The entries of ``directory``'s revocation list ([] when there is none)."""
+    path = directory / REVOKED
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        return []
+    except (OSError, ValueError) as exc:
+        raise CertificateError(f"{path}: not a readable revocation list ({exc})") from None
+    entries = data.get("revoked") if isinstance(data, dict) else None
+    if not isinstance(entries, list):
+        raise CertificateError(f"{path}: expected an object with a 'revoked' list")
+    out: list[dict[str, str]] = []
+    for i, entry in enumerate(entries):
+        cn = entry.get("cn") if isinstance(entry, dict) else None
+        if not isinstance(cn, str):
+            raise CertificateError(f"{path}: revoked[{i}]: expected an object with a 'cn' string")
+        try:
+            parse_common_name(cn)
+        except CertificateError as exc:
+            raise CertificateError(f"{path}: revoked[{i}]: {exc}") from None
+        out.append({k: str(v) for k, v in entry.items()})
+    return out
+
+
+def revoked_in(directory: str | os.PathLike[str]) -> frozenset[str]:
+    """The CNs (``<role>:<name>``) revoked in ``directory`` (empty when it has no list).
+
+    Raises CertificateError when the list is there but unreadable: a node must not start
+    as if nobody were revoked.
+    """
+    return frozenset(e["cn"] for e in _revocations(Path(directory)))
+
+
+def revoke(directory: str | os.PathLike[str], who: str, *, now: dt.datetime | None = None) -> list[str]:
+    """Revoke ``who``: ``<role>:<name>``, or a bare name (every role that has a certificate of
+    that name in ``directory``). Returns the CNs newly revoked (one already revoked is kept,
+    not repeated); CertificateError if ``who`` names no certificate there.
+
+    Each entry of ``DIR/revoked.json`` records the CN, the certificate's serial number and
+    SHA-256 fingerprint (hex) and the time of revocation (UTC, ISO 8601).
+    """
+    d = Path(directory)
+    if ":" in who:
+        ident = parse_common_name(who)
+        wanted = [ident]
+    else:
+        name = who.strip()
+        wanted = [Identity(r, _name(r, name)) for r in Role if leaf_paths(d, r, name)[0].is_file()]
+        if not wanted:
+            try:
+                _name(Role.OPERATOR, name)
+            except CertificateError as exc:
+                raise CertificateError(f"--revoke {who!r}: {exc}") from None
+            raise CertificateError(f"--revoke {who!r}: no certificate of that name in {d} (any role)")
+    entries = _revocations(d)
+    known = {e["cn"] for e in entries}
+    added: list[str] = []
+    at = (now or _now()).isoformat(timespec="seconds")
+    for ident in wanted:
+        cert_path = leaf_paths(d, ident.role, ident.name)[0]
+        if ident.common_name in known:
+            continue
+        entry = {"cn": ident.common_name, "at": at}
+        if cert_path.is_file():
+            cert = _read_cert(cert_path)
+            entry["serial"] = format(cert.serial_number, "x")
+            entry["sha256"] = cert.fingerprint(hashes.SHA256()).hex()
+        entries.append(entry)
+        added.append(ident.common_name)
+    if added:
+        text = json.dumps({"revoked": entries}, indent=2) + "\n"
+        _write(d / REVOKED, text.encode(), 0o644, force=True)
+    return added

@@ -32,9 +32,14 @@ The listening nodes (target, router) carry an ``access_control`` block with
 ``default_permission: "deny"``. Zenoh matches a TLS peer by its certificate's
 common name only (``cert_common_names``), so the block lists every name allowed:
 by default the names that have a certificate (``.crt``; keys are not needed) in
-the directory, role by role. Removing an operator's certificate from a target's
-directory and restarting the target locks that operator out although its
-certificate is still valid; adding one needs a restart too.
+the directory, role by role, less those revoked in its ``revoked.json`` (``hbox certs
+DIR --revoke NAME``), which go to a deny list instead (subject ``revoked``: an explicit
+deny wins over every allow in zenoh). Zenoh 1.10's TLS takes no certificate revocation
+list (``transport/link/tls`` has no such key), so revocation is by name, in the access
+control, and takes effect when a node restarts with the new list: zenoh's access control
+cannot change at run time. A target also reads the deny list from its own config and
+refuses deploys, commands, host tokens and teleoperation states that name a revoked
+certificate, should a router in front of it still allow them (:mod:`hapticbox.target.net.node`).
 
 Access control is enforced where messages cross a node's links, so it protects
 a target from the clients connected *to it* (or everything connected to a router
@@ -60,7 +65,7 @@ from __future__ import annotations
 import datetime as dt
 import json
 import os
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
@@ -76,6 +81,7 @@ from hapticbox.common.netconfig import DEFAULT_LEASE_MS, Endpoints, _as_list, _r
 
 __all__ = [
     "DEFAULT_TLS_ENDPOINT",
+    "REVOKED_ID",
     "AclFacts",
     "access_control",
     "acl_facts",
@@ -94,6 +100,22 @@ _READ_REQUESTS: Final = (Topic.PARAMS, Topic.DEVICE, Topic.ESTOP)
 #: what an operator also sends, each on ``hbox/*/<topic>/<its own name>`` only (an e-stop also
 #: on the bare ``hbox/*/estop``: it is never refused, its name is then a claim)
 _NAMED_REQUESTS: Final = (Topic.DEPLOY, Topic.COMMAND, Topic.ESTOP)
+
+
+#: every message kind zenoh's access control filters
+_EVERY_MESSAGE: Final = (
+    "put",
+    "delete",
+    "declare_subscriber",
+    "query",
+    "reply",
+    "declare_queryable",
+    "liveliness_token",
+    "liveliness_query",
+    "declare_liveliness_subscriber",
+)
+#: the id of the subject, rule and policy that lock revoked certificates out
+REVOKED_ID: Final = "revoked"
 
 
 def _keys(device: str, topics: Sequence[Topic]) -> list[str]:
@@ -116,13 +138,25 @@ def access_control(
     operators: Sequence[str] = (),
     viewers: Sequence[str] = (),
     routers: Sequence[str] = (),
+    revoked: Collection[str] = (),
 ) -> dict[str, Any]:
     """The ``access_control`` block (as a JSON-able dict) allowing these names their role.
 
     Flows are seen from the node that applies the block: ``ingress`` is what a peer
     sends to it, ``egress`` what it forwards to that peer. Anything not allowed is
     denied, and a peer whose certificate CN is not listed may do nothing at all.
+
+    ``revoked``: CNs (``<role>:<name>``) taken out of every list above and put in the
+    subject ``revoked``, whose rule denies every message both ways (an explicit deny wins
+    over any allow in zenoh, so a name left in an allow list by hand stays locked out).
     """
+    out = frozenset(revoked)
+
+    def keep(role: Role, names: Sequence[str]) -> list[str]:
+        return [n for n in names if certs.common_name(role, n) not in out]
+
+    targets, operators = keep(Role.TARGET, targets), keep(Role.OPERATOR, operators)
+    viewers, routers = keep(Role.VIEWER, viewers), keep(Role.ROUTER, routers)
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
@@ -232,21 +266,10 @@ def access_control(
             }
         )
     if routers:
-        every_message = [
-            "put",
-            "delete",
-            "declare_subscriber",
-            "query",
-            "reply",
-            "declare_queryable",
-            "liveliness_token",
-            "liveliness_query",
-            "declare_liveliness_subscriber",
-        ]
         rules.append(
             {
                 "id": "router-all",
-                "messages": every_message,
+                "messages": list(_EVERY_MESSAGE),
                 "flows": ["ingress", "egress"],
                 "permission": "allow",
                 "key_exprs": [everything],
@@ -256,6 +279,18 @@ def access_control(
             {"id": "routers", "cert_common_names": [certs.common_name(Role.ROUTER, n) for n in routers]}
         )
         policies.append({"id": "routers", "rules": ["router-all"], "subjects": ["routers"]})
+    if out:
+        rules.append(
+            {
+                "id": REVOKED_ID,
+                "messages": list(_EVERY_MESSAGE),
+                "flows": ["ingress", "egress"],
+                "permission": "deny",
+                "key_exprs": [everything],
+            }
+        )
+        subjects.append({"id": REVOKED_ID, "cert_common_names": sorted(out)})
+        policies.append({"id": REVOKED_ID, "rules": [REVOKED_ID], "subjects": [REVOKED_ID]})
     return {
         "enabled": True,
         "default_permission": "deny",
@@ -272,9 +307,11 @@ class AclFacts:
     Attributes:
         enabled: its ``access_control`` is enabled (under mutual TLS: the names in request
             keys are the certificates').
+        revoked: the CNs its block denies (the subject ``revoked``, see :func:`access_control`).
     """
 
     enabled: bool = False
+    revoked: frozenset[str] = frozenset()
 
 
 def acl_facts(config: zenoh.Config) -> AclFacts:
@@ -285,7 +322,11 @@ def acl_facts(config: zenoh.Config) -> AclFacts:
         return AclFacts()
     if not isinstance(block, dict):
         return AclFacts()
-    return AclFacts(enabled=block.get("enabled") is True)
+    revoked: set[str] = set()
+    for subject in block.get("subjects") or ():
+        if isinstance(subject, dict) and subject.get("id") == REVOKED_ID:
+            revoked.update(str(cn) for cn in subject.get("cert_common_names") or ())
+    return AclFacts(enabled=block.get("enabled") is True, revoked=frozenset(revoked))
 
 
 def verify_certificate(
@@ -319,6 +360,8 @@ def verify_certificate(
         )
     if t > leaf.not_valid_after_utc:
         raise CertificateError(f"{cert_path} expired on {leaf.not_valid_after_utc:%Y-%m-%d %H:%M} UTC")
+    if want in certs.revoked_in(d):
+        raise CertificateError(f"{cert_path}: {want} is revoked ({d / certs.REVOKED})")
     return cert_path
 
 
@@ -359,7 +402,8 @@ def secure_config(
         targets, operators, viewers, routers: the names a target's or router's access control
             allows (default: those with a certificate in ``certs_dir``). A target always
             allows routers found there, and other targets to serve only their own keys.
-        verify: check the node's own certificate first (:func:`verify_certificate`).
+        verify: check the node's own certificate first (:func:`verify_certificate`; a revoked
+            one is refused too).
 
     Raises:
         CertificateError: a file is missing, or (``verify``) the certificate is not this
@@ -417,6 +461,8 @@ def secure_config(
         def names(given: Sequence[str] | None, of: Role) -> list[str]:
             return list(given) if given is not None else certs.names_in(d, of)
 
+        revoked = certs.revoked_in(d)
+
         target_names = names(targets, Role.TARGET)
         if r is Role.TARGET and name not in target_names:
             target_names.append(name)
@@ -425,6 +471,7 @@ def secure_config(
             operators=names(operators, Role.OPERATOR),
             viewers=names(viewers, Role.VIEWER),
             routers=names(routers, Role.ROUTER),
+            revoked=revoked,
         )
         _insert(config, "access_control", acl, where)
     return config

@@ -75,11 +75,38 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="make a new CA even if DIR has one (with --force; every old certificate stops working)",
     )
     p.add_argument("--force", action="store_true", help="replace files that exist")
+    p.add_argument(
+        "--revoke",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help=(
+            "lock a certificate out (a lost laptop): NAME (every role with a certificate of that "
+            "name) or ROLE:NAME; written to DIR/revoked.json, which the generated access control "
+            "honours (the name leaves every allow list and joins a deny list). Copy revoked.json "
+            "to every target and router and restart them (repeatable)"
+        ),
+    )
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     named = args.target or args.operator or args.viewer or args.router
+    if args.revoke:
+        if not (args.dir / certs.CA_CERT).exists():
+            raise certs.CertificateError(f"--revoke: {args.dir / certs.CA_CERT}: no such file (no CA here)")
+        for who in args.revoke:
+            added = certs.revoke(args.dir, who)
+            for cn in added:
+                print(f"revoked {cn}")
+            if not added:
+                print(f"{who}: already revoked")
+        print(
+            f"{args.dir / certs.REVOKED}: copy it to every target and router and restart them "
+            "(zenoh reads its access control at start)"
+        )
+        if not (named or args.new_ca):
+            return 0
     if not (named or args.new_ca) and (args.dir / certs.CA_CERT).exists():
         raise certs.CertificateError(
             f"{args.dir} already has a CA: name at least one --target, --operator, --viewer or --router"

@@ -70,7 +70,7 @@ import logging
 import queue
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass
 from typing import Any, Final, Protocol, TypeVar, runtime_checkable
 
@@ -211,6 +211,12 @@ class TargetNode:
         identified: whether the names in request keys are bound to certificates (mutual TLS
             with access control); default: from ``session`` when it is a ``zenoh.Config``
             (its ``access_control`` is enabled), else False.
+        revoked: certificate CNs (``<role>:<name>``) revoked (``hbox certs --revoke``); default:
+            the deny list of ``session``'s access control when it is a ``zenoh.Config``. Deploys
+            and commands on a revoked operator's key (or naming one) are refused, its host tokens
+            ignored, a revoked target's teleoperation states refused (the link's
+            ``refuse_peers``), even when a router in front of this node still lets them through;
+            its e-stop still acts (the event says the certificate is revoked).
 
     Raises:
         NetworkError: the session could not be opened (e.g. the port is taken).
@@ -228,6 +234,7 @@ class TargetNode:
         telemetry_congestion: zenoh.CongestionControl | None = None,
         telemetry_express: bool = False,
         identified: bool | None = None,
+        revoked: Collection[str] | None = None,
     ) -> None:
         if status_period <= 0:
             raise ParameterError([("status_period", f"{status_period!r} s: must be > 0")])
@@ -253,6 +260,8 @@ class TargetNode:
         facts = acl_facts(session) if isinstance(session, zenoh.Config) else AclFacts()
         #: the names in request keys are the certificates' (mutual TLS with access control)
         self.identified = facts.enabled if identified is None else bool(identified)
+        #: the revoked certificates' CNs this node refuses (see the ``revoked`` argument)
+        self.revoked = facts.revoked if revoked is None else frozenset(revoked)
         if isinstance(session, zenoh.Session):
             self._session = session
             self._owns_session = False
@@ -312,6 +321,10 @@ class TargetNode:
             self._token: Any = s.liveliness().declare_token(self.keys.alive)
             if isinstance(service, CouplesPeers):  # teleoperation: the daemon's link uses this session
                 service.attach_teleop(s)
+                peers = sorted(cn.partition(":")[2] for cn in self.revoked if cn.startswith("target:"))
+                refuse = getattr(getattr(service, "teleop", None), "refuse_peers", None)
+                if peers and callable(refuse):
+                    refuse(peers)
         except BaseException:
             self._undeclare_all()
             if self._owns_session:
@@ -451,6 +464,14 @@ class TargetNode:
                 f"{topic.value} refused: sent on {query.key_expr} as {name!r}, but its host_id "
                 f"says {host_id!r}: a host sends only under its own name"
             )
+        if self._revoked_operator(host_id):
+            raise _BadRequestError(
+                f"{topic.value} refused: the certificate operator:{host_id} is revoked "
+                "(hbox certs --revoke): a router in front of this target still let it through"
+            )
+
+    def _revoked_operator(self, name: str) -> bool:
+        return bool(self.revoked) and f"operator:{name}" in self.revoked
 
     def _on_deploy(self, query: zenoh.Query) -> Reply:
         msg = self._decode(query, Deploy, "deploy")
@@ -468,6 +489,8 @@ class TargetNode:
         try:
             host, zid = host_of_token(sample.key_expr, self.device_id)
         except Exception:
+            return
+        if self._revoked_operator(host):  # a revoked certificate holds no lease
             return
         gone = False
         with self._hosts_lock:
@@ -516,6 +539,9 @@ class TargetNode:
                 who = f"{name} (its payload says {msg.host_id!r})"
             else:
                 who = name
+        named = name or msg.host_id
+        if self.revoked and (f"operator:{named}" in self.revoked or f"viewer:{named}" in self.revoked):
+            who = f"{who} (a revoked certificate: the e-stop still acts)"
         return Command(CommandKind.ESTOP, who[:_HOST_ID_MAX], msg.seq, msg.force)
 
     @staticmethod

@@ -30,7 +30,7 @@ import math
 import queue
 import threading
 import time
-from collections.abc import Callable, MutableSequence
+from collections.abc import Callable, Collection, MutableSequence
 from typing import Any, Final
 
 import zenoh
@@ -83,6 +83,7 @@ class TeleopLink:
         self._seen_peer = False
         self._lost_said = False
         self._refused_said = ""
+        self._revoked: frozenset[str] = frozenset()  # peers never coupled to (refuse_peers)
         #: counters: states published, peer states taken, refused (rate, units), undecodable
         self.sent = 0
         self.received = 0
@@ -131,6 +132,15 @@ class TeleopLink:
             )
             self._active.set()
 
+    def refuse_peers(self, names: Collection[str]) -> None:
+        """Never couple to these targets (their certificates are revoked: the node calls this
+        from the access control's deny list, so a revoked peer's states are refused here even
+        when a router in front of this target still forwards them). Their states count in
+        ``refused``, with one event; their liveliness token never raises the link."""
+        self._revoked = frozenset(names)
+        if self.peer in self._revoked:
+            self.port.set_link(False)
+
     def _undeclare(self) -> None:
         for obj in [*self._subs, self._pub]:
             if obj is not None:
@@ -159,6 +169,8 @@ class TeleopLink:
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         peer = self.peer
+        if peer in self._revoked:
+            return
         if sample.kind == zenoh.SampleKind.DELETE:
             self.port.set_link(False)
             self._event(f"teleop: peer {peer} lost: its liveliness token went away (coupling ramps to zero)")
@@ -166,6 +178,12 @@ class TeleopLink:
             self.port.set_link(True)
 
     def _on_state(self, sample: zenoh.Sample) -> None:
+        if self.peer in self._revoked:
+            self.refused += 1
+            if self._refused_said != "revoked":
+                self._refused_said = "revoked"
+                self._event(f"teleop: peer {self.peer} refused: its certificate is revoked; no coupling")
+            return
         try:
             rate, units = decode(sample.payload.to_bytes(), self._rx)
         except MessageError as e:
