@@ -11,7 +11,6 @@ it, so the batch commands refuse it by name.
 
 from __future__ import annotations
 
-import sys
 import textwrap
 from collections.abc import Iterator
 from pathlib import Path
@@ -28,6 +27,7 @@ from hapticbox.target.control import environment, modes, registry
 from hapticbox.target.estimation.base import Estimate
 from hapticbox.target.loop.process import LoopProcess
 from hapticbox.target.loop.telemetry import INDEX
+from hbox_plugins import installed
 
 from .conftest import make_loop
 
@@ -176,23 +176,17 @@ PLUGIN = textwrap.dedent(
 
 @pytest.fixture
 def plugin(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
-    (tmp_path / "hbox_mode_demo.py").write_text(PLUGIN)
-    dist = tmp_path / "hbox_mode_demo-0.1.dist-info"
-    dist.mkdir()
-    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: hbox-mode-demo\nVersion: 0.1\n")
-    (dist / "entry_points.txt").write_text(
-        "[hapticbox.modes]\n"
-        "damper = hbox_mode_demo:Damper\n"
-        "reserved = hbox_mode_demo:Reserved\n"
-        "broken = hbox_mode_demo:NOT_A_MODE\n"
-        "missing = hbox_mode_nowhere:Mode\n"
-    )
-    monkeypatch.syspath_prepend(str(tmp_path))
-    registry.PLUGINS.reload()
-    yield tmp_path
-    monkeypatch.undo()
-    sys.modules.pop("hbox_mode_demo", None)
-    registry.PLUGINS.reload()
+    entry_points = {
+        "damper": "hbox_mode_demo:Damper",
+        "reserved": "hbox_mode_demo:Reserved",
+        "broken": "hbox_mode_demo:NOT_A_MODE",
+        "missing": "hbox_mode_nowhere:Mode",
+    }
+    groups = {registry.ENTRY_POINT_GROUP: entry_points}
+    with installed(
+        tmp_path, monkeypatch, "hbox-mode-demo", "hbox_mode_demo", PLUGIN, groups, [registry.PLUGINS]
+    ) as root:
+        yield root
 
 
 def test_a_mode_from_an_entry_point(plugin: Path, capsys: pytest.CaptureFixture[str]) -> None:

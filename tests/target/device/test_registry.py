@@ -4,7 +4,6 @@ found by importlib.metadata, built in a spawned loop process)."""
 
 from __future__ import annotations
 
-import sys
 import textwrap
 from collections.abc import Iterator
 from pathlib import Path
@@ -17,6 +16,7 @@ from hapticbox.target.device import conformance, registry
 from hapticbox.target.device.sim import SimDevice
 from hapticbox.target.loop.loop import Loop
 from hapticbox.target.loop.process import LoopProcess
+from hbox_plugins import installed
 
 PLUGIN = textwrap.dedent(
     '''
@@ -50,28 +50,18 @@ PLUGIN = textwrap.dedent(
 )
 
 
-def _install(root: Path, entry_points: str) -> None:
-    (root / "hbox_plugin_demo.py").write_text(PLUGIN)
-    dist = root / "hbox_plugin_demo-0.1.dist-info"
-    dist.mkdir()
-    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: hbox-plugin-demo\nVersion: 0.1\n")
-    (dist / "entry_points.txt").write_text("[hapticbox.devices]\n" + entry_points)
-
-
 @pytest.fixture
 def plugin(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
-    _install(
-        tmp_path,
-        "geared = hbox_plugin_demo:BACKEND\n"
-        "broken = hbox_plugin_demo:NOT_A_BACKEND\n"
-        "missing = hbox_plugin_nowhere:BACKEND\n",
-    )
-    monkeypatch.syspath_prepend(str(tmp_path))
-    registry.PLUGINS.reload()
-    yield tmp_path
-    monkeypatch.undo()
-    sys.modules.pop("hbox_plugin_demo", None)
-    registry.PLUGINS.reload()
+    entry_points = {
+        "geared": "hbox_plugin_demo:BACKEND",
+        "broken": "hbox_plugin_demo:NOT_A_BACKEND",
+        "missing": "hbox_plugin_nowhere:BACKEND",
+    }
+    groups = {registry.ENTRY_POINT_GROUP: entry_points}
+    with installed(
+        tmp_path, monkeypatch, "hbox-plugin-demo", "hbox_plugin_demo", PLUGIN, groups, [registry.PLUGINS]
+    ) as root:
+        yield root
 
 
 def test_builtin_backends_and_the_error_for_an_unknown_one() -> None:
