@@ -227,8 +227,10 @@ class Run:
     faults: list[str]
 
 
-def time_loop(pset: ParameterSet, trace: Trace, warmup: int, ticks: int) -> Run:
-    """``ticks`` timed ticks of a fresh loop on a :class:`ReplayDevice` (after ``warmup``)."""
+def time_loop(pset: ParameterSet, trace: Trace, warmup: int, ticks: int, pace: float = 0.0) -> Run:
+    """``ticks`` timed ticks of a fresh loop on a :class:`ReplayDevice` (after ``warmup``); with
+    ``pace`` (Hz) the ticks start one period apart (sleep to 200 µs before, then spin, as the
+    real-time clock does), else back to back."""
     dev = ReplayDevice(trace)
     loop = Loop(dev, pset)
     loop.start()
@@ -240,9 +242,18 @@ def time_loop(pset: ParameterSet, trace: Trace, warmup: int, ticks: int) -> Run:
         if k % 50 == 0:
             loop.heartbeat()
         tick()
+    period = round(1e9 / pace) if pace > 0 else 0
+    deadline = clock() + period
     for i in range(ticks):
         if i % 50 == 0:
             loop.heartbeat()
+        if period:
+            left = deadline - clock() - 200_000
+            if left > 0:
+                time.sleep(left * 1e-9)
+            while clock() < deadline:
+                pass
+            deadline += period
         t0 = clock()
         tick()
         out[i] = clock() - t0
@@ -269,7 +280,7 @@ def median_of(runs: list[dict[str, float]]) -> dict[str, float]:
     return {k: float(np.median([r[k] for r in runs])) for k in ("p50", "p99", "max")}
 
 
-def bench_replay(ticks: int, repeats: int, warmup: int, names: list[str]) -> dict[str, Any]:
+def bench_replay(ticks: int, repeats: int, warmup: int, names: list[str], pace: float) -> dict[str, Any]:
     trace = record_trace(warmup + ticks)
     sets = {name: base_set(CONFIGS[name]) for name in names}
     per: dict[str, list[Run]] = {name: [] for name in names}
@@ -285,7 +296,7 @@ def bench_replay(ticks: int, repeats: int, warmup: int, names: list[str]) -> dic
             base["ref"].append(pcts(time_calls(_ref_work, ticks)))
             base["device"].append(pcts(device_only(trace, ticks)))
             for name in order:
-                per[name].append(time_loop(sets[name], trace, warmup, ticks))
+                per[name].append(time_loop(sets[name], trace, warmup, ticks, pace))
         finally:
             gc.enable()
             gc.unfreeze()
@@ -305,6 +316,7 @@ def bench_replay(ticks: int, repeats: int, warmup: int, names: list[str]) -> dic
         "ticks": ticks,
         "repeats": repeats,
         "warmup": warmup,
+        "pace_hz": pace,
         "baselines": {k: median_of(v) for k, v in base.items()},
         "configs": rows,
     }
@@ -422,9 +434,10 @@ def machine_line() -> str:
 def table(result: dict[str, Any]) -> str:
     r = result["replay"]
     b = r["baselines"]
+    paced = f"ticks one period apart at {r['pace_hz']:g} Hz" if r["pace_hz"] else "back to back"
     lines = [
-        f"in-process replay device, {r['ticks']} ticks × {r['repeats']} repeats "
-        "(medians of each repeat's figure)",
+        f"in-process replay device, {r['ticks']} ticks × {r['repeats']} repeats ({paced}; "
+        "medians of each repeat's figure)",
         "",
         "| configuration | p50 µs | p99 µs | max µs | p50 / ref | running |",
         "|---|---|---|---|---|---|",
@@ -468,6 +481,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ticks", type=int, default=5000, help="timed ticks per configuration and repeat")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--warmup", type=int, default=500)
+    ap.add_argument(
+        "--pace", type=float, default=0.0, help="start the ticks at this rate, Hz (0: back to back)"
+    )
     ap.add_argument("--only", action="append", default=[], help="a configuration name's prefix (repeatable)")
     ap.add_argument("--serial", action="store_true", help="also the serial backend against hbox emulate")
     ap.add_argument("--serial-seconds", type=float, default=5.0)
@@ -480,7 +496,7 @@ def main(argv: list[str] | None = None) -> int:
     if not names:
         ap.error(f"--only: no configuration starts with {a.only}; known: {list(CONFIGS)}")
     result: dict[str, Any] = {"machine_before": machine_line(), "argv": sys.argv[1:]}
-    result["replay"] = bench_replay(a.ticks, a.repeats, a.warmup, names)
+    result["replay"] = bench_replay(a.ticks, a.repeats, a.warmup, names, a.pace)
     if a.serial:
         with tempfile.TemporaryDirectory() as tmp:
             result["serial"] = bench_serial(a.serial_seconds, names, Path(tmp))

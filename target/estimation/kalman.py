@@ -167,9 +167,13 @@ class ThesisMeasurement:
             ring.push(c)
         n = self._n
         z = self.z
+        # ring.back(j) written out (three calls a tick): the value j pushes ago
+        buf = ring.buf
+        head = ring.head
+        size = ring.size
         z[0] = c * self._step
-        z[1] = (c - ring.back(1)) * self._kv
-        z[2] = (c - 2.0 * ring.back(n) + ring.back(2 * n)) * self._ka
+        z[1] = (c - buf[(head - 1) % size]) * self._kv
+        z[2] = (c - 2.0 * buf[(head - n) % size] + buf[(head - 2 * n) % size]) * self._ka
         return z
 
 

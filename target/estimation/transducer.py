@@ -67,5 +67,21 @@ class TransducerFilter:
         self.gain = k
         return self.x
 
+    def update1(self, value: float) -> float:
+        """:meth:`update` for one float (the tick): the same arithmetic, with the NaN test on the
+        float itself instead of the elementwise ``allof``."""
+        x = self.x
+        if x != x:  # the first sample, or the one after a NaN
+            self.x = value / self.H
+            self.P = self.R / (self.H * self.H)
+            return self.x
+        p = self.P + self.Q
+        h = self.H
+        k = p * h / (h * p * h + self.R)
+        self.x = x + k * (value - h * x)
+        self.P = (1.0 - k * h) * p
+        self.gain = k
+        return self.x
+
     def internals(self) -> dict[str, float]:
         return {"gain": self.gain, "P": self.P}

@@ -100,6 +100,14 @@ class LoopControl:
 
 
 _I = INDEX  # row offsets, bound once
+# the row offsets the tick stores into, as module constants (a dict look-up each costs ≈ 30 ns)
+_SEQ, _T, _COUNT, _EDGE_TICKS = _I["seq"], _I["t"], _I["count"], _I["edge_ticks"]
+_POSITION, _VELOCITY, _ACCELERATION = _I["position"], _I["velocity"], _I["acceleration"]
+_TAU_REF, _TAU_CMD, _TAU_OUT, _VOLTS = _I["tau_ref"], _I["tau_cmd"], _I["tau_out"], _I["volts"]
+_TAU_MEAS_RAW, _TAU_MEAS, _THETA_REF = _I["tau_meas_raw"], _I["tau_meas"], _I["theta_ref"]
+_MODE, _SAFETY_STATE, _FAULT, _LATENESS = _I["mode"], _I["safety_state"], _I["fault"], _I["lateness"]
+_BODY, _PC_ENERGY, _PC_DAMPING, _REVISION = _I["body"], _I["pc_energy"], _I["pc_damping"], _I["revision"]
+_THETA_TRUE, _OMEGA_TRUE, _ALPHA_TRUE = _I["theta_true"], _I["omega_true"], _I["alpha_true"]
 
 
 @dataclass
@@ -291,6 +299,9 @@ class Loop:
         self.bundle = self._bind(compile_set(pset, device, revision))
         self.safety = SafetyLayer(device, pset.safety, self.period, pset.controller.switch_ramp)
         self.ring = ring if ring is not None else TelemetryRing()
+        # rows to come that must store NaN teleoperation channels (see _record)
+        fresh = self.ring.cleared and self.ring.write_seq == 0  # NaN-filled here, nothing written yet
+        self._teleop_rows = 0 if fresh else self.ring.capacity
         self.ticks = 0
         self.estops = 0  # e-stop commands taken
         self._watchdog_seen = 0  # the safety layer's watchdog trips, as last published
@@ -434,7 +445,7 @@ class Loop:
         est = b.estimator.update(r)
         raw = r.transducer_v * self._kt
         self._tau_meas_raw = raw
-        self._tau_meas = self.tfilter.update(raw)
+        self._tau_meas = self.tfilter.update1(raw)
         return est
 
     def _control(self, b: Bundle, est: Estimate, r: DeviceReading) -> float:
@@ -496,49 +507,64 @@ class Loop:
         out: float,
         t_start: float,
     ) -> None:
-        """Telemetry: one row, stored element by element into the preallocated ring."""
+        """Telemetry: one row, stored element by element into the preallocated ring.
+
+        The teleoperation channels are NaN in a row of another mode. A fresh ring is NaN
+        throughout, so they are stored only while a slot may still hold a coupling's row:
+        for ``capacity`` rows after the last teleoperation tick (and, on a ring attached to
+        memory or written before this loop, for the first ``capacity`` rows); otherwise a
+        non-teleoperation tick skips seven stores."""
         safety = self.safety
         pc = b.passivity
         ring = self.ring
         seq = ring.write_seq
         f = ring.flat
         s = ring.slot(seq)
-        f[s + _I["seq"]] = seq
-        f[s + _I["t"]] = self._t_last  # the read sample's t
-        f[s + _I["count"]] = r.count
-        f[s + _I["edge_ticks"]] = r.edge_ticks
-        f[s + _I["position"]] = est.position
-        f[s + _I["velocity"]] = est.velocity
-        f[s + _I["acceleration"]] = est.acceleration
-        f[s + _I["tau_ref"]] = b.controller.tau_ref
-        f[s + _I["tau_cmd"]] = tau
-        f[s + _I["tau_out"]] = out
-        f[s + _I["volts"]] = out / self.device.torque_per_volt
-        f[s + _I["tau_meas_raw"]] = self._tau_meas_raw
-        f[s + _I["tau_meas"]] = self._tau_meas
-        f[s + _I["theta_ref"]] = b.controller.theta_ref
-        f[s + _I["mode"]] = b.mode_code
-        f[s + _I["safety_state"]] = safety.state
-        f[s + _I["fault"]] = safety.fault
-        f[s + _I["lateness"]] = late
-        f[s + _I["pc_energy"]] = pc.energy if pc is not None else math.nan
-        f[s + _I["pc_damping"]] = pc.alpha if pc is not None else math.nan
-        f[s + _I["revision"]] = b.revision
+        t = self._t_last  # the read sample's t
+        ctl = b.controller
+        f[s + _SEQ] = seq
+        f[s + _T] = t
+        f[s + _COUNT] = r.count
+        f[s + _EDGE_TICKS] = r.edge_ticks
+        f[s + _POSITION] = est.position
+        f[s + _VELOCITY] = est.velocity
+        f[s + _ACCELERATION] = est.acceleration
+        f[s + _TAU_REF] = ctl.tau_ref
+        f[s + _TAU_CMD] = tau
+        f[s + _TAU_OUT] = out
+        f[s + _VOLTS] = out / self.device.torque_per_volt
+        f[s + _TAU_MEAS_RAW] = self._tau_meas_raw
+        f[s + _TAU_MEAS] = self._tau_meas
+        f[s + _THETA_REF] = ctl.theta_ref
+        f[s + _MODE] = b.mode_code
+        state = safety.state
+        f[s + _SAFETY_STATE] = state
+        f[s + _FAULT] = safety.fault
+        f[s + _LATENESS] = late
+        if pc is not None:
+            f[s + _PC_ENERGY] = pc.energy
+            f[s + _PC_DAMPING] = pc.alpha
+        else:
+            f[s + _PC_ENERGY] = math.nan
+            f[s + _PC_DAMPING] = math.nan
+        f[s + _REVISION] = b.revision
         tp = b.teleop
         if tp is not None:  # this side's state to the daemon, and the coupling's channels
-            tp.publish(f, s, self._t_last, safety.state)
-        else:
+            tp.publish(f, s, t, state)
+            self._teleop_rows = ring.capacity  # rows that may hold teleoperation channels
+        elif self._teleop_rows:  # a row a coupling wrote into may still be in this slot: NaN
+            self._teleop_rows -= 1
             for j in TELEOP_CHANNELS:
                 f[s + j] = math.nan
         if self._truth:
             g = self.device.ground_truth()
             if g is not None:
-                f[s + _I["theta_true"]] = g.theta
-                f[s + _I["omega_true"]] = g.omega
-                f[s + _I["alpha_true"]] = g.alpha
+                f[s + _THETA_TRUE] = g.theta
+                f[s + _OMEGA_TRUE] = g.omega
+                f[s + _ALPHA_TRUE] = g.alpha
         self.ticks += 1
         f[TICKS] = self.ticks
-        f[s + _I["body"]] = time.perf_counter() - t_start
+        f[s + _BODY] = time.perf_counter() - t_start
         ring.commit()
 
     # --- running -------------------------------------------------------------------

@@ -61,6 +61,8 @@ class TelemetryRing:
         whole = np.frombuffer(buffer, dtype=np.float64, count=size)
         self.header = whole[:HEADER_SLOTS]
         self.view: npt.NDArray[np.float64] = whole[HEADER_SLOTS:].reshape(capacity, N_CHANNELS)
+        #: every row is NaN (made here, not attached): a channel never stored reads NaN
+        self.cleared = not attach
         if not attach:
             self.view.fill(np.nan)
             self.header.fill(0.0)

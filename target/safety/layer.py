@@ -31,7 +31,11 @@ States::
 
 The bounds themselves (the trips' predicates, the limit, the saturation, the
 rate limit, the volts) are :mod:`hapticbox.target.safety.limits`, which the
-batch loop runs on arrays. Nothing here allocates per tick.
+batch loop runs on arrays; the tick writes the cheap ones out on floats (the
+same comparisons and arithmetic: a function call costs more than the test,
+benchmarks/tick/) and runs the limit-cycle detector's float path
+(:meth:`~hapticbox.target.safety.limits.LimitCycle.observe1`). Nothing here
+allocates per tick.
 """
 
 from __future__ import annotations
@@ -43,16 +47,7 @@ from hapticbox.common.telemetry import FAULT_TEXT as FAULT_TEXT
 from hapticbox.common.telemetry import Fault as Fault
 from hapticbox.common.telemetry import SafetyState as SafetyState
 from hapticbox.target.device.base import Device, DeviceReading, Lifecycle
-from hapticbox.target.safety.limits import (
-    LimitCycle,
-    rate_limited,
-    saturate,
-    switch_rate,
-    torque_limit,
-    torque_nonfinite,
-    velocity_trips,
-    volts,
-)
+from hapticbox.target.safety.limits import LimitCycle, rate_limited, switch_rate, torque_limit
 
 
 class SafetyLayer:
@@ -175,10 +170,12 @@ class SafetyLayer:
             self.tau_out = 0.0
             return 0.0
         p = self.params
-        if velocity_trips(velocity, p.velocity_limit):  # NaN trips too
+        # the bounds of limits.py on floats, written out (a call each costs more than the test):
+        # velocity_trips ⇔ not |θ̂̇| ≤ ω_max (NaN trips too); torque_nonfinite ⇔ not |τ| < ∞
+        if not abs(velocity) <= p.velocity_limit:
             self._trip(SafetyState.FAULT, Fault.VELOCITY if velocity == velocity else Fault.NONFINITE)
             return 0.0
-        if torque_nonfinite(tau):
+        if not abs(tau) < math.inf:
             self._trip(SafetyState.FAULT, Fault.NONFINITE)
             return 0.0
         if state is SafetyState.RUNNING and p.watchdog and now - self._last_heartbeat > p.heartbeat_timeout:
@@ -195,19 +192,17 @@ class SafetyLayer:
                 self.state = SafetyState.IDLE
                 return 0.0
             tau = self._stop_from * frac
-        out = saturate(tau, lim)
+        out = lim if tau > lim else -lim if tau < -lim else tau  # saturate(tau, lim) on a float
         if now < self._switch_until:  # bumpless switch: rate limit, then the limit again
             out = rate_limited(out, self.tau_out, self._rate, lim)
-        cyc = self.cycle
-        cyc.observe(now, out)  # what is about to be written
-        if cyc.cycling():
-            self._trip(SafetyState.FAULT, Fault.LIMIT_CYCLE)
-            return 0.0
-        if cyc.held(now):
-            self._trip(SafetyState.FAULT, Fault.SATURATION)
+        fault = self.cycle.observe1(now, out)  # what is about to be written
+        if fault is not Fault.NONE:
+            self._trip(SafetyState.FAULT, fault)
             return 0.0
         dev = self.device
-        dev.write_reference(volts(out, dev.torque_per_volt, dev.reference_limit))
+        u = out / dev.torque_per_volt  # volts(out, K_τV, V_max) on a float: u = τ/K_τV, clipped
+        vmax = dev.reference_limit
+        dev.write_reference(vmax if u > vmax else -vmax if u < -vmax else u)
         self.tau_out = out
         return out
 

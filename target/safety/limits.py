@@ -50,6 +50,7 @@ from typing import Any, overload
 
 import numpy as np
 import numpy.typing as npt
+from hapticbox.common.telemetry import Fault
 from hapticbox.target.control.laws import V, saturate, where, zeros_like
 
 __all__ = [
@@ -170,6 +171,27 @@ class LimitCycle:
         self.last = where(rev, now, self.last)
         self.sign = where(beyond, s, prev)
         self.since = where(beyond, self.since, now)
+
+    def observe1(self, now: float, tau: float) -> Fault:
+        """:meth:`observe`, then :meth:`cycling` and :meth:`held`, for one device on floats (the
+        tick): the same comparisons and the same arithmetic in the same order, bit for bit, as
+        plain ``if``s instead of the elementwise primitives (about a fifth of the time). The
+        fault the tick completes: ``LIMIT_CYCLE``, ``SATURATION``, or ``NONE``."""
+        lvl = self.level
+        if tau >= lvl or tau <= -lvl:  # beyond ±L: σ(n) ≠ 0
+            s = 1.0 if tau >= lvl else -1.0
+            prev = self.sign
+            if prev != 0.0 and s != prev:  # a reversal
+                self.chain = self.chain + 1.0 if now - self.last <= self._gap else 1.0
+                self.last = now
+            self.sign = s
+        else:
+            self.since = now
+        if self.enabled and self.chain >= self.reversals:
+            return Fault.LIMIT_CYCLE
+        if self.hold > 0.0 and now - self.since >= self.hold:
+            return Fault.SATURATION
+        return Fault.NONE
 
     def cycling(self) -> Any:
         """c(n) ≥ N and the detector on: a limit cycle (bool, or a mask per cell)."""
