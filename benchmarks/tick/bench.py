@@ -229,8 +229,8 @@ class Run:
 
 def time_loop(pset: ParameterSet, trace: Trace, warmup: int, ticks: int, pace: float = 0.0) -> Run:
     """``ticks`` timed ticks of a fresh loop on a :class:`ReplayDevice` (after ``warmup``); with
-    ``pace`` (Hz) the ticks start one period apart (sleep to 200 µs before, then spin, as the
-    real-time clock does), else back to back."""
+    ``pace`` (Hz) the ticks start one period apart (sleep to min(200 µs, T/2) before, then spin,
+    as the real-time clock does), else back to back."""
     dev = ReplayDevice(trace)
     loop = Loop(dev, pset)
     loop.start()
@@ -243,12 +243,13 @@ def time_loop(pset: ParameterSet, trace: Trace, warmup: int, ticks: int, pace: f
             loop.heartbeat()
         tick()
     period = round(1e9 / pace) if pace > 0 else 0
+    spin = min(200_000, period // 2)  # as RealtimeClock: sleep to min(200 µs, T/2) before, then spin
     deadline = clock() + period
     for i in range(ticks):
         if i % 50 == 0:
             loop.heartbeat()
         if period:
-            left = deadline - clock() - 200_000
+            left = deadline - clock() - spin
             if left > 0:
                 time.sleep(left * 1e-9)
             while clock() < deadline:
@@ -364,6 +365,8 @@ def bench_serial(seconds: float, names: list[str], tmp: Path) -> dict[str, Any]:
         rate = first.loop.rate
         n = int(seconds * rate)
         out: dict[str, Any] = {"seconds": seconds, "rate": rate, "configs": {}}
+        faults: list[str] = []
+        out["restarts"] = faults
         split_read = array("q", bytes(8 * n))
         split_commit = array("q", bytes(8 * n))
         gc.collect()
@@ -375,6 +378,7 @@ def bench_serial(seconds: float, names: list[str], tmp: Path) -> dict[str, Any]:
             for rev, name in enumerate(names, start=2):
                 if name != names[0]:
                     loop.deploy(base_set({**(CONFIGS[name] or {}), **serial}), rev)
+                faults.append(_restart(loop))
                 for k in range(200):  # settle after a deploy
                     if k % 50 == 0:
                         loop.heartbeat()
@@ -386,11 +390,13 @@ def bench_serial(seconds: float, names: list[str], tmp: Path) -> dict[str, Any]:
                     loop.tick()
                 rows = loop.ring.latest(n)
                 body = rows[:, INDEX["body"]] * 1e9  # s → ns
-                st = rows[:, INDEX["safety_state"]]
+                running = rows[:, INDEX["safety_state"]] == 1.0
                 out["configs"][name] = {
-                    **pcts(body),
-                    "running": float(np.mean(st == 1.0)),
+                    **pcts(body[running]),  # a faulted tick skips the work: not counted
+                    "running": float(np.mean(running)),
                     "ticks": loop.ring.write_seq - seq0,
+                    "fault_after": loop.safety.fault.name,
+                    "device_fault": dev.fault_reason,
                 }
                 print(f"serial: {name} done", file=sys.stderr, flush=True)
             # the device's own read and commit, timed alone inside ticks' rhythm
@@ -419,6 +425,20 @@ def bench_serial(seconds: float, names: list[str], tmp: Path) -> dict[str, Any]:
             emu.wait(10)
         except subprocess.TimeoutExpired:
             emu.kill()
+
+
+def _restart(loop: Loop) -> str:
+    """A loop that faulted (a device watchdog trip on a loaded machine) is reset and started
+    again before the next set is timed; what it had faulted on ("" if it ran)."""
+    safety = loop.safety
+    if safety.state == 1:
+        return ""
+    why = f"{safety.fault.name}: {loop.device.fault_reason}"
+    loop.reset()
+    loop.tick()
+    loop.start()
+    loop.tick()
+    return why
 
 
 # --- report -----------------------------------------------------------------------------
@@ -461,12 +481,13 @@ def table(result: dict[str, Any]) -> str:
             f"serial backend over a pty to hbox emulate, {s['rate']:g} Hz, {s['seconds']:g} s per set "
             "(telemetry body: after the wait for the sample)",
             "",
-            "| configuration | p50 µs | p99 µs | max µs | running |",
-            "|---|---|---|---|---|",
+            "| configuration | p50 µs | p99 µs | max µs | running | fault after |",
+            "|---|---|---|---|---|---|",
         ]
         for name, c in s["configs"].items():
             lines.append(
-                f"| {name} | {c['p50']:.1f} | {c['p99']:.1f} | {c['max']:.0f} | {100 * c['running']:.0f} % |"
+                f"| {name} | {c['p50']:.1f} | {c['p99']:.1f} | {c['max']:.0f} | {100 * c['running']:.0f} % | "
+                f"{c['fault_after']} {c['device_fault']} |"
             )
         for k in ("device_read", "device_commit"):
             d = s[k]
@@ -488,14 +509,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--serial", action="store_true", help="also the serial backend against hbox emulate")
     ap.add_argument("--serial-seconds", type=float, default=5.0)
     ap.add_argument("--cpu", type=int, default=None, help="pin this process to one CPU")
+    ap.add_argument("--fifo", action="store_true", help="run SCHED_FIFO 80, as the target's loop does")
     ap.add_argument("-o", "--out", type=Path, default=None)
     a = ap.parse_args(argv)
     if a.cpu is not None:
         os.sched_setaffinity(0, {a.cpu})
+    if a.fifo:  # as the target's loop: SCHED_FIFO (root or CAP_SYS_NICE), so no other task preempts it
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(80))
     names = [n for n in CONFIGS if not a.only or any(n.startswith(p) for p in a.only)]
     if not names:
         ap.error(f"--only: no configuration starts with {a.only}; known: {list(CONFIGS)}")
-    result: dict[str, Any] = {"machine_before": machine_line(), "argv": sys.argv[1:]}
+    result: dict[str, Any] = {"machine_before": machine_line(), "argv": sys.argv[1:], "fifo": a.fifo}
     result["replay"] = bench_replay(a.ticks, a.repeats, a.warmup, names, a.pace)
     if a.serial:
         with tempfile.TemporaryDirectory() as tmp:
