@@ -48,6 +48,24 @@ HAPTICBOX: Final = "hapticbox"
 Accept = Callable[[str, object, str, Mapping[str, T]], T]
 
 
+def instances(cls: type[T], what: str) -> Accept[T]:
+    """The ``accept`` of a table whose items are ``cls`` instances with a ``name`` (the entry
+    point's), a ``description`` and a callable ``build`` (an operator Script, an environment
+    Kind); ``what`` names them in the reasons ("operator Script")."""
+
+    def accept(name: str, obj: object, source: str, known: Mapping[str, T]) -> T:
+        if not isinstance(obj, cls):
+            raise RegistryError(f"{obj!r} is not an {what}")
+        declared = getattr(obj, "name", None)
+        if declared != name:
+            raise RegistryError(f"entry point {name!r} names {what} {declared!r}")
+        if not callable(getattr(obj, "build", None)) or not getattr(obj, "description", ""):
+            raise RegistryError(f"{what} {name!r} declares no description or no build")
+        return obj
+
+    return accept
+
+
 @dataclass(frozen=True)
 class Broken:
     """An entry point that could not be used: listed with why, never used."""

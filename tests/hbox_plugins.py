@@ -3,17 +3,16 @@ with ``METADATA`` and ``entry_points.txt``, in a folder put first on ``sys.path`
 :func:`importlib.metadata.entry_points` finds it as it finds any installed package (also in a
 spawned loop process: multiprocessing's spawn hands the child the parent's ``sys.path``).
 
-Used as::
+Used as a fixture (``plugin``: the folder it is installed in)::
 
-    with installed(tmp_path, monkeypatch, "hbox-est-demo", "hbox_est_demo", SOURCE,
-                   {"hapticbox.estimators": {"mine": "hbox_est_demo:Mine"}}, registry.PLUGINS):
-        ...
+    plugin = fixture("hbox-est-demo", "hbox_est_demo", SOURCE, registry.PLUGINS,
+                     {"mine": "hbox_est_demo:Mine"})
 """
 
 from __future__ import annotations
 
 import sys
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Protocol
@@ -21,7 +20,11 @@ from typing import Protocol
 import pytest
 
 
-class Reloadable(Protocol):
+class Table(Protocol):
+    """A registry's :class:`~hapticbox.common.plugins.Plugins`: its group, and reloading."""
+
+    group: str
+
     def reload(self) -> None: ...
 
 
@@ -47,7 +50,7 @@ def installed(
     module: str,
     source: str,
     groups: Mapping[str, Mapping[str, str]],
-    tables: Sequence[Reloadable],
+    tables: Sequence[Table],
 ) -> Iterator[Path]:
     """The distribution of :func:`install`, on ``sys.path`` for the block; ``tables`` (the
     registries' :class:`~hapticbox.common.plugins.Plugins`) reload their entry points at the
@@ -63,3 +66,18 @@ def installed(
         sys.modules.pop(module, None)
         for t in tables:
             t.reload()
+
+
+def fixture(
+    dist: str, module: str, source: str, table: Table, entry_points: Mapping[str, str]
+) -> Callable[..., Iterator[Path]]:
+    """A pytest fixture ``plugin``: distribution ``dist`` installed for one test, declaring
+    ``entry_points`` (name → ``module:attr``) in ``table``'s group."""
+
+    @pytest.fixture
+    def plugin(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
+        groups = {table.group: entry_points}
+        with installed(tmp_path, monkeypatch, dist, module, source, groups, [table]) as root:
+            yield root
+
+    return plugin

@@ -35,13 +35,13 @@ listed by :func:`broken` with why and never used (the loading is
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Final
 
-from hapticbox.common.errors import ParameterError, RegistryError
+from hapticbox.common.errors import ParameterError
 from hapticbox.common.params import EnvironmentParams
-from hapticbox.common.plugins import Broken, Plugins
+from hapticbox.common.plugins import Broken, Plugins, instances
 from hapticbox.common.settings import Rule
 from hapticbox.target.control.laws import disk_reference
 
@@ -100,20 +100,9 @@ def _wall(p: EnvironmentParams) -> Environment:
 ENTRY_POINT_GROUP: Final = "hapticbox.environments"
 
 
-def _accept(name: str, obj: object, source: str, known: Mapping[str, Kind]) -> Kind:
-    """An entry point's object as a kind (RegistryError saying why not)."""
-    if not isinstance(obj, Kind):
-        raise RegistryError(f"{obj!r} is not an environment Kind")
-    if obj.name != name:
-        raise RegistryError(f"entry point {name!r} names kind {obj.name!r}")
-    if not callable(obj.build) or not obj.description:
-        raise RegistryError(f"kind {name!r} declares no description or no build")
-    return obj
-
-
 #: every kind by name: the one table (the built-ins, then the entry points of
 #: :data:`ENTRY_POINT_GROUP`)
-KINDS: Final = Plugins[Kind](ENTRY_POINT_GROUP, _accept)
+KINDS: Final = Plugins[Kind](ENTRY_POINT_GROUP, instances(Kind, "environment Kind"))
 for _k in (
     Kind("disk", "a disk of inertia I on a spring k and a damper b to ground (eq. 6.11)", _disk),
     Kind("rack", "a mass on a rack driven by a pinion of radius r, sprung to a wall (fig. 6.15)", _rack),

@@ -63,13 +63,13 @@ from __future__ import annotations
 
 import bisect
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Final
 
-from hapticbox.common.errors import ParameterError, RegistryError
+from hapticbox.common.errors import ParameterError
 from hapticbox.common.params import MAX_OPERATOR_ROWS, OperatorRows
-from hapticbox.common.plugins import Broken, Plugins
+from hapticbox.common.plugins import Broken, Plugins, instances
 from hapticbox.common.settings import Rule
 
 TWO_PI = 2.0 * math.pi
@@ -203,20 +203,9 @@ def _fixed(fn: Callable[[float], Intent]) -> Callable[[OperatorRows | None], Cal
 ENTRY_POINT_GROUP: Final = "hapticbox.operators"
 
 
-def _accept(name: str, obj: object, source: str, known: Mapping[str, Script]) -> Script:
-    """An entry point's object as a script (RegistryError saying why not)."""
-    if not isinstance(obj, Script):
-        raise RegistryError(f"{obj!r} is not an operator Script")
-    if obj.name != name:
-        raise RegistryError(f"entry point {name!r} names script {obj.name!r}")
-    if not callable(obj.build) or not obj.description:
-        raise RegistryError(f"script {name!r} declares no description or no build")
-    return obj
-
-
 #: every script by name: the one table (order: as listed by ``hbox trace --help``; the
 #: built-ins, then the entry points of :data:`ENTRY_POINT_GROUP`)
-SCRIPTS: Final = Plugins[Script](ENTRY_POINT_GROUP, _accept)
+SCRIPTS: Final = Plugins[Script](ENTRY_POINT_GROUP, instances(Script, "operator Script"))
 for _s in (
     Script("hold", "grasped at θ_i = 0", _fixed(lambda t: (0.0, 0.0, True))),
     Script("slow-sweep", "θ_i = A(1 − cos 2πft), A = 0.15 rad, f = 0.2 Hz", _fixed(_sweep(0.15, 0.2))),

@@ -12,7 +12,6 @@ never used.
 from __future__ import annotations
 
 import textwrap
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +22,7 @@ from hapticbox.host.cli.main import main as hbox
 from hapticbox.target.control import environment
 from hapticbox.target.loop.process import LoopProcess
 from hapticbox.target.loop.telemetry import INDEX
-from hbox_plugins import installed
+from hbox_plugins import fixture
 
 from .conftest import make_loop
 
@@ -62,18 +61,7 @@ SPRING_SET = {
 }
 
 
-@pytest.fixture
-def plugin(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
-    with installed(
-        tmp_path,
-        monkeypatch,
-        "hbox-env-demo",
-        "hbox_env_demo",
-        PLUGIN,
-        {environment.ENTRY_POINT_GROUP: ENTRY_POINTS},
-        [environment.KINDS],
-    ) as root:
-        yield root
+plugin = fixture("hbox-env-demo", "hbox_env_demo", PLUGIN, environment.KINDS, ENTRY_POINTS)
 
 
 def test_without_the_distribution_the_name_is_refused() -> None:

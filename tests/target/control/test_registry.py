@@ -27,7 +27,7 @@ from hapticbox.target.control import environment, modes, registry
 from hapticbox.target.estimation.base import Estimate
 from hapticbox.target.loop.process import LoopProcess
 from hapticbox.target.loop.telemetry import INDEX
-from hbox_plugins import installed
+from hbox_plugins import fixture
 
 from .conftest import make_loop
 
@@ -174,19 +174,13 @@ PLUGIN = textwrap.dedent(
 )
 
 
-@pytest.fixture
-def plugin(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
-    entry_points = {
-        "damper": "hbox_mode_demo:Damper",
-        "reserved": "hbox_mode_demo:Reserved",
-        "broken": "hbox_mode_demo:NOT_A_MODE",
-        "missing": "hbox_mode_nowhere:Mode",
-    }
-    groups = {registry.ENTRY_POINT_GROUP: entry_points}
-    with installed(
-        tmp_path, monkeypatch, "hbox-mode-demo", "hbox_mode_demo", PLUGIN, groups, [registry.PLUGINS]
-    ) as root:
-        yield root
+ENTRY_POINTS = {
+    "damper": "hbox_mode_demo:Damper",
+    "reserved": "hbox_mode_demo:Reserved",
+    "broken": "hbox_mode_demo:NOT_A_MODE",
+    "missing": "hbox_mode_nowhere:Mode",
+}
+plugin = fixture("hbox-mode-demo", "hbox_mode_demo", PLUGIN, registry.PLUGINS, ENTRY_POINTS)
 
 
 def test_a_mode_from_an_entry_point(plugin: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -11,7 +11,6 @@ never used.
 from __future__ import annotations
 
 import textwrap
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -20,7 +19,7 @@ from hapticbox.common.errors import ParameterError
 from hapticbox.common.params import OPERATOR_SCRIPTS, ParameterSet
 from hapticbox.host.cli.main import main as hbox
 from hapticbox.target.device import operator
-from hbox_plugins import installed
+from hbox_plugins import fixture
 
 #: where the plug-in's hand holds the knob, rad
 HELD = 0.4
@@ -51,18 +50,7 @@ ENTRY_POINTS = {
 }
 
 
-@pytest.fixture
-def plugin(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
-    with installed(
-        tmp_path,
-        monkeypatch,
-        "hbox-op-demo",
-        "hbox_op_demo",
-        PLUGIN,
-        {operator.ENTRY_POINT_GROUP: ENTRY_POINTS},
-        [operator.SCRIPTS],
-    ) as root:
-        yield root
+plugin = fixture("hbox-op-demo", "hbox_op_demo", PLUGIN, operator.SCRIPTS, ENTRY_POINTS)
 
 
 def test_without_the_distribution_the_name_is_refused() -> None:

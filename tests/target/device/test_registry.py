@@ -5,7 +5,6 @@ found by importlib.metadata, built in a spawned loop process)."""
 from __future__ import annotations
 
 import textwrap
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -16,7 +15,7 @@ from hapticbox.target.device import conformance, registry
 from hapticbox.target.device.sim import SimDevice
 from hapticbox.target.loop.loop import Loop
 from hapticbox.target.loop.process import LoopProcess
-from hbox_plugins import installed
+from hbox_plugins import fixture
 
 PLUGIN = textwrap.dedent(
     '''
@@ -50,18 +49,12 @@ PLUGIN = textwrap.dedent(
 )
 
 
-@pytest.fixture
-def plugin(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
-    entry_points = {
-        "geared": "hbox_plugin_demo:BACKEND",
-        "broken": "hbox_plugin_demo:NOT_A_BACKEND",
-        "missing": "hbox_plugin_nowhere:BACKEND",
-    }
-    groups = {registry.ENTRY_POINT_GROUP: entry_points}
-    with installed(
-        tmp_path, monkeypatch, "hbox-plugin-demo", "hbox_plugin_demo", PLUGIN, groups, [registry.PLUGINS]
-    ) as root:
-        yield root
+ENTRY_POINTS = {
+    "geared": "hbox_plugin_demo:BACKEND",
+    "broken": "hbox_plugin_demo:NOT_A_BACKEND",
+    "missing": "hbox_plugin_nowhere:BACKEND",
+}
+plugin = fixture("hbox-plugin-demo", "hbox_plugin_demo", PLUGIN, registry.PLUGINS, ENTRY_POINTS)
 
 
 def test_builtin_backends_and_the_error_for_an_unknown_one() -> None:

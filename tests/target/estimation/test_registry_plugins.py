@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import csv
 import textwrap
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +21,7 @@ from hapticbox.common.errors import EstimatorError, ParameterError
 from hapticbox.common.params import ESTIMATORS, ParameterSet
 from hapticbox.host.cli.main import main as hbox
 from hapticbox.target.estimation import registry
-from hbox_plugins import installed
+from hbox_plugins import fixture
 
 PLUGIN = textwrap.dedent(
     '''
@@ -79,18 +78,7 @@ ENTRY_POINTS = {
 }
 
 
-@pytest.fixture
-def plugin(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
-    with installed(
-        tmp_path,
-        monkeypatch,
-        "hbox-est-demo",
-        "hbox_est_demo",
-        PLUGIN,
-        {registry.ENTRY_POINT_GROUP: ENTRY_POINTS},
-        [registry.PLUGINS],
-    ) as root:
-        yield root
+plugin = fixture("hbox-est-demo", "hbox_est_demo", PLUGIN, registry.PLUGINS, ENTRY_POINTS)
 
 
 def test_without_the_distribution_the_name_is_unknown() -> None:
