@@ -59,7 +59,7 @@ import re
 import socket
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Final, TypeVar
 
 import zenoh
@@ -285,6 +285,45 @@ class HostClient:
             except KeyExprError:
                 _log.debug("ignoring foreign token %s", sample.key_expr)
         return sorted(ids)
+
+    def suspects(self, target_ids: Sequence[str], timeout: float = DISCOVERY_TIMEOUT) -> dict[str, str]:
+        """The listed targets that are not what their liveliness token says, with why.
+
+        Without TLS anyone on the network can declare ``hbox/<id>/alive``. A liveliness reply
+        carries no session id (and zenoh merges two tokens on one key), so a token cannot be
+        traced to the session that declared it; what can be seen is who answers the id's
+        ``params`` (every queryable asked, no consolidation): nobody (a token with no target
+        behind it: forged, or a target half gone), or more than one session (an impostor beside
+        the target). A fake token beside a live real target is not seen. Under mutual TLS with
+        access control only the target's certificate may declare its token. ``timeout`` (s)
+        bounds each query; a target that answers is not waited for longer.
+        """
+        out: dict[str, str] = {}
+        for target_id in target_ids:
+            key = DeviceKeys(target_id).params
+            replies = list(
+                self._session.get(
+                    key,
+                    timeout=timeout,
+                    target=zenoh.QueryTarget.ALL,
+                    consolidation=zenoh.ConsolidationMode.NONE,
+                )
+            )
+            repliers = {
+                str(getattr(r.replier_id, "zid", r.replier_id)) for r in replies if r.replier_id is not None
+            }
+            if not repliers:
+                out[target_id] = (
+                    f"its liveliness token {DeviceKeys(target_id).alive} is there, but no session "
+                    f"answers {key}: a forged token (without TLS anyone on the network can declare "
+                    "one) or a target half gone"
+                )
+            elif len(repliers) > 1:
+                out[target_id] = (
+                    f"{len(repliers)} zenoh sessions answer {key} "
+                    f"({', '.join(sorted(r[:12] for r in repliers))}): at most one of them is the target"
+                )
+        return out
 
     def resolve(self, target_id: str | None = None, timeout: float = DISCOVERY_TIMEOUT) -> str:
         """The target to talk to.

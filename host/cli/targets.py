@@ -24,7 +24,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser(
         "list",
         help="list the targets on the Zenoh network",
-        description="List the ids of the targets whose liveliness tokens this host sees (exit 1 if none).",
+        description=(
+            "List the ids of the targets whose liveliness tokens this host sees (exit 1 if none). "
+            "A target whose token nobody answers for (no session answers its params query: a "
+            "forged token, since without TLS anyone on the network can declare one), or for which "
+            "two sessions answer, is still listed, with a warning on stderr saying it is suspect. "
+            "Without TLS that is all a host can check: there is no identity; the fix is --tls."
+        ),
     )
     add_network_options(p, target="none")
     _add_json(p, "a JSON array of target ids")
@@ -137,6 +143,9 @@ def _add_force(p: argparse.ArgumentParser) -> None:
 def run_list(args: argparse.Namespace) -> int:
     with client(args) as c:
         found = c.list_targets(timeout=min(args.timeout, 2.0))
+        suspect = c.suspects(found, timeout=min(args.timeout, 2.0))
+    for target_id, why in suspect.items():
+        print(f"hbox list: WARNING: {target_id} is suspect: {why}", file=sys.stderr)
     if getattr(args, "json", False):
         _print_json(list(found))
         return 0 if found else 1
