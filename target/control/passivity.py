@@ -149,6 +149,34 @@ class PassivityController:
         self.alpha = alpha
         return tau_knob
 
+    def apply1(self, tau_knob: float, count: float, tau_meas_raw: float) -> float:
+        """:meth:`apply` for one device on floats (the tick): the same expressions in the same
+        order, bit for bit, as plain ``if``s instead of the elementwise primitives."""
+        prev = self._count
+        self._count = count
+        d = (count - prev) * self.step if self._started else (count - count) * self.step
+        self._started = True
+        e = self.energy
+        if self._motor:
+            e = e - self._tau_out * d
+            e_next = e - tau_knob * d
+        else:
+            m = tau_meas_raw if tau_meas_raw == tau_meas_raw else 0.0  # nan_to_zero
+            e = e + 0.5 * (self._meas + m) * d
+            self._meas = m
+            e_next = e
+        self.energy = e
+        if e_next < 0.0 and d != 0.0:  # Ê < 0 and v(n) ≠ 0
+            T = self.T
+            v = d / T
+            a = -e_next / (T * v * v)
+            alpha = self.alpha_max if a > self.alpha_max else a  # minimum(a, α_max)
+            tau_knob = tau_knob - alpha * v
+        else:
+            alpha = 0.0
+        self.alpha = alpha
+        return tau_knob
+
     def written(self, tau_out: float) -> None:
         """The knob torque the safety layer wrote on this tick, N·m (held until the next)."""
         self._tau_out = tau_out

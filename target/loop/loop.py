@@ -454,7 +454,7 @@ class Loop:
         tau = b.controller.update(est, self._tau_meas)
         pc = b.passivity
         if pc is not None:
-            tau = pc.apply(tau, r.count, self._tau_meas_raw)
+            tau = pc.apply1(tau, r.count, self._tau_meas_raw)
         return tau
 
     def _account_lateness(self, b: Bundle, late: float) -> None:

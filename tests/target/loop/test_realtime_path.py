@@ -78,6 +78,7 @@ TICK_PATH: list[Callable[..., object]] = [
     slot.Slot.read_into,
     slot.TeleopPort.link_up.fget,
     passivity.PassivityController.apply,
+    passivity.PassivityController.apply1,
     passivity.PassivityController.written,
     transducer.TransducerFilter.update,
     transducer.TransducerFilter.update1,
