@@ -182,7 +182,16 @@ def run_rate(
     emu = Emulator(_emulator_set(rate), link=link, freeze_gc=False, measure_rtt=True).start()
     target = None
     try:
-        target = Target(_target_set(rate, link, watchdog_ms, stall_periods), tmp)
+        for attempt in range(3):  # a loaded machine may not start the loop process in 30 s
+            try:
+                target = Target(_target_set(rate, link, watchdog_ms, stall_periods), tmp)
+                break
+            except SystemExit as e:
+                print(f"[serial bench] attempt {attempt + 1}: {e}", file=sys.stderr, flush=True)
+                if attempt == 2:
+                    raise
+        if target is None:
+            raise SystemExit("hbox-target did not start")
         rows: dict[str, list[np.ndarray]] = {"body": [], "lateness": [], "t": [], "state": []}
         seqs: list[tuple[int, int]] = []
 
