@@ -16,6 +16,10 @@ Metadata records (name → string map):
   ``revision``, ``loop_rate``, ``telemetry_rate``, ``zenoh_config``, ``created``,
   ``version_*`` with ``version_mcap`` added). An export keeps the source file's attributes
   and names it in ``source``.
+* ``hapticbox.set`` (one per revision after the first that the recording saw, as it saw it):
+  ``revision`` and ``params_toml``, the set in force from that revision (fetched from the
+  target), or ``revision`` and ``unknown``, why it could not be fetched. An HDF5 recording
+  keeps the same as ``params_toml_r<N>`` / ``params_unknown_r<N>`` attributes.
 * ``hapticbox.summary`` (written by a clean close only): ``complete = true``, ``samples``,
   ``lost`` and ``n_gaps``, as an HDF5 recording's summary attributes.
 
@@ -191,6 +195,20 @@ class McapRecorder:
     def add_event(self, event: Event) -> None:
         """Store an event on ``/events`` (log time from its device time ``t``)."""
         self._add_locked("/events", event_message(event), event.t)
+
+    def add_set(self, revision: int, toml: str | None, *, unknown: str = "") -> None:
+        """Store revision ``revision``'s set as a ``hapticbox.set`` metadata record (``revision``,
+        ``params_toml``), or, with ``toml`` None, why it is unknown (``revision``, ``unknown``):
+        at once, so a killed recording keeps the sets it saw up to its last flush."""
+        data = {"revision": str(int(revision))}
+        data.update({"params_toml": toml} if toml is not None else {"unknown": unknown or "unknown"})
+        with self._lock:
+            if self._closed or self.failure is not None:
+                return  # a fetch that ends after the recording: nothing to keep it in
+            try:
+                self._writer.add_metadata("hapticbox.set", data)
+            except OSError as e:
+                self._failed(e)
 
     def _add_locked(self, topic: str, msg: Mapping[str, Any], t: float) -> None:
         with self._lock:

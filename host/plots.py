@@ -22,9 +22,10 @@ caption at the foot says which plant, operator and settings made it
 live ``hbox set``: a change of the ``revision`` channel) are marked on the time
 plots, each revision line labelled ``rev N`` (artist gid ``revision-N``); the
 caption then lists what each revision changed, from the set the recording
-stores for it (``params_toml_r<N>``, written by :meth:`Recorded.save
-<hapticbox.host.recorded.Recorded.save>`), or says that the recording does not
-store it (``hbox record`` keeps the set in force at its start only). Legends sit
+stores for it (``params_toml_r<N>``, written by ``hbox record`` and by
+:meth:`Recorded.save <hapticbox.host.recorded.Recorded.save>`), or says why the
+recording does not hold it (its fetch failed: ``params_unknown_r<N>``; or the
+writer was killed before the clean close that stores the sets). Legends sit
 outside the axes, to the right, so they never cover data. Matplotlib is
 imported inside the functions, with the Agg backend, so importing this module
 is cheap.
@@ -271,7 +272,12 @@ def revision_notes(rec: Recording) -> list[str]:
         new = psets.get(rev)
         when = f"at {float(t[index]):.2f} s revision {rev}"
         if new is None:
-            out.append(f"{when}: set not stored in this recording (hbox record keeps the set at its start)")
+            why = rec.attrs.get(f"params_unknown_r{rev}")
+            out.append(
+                f"{when}: set unknown ({why})"
+                if why
+                else f"{when}: set not stored in this recording (its writer did not close it)"
+            )
         elif prev is None:
             out.append(f"{when}: {new.name or 'unnamed set'} ({new.hash[:8]})")
         else:

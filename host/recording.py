@@ -7,7 +7,21 @@ Layout of a recording (format ``hapticbox recording v1``)::
     /gaps               int64 (g, 4)    index, expected_seq, got_seq, lost  (one row per gap)
     attrs on /          format, device_id, params_toml, params_hash, params_name, revision,
                         loop_rate, telemetry_rate, zenoh_config, versions, created, ...
-    attrs on /          (set by a clean close only) complete, samples, lost, n_gaps, closed
+    attrs on /          (set by a clean close only) complete, samples, lost, n_gaps, closed,
+                        params_toml_r<N> | params_unknown_r<N> (every later revision's set)
+
+A recording of several targets (``hbox record LEADER FOLLOWER``: a teleoperation's two
+sides) has :data:`GROUPS_FORMAT` and ``groups`` (the ids, in order) on its root, and under
+``/<id>`` exactly the layout above, once per target, plus :data:`HOST_TIME_OFFSET` on each
+group (a clean close writes it). :func:`load` reads one target of it (``group=``),
+:func:`load_groups` all of them.
+
+**Every parameter set in force** (a deploy or a live ``hbox set`` during the recording makes a
+new revision): the set at the start is ``params_toml``; the set of each later revision is
+``params_toml_r<N>`` (or ``params_unknown_r<N>``, why it could not be fetched), as
+:meth:`Recorded.save <hapticbox.host.recorded.Recorded.save>` writes it. HDF5 creates no
+attribute in SWMR mode, so these are written at a clean close (:meth:`Recorder.add_set`): a
+recording whose writer was killed holds the first set only.
 
 A gap is recorded whenever a batch (or a sample inside one) does not carry the
 sequence number that follows the last one stored: ``lost = got_seq −
@@ -98,6 +112,12 @@ from hapticbox.common.telemetry import UNITS as TELEMETRY_UNITS
 from hapticbox.common.trace import MONITOR_UNITS, Trace, output
 
 FORMAT: Final = "hapticbox recording v1"
+#: the root's format in a recording of several targets (a group per target, each laid out as FORMAT)
+GROUPS_FORMAT: Final = "hapticbox recording groups v1"
+#: a group's attribute in a recording of several targets: host clock − the target's device time, s
+#: (the least arrival time − last sample's ``t`` over its batches), so that ``t + offset`` puts
+#: the targets' samples on one time base, to within the lowest publication latency
+HOST_TIME_OFFSET: Final = "host_time_offset"
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
@@ -190,90 +210,43 @@ class RunInfo:
         return a
 
 
-class Recorder:
-    """Appends telemetry to a new HDF5 file in SWMR mode (one writer, any number of readers).
+class _Stream:
+    """One target's samples in a recording: ``seq``, ``channels/<name>`` and ``gaps`` under one
+    node of the file (the root of a one-target recording, a group of a teleoperation one), with
+    the node's run attributes and its counts. Written only with the recorder's lock held."""
 
-    ``channels`` names the float64 channels, in order (a ``"seq"`` among them
-    is dropped: the sequence has its own dataset). Feed it with
-    :meth:`append` (first seq + a column mapping, or a seq array),
-    :meth:`append_rows` (a ring drain) or :meth:`append_batch` (a
-    :class:`~hapticbox.common.messages.TelemetryBatch`). Thread-safe.
-    """
-
-    def __init__(
-        self,
-        path: str | Path,
-        channels: Sequence[str],
-        info: RunInfo | None = None,
-        *,
-        flush_interval: float = 0.1,
-        chunk: int = 4096,
-        background_flush: bool = True,
-    ) -> None:
-        names = [c for c in channels if c != "seq"]
-        if len(set(names)) != len(names):
-            raise RecordingError(f"duplicate channel names in {list(channels)}")
-        if not names:
-            raise RecordingError("a recording needs at least one channel")
-        self.path = Path(path)
-        self.channels: tuple[str, ...] = tuple(names)
-        self.flush_interval = flush_interval
-        self.info = info if info is not None else RunInfo()
+    def __init__(self, node: Any, channels: tuple[str, ...], info: RunInfo, chunk: int) -> None:
+        for k, v in info.attrs().items():
+            node.attrs[k] = v
+        node.attrs["channels"] = ",".join(channels)
+        node.attrs["gap_columns"] = ",".join(GAP_COLUMNS)
+        self.node = node
+        self.channels = channels
         self.n = 0
         self.lost = 0
         self.n_gaps = 0
-        self._next_seq: int | None = None
-        self._lock = threading.Lock()
-        self._dirty = False
-        self._last_flush = time.monotonic()
-        self._closed = False
-        self._stop = threading.Event()
-        #: samples that were in the file at its last successful flush
-        self.flushed = 0
-        #: the write error that stopped the recorder (None while it writes)
-        self.failure: RecordingError | None = None
-        try:
-            self._file = h5py.File(self.path, "w", libver="latest")
-        except OSError as e:
-            raise RecordingError(f"cannot create {str(self.path)!r}: {_reason(e)}") from None
-        f = self._file
-        try:
-            for k, v in self.info.attrs().items():
-                f.attrs[k] = v
-            f.attrs["channels"] = ",".join(self.channels)
-            f.attrs["gap_columns"] = ",".join(GAP_COLUMNS)
-            self._seq = f.create_dataset(
-                "seq", shape=(0,), maxshape=(None,), dtype="i8", chunks=(chunk,), fletcher32=True
+        self.next_seq: int | None = None
+        self.seq = node.create_dataset(
+            "seq", shape=(0,), maxshape=(None,), dtype="i8", chunks=(chunk,), fletcher32=True
+        )
+        grp = node.create_group("channels")
+        self.ds: list[Any] = []
+        for name in channels:
+            ds = grp.create_dataset(
+                name, shape=(0,), maxshape=(None,), dtype="f8", chunks=(chunk,), fletcher32=True
             )
-            grp = f.create_group("channels")
-            self._ds: list[Any] = []
-            for name in self.channels:
-                ds = grp.create_dataset(
-                    name, shape=(0,), maxshape=(None,), dtype="f8", chunks=(chunk,), fletcher32=True
-                )
-                ds.attrs["unit"] = UNITS.get(name, "")
-                self._ds.append(ds)
-            self._gaps = f.create_dataset(
-                "gaps", shape=(0, 4), maxshape=(None, 4), dtype="i8", chunks=(256, 4), fletcher32=True
-            )
-            f.swmr_mode = True
-            f.flush()
-        except _H5_ERRORS as e:
-            with contextlib.suppress(*_H5_ERRORS):
-                f.close()
-            raise RecordingError(f"cannot create {str(self.path)!r}: {_reason(e)}") from None
-        self._flusher: threading.Thread | None = None
-        if background_flush:
-            self._flusher = threading.Thread(target=self._flush_loop, name="recorder-flush", daemon=True)
-            self._flusher.start()
+            ds.attrs["unit"] = UNITS.get(name, "")
+            self.ds.append(ds)
+        self.gaps = node.create_dataset(
+            "gaps", shape=(0, 4), maxshape=(None, 4), dtype="i8", chunks=(256, 4), fletcher32=True
+        )
+        #: attributes written at a clean close (SWMR mode creates none): later sets, clock offset
+        self.pending: dict[str, str | float | int | bool] = {}
 
-    # --- appending ---------------------------------------------------------------
-    def append(self, seq: int | npt.ArrayLike, columns: Mapping[str, npt.ArrayLike]) -> int:
-        """Store ``n`` samples; ``seq`` is the first one's number or an array of ``n``.
-
-        Every channel of the recording must be present with ``n`` values
-        (others are ignored). Returns the number of samples stored.
-        """
+    def columns(
+        self, seq: int | npt.ArrayLike, columns: Mapping[str, npt.ArrayLike]
+    ) -> tuple[IntArray, list[FloatArray]]:
+        """The sequence numbers and this stream's columns of a batch, checked."""
         cols: list[FloatArray] = []
         n: int | None = None
         for name in self.channels:
@@ -285,14 +258,176 @@ class Recorder:
             elif len(col) != n:
                 raise RecordingError(f"channel {name!r} has {len(col)} samples, expected {n}")
             cols.append(col)
-        assert n is not None
+        n = 0 if n is None else n
         if np.ndim(seq) == 0:
             seqs = np.arange(n, dtype=np.int64) + int(seq)  # type: ignore[arg-type]
         else:
             seqs = np.asarray(seq, dtype=np.int64).reshape(-1)
             if len(seqs) != n:
                 raise RecordingError(f"seq has {len(seqs)} values, channels have {n}")
-        return self._write(seqs, cols)
+        return seqs, cols
+
+    def write(self, seqs: IntArray, cols: list[FloatArray]) -> None:
+        """Append (h5py's errors pass through: the recorder turns them into its failure)."""
+        self.record_gaps(seqs)
+        end = self.n + len(seqs)
+        self.seq.resize((end,))
+        self.seq[self.n : end] = seqs
+        for ds, col in zip(self.ds, cols, strict=True):
+            ds.resize((end,))
+            ds[self.n : end] = col
+        self.n = end
+        self.next_seq = int(seqs[-1]) + 1
+
+    def record_gaps(self, seqs: IntArray) -> None:
+        rows: list[tuple[int, int, int, int]] = []
+        if self.next_seq is not None and int(seqs[0]) != self.next_seq:
+            rows.append((self.n, self.next_seq, int(seqs[0]), int(seqs[0]) - self.next_seq))
+        if len(seqs) > 1:
+            d = np.diff(seqs)
+            for i in np.flatnonzero(d != 1):
+                expected = int(seqs[i]) + 1
+                got = int(seqs[i + 1])
+                rows.append((self.n + int(i) + 1, expected, got, got - expected))
+        if rows:
+            g = self.gaps
+            k = g.shape[0]
+            g.resize((k + len(rows), 4))
+            g[k:] = np.asarray(rows, dtype=np.int64)
+            self.n_gaps += len(rows)
+            self.lost += sum(r[3] for r in rows if r[3] > 0)
+
+    def summary(self) -> dict[str, str | float | int | bool]:
+        """The clean-close attributes of this stream's node, and what was pending for it."""
+        return {
+            **self.pending,
+            "complete": True,
+            "samples": self.n,
+            "lost": self.lost,
+            "n_gaps": self.n_gaps,
+            "closed": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        }
+
+
+class Recorder:
+    """Appends telemetry to a new HDF5 file in SWMR mode (one writer, any number of readers).
+
+    ``channels`` names the float64 channels, in order (a ``"seq"`` among them
+    is dropped: the sequence has its own dataset). Feed it with
+    :meth:`append` (first seq + a column mapping, or a seq array),
+    :meth:`append_rows` (a ring drain) or :meth:`append_batch` (a
+    :class:`~hapticbox.common.messages.TelemetryBatch`). Thread-safe.
+
+    ``groups`` (target id → its :class:`RunInfo`) makes a recording of several targets (a
+    teleoperation's leader and follower): the root then carries :data:`GROUPS_FORMAT` and the
+    ``groups`` attribute (the ids, in order), and each group ``/<id>`` is laid out exactly as the
+    root of a one-target recording (``info`` is then ignored); appends name their ``group``.
+    :meth:`add_set` and :meth:`add_attrs` keep attributes for a node until a clean close (SWMR
+    mode creates no attribute): a recording whose writer was killed holds its first set only.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        channels: Sequence[str],
+        info: RunInfo | None = None,
+        *,
+        flush_interval: float = 0.1,
+        chunk: int = 4096,
+        background_flush: bool = True,
+        groups: Mapping[str, RunInfo] | None = None,
+    ) -> None:
+        names = [c for c in channels if c != "seq"]
+        if len(set(names)) != len(names):
+            raise RecordingError(f"duplicate channel names in {list(channels)}")
+        if not names:
+            raise RecordingError("a recording needs at least one channel")
+        if groups is not None:
+            for g in groups:
+                if not g or "/" in g or g.startswith("."):
+                    raise RecordingError(f"group {g!r}: must be a non-empty name without '/' (a target id)")
+            if not groups:
+                raise RecordingError("groups: a recording of targets needs at least one")
+        self.path = Path(path)
+        self.channels: tuple[str, ...] = tuple(names)
+        self.flush_interval = flush_interval
+        self.info = info if info is not None else RunInfo()
+        self.groups: tuple[str, ...] = tuple(groups or ())
+        self._lock = threading.Lock()
+        self._dirty = False
+        self._last_flush = time.monotonic()
+        self._closed = False
+        self._stop = threading.Event()
+        #: samples that were in the file at its last successful flush (all groups)
+        self.flushed = 0
+        #: the write error that stopped the recorder (None while it writes)
+        self.failure: RecordingError | None = None
+        try:
+            self._file = h5py.File(self.path, "w", libver="latest")
+        except OSError as e:
+            raise RecordingError(f"cannot create {str(self.path)!r}: {_reason(e)}") from None
+        f = self._file
+        self._streams: dict[str, _Stream] = {}
+        try:
+            if groups is None:
+                self._streams[""] = _Stream(f, self.channels, self.info, chunk)
+            else:
+                f.attrs["format"] = GROUPS_FORMAT
+                f.attrs["groups"] = ",".join(self.groups)
+                f.attrs["created"] = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+                for g, g_info in groups.items():
+                    self._streams[g] = _Stream(f.create_group(g), self.channels, g_info, chunk)
+            f.swmr_mode = True
+            f.flush()
+        except _H5_ERRORS as e:
+            with contextlib.suppress(*_H5_ERRORS):
+                f.close()
+            raise RecordingError(f"cannot create {str(self.path)!r}: {_reason(e)}") from None
+        self._flusher: threading.Thread | None = None
+        if background_flush:
+            self._flusher = threading.Thread(target=self._flush_loop, name="recorder-flush", daemon=True)
+            self._flusher.start()
+
+    # --- counts ------------------------------------------------------------------
+    @property
+    def n(self) -> int:
+        """Samples stored (all groups)."""
+        return sum(s.n for s in self._streams.values())
+
+    @property
+    def lost(self) -> int:
+        """Samples lost in forward sequence jumps (all groups)."""
+        return sum(s.lost for s in self._streams.values())
+
+    @property
+    def n_gaps(self) -> int:
+        """Sequence gaps (all groups)."""
+        return sum(s.n_gaps for s in self._streams.values())
+
+    def counts(self, group: str = "") -> tuple[int, int, int]:
+        """(samples, lost, gaps) of one group ("" the root of a one-target recording)."""
+        s = self._stream(group)
+        return s.n, s.lost, s.n_gaps
+
+    def _stream(self, group: str) -> _Stream:
+        try:
+            return self._streams[group]
+        except KeyError:
+            have = ", ".join(repr(g) for g in self._streams)
+            raise RecordingError(f"{self.path} has no group {group!r} (it has {have})") from None
+
+    # --- appending ---------------------------------------------------------------
+    def append(
+        self, seq: int | npt.ArrayLike, columns: Mapping[str, npt.ArrayLike], *, group: str = ""
+    ) -> int:
+        """Store ``n`` samples; ``seq`` is the first one's number or an array of ``n``.
+
+        Every channel of the recording must be present with ``n`` values
+        (others are ignored). Returns the number of samples stored.
+        """
+        stream = self._stream(group)
+        seqs, cols = stream.columns(seq, columns)
+        return self._write(stream, seqs, cols)
 
     def append_rows(self, first_seq: int, rows: FloatArray, row_channels: Sequence[str]) -> int:
         """Store rows of a ring drain (``rows[:, i]`` is ``row_channels[i]``)."""
@@ -301,11 +436,25 @@ class Recorder:
         index = {name: i for i, name in enumerate(row_channels)}
         return self.append(first_seq, {name: rows[:, index[name]] for name in self.channels if name in index})
 
-    def append_batch(self, batch: Any) -> int:
+    def append_batch(self, batch: Any, *, group: str = "") -> int:
         """Store a :class:`~hapticbox.common.messages.TelemetryBatch` (``seq``, ``channels``)."""
-        return self.append(int(batch.seq), batch.channels)
+        return self.append(int(batch.seq), batch.channels, group=group)
 
-    def _write(self, seqs: IntArray, cols: list[FloatArray]) -> int:
+    def add_set(self, revision: int, toml: str | None, *, unknown: str = "", group: str = "") -> None:
+        """Keep revision ``revision``'s set (TOML) for ``params_toml_r<N>`` (the layout of
+        :meth:`Recorded.save <hapticbox.host.recorded.Recorded.save>`), or, with ``toml`` None,
+        why it is unknown (``params_unknown_r<N>``); written at a clean close."""
+        if toml is None:
+            self.add_attrs({f"params_unknown_r{int(revision)}": unknown or "unknown"}, group=group)
+        else:
+            self.add_attrs({f"params_toml_r{int(revision)}": toml}, group=group)
+
+    def add_attrs(self, attrs: Mapping[str, str | float | int | bool], *, group: str = "") -> None:
+        """Attributes for a node (the root, or a group), written at a clean close."""
+        with self._lock:
+            self._stream(group).pending.update(attrs)
+
+    def _write(self, stream: _Stream, seqs: IntArray, cols: list[FloatArray]) -> int:
         n = len(seqs)
         with self._lock:
             if self.failure is not None:
@@ -315,17 +464,9 @@ class Recorder:
             if n == 0:
                 return 0
             try:
-                self._record_gaps(seqs)
-                end = self.n + n
-                self._seq.resize((end,))
-                self._seq[self.n : end] = seqs
-                for ds, col in zip(self._ds, cols, strict=True):
-                    ds.resize((end,))
-                    ds[self.n : end] = col
+                stream.write(seqs, cols)
             except _H5_ERRORS as e:
                 raise self._failed(e) from None
-            self.n = end
-            self._next_seq = int(seqs[-1]) + 1
             self._dirty = True
             if time.monotonic() - self._last_flush >= self.flush_interval:
                 self._flush_locked()
@@ -367,24 +508,6 @@ class Recorder:
                 os.close(sink)
         except (*_H5_ERRORS, AttributeError):
             return
-
-    def _record_gaps(self, seqs: IntArray) -> None:
-        rows: list[tuple[int, int, int, int]] = []
-        if self._next_seq is not None and int(seqs[0]) != self._next_seq:
-            rows.append((self.n, self._next_seq, int(seqs[0]), int(seqs[0]) - self._next_seq))
-        if len(seqs) > 1:
-            d = np.diff(seqs)
-            for i in np.flatnonzero(d != 1):
-                expected = int(seqs[i]) + 1
-                got = int(seqs[i + 1])
-                rows.append((self.n + int(i) + 1, expected, got, got - expected))
-        if rows:
-            g = self._gaps
-            k = g.shape[0]
-            g.resize((k + len(rows), 4))
-            g[k:] = np.asarray(rows, dtype=np.int64)
-            self.n_gaps += len(rows)
-            self.lost += sum(r[3] for r in rows if r[3] > 0)
 
     # --- flushing and closing ------------------------------------------------------
     def flush(self) -> None:
@@ -438,11 +561,13 @@ class Recorder:
         # attributes cannot be created in SWMR mode: reopen without it to add the summary
         try:
             with h5py.File(self.path, "r+", libver="latest") as f:
-                f.attrs["complete"] = True
-                f.attrs["samples"] = self.n
-                f.attrs["lost"] = self.lost
-                f.attrs["n_gaps"] = self.n_gaps
-                f.attrs["closed"] = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+                for g, stream in self._streams.items():
+                    node = f[g] if g else f
+                    for k, v in stream.summary().items():
+                        node.attrs[k] = v
+                if self.groups:  # the file as a whole: complete when every group is
+                    f.attrs["complete"] = True
+                    f.attrs["closed"] = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
         except _H5_ERRORS as e:
             raise RecordingError(
                 f"cannot mark {str(self.path)!r} complete: {_reason(e)}; its {self.n} sample(s) are "
@@ -477,6 +602,8 @@ class Recording:
     damage: str = ""
     #: samples the file says it holds (more than :attr:`n` if a salvage cut some off; -1: unknown)
     stored: int = -1
+    #: the target's group in a recording of several targets ("" in a one-target recording)
+    group: str = ""
 
     @property
     def n(self) -> int:
@@ -503,7 +630,8 @@ class Recording:
         """``file — set name (hash prefix)`` for figure titles."""
         name = self.attrs.get("params_name", "") or "unnamed set"
         h = str(self.attrs.get("params_hash", ""))[:8] or "no hash"
-        return f"{self.path.name} — {name} ({h})"
+        where = f"{self.path.name}:{self.group}" if self.group else self.path.name
+        return f"{where} — {name} ({h})"
 
     def has(self, name: str) -> bool:
         c = self.channels.get(name)
@@ -651,16 +779,28 @@ def _check_inside(p: Path, ds: Any, n: int, size: int, eof_note: str, unfinished
     return min(n, inside)
 
 
-def load(path: str | Path, *, salvage: bool = False) -> Recording:
+def load(path: str | Path, *, salvage: bool = False, group: str | None = None) -> Recording:
     """Read a recording, complete or cut short (writer killed): everything up to its last flush.
 
     A damaged file (cut short, bytes changed) raises a one-line :class:`RecordingError` naming
     the file and what is wrong, within milliseconds. With ``salvage``, it gives instead the
     longest prefix of samples whose every value was read intact (see :func:`salvage_load`).
+    A recording of several targets (:data:`GROUPS_FORMAT`) is read one target at a time:
+    ``group`` names it (:func:`load_groups` reads them all); without it such a file is refused
+    with the groups it holds.
     """
     p = Path(path)
     if not p.exists():
         raise RecordingError(f"{str(p)!r} does not exist")
+    groups = recording_groups(p)
+    if groups and group is None:
+        raise RecordingError(
+            f"{str(p)!r} holds the recordings of {len(groups)} targets ({', '.join(groups)}): "
+            "`hbox plot` draws them together; a tool that reads one target needs its group named"
+        )
+    if group is not None and group not in groups:
+        have = f"its groups are {', '.join(groups)}" if groups else "it is a one-target recording"
+        raise RecordingError(f"{str(p)!r} has no group {group!r}: {have}")
     if salvage:
         return salvage_load(p)
     try:
@@ -678,7 +818,7 @@ def load(path: str | Path, *, salvage: bool = False) -> Recording:
         ) from None
     try:
         with f:
-            return _read(p, f, size, eof_note)
+            return _read(p, f if group is None else f[group], size, eof_note, group or "")
     except RecordingError:
         raise
     except _H5_ERRORS as e:
@@ -686,7 +826,28 @@ def load(path: str | Path, *, salvage: bool = False) -> Recording:
         raise RecordingError(f"{str(p)!r} {damage}: {_reason(e)}; {_SALVAGE_HINT}") from None
 
 
-def _read(p: Path, f: h5py.File, size: int, eof_note: str) -> Recording:
+def recording_groups(path: str | Path) -> list[str]:
+    """The target groups of a recording of several targets, in order; [] for a one-target one
+    (or a file that is no readable recording: :func:`load` then says what is wrong)."""
+    try:
+        with _open(Path(path)) as f:
+            if _attr(f.attrs.get("format", "")) != GROUPS_FORMAT:
+                return []
+            return [g for g in str(_attr(f.attrs.get("groups", ""))).split(",") if g]
+    except (*_H5_ERRORS, OSError):
+        return []
+
+
+def load_groups(path: str | Path) -> dict[str, Recording]:
+    """Every target of a recording, by group (a one-target recording: one, by its device id)."""
+    groups = recording_groups(path)
+    if not groups:
+        rec = load(path)
+        return {str(rec.attrs.get("device_id", "")) or rec.path.stem: rec}
+    return {g: load(path, group=g) for g in groups}
+
+
+def _read(p: Path, f: Any, size: int, eof_note: str, group: str = "") -> Recording:
     attrs = {k: _attr(v) for k, v in f.attrs.items()}
     if attrs.get("format") != FORMAT:
         raise RecordingError(f"{str(p)!r} is not a {FORMAT!r} file (format={attrs.get('format')!r})")
@@ -717,7 +878,9 @@ def _read(p: Path, f: h5py.File, size: int, eof_note: str) -> Recording:
     units = {name: str(_attr(grp[name].attrs.get("unit", ""))) for name in channels}
     gaps = np.asarray(gaps_ds[:n_gaps], dtype=np.int64).reshape(-1, 4)
     gaps = gaps[gaps[:, 0] < max(n, 1)] if n else gaps[:0]
-    return Recording(p, seq, channels, attrs, gaps, units, damage=damage, stored=int(seq_ds.shape[0]))
+    return Recording(
+        p, seq, channels, attrs, gaps, units, damage=damage, stored=int(seq_ds.shape[0]), group=group
+    )
 
 
 def gaps_of(seq: IntArray) -> IntArray:

@@ -4,6 +4,16 @@ A write that fails (a full disk, a file-size limit) stops the recording at once:
 stopped if ``--start`` started it, and the command ends with a one-line error naming the file,
 the reason and how many samples are safe in it (those of the last flush, which the file reads
 back), exit code 2. Nothing more is written to the file after the failure.
+
+Every new parameter-set revision the telemetry shows (a deploy or a live ``hbox set`` during
+the recording) has its set fetched from the target on a thread of its own
+(:class:`~hapticbox.host.revisions.SetFetcher`) and stored with the recording
+(``params_toml_r<N>``, as a :class:`~hapticbox.host.rig.Rig` recording stores it; a fetch that
+fails is stored as unknown, with why), so ``hbox plot``'s caption says what each one changed.
+
+``hbox record LEADER FOLLOWER`` records two targets (a teleoperation's sides) into one HDF5 file,
+a group per target (:data:`~hapticbox.host.recording.GROUPS_FORMAT`), which ``hbox plot``
+draws together; ``--start`` and MCAP are for one target.
 """
 
 from __future__ import annotations
@@ -15,7 +25,8 @@ import queue
 import sys
 import time
 
-from hapticbox.common.errors import HapticBoxError, RecordingError
+import numpy as np
+from hapticbox.common.errors import HapticBoxError, ParameterError, RecordingError
 from hapticbox.common.messages import CommandKind, TelemetryBatch
 from hapticbox.common.netconfig import config_source, host_config
 from hapticbox.common.params import ParameterSet
@@ -23,7 +34,8 @@ from hapticbox.common.telemetry import NAMES
 from hapticbox.host.cli.connect import add_network_options, check_positive, client, target_of
 from hapticbox.host.client import HostClient
 from hapticbox.host.mcap_export import McapRecorder
-from hapticbox.host.recording import Recorder, RunInfo
+from hapticbox.host.recording import HOST_TIME_OFFSET, Recorder, RunInfo
+from hapticbox.host.revisions import SetFetcher, Store
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -37,6 +49,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "samples are safe in it, exit code 2; the file stays readable up to them.",
     )
     add_network_options(p)
+    p.add_argument(
+        "follower",
+        nargs="?",
+        metavar="FOLLOWER",
+        help="a second target (a teleoperation's follower, ID its leader): both go into one HDF5 "
+        "file, a group per target, which hbox plot draws together",
+    )
     p.add_argument("--seconds", type=float, help="how long to record, s (default: until Ctrl-C)")
     p.add_argument("-o", "--output", required=True, metavar="RUN.h5")
     p.add_argument(
@@ -81,42 +100,104 @@ def device_attrs(c: HostClient, target: str) -> dict[str, str | float | int | bo
     }
 
 
-def run(args: argparse.Namespace) -> int:
+def _recorder(args: argparse.Namespace, infos: dict[str, RunInfo]) -> Recorder | McapRecorder:
+    """The file's writer: MCAP or HDF5 for one target, HDF5 with a group per target for two."""
+    mcap = (args.format or ("mcap" if args.output.endswith(".mcap") else "hdf5")) == "mcap"
+    if len(infos) > 1:
+        return Recorder(args.output, NAMES, groups=infos)
+    (info,) = infos.values()
+    return McapRecorder(args.output, info) if mcap else Recorder(args.output, NAMES, info)
+
+
+def _check_args(args: argparse.Namespace) -> None:
     check_positive("--seconds", args.seconds)
+    if args.follower is None:
+        return
+    if args.start:
+        raise ParameterError(
+            [("--start", "records one target; start a coupled pair with hbox teleop LEADER FOLLOWER")]
+        )
+    if (args.format or ("mcap" if args.output.endswith(".mcap") else "hdf5")) == "mcap":
+        raise ParameterError(
+            [("--format", "mcap records one target; two are recorded as HDF5 (one group each)")]
+        )
+
+
+def run(args: argparse.Namespace) -> int:
+    _check_args(args)
     host_config(args.zenoh, connect=args.connect)  # a bad config fails before the file is created
     with client(args) as c:
-        target = target_of(c, args)
-        params = c.get_params(target)
-        pset = ParameterSet.from_toml(params.toml)
-        info = RunInfo.from_params(
-            pset,
-            device_id=target,
-            revision=params.revision,
-            zenoh_config=_zenoh_text(args),
-            extra=device_attrs(c, target),
-        )
-        batches: queue.SimpleQueue[TelemetryBatch] = queue.SimpleQueue()
-        interrupted = False
-        mcap = (args.format or ("mcap" if args.output.endswith(".mcap") else "hdf5")) == "mcap"
-        rec = McapRecorder(args.output, info) if mcap else Recorder(args.output, NAMES, info)
-        try:
-            sub = c.subscribe_telemetry(target, batches.put)
-            extra = (
-                [c.subscribe_status(target, rec.add_status), c.subscribe_events(target, rec.add_event)]
-                if isinstance(rec, McapRecorder)
-                else []
+        targets = [target_of(c, args)]
+        if args.follower is not None:
+            targets.append(c.resolve(args.follower, timeout=min(args.timeout, 2.0)))
+            if targets[1] == targets[0]:
+                raise ParameterError([("FOLLOWER", f"{targets[1]!r} is the first target again")])
+        infos: dict[str, RunInfo] = {}
+        revisions: dict[str, int] = {}
+        for target in targets:
+            params = c.get_params(target)
+            revisions[target] = params.revision
+            infos[target] = RunInfo.from_params(
+                ParameterSet.from_toml(params.toml),
+                device_id=target,
+                revision=params.revision,
+                zenoh_config=_zenoh_text(args),
+                extra=device_attrs(c, target),
             )
+        # (target, host monotonic time of arrival, batch): the callback only stamps and queues
+        batches: queue.SimpleQueue[tuple[str, float, TelemetryBatch]] = queue.SimpleQueue()
+        interrupted = False
+        rec = _recorder(args, infos)
+        groups = len(targets) > 1
+
+        def store(target: str) -> Store:
+            def put(revision: int, toml: str | None, why: str) -> None:
+                if isinstance(rec, McapRecorder):
+                    rec.add_set(revision, toml, unknown=why)
+                else:
+                    rec.add_set(revision, toml, unknown=why, group=target if groups else "")
+                what = "set stored" if toml is not None else f"set unknown: {why}"
+                print(f"{target}: revision {revision}: {what}", file=sys.stderr, flush=True)
+
+            return put
+
+        fetchers = {
+            t: SetFetcher(lambda t=t: c.get_params(t), store(t), known=[revisions[t]]) for t in targets
+        }
+        #: host clock − device clock, s, per target: the least (arrival − last sample's t)
+        offsets = dict.fromkeys(targets, math.inf)
+
+        def append(target: str, arrived: float, batch: TelemetryBatch) -> None:
+            if isinstance(rec, McapRecorder):
+                rec.append_batch(batch)
+            else:
+                rec.append_batch(batch, group=target if groups else "")
+            if batch.n:
+                if "revision" in batch.channels:
+                    fetchers[target].saw(batch.channels["revision"])
+                t_last = float(np.asarray(batch.channels.get("t", [math.nan]))[-1])
+                if math.isfinite(t_last):
+                    offsets[target] = min(offsets[target], arrived - t_last)
+
+        subs = []
+        try:
+            for t in targets:
+                subs.append(c.subscribe_telemetry(t, lambda b, t=t: batches.put((t, time.monotonic(), b))))
+            if isinstance(rec, McapRecorder):
+                subs += [c.subscribe_status(targets[0], rec.add_status)]
+                subs += [c.subscribe_events(targets[0], rec.add_event)]
             if args.start:
-                c.command(target, CommandKind.START)
-                c.start_heartbeat(target)
+                c.command(targets[0], CommandKind.START)
+                c.start_heartbeat(targets[0])
             how_long = "until Ctrl-C" if args.seconds is None else f"for {args.seconds:g} s"
-            print(f"recording {target} to {args.output} {how_long}", file=sys.stderr)
+            print(f"recording {' and '.join(targets)} to {args.output} {how_long}", file=sys.stderr)
             end = math.inf if args.seconds is None else time.monotonic() + args.seconds
             try:
                 while (left := end - time.monotonic()) > 0:
-                    sub.raise_identity_error()  # a second source for this id: stop, say so
+                    for sub in subs:
+                        sub.raise_identity_error()  # a second source for this id: stop, say so
                     try:
-                        rec.append_batch(batches.get(timeout=min(left, 0.1)))
+                        append(*batches.get(timeout=min(left, 0.1)))
                     except queue.Empty:
                         continue
             except KeyboardInterrupt:
@@ -126,19 +207,24 @@ def run(args: argparse.Namespace) -> int:
                     raise
                 # a write error: kept in rec.failure, raised once the target is stopped
             finally:
-                sub.close()
-                for s in extra:
-                    s.close()
+                for sub in subs:
+                    sub.close()
                 if args.start:
                     c.stop_heartbeat()
-                    c.command(target, CommandKind.STOP, check=False)
+                    c.command(targets[0], CommandKind.STOP, check=False)
                 while not batches.empty():  # (after a write error the first append raises it)
                     try:
-                        rec.append_batch(batches.get_nowait())
+                        append(*batches.get_nowait())
                     except RecordingError:
                         if rec.failure is None:
                             raise
                         break
+                for f in fetchers.values():  # the sets of the last revisions, before the file closes
+                    f.close(timeout=args.timeout + 1.0)
+                if groups and isinstance(rec, Recorder):
+                    for t, off in offsets.items():
+                        if math.isfinite(off):
+                            rec.add_attrs({HOST_TIME_OFFSET: off}, group=t)
         finally:
             try:
                 rec.close()  # raises the write error, if there was one
@@ -146,11 +232,16 @@ def run(args: argparse.Namespace) -> int:
                 if rec.failure is None:
                     raise
         rec.raise_failure()
-        n, lost, gaps = rec.n, rec.lost, rec.n_gaps
-    print(
-        f"{args.output}: {n} samples, {lost} lost in {gaps} gaps"
-        + ("" if n else " (no telemetry arrived: is the target running?)")
-    )
+        if isinstance(rec, Recorder) and groups:
+            counts = {t: rec.counts(t) for t in targets}
+        else:
+            counts = {targets[0]: (rec.n, rec.lost, rec.n_gaps)}
+    for t, (n, lost, gaps) in counts.items():
+        who = f" {t}:" if groups else ""
+        print(
+            f"{args.output}:{who} {n} samples, {lost} lost in {gaps} gaps"
+            + ("" if n else " (no telemetry arrived: is the target running?)")
+        )
     if interrupted:
         return 130  # Ctrl-C, as every hbox command: the file is closed and complete up to here
-    return 0 if n else 1
+    return 0 if all(n for n, _, _ in counts.values()) else 1
