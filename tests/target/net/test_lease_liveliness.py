@@ -33,6 +33,9 @@ from hbox_test_io import read_line_with
 from .conftest import endpoint, free_port, wait_until
 
 BOUND = 10.0  # s, generous upper bound of every wait (each takes ms when the machine is idle)
+#: s, bound of a holder process's first line: a Python start and hapticbox's imports, which took
+#: over 10 s for two processes at once on a loaded 2-core machine (a run saw no line in 10 s)
+START_BOUND = 30.0
 
 RUNNER = textwrap.dedent(
     """
@@ -122,7 +125,7 @@ def _holder(box: Box, host_id: str, script: str = HOLDER) -> subprocess.Popen[st
 def test_a_killed_holder_process_loses_the_lease_at_once(box: Box) -> None:
     proc = _holder(box, "alice")
     try:
-        line = read_line_with(proc.stdout, "held", BOUND)  # type: ignore[arg-type]
+        line = read_line_with(proc.stdout, "held", START_BOUND)  # type: ignore[arg-type]
         assert line.split()[1] == "True", line
         zid = line.split()[2]
         assert box.daemon.owner() == "alice"
@@ -156,7 +159,7 @@ def test_one_of_two_sessions_of_a_host_going_keeps_the_lease(box: Box) -> None:
     first = _holder(box, "carol")
     second = _holder(box, "carol")
     try:
-        zids = {read_line_with(p.stdout, "held", BOUND).split()[2] for p in (first, second)}  # type: ignore[arg-type]
+        zids = {read_line_with(p.stdout, "held", START_BOUND).split()[2] for p in (first, second)}  # type: ignore[arg-type]
         assert wait_until(lambda: box.node._host_sessions.get("carol") == zids, BOUND)
         second.send_signal(signal.SIGKILL)
         second.wait(BOUND)
@@ -200,7 +203,7 @@ def test_a_killed_holder_of_a_running_loop_stops_it_unless_stand_alone(watchdog:
     box = Box("lease2", pset)
     proc = _holder(box, "alice", RUNNER)
     try:
-        read_line_with(proc.stdout, "running", BOUND)  # type: ignore[arg-type]
+        read_line_with(proc.stdout, "running", START_BOUND)  # type: ignore[arg-type]
         assert wait_until(lambda: box.daemon.status().state == "running", BOUND)
         control = box.daemon.loop.control
         assert control is not None
