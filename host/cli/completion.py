@@ -6,6 +6,9 @@ has; file arguments complete as files. Install it once::
 
     hbox completion bash > ~/.local/share/bash-completion/completions/hbox
     hbox completion zsh > "${fpath[1]}/_hbox"      # or: eval "$(hbox completion zsh)"
+
+The zsh script is native (``#compdef hbox``, ``_arguments``, ``_describe``): commands are
+offered with their descriptions and options with their help.
 """
 
 from __future__ import annotations
@@ -24,7 +27,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         description=(
             "Print a completion script for SHELL, made from this hbox's own commands and options. "
             "bash: hbox completion bash > ~/.local/share/bash-completion/completions/hbox; "
-            'zsh: eval "$(hbox completion zsh)" in ~/.zshrc.'
+            'zsh (native, with descriptions): hbox completion zsh > "${fpath[1]}/_hbox", or '
+            'eval "$(hbox completion zsh)" in ~/.zshrc after compinit.'
         ),
     )
     p.add_argument("shell", choices=SHELLS, help="the shell")
@@ -151,11 +155,120 @@ complete -o filenames -F _hbox hbox
 """
 
 
+def _zq(text: str) -> str:
+    """``text`` inside a zsh single-quoted word."""
+    return text.replace("'", "'\\''")
+
+
+def _help(action: argparse.Action, limit: int = 70) -> str:
+    """An action's help as one short line for an ``_arguments`` spec (its brackets escaped: the
+    spec syntax would take them for its own)."""
+    text = action.help if isinstance(action.help, str) and action.help != argparse.SUPPRESS else ""
+    text = text.replace("%(default)s", str(action.default)).replace("%%", "%")
+    text = " ".join(text.split())
+    text = text if len(text) <= limit else text[: limit - 1].rstrip() + "…"
+    return text.replace("\\", "/").replace("[", "\\[").replace("]", "\\]")
+
+
+def _zsh_value(action: argparse.Action) -> str:
+    """The ``:message:action`` part of a spec taking a value: its choices, else files (as bash)."""
+    meta = action.metavar if isinstance(action.metavar, str) else action.dest.upper()
+    meta = meta.replace(":", "\\:")
+    if action.choices:
+        words = " ".join(sorted(str(c) for c in action.choices))
+        return f":{_zq(meta)}:({_zq(words)})"
+    return f":{_zq(meta)}:_files"
+
+
+def _zsh_specs(parser: argparse.ArgumentParser) -> list[str]:
+    """``_arguments`` specs of ``parser``'s options and positionals (not its sub-commands)."""
+    specs: list[str] = []
+    position = 0
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            continue
+        if action.option_strings:
+            flags = [o for o in action.option_strings if o.startswith("--") or len(o) == 2]
+            repeat = "*" if isinstance(action, argparse._AppendAction | argparse._CountAction) else ""
+            group = f"({' '.join(flags)})" if len(flags) > 1 and not repeat else ""
+            value = "" if action.nargs == 0 else _zsh_value(action)
+            for flag in flags:
+                eq = "=" if flag.startswith("--") and value else ""
+                text = _help(action)
+                explain = f"[{_zq(text)}]" if text else ""
+                specs.append(f"'{group}{repeat}{flag}{eq}{explain}{value}'")
+        elif action.nargs in ("*", "+", argparse.REMAINDER):
+            specs.append(f"'*{_zsh_value(action)}'")
+        else:
+            position += 1
+            optional = ":" if action.nargs == "?" else ""
+            specs.append(f"'{position}:{optional}{_zsh_value(action)[1:]}'")
+    return specs
+
+
+def _zsh_function(name: str, parser: argparse.ArgumentParser) -> list[str]:
+    """The zsh function ``name`` completing ``parser`` (and, through more functions, its
+    sub-commands), then those functions."""
+    commands = _subparsers(parser)
+    specs = _zsh_specs(parser)
+    body = [f"{name}() {{"]
+    if not commands:
+        body.append("  _arguments -s -S \\")
+        body += [f"    {spec} \\" for spec in specs]
+        body.append("    && return 0")
+        body.append("  return 1")
+        return [*body, "}", ""]
+    described: dict[str, str] = {}
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for choice in action._choices_actions:
+                described[choice.dest] = _help(choice)
+    lines = [f"        '{_zq(cmd)}:{_zq(described.get(cmd, ''))}'" for cmd in sorted(commands)]
+    body += [
+        '  local curcontext="$curcontext" state state_descr line ret=1',
+        "  typeset -A opt_args",
+        "  _arguments -C \\",
+        *[f"    {spec} \\" for spec in specs],
+        "    '1:command:->command' \\",
+        "    '*::argument:->argument' && ret=0",
+        "  case $state in",
+        "    command)",
+        "      local -a commands",
+        "      commands=(",
+        *lines,
+        "      )",
+        "      _describe -t commands 'hbox command' commands && ret=0 ;;",
+        "    argument)",
+        '      curcontext="${curcontext%:*:*}:' + name.removeprefix("_") + '-$words[1]:"',
+        "      case $words[1] in",
+    ]
+    rest: list[str] = []
+    for cmd, sub in sorted(commands.items()):
+        fn = f"{name}_{cmd.replace('-', '_')}"
+        body.append(f"        {cmd}) {fn} && ret=0 ;;")
+        rest += _zsh_function(fn, sub)
+    body += ["      esac ;;", "  esac", "  return ret", "}", ""]
+    return body + rest
+
+
 def zsh_script(parser: argparse.ArgumentParser) -> str:
-    """zsh: the bash function through zsh's bashcompinit."""
-    return (
-        "# zsh completion for hbox (made by `hbox completion zsh`)\n"
-        "autoload -U +X bashcompinit && bashcompinit\n" + bash_script(parser)
+    """A native zsh completion (``#compdef hbox``, ``_arguments``): one function per command of
+    ``parser``'s tree (two levels: a command and, for ``hbox bench``, its sub-command), each
+    command with its description, each option with its help, value choices and files."""
+    return "\n".join(
+        [
+            "#compdef hbox",
+            "# zsh completion for hbox (made by `hbox completion zsh`): put it in a folder of",
+            '# $fpath as _hbox, or eval "$(hbox completion zsh)" after compinit',
+            "",
+            *_zsh_function("_hbox", parser),
+            'if [[ $zsh_eval_context[-1] == loadautofunc ]]; then',
+            '  _hbox "$@"',
+            "else",
+            "  compdef _hbox hbox",
+            "fi",
+            "",
+        ]
     )
 
 

@@ -82,6 +82,8 @@ def test_the_command_prints_a_script_bash_accepts(capsys: pytest.CaptureFixture[
     (tmp_path / "c.bash").write_text(text)
     assert BASH is not None
     assert subprocess.run([BASH, "-n", str(tmp_path / "c.bash")], timeout=60).returncode == 0
-    assert zsh_script(build_parser()).startswith("# zsh completion")
+    assert zsh_script(build_parser()).startswith("#compdef hbox\n")
     assert main(["completion", "zsh"]) == 0
-    assert "bashcompinit" in capsys.readouterr().out
+    zsh = capsys.readouterr().out
+    assert zsh.startswith("#compdef hbox\n")
+    assert "bashcompinit" not in zsh  # native: _arguments, not the bash function
