@@ -21,7 +21,8 @@ error                       when
 ==========================  ================================================================
 
 Who this host is. Deploys and commands go to ``hbox/<id>/deploy/<host_id>`` and
-``hbox/<id>/command/<host_id>``: the key names the sender, so under mutual TLS the
+``hbox/<id>/command/<host_id>``, e-stops to ``hbox/<id>/estop/<host_id>`` (the e-stop's own
+queryable): the key names the sender, so under mutual TLS the
 target's access control lets the certificate ``operator:alice`` send only as
 ``alice``. With a TLS config (one naming ``transport/link/tls/connect_certificate``)
 the host id is the certificate's name, and another ``host_id`` is refused here at
@@ -37,6 +38,8 @@ and telemetry carry the publishing session's zid in their attachment, and a
 subscription that sees samples from a source other than the one that answers the
 target's queries (or, before any query, the first it saw) stops delivering and keeps a
 :class:`TargetIdentityError` (``Subscription.identity_error``). :meth:`record` raises it.
+:meth:`suspects` says which listed ids nobody, or more than one session, answers for (``hbox
+list`` warns of them: without TLS anyone can declare a target's liveliness token).
 
 Use::
 
