@@ -659,6 +659,15 @@ class TeleopParams:
         le=100.0,
         source="[assumed]",
     )
+    reference_rate: float = _f(
+        15.0,
+        "rad/s",
+        "position-force follower: its reference (the leader's angle) moves at most this fast, so a "
+        "jump after a gap in the leader's samples is a ramp, not a step at the torque limit",
+        gt=0.0,
+        le=1e6,
+        source="[assumed]",
+    )
     energy_reserve: float = _f(
         0.02,
         "J",

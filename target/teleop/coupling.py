@@ -27,8 +27,9 @@ came for ``teleop.peer_loss_periods`` periods, when its liveliness token went aw
 it does not run (g jumps when the ramp is 0).
 
 **Time-domain passivity** (Ryu, Kwon and Hannaford 2004; Artigas, Ryu, Preusche 2010: the
-time-delay power network). Each side's energy observer splits the power at its port,
-P(n) = τ(n)·ω(n), by direction::
+time-delay power network). Each side's energy observer splits the power at its channel
+port, P(n) = τ_out(n)·ω(n) (τ_out the torque the safety layer wrote, read from the tick's
+telemetry row in :meth:`Coupling.publish`), by direction::
 
     E_out(n) = E_out(n−1) + T·max(P(n), 0)     (energy the channel gave this side)
     E_in(n)  = E_in(n−1)  + T·max(−P(n), 0)    (energy this side put into the channel)
@@ -38,11 +39,38 @@ side never takes out more than the other put in: E_out,this(n) ≤ E_in,peer(n �
 E_in,peer as received (late, so smaller: conservative). With ``teleop.passivity`` on, a
 side about to break that adds damping for this tick (the passivity controller),
 
-    β = min((E_out(n−1) + T·P(n) − E_in,peer) / (T·ω²), β_max),    τ ← τ − β·ω
+    β = min((E_s(n−1) + T·P(n) − E_in,peer) / (T·ω²), β_max, τ/ω),    τ ← τ − β·ω
 
-so that its E_out ends at E_in,peer (up to the β_max bound). The observers run either
-way: with passivity off, E_out − E_in summed over both sides is the energy the channel
-generated (telemetry ``channel_energy_in``/``_out``). Nothing here allocates per tick.
+with E_s ≥ E_out this side's spent account (below). β ≤ τ/ω (P > 0, so τ/ω > 0) takes the
+coupling's torque at most to zero, never through it: the controller only removes torque, so
+it cannot itself ring as a discrete damper of β·T/J ≥ 2 would (β_max is a further bound).
+
+**The energy reserve** (``teleop.energy_reserve``, E_r J). E_in,peer − E_out is what the
+channel took in and has not given back: the coupling damper's loss, a spring's storage
+before a re-index, a peer's energies from before this side's START. Left alone it grows
+for the whole run and lets the channel be *active* later by as much: a 50 ms position-position
+coupling went into a growing oscillation (the knobs let go) while 0.7 J of reserve kept the
+controller idle, until the velocity limit faulted it. So the controller spends from
+E_s = max(E_s + T·max(P, 0), E_in,peer − E_r): energy older than the reserve is forgotten,
+never spent (and a peer whose E_in went back, its coupling restarted by a deploy, is
+owed nothing: E_s = E_in,peer). The channel's net output stays ≤ E_r per side beyond what it took in (a
+knob of J ≈ 8.3·10⁻⁴ kg·m²: 0.02 J is about 7 rad/s), and a reserve of 0 is strictly
+passive at every tick. E_out and E_in stay the physical observers (telemetry).
+
+**Position-force: the force channel** (Ryu, Artigas, Preusche 2010). The follower's PD is
+its local position controller (its motor's energy comes from its own supply, as any
+position-controlled robot's): the channel is the force path, with its port on the follower
+at the environment, P_F = −F_F·ω_F (the power the channel gives the environment; < 0: the
+environment gives energy back, E_in,F), and on the leader P_L = τ_L·ω_L with
+τ_L = K_f·F_F(n − d). Only the leader runs the passivity
+controller, on E_out,L ≤ K_f·E_in,F (passive in the K_f-scaled power): in free motion
+F_F ≈ 0 and nothing is damped, so the follower is never starved (a controller on the
+follower's PD, with no E_in from a leader that only feels a force, limit-cycled it in every
+cell); in contact the leader is damped when it would get back more than the wall returned.
+
+The observers run either way: with passivity off, E_out − E_in summed over both sides is
+the energy the channel generated (telemetry ``channel_energy_in``/``_out``). Nothing here
+allocates per tick.
 """
 
 from __future__ import annotations
@@ -82,6 +110,7 @@ _I_E_IN = INDEX["channel_energy_in"]
 _I_E_OUT = INDEX["channel_energy_out"]
 _I_RTT = INDEX["round_trip"]
 _I_PC_DAMPING = INDEX["pc_damping"]
+_I_TAU_OUT = INDEX["tau_out"]
 #: the telemetry channels only a coupling writes (NaN in every other mode)
 CHANNELS: range = range(_I_PEER_POSITION, _I_RTT + 1)
 
@@ -114,6 +143,12 @@ class Coupling(Controller):
         self.coupling_force = False  # the follower's force: −τ (estimated) instead of τ_meas
         self.passive = False
         self.beta_max = 0.0
+        self.reserve = 0.0  # E_r, J
+        self.ref_step = math.inf  # a position-force follower's reference moves ≤ this a tick, rad
+        self.ref = math.nan  # that reference, rad (NaN: not yet, or re-indexed)
+        self.budget_gain = 1.0  # E_out ≤ budget_gain·E_in,peer (K_f for a position-force leader)
+        self.force_port = False  # the port's power is F·ω (a position-force follower), not τ·ω
+        self.pc = False  # this side runs the passivity controller
         self.n_loss = 1
         self.ramp_step = 1.0
         self._peer_seq = -1.0
@@ -124,6 +159,8 @@ class Coupling(Controller):
         self.offset = 0.0  # Δ = θ_p − θ when the coupling engaged, rad
         self.e_in = 0.0
         self.e_out = 0.0
+        self.e_spent = 0.0  # E_s ≥ E_out: what the passivity controller counts as taken out, J
+        self._budget = 0.0  # the last budget_gain·E_in,peer seen, J
         self.beta = 0.0
         self.force = math.nan
         self.rtt = math.nan
@@ -142,6 +179,11 @@ class Coupling(Controller):
         self.coupling_force = tp.force_source == "coupling"
         self.passive = tp.passivity
         self.beta_max = tp.max_damping
+        self.reserve = tp.energy_reserve
+        self.ref_step = tp.reference_rate * self.period
+        self.force_port = self.follower and self.architecture == "position-force"
+        self.budget_gain = tp.force_gain if (self.architecture == "position-force") else 1.0
+        self.pc = self.passive and not self.force_port
         self.n_loss = tp.peer_loss_periods
         self.ramp_step = self.period / tp.loss_ramp if tp.loss_ramp > 0.0 else 1.0
 
@@ -172,6 +214,7 @@ class Coupling(Controller):
         theta = est.position
         if g == 0.0 and target == 1.0:  # engaging: index the knobs where they are
             self.offset = laws.nan_to_zero(peer[POSITION] - theta)
+            self.ref = math.nan
         if g < target:
             g = min(target, g + self.ramp_step)
         elif g > target:
@@ -186,17 +229,18 @@ class Coupling(Controller):
         T = self.period
         power = tau * omega
         beta = 0.0
-        if self.passive and power > 0.0:
-            excess = self.e_out + T * power - laws.nan_to_zero(peer[ENERGY_IN])
+        budget = self.budget_gain * laws.nan_to_zero(peer[ENERGY_IN])
+        if budget < self._budget:  # the peer's observers restarted (a deploy): it owes nothing
+            self.e_spent = budget
+        self._budget = budget
+        if self.e_spent < budget - self.reserve:  # the reserve is full: what is older is forgotten
+            self.e_spent = budget - self.reserve
+        if self.pc and power > 0.0:
+            excess = self.e_spent + T * power - budget
             if excess > 0.0:
-                beta = min(excess / (T * omega * omega), self.beta_max)
+                beta = min(excess / (T * omega * omega), self.beta_max, tau / omega)
                 tau -= beta * omega
-                power = tau * omega
         self.beta = beta
-        if power > 0.0:
-            self.e_out += T * power
-        else:
-            self.e_in -= T * power
         self.force = -tau if (self.follower and self.coupling_force) else tau_meas
         self.tau_ref = tau
         self.theta_ref = peer[POSITION] - self.offset
@@ -206,6 +250,15 @@ class Coupling(Controller):
         """After the safety layer: this side's state into the port's own slot (the daemon
         publishes it) and the coupling's telemetry into the ring's row at ``s``."""
         port = self.port
+        # the observers, on the torque the safety layer wrote (or, a position-force follower,
+        # the environment's: −F_F while coupled), at this tick's ω
+        power = (-self.force * (self.gain > 0.0) if self.force_port else f[s + _I_TAU_OUT]) * self._omega
+        if power > 0.0:
+            e = self.period * power
+            self.e_out += e
+            self.e_spent += e
+        elif power < 0.0:
+            self.e_in -= self.period * power
         if self._fresh:
             self.rtt = t - self.peer[ECHO_T]
         self.seq += 1
@@ -259,7 +312,8 @@ class PositionPosition(Coupling):
 
 
 class PositionForce(Coupling):
-    """Follower: τ_F = K_c·(θ_L − Δ − θ_F) + B_c·(ω_L − ω_F); leader: τ_L = K_f·F_F."""
+    """Follower: τ_F = K_c·(r − θ_F) + B_c·(ω_L − ω_F), r the reference θ_L − Δ slewed at most
+    ω_r = ``teleop.reference_rate`` rad/s; leader: τ_L = K_f·F_F."""
 
     name = "teleop-position-force"
     description = (
@@ -271,6 +325,19 @@ class PositionForce(Coupling):
     def coupling(self, theta: float, omega: float, tau_meas: float) -> float:
         peer = self.peer
         if self.follower:
-            ref = peer[POSITION] - self.offset
+            # the reference θ_L − Δ at most ω_r·T a tick (teleop.reference_rate): after a gap in
+            # the leader's samples (loss, a stall) it ramps to the new angle instead of stepping
+            # (a 0.25 rad step through K_c = 10 N·m/rad is the torque limit, then the velocity limit)
+            target = peer[POSITION] - self.offset
+            ref = self.ref
+            if ref != ref:  # NaN: engaging
+                ref = target
+            elif target > ref + self.ref_step:
+                ref += self.ref_step
+            elif target < ref - self.ref_step:
+                ref -= self.ref_step
+            else:
+                ref = target
+            self.ref = ref
             return self.kc * (ref - theta) + self.bc * (laws.nan_to_zero(peer[VELOCITY]) - omega)
         return self.kf * peer[FORCE]

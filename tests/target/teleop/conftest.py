@@ -32,12 +32,13 @@ def free_port() -> int:
 
 
 def teleop_set(peer: str, role: str, script: str, **sections: dict[str, Any]) -> ParameterSet:
-    """A coupling's set: no watchdog (the test is the host), an overrun storm of 0.5 s (the tests
-    share a loaded 2-vCPU machine: a stall there is not what they test), ``sections`` over it."""
+    """A coupling's set: no watchdog (the test is the host), an overrun storm of 10 s and a 2 s
+    heartbeat timeout (the tests share a loaded 2-vCPU machine: a stall there is not what they
+    test), ``sections`` over it."""
     data: dict[str, Any] = {
-        "loop": {"overrun_storm": 500},
+        "loop": {"overrun_storm": 10000},
         "controller": {"mode": "teleop-position-position"},
-        "safety": {"watchdog": False},
+        "safety": {"watchdog": False, "heartbeat_timeout": 2.0},
         "teleop": {"peer": peer, "role": role},
         "sim": {"operator": {"script": script}},
     }
