@@ -239,9 +239,12 @@ def run_rate(
             c.stop_heartbeat()
         ticks = c1["samples"] - c0["samples"]
         per = 1e5 / ticks if ticks else math.nan
-        body = np.concatenate(rows["body"]) * 1e6 if rows["body"] else np.zeros(0)
-        late = np.concatenate(rows["lateness"]) * 1e6 if rows["lateness"] else np.zeros(0)
-        states = np.concatenate(rows["state"]) if rows["state"] else np.zeros(0)
+        # the lists as they are now (a batch may still be arriving on zenoh's thread): the rows
+        # every channel has
+        k = min(len(v) for v in rows.values())
+        body = np.concatenate(rows["body"][:k]) * 1e6 if k else np.zeros(0)
+        late = np.concatenate(rows["lateness"][:k]) * 1e6 if k else np.zeros(0)
+        states = np.concatenate(rows["state"][:k]) if k else np.zeros(0)
         running = states == 1
         gaps = sum(1 for (a, n), (b, _) in itertools.pairwise(seqs) if a + n != b)
         trips = [ev.t for ev in emu.events if "watchdog tripped" in ev.text]
@@ -413,6 +416,9 @@ def main() -> int:
             r = run_rate(rate, args.seconds, Path(tmp), runs, wd_ms, args.rearm, args.stall_periods)
             print(f"[serial bench] {json.dumps(r)[:400]}", file=sys.stderr, flush=True)
             results.append(r)
+            # written after every run: a later run that fails leaves the earlier ones
+            partial = {"machine": machine(), "results": results}
+            (out / "results.json").write_text(json.dumps(partial, indent=1))
     cmd = "python benchmarks/serial/bench.py " + " ".join(sys.argv[1:])
     mach = machine()
     (out / "results.json").write_text(json.dumps({"machine": mach, "results": results}, indent=1))
