@@ -264,6 +264,63 @@ def time_loop(pset: ParameterSet, trace: Trace, warmup: int, ticks: int, pace: f
     return Run(pcts(out), float(np.mean(st == 1.0)), faults)
 
 
+STEPS = ("swap", "commands", "read", "estimate", "control", "lateness", "safety+write", "record")
+
+
+def time_steps(pset: ParameterSet, trace: Trace, warmup: int, ticks: int, pace: float) -> dict[str, Any]:
+    """Per step of the tick: the steps :meth:`Loop.tick` calls, called here in its order with a
+    timer between them (so the sum is a little more than a tick); p50 and p99 per step, µs."""
+    dev = ReplayDevice(trace)
+    loop = Loop(dev, pset)
+    loop.start()
+    for k in range(warmup):
+        if k % 50 == 0:
+            loop.heartbeat()
+        loop.tick()
+    out = np.zeros((ticks, len(STEPS)), dtype=np.int64)
+    c = time.perf_counter_ns
+    period = round(1e9 / pace) if pace > 0 else 0
+    spin = min(200_000, period // 2)
+    deadline = c() + period
+    for i in range(ticks):
+        if i % 50 == 0:
+            loop.heartbeat()
+        if period:
+            left = deadline - c() - spin
+            if left > 0:
+                time.sleep(left * 1e-9)
+            while c() < deadline:
+                pass
+            deadline += period
+        late = loop.clock.wait()
+        t_start = time.perf_counter()
+        t0 = c()
+        b = loop._swap_pending()
+        t1 = c()
+        estop = loop._take_commands(b)
+        t2 = c()
+        r = loop._read()
+        t3 = c()
+        est = loop._estimate(b, r)
+        t4 = c()
+        tau = loop._control(b, est, r)
+        t5 = c()
+        loop._account_lateness(b, late)
+        t6 = c()
+        w = loop._safety_write(b, tau, est, r, estop)
+        t7 = c()
+        loop._record(b, late, r, est, tau, w, t_start)
+        t8 = c()
+        row = out[i]
+        row[0], row[1], row[2], row[3] = t1 - t0, t2 - t1, t3 - t2, t4 - t3
+        row[4], row[5], row[6], row[7] = t5 - t4, t6 - t5, t7 - t6, t8 - t7
+    us = out / 1000.0
+    return {
+        name: {"p50": float(np.median(us[:, j])), "p99": float(np.percentile(us[:, j], 99))}
+        for j, name in enumerate(STEPS)
+    } | {"sum": pcts(out.sum(axis=1))}
+
+
 def device_only(trace: Trace, ticks: int) -> array[int]:
     """The replay device alone: read, write the reference, commit (its share of a tick)."""
     dev = ReplayDevice(trace)
@@ -474,6 +531,18 @@ def table(result: dict[str, Any]) -> str:
         ("empty", "empty: timer + empty call"),
     ):
         lines.append(f"| *{what}* | {b[k]['p50']:.2f} | {b[k]['p99']:.2f} | {b[k]['max']:.0f} | | |")
+    st = result.get("steps")
+    if st:
+        lines += [
+            "",
+            "per step (one run; p50 / p99 µs; a timer between steps, so the sum exceeds a tick)",
+            "",
+            "| configuration | " + " | ".join(STEPS) + " | sum |",
+            "|---|" + "---|" * (len(STEPS) + 1),
+        ]
+        for name, c in st.items():
+            cells = " | ".join(f"{c[k]['p50']:.2f} / {c[k]['p99']:.1f}" for k in STEPS)
+            lines.append(f"| {name} | {cells} | {c['sum']['p50']:.1f} / {c['sum']['p99']:.1f} |")
     s = result.get("serial")
     if s:
         lines += [
@@ -509,6 +578,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--serial", action="store_true", help="also the serial backend against hbox emulate")
     ap.add_argument("--serial-seconds", type=float, default=5.0)
     ap.add_argument("--cpu", type=int, default=None, help="pin this process to one CPU")
+    ap.add_argument("--steps", action="store_true", help="also time each step of the tick (one run)")
     ap.add_argument("--fifo", action="store_true", help="run SCHED_FIFO 80, as the target's loop does")
     ap.add_argument("-o", "--out", type=Path, default=None)
     a = ap.parse_args(argv)
@@ -521,6 +591,18 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--only: no configuration starts with {a.only}; known: {list(CONFIGS)}")
     result: dict[str, Any] = {"machine_before": machine_line(), "argv": sys.argv[1:], "fifo": a.fifo}
     result["replay"] = bench_replay(a.ticks, a.repeats, a.warmup, names, a.pace)
+    if a.steps:
+        trace = record_trace(a.warmup + a.ticks)
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        try:
+            result["steps"] = {
+                n: time_steps(base_set(CONFIGS[n]), trace, a.warmup, a.ticks, a.pace) for n in names
+            }
+        finally:
+            gc.enable()
+            gc.unfreeze()
     if a.serial:
         with tempfile.TemporaryDirectory() as tmp:
             result["serial"] = bench_serial(a.serial_seconds, names, Path(tmp))
