@@ -651,10 +651,11 @@ class TeleopParams:
         False, "", "time-domain passivity: energy observers on both sides, damping the excess"
     )
     max_damping: float = _f(
-        0.5,
+        100.0,
         "N·m·s/rad",
-        "the largest damping the passivity controller adds (a damper of β·T/J ≥ 2 is itself "
-        "unstable in discrete time: 0.5 keeps below 1 on the Haptic Box at 1 kHz)",
+        "the largest damping the passivity controller adds; it never takes the coupling's torque "
+        "through zero (β ≤ τ/ω), so it cannot ring as a plain discrete damper of β·T/J ≥ 2 "
+        "would, and a bound below what the excess needs lets the channel generate energy",
         ge=0.0,
         le=100.0,
         source="[assumed]",

@@ -43,7 +43,8 @@ side about to break that adds damping for this tick (the passivity controller),
 
 with E_s ≥ E_out this side's spent account (below). β ≤ τ/ω (P > 0, so τ/ω > 0) takes the
 coupling's torque at most to zero, never through it: the controller only removes torque, so
-it cannot itself ring as a discrete damper of β·T/J ≥ 2 would (β_max is a further bound).
+it cannot itself ring as a discrete damper of β·T/J ≥ 2 would (β_max, ``teleop.max_damping``,
+is a further bound: 100 N·m·s/rad by default; one below what the excess needs leaks energy).
 
 **The energy reserve** (``teleop.energy_reserve``, E_r J). E_in,peer − E_out is what the
 channel took in and has not given back: the coupling damper's loss, a spring's storage
