@@ -79,8 +79,12 @@ def _emulator_set(rate: float) -> ParameterSet:
     )
 
 
-def _target_set(rate: float, link: Path, watchdog_ms: float, stall_periods: int = 0) -> ParameterSet:
+def _target_set(
+    rate: float, link: Path, watchdog_ms: float, stall_periods: int = 0, shared: bool = False
+) -> ParameterSet:
     base = ParameterSet.load(ROOT / "deploy/params/thesis-disk-impedance.toml")
+    if shared:  # a loaded shared machine: the device watchdog, not the loop's overload response
+        base = base.with_values({"loop.overrun_storm": 10000, "safety.heartbeat_timeout": 2.0})
     return base.with_values(
         {
             "loop.rate": rate,
@@ -177,6 +181,7 @@ def run_rate(
     watchdog_ms: float,
     rearm: bool = False,
     stall_periods: int = 0,
+    shared: bool = False,
 ) -> dict[str, Any]:
     link = tmp / f"link{int(rate)}"
     emu = Emulator(_emulator_set(rate), link=link, freeze_gc=False, measure_rtt=True).start()
@@ -184,7 +189,7 @@ def run_rate(
     try:
         for attempt in range(3):  # a loaded machine may not start the loop process in 30 s
             try:
-                target = Target(_target_set(rate, link, watchdog_ms, stall_periods), tmp)
+                target = Target(_target_set(rate, link, watchdog_ms, stall_periods, shared), tmp)
                 break
             except SystemExit as e:
                 print(f"[serial bench] attempt {attempt + 1}: {e}", file=sys.stderr, flush=True)
@@ -210,7 +215,9 @@ def run_rate(
 
             def on_event(e: Any) -> None:
                 events.append(f"{e.t:.3f} s {e.kind} {e.detail}")
-                if e.kind == "fault" and e.detail.startswith("device"):  # a trip, or a re-arm that failed
+                # a trip, a re-arm that failed, or another fault (a trip while already in fault
+                # makes no new event: every fault is reset, so that the next trip is seen)
+                if e.kind == "fault":
                     tripped.set()
 
             c.subscribe_events("sb", on_event)
@@ -278,6 +285,7 @@ def run_rate(
             },
             "rearms": len(rearms),
             "stall_periods": stall_periods,
+            "shared_machine_set": shared,
             "cmd_rejected_per_1e5": (c1.get("cmd_rejected", 0) - c0.get("cmd_rejected", 0)) * per,
         }
         if watchdog_runs:
@@ -393,6 +401,11 @@ def main() -> int:
         "--stall-periods", type=int, default=0, help="the target's no-sample fault (0: as the watchdog)"
     )
     ap.add_argument(
+        "--shared-machine",
+        action="store_true",
+        help="target set with loop.overrun_storm 10000 and safety.heartbeat_timeout 2 (a loaded machine)",
+    )
+    ap.add_argument(
         "--rearm", action="store_true", help="reset and start again after each device watchdog trip"
     )
     ap.add_argument("-o", "--output", default=str(ROOT / "benchmarks/serial"))
@@ -413,7 +426,8 @@ def main() -> int:
                 flush=True,
             )
             runs = args.watchdog_runs if i == 0 else 0
-            r = run_rate(rate, args.seconds, Path(tmp), runs, wd_ms, args.rearm, args.stall_periods)
+            stall, shared = args.stall_periods, args.shared_machine
+            r = run_rate(rate, args.seconds, Path(tmp), runs, wd_ms, args.rearm, stall, shared)
             print(f"[serial bench] {json.dumps(r)[:400]}", file=sys.stderr, flush=True)
             results.append(r)
             # written after every run: a later run that fails leaves the earlier ones
