@@ -40,7 +40,7 @@ import webbrowser
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Final
+from typing import IO, Any, Final
 
 import numpy as np
 from hapticbox.common.errors import HapticBoxError
@@ -115,6 +115,15 @@ name = "kf_ca"
 script = "slow-sweep"
 """,
 }
+
+
+def _toml_value(v: object) -> str:
+    """A ``--set`` value as hbox-target parses it back (TOML: true/false, numbers, strings)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(v)
+    return str(v)
 
 
 def demo_set(mode: str) -> ParameterSet:
@@ -318,10 +327,13 @@ def run_demo(
     log: IO[str] = sys.stderr,
     device: str | None = None,
     fmt: str = "png",
+    overrides: Mapping[str, Any] | None = None,
 ) -> DemoResult:
     """Run the demo; see the module docstring. Returns paths and the summary. ``device`` is
     ``NAME[:ARG]`` as for ``hbox-target --device`` (default: the simulator); ``fmt`` the
-    figures' format (png, pdf, svg)."""
+    figures' format (png, pdf, svg); ``overrides`` (``--set KEY=VALUE``, validated before
+    anything starts) go over the demo's set and the target's boot set alike (a device setting,
+    such as ``device.settings.watchdog_ms``, is fixed at the target's start)."""
     if not (math.isfinite(seconds) and 0.5 <= seconds <= 3600):
         raise HapticBoxError(f"--seconds {seconds!r}: must be between 0.5 and 3600")
     check_format(fmt)
@@ -330,6 +342,8 @@ def run_demo(
         from hapticbox.target.device import registry
 
         pset = registry.apply(pset, device)
+    if overrides:
+        pset = pset.with_values(dict(overrides))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -341,6 +355,7 @@ def run_demo(
             endpoint,
             "--device",
             f"{pset.device.name}:{pset.device.arg}" if pset.device.arg else pset.device.name,
+            *(a for k, v in (overrides or {}).items() for a in ("--set", f"{k}={_toml_value(v)}")),
         ],
         command=module_command(),
         name="the demo target",

@@ -6,6 +6,8 @@ import argparse
 import signal
 from types import FrameType
 
+from hapticbox.common.params import parse_assignments
+from hapticbox.host.cli.connect import add_set_option
 from hapticbox.host.demo import DEMO_SETS
 
 
@@ -51,6 +53,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         metavar="NAME[:ARG]",
         help="device backend for the target (default sim; e.g. serial:PATH for `hbox emulate`)",
     )
+    add_set_option(p, "device.settings.watchdog_ms=20")
     p.set_defaults(func=run)
 
 
@@ -62,6 +65,7 @@ def run(args: argparse.Namespace) -> int:
     from hapticbox.host.cli import output
     from hapticbox.host.demo import run_demo
 
+    overrides = parse_assignments(args.overrides)  # a bad --set is refused before anything starts
     output.check_folder(args.output)  # before the target starts, not after the run
     signal.signal(signal.SIGTERM, _terminate)  # cleanup runs as for Ctrl-C
     result = run_demo(
@@ -72,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
         listen=args.listen,
         device=args.device,
         fmt=args.format,
+        overrides=overrides,
     )
     print(result.summary)
     print("plots: " + ", ".join(str(p) for p in result.plots))
