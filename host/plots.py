@@ -13,6 +13,11 @@
   (:func:`deadline_misses`: recorded ticks late by more than T/2, the loop's
   own rule; ``hbox demo``'s summary gives the same count).
 
+A recording of two targets (``hbox record LEADER FOLLOWER``, a group each) gets
+:func:`plot_groups`: ``<stem>-teleop.<fmt>``, leader vs follower position, torques
+and tracking error on shared axes (:func:`draw_teleop`, one time base from
+:func:`group_time_axes`), then each target's four figures.
+
 **One time base**: every time axis is :func:`time_axis`, the recording's device
 time t from its first sample, t − t[0] in s (the demo's summary uses it too).
 
@@ -33,8 +38,9 @@ is cheap.
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Final
 
@@ -44,7 +50,7 @@ from hapticbox.common.errors import HapticBoxError, ParameterError, RecordingErr
 from hapticbox.common.params import ParameterSet
 from hapticbox.common.telemetry import Fault, SafetyState
 from hapticbox.host.recorded import revision_sets
-from hapticbox.host.recording import Recording, load
+from hapticbox.host.recording import HOST_TIME_OFFSET, Recording, load
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -554,6 +560,102 @@ FIGURES: Sequence[tuple[str, Callable[[Recording], Drawn]]] = (
     ("safety", draw_safety),
     ("timing", draw_timing),
 )
+
+
+def _role(rec: Recording, index: int) -> str:
+    """A group's role in a teleoperation (``teleop.role`` of its set), else first / second."""
+    ps = None
+    with contextlib.suppress(HapticBoxError):
+        ps = rec.params
+    if ps is not None and ps.controller.mode.startswith("teleop-"):
+        return str(ps.teleop.role)
+    return ("first", "second")[min(index, 1)]
+
+
+def group_time_axes(recs: Mapping[str, Recording]) -> tuple[dict[str, FloatArray], str]:
+    """One time base for the targets of a recording of several: each target's device time ``t``
+    plus its :data:`~hapticbox.host.recording.HOST_TIME_OFFSET` (host clock − device clock), from
+    the earliest first sample, s; without offsets (a writer killed before its clean close), each
+    target's own time from its first sample, and the label says they are not aligned."""
+    offsets = {g: float(r.attrs.get(HOST_TIME_OFFSET, math.nan)) for g, r in recs.items()}
+    own = {g: time_axis(r)[0] for g, r in recs.items()}
+    t_ok = all("t" in r.channels and len(r.channels["t"]) for r in recs.values())
+    if not (t_ok and all(math.isfinite(o) for o in offsets.values())):
+        return own, "each target's own time from its first sample (not aligned), s"
+    host = {g: r.channels["t"] + offsets[g] for g, r in recs.items()}
+    t0 = min(float(h[0]) for h in host.values())
+    return {g: h - t0 for g, h in host.items()}, "time on the host's clock from the first sample, s"
+
+
+def draw_teleop(recs: Mapping[str, Recording]) -> Drawn:
+    """Leader vs follower on shared axes: knob angle θ (rad), the torque each motor wrote τ_out
+    and each transducer measured τ_meas (N·m), and the tracking error θ_follower − θ_leader (rad,
+    the leader's angle interpolated at the follower's times)."""
+    plt = _pyplot()
+    times, tlabel = group_time_axes(recs)
+    groups = list(recs)
+    roles = {g: _role(recs[g], i) for i, g in enumerate(groups)}
+    colors = dict(zip(groups, ("tab:blue", "tab:orange", "tab:green", "tab:red"), strict=False))
+    fig, axes = plt.subplots(3, 1, figsize=_FIGSIZE, sharex=True)
+    for g in groups:
+        rec, t, who = recs[g], times[g], f"{g} ({roles[g]})"
+        pos = _channel(rec, "position")
+        if pos is not None:
+            axes[0].plot(t, pos, color=colors.get(g), lw=1.0, label=f"{who}: θ estimated")
+        for name, ls, what in (("tau_out", "-", "τ_out written"), ("tau_meas", "--", "τ_meas transducer")):
+            y = _channel(rec, name)
+            if y is not None:
+                axes[1].plot(t, y, color=colors.get(g), lw=0.9, ls=ls, label=f"{who}: {what}")
+    lead = next((g for g in groups if roles[g] == "leader"), groups[0])
+    foll = next((g for g in groups if roles[g] == "follower"), groups[-1])
+    lp, fp = _channel(recs[lead], "position"), _channel(recs[foll], "position")
+    if lead != foll and lp is not None and fp is not None:
+        err = fp - np.interp(times[foll], times[lead], lp, left=np.nan, right=np.nan)
+        axes[2].plot(times[foll], err, color="tab:purple", lw=0.9, label=f"θ {foll} − θ {lead}")
+        finite = err[np.isfinite(err)]
+        if len(finite):
+            rms = float(np.sqrt(np.mean(finite**2)))
+            axes[2].set_title(f"tracking error: RMS {rms:.4f} rad over {len(finite)} samples", fontsize=10)
+    else:
+        axes[2].text(0.5, 0.5, "no leader and follower positions to compare", transform=axes[2].transAxes)
+    for ax, ylabel in zip(axes, ("θ, rad", "knob torque, N·m", "θ error, rad"), strict=True):
+        ax.set_ylabel(ylabel)
+        ax.grid(True, alpha=0.3)
+        _legend(ax, fontsize=8)
+    axes[-1].set_xlabel(tlabel)
+    path = next(iter(recs.values())).path
+    title = f"Teleoperation: {' vs '.join(f'{g} ({roles[g]})' for g in groups)} — {path.name}"
+    text = "\n".join(f"{g}: {settings_caption(recs[g]) or 'no set stored'}" for g in groups)
+    return fig, title, text
+
+
+def plot_groups(recs: Mapping[str, Recording], out_dir: str | Path, fmt: str = "png") -> list[Path]:
+    """The figures of a recording of several targets: ``<stem>-teleop.<fmt>`` (:func:`draw_teleop`),
+    then each target's four figures as ``<stem>-<group>-<figure>.<fmt>``; their paths."""
+    check_format(fmt)
+    if not recs:
+        raise RecordingError("no target groups to plot")
+    for g, rec in recs.items():
+        if rec.n == 0:
+            raise RecordingError(f"{rec.path.name}: group {g} holds no samples: nothing to plot")
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise RecordingError(f"cannot create {str(out)!r}: {e}") from None
+    plt = _pyplot()
+    stem = next(iter(recs.values())).path.stem
+    paths: list[Path] = []
+    try:
+        paths.append(_finish(*draw_teleop(recs), out / f"{stem}-teleop.{fmt}"))
+        plt.close("all")
+        for g, rec in recs.items():
+            for suffix, draw in FIGURES:
+                paths.append(_finish(*draw(rec), out / f"{stem}-{g}-{suffix}.{fmt}"))
+                plt.close("all")
+    finally:
+        plt.close("all")
+    return paths
 
 
 def check_format(fmt: str) -> str:

@@ -15,7 +15,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             "Read a telemetry recording (HDF5, also one cut short by a killed writer) and write "
             "four figures into DIR: position/velocity/acceleration estimated vs truth (or the monitor "
             "encoder), reference/commanded/output/measured torque, safety state and passivity "
-            "energy/damping, and the loop-timing histograms with deadline misses marked. Time is "
+            "energy/damping, and the loop-timing histograms with deadline misses marked (a recording of two "
+            "targets, from `hbox record LEADER FOLLOWER`: first leader vs follower position, torques and "
+            "tracking error on shared axes, then each target's four). Time is "
             "device time from the first sample; every new parameter-set revision (a deploy or a live "
             "`hbox set`) is marked on the time axes and the caption says what it changed. A damaged "
             "recording (cut short by a copy, a crash or a full disk; bytes changed) is refused within a "
@@ -37,22 +39,29 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 def run(args: argparse.Namespace) -> int:
     from hapticbox.common.errors import RecordingError
     from hapticbox.host.cli import output
-    from hapticbox.host.plots import plot_recording
-    from hapticbox.host.recording import load
+    from hapticbox.host.plots import plot_groups, plot_recording
+    from hapticbox.host.recording import load, load_groups, recording_groups
 
     output.check_folder(args.output)
-    rec = load(args.recording)
+    groups = recording_groups(args.recording)
+    recs = load_groups(args.recording) if groups else {"": load(args.recording)}
     try:
-        paths = plot_recording(rec, Path(args.output), args.format)
+        if groups:
+            paths = plot_groups(recs, Path(args.output), args.format)
+        else:
+            paths = plot_recording(recs[""], Path(args.output), args.format)
     except OSError as e:
         where = e.filename or args.output
         raise RecordingError(f"cannot write figures to {str(where)!r}: {e.strerror or e}") from None
-    note = "" if rec.complete else " (recording incomplete: writer did not close it)"
-    if rec.damage:
-        note += f" ({rec.damage})"
-    print(
-        f"{args.recording}: {rec.n} samples, {rec.lost} lost in {len(rec.gaps)} gaps{note}", file=sys.stderr
-    )
+    for group, rec in recs.items():
+        note = "" if rec.complete else " (recording incomplete: writer did not close it)"
+        if rec.damage:
+            note += f" ({rec.damage})"
+        who = f" {group}:" if group else ""
+        print(
+            f"{args.recording}:{who} {rec.n} samples, {rec.lost} lost in {len(rec.gaps)} gaps{note}",
+            file=sys.stderr,
+        )
     for path in paths:
         print(path)
     return 0
