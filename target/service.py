@@ -603,6 +603,10 @@ class TargetDaemon:
         up to ``deploy_timeout``): try for at most :data:`ASK_BOUND` s, then publish each waiting
         fault's event, with the reason if it came."""
         while True:
+            with self._ask_lock:
+                if not self._reasons:
+                    self._reason_thread = None
+                    return
             deadline = time.monotonic() + ASK_BOUND
             reason = ""
             while not self._stop.is_set() and self.loop.alive() and time.monotonic() < deadline:
@@ -613,9 +617,6 @@ class TargetDaemon:
                     continue
             with self._ask_lock:
                 waiting, self._reasons = self._reasons, []
-                if not waiting:
-                    self._reason_thread = None
-                    return
             if reason:
                 self._device_reason = reason
             for kind, t in waiting:

@@ -13,6 +13,7 @@ import pytest
 from hapticbox.common.messages import Command, CommandKind, Event, TelemetryBatch
 from hapticbox.common.params import ParameterSet
 from hapticbox.common.telemetry import INDEX, SafetyState
+from hapticbox.host.cli.targets import format_status
 from hapticbox.target.loop.process import LoopProcess
 from hapticbox.target.loop.telemetry import ESTOP_AT, ESTOPS
 from hapticbox.target.service import TargetDaemon
@@ -374,6 +375,7 @@ def test_a_deploy_that_timed_out_is_shown_then_settled_from_the_loop() -> None:
                 in status.faults
             ), status.faults
             assert status.state == "idle"
+            assert "faults: deploy unknown: revision 2 timed out" in format_status(status)  # hbox status
         finally:
             os.kill(pid, signal.SIGCONT)
         deadline = time.monotonic() + 30.0
