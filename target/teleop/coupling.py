@@ -27,12 +27,15 @@ came for ``teleop.peer_loss_periods`` periods, when its liveliness token went aw
 it does not run (g jumps when the ramp is 0).
 
 **Time-domain passivity** (Ryu, Kwon and Hannaford 2004; Artigas, Ryu, Preusche 2010: the
-time-delay power network). Each side's energy observer splits the power at its channel
-port, P(n) = τ_out(n)·ω(n) (τ_out the torque the safety layer wrote, read from the tick's
-telemetry row in :meth:`Coupling.publish`), by direction::
+time-delay power network). Each side's energy observer takes the work done at its channel
+port over each period, W(n) = τ_out(n−1)·(θ(n) − θ(n−1)) (τ_out the torque the safety layer
+wrote, read from the tick's telemetry row in :meth:`Coupling.publish`, and held until this
+tick: exact for a zero-order hold, and taken before this tick's controller; τ·ω̂·T with the
+estimator's lagging ω̂ was not: it read +0.3 J "generated" by a 0 ms coupling), and splits
+it by direction::
 
-    E_out(n) = E_out(n−1) + T·max(P(n), 0)     (energy the channel gave this side)
-    E_in(n)  = E_in(n−1)  + T·max(−P(n), 0)    (energy this side put into the channel)
+    E_out(n) = E_out(n−1) + max(W(n), 0)     (energy the channel gave this side)
+    E_in(n)  = E_in(n−1)  + max(−W(n), 0)    (energy this side put into the channel)
 
 and publishes E_in with its state. The channel, delays included, is passive when each
 side never takes out more than the other put in: E_out,this(n) ≤ E_in,peer(n − d), with
@@ -41,6 +44,7 @@ side about to break that adds damping for this tick (the passivity controller),
 
     β = min((E_s(n−1) + T·P(n) − E_in,peer) / (T·ω²), β_max, τ/ω),    τ ← τ − β·ω
 
+(P(n) = τ·ω, the coming period's work predicted with the estimated ω)
 with E_s ≥ E_out this side's spent account (below). β ≤ τ/ω (P > 0, so τ/ω > 0) takes the
 coupling's torque at most to zero, never through it: the controller only removes torque, so
 it cannot itself ring as a discrete damper of β·T/J ≥ 2 would (β_max, ``teleop.max_damping``,
@@ -162,6 +166,8 @@ class Coupling(Controller):
         self.e_out = 0.0
         self.e_spent = 0.0  # E_s ≥ E_out: what the passivity controller counts as taken out, J
         self._budget = 0.0  # the last budget_gain·E_in,peer seen, J
+        self._held = 0.0  # the torque held since the last tick, N·m
+        self._theta_prev = math.nan  # θ at the last tick, rad
         self.beta = 0.0
         self.force = math.nan
         self.rtt = math.nan
@@ -222,6 +228,15 @@ class Coupling(Controller):
             g = max(target, g - self.ramp_step)
         self.gain = g
         omega = laws.nan_to_zero(est.velocity)
+        # the observers: the work of the torque held over the last period along the knob's
+        # displacement over it, W = τ(n−1)·(θ(n) − θ(n−1)) (exact for a zero-order hold)
+        work = self._held * (theta - self._theta_prev)
+        if work > 0.0:
+            self.e_out += work
+            self.e_spent += work
+        elif work < 0.0:
+            self.e_in -= work
+        self._theta_prev = theta
         self._theta = theta
         self._omega = omega
         tau = 0.0
@@ -251,15 +266,9 @@ class Coupling(Controller):
         """After the safety layer: this side's state into the port's own slot (the daemon
         publishes it) and the coupling's telemetry into the ring's row at ``s``."""
         port = self.port
-        # the observers, on the torque the safety layer wrote (or, a position-force follower,
-        # the environment's: −F_F while coupled), at this tick's ω
-        power = (-self.force * (self.gain > 0.0) if self.force_port else f[s + _I_TAU_OUT]) * self._omega
-        if power > 0.0:
-            e = self.period * power
-            self.e_out += e
-            self.e_spent += e
-        elif power < 0.0:
-            self.e_in -= self.period * power
+        # the torque held until the next tick (the observers take its work there): the one the
+        # safety layer wrote, or a position-force follower's −F_F while coupled
+        self._held = -self.force * (self.gain > 0.0) if self.force_port else f[s + _I_TAU_OUT]
         if self._fresh:
             self.rtt = t - self.peer[ECHO_T]
         self.seq += 1

@@ -57,7 +57,8 @@ def _est(theta: float, omega: float = 0.0) -> Estimate:
 
 def _tick(c: Coupling, est: Estimate, tau_meas: float = 0.0) -> float:
     """One tick as the loop runs it: update, the safety layer writing τ as it is (within the
-    limit), publish (the observers account the written torque there)."""
+    limit), publish (the observers account the work of the torque held since the last tick
+    along the knob's displacement there)."""
     tau = c.update(est, tau_meas)
     row = [math.nan] * N_CHANNELS
     row[INDEX["tau_out"]] = tau
@@ -153,15 +154,19 @@ def test_the_passivity_controller_never_takes_out_more_than_the_peer_put_in() ->
             max_damping=50.0,
         )
         k0 = _engage(c, port)
-        for k in range(k0, k0 + 499):
+        work = 0.0
+        tau = 0.0
+        for j, k in enumerate(range(k0, k0 + 499)):
             _peer(port, k, theta=1.0, energy_in=1e-3)
-            tau = _tick(c, _est(0.0, 0.5))  # τ = 5 N·m·rad⁻¹ × 1 rad along ω = 0.5 rad/s
+            work += tau * 0.5 * T  # the torque held over the last period, along its displacement
+            tau = _tick(c, _est(0.5 * T * j, 0.5))  # τ ≈ 5 N·m·rad⁻¹ × 1 rad along ω = 0.5 rad/s
             assert tau >= 0.0  # the controller takes the torque to zero at most, never through it
         if passive:
             assert c.e_out <= 1e-3 + 1e-12
             assert c.beta > 0.0
         else:
-            assert c.e_out == pytest.approx(499 * T * (5.0 - 0.02 * 0.5) * 0.5)
+            assert c.e_out == pytest.approx(work)
+            assert work > 0.5
 
 
 @pytest.mark.parametrize("reserve", [0.0, 0.02])
@@ -177,9 +182,9 @@ def test_energy_older_than_the_reserve_is_forgotten_not_spent(reserve: float) ->
         energy_reserve=reserve,
     )
     k0 = _engage(c, port, energy_in=1.0)
-    for k in range(k0, k0 + 2000):
+    for j, k in enumerate(range(k0, k0 + 2000)):
         _peer(port, k, theta=1.0, energy_in=1.0)
-        _tick(c, _est(0.0, 0.5))
+        _tick(c, _est(0.5 * T * j, 0.5))
     assert c.e_out <= reserve + 1e-12
     assert c.e_out >= 0.9 * reserve  # and it did spend what it kept
     assert c.e_spent >= 1.0 - reserve - 1e-12
@@ -190,9 +195,9 @@ def test_a_peer_whose_energy_went_back_restarted_and_is_owed_nothing() -> None:
         "teleop-position-position", passivity=True, coupling_stiffness=5.0, loss_ramp=0.0, max_damping=50.0
     )
     k0 = _engage(c, port, energy_in=1.0)
-    for k in range(k0, k0 + 10):
+    for j, k in enumerate(range(k0, k0 + 10)):
         _peer(port, k, theta=1.0, energy_in=0.0)  # its coupling was deployed afresh: E_in from 0
-        _tick(c, _est(0.0, 0.5))
+        _tick(c, _est(0.5 * T * j, 0.5))
     assert c.e_out == 0.0
 
 
@@ -208,12 +213,13 @@ def test_position_force_passivity_is_on_the_force_channel_at_the_leader() -> Non
         reference_rate=1e6,
     )
     k0 = _engage(f, fport)
-    for k in range(k0, k0 + 100):
+    for j, k in enumerate(range(k0, k0 + 100)):
         _peer(fport, k, theta=1.0, energy_in=0.0)  # a leader that put nothing in
-        tau = _tick(f, _est(0.0, 0.5), 0.3)  # the wall pushes +0.3 N·m along ω = 0.5 rad/s
-        assert tau == pytest.approx(4.0 * 1.0 - 0.02 * 0.5)  # not damped
+        theta = 0.5 * T * j
+        tau = _tick(f, _est(theta, 0.5), 0.3)  # the wall pushes +0.3 N·m along ω = 0.5 rad/s
+        assert tau == pytest.approx(4.0 * (1.0 - theta) - 0.02 * 0.5)  # not damped
     assert f.beta == 0.0
-    assert f.e_in == pytest.approx(100 * T * 0.3 * 0.5)
+    assert f.e_in == pytest.approx(99 * T * 0.3 * 0.5)  # over the 99 periods since the first tick
     assert f.e_out == 0.0
     # the leader feels K_f·F_F and takes out at most K_f·E_in,F
     lead, lport = _coupling(
@@ -225,9 +231,9 @@ def test_position_force_passivity_is_on_the_force_channel_at_the_leader() -> Non
         max_damping=50.0,
     )
     k0 = _engage(lead, lport)
-    for k in range(k0, k0 + 500):
+    for j, k in enumerate(range(k0, k0 + 500)):
         _peer(lport, k, force=0.5, energy_in=1e-3)
-        tau = _tick(lead, _est(0.0, 1.0))  # pushed along its motion: active unless damped
+        tau = _tick(lead, _est(1.0 * T * j, 1.0))  # pushed along its motion: active unless damped
         assert 0.0 <= tau <= 1.0
     assert lead.e_out <= 2.0 * 1e-3 + 1e-12
     assert lead.beta > 0.0
