@@ -229,7 +229,7 @@ def run_rate(
             time.sleep(1.0)  # settle (pacing only)
             c0 = emu.counters()
             rtt0, unanswered0 = len(emu.round_trips()[0]), emu.round_trips()[1]
-            late0 = len(emu.wake_lateness())
+            late0 = emu._late_n  # wake-ups so far (the ring keeps the last 2^17)
             load0 = loadavg()
             rearms: list[float] = []
             if rearm:
@@ -237,7 +237,8 @@ def run_rate(
             else:
                 time.sleep(seconds)
             c1 = emu.counters()
-            wake = np.asarray(emu.wake_lateness()[late0:])
+            new = emu._late_n - late0
+            wake = np.asarray(emu.wake_lateness()[-new:] if new > 0 else [])
             rtt, unanswered1 = emu.round_trips()
             rtt = rtt[rtt0:]
             load1 = loadavg()

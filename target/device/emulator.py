@@ -808,8 +808,9 @@ class Emulator:
     def wake_lateness(self) -> list[float]:
         """``measure_rtt``: the device thread's last wake-up latenesses (µs, up to 2^17): how
         late after its period boundary the emulated device's timer "interrupt" ran."""
-        n = min(self._late_n, _RTT_RING)
-        return [v * 1e-3 for v in self._late_ns[:n]]
+        n, k = min(self._late_n, _RTT_RING), self._late_n % _RTT_RING
+        ring = self._late_ns[k:n] + self._late_ns[:k] if self._late_n > _RTT_RING else self._late_ns[:n]
+        return [v * 1e-3 for v in ring]  # oldest first
 
     def _pull_cable(self) -> None:
         with self._lock:
