@@ -71,7 +71,15 @@ from hapticbox.common.messages import (
 )
 from hapticbox.common.params import ParameterSet
 from hapticbox.target.loop.process import LoopProcess
-from hapticbox.target.loop.telemetry import CHANNELS, INDEX, MAX_LATENESS, MISSES, TICKS, WATCHDOG_TRIPS
+from hapticbox.target.loop.telemetry import (
+    CHANNELS,
+    INDEX,
+    MAX_LATENESS,
+    MISSES,
+    TICKS,
+    WATCHDOG_TRIPS,
+    TelemetryRing,
+)
 from hapticbox.target.loop.thread import LoopThread
 from hapticbox.target.safety.layer import Fault, SafetyState
 from hapticbox.target.teleop.link import TeleopLink
@@ -167,8 +175,10 @@ class TargetDaemon:
         self.teleop: TeleopLink | None = None
 
     # --- lifecycle ---------------------------------------------------------------
-    def start(self) -> None:
-        self.loop.start()
+    def start(self, timeout: float = 30.0) -> None:
+        """Start the loop (waiting up to ``timeout`` s for it: a loaded machine takes long to
+        spawn an interpreter and import the stack), then the pump."""
+        self.loop.start(timeout)
         self._pump.start()
 
     def close(self) -> None:
@@ -471,7 +481,7 @@ class TargetDaemon:
         those is committed (``seq ≥ s + 2``) the reset is in flight, and the loop takes it
         before a start that comes with or after it: such a start is not refused.
         """
-        ring = self.loop.ring
+        ring: TelemetryRing | None = self.loop.ring  # None once the loop is closed
         if ring is None:
             return ""
         seq = ring.seq
