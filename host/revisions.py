@@ -34,8 +34,13 @@ CLOSE_TIMEOUT: Final = 5.0
 
 
 class _Params(Protocol):
-    revision: int
-    toml: str
+    """What a params answer carries (:class:`~hapticbox.common.messages.ParamsMessage`)."""
+
+    @property
+    def revision(self) -> int: ...
+
+    @property
+    def toml(self) -> str: ...
 
 
 #: where a fetch's outcome goes: revision, its TOML (None: unknown), why it is unknown

@@ -19,11 +19,13 @@ draws together; ``--start`` and MCAP are for one target.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import queue
 import sys
 import time
+from collections.abc import Callable
 
 import numpy as np
 from hapticbox.common.errors import HapticBoxError, ParameterError, RecordingError
@@ -32,7 +34,7 @@ from hapticbox.common.netconfig import config_source, host_config
 from hapticbox.common.params import ParameterSet
 from hapticbox.common.telemetry import NAMES
 from hapticbox.host.cli.connect import add_network_options, check_positive, client, target_of
-from hapticbox.host.client import HostClient
+from hapticbox.host.client import HostClient, Subscription
 from hapticbox.host.mcap_export import McapRecorder
 from hapticbox.host.recording import HOST_TIME_OFFSET, Recorder, RunInfo
 from hapticbox.host.revisions import SetFetcher, Store
@@ -162,7 +164,7 @@ def run(args: argparse.Namespace) -> int:
             return put
 
         fetchers = {
-            t: SetFetcher(lambda t=t: c.get_params(t), store(t), known=[revisions[t]]) for t in targets
+            t: SetFetcher(functools.partial(c.get_params, t), store(t), known=[revisions[t]]) for t in targets
         }
         #: host clock − device clock, s, per target: the least (arrival − last sample's t)
         offsets = dict.fromkeys(targets, math.inf)
@@ -179,10 +181,16 @@ def run(args: argparse.Namespace) -> int:
                 if math.isfinite(t_last):
                     offsets[target] = min(offsets[target], arrived - t_last)
 
-        subs = []
+        def arrived(target: str) -> Callable[[TelemetryBatch], None]:
+            def put(batch: TelemetryBatch) -> None:  # on a zenoh thread: stamp and queue, no more
+                batches.put((target, time.monotonic(), batch))
+
+            return put
+
+        subs: list[Subscription] = []
         try:
             for t in targets:
-                subs.append(c.subscribe_telemetry(t, lambda b, t=t: batches.put((t, time.monotonic(), b))))
+                subs.append(c.subscribe_telemetry(t, arrived(t)))
             if isinstance(rec, McapRecorder):
                 subs += [c.subscribe_status(targets[0], rec.add_status)]
                 subs += [c.subscribe_events(targets[0], rec.add_event)]
