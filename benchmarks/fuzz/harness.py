@@ -81,6 +81,8 @@ BASE_VALUES: Final = {"environment.stiffness": 5.0, "environment.rest_angle": 10
 #: seconds without a new tick that count as a stalled loop (the daemon's own stall timeout)
 STALL_BOUND: Final = 1.5
 GET_TIMEOUT: Final = 10.0
+#: seconds the loop process may take to start (a loaded 2-core machine took 26 s)
+START_BOUND: Final = 180.0
 MAX_VIOLATIONS_KEPT: Final = 50
 
 _BIG_STR: Final = "x" * 1_000_000
@@ -544,8 +546,10 @@ class EntryResult:
     known_bugs: Counter[str] = field(default_factory=Counter)
     violation_count: int = 0
     seconds: float = 0.0
-    rss_before: tuple[int, int] = (0, 0)
-    rss_after: tuple[int, int] = (0, 0)
+    #: RSS, KiB: (this process, the loop process) of a FuzzRig; (harness, loop, daemon) of a
+    #: SplitRig
+    rss_before: tuple[int, ...] = (0, 0)
+    rss_after: tuple[int, ...] = (0, 0)
     ticks_before: int = 0
     ticks_after: int = 0
     revision_before: int = 0
@@ -565,10 +569,13 @@ class FuzzRig:
     live; a monitor thread watches the tick count; telemetry is checked as it is published.
     """
 
-    def __init__(self, *, stall_bound: float = STALL_BOUND) -> None:
+    def __init__(
+        self, *, stall_bound: float = STALL_BOUND, endpoint: str | None = None, host_session: bool = True
+    ) -> None:
         self.stall_bound = stall_bound
-        self.port = free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.endpoint = endpoint or f"tcp/127.0.0.1:{free_port()}"
+        #: open the host session that sends the inputs here (a SplitRig's target side has none)
+        self.host_session = host_session
         self.log = _LogTap()
         self.thread_errors: list[str] = []
         self.stalls: list[str] = []
@@ -608,16 +615,17 @@ class FuzzRig:
         pset = base_set()
         self.daemon = TargetDaemon(DEVICE, pset)
         self.limits[1] = pset.safety.torque_limit
-        self.daemon.start()
+        self.daemon.start(timeout=START_BOUND)
         s.callback(self.daemon.close)
         self.node = TargetNode(target_config(listen=self.endpoint), DEVICE, self.daemon)
         s.callback(self.node.close)
         self.daemon.publish_telemetry = self._on_telemetry
         self.daemon.publish_event = self.node.publish_event
-        self.host = zenoh.open(host_config(connect=self.endpoint))
-        s.callback(self.host.close)
         self._encoding = zenoh.Encoding(M.ENCODING)
-        self._wait_for_queryables()
+        if self.host_session:
+            self.host = zenoh.open(host_config(connect=self.endpoint))
+            s.callback(self.host.close)
+            self._wait_for_queryables()
         threads = [
             threading.Thread(target=self._keeper, name="fuzz-keeper", daemon=True),
             threading.Thread(target=self._monitor, name="fuzz-monitor", daemon=True),
@@ -646,6 +654,21 @@ class FuzzRig:
     @property
     def loop_pid(self) -> int | None:
         return self.daemon.loop.pid
+
+    @property
+    def target_device(self) -> Any:
+        """The target's ``[device]`` (a deployed set naming none gets this one)."""
+        return self.daemon._current[0].device
+
+    @property
+    def data_dir(self) -> Any:
+        return self.daemon.data_dir
+
+    def loop_alive(self) -> bool:
+        return self.daemon.loop.alive()
+
+    def known_logged(self) -> dict[str, int]:
+        return dict(self.log.known)
 
     def ticks(self) -> int:
         ring = self.daemon.loop.ring
@@ -748,6 +771,169 @@ class FuzzRig:
         return (replies[0] if len(replies) == 1 else None), len(replies)
 
 
+def _serve_target(conn: Any, endpoint: str, stall_bound: float) -> None:
+    """A SplitRig's child process: the target side of a FuzzRig (daemon, node, loop process,
+    keeper, monitor, telemetry checks, log and fd-2 taps), answering the harness's questions
+    on ``conn`` until told to close."""
+    rig = FuzzRig(stall_bound=stall_bound, endpoint=endpoint, host_session=False)
+    with rig:
+        # the set in force as TOML (its [device] is the target's for its whole life)
+        conn.send(("ready", rig.daemon._current[0].to_toml(), rig.data_dir))
+        while True:
+            try:
+                what, arg = conn.recv()
+            except (EOFError, OSError):
+                return
+            if what == "close":
+                conn.send(("closed", rig.tracebacks()))
+                break
+            if what == "revision":
+                answer: Any = rig.revision()
+            elif what == "ticks":
+                answer = rig.ticks()
+            elif what == "rss":  # (this daemon process, the loop process)
+                answer = rig.rss()
+            elif what == "torque":  # the harness's accepted limits, then the check
+                with rig._lock:
+                    rig.limits.update(arg)
+                answer = rig.torque_check()
+            elif what == "state":
+                answer = {
+                    "tracebacks": rig.tracebacks(),
+                    "stalls": list(rig.stalls),
+                    "max_tau": rig.max_abs_tau(),
+                    "rows": rig.rows,
+                    "running_rows": rig.running_rows,
+                    "alive": rig.loop_alive(),
+                    "known": rig.known_logged(),
+                }
+            else:
+                answer = None
+            conn.send((what, answer))
+
+
+class SplitRig:
+    """A FuzzRig with its target side (daemon, node and their threads; the loop process is its
+    child) in a process of its own, so that the harness's memory (hypothesis, the inputs, the
+    host session) and the daemon's are measured apart. Same interface as FuzzRig for
+    :func:`fuzz_entry` and ``run.py``; :meth:`rss` is (harness, loop, daemon)."""
+
+    def __init__(self, *, stall_bound: float = STALL_BOUND) -> None:
+        self.stall_bound = stall_bound
+        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.limits: dict[int, float] = {1: base_set().safety.torque_limit}
+        self._lock = threading.Lock()  # the harness's limits (check_wire writes them under it)
+        self._pipe_lock = threading.Lock()
+        self._stack = contextlib.ExitStack()
+        self._last: dict[str, Any] = {}
+
+    def __enter__(self) -> SplitRig:
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self.proc = ctx.Process(
+            target=_serve_target, args=(child, self.endpoint, self.stall_bound), name="fuzz-target"
+        )
+        self.proc.start()
+        try:
+            if not self._conn.poll(START_BOUND + 60.0):
+                raise RuntimeError(f"the fuzz target process did not start within {START_BOUND + 60.0:g} s")
+            _, toml, self.data_dir = self._conn.recv()
+            self.target_device = ParameterSet.from_toml(toml).device
+            self._stack.callback(self._close_target)
+            self.host = zenoh.open(host_config(connect=self.endpoint))
+            self._stack.callback(self.host.close)
+            self._encoding = zenoh.Encoding(M.ENCODING)
+            FuzzRig._wait_for_queryables(self)  # type: ignore[arg-type]
+        except BaseException:
+            self._stack.close()
+            if self.proc.is_alive():
+                self.proc.kill()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stack.close()
+
+    def _close_target(self) -> None:
+        with contextlib.suppress(Exception):
+            self._ask("state")
+            self._conn.send(("close", None))
+            while self._conn.poll(30.0):
+                what, answer = self._conn.recv()
+                if what == "closed":
+                    self._last["closing_tracebacks"] = answer
+                    break
+        self.proc.join(30.0)
+        if self.proc.is_alive():
+            self.proc.kill()
+
+    def _ask(self, what: str, arg: Any = None) -> Any:
+        with self._pipe_lock:
+            self._conn.send((what, arg))
+            if not self._conn.poll(60.0):
+                raise RuntimeError(f"the fuzz target process did not answer {what!r} within 60 s")
+            _, answer = self._conn.recv()
+        if what == "state":
+            self._last.update(answer)
+        return answer
+
+    def _state(self, key: str) -> Any:
+        if self.proc.is_alive():
+            with contextlib.suppress(Exception):
+                self._ask("state")
+        return self._last.get(key)
+
+    @property
+    def daemon_pid(self) -> int | None:
+        return self.proc.pid
+
+    def rss(self) -> tuple[int, ...]:
+        """(this harness process, the loop process, the daemon process) RSS, KiB."""
+        daemon, loop = self._ask("rss")
+        return rss_kib(os.getpid()), loop, daemon
+
+    def ticks(self) -> int:
+        return int(self._ask("ticks"))
+
+    def revision(self) -> tuple[int, str]:
+        rev, digest = self._ask("revision")
+        return int(rev), str(digest)
+
+    def tracebacks(self) -> list[str]:
+        return list(self._state("tracebacks") or [])
+
+    @property
+    def stalls(self) -> list[str]:
+        return list(self._state("stalls") or [])
+
+    def torque_check(self) -> list[str]:
+        with self._lock:
+            limits = dict(self.limits)
+        return list(self._ask("torque", limits))
+
+    def max_abs_tau(self) -> float:
+        return float(self._state("max_tau") or 0.0)
+
+    @property
+    def rows(self) -> int:
+        return int(self._state("rows") or 0)
+
+    @property
+    def running_rows(self) -> int:
+        return int(self._state("running_rows") or 0)
+
+    def loop_alive(self) -> bool:
+        return bool(self._state("alive"))
+
+    def known_logged(self) -> dict[str, int]:
+        return dict(self._state("known") or {})
+
+    def get(self, entry: str, payload: bytes | None, timeout: float = GET_TIMEOUT) -> tuple[Any, int]:
+        return FuzzRig.get(self, entry, payload, timeout)  # type: ignore[arg-type]
+
+
 # --------------------------------------------------------------------------- checks
 def _reply_of(reply: Any, cls: type[Message]) -> tuple[bool, Message | str]:
     """(is an ok reply, the decoded message or a description of what is wrong)."""
@@ -771,7 +957,7 @@ def _decodes(cls: type[Message], data: bytes) -> Message | None:
         return None
 
 
-def check_wire(rig: FuzzRig, entry: str, kind: str, payload: bytes, result: EntryResult) -> None:
+def check_wire(rig: FuzzRig | SplitRig, entry: str, kind: str, payload: bytes, result: EntryResult) -> None:
     """Send one payload to a queryable and check the answer and the set in force."""
     where = f"{entry}/{kind} payload {payload[:60]!r}... ({len(payload)} bytes)"
     rev0, hash0 = rig.revision()
@@ -783,8 +969,8 @@ def check_wire(rig: FuzzRig, entry: str, kind: str, payload: bytes, result: Entr
             try:
                 expected = ParameterSet.from_toml(
                     request.toml,  # type: ignore[attr-defined]
-                    device=rig.daemon._current[0].device,
-                    data_dir=rig.daemon.data_dir,
+                    device=rig.target_device,
+                    data_dir=rig.data_dir,
                 )
             except ParameterError:
                 expected = None
@@ -885,7 +1071,7 @@ def fuzz_entry(
     entry: str,
     count: int,
     *,
-    rig: FuzzRig | None = None,
+    rig: FuzzRig | SplitRig | None = None,
     seed: int | None = None,
     derandomize: bool = False,
 ) -> EntryResult:

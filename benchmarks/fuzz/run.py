@@ -4,8 +4,10 @@
     .venv/bin/python benchmarks/fuzz/run.py --count 2000 --entries deploy command --seed 7
 
 One target (daemon, loop process, node on a loopback port) serves the three queryables for
-the whole run; the decoders and the TOML decoder are fuzzed directly. See ``harness.py`` for
-the input classes and the checks. Exit status 0 when every check held, 1 otherwise.
+the whole run, in a process of its own (``--in-process``: in this one, as the CI slice runs it),
+so the RSS of the harness, of the daemon and of the loop process are measured apart; the
+decoders and the TOML decoder are fuzzed directly. See ``harness.py`` for the input classes
+and the checks. Exit status 0 when every check held, 1 otherwise.
 """
 
 from __future__ import annotations
@@ -34,30 +36,37 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--entries", nargs="+", default=list(H.ENTRIES), choices=H.ENTRIES)
     p.add_argument("--seed", type=int, default=20261216, help="hypothesis seed")
     p.add_argument("--out", type=Path, default=HERE / "results.md")
+    p.add_argument(
+        "--in-process",
+        action="store_true",
+        help="run the target (daemon, node) in this process, as the CI slice does; by default it "
+        "runs in a process of its own, so its RSS and the harness's are measured apart",
+    )
     args = p.parse_args(argv)
 
     started = time.strftime("%Y-%m-%d %H:%M:%S")
     results = []
     t0 = time.monotonic()
-    with H.FuzzRig() as rig:
+    with H.FuzzRig() if args.in_process else H.SplitRig() as rig:
         rss0, ticks0 = rig.rss(), rig.ticks()
         for entry in args.entries:
             print(f"fuzz: {entry}: {args.count} inputs ...", flush=True)
             r = H.fuzz_entry(entry, args.count, rig=rig if entry in H.WIRE_ENTRIES else None, seed=args.seed)
             results.append(r)
             print(
-                f"fuzz: {entry}: {r.examples} inputs in {r.seconds:.0f} s, {r.violation_count} violations",
+                f"fuzz: {entry}: {r.examples} inputs in {r.seconds:.0f} s, {r.violation_count} violations"
+                + (f"; RSS KiB {r.rss_before} -> {r.rss_after}" if entry in H.WIRE_ENTRIES else ""),
                 flush=True,
             )
         rss1, ticks1 = rig.rss(), rig.ticks()
         tracebacks = rig.tracebacks()
-        known_logged = dict(rig.log.known)
+        known_logged = rig.known_logged()
         stalls = list(rig.stalls)
         torque = rig.torque_check()
         max_tau = rig.max_abs_tau()
         limits = dict(rig.limits)
         rows, running = rig.rows, rig.running_rows
-        loop_alive = rig.daemon.loop.alive()
+        loop_alive = rig.loop_alive()
     total = time.monotonic() - t0
 
     failures = sum(r.violation_count for r in results) + len(tracebacks) + len(stalls) + len(torque)
@@ -68,7 +77,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"Run {started}, {total:.0f} s: `benchmarks/fuzz/run.py --count {args.count} --seed {args.seed}"
         f"{' --entries ' + ' '.join(args.entries) if list(args.entries) != list(H.ENTRIES) else ''}`.",
         "One target (TargetDaemon, its loop in its own process, TargetNode on a loopback port, "
-        "multicast scouting off) served the queryables through a real zenoh `get` from a second session "
+        "multicast scouting off"
+        + (
+            ", both in the harness's process"
+            if args.in_process
+            else "; daemon and node in a process of their own, apart from the harness's"
+        )
+        + ") served the queryables through a real zenoh `get` from a second session "
         "for the whole run; a keeper thread sent heartbeats and restarted the loop whenever it stopped, so "
         "the torque path was live (baseline set: a spring pulling 100 rad away, torque at the limit).",
         "",
@@ -125,21 +140,37 @@ def main(argv: Sequence[str] | None = None) -> int:
                     f"(torque_limit {min(limits.values()):.3g} .. {max(limits.values()):.3g} N·m)",
                 ],
                 [
-                    "RSS harness+target process, KiB, start -> end",
+                    "RSS harness+target process, KiB, start -> end"
+                    if args.in_process
+                    else "RSS harness process (hypothesis, inputs, host session), KiB, start -> end",
                     f"{rss0[0]} -> {rss1[0]} ({rss1[0] - rss0[0]:+d})",
                 ],
+                *(
+                    []
+                    if args.in_process
+                    else [
+                        [
+                            "RSS daemon process (TargetDaemon, TargetNode, keeper), KiB, start -> end",
+                            f"{rss0[2]} -> {rss1[2]} ({rss1[2] - rss0[2]:+d})",
+                        ]
+                    ]
+                ),
                 ["RSS loop process, KiB, start -> end", f"{rss0[1]} -> {rss1[1]} ({rss1[1] - rss0[1]:+d})"],
             ],
             ["check", "value"],
         ),
         "",
-        "RSS per entry (harness+target / loop, KiB, before -> after):",
+        "RSS per entry ("
+        + ("harness+target / loop" if args.in_process else "harness / loop / daemon")
+        + ", KiB, before -> after):",
         "",
     ]
     for r in results:
         if r.entry in H.WIRE_ENTRIES:
             before, after = r.rss_before, r.rss_after
-            lines.append(f"- `{r.entry}`: {before[0]} -> {after[0]} / {before[1]} -> {after[1]}")
+            lines.append(
+                f"- `{r.entry}`: " + " / ".join(f"{b} -> {a}" for b, a in zip(before, after, strict=True))
+            )
     known = {k: v for r in results for k, v in r.known_bugs.items()}
     for k, v in known_logged.items():
         known[k + " (tracebacks logged)"] = v
