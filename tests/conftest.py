@@ -7,6 +7,13 @@ from pathlib import Path
 
 import pytest
 from hapticbox.common.netconfig import ENV_VAR
+from hypothesis import HealthCheck, settings
+
+# Hypothesis's per-example deadline (200 ms) and its too-slow health check time the machine,
+# not the code: a loaded CI run (2 shared cores) saw a params example take 1058 ms. Speed is
+# measured in benchmarks/; the tests judge results only.
+settings.register_profile("hapticbox", deadline=None, suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile("hapticbox")
 
 _here = str(Path(__file__).parent)
 if _here not in sys.path:
