@@ -49,10 +49,12 @@ def test_the_ring_keeps_order_and_counts_what_a_slow_reader_lost() -> None:
     assert nxt == CAPACITY + 12
     assert lost == 11
     assert len(got) == CAPACITY - 1
-    assert got[0].seq == 13 and got[-1].seq == CAPACITY + 11
+    assert got[0].seq == 13
+    assert got[-1].seq == CAPACITY + 11
     assert "LINES_ASSERTED" in got[0].text
     last = ring.last(ev.DEVICE_ERROR)
-    assert last is not None and last.b == CAPACITY + 9
+    assert last is not None
+    assert last.b == CAPACITY + 9
 
 
 def test_a_ring_moved_to_shared_memory_keeps_its_records_and_a_reader_sees_new_ones() -> None:
@@ -123,7 +125,8 @@ def test_a_device_watchdog_trip_reaches_a_host_subscriber_with_its_device_clock_
         c.start_heartbeat(dev)
         _wait(lambda: any(s.state == "running" for s in statuses), 30, "running")
         loop = rig.daemon.loop
-        assert isinstance(loop, LoopProcess) and loop.pid is not None
+        assert isinstance(loop, LoopProcess)
+        assert loop.pid is not None
         info = c.get_device(dev)
         assert dict(info.extra)["watchdog_ms"] == f"{WATCHDOG_MS:g}"
         assert "last_watchdog_zeroed_ms" not in dict(info.extra)  # no trip yet
@@ -132,7 +135,8 @@ def test_a_device_watchdog_trip_reaches_a_host_subscriber_with_its_device_clock_
             m = emulate.wait_for(r"watchdog tripped: outputs zeroed ([0-9.]+) ms", 1.2)
         finally:
             os.kill(loop.pid, signal.SIGCONT)  # before the daemon's 1.5 s stall check kills it
-        assert got.wait(20), f"no event with the device's zeroing time: {[(e.kind, e.detail) for e in events]}"
+        if not got.wait(20):
+            pytest.fail(f"no event with the device's zeroing time: {[(e.kind, e.detail) for e in events]}")
         c.stop_heartbeat()
         trip = next(e for e in events if rx.search(e.detail))
         zeroed = float(rx.search(trip.detail).group(1))  # type: ignore[union-attr]
@@ -149,7 +153,8 @@ def test_a_device_watchdog_trip_reaches_a_host_subscriber_with_its_device_clock_
         assert lost == 0
         assert [e.code for e in recs][:1] == [ev.CONNECTED]
         wd = [e for e in recs if e.code == ev.WATCHDOG]
-        assert len(wd) == 1 and wd[0].a == pytest.approx(zeroed, abs=1e-3)
+        assert len(wd) == 1
+        assert wd[0].a == pytest.approx(zeroed, abs=1e-3)
         assert wd[0].c == WATCHDOG_MS
         # hbox reset re-arms the device: the ring says so
         c.command(dev, CommandKind.RESET)
