@@ -262,7 +262,7 @@ def zsh_script(parser: argparse.ArgumentParser) -> str:
             '# $fpath as _hbox, or eval "$(hbox completion zsh)" after compinit',
             "",
             *_zsh_function("_hbox", parser),
-            'if [[ $zsh_eval_context[-1] == loadautofunc ]]; then',
+            "if [[ $zsh_eval_context[-1] == loadautofunc ]]; then",
             '  _hbox "$@"',
             "else",
             "  compdef _hbox hbox",
