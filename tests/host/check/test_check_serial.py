@@ -19,6 +19,7 @@ from hapticbox.common.messages import CommandKind, DeviceMessage, Status
 from hapticbox.common.params import ParameterSet
 from hapticbox.host.check.session import Check, _device
 from hapticbox.host.rig import Rig
+from hapticbox.target.device import events as ev
 from hapticbox.target.loop.process import LoopProcess
 from hbox_test_io import EmulateProcess
 
@@ -75,6 +76,10 @@ def test_check_over_the_serial_sil_device(emulate: Emulate, tmp_path: Path) -> N
                 pytest.fail(f"the target did not come back to idle: {statuses[-1]}")
             time.sleep(0.2)
         sub.close()
+        while not any(e.code == ev.REARMED for e in loop.device_events()[0]):  # the device took ARM
+            if time.monotonic() > deadline:
+                pytest.fail(f"the device was not re-armed: {[e.text for e in loop.device_events()[0]]}")
+            time.sleep(0.05)
         again = Check(rig.client, rig.device_id, interactive=False, max_miss_fraction=MAX_MISSES).run()
     got = rows(report)
     assert report.device == "serial"
