@@ -122,7 +122,7 @@ class _Side:
         self.node.close(timeout=0.5)
 
 
-def _boot(device_id: str, pset: ParameterSet, listen: int, connect: int | None, tries: int = 3) -> _Side:
+def _boot(device_id: str, pset: ParameterSet, listen: int, connect: int | None, tries: int = 5) -> _Side:
     """A side, retried: on a loaded 2-vCPU VM, with the first side's loop spinning on one CPU,
     the second loop process has been seen to take over the daemon's 30 s to start."""
     for attempt in range(tries):
