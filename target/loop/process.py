@@ -294,7 +294,7 @@ class LoopProcess:
             daemon=True,
         )
 
-    def start(self, timeout: float = 30.0) -> None:
+    def start(self, timeout: float = 120.0) -> None:
         # one BLAS thread in the loop process unless the user chose otherwise: OpenBLAS workers
         # spin beside the real-time thread, and waking them made a steady-state Kalman filter's
         # construction (scipy's DARE) take 15 ms instead of 0.8 ms under load
@@ -308,10 +308,26 @@ class LoopProcess:
         finally:
             if blas is None:
                 os.environ.pop(BLAS_THREADS, None)
-        if not self._conn.poll(timeout):
+        # wait for its first word while it lives: a child that died (a crash at import, a
+        # kill) is reported at once with its exit code, a slow one (a loaded machine: a 2-core
+        # CI run under load 16 took 48 s to spawn and import) is given the whole bound
+        deadline = time.monotonic() + timeout
+        while not self._conn.poll(min(0.5, max(0.0, deadline - time.monotonic()))):
+            code = self._proc.exitcode
+            if code is not None:
+                self.close()
+                raise LoopProcessError(f"loop process exited with code {code} before it was ready")
+            if time.monotonic() >= deadline:
+                self.close()
+                raise LoopProcessError(f"loop process did not start within {timeout:g} s")
+        try:
+            msg = self._conn.recv()
+        except EOFError:  # the child closed its end without a word: it died
+            self._proc.join(1.0)
             self.close()
-            raise LoopProcessError(f"loop process did not start within {timeout:g} s")
-        msg = self._conn.recv()
+            raise LoopProcessError(
+                f"loop process exited with code {self._proc.exitcode} before it was ready"
+            ) from None
         if msg[0] == "failed":  # the set's device could not be built or opened
             self.close()
             raise ParameterError([(str(f), str(m)) for f, m in msg[1]])
