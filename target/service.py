@@ -175,7 +175,7 @@ class TargetDaemon:
         self.teleop: TeleopLink | None = None
 
     # --- lifecycle ---------------------------------------------------------------
-    def start(self, timeout: float = 30.0) -> None:
+    def start(self, timeout: float = 120.0) -> None:
         """Start the loop (waiting up to ``timeout`` s for it: a loaded machine takes long to
         spawn an interpreter and import the stack), then the pump."""
         self.loop.start(timeout)

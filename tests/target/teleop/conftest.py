@@ -140,12 +140,16 @@ class Side:
 def start_side(device_id: str, pset: ParameterSet, listen: int, connect: int | None) -> Side:
     daemon = TargetDaemon(device_id, pset, realtime=True)
     side = Side(daemon)
-    side.attach()
-    daemon.start()
-    config = target_config(
-        listen=[f"tcp/127.0.0.1:{listen}"], connect=[f"tcp/127.0.0.1:{connect}"] if connect else None
-    )
-    side.node = TargetNode(config, device_id, daemon)
+    try:
+        side.attach()
+        daemon.start()
+        config = target_config(
+            listen=[f"tcp/127.0.0.1:{listen}"], connect=[f"tcp/127.0.0.1:{connect}"] if connect else None
+        )
+        side.node = TargetNode(config, device_id, daemon)
+    except BaseException:  # a side half started (its loop process running) is closed, not leaked
+        side.close()
+        raise
     return side
 
 
@@ -208,7 +212,11 @@ class Pair:
 def pair() -> Iterator[Pair]:
     lp, fp = free_port(), free_port()
     lead = start_side("tlead", teleop_set("tfoll", "leader", "demo"), lp, None)
-    foll = start_side("tfoll", teleop_set("tlead", "follower", "release"), fp, lp)
+    try:
+        foll = start_side("tfoll", teleop_set("tlead", "follower", "release"), fp, lp)
+    except BaseException:  # the leader's loop process must not outlive a failed setup
+        lead.close()  # (a loaded CI run left one ticking for the rest of the session)
+        raise
     p = Pair(lead, foll, lp)
     try:
         # both sides see each other's states (the link is up) before any test starts
