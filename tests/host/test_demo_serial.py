@@ -67,7 +67,7 @@ def test_the_demo_runs_over_the_serial_line(
     assert all(p.is_file() and p.stat().st_size > 1000 and p.suffix == ".png" for p in files), files
     # the exit status as documented: 0 only with samples, no safety fault and every phase stable
     fine = "safety: no fault" in text and all(
-        line.endswith(": stable") for line in text.splitlines() if "stability, " in line
+        re.search(r": stable( \(|$)", line) is not None for line in text.splitlines() if "stability, " in line
     )
     assert code == (0 if fine else 1), text
     assert "stability, run:" in text  # one phase on a device without the simulator's script
