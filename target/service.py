@@ -150,6 +150,7 @@ class TargetDaemon:
         self._fault = Fault.NONE
         self._device_reason = ""  # what the device said of its last fault
         self._watchdog_trips = 0  # as last published
+        self._dev_seq = 0  # the device event ring's next record to publish
         # ring rows committed when the last reset was sent: rows from seq + 1 on were written by
         # ticks that had read it (under _control_lock)
         self._reset_seq = -2
@@ -570,6 +571,7 @@ class TargetDaemon:
             self._n_stats += len(recent)
             self._t = float(rows[-1, i_t])
             self._events(rows[:, i_state], rows[:, i_fault], rows[:, i_t])
+            self._device_events()
             trips = int(ring.header[WATCHDOG_TRIPS])
             if trips > self._watchdog_trips:  # the loop stopped itself: say so, and whose beats
                 self._watchdog_trips = trips
@@ -589,6 +591,19 @@ class TargetDaemon:
             self.publish_telemetry(batch)
             self.batches += 1
             self.rows += n
+
+    def _device_events(self) -> None:
+        """Publish what the device told the loop since the last batch (the serial backend's
+        ring: connect, device watchdog trips with the zeroing time on the device clock, re-arm,
+        errors, stream lost and back) as events of kind ``device-<name>``; records the ring
+        overwrote before this read are counted in one ``device-lost`` event."""
+        events, self._dev_seq, lost = self.loop.device_events(self._dev_seq)
+        for e in events:
+            self.publish_event(Event(self.device_id, f"device-{e.name}", e.text, self._t))
+        if lost:
+            self.publish_event(
+                Event(self.device_id, "device-lost", f"{lost} device events overwritten before read", self._t)
+            )
 
     # --- what is asked of the loop process, off the pump ----------------------------------
     def _start_helper(self, attr: str, target: Callable[[], None], name: str) -> None:

@@ -138,9 +138,8 @@ def test_a_device_watchdog_trip_reaches_a_host_subscriber_with_its_device_clock_
         if not got.wait(20):
             pytest.fail(f"no event with the device's zeroing time: {[(e.kind, e.detail) for e in events]}")
         c.stop_heartbeat()
-        trip = next(e for e in events if rx.search(e.detail))
+        trip = next(e for e in events if e.kind == "fault" and rx.search(e.detail))
         zeroed = float(rx.search(trip.detail).group(1))  # type: ignore[union-attr]
-        assert trip.kind == "fault"
         assert trip.detail.startswith("device: the device watchdog tripped")
         # on the device clock: between the watchdog and the watchdog + one period (docs §3.4),
         # and the figure the emulator printed for the same trip
@@ -163,3 +162,13 @@ def test_a_device_watchdog_trip_reaches_a_host_subscriber_with_its_device_clock_
             20,
             f"the re-arm (events {[e.text for e in loop.device_events()[0]]})",
         )
+        # and the host heard each of the ring's records as an event of its own, in order
+        _wait(
+            lambda: any(e.kind == "device-rearmed" for e in events),
+            20,
+            f"the re-arm as an event (events {[(e.kind, e.detail) for e in events]})",
+        )
+        kinds = [e.kind for e in events if e.kind.startswith("device-")]
+        assert kinds.index("device-watchdog") < kinds.index("device-rearmed"), kinds
+        heard = next(e for e in events if e.kind == "device-watchdog")
+        assert float(rx.search(heard.detail).group(1)) == pytest.approx(zeroed, abs=1e-3)  # type: ignore[union-attr]
