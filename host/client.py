@@ -512,7 +512,15 @@ class HostClient:
         # they follow a start that was); an e-stop or stop always goes, and counts if taken
         probe = cmd.kind in (CommandKind.START, CommandKind.RESET)
         safe = cmd.kind in (CommandKind.ESTOP, CommandKind.STOP)
-        reply = self._request(target_id, key, cmd.encode(), Reply, timeout, probe=probe, any_ok=safe)
+        try:
+            reply = self._request(target_id, key, cmd.encode(), Reply, timeout, probe=probe, any_ok=safe)
+        except (RequestRejectedError, TargetNotFoundError):
+            if cmd.kind is not CommandKind.ESTOP:
+                raise
+            # nothing answered the named key: a target, or an ACL profile, from before the named
+            # e-stop keys. The e-stop must still reach it: the bare key (its event then says the
+            # sender is a claim)
+            reply = self._request(target_id, keys.estop, cmd.encode(), Reply, timeout, any_ok=True)
         if check and not reply.ok:
             raise CommandRefusedError(
                 f"target {target_id!r} refused {cmd.kind.value}: {reply.message or 'no reason given'}", reply

@@ -501,3 +501,41 @@ def test_hbox_status_refuses_a_target_id_two_sessions_publish_for(
         stop.set()
         faker.join(5.0)
         impostor.close()  # type: ignore[no-untyped-call]
+
+
+def test_an_estop_reaches_a_target_that_serves_only_the_bare_key() -> None:
+    """A target (or an access-control profile) from before the named e-stop keys answers only
+    ``hbox/<id>/estop``: nothing answers ``hbox/<id>/estop/<host>``, and the host then sends the
+    e-stop on the bare key rather than give up on it."""
+    port = free_port()
+    old = zenoh.open(target_config(listen=endpoint(port)))
+    try:
+        from hapticbox.common.messages import Command, Reply
+
+        keys = DeviceKeys("old1")
+        got: list[Command] = []
+        taken = threading.Event()
+
+        def on_query(query: zenoh.Query) -> None:
+            payload = query.payload
+            got.append(Command.decode(payload.to_bytes() if payload is not None else b""))
+            query.reply(query.key_expr, Reply.success(message="fault").encode())
+            taken.set()
+
+        q = old.declare_queryable(keys.estop, on_query, complete=True)
+        token = old.liveliness().declare_token(keys.alive)
+        with HostClient(host_config(connect=endpoint(port)), host_id="alice", timeout=2.0) as c:
+            assert wait_until(lambda: "old1" in c.list_targets(), 10.0)
+            reply = c.command("old1", CommandKind.ESTOP)
+            assert reply.ok
+            assert reply.message == "fault"
+            assert taken.is_set()
+            assert [(m.kind, m.host_id) for m in got] == [(CommandKind.ESTOP, "alice")]
+            # any other command is not re-routed: nothing answers it, and that is said
+            with pytest.raises((RequestRejectedError, TargetNotFoundError)):
+                c.command("old1", CommandKind.STOP)
+            assert len(got) == 1
+        token.undeclare()
+        q.undeclare()
+    finally:
+        old.close()  # type: ignore[no-untyped-call]
