@@ -446,6 +446,12 @@ class TargetDaemon:
         with self._control_lock:
             if kind is CommandKind.ESTOP:
                 c.estop()
+            elif kind is CommandKind.STOP and command.host_id in self._gone:
+                # a stop only lowers the torque: taken from a host marked gone too (its token
+                # may be late after a blip, and with the watchdog off nothing else stops the
+                # run), but it takes no lease: a dead host is never leased again
+                c.stop()
+                taken = ""
             elif kind is CommandKind.RELEASE:
                 if self.owner() == command.host_id:
                     self._lease = ("", 0.0)

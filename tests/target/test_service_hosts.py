@@ -57,13 +57,21 @@ class Box:
         )
         self.daemon = TargetDaemon(DEVICE, pset, realtime=False, in_process=True)
         self.events: list[Event] = []
-        self.session = zenoh.open(target_config(listen=self.endpoint))
-        self.node = TargetNode(self.session, DEVICE, self.daemon)
-        self.daemon.publish_event = self.events.append
-        self.daemon.start()
-        # a bare host session: requests with no host token behind them
-        self.bare = zenoh.open(host_config(connect=[self.endpoint]))
         self._seq = 0
+        opened: list[Callable[[], object]] = [self.daemon.close]
+        try:  # a failed setup closes what it opened (a leaked loop spins a CPU for the session)
+            self.session = zenoh.open(target_config(listen=self.endpoint))
+            opened.append(self.session.close)
+            self.node = TargetNode(self.session, DEVICE, self.daemon)
+            opened.append(self.node.close)
+            self.daemon.publish_event = self.events.append
+            self.daemon.start()
+            # a bare host session: requests with no host token behind them
+            self.bare = zenoh.open(host_config(connect=[self.endpoint]))
+        except BaseException:
+            for close in reversed(opened):
+                close()
+            raise
 
     def send(self, kind: str, host: str) -> Reply:
         """A command sent as ``host`` from the bare session (no token)."""
@@ -118,10 +126,13 @@ def test_a_host_whose_sessions_are_gone_is_refused_until_a_new_token_of_it_shows
     assert _wait_until(lambda: lost in [e.detail for e in box.events])
     assert box.daemon.owner() == ""
     # what comes as alice now (her late start, or anyone using her name) is refused, forced or not
-    for kind in ("start", "heartbeat", "reset", "stop"):
+    for kind in ("start", "heartbeat", "reset"):
         refused = box.send(kind, "alice")
         assert not refused.ok, (kind, refused)
         assert f"{kind} refused: every session of alice is gone" in refused.message, refused.message
+    # a stop only lowers the torque: it is carried out, and leases nobody
+    assert box.send("stop", "alice").ok
+    assert box.daemon.owner() == ""
     deploy = box.deploy(ParameterSet.default().to_toml(), "alice")
     assert not deploy.ok
     assert "deploy refused: every session of alice is gone" in deploy.message
