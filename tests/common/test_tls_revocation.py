@@ -75,7 +75,11 @@ class Box:
         self.seen: list[Event] = []
         self.daemon.publish_event = self._event
         self.daemon.start()
-        self.node = TargetNode(config, "box1", self.daemon)
+        try:
+            self.node = TargetNode(config, "box1", self.daemon)
+        except BaseException:  # a failed setup must not leave the loop spinning for the session
+            self.daemon.close()
+            raise
 
     def _event(self, e: Event) -> None:
         self.seen.append(e)
