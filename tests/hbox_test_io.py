@@ -11,7 +11,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 import pytest
 
@@ -98,3 +98,46 @@ class EmulateProcess:
                 self.proc.kill()
                 self.proc.wait(5)
         return "\n".join(self.lines)
+
+
+#: how long a booting ``hbox-target`` may take to say ``ready`` (s): longer than the daemon's
+#: own 120 s bound on its loop process's start, so that the daemon, not the test, gives up first
+BOOT_WAIT = 150.0
+#: a boot whose loop process did not start within the daemon's bound (a loaded 2-core machine)
+#: is tried again, at most this many times in all
+BOOT_TRIES = 3
+
+
+def boot_target(argv: list[str], **popen: Any) -> subprocess.Popen[str]:
+    """Start ``hbox-target`` (stdout and stderr piped, text) and wait for its ``ready`` line;
+    a boot whose loop process did not start in time is tried again (:data:`BOOT_TRIES`),
+    anything else fails the test. The output is read (and dropped) for the process's whole
+    life, so a chatty target never blocks on a full pipe."""
+    seen: list[str] = []
+    for _ in range(BOOT_TRIES):
+        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **popen)
+        assert proc.stdout is not None
+        seen = []
+        ready = threading.Event()
+
+        def read(
+            stream: IO[str] = proc.stdout, lines: list[str] = seen, done: threading.Event = ready
+        ) -> None:
+            for line in iter(stream.readline, ""):
+                if not done.is_set():
+                    lines.append(line)
+                    if "ready" in line:
+                        done.set()
+            done.set()  # the stream ended (the process is gone)
+
+        threading.Thread(target=read, daemon=True).start()
+        if not ready.wait(BOOT_WAIT):
+            proc.kill()
+            proc.wait(timeout=10)
+            pytest.fail(f"hbox-target not ready within {BOOT_WAIT:g} s: {''.join(seen)!r}")
+        if seen and "ready" in seen[-1]:
+            return proc
+        proc.wait(timeout=30)
+        if "loop process did not start" not in "".join(seen):
+            pytest.fail(f"hbox-target did not start: {''.join(seen)!r}")
+    pytest.fail(f"hbox-target did not start in {BOOT_TRIES} tries: {''.join(seen)!r}")

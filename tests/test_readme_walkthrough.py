@@ -31,14 +31,11 @@ import signal
 import socket
 import subprocess
 import sys
-import threading
 from pathlib import Path
-from typing import IO, Any
 
 import numpy as np
-import pytest
 from hapticbox.host.recording import load
-from hbox_test_io import read_line_with
+from hbox_test_io import boot_target, read_line_with
 
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -61,43 +58,6 @@ def walkthrough() -> list[tuple[str, bool, str]]:
         for i, part in enumerate(parts):
             out.append((part, background and i == len(parts) - 1, comment.strip()))
     return out
-
-
-#: the daemon's own bound on its loop process's start (30 s) is missed now and then on a loaded
-#: 2-core machine; such a boot is tried again, at most this many times in all
-BOOT_TRIES = 3
-
-
-def boot_target(argv: list[str], **popen: Any) -> subprocess.Popen[str]:
-    """Start ``hbox-target`` (stdout piped, text) and wait for its ``ready`` line; a boot whose
-    loop process did not start in time is tried again (:data:`BOOT_TRIES`), anything else fails."""
-    seen: list[str] = []
-    for _ in range(BOOT_TRIES):
-        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **popen)
-        assert proc.stdout is not None
-        seen = []
-        ready = threading.Event()
-
-        def read(
-            stream: IO[str] = proc.stdout, lines: list[str] = seen, done: threading.Event = ready
-        ) -> None:
-            for line in iter(stream.readline, ""):
-                lines.append(line)
-                if "ready" in line:
-                    break
-            done.set()
-
-        threading.Thread(target=read, daemon=True).start()
-        if not ready.wait(90.0):
-            proc.kill()
-            proc.communicate(timeout=10)
-            pytest.fail(f"hbox-target not ready within 90 s: {''.join(seen)!r}")
-        if seen and "ready" in seen[-1]:
-            return proc
-        proc.communicate(timeout=30)
-        if "loop process did not start" not in "".join(seen):
-            pytest.fail(f"hbox-target did not start: {''.join(seen)!r}")
-    pytest.fail(f"hbox-target did not start in {BOOT_TRIES} tries: {''.join(seen)!r}")
 
 
 def _free_port() -> int:

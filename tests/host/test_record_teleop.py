@@ -13,10 +13,8 @@ import signal
 import socket
 import subprocess
 import sys
-import threading
 from collections.abc import Iterator
 from pathlib import Path
-from typing import IO, Any
 
 import numpy as np
 import pytest
@@ -26,47 +24,10 @@ from hapticbox.common.netconfig import router_config
 from hapticbox.host.cli.main import main
 from hapticbox.host.plots import draw_teleop, group_time_axes
 from hapticbox.host.recording import HOST_TIME_OFFSET, load, load_groups, recording_groups
-from hbox_test_io import read_line_with
+from hbox_test_io import boot_target, read_line_with
 
 LEAD, FOLL = "rec-lead", "rec-foll"
 SHARED = ("--set", "loop.overrun_storm=10000", "--set", "safety.heartbeat_timeout=2.0")
-
-
-#: the daemon's own bound on its loop process's start (30 s) is missed now and then on a loaded
-#: 2-core machine; such a boot is tried again, at most this many times in all
-BOOT_TRIES = 3
-
-
-def boot_target(argv: list[str], **popen: Any) -> subprocess.Popen[str]:
-    """Start ``hbox-target`` (stdout piped, text) and wait for its ``ready`` line; a boot whose
-    loop process did not start in time is tried again (:data:`BOOT_TRIES`), anything else fails."""
-    seen: list[str] = []
-    for _ in range(BOOT_TRIES):
-        proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **popen)
-        assert proc.stdout is not None
-        seen = []
-        ready = threading.Event()
-
-        def read(
-            stream: IO[str] = proc.stdout, lines: list[str] = seen, done: threading.Event = ready
-        ) -> None:
-            for line in iter(stream.readline, ""):
-                lines.append(line)
-                if "ready" in line:
-                    break
-            done.set()
-
-        threading.Thread(target=read, daemon=True).start()
-        if not ready.wait(90.0):
-            proc.kill()
-            proc.communicate(timeout=10)
-            pytest.fail(f"hbox-target not ready within 90 s: {''.join(seen)!r}")
-        if seen and "ready" in seen[-1]:
-            return proc
-        proc.communicate(timeout=30)
-        if "loop process did not start" not in "".join(seen):
-            pytest.fail(f"hbox-target did not start: {''.join(seen)!r}")
-    pytest.fail(f"hbox-target did not start in {BOOT_TRIES} tries: {''.join(seen)!r}")
 
 
 def _free_port() -> int:
@@ -88,7 +49,7 @@ def router(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     procs: list[subprocess.Popen[str]] = []
     try:
         for device_id in (LEAD, FOLL):  # one after the other: two loop processes starting at once
-            # on a loaded 2-core machine may miss their 30 s start bound
+            # on a loaded 2-core machine may miss the daemon's start bound
             procs.append(boot_target([str(exe), "--id", device_id, "--zenoh", str(conf), *SHARED]))
         yield endpoint
     finally:
