@@ -13,6 +13,7 @@ from collections.abc import Callable
 import pytest
 from hapticbox.target.control import excitation, laws, modes, passivity
 from hapticbox.target.device.base import Device
+from hapticbox.target.device.events import DeviceEvents
 from hapticbox.target.device.serial_device import SerialDevice
 from hapticbox.target.device.sim import SimDevice
 from hapticbox.target.estimation import edge_fit, kalman, kalman_fast, transducer
@@ -41,6 +42,11 @@ TICK_PATH: list[Callable[..., object]] = [
     SerialDevice._read,
     SerialDevice._fill,
     SerialDevice.commit,
+    # not listed: SerialDevice._feed and wire's decoder, which build each frame's object and a
+    # list of them per read (the serial backend's known cost: BENCHMARKS.md "Loop body")
+    SerialDevice._other,
+    SerialDevice._lose_link,
+    DeviceEvents.push,
     SafetyLayer.apply,
     SafetyLayer._apply,
     SafetyLayer._trip,
