@@ -67,6 +67,7 @@ class SetFetcher:
         self._idle = threading.Event()
         self._idle.set()
         self._pending = 0
+        self._closed = False  # close() ran: late answers are dropped
         #: revisions stored with their set, and those stored as unknown
         self.fetched: list[int] = []
         self.unknown: list[int] = []
@@ -123,8 +124,12 @@ class SetFetcher:
             )
             self._put(revision, None, why)
 
-    def _put(self, revision: int, toml: str | None, why: str) -> None:
+    def _put(self, revision: int, toml: str | None, why: str, *, closing: bool = False) -> None:
         with self._lock:
+            # after close() gave up on a fetch, its late answer is dropped: each revision is
+            # stored once, and nothing reaches the store after the recording ended
+            if self._closed and not closing:
+                return
             (self.fetched if toml is not None else self.unknown).append(revision)
         # a recorder that stopped (a write error it reports itself) has nowhere to keep it
         with contextlib.suppress(HapticBoxError):
@@ -136,9 +141,10 @@ class SetFetcher:
         done = self._idle.wait(timeout)
         self._queue.put(None)
         self._thread.join(0.1 if not done else timeout)
+        with self._lock:
+            self._closed = True
+            left = sorted(self._known - self._given - set(self.fetched) - set(self.unknown))
         if not done:
-            with self._lock:
-                left = sorted(self._known - self._given - set(self.fetched) - set(self.unknown))
             for r in left:
-                self._put(r, None, f"its fetch had not ended {timeout:g} s after the recording")
+                self._put(r, None, f"its fetch had not ended {timeout:g} s after the recording", closing=True)
         return done

@@ -64,3 +64,27 @@ def test_a_replaced_revision_and_a_failed_fetch_are_unknown() -> None:
     assert "the fetch failed: target 'x' did not answer" in stored[2][2]
     assert target.queries == 2  # 4 came with 3's answer: never asked for
     assert sorted(f.unknown) == [3, 5]
+
+
+def test_a_fetch_that_ends_after_close_gave_up_is_stored_once_as_unknown() -> None:
+    """close() stores a fetch still running as unknown; its late answer is dropped, never
+    stored a second time after the recording ended."""
+    release, entered = threading.Event(), threading.Event()
+
+    def slow() -> Params:
+        entered.set()
+        release.wait(30.0)
+        return Params(2, "rev = 2")
+
+    stored: list[tuple[int, str | None, str]] = []
+    f = SetFetcher(slow, lambda r, t, w: stored.append((r, t, w)), known=[1])
+    f.saw(np.array([2.0]))
+    assert entered.wait(30.0)
+    assert not f.close(timeout=0.05)  # gave up on revision 2
+    release.set()
+    f._thread.join(30.0)
+    assert not f._thread.is_alive()
+    assert [(r, t) for r, t, _ in stored] == [(2, None)]
+    assert "had not ended" in stored[0][2]
+    assert f.fetched == []
+    assert f.unknown == [2]
