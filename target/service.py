@@ -676,6 +676,8 @@ class TargetDaemon:
                     self._settle_thread = None
                     return
             if not self.loop.alive() or ring is None:
+                with self._ask_lock:
+                    self._settle_thread = None
                 return  # status says the loop process is not running; nothing more to learn
             try:
                 self.loop.stats(timeout=1.0)
@@ -703,6 +705,13 @@ class TargetDaemon:
                     detail = (
                         f"revision {r} {applied[0].name} {applied[0].hash[:12]} applied by the loop "
                         f"after its deploy timed out"
+                    )
+                elif loop_rev > r and loop_rev not in asked:
+                    # a later deploy was swapped in before the row was read: revision r may have
+                    # been in force for a while, or never; the row cannot tell
+                    detail = (
+                        f"revision {r} (its deploy timed out) was superseded by revision {loop_rev} "
+                        "before it could be settled"
                     )
                 else:
                     detail = f"revision {r} (its deploy timed out) was not applied by the loop"
