@@ -1352,6 +1352,12 @@ def _toml_scalar(v: Any) -> str:
     raise TypeError(f"cannot write {v!r} as TOML")
 
 
+def toml_scalar(v: Scalar) -> str:
+    """A scalar as TOML writes it, which :func:`parse_value` reads back as the same value and
+    type (a string is quoted: ``"1"`` stays the string "1")."""
+    return _toml_scalar(v)
+
+
 def _toml_string(text: str) -> str:
     """A TOML basic string. Not ``json.dumps`` as is: it writes a character beyond the BMP as a
     surrogate pair (``\\ud83d\\ude42``), which TOML refuses; and TOML wants DEL escaped."""

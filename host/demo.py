@@ -46,7 +46,7 @@ import numpy as np
 from hapticbox.common.errors import HapticBoxError
 from hapticbox.common.messages import CommandKind, Status, TelemetryBatch
 from hapticbox.common.netconfig import host_config
-from hapticbox.common.params import ParameterSet
+from hapticbox.common.params import ParameterSet, toml_scalar
 from hapticbox.common.telemetry import FAULT_TEXT, NAMES, Fault, SafetyState
 from hapticbox.host.client import HostClient
 from hapticbox.host.launch import TargetProcess, free_port, module_command
@@ -115,15 +115,6 @@ name = "kf_ca"
 script = "slow-sweep"
 """,
 }
-
-
-def _toml_value(v: object) -> str:
-    """A ``--set`` value as hbox-target parses it back (TOML: true/false, numbers, strings)."""
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int | float):
-        return repr(v)
-    return str(v)
 
 
 def demo_set(mode: str) -> ParameterSet:
@@ -355,7 +346,7 @@ def run_demo(
             endpoint,
             "--device",
             f"{pset.device.name}:{pset.device.arg}" if pset.device.arg else pset.device.name,
-            *(a for k, v in (overrides or {}).items() for a in ("--set", f"{k}={_toml_value(v)}")),
+            *(a for k, v in (overrides or {}).items() for a in ("--set", f"{k}={toml_scalar(v)}")),
         ],
         command=module_command(),
         name="the demo target",

@@ -518,3 +518,16 @@ def test_the_plant_signs_are_plus_or_minus_one(name: str) -> None:
         ParameterSet.default().with_values({f"sim.plant.{name}": 2})
     with pytest.raises(ParameterError, match=rf"sim\.plant\.{name}: .*must be an integer"):
         ParameterSet.default().with_values({f"sim.plant.{name}": -1.0})
+
+
+@pytest.mark.parametrize(
+    "value", ["1", "true", 'a "quoted" b', "x y", "regions", 1, -3, 2.5, 1e-300, True, False]
+)
+def test_a_scalar_written_by_toml_scalar_is_read_back_the_same(value: object) -> None:
+    """``hbox demo --set`` forwards its values to hbox-target this way: a string that looks
+    like a number or a bool stays a string (review: ``"1"`` came back as the integer 1)."""
+    from hapticbox.common.params import parse_value, toml_scalar
+
+    back = parse_value(toml_scalar(value))  # type: ignore[arg-type]
+    assert back == value
+    assert type(back) is type(value)
