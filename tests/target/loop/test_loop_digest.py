@@ -167,3 +167,55 @@ def test_the_digest_sees_a_one_ulp_change() -> None:
         loop.run(ticks=10)
     b.ring.view[3, INDEX["tau_out"]] = np.nextafter(b.ring.view[3, INDEX["tau_out"]], np.inf)
     assert _digest(a, a.ring) != _digest(b, b.ring)
+
+
+def test_the_teleop_channels_are_nan_in_every_other_row_when_a_small_ring_wraps() -> None:
+    """The tick writes the seven teleoperation channels only while a ring slot may still hold a
+    coupling's row (a countdown of one ring's length after the last teleoperation tick). Over a
+    64-row ring that wraps several times, switching teleoperation ↔ impedance: every row of a
+    non-teleoperation mode holds NaN in all seven, every teleoperation row holds numbers."""
+    names = [
+        n
+        for n in INDEX
+        if n
+        in {
+            "peer_position",
+            "peer_force",
+            "peer_age",
+            "coupling_gain",
+            "channel_energy_in",
+            "channel_energy_out",
+            "round_trip",
+        }
+    ]
+    assert len(names) == 7
+    cols = [INDEX[n] for n in names]
+    teleop, plain = _set(CASES["teleop-pp-no-peer"]), _set({})
+    dev = SimDevice(teleop.sim, period=1.0 / teleop.loop.rate)
+    dev.open()
+    ring = TelemetryRing(capacity=64)
+    loop = Loop(dev, teleop, ring=ring)
+    loop.start()
+    rev = 1
+    seen_plain = seen_teleop = 0
+    for pset, ticks in ((plain, 100), (teleop, 10), (plain, 70), (teleop, 100), (plain, 64), (plain, 3)):
+        rev += 1
+        loop.deploy(pset, rev)
+        for _ in range(ticks):
+            loop.heartbeat()
+            loop.tick()
+            row = ring.latest(1)[0]
+            code = row[INDEX["mode"]]
+            if code >= 4:  # a teleoperation mode's row (the swap lands at a tick)
+                seen_teleop += 1
+                assert np.isfinite(row[INDEX["coupling_gain"]])
+            else:
+                seen_plain += 1
+                assert np.all(np.isnan(row[cols])), dict(zip(names, row[cols], strict=True))
+        # and every row still in the ring agrees with its own mode
+        rows = ring.latest(ring.capacity)
+        other = rows[rows[:, INDEX["mode"]] < 4]
+        assert np.all(np.isnan(other[:, cols]))
+    assert seen_plain > 200
+    assert seen_teleop > 100
+    dev.close()
