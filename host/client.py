@@ -113,6 +113,9 @@ DEFAULT_TIMEOUT: Final = 2.0
 DISCOVERY_TIMEOUT: Final = 0.5
 #: default heartbeat period, s.
 DEFAULT_HEARTBEAT_PERIOD: Final = 0.1
+#: how long (s) a request refused because this host's earlier sessions were seen to go is sent
+#: again, waiting for the target to see this session's token (declared just before the request)
+TOKEN_SEEN_BOUND: Final = 2.0
 
 _M = TypeVar("_M", bound=Message)
 
@@ -447,6 +450,20 @@ class HostClient:
         """What the target's device said of itself at connect (counts/rev, time base, ...)."""
         return self._request(target_id, DeviceKeys(target_id).device, None, DeviceMessage, timeout)
 
+    def _until_token_seen(self, send: Callable[[], Reply]) -> Reply:
+        """``send()``, sent again while the target refuses this host as gone (a host whose
+        earlier session died is refused until the target sees a new session's liveliness
+        token; this session's token, just declared, may reach it after the request does), for
+        at most :data:`TOKEN_SEEN_BOUND` s. A refused request changed nothing, so it is safe to
+        send again."""
+        reply = send()
+        gone = f"every session of {self.host_id} is gone"
+        deadline = time.monotonic() + TOKEN_SEEN_BOUND
+        while not reply.ok and gone in reply.message and time.monotonic() < deadline:
+            time.sleep(0.05)
+            reply = send()
+        return reply
+
     def deploy(
         self, target_id: str, toml_text: str, timeout: float | None = None, *, force: bool = False
     ) -> Reply:
@@ -462,7 +479,10 @@ class HostClient:
         payload = Deploy(toml_text, self.host_id, force).encode()
         keys = DeviceKeys(target_id)
         self._hold_token(keys)
-        reply = self._request(target_id, keys.deploy_as(self.host_id), payload, Reply, timeout, probe=True)
+        key = keys.deploy_as(self.host_id)
+        reply = self._until_token_seen(
+            lambda: self._request(target_id, key, payload, Reply, timeout, probe=True)
+        )
         if not reply.ok:
             raise DeployRefusedError(
                 reply.message or f"target {target_id!r} refused the parameter set", reply.errors, reply
@@ -513,7 +533,9 @@ class HostClient:
         probe = cmd.kind in (CommandKind.START, CommandKind.RESET)
         safe = cmd.kind in (CommandKind.ESTOP, CommandKind.STOP)
         try:
-            reply = self._request(target_id, key, cmd.encode(), Reply, timeout, probe=probe, any_ok=safe)
+            reply = self._until_token_seen(
+                lambda: self._request(target_id, key, cmd.encode(), Reply, timeout, probe=probe, any_ok=safe)
+            )
         except (RequestRejectedError, TargetNotFoundError):
             if cmd.kind is not CommandKind.ESTOP:
                 raise

@@ -539,3 +539,33 @@ def test_an_estop_reaches_a_target_that_serves_only_the_bare_key() -> None:
         q.undeclare()
     finally:
         old.close()  # type: ignore[no-untyped-call]
+
+
+def test_a_request_refused_as_from_a_gone_host_is_sent_again_until_the_token_is_seen(
+    client: HostClient,
+) -> None:
+    """A host whose earlier session died is refused until the target sees its new session's
+    token; the token may arrive after the first request. The client sends the request again
+    (bounded) on that refusal only, and stops at the first other answer."""
+    from hapticbox.common.messages import Reply
+
+    gone = Reply.failure(f"start refused: every session of {client.host_id} is gone (its token went away)")
+    answers = [gone, gone, Reply.success(message="start sent")]
+    sent: list[int] = []
+
+    def send() -> Reply:
+        sent.append(1)
+        return answers[len(sent) - 1]
+
+    assert client._until_token_seen(send).ok
+    assert len(sent) == 3
+    other = Reply.failure("start refused: bob holds the control lease")
+    sent.clear()
+    answers[:] = [other, Reply.success()]
+    assert not client._until_token_seen(send).ok  # any other refusal is the answer
+    assert len(sent) == 1
+    someone = Reply.failure("start refused: every session of somebody-else is gone")
+    sent.clear()
+    answers[:] = [someone, Reply.success()]
+    assert not client._until_token_seen(send).ok
+    assert len(sent) == 1

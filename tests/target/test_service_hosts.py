@@ -111,7 +111,6 @@ def box() -> Iterator[Box]:
 
 
 def test_a_host_whose_sessions_are_gone_is_refused_until_a_new_token_of_it_shows(box: Box) -> None:
-    keys = DeviceKeys(DEVICE)
     # a host whose token was never seen is taken (a new host's query may beat its token)
     assert box.send("heartbeat", "carol").ok
     assert box.daemon.owner() == "carol"
@@ -142,9 +141,10 @@ def test_a_host_whose_sessions_are_gone_is_refused_until_a_new_token_of_it_shows
     # alice comes back: once her new session's token is seen here she is taken again
     again = box.client("alice")
     try:
-        again._hold_token(keys)
-        assert _wait_until(lambda: "alice" not in box.daemon._gone)
+        # at once, as a restarted `hbox start` does: the client declares its token and sends;
+        # a refusal because the target has not yet seen the token is sent again (bounded)
         assert again.command(DEVICE, CommandKind.RESET).ok
+        assert "alice" not in box.daemon._gone
         assert box.daemon.owner() == "alice"
     finally:
         again.close()
