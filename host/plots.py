@@ -70,6 +70,16 @@ _DPI = 110
 FORMATS = ("png", "pdf", "svg")
 
 
+def _out_dir(out_dir: str | Path) -> Path:
+    """The figures' folder, made if missing (a RecordingError naming it if it cannot be)."""
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise RecordingError(f"cannot create {str(out)!r}: {e}") from None
+    return out
+
+
 def _pyplot() -> Any:
     import matplotlib
 
@@ -638,11 +648,7 @@ def plot_groups(recs: Mapping[str, Recording], out_dir: str | Path, fmt: str = "
     for g, rec in recs.items():
         if rec.n == 0:
             raise RecordingError(f"{rec.path.name}: group {g} holds no samples: nothing to plot")
-    out = Path(out_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise RecordingError(f"cannot create {str(out)!r}: {e}") from None
+    out = _out_dir(out_dir)
     plt = _pyplot()
     stem = next(iter(recs.values())).path.stem
     paths: list[Path] = []
@@ -672,11 +678,7 @@ def plot_recording(rec_or_path: Recording | str | Path, out_dir: str | Path, fmt
     rec = rec_or_path if isinstance(rec_or_path, Recording) else load(rec_or_path)
     if rec.n == 0:
         raise RecordingError(f"{rec.path.name} holds no samples: nothing to plot")
-    out = Path(out_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise RecordingError(f"cannot create {str(out)!r}: {e}") from None
+    out = _out_dir(out_dir)
     plt = _pyplot()
     stem = rec.path.stem
     paths: list[Path] = []
