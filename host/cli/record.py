@@ -23,7 +23,9 @@ import functools
 import json
 import math
 import queue
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable
 
@@ -200,8 +202,14 @@ def run(args: argparse.Namespace) -> int:
             how_long = "until Ctrl-C" if args.seconds is None else f"for {args.seconds:g} s"
             print(f"recording {' and '.join(targets)} to {args.output} {how_long}", file=sys.stderr)
             end = math.inf if args.seconds is None else time.monotonic() + args.seconds
+            # Ctrl-C sets an event the loop checks, rather than raising KeyboardInterrupt
+            # wherever the main thread happens to be: one that lands in a finalizer or a weakref
+            # callback is "ignored" by Python, and the recording then never ended (seen in a test)
+            ctrl_c = threading.Event()
+            main_thread = threading.current_thread() is threading.main_thread()
+            previous = signal.signal(signal.SIGINT, lambda *_: ctrl_c.set()) if main_thread else None
             try:
-                while (left := end - time.monotonic()) > 0:
+                while (left := end - time.monotonic()) > 0 and not ctrl_c.is_set():
                     for sub in subs:
                         sub.raise_identity_error()  # a second source for this id: stop, say so
                     try:
@@ -215,6 +223,9 @@ def run(args: argparse.Namespace) -> int:
                     raise
                 # a write error: kept in rec.failure, raised once the target is stopped
             finally:
+                if main_thread:
+                    signal.signal(signal.SIGINT, previous)
+                interrupted = interrupted or ctrl_c.is_set()
                 for sub in subs:
                     sub.close()
                 if args.start:
