@@ -154,7 +154,7 @@ def test_the_command_prints_json_and_exits_1_on_a_failure() -> None:
 
 class _Hand(Prompter):
     """The operator of the interactive steps, played by the simulator: asked to press a line, it
-    deploys the set in force with that line's fault scheduled 0.2 s ahead for 0.5 s (device
+    deploys the set in force with that line's fault scheduled 0.5 s ahead for 2 s (device
     time), as a finger on the button would."""
 
     def __init__(self, rig: Rig, press: bool = True, skip: bool = False) -> None:
@@ -167,7 +167,9 @@ class _Hand(Prompter):
         kind = "estop" if "press the e-stop" in text else "amp-fault" if "fault line" in text else ""
         if kind and self.press:
             now = self.rig.record(0.01).t[-1]
-            self.rig.set({"sim.faults": [{"kind": kind, "at": now + 0.2, "duration": 0.5}]})
+            # 0.5 s ahead for 2 s of device time: a deploy that lands late on a loaded machine
+            # still meets the press (a CI run under load saw a 0.2 s/0.5 s press missed)
+            self.rig.set({"sim.faults": [{"kind": kind, "at": now + 0.5, "duration": 2.0}]})
 
     def enter(self, timeout: float, done: threading.Event) -> bool:
         if self.skip:
@@ -183,7 +185,7 @@ def test_the_interactive_lines_reach_the_loop(press: bool, skip: bool, result: s
     with Rig(shared_set()) as rig:
         hand = _Hand(rig, press, skip)
         check = Check(
-            rig.client, rig.device_id, prompter=hand, press_timeout=5.0, max_miss_fraction=MAX_MISSES
+            rig.client, rig.device_id, prompter=hand, press_timeout=10.0, max_miss_fraction=MAX_MISSES
         )
         got = rows(check.run())
         state = rig.state()
@@ -191,4 +193,4 @@ def test_the_interactive_lines_reach_the_loop(press: bool, skip: bool, result: s
     if press:
         assert "seen at t =" in got["e-stop line"][1]
         assert state == "idle"  # reset once the line was released
-    assert any("press the e-stop within 5 s" in s for s in hand.said)
+    assert any("press the e-stop within 10 s" in s for s in hand.said)
