@@ -138,38 +138,11 @@ class PlainCore:
         P[8] = n22
 
     def predict(self) -> None:
-        """:meth:`_predict` with the model's Φ(T) and Q, written out: the same expressions in the
-        same order (bit for bit), without a nine-argument call on every tick."""
-        f01, f02, f12 = self.F
-        x = self.x
-        x2 = x[2]
-        x[0] = x[0] + f01 * x[1] + f02 * x2
-        x[1] = x[1] + f12 * x2
-        P = self.P
-        p00 = P[0]
-        p01 = P[1]
-        p02 = P[2]
-        p11 = P[4]
-        p12 = P[5]
-        p22 = P[8]
-        a00 = p00 + f01 * p01 + f02 * p02
-        a01 = p01 + f01 * p11 + f02 * p12
-        a02 = p02 + f01 * p12 + f02 * p22
-        a11 = p11 + f12 * p12
-        a12 = p12 + f12 * p22
-        q00, q01, q02, q11, q12, q22 = self.Q
-        n00 = a00 + f01 * a01 + f02 * a02 + q00
-        n01 = a01 + f12 * a02 + q01
-        n02 = a02 + q02
-        n11 = a11 + f12 * a12 + q11
-        n12 = a12 + q12
-        n22 = p22 + q22
-        P[0] = n00
-        P[1] = P[3] = n01
-        P[2] = P[6] = n02
-        P[4] = n11
-        P[5] = P[7] = n12
-        P[8] = n22
+        """:meth:`_predict` with the model's Φ(T) and Q (one implementation of the predict for
+        the fixed period and for :meth:`predict_dt`)."""
+        F = self.F
+        Q = self.Q
+        self._predict(F[0], F[1], F[2], Q[0], Q[1], Q[2], Q[3], Q[4], Q[5])
 
     def predict_dt(self, dt: float) -> None:
         # the same floating-point expressions as filterpy's Q_continuous_white_noise
