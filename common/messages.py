@@ -812,6 +812,9 @@ class Status(Message):
         loop: real-time loop statistics.
         t: time of the status, s, on the target's clock (finite).
         owner: the host that holds the control lease ("" when none does).
+        stopped: why and when the target last stopped running (a stop and who sent it, the
+            heartbeat watchdog, an e-stop, a fault and its reason), with the device time; ""
+            when it has not run and stopped since the daemon started (0-1024 characters).
     """
 
     device_id: Annotated[str, _DEVICE_ID]
@@ -822,6 +825,7 @@ class Status(Message):
     loop: Annotated[LoopStats, _Nested(LoopStats)]
     t: Annotated[float, _FINITE]
     owner: Annotated[str, _Str(0, 128)] = ""
+    stopped: Annotated[str, _Str(0, 1024)] = ""
 
 
 class CommandKind(enum.StrEnum):

@@ -98,10 +98,11 @@ STATUS_SCHEMA: Final[dict[str, Any]] = {
         "param_hash": {"type": "string", "description": "SHA-256 of the set in force (hex)"},
         "faults": {"type": "array", "items": {"type": "string"}, "description": "active faults"},
         "owner": {"type": "string", "description": "host holding the control lease ('' when free)"},
+        "stopped": {"type": "string", "description": "why and when it last stopped running ('' if not yet)"},
         "t": {**_NUMBER, "description": "device time of the status [s]", "unit": "s"},
         "loop": {"type": "object", "description": "real-time loop statistics", "properties": _LOOP_FIELDS},
     },
-    "required": ["device_id", "state", "revision", "param_hash", "faults", "owner", "t", "loop"],
+    "required": ["device_id", "state", "revision", "param_hash", "faults", "owner", "stopped", "t", "loop"],
 }
 
 EVENT_SCHEMA: Final[dict[str, Any]] = {
@@ -211,6 +212,7 @@ def status_message(s: Status) -> dict[str, Any]:
         "param_hash": s.param_hash,
         "faults": list(s.faults),
         "owner": s.owner,
+        "stopped": s.stopped,
         "t": s.t,
         "loop": {
             "ticks": lp.ticks,

@@ -70,6 +70,7 @@ from hapticbox.common.messages import (
     TelemetryBatch,
 )
 from hapticbox.common.params import ParameterSet
+from hapticbox.common.telemetry import FAULT_TEXT
 from hapticbox.target.loop.process import LoopProcess
 from hapticbox.target.loop.telemetry import (
     CHANNELS,
@@ -148,6 +149,10 @@ class TargetDaemon:
         self._n_stats = 0
         self._state = SafetyState.IDLE
         self._fault = Fault.NONE
+        #: why and when the loop last left RUNNING (Status.stopped; written by the pump only)
+        self._last_stop = ""
+        #: the host whose STOP was taken last (a str store, read by the pump)
+        self._stop_from = ""
         self._device_reason = ""  # what the device said of its last fault
         self._watchdog_trips = 0  # as last published
         self._dev_seq = 0  # the device event ring's next record to publish
@@ -450,6 +455,7 @@ class TargetDaemon:
                 # a stop only lowers the torque: taken from a host marked gone too (its token
                 # may be late after a blip, and with the watchdog off nothing else stops the
                 # run), but it takes no lease: a dead host is never leased again
+                self._stop_from = command.host_id
                 c.stop()
                 taken = ""
             elif kind is CommandKind.RELEASE:
@@ -466,6 +472,7 @@ class TargetDaemon:
                     c.heartbeat()
                     c.start()
                 elif kind is CommandKind.STOP:
+                    self._stop_from = command.host_id
                     c.stop()
                 elif kind is CommandKind.RESET:
                     c.reset()
@@ -538,7 +545,15 @@ class TargetDaemon:
         pset, rev = self._current
         digest = pset.hash
         return Status(
-            self.device_id, self._state.name.lower(), rev, digest, faults, stats, self._t, self.owner()
+            self.device_id,
+            self._state.name.lower(),
+            rev,
+            digest,
+            faults,
+            stats,
+            self._t,
+            self.owner(),
+            self._last_stop,
         )
 
     # --- telemetry pump ----------------------------------------------------------------
@@ -583,6 +598,9 @@ class TargetDaemon:
                 self._watchdog_trips = trips
                 holder = self.owner() or "no host"
                 timeout = self._current[0].safety.heartbeat_timeout
+                self._last_stop = (
+                    f"watchdog: no heartbeat for {timeout:g} s ({holder} held control) at t = {self._t:.3f} s"
+                )
                 self.publish_event(
                     Event(
                         self.device_id,
@@ -717,11 +735,22 @@ class TargetDaemon:
                     detail = f"revision {r} (its deploy timed out) was not applied by the loop"
                 self.publish_event(Event(self.device_id, "deploy", detail, self._t))
 
+    def _stop_why(self, state: SafetyState, fault: Fault) -> str:
+        """Why a running loop left RUNNING for ``state`` (Status.stopped, before its time)."""
+        if state is SafetyState.ESTOP:
+            return "e-stop"
+        if state is SafetyState.FAULT:
+            return f"fault: {FAULT_TEXT.get(fault, fault.name.lower())}"
+        who, self._stop_from = self._stop_from, ""
+        return f"stop (from {who})" if who else "stop"
+
     def _events(self, states: np.ndarray, faults: np.ndarray, ts: np.ndarray) -> None:
         changes = np.flatnonzero(np.diff(np.concatenate([[float(self._state)], states])) != 0)
         for j in changes:
             state = SafetyState(int(states[j]))
             fault = Fault(int(faults[j])) if math.isfinite(faults[j]) else Fault.NONE
+            if self._state is SafetyState.RUNNING and state is not SafetyState.RUNNING:
+                self._last_stop = f"{self._stop_why(state, fault)} at t = {float(ts[j]):.3f} s"
             if state in (SafetyState.FAULT, SafetyState.ESTOP):
                 kind = "estop" if state is SafetyState.ESTOP else "fault"
                 detail = fault.name.lower()

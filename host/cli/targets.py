@@ -159,9 +159,11 @@ def run_list(args: argparse.Namespace) -> int:
 def format_status(s: Status) -> str:
     lp = s.loop
     faults = ", ".join(s.faults) or "none"
+    stopped = f"  last stop: {s.stopped}\n" if s.stopped else ""
     return (
         f"{s.device_id}: {s.state}, revision {s.revision} ({s.param_hash[:12]}), faults: {faults}, "
         f"control: {s.owner or 'free'}\n"
+        f"{stopped}"
         f"  loop: {lp.ticks} ticks, {lp.misses} misses (> T/2 late); lateness p50 "
         f"{lp.lateness_p50 * 1e6:.1f} µs, p99 {lp.lateness_p99 * 1e6:.1f} µs, max "
         f"{lp.lateness_max * 1e6:.1f} µs; body p50 {lp.body_p50 * 1e6:.1f} µs, max "

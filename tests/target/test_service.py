@@ -6,11 +6,12 @@ import os
 import signal
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import pytest
-from hapticbox.common.messages import Command, CommandKind, Event, TelemetryBatch
+from hapticbox.common.messages import Command, CommandKind, Event, Status, TelemetryBatch
 from hapticbox.common.params import ParameterSet
 from hapticbox.common.telemetry import INDEX, SafetyState
 from hapticbox.host.cli.targets import format_status
@@ -447,4 +448,55 @@ def test_a_device_fault_shows_at_once_while_the_device_is_slow_to_say_why() -> N
         assert "the target is in fault (device" in refused.message, refused.message
     finally:
         answer.set()
+        daemon.close()
+
+
+def _wait_status(daemon: TargetDaemon, pred: Callable[[Status], bool], bound: float = 30.0) -> Status:
+    """The daemon's status once ``pred`` holds (bounded: the pump reads the loop's rows)."""
+    deadline = time.monotonic() + bound
+    while time.monotonic() < deadline:
+        s = daemon.status()
+        if pred(s):
+            return s
+        time.sleep(0.002)
+    s = daemon.status()
+    assert pred(s), s
+    return s
+
+
+def test_status_says_why_and_when_the_target_last_stopped() -> None:
+    """Issue 16: ``hbox status`` shows why the target last stopped (a stop and who sent it, an
+    e-stop, the heartbeat watchdog) and when, on the device clock. The loop runs flat out
+    (``realtime=False``), so the watchdog is off until its own part."""
+    pset = ParameterSet.default().with_values({"safety.watchdog": False})
+    daemon = TargetDaemon("why", pset, realtime=False)
+    daemon.start()
+    try:
+        assert daemon.status().stopped == ""  # it has not run
+        assert daemon.command(_cmd("start", "alice")).ok
+        _wait_status(daemon, lambda s: s.state == "running")
+        assert daemon.command(_cmd("stop", "alice")).ok
+        s = _wait_status(daemon, lambda s: s.stopped != "")
+        assert s.stopped.startswith("stop (from alice) at t = "), s.stopped
+        t_stop = float(s.stopped.split("at t = ")[1].removesuffix(" s"))
+        assert 0.0 < t_stop <= s.t
+        assert f"  last stop: {s.stopped}\n" in format_status(s)  # hbox status
+        _wait_status(daemon, lambda s: s.state == "idle")
+        # an e-stop, from anyone
+        assert daemon.command(_cmd("start", "alice")).ok
+        _wait_status(daemon, lambda s: s.state == "running")
+        assert daemon.command(_cmd("estop", "bob")).ok
+        s = _wait_status(daemon, lambda s: s.stopped.startswith("e-stop"))
+        assert s.state == "estop"
+        assert float(s.stopped.split("at t = ")[1].removesuffix(" s")) > t_stop
+        assert daemon.command(_cmd("reset", "alice")).ok
+        _wait_status(daemon, lambda s: s.state == "idle")
+        # the watchdog: started, then no heartbeat for 0.3 s
+        watched = pset.with_values({"safety.watchdog": True, "safety.heartbeat_timeout": 0.3})
+        assert daemon.deploy(watched.to_toml(), "alice").ok
+        assert daemon.command(_cmd("start", "alice")).ok
+        s = _wait_status(daemon, lambda s: s.stopped.startswith("watchdog"))
+        want = "watchdog: no heartbeat for 0.3 s (alice held control) at t = "
+        assert s.stopped.startswith(want), s.stopped
+    finally:
         daemon.close()
