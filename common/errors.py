@@ -162,6 +162,15 @@ class LoopProcessError(HapticBoxError):
     """The loop process did not start, or stopped answering."""
 
 
+class LoopProcessDiedError(LoopProcessError):
+    """The loop process ended before it was ready (a crash at start, a kill, or a script that
+    spawns it without the main-module guard); ``exitcode`` is its exit code, if known."""
+
+    def __init__(self, message: str, exitcode: int | None = None) -> None:
+        super().__init__(message)
+        self.exitcode = exitcode
+
+
 class RecordingError(HapticBoxError, ValueError):
     """A recording cannot be written, opened or read."""
 

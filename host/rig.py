@@ -67,7 +67,13 @@ import time
 from collections.abc import Mapping, Sequence
 from types import TracebackType
 
-from hapticbox.common.errors import HapticBoxError, LoopProcessError, ParameterError, RecordingError
+from hapticbox.common.errors import (
+    HapticBoxError,
+    LoopProcessDiedError,
+    LoopProcessError,
+    ParameterError,
+    RecordingError,
+)
 from hapticbox.common.messages import CommandKind, Status, TelemetryBatch
 from hapticbox.common.netconfig import host_config, target_config
 from hapticbox.common.params import ParameterSet
@@ -198,8 +204,9 @@ class Rig:
         try:
             try:
                 self.daemon.start()
-            except EOFError:  # the spawned loop process died while importing the main module
-                raise LoopProcessError(_SPAWN_HINT) from None
+            except (EOFError, LoopProcessDiedError) as e:  # the spawned loop process died, e.g.
+                # while importing the main module
+                raise LoopProcessError(f"{e}: {_SPAWN_HINT}" if str(e) else _SPAWN_HINT) from None
             self.node = TargetNode(target_config(listen=[self.endpoint]), device_id, self.daemon)
             self.daemon.publish_telemetry = self.node.publish_telemetry
             self.daemon.publish_event = self.node.publish_event

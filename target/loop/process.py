@@ -55,7 +55,7 @@ from multiprocessing import shared_memory
 from pathlib import Path
 from typing import Any, Final, cast
 
-from hapticbox.common.errors import FieldError, LoopProcessError, ParameterError
+from hapticbox.common.errors import FieldError, LoopProcessDiedError, LoopProcessError, ParameterError
 from hapticbox.common.params import ParameterSet
 from hapticbox.target.device import registry
 from hapticbox.target.device.base import Device, DeviceInfo
@@ -316,7 +316,7 @@ class LoopProcess:
             code = self._proc.exitcode
             if code is not None:
                 self.close()
-                raise LoopProcessError(f"loop process exited with code {code} before it was ready")
+                raise LoopProcessDiedError(f"loop process exited with code {code} before it was ready", code)
             if time.monotonic() >= deadline:
                 self.close()
                 raise LoopProcessError(f"loop process did not start within {timeout:g} s")
@@ -324,10 +324,10 @@ class LoopProcess:
             msg = self._conn.recv()
         except EOFError:  # the child closed its end without a word: it died
             self._proc.join(1.0)
+            code = self._proc.exitcode
             self.close()
-            raise LoopProcessError(
-                f"loop process exited with code {self._proc.exitcode} before it was ready"
-            ) from None
+            why = f"loop process exited with code {code} before it was ready"
+            raise LoopProcessDiedError(why, code) from None
         if msg[0] == "failed":  # the set's device could not be built or opened
             self.close()
             raise ParameterError([(str(f), str(m)) for f, m in msg[1]])

@@ -115,7 +115,7 @@ def test_a_device_watchdog_trip_reaches_a_host_subscriber_with_its_device_clock_
 
         def on_event(e: Event) -> None:
             events.append(e)
-            if rx.search(e.detail):
+            if e.kind == "fault" and rx.search(e.detail):  # the fault, with the device's reason
                 got.set()
 
         c.subscribe_events(dev, on_event)
