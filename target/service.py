@@ -736,12 +736,13 @@ class TargetDaemon:
                 self.publish_event(Event(self.device_id, "deploy", detail, self._t))
 
     def _stop_why(self, state: SafetyState, fault: Fault) -> str:
-        """Why a running loop left RUNNING for ``state`` (Status.stopped, before its time)."""
+        """Why a running loop left RUNNING for ``state`` (Status.stopped, before its time); a
+        STOP's sender is used once, whatever ended the run, so it never names a later stop."""
+        who, self._stop_from = self._stop_from, ""
         if state is SafetyState.ESTOP:
             return "e-stop"
         if state is SafetyState.FAULT:
             return f"fault: {FAULT_TEXT.get(fault, fault.name.lower())}"
-        who, self._stop_from = self._stop_from, ""
         return f"stop (from {who})" if who else "stop"
 
     def _events(self, states: np.ndarray, faults: np.ndarray, ts: np.ndarray) -> None:
