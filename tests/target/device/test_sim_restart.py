@@ -108,13 +108,15 @@ def test_a_target_started_seconds_after_boot_records_motion_in_its_first_second(
     from hapticbox.host.rig import Rig
 
     pset = ParameterSet.load(REPO / "deploy" / "params" / "thesis-disk-impedance.toml").with_values(
-        {"safety.watchdog": False}
+        {"safety.watchdog": False, "loop.overrun_storm": 10000}  # the shared-machine setting
     )
     with Rig(pset, device_id="restart") as rig:
         c, dev = rig.client, rig.device_id
         late = threading.Event()
+        last: list[Status] = []
 
         def on_status(s: Status) -> None:
+            last[:] = [s]
             if s.t >= 3.0:
                 late.set()
 
@@ -133,7 +135,7 @@ def test_a_target_started_seconds_after_boot_records_motion_in_its_first_second(
 
         c.subscribe_telemetry(dev, on_batch)
         c.command(dev, CommandKind.START)
-        assert enough.wait(60), "no second of RUNNING telemetry"
+        assert enough.wait(60), f"no second of RUNNING telemetry; last status: {last}"
         with lock:
             state = np.concatenate([b.channels["safety_state"] for b in rows])
             count = np.concatenate([b.channels["count"] for b in rows])
