@@ -218,6 +218,26 @@ def time_calls(fn: Callable[[], object], n: int) -> array[int]:
     return out
 
 
+def time_calls_paced(fn: Callable[[], object], n: int, period: int, spin: int) -> array[int]:
+    """As :func:`time_calls`, each call started one ``period`` (ns) apart the way
+    :func:`time_loop` paces the tick (sleep to ``spin`` ns before the deadline, then spin): the
+    same work paced, the baseline that tells the machine's slowdown after a wait from the tick's."""
+    out = array("q", bytes(8 * n))
+    clock = time.perf_counter_ns
+    deadline = clock() + period
+    for i in range(n):
+        left = deadline - clock() - spin
+        if left > 0:
+            time.sleep(left * 1e-9)
+        while clock() < deadline:
+            pass
+        deadline += period
+        t0 = clock()
+        fn()
+        out[i] = clock() - t0
+    return out
+
+
 @dataclass
 class Run:
     """One configuration's timing in one repeat."""
@@ -227,10 +247,12 @@ class Run:
     faults: list[str]
 
 
-def time_loop(pset: ParameterSet, trace: Trace, warmup: int, ticks: int, pace: float = 0.0) -> Run:
+def time_loop(
+    pset: ParameterSet, trace: Trace, warmup: int, ticks: int, pace: float = 0.0, spin_ns: int | None = None
+) -> Run:
     """``ticks`` timed ticks of a fresh loop on a :class:`ReplayDevice` (after ``warmup``); with
-    ``pace`` (Hz) the ticks start one period apart (sleep to min(200 µs, T/2) before, then spin,
-    as the real-time clock does), else back to back."""
+    ``pace`` (Hz) the ticks start one period apart (sleep to ``spin_ns`` before, then spin; by
+    default min(200 µs, T/2), as the real-time clock does), else back to back."""
     dev = ReplayDevice(trace)
     loop = Loop(dev, pset)
     loop.start()
@@ -243,7 +265,8 @@ def time_loop(pset: ParameterSet, trace: Trace, warmup: int, ticks: int, pace: f
             loop.heartbeat()
         tick()
     period = round(1e9 / pace) if pace > 0 else 0
-    spin = min(200_000, period // 2)  # as RealtimeClock: sleep to min(200 µs, T/2) before, then spin
+    # as RealtimeClock: sleep to min(200 µs, T/2) before, then spin
+    spin = min(200_000, period // 2) if spin_ns is None else min(spin_ns, period)
     deadline = clock() + period
     for i in range(ticks):
         if i % 50 == 0:
@@ -338,11 +361,17 @@ def median_of(runs: list[dict[str, float]]) -> dict[str, float]:
     return {k: float(np.median([r[k] for r in runs])) for k in ("p50", "p99", "max")}
 
 
-def bench_replay(ticks: int, repeats: int, warmup: int, names: list[str], pace: float) -> dict[str, Any]:
+def bench_replay(
+    ticks: int, repeats: int, warmup: int, names: list[str], pace: float, spin_ns: int | None = None
+) -> dict[str, Any]:
     trace = record_trace(warmup + ticks)
     sets = {name: base_set(CONFIGS[name]) for name in names}
     per: dict[str, list[Run]] = {name: [] for name in names}
     base: dict[str, list[dict[str, float]]] = {"empty": [], "ref": [], "device": []}
+    period = round(1e9 / pace) if pace > 0 else 0
+    if period:
+        base["ref_paced"] = []
+    spin = min(200_000, period // 2) if spin_ns is None else min(spin_ns, period)
     empty = _Empty()
     for rep in range(repeats):
         order = names[rep % len(names) :] + names[: rep % len(names)]  # rotated: drift spreads out
@@ -353,8 +382,10 @@ def bench_replay(ticks: int, repeats: int, warmup: int, names: list[str], pace: 
             base["empty"].append(pcts(time_calls(empty.call, ticks)))
             base["ref"].append(pcts(time_calls(_ref_work, ticks)))
             base["device"].append(pcts(device_only(trace, ticks)))
+            if period:
+                base["ref_paced"].append(pcts(time_calls_paced(_ref_work, ticks, period, spin)))
             for name in order:
-                per[name].append(time_loop(sets[name], trace, warmup, ticks, pace))
+                per[name].append(time_loop(sets[name], trace, warmup, ticks, pace, spin_ns))
         finally:
             gc.enable()
             gc.unfreeze()
@@ -366,6 +397,7 @@ def bench_replay(ticks: int, repeats: int, warmup: int, names: list[str], pace: 
         rows[name] = {
             **m,
             "ratio_ref_p50": m["p50"] / ref["p50"],
+            **({"ratio_ref_paced_p50": m["p50"] / median_of(base["ref_paced"])["p50"]} if period else {}),
             "running": min(r.running for r in per[name]),
             "faults": sorted({f for r in per[name] for f in r.faults}),
             "runs": [r.tick for r in per[name]],
@@ -375,6 +407,7 @@ def bench_replay(ticks: int, repeats: int, warmup: int, names: list[str], pace: 
         "repeats": repeats,
         "warmup": warmup,
         "pace_hz": pace,
+        "spin_ns": spin_ns,
         "baselines": {k: median_of(v) for k, v in base.items()},
         "configs": rows,
     }
@@ -512,25 +545,30 @@ def table(result: dict[str, Any]) -> str:
     r = result["replay"]
     b = r["baselines"]
     paced = f"ticks one period apart at {r['pace_hz']:g} Hz" if r["pace_hz"] else "back to back"
+    if r["pace_hz"] and r.get("spin_ns") is not None:
+        paced += f", spinning the last {r['spin_ns'] / 1e3:g} µs of each period"
     lines = [
         f"in-process replay device, {r['ticks']} ticks × {r['repeats']} repeats ({paced}; "
         "medians of each repeat's figure)",
         "",
-        "| configuration | p50 µs | p99 µs | max µs | p50 / ref | running |",
-        "|---|---|---|---|---|---|",
+        "| configuration | p50 µs | p99 µs | max µs | p50 / ref | p50 / ref paced | running |",
+        "|---|---|---|---|---|---|---|",
     ]
     for name, c in r["configs"].items():
         fault = f" ({', '.join(c['faults'])})" if c["faults"] else ""
+        paced_ratio = f"{c['ratio_ref_paced_p50']:.2f}" if "ratio_ref_paced_p50" in c else ""
         lines.append(
             f"| {name} | {c['p50']:.1f} | {c['p99']:.1f} | {c['max']:.0f} | {c['ratio_ref_p50']:.2f} | "
-            f"{100 * c['running']:.0f} %{fault} |"
+            f"{paced_ratio} | {100 * c['running']:.0f} %{fault} |"
         )
     for k, what in (
         ("device", "replay device alone (read, write, commit)"),
         ("ref", "ref: 64 float multiply-adds"),
+        ("ref_paced", "ref paced: the same, paced as the ticks"),
         ("empty", "empty: timer + empty call"),
     ):
-        lines.append(f"| *{what}* | {b[k]['p50']:.2f} | {b[k]['p99']:.2f} | {b[k]['max']:.0f} | | |")
+        if k in b:
+            lines.append(f"| *{what}* | {b[k]['p50']:.2f} | {b[k]['p99']:.2f} | {b[k]['max']:.0f} | | | |")
     st = result.get("steps")
     if st:
         lines += [
@@ -574,6 +612,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--pace", type=float, default=0.0, help="start the ticks at this rate, Hz (0: back to back)"
     )
+    ap.add_argument(
+        "--spin-us",
+        type=float,
+        default=None,
+        help="paced: spin this long before each deadline (default min(200 µs, T/2), the real-time clock's)",
+    )
     ap.add_argument("--only", action="append", default=[], help="a configuration name's prefix (repeatable)")
     ap.add_argument("--serial", action="store_true", help="also the serial backend against hbox emulate")
     ap.add_argument("--serial-seconds", type=float, default=5.0)
@@ -590,7 +634,8 @@ def main(argv: list[str] | None = None) -> int:
     if not names:
         ap.error(f"--only: no configuration starts with {a.only}; known: {list(CONFIGS)}")
     result: dict[str, Any] = {"machine_before": machine_line(), "argv": sys.argv[1:], "fifo": a.fifo}
-    result["replay"] = bench_replay(a.ticks, a.repeats, a.warmup, names, a.pace)
+    spin_ns = None if a.spin_us is None else round(a.spin_us * 1e3)
+    result["replay"] = bench_replay(a.ticks, a.repeats, a.warmup, names, a.pace, spin_ns)
     if a.steps:
         trace = record_trace(a.warmup + a.ticks)
         gc.collect()
