@@ -50,6 +50,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from hapticbox.common.errors import CommandRefusedError
 from hapticbox.common.messages import CommandKind, TelemetryBatch
 from hapticbox.common.netconfig import host_config
 from hapticbox.common.params import ParameterSet
@@ -224,7 +225,10 @@ def run_rate(
             if rearm:  # a trip before the first start (while idle) is re-armed too
                 _start(c)
             else:
-                c.command("sb", CommandKind.START)
+                try:
+                    c.command("sb", CommandKind.START)
+                except CommandRefusedError as e:  # faulted before the window (e.g. a stall at boot)
+                    raise SystemExit(f"[serial bench] {rate:g} Hz: {e} (--rearm resets such a fault)") from e
             c.start_heartbeat("sb")
             time.sleep(1.0)  # settle (pacing only)
             c0 = emu.counters()
