@@ -3,20 +3,32 @@
 Software-in-the-loop, not hardware: the firmware's C core runs natively
 against the simulated plant, and a host opens ``--link`` as it would open a
 serial port (e.g. ``hbox-target --device serial:PATH``).
+
+SIGINT (Ctrl-C: exit code 130) and SIGTERM (a clean stop: 0) end it after the clean-up (the
+emulator stopped, the link removed, the counters printed). Their handler only notes the signal
+(a list append) and the main thread looks at the note every :data:`POLL` s: a handler that
+set a ``threading.Event`` could deadlock, for the main thread waiting on that event holds the
+event's (non-reentrant) lock for a moment inside ``Event.wait``, and a signal handled in that
+moment then waits for it forever.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import statistics
-import threading
+import time
 from pathlib import Path
 from types import FrameType
 
 from hapticbox.common.params import ParameterSet, parse_assignments
 from hapticbox.host.cli.connect import add_set_option, float_in
 from hapticbox.target.device.emulator import Emulator
+
+#: how often the main thread looks for a stop signal, s (a signal's handler runs at once; the
+#: clean-up starts within this)
+POLL = 0.1
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -51,13 +63,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 def run(args: argparse.Namespace) -> int:
     base = ParameterSet.load(args.params) if args.params else ParameterSet.default()
     pset = base.with_values(parse_assignments(args.overrides)) if args.overrides else base
-    stop = threading.Event()
-    interrupted: list[int] = []
+    signals: list[int] = []  # the stop signals seen: the handler appends, the main thread reads
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
-        if signum == signal.SIGINT:
-            interrupted.append(signum)
-        stop.set()
+        signals.append(signum)  # no lock, nothing raised: see the module's docstring
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
 
@@ -75,7 +84,9 @@ def run(args: argparse.Namespace) -> int:
                 f"{int(b['torque_unm_per_v']) * 1e-6:g} N·m/V, script {pset.sim.operator.script}"
             )
             emu.start()
-            stop.wait(args.seconds)
+            end = math.inf if args.seconds is None else time.monotonic() + args.seconds
+            while not signals and (left := end - time.monotonic()) > 0:
+                time.sleep(min(POLL, left))  # a signal's handler runs in here
             c = emu.counters()
             s = emu.stats()
             ticks, steps = emu.tick_costs()
@@ -97,4 +108,4 @@ def run(args: argparse.Namespace) -> int:
     finally:
         for s_, h in old.items():
             signal.signal(s_, h)
-    return 130 if interrupted else 0  # Ctrl-C: 130, as every hbox command; SIGTERM: a clean stop
+    return 130 if signal.SIGINT in signals else 0  # Ctrl-C: 130, as every hbox command; SIGTERM: a clean stop

@@ -1,8 +1,16 @@
-"""``hbox scope``: a live terminal view of chosen telemetry channels."""
+"""``hbox scope``: a live terminal view of chosen telemetry channels.
+
+Ctrl-C (SIGINT) ends it with exit code 130 once its subscription and session are closed. The
+SIGINT handler only notes the signal (a list append: no lock, nothing raised) and the refresh
+loop checks the note, rather than a KeyboardInterrupt raised wherever the main thread happens
+to be: one that lands in a garbage-collector or weakref callback is "ignored" by Python, and
+the scope then never ended (the hang ``hbox record`` had).
+"""
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import threading
 import time
@@ -72,26 +80,30 @@ def run(args: argparse.Namespace) -> int:
             count[0] += batch.n
 
     tty = sys.stdout.isatty()
-    interrupted = False
-    with client(args) as c:
-        target = target_of(c, args)
-        sub = c.subscribe_telemetry(target, on)
-        end = None if args.seconds is None else time.monotonic() + args.seconds
-        try:
-            while end is None or time.monotonic() < end:
-                time.sleep(1.0 / args.rate)
-                sub.raise_identity_error()  # two sources publish for this id: say so, stop
-                with lock:
-                    line = "  ".join(f"{n}={_fmt(n, latest.get(n, float('nan')))}" for n in names)
-                    n = count[0]
-                out = f"{target} [{n} samples] {line}"
-                print(("\r" + out + "\x1b[K") if tty else out, end="" if tty else "\n", flush=True)
-        except KeyboardInterrupt:
-            interrupted = True
-        finally:
-            sub.close()
+    ctrl_c: list[int] = []  # SIGINTs seen: the handler appends, the loop reads (no lock taken)
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, lambda signum, _: ctrl_c.append(signum)) if main_thread else None
+    try:
+        with client(args) as c:
+            target = target_of(c, args)
+            sub = c.subscribe_telemetry(target, on)
+            end = None if args.seconds is None else time.monotonic() + args.seconds
+            try:
+                while not ctrl_c and (end is None or time.monotonic() < end):
+                    time.sleep(1.0 / args.rate)  # a SIGINT's handler runs in here; the sleep goes on
+                    sub.raise_identity_error()  # two sources publish for this id: say so, stop
+                    with lock:
+                        line = "  ".join(f"{n}={_fmt(n, latest.get(n, float('nan')))}" for n in names)
+                        n = count[0]
+                    out = f"{target} [{n} samples] {line}"
+                    print(("\r" + out + "\x1b[K") if tty else out, end="" if tty else "\n", flush=True)
+            finally:
+                sub.close()
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
     if tty:
         print()
-    if interrupted:
+    if ctrl_c:
         return 130  # Ctrl-C, as every hbox command
     return 0 if count[0] else 1
