@@ -16,7 +16,10 @@
 A recording of two targets (``hbox record LEADER FOLLOWER``, a group each) gets
 :func:`plot_groups`: ``<stem>-teleop.<fmt>``, leader vs follower position, torques
 and tracking error on shared axes (:func:`draw_teleop`, one time base from
-:func:`group_time_axes`), then each target's four figures.
+:func:`group_time_axes`), then each target's four figures. A clock that restarts within the
+recording (a target restarted: its device time steps back) splits its lines into runs
+(:func:`clock_runs`), and the tracking error interpolates the leader within one run only
+(:func:`interp_runs`): never across a restart or a gap, never where two runs overlap.
 
 **One time base**: every time axis is :func:`time_axis`, the recording's device
 time t from its first sample, t − t[0] in s (the demo's summary uses it too).
@@ -39,6 +42,7 @@ is cheap.
 from __future__ import annotations
 
 import contextlib
+import itertools
 import math
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -597,10 +601,63 @@ def group_time_axes(recs: Mapping[str, Recording]) -> tuple[dict[str, FloatArray
     return {g: h - t0 for g, h in host.items()}, "time on the host's clock from the first sample, s"
 
 
+#: the longest step between two samples that one run of a clock spans, s: across a longer gap
+#: (nothing recorded: a pause, a lost stream) the tracking error is not interpolated
+RUN_GAP: Final = 0.1
+
+
+def clock_runs(t: FloatArray, gap: float = RUN_GAP) -> list[slice]:
+    """The runs of a time axis: the maximal slices over which t is finite and steps forward by
+    more than 0 and at most ``gap`` s each sample. A clock that restarts (t steps back or
+    repeats: a target restarted, a second START on a clock that resets) or a gap begins a new
+    run; a non-finite t is in none."""
+    t = np.asarray(t, dtype=np.float64)
+    runs: list[slice] = []
+    if len(t) == 0:
+        return runs
+    dt = np.diff(t)
+    breaks = np.flatnonzero(~((dt > 0.0) & (dt <= gap))) + 1  # NaN steps break too
+    edges = [0, *breaks.tolist(), len(t)]
+    for a, b in itertools.pairwise(edges):
+        if np.isfinite(t[a]):
+            runs.append(slice(a, b))
+    return runs
+
+
+def interp_runs(x: FloatArray, xp: FloatArray, fp: FloatArray, gap: float = RUN_GAP) -> FloatArray:
+    """f(x) from samples fp at times xp, linear, within one run of xp (:func:`clock_runs`) only:
+    NaN at an x no run covers (before, after, in a gap) and at an x two runs cover (a restarted
+    clock that overlaps its earlier run: which sample belongs there is not known, so it is not
+    guessed). ``np.interp`` over all of xp assumes it increases and silently mixes the runs."""
+    x = np.asarray(x, dtype=np.float64)
+    out = np.full(len(x), np.nan)
+    covered = np.zeros(len(x), dtype=np.int64)
+    for r in clock_runs(xp, gap):
+        ts, vs = np.asarray(xp[r], dtype=np.float64), np.asarray(fp[r], dtype=np.float64)
+        inside = (x >= ts[0]) & (x <= ts[-1])
+        out[inside] = np.interp(x[inside], ts, vs)
+        covered += inside
+    out[covered != 1] = np.nan
+    return out
+
+
+def _runs_broken(t: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """t and y with a NaN between runs (:func:`clock_runs`), so that a line never joins one run's
+    last sample to the next run's first (back in time, or across a gap)."""
+    runs = clock_runs(t)
+    if len(runs) <= 1:
+        return t, y
+    nan = np.array([np.nan])
+    ts = [part for r in runs for part in (t[r], nan)][:-1]
+    ys = [part for r in runs for part in (y[r], nan)][:-1]
+    return np.concatenate(ts), np.concatenate(ys)
+
+
 def draw_teleop(recs: Mapping[str, Recording]) -> Drawn:
     """Leader vs follower on shared axes: knob angle θ (rad), the torque each motor wrote τ_out
     and each transducer measured τ_meas (N·m), and the tracking error θ_follower − θ_leader (rad,
-    the leader's angle interpolated at the follower's times)."""
+    the leader's angle interpolated at the follower's times within one run of the leader's clock,
+    :func:`interp_runs`; the lines break where a clock restarts)."""
     plt = _pyplot()
     times, tlabel = group_time_axes(recs)
     groups = list(recs)
@@ -611,17 +668,19 @@ def draw_teleop(recs: Mapping[str, Recording]) -> Drawn:
         rec, t, who = recs[g], times[g], f"{g} ({roles[g]})"
         pos = _channel(rec, "position")
         if pos is not None:
-            axes[0].plot(t, pos, color=colors.get(g), lw=1.0, label=f"{who}: θ estimated")
+            axes[0].plot(*_runs_broken(t, pos), color=colors.get(g), lw=1.0, label=f"{who}: θ estimated")
         for name, ls, what in (("tau_out", "-", "τ_out written"), ("tau_meas", "--", "τ_meas transducer")):
             y = _channel(rec, name)
             if y is not None:
-                axes[1].plot(t, y, color=colors.get(g), lw=0.9, ls=ls, label=f"{who}: {what}")
+                axes[1].plot(*_runs_broken(t, y), color=colors.get(g), lw=0.9, ls=ls, label=f"{who}: {what}")
     lead = next((g for g in groups if roles[g] == "leader"), groups[0])
     foll = next((g for g in groups if roles[g] == "follower"), groups[-1])
     lp, fp = _channel(recs[lead], "position"), _channel(recs[foll], "position")
     if lead != foll and lp is not None and fp is not None:
-        err = fp - np.interp(times[foll], times[lead], lp, left=np.nan, right=np.nan)
-        axes[2].plot(times[foll], err, color="tab:purple", lw=0.9, label=f"θ {foll} − θ {lead}")
+        err = fp - interp_runs(times[foll], times[lead], lp)
+        axes[2].plot(
+            *_runs_broken(times[foll], err), color="tab:purple", lw=0.9, label=f"θ {foll} − θ {lead}"
+        )
         finite = err[np.isfinite(err)]
         if len(finite):
             rms = float(np.sqrt(np.mean(finite**2)))

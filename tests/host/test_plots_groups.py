@@ -10,7 +10,7 @@ import pytest
 from hapticbox.common.errors import RecordingError
 from hapticbox.common.params import ParameterSet
 from hapticbox.host.cli.main import main as hbox
-from hapticbox.host.plots import draw_teleop, group_time_axes
+from hapticbox.host.plots import clock_runs, draw_teleop, group_time_axes, interp_runs
 from hapticbox.host.recorded import revision_sets
 from hapticbox.host.recording import (
     HOST_TIME_OFFSET,
@@ -118,3 +118,56 @@ def test_hbox_plot_draws_the_pair_then_each_side(tmp_path: Path, capsys: pytest.
     assert "pair-lead-motion.png" in names
     assert "pair-foll-timing.png" in names
     assert f"{path}: lead: {N} samples" in cap.err
+
+
+def test_interpolation_stays_within_one_run_of_a_clock() -> None:
+    # a run 0 … 1 s, a gap of 0.5 s, a run 1.5 … 2 s, then a restart back to 1.8 … 2.2 s
+    xp = np.concatenate([np.arange(0, 1001), np.arange(1500, 2001), np.arange(1800, 2201)]) / RATE
+    fp = np.concatenate([np.zeros(1001), np.ones(501), 2 * np.ones(401)])
+    assert [(r.start, r.stop) for r in clock_runs(xp)] == [(0, 1001), (1001, 1502), (1502, 1903)]
+    x = np.array([0.5, 1.2, 1.6, 1.9, 2.1, 2.5])
+    got = interp_runs(x, xp, fp)
+    # in the first run; in the gap; in the second only; where both later runs overlap; in the
+    # third only; after every run
+    assert got[0] == 0.0
+    assert got[2] == 1.0
+    assert got[4] == 2.0
+    assert np.isnan(got[[1, 3, 5]]).all(), got
+
+
+def test_the_tracking_error_is_not_made_up_across_a_leader_clock_restart(tmp_path: Path) -> None:
+    """The leader's target restarts 1.5 s in and its clock steps back 0.5 s (on the common time
+    base its second run overlaps its first from 1.0 to 1.5 s); the restarted leader's knob runs
+    0.5 rad higher, and the follower tracks it 40 ms late. ``np.interp`` over the leader's whole
+    clock took one run's angle for the other's there (errors of 0.5 rad that never happened)."""
+    path = tmp_path / "restart.h5"
+    infos = {"lead": _info("leader", "foll"), "foll": _info("follower", "lead")}
+    host_f = np.arange(2500) / RATE  # the follower: 0 … 2.5 s, one run
+    run1 = np.arange(1500) / RATE
+    run2 = 1.0 + np.arange(1500) / RATE  # the leader's second run, from 1.0 s on the common base
+
+    def leader(t: np.ndarray, second: bool) -> np.ndarray:
+        return np.sin(2 * np.pi * 0.5 * t) + (0.5 if second else 0.0)
+
+    host_l = np.concatenate([run1, run2])
+    theta_l = np.concatenate([leader(run1, False), leader(run2, True)])
+    theta_f = np.where(host_f - LAG < 1.5, leader(host_f - LAG, False), leader(host_f - LAG, True))
+    with Recorder(path, ["t", "position", "tau_out"], groups=infos) as r:
+        for g, host, theta in (("lead", host_l, theta_l), ("foll", host_f, theta_f)):
+            r.append(0, {"t": host - CLOCK[g], "position": theta, "tau_out": 0.1 * theta}, group=g)
+            r.add_attrs({HOST_TIME_OFFSET: CLOCK[g]}, group=g)
+    recs = load_groups(path)
+    fig, _, _ = draw_teleop(recs)
+    line = fig.axes[2].get_lines()[0]
+    t = np.asarray(line.get_xdata(), dtype=float)
+    err = np.asarray(line.get_ydata(), dtype=float)
+    eps = 1e-6  # s: the runs' edge samples, on either side by rounding
+    overlap = (t > 1.0 + eps) & (t < 1.499 - eps)  # both leader runs there
+    assert np.isnan(err[overlap]).all(), "an error was made up where the leader's two runs overlap"
+    # elsewhere (once the follower's 40 ms lag is past the restart) it is the lag's, |Δθ| ≤ π·LAG
+    clear = np.isfinite(t) & ~(t > 1.0 - eps) | (t > 1.5 + LAG + eps)
+    assert np.isfinite(err[clear & (t < 2.499 - eps)]).all()
+    assert float(np.nanmax(np.abs(err[clear]))) <= np.pi * LAG + 1e-3
+    # the leader's angle is drawn as two runs, not joined back in time
+    lead_line = fig.axes[0].get_lines()[0]
+    assert np.isnan(np.asarray(lead_line.get_ydata(), dtype=float)).sum() == 1
