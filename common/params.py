@@ -257,6 +257,16 @@ class ControllerParams:
     switch_ramp: float = _f(
         0.05, "s", "torque rate-limit window across a parameter switch", ge=0.0, le=5.0, source="[assumed]"
     )
+    lag_compensation: float = _f(
+        0.0,
+        "s",
+        "the amplifier's current-loop lag τ_c to pre-compensate: the knob torque is led by "
+        "u = (τ − a·m̂)/(1 − a), a = e^(−T/τ_c), m̂ the modelled delivered torque (0: off; the "
+        "simulated box's lag is sim.plant.current_lag)",
+        ge=0.0,
+        le=0.01,
+        source="[assumed]",
+    )
     #: a mode's own settings (``[controller.settings]``), checked against what the mode declares
     settings: Mapping[str, Scalar] = field(default_factory=lambda: types.MappingProxyType({}))
     #: the excitation mode's torque table (``[controller.excitation]``)
@@ -370,6 +380,15 @@ class PassivityParams:
     )
     max_damping: float = _f(
         2.0, "N·m·s/rad", "the largest damping the controller may add", ge=0.0, le=100.0, source="[assumed]"
+    )
+    energy_bound: float = _f(
+        0.0,
+        "J",
+        "energy deficit E_b the controller tolerates before it damps: it keeps the port's energy ≥ −E_b "
+        "(0: ≥ 0, the plain controller)",
+        ge=0.0,
+        le=1.0,
+        source="[assumed]",
     )
 
 

@@ -104,6 +104,22 @@ class Plant:
         return np.asarray(np.polyval(num, z) / np.polyval(den, z), dtype=np.complex128)
 
 
+@dataclass(frozen=True)
+class CompensatedPlant(Plant):
+    """P(z)·L(z): the plant behind the current-lag compensator (``controller.lag_compensation`` =
+    ``compensation`` s, :class:`hapticbox.target.control.lag.LagCompensator`, its lead
+    L(z) = (1 − a·z⁻¹)/(1 − a), a = e^(−T/τ_c)) on the torque written."""
+
+    compensation: float = 0.0
+
+    def response(self, w: Array) -> CArray:
+        from hapticbox.target.control.lag import LagCompensator
+
+        P = super().response(w)
+        lead = LagCompensator(self.period, self.compensation).response(w)
+        return np.asarray(P * lead, dtype=np.complex128)
+
+
 def plant_of(cfg: sweep.Config) -> Plant:
     """The linearised plant of a configuration's set and operator case (rigid plants only)."""
     pset = cfg.pset()
@@ -114,13 +130,15 @@ def plant_of(cfg: sweep.Config) -> Plant:
         )
     case = cfg.operator()
     held = not case.release
-    return Plant(
+    plant = Plant(
         J=m.J[0] + (case.hand_inertia if held else 0.0),
         B=m.visc[0] + (case.grasp_damping if held else 0.0),
         K=case.grasp_stiffness if held else 0.0,
         lag=m.lag,
         period=1.0 / pset.loop.rate,
     )
+    lead = pset.controller.lag_compensation  # the current-lag compensator's lead, when it is on
+    return CompensatedPlant(**vars(plant), compensation=lead) if lead > 0.0 else plant
 
 
 @dataclass(frozen=True)

@@ -61,7 +61,23 @@ the PC adds, when Ê < 0 and v(n) ≠ 0,
     α(n) = min(−Ê/(T·v(n)²), α_max)     [N·m·s/rad]
     τ(n) ← τ(n) − α(n)·v(n)             [N·m]
 
-which would dissipate the deficit in one period. The observer credits
+which would dissipate the deficit in one period.
+
+**Energy bound** (``passivity.energy_bound`` = E_b ≥ 0, J; 0 by default: the
+controller above, bit for bit). A stiff spring on this encoder makes the motor
+port's energy dip below zero on every count (one count is 4.4e-4 rad, and the
+damping that takes it back within one period is an impulse of up to
+α_max·Δθ/T): those impulses cost stiffness. With E_b > 0 the controller
+tolerates a bounded deficit and damps only what would take the energy below
+−E_b::
+
+    Ê < −E_b:   α(n) = min((−E_b − Ê)/(T·v(n)²), α_max),   τ(n) ← τ(n) − α(n)·v(n)
+
+so the device gives back at most E_b joules more than it received through the
+port (passive up to a bounded energy, the "reference energy" of time-domain
+passivity): a free knob can be kicked to at most ω = √(2·E_b/J) by the
+rendering before the controller damps (E_b = 10 mJ, J = 8.3e-4 kg·m²: about
+5 rad/s). The observer credits
 nothing itself: the damping torque is part of the written τ_out (motor port)
 or of what the operator feels (transducer port), so its dissipation is
 *measured* on the next ticks like any other torque's. Energy E (J) and the
@@ -98,14 +114,22 @@ class PassivityController:
         "_tau_out",
         "alpha",
         "alpha_max",
+        "bound",
         "energy",
         "port",
         "step",
     )
 
-    def __init__(self, period: float, max_damping: float, step: float, port: str = "motor") -> None:
+    def __init__(
+        self, period: float, max_damping: float, step: float, port: str = "motor", energy_bound: float = 0.0
+    ) -> None:
         if port not in PORTS:
             raise ParameterError([("passivity.port", f"{port!r}: one of {', '.join(PORTS)}")])
+        if not (energy_bound >= 0.0 and energy_bound < float("inf")):  # NaN fails too
+            raise ParameterError(
+                [("passivity.energy_bound", f"{energy_bound!r}: must be a finite number of joules ≥ 0")]
+            )
+        self.bound = energy_bound  # E_b, J
         self.T = period
         self.alpha_max = max_damping
         self.step = step  # Δ, rad/count
@@ -138,7 +162,9 @@ class PassivityController:
             self._meas = m
             e_next = e
         self.energy = e
-        need = (e_next < 0.0) & (d != 0.0)  # Ê < 0 and v(n) ≠ 0 (`&`: elementwise on arrays)
+        # the deficit beyond the bound, −(Ê + E_b) (E_b = 0: −Ê exactly, since Ê + 0.0 is Ê for Ê < 0)
+        e_next = e_next + self.bound
+        need = (e_next < 0.0) & (d != 0.0)  # Ê < −E_b and v(n) ≠ 0 (`&`: elementwise on arrays)
         if anyof(need):
             T = self.T
             v = where(need, d, 1.0) / T  # v(n) = Δθ(n)/T where needed (1/T elsewhere, unused)
@@ -166,7 +192,8 @@ class PassivityController:
             self._meas = m
             e_next = e
         self.energy = e
-        if e_next < 0.0 and d != 0.0:  # Ê < 0 and v(n) ≠ 0
+        e_next = e_next + self.bound  # Ê + E_b
+        if e_next < 0.0 and d != 0.0:  # Ê < −E_b and v(n) ≠ 0
             T = self.T
             v = d / T
             a = -e_next / (T * v * v)

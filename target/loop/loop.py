@@ -3,7 +3,9 @@
 * **read**: the device (:class:`~hapticbox.target.device.base.Device`);
 * **estimate**: the set's motion estimator, and the transducer's scalar Kalman filter;
 * **control**: the set's mode rendering its environment, then the passivity controller
-  (observing the encoder's count and the raw transducer torque, told what was written);
+  (observing the encoder's count and the raw transducer torque, told what was written),
+  then the current-lag compensator when ``controller.lag_compensation`` > 0
+  (:mod:`hapticbox.target.control.lag`, told what was written);
 * **safety → write**: :class:`~hapticbox.target.safety.SafetyLayer`, the only writer.
 
 Other threads (or, through shared memory, other processes) talk to the loop
@@ -34,6 +36,7 @@ from hapticbox.common.params import ParameterSet
 from hapticbox.target.control import environment as envmod
 from hapticbox.target.control import modes
 from hapticbox.target.control import registry as mode_registry
+from hapticbox.target.control.lag import LagCompensator
 from hapticbox.target.control.passivity import PassivityController
 from hapticbox.target.device.base import Device, DeviceReading
 from hapticbox.target.estimation import registry
@@ -122,6 +125,7 @@ class Bundle:
     mode_code: float
     device_part: object | None = None  # the device's own part of the set (Device.prepare), if changed
     teleop: Coupling | None = None  # the controller, when it is a teleoperation coupling
+    lag: LagCompensator | None = None  # controller.lag_compensation > 0: the lead on the torque
 
 
 def _refuse_relaxing(old: ParameterSet, new: ParameterSet) -> None:
@@ -242,10 +246,17 @@ def compile_set(pset: ParameterSet, device: Device, revision: int, previous: Bun
             ]
         )
     pc = (
-        PassivityController(period, pset.passivity.max_damping, spec.step, pset.passivity.port)
+        PassivityController(
+            period,
+            pset.passivity.max_damping,
+            spec.step,
+            pset.passivity.port,
+            pset.passivity.energy_bound,
+        )
         if pset.passivity.enabled
         else None
     )
+    lag_c = pset.controller.lag_compensation
     return Bundle(
         pset,
         revision,
@@ -255,6 +266,7 @@ def compile_set(pset: ParameterSet, device: Device, revision: int, previous: Bun
         float(controller.code),
         device_part,
         controller if isinstance(controller, Coupling) else None,
+        LagCompensator(period, lag_c) if lag_c > 0.0 else None,
     )
 
 
@@ -399,6 +411,8 @@ class Loop:
             if pending.device_part is not None:
                 self.device.reconfigure(pending.device_part)
             pending.controller.carry_over(self.bundle.controller)  # e.g. a playing table's clock
+            if pending.lag is not None:  # the amplifier keeps delivering what it did
+                pending.lag.carry_over(self.bundle.lag, self.safety.tau_out)
             self.bundle = pending
         return self.bundle
 
@@ -425,6 +439,8 @@ class Loop:
                 b.controller.reset()
                 if b.passivity is not None:
                     b.passivity.reset()
+                if b.lag is not None:
+                    b.lag.reset()
         if ctl[STOP] != seen[STOP]:
             seen[STOP] = ctl[STOP]
             safety.stop(self._t_last)
@@ -450,11 +466,15 @@ class Loop:
 
     def _control(self, b: Bundle, est: Estimate, r: DeviceReading) -> float:
         """**control**: the mode's knob torque τ_cmd, N·m, through the passivity controller
-        when it is on (observing the encoder count and the raw transducer torque)."""
+        when it is on (observing the encoder count and the raw transducer torque), then the
+        current-lag compensator's lead when it is on."""
         tau = b.controller.update(est, self._tau_meas)
         pc = b.passivity
         if pc is not None:
             tau = pc.apply1(tau, r.count, self._tau_meas_raw)
+        lag = b.lag
+        if lag is not None:
+            tau = lag.apply(tau)
         return tau
 
     def _account_lateness(self, b: Bundle, late: float) -> None:
@@ -495,6 +515,9 @@ class Loop:
         pc = b.passivity
         if pc is not None:
             pc.written(out)  # the torque held until the next tick: the motor port's τ_out
+        lag = b.lag
+        if lag is not None:
+            lag.written(out)  # what the amplifier's lag now follows
         return out
 
     def _record(

@@ -117,3 +117,129 @@ def test_a_damper_that_oscillates_without_the_pc_is_stabilised_or_calmed() -> No
     assert tail < 0.05
     stable, tail = _run(8.0, "transducer")
     assert tail < 0.5 * tail_off
+
+
+# --- the energy bound (passivity.energy_bound) ---------------------------------------------------
+def test_an_energy_bound_keeps_the_energy_above_minus_the_bound_and_damps_less() -> None:
+    """Constant motion, random torques: with E_b the PC keeps E ≥ −E_b (and reaches below 0), and
+    adds less damping than the stock controller on the same inputs."""
+    eb = 2e-4
+    pcs = [PassivityController(T, 1e3, STEP, "motor", energy_bound=x) for x in (0.0, eb)]
+    rng = np.random.default_rng(2)
+    low = 0.0
+    added = [0.0, 0.0]
+    for n in range(5000):
+        tau = float(rng.normal()) * 0.5
+        for i, pc in enumerate(pcs):
+            out = pc.apply(tau, float(n), 0.0)
+            added[i] += pc.alpha
+            if n >= 2:
+                assert pc.energy >= -pc.bound - 1e-12
+            pc.written(out)
+        low = min(low, pcs[1].energy)
+    assert low < -0.5 * eb  # the bounded one used its allowance
+    assert added[1] < added[0]
+
+
+def test_a_zero_bound_is_the_stock_controller_bit_for_bit() -> None:
+    rng = np.random.default_rng(7)
+    a = PassivityController(T, 2.0, STEP, "motor")
+    b = PassivityController(T, 2.0, STEP, "motor", energy_bound=0.0)
+    count = 0.0
+    for _ in range(3000):
+        count += float(rng.integers(-3, 4))
+        tau = float(rng.uniform(-2.0, 2.0))
+        x, y = a.apply1(tau, count, 0.0), b.apply1(tau, count, 0.0)
+        assert (x, a.energy, a.alpha) == (y, b.energy, b.alpha)
+        a.written(0.9 * x)
+        b.written(0.9 * y)
+
+
+@pytest.mark.parametrize("port", ["motor", "transducer"])
+def test_bounded_apply1_is_apply_bit_for_bit(port: str) -> None:
+    import struct
+
+    def bits(x: float) -> bytes:
+        return struct.pack("<d", float(x))
+
+    rng = np.random.default_rng(11)
+    a, b = (PassivityController(T, 2.0, STEP, port, energy_bound=1e-4) for _ in range(2))
+    count = 0.0
+    damped = 0
+    for _ in range(5000):
+        count += float(rng.choice([0, 0, 1, -1, 3, -3]))
+        tau = float(rng.uniform(-2.0, 2.0))
+        raw = math.nan if rng.random() < 0.05 else float(rng.uniform(-2.0, 2.0))
+        x, y = a.apply(tau, count, raw), b.apply1(tau, count, raw)
+        assert bits(x) == bits(y)
+        assert bits(a.energy) == bits(b.energy)
+        assert bits(a.alpha) == bits(b.alpha)
+        damped += b.alpha > 0.0
+        w = float(rng.uniform(-2.5, 2.5))
+        a.written(w)
+        b.written(w)
+    assert damped > 50  # the bounded controller acted: the comparison can fail
+
+
+@pytest.mark.parametrize("bad", [-1e-3, math.nan, math.inf])
+def test_a_bound_that_is_no_energy_is_refused(bad: float) -> None:
+    with pytest.raises(ParameterError, match=r"passivity\.energy_bound"):
+        PassivityController(T, 2.0, STEP, energy_bound=bad)
+
+
+def test_the_set_refuses_a_negative_bound() -> None:
+    from hapticbox.common.params import ParameterSet
+
+    with pytest.raises(ParameterError, match=r"passivity\.energy_bound"):
+        ParameterSet.default().with_values({"passivity.energy_bound": -1e-3})
+
+
+def test_the_targets_bound_is_the_experiment_it_started_as() -> None:
+    """``passivity.energy_bound`` in the batch loop gives what host/zwidth/energy_bound.py's patched
+    controller gave (the same cells, the same metrics), and differs from the stock PC."""
+    from hapticbox.host.zwidth import energy_bound
+
+    cells = {"k": np.array([30.0, 60.0, 200.0]), "b": np.zeros(3), "I": np.zeros(3)}
+    with energy_bound.patched(1e-2):
+        old = sweep.run(energy_bound.best_config("firm", seconds=1.0), cells, workers=1).metrics
+    new = sweep.run(energy_bound.bounded_config("firm", 1e-2, seconds=1.0), cells, workers=1).metrics
+    stock = sweep.run(energy_bound.best_config("firm", seconds=1.0), cells, workers=1).metrics
+    for name in ("excitation_rms", "tail_rms", "peak_velocity", "saturated", "chatter"):
+        np.testing.assert_array_equal(getattr(new, name), getattr(old, name))
+    assert not np.array_equal(new.tail_rms, stock.tail_rms)
+
+
+def test_the_sequential_loop_runs_the_bound_as_the_batch_does() -> None:
+    """The tick's PC with the bound: torque, energy and damping as the batch's, tick by tick."""
+    from hapticbox.target.batch.loop import BatchLoop
+    from hapticbox.target.loop.telemetry import INDEX
+
+    cfg = sweep.Config(
+        mode="impedance",
+        estimator="kf_ca_thesis",
+        passivity=True,
+        seconds=0.5,
+        overrides={"passivity.energy_bound": 3e-5},
+    )
+    cell = {"k": 200.0, "b": 0.0, "I": 0.0}
+    _, rows = sweep.run_sequential(cfg, cell, record=True)
+    assert rows is not None
+    case = cfg.operator()
+    loop = BatchLoop(
+        cfg.pset(),
+        1,
+        stiffness=cell["k"],
+        damping=cell["b"],
+        inertia=cell["I"],
+        hand_inertia=case.hand_inertia,
+        grasp_damping=case.grasp_damping,
+        grasp_stiffness=case.grasp_stiffness,
+        script=case.script(),
+        record=("tau_out", "pc_energy", "pc_damping"),
+    )
+    loop.run(rows.shape[0])
+    tr = loop.traces()
+    np.testing.assert_allclose(tr["tau_out"][:, 0], rows[:, INDEX["tau_out"]], atol=1e-9)
+    np.testing.assert_allclose(tr["pc_energy"][:, 0], rows[:, INDEX["pc_energy"]], atol=1e-12)
+    assert rows[:, INDEX["pc_energy"]].min() < -1e-5  # the energy went below 0: the bound was used
+    assert (rows[:, INDEX["pc_damping"]] > 0.0).any()  # and the PC acted beyond it
