@@ -22,7 +22,9 @@ on its first tick and never stopped, for G points at once:
 * **passivity**: :class:`~hapticbox.target.control.passivity.PassivityController`
   itself, with arrays in place of floats, if the set enables it (either port: the
   count increment and the raw transducer torque, the motor port with the torque
-  written on the previous tick);
+  written on the previous tick; ``passivity.energy_bound`` too);
+* **lag compensation**: :class:`~hapticbox.target.control.lag.LagCompensator` itself,
+  on arrays, when ``controller.lag_compensation`` > 0 (told the torque written);
 * **safety → write**: :mod:`hapticbox.target.safety.limits`, the functions
   :class:`~hapticbox.target.safety.layer.SafetyLayer` calls in RUNNING: a velocity
   estimate above the limit (or NaN) or a non-finite torque trips the point
@@ -58,6 +60,7 @@ from hapticbox.target.batch import estimators as best
 from hapticbox.target.batch.plant import Array, BatchPlant, Script
 from hapticbox.target.control import environment as envmod
 from hapticbox.target.control import laws, modes, registry
+from hapticbox.target.control.lag import LagCompensator
 from hapticbox.target.control.passivity import PassivityController
 from hapticbox.target.estimation.base import EncoderSpec
 from hapticbox.target.safety import limits
@@ -248,10 +251,14 @@ class BatchLoop:
         self.step = spec.step
         # the sequential PassivityController, its floats arrays here (None: the set has none)
         self.pc = (
-            PassivityController(period, self.pc_max, spec.step, pset.passivity.port)
+            PassivityController(
+                period, self.pc_max, spec.step, pset.passivity.port, pset.passivity.energy_bound
+            )
             if self.passivity
             else None
         )
+        lag_c = pset.controller.lag_compensation  # the sequential LagCompensator, on arrays (None: off)
+        self.lag = LagCompensator(period, lag_c) if lag_c > 0.0 else None
         self.energy = np.zeros(n)  # the observer's E, J (the PC's, after each tick)
         self.pc_damping = np.zeros(n)  # the PC's α, N·m·s/rad
         self._pc_count: Array | None = None  # c(n−1) for a replaced _passivity (host/zwidth/energy_bound.py)
@@ -304,6 +311,9 @@ class BatchLoop:
         tau = self._law(est.position, est.velocity, est.acceleration, tau_meas)  # control
         if self.passivity:  # passivity observer and controller
             tau = self._passivity(tau, pl.count, tau_meas_raw)
+        lag = self.lag
+        if lag is not None:  # the current-lag compensator's lead (LagCompensator.apply on arrays)
+            tau = lag.apply(tau)
         self.tau_cmd = tau
         # safety: trip on the velocity limit (NaN too) or a non-finite torque; saturate; write
         fast = limits.velocity_trips(est.velocity, self.velocity_limit)
@@ -327,6 +337,8 @@ class BatchLoop:
         pc: Any = self.pc  # PassivityController with arrays in place of floats
         if pc is not None:
             pc.written(out)  # τ_out(n), held until the next tick: the motor port's
+        if lag is not None:
+            lag.written(out)  # what the amplifier's lag follows
         self.reference = limits.volts(out, self.torque_per_volt, pl.model.ref_limit)
         self.ticks += 1
         if self.record:
