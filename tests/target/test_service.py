@@ -328,9 +328,15 @@ def _wait_loop_state(daemon: TargetDaemon, state: SafetyState, bound: float = 30
 def test_a_start_is_judged_on_the_loops_own_state_not_on_the_pumps_lagging_view() -> None:
     """Review (issue 14): START's refusal was judged from the pump's view of the loop, which
     lags (a batch, more under load): right after a RESET a START was refused. Here the pump
-    drains once an hour, so its view is as stale as it gets, both ways."""
+    drains once an hour, so its view is as stale as it gets, both ways.
+
+    The START after the RESET must find the reset in flight (sent, no tick has taken it yet:
+    the loop's newest row still says estop). The loop process is held (SIGSTOP) from before
+    the reset until after the start, so no tick can take the reset in between however the
+    machine schedules; without the in-flight branch of ``_start_refusal`` the start is refused.
+    """
     pset = ParameterSet.default().with_values({"safety.watchdog": False})
-    daemon = TargetDaemon("lag", pset, realtime=False, batch_period=3600.0)
+    daemon = TargetDaemon("lag", pset, realtime=False, batch_period=3600.0, stall_timeout=600.0)
     daemon.start()
     try:
         assert daemon.command(_cmd("estop", "alice")).ok
@@ -341,10 +347,18 @@ def test_a_start_is_judged_on_the_loops_own_state_not_on_the_pumps_lagging_view(
         assert "start refused: the target is in estop (estop_command); reset it first" in refused.message
         # a stale view the other way: the pump last saw an e-stop, from before the reset
         daemon._state = SafetyState.ESTOP
-        assert daemon.command(_cmd("reset", "alice")).ok
-        started = daemon.command(_cmd("start", "alice"))  # at once, before any tick took the reset
+        pid = daemon.loop.pid
+        assert pid is not None
+        os.kill(pid, signal.SIGSTOP)  # no tick from here until SIGCONT: the reset stays in flight
+        try:
+            assert daemon.command(_cmd("reset", "alice")).ok
+            ring = daemon.loop.ring
+            assert ring.latest(1)[0, INDEX["safety_state"]] == SafetyState.ESTOP  # not taken yet
+            started = daemon.command(_cmd("start", "alice"))
+        finally:
+            os.kill(pid, signal.SIGCONT)
         assert started.ok, started
-        _wait_loop_state(daemon, SafetyState.RUNNING)  # and the loop took it
+        _wait_loop_state(daemon, SafetyState.RUNNING)  # and the loop took both, in order
     finally:
         daemon.close()
 
