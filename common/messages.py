@@ -837,6 +837,8 @@ class CommandKind(enum.StrEnum):
     RESET = "reset"
     HEARTBEAT = "heartbeat"
     RELEASE = "release"  # the lease's holder gives it up
+    #: the device-watchdog drill (hbox check): the device backend withholds its commands
+    DRILL = "drill"
 
 
 @_message("command")
@@ -845,8 +847,8 @@ class Command(Message):
     """A command from a host to a device; the payload of a query on the command key.
 
     Attributes:
-        kind: start, stop, estop, reset, heartbeat or release (a plain str is accepted
-            and converted).
+        kind: start, stop, estop, reset, heartbeat, release or drill (a plain str is
+            accepted and converted).
         host_id: who sends it (1-128 characters). Every kind but estop takes or needs the
             target's control lease.
         seq: the host's sequence number of the command (uint64).
@@ -1008,6 +1010,7 @@ class EventKind(enum.StrEnum):
     RESET = "reset"
     LEASE = "lease"
     WATCHDOG = "watchdog"
+    DRILL = "drill"
 
 
 @_message("event")

@@ -528,9 +528,9 @@ class HostClient:
         else:
             key = keys.command_as(self.host_id)  # the key names the sender (TLS binds it)
             self._hold_token(keys)
-        # a start or reset is not sent where an impostor answers too (heartbeats are not probed:
+        # a start, reset or drill is not sent where an impostor answers too (heartbeats are not probed:
         # they follow a start that was); an e-stop or stop always goes, and counts if taken
-        probe = cmd.kind in (CommandKind.START, CommandKind.RESET)
+        probe = cmd.kind in (CommandKind.START, CommandKind.RESET, CommandKind.DRILL)
         safe = cmd.kind in (CommandKind.ESTOP, CommandKind.STOP)
         try:
             reply = self._until_token_seen(

@@ -23,9 +23,13 @@ What the service decides from, and what it asks the loop: a START is refused fro
 own newest telemetry row (never the pump's view, which lags by up to a batch and more under
 load), unless a RESET was sent that the loop has not taken yet (it takes a reset before a start
 in the same tick). Nothing on the pump asks the loop process through its pipe (a deploy may hold
-it for seconds): the reason of a device fault is asked by a helper thread, and a deploy that
-timed out (the loop may still apply it) is settled by another one, which re-reads the loop's
-revision once the loop answers again; until then ``status.faults`` says so.
+it for seconds): a device fault's event is worded at once from the device's event ring
+(shared memory: the cause the device reported, e.g. its watchdog's zeroing time on the device
+clock), and a helper thread asks the loop for the device's own words (the event waits for
+them only when the ring held no cause); a deploy that timed out (the loop may still apply it)
+is settled by another one, which re-reads the loop's revision once the loop answers again;
+until then ``status.faults`` says so. The device-watchdog drill (``drill``, :meth:`TargetDaemon._drill`)
+is the one command that goes through the pipe, bounded by :data:`DRILL_TIMEOUT`.
 
 Identity: the node passes on a deploy or command only when its key's sender is
 the payload's ``host_id`` (under TLS, the certificate's name), so the lease holder,
@@ -71,7 +75,8 @@ from hapticbox.common.messages import (
 )
 from hapticbox.common.params import ParameterSet
 from hapticbox.common.telemetry import FAULT_TEXT
-from hapticbox.target.loop.process import LoopProcess
+from hapticbox.target.device.serial_device import fault_reason
+from hapticbox.target.loop.process import LoopProcess, drill_watchdog
 from hapticbox.target.loop.telemetry import (
     CHANNELS,
     INDEX,
@@ -101,6 +106,11 @@ DEPLOY_TIMEOUT = 10.0
 #: how long the helper thread keeps asking the loop why its device faulted, s (the pipe may be
 #: held by a deploy for up to DEPLOY_TIMEOUT); the fault's event waits for the answer or this
 ASK_BOUND = DEPLOY_TIMEOUT + 2.0
+#: the device-watchdog drill runs only while the set in force plays a table (``controller.mode =
+#: "excitation"``) of at most this share of ``safety.torque_limit``, hbox check's bound
+DRILL_TORQUE_FRACTION = 0.1
+#: how long the drill's request may wait for the loop process's pipe, s
+DRILL_TIMEOUT = 2.0
 
 
 class TargetDaemon:
@@ -161,7 +171,9 @@ class TargetDaemon:
         self._reset_seq = -2
         # device faults whose event waits for the device's reason: (event kind, t); the asking
         # thread runs while this is not empty (both under _ask_lock)
-        self._reasons: list[tuple[str, float]] = []
+        self._reasons: list[tuple[str, float, bool]] = []
+        #: the reason of the device fault the device's event ring announced (pump only)
+        self._cause = ""
         self._reason_thread: threading.Thread | None = None
         # deploys that timed out, by revision: the loop may still apply them; the settling
         # thread runs while this is not empty (both under _ask_lock)
@@ -448,6 +460,8 @@ class TargetDaemon:
             refused = self._start_refusal()
             if refused:
                 return Reply.failure(refused, revision=self._revision)
+        if kind is CommandKind.DRILL:
+            return self._drill(command)
         with self._control_lock:
             if kind is CommandKind.ESTOP:
                 c.estop()
@@ -483,6 +497,69 @@ class TargetDaemon:
         if kind is not CommandKind.HEARTBEAT and kind is not CommandKind.RELEASE:
             self.publish_event(Event(self.device_id, str(kind), f"from {command.host_id}", self._t))
         return Reply.success(rev, f"{kind} sent")
+
+    def _drill(self, command: Command) -> Reply:
+        """The device-watchdog drill (``hbox check``): refused without the lease, unless the loop
+        runs a small table (:meth:`_drill_refusal`), and by a device that has no watchdog; else
+        the loop process's device withholds its commands (through the pipe, off the tick: a
+        count its commit reads) and its own watchdog trips: a device fault whose event carries
+        the zeroing time on the device clock."""
+        host = command.host_id
+        with self._control_lock:
+            refusal = self._refusal(host, command.force, "drill", time.monotonic())
+        refusal = refusal or self._drill_refusal()
+        if refusal:
+            return Reply.failure(refusal, revision=self._revision)
+        with self._control_lock:
+            refusal, taken = self._claim(host, command.force, "drill")
+        if refusal:
+            return Reply.failure(refusal, revision=self._revision)
+        self._lease_event(taken)
+        loop = self.loop
+        try:
+            periods, why = (
+                loop.drill_watchdog(DRILL_TIMEOUT)
+                if isinstance(loop, LoopProcess)
+                else drill_watchdog(loop.device)
+            )
+        except HapticBoxError as e:  # the pipe is busy (a deploy) or the loop is gone
+            return Reply.failure(f"drill refused: {e}", revision=self._revision)
+        if why:
+            return Reply.failure(why, revision=self._revision)
+        detail = f"from {host}: commands withheld for {periods} periods"
+        self.publish_event(Event(self.device_id, "drill", detail, self._t))
+        return Reply.success(self._revision, f"drill sent: commands withheld for {periods} periods")
+
+    def _drill_refusal(self) -> str:
+        """Why a drill may not run now ("" if it may): the loop's newest row must be RUNNING
+        with |τ_out| ≤ :data:`DRILL_TORQUE_FRACTION`·``safety.torque_limit``, and the set in force
+        an excitation table within that bound (the device holds the last command until its
+        watchdog zeroes it, so nothing bigger may be in force)."""
+        ring: TelemetryRing | None = self.loop.ring
+        if ring is None or ring.seq == 0:
+            return "drill refused: the loop has written no telemetry yet"
+        row = ring.latest(1)[0]
+        code = row[INDEX["safety_state"]]
+        state = SafetyState(int(code)) if math.isfinite(code) else SafetyState.IDLE
+        if state is not SafetyState.RUNNING:
+            return (
+                f"drill refused: the target is {state.name.lower()}: the device-watchdog drill runs only "
+                "while RUNNING a small table (hbox check plays one)"
+            )
+        pset = self._current[0]
+        bound = DRILL_TORQUE_FRACTION * pset.safety.torque_limit
+        peak = max((abs(x) for x in pset.controller.excitation.torque), default=0.0)
+        if pset.controller.mode != "excitation" or peak > bound:
+            return (
+                f"drill refused: the set in force must play a table of at most "
+                f"{DRILL_TORQUE_FRACTION:.0%} of safety.torque_limit ({bound:g} N·m; controller.mode "
+                f"{pset.controller.mode!r}, table peak {peak:g} N·m): the device holds the last "
+                "command until its watchdog trips"
+            )
+        out = row[INDEX["tau_out"]]
+        if not abs(out) <= bound:
+            return f"drill refused: the torque written is {out:g} N·m, above {bound:g} N·m"
+        return ""
 
     def _start_refusal(self) -> str:
         """Why a START now would be dropped by the loop ("" if it would be taken), judged from
@@ -591,8 +668,8 @@ class TargetDaemon:
             self._body[idx] = recent[:, i_body]
             self._n_stats += len(recent)
             self._t = float(rows[-1, i_t])
+            self._device_events()  # first: a device fault in these rows is worded from the ring
             self._events(rows[:, i_state], rows[:, i_fault], rows[:, i_t])
-            self._device_events()
             trips = int(ring.header[WATCHDOG_TRIPS])
             if trips > self._watchdog_trips:  # the loop stopped itself: say so, and whose beats
                 self._watchdog_trips = trips
@@ -624,6 +701,9 @@ class TargetDaemon:
         events, self._dev_seq, lost = self.loop.device_events(self._dev_seq)
         for e in events:
             self.publish_event(Event(self.device_id, f"device-{e.name}", e.text, self._t))
+            cause = fault_reason(e)
+            if cause:  # the reason of the device fault it causes (in these rows or the next)
+                self._cause = cause
         if lost:
             self.publish_event(
                 Event(self.device_id, "device-lost", f"{lost} device events overwritten before read", self._t)
@@ -640,11 +720,13 @@ class TargetDaemon:
         setattr(self, attr, helper)
         helper.start()
 
-    def _ask_reason(self, kind: str, t: float) -> None:
-        """A device fault at device time ``t``: its event waits for the device's reason, which
-        a helper thread asks of the loop (the pump never waits on the loop's pipe)."""
+    def _ask_reason(self, kind: str, t: float, published: bool = False) -> None:
+        """A device fault at device time ``t``: a helper thread asks the loop for the device's
+        own words (the pump never waits on the loop's pipe); its event waits for them unless
+        it was ``published`` already, worded from the device's event ring (then the answer only
+        refines ``status.faults``)."""
         with self._ask_lock:
-            self._reasons.append((kind, t))
+            self._reasons.append((kind, t, published))
             self._start_helper("_reason_thread", self._reason_worker, "hbox-device-reason")
 
     def _reason_worker(self) -> None:
@@ -668,9 +750,10 @@ class TargetDaemon:
                 waiting, self._reasons = self._reasons, []
             if reason:
                 self._device_reason = reason
-            for kind, t in waiting:
-                detail = f"device: {reason}" if reason else "device"
-                self.publish_event(Event(self.device_id, kind, detail, t))
+            for kind, t, published in waiting:
+                if not published:
+                    detail = f"device: {reason}" if reason else "device"
+                    self.publish_event(Event(self.device_id, kind, detail, t))
 
     def _unknown_deploy(self, pset: ParameterSet, revision: int) -> None:
         """The loop did not answer the deploy of ``pset`` as ``revision`` in time: it may still
@@ -756,11 +839,17 @@ class TargetDaemon:
                 kind = "estop" if state is SafetyState.ESTOP else "fault"
                 detail = fault.name.lower()
                 if fault is Fault.DEVICE:  # the device says why (its watchdog, a lost link, a
-                    # line): asked off the pump, which goes on draining; the event waits for it
-                    self._device_reason = ""
-                    self._ask_reason(kind, float(ts[j]))
+                    # line): from the device's event ring when it holds the cause (at once, whatever
+                    # holds the loop's pipe), and asked off the pump in the device's own words
+                    cause, self._cause = self._cause, ""
+                    self._device_reason = cause
+                    if cause:
+                        self.publish_event(Event(self.device_id, kind, f"device: {cause}", float(ts[j])))
+                    self._ask_reason(kind, float(ts[j]), published=bool(cause))
                 else:
                     self.publish_event(Event(self.device_id, kind, detail, float(ts[j])))
+            if state is SafetyState.IDLE:  # reset: a cause not followed by its fault is stale
+                self._cause = ""
             self._state = state
             self._fault = fault
         if len(states):

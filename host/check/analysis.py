@@ -377,30 +377,54 @@ def watchdog_event(detail: str) -> float | None:
     return float(m.group(1)) if m else None
 
 
-def watchdog(device: Device, seen_ms: float | None, period: float) -> Result:
-    """The device-watchdog row. On the simulator there is none. Elsewhere a device watchdog trip's
-    zeroing time on the device clock t_z (ms; one seen during the check, else the device's last
-    one before it) passes when t_z ≤ t_wd + T (docs/device-protocol.md §3.4: the trip is found at
-    the first device tick at or past t_wd); without a trip the row is SKIP: the target has no
-    command yet to stop commanding on purpose (a drill)."""
+#: the row's words for a backend without a device watchdog (the simulator)
+NO_DEVICE_WATCHDOG = "not applicable (no device watchdog)"
+
+
+@dataclass(frozen=True, slots=True)
+class Drill:
+    """What the check's device-watchdog drill did: ``refused`` says why it did not run ("" if it
+    ran); ``periods``: the commands the target withheld; ``seen_ms``: the zeroing time t_z on
+    the device clock from the trip's event (ms), None when no trip was seen within ``waited`` s."""
+
+    refused: str = ""
+    periods: int = 0
+    seen_ms: float | None = None
+    waited: float = 0.0
+
+
+def watchdog(device: Device, seen_ms: float | None, period: float, drill: Drill | None = None) -> Result:
+    """The device-watchdog row. A backend without a device watchdog (the simulator) has none to
+    check. Elsewhere the check drills it (``drill``: the target withholds its commands on
+    purpose, see ``hbox check``) and the trip's zeroing time on the device clock t_z (ms)
+    passes when t_z ≤ t_wd + T (docs/device-protocol.md §3.4: the trip is found at the first
+    device tick at or past t_wd); a drill without a trip fails (the device kept its outputs
+    without commands). Without a drill, a trip seen during the check (``seen_ms``), else the
+    device's last one before it, is judged the same way; none at all is SKIP."""
     name = "device watchdog"
-    if device.backend == "sim":
-        return Result(name, SKIP, "—", "no device-side watchdog (simulator)")
+    if device.backend == "sim" or (drill is not None and drill.refused.startswith(NO_DEVICE_WATCHDOG)):
+        return Result(name, SKIP, "—", NO_DEVICE_WATCHDOG)
     wd = device.watchdog_ms
     configured = f"{wd:g} ms" if wd else "3 periods (the firmware's default)"
     limit = (wd or 3e3 * period) + 1e3 * period
-    t_z, when = (seen_ms, "during the check") if seen_ms is not None else (device.last_watchdog_ms, "")
-    if t_z is None:
-        return Result(
-            name,
-            SKIP,
-            f"configured: {configured}",
-            "no trip seen: a drill (the target stops commanding on purpose) needs a target command "
-            "that does not exist yet",
-        )
-    when = when or "last trip, before the check"
-    measured = f"outputs zeroed {t_z:g} ms after the last valid command (device clock; {when})"
     expected = f"≤ the watchdog {configured} + one period ({limit:g} ms)"
+    if drill is not None and not drill.refused:
+        t_z, when = drill.seen_ms, f"drill: {drill.periods} commands withheld"
+        if t_z is None:
+            return Result(
+                name,
+                FAIL,
+                f"no trip: {drill.periods} commands withheld, nothing zeroed within {drill.waited:g} s",
+                f"{expected}; the device kept its outputs without commands: its watchdog does not work",
+            )
+    elif seen_ms is not None:
+        t_z, when = seen_ms, "during the check"
+    elif device.last_watchdog_ms is not None:
+        t_z, when = device.last_watchdog_ms, "last trip, before the check"
+    else:
+        why = f"not drilled: {drill.refused}" if drill is not None else "not drilled, and no trip seen"
+        return Result(name, SKIP, f"configured: {configured}", why)
+    measured = f"outputs zeroed {t_z:g} ms after the last valid command (device clock; {when})"
     if t_z > limit + 1e-6:
         return Result(name, FAIL, measured, f"{expected}; the device zeroes late")
     return Result(name, PASS, measured, expected)

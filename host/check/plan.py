@@ -22,6 +22,10 @@ half gives the direction.
 0.3 s at zero, a ramp to +τ_p over 0.1 s, 0.3 s at +τ_p, a ramp down, a pause, the same to
 −τ_p. A held knob does not accelerate, so the transducer reads the hand's reaction,
 τ_meas ≈ −τ_cmd (up to the friction the hand does not have to hold, |f| ≤ f_s).
+
+**drill** (hand off the knob; a device with a watchdog of its own): zero torque while the
+target withholds its commands (the ``drill`` command) until the device's watchdog zeroes
+its outputs.
 """
 
 from __future__ import annotations
@@ -41,6 +45,8 @@ PULSE = 0.02
 EDGE = 0.002
 #: the velocity guard, rad/s (at most half the set's velocity limit)
 GUARD = 15.0
+#: the drill table's length, s (zero torque: the table ends, the torque stays zero)
+DRILL_TABLE = 1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -142,6 +148,14 @@ def transducer(pset: ParameterSet) -> Play:
         tuple(windows),
         guard(pset),
     )
+
+
+def drill(pset: ParameterSet) -> Play:
+    """The device-watchdog drill's table (hand off the knob): zero torque throughout (the
+    amplifier enabled at 0 V). While the target withholds its commands the device holds the
+    last one it got, so the drill plays nothing that could move the knob meanwhile; what it
+    measures is the device's own zeroing (reference to 0 V, enable off) on its clock."""
+    return Play("drill", "off", (0.0, DRILL_TABLE), (0.0, 0.0), (), guard(pset))
 
 
 def step_set(active: ParameterSet, play: Play) -> ParameterSet:

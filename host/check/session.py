@@ -6,8 +6,11 @@ the step's table, START (with heartbeats), the table played on the target (telem
 recorded until its table time has passed the last row), STOP, and a wait for IDLE. The
 active set is deployed back at the end, whatever happened; on Ctrl-C a STOP (zero torque)
 goes first. Then the interactive line steps (e-stop, amplifier fault) watch the telemetry
-for the line's fault code while the operator presses, and RESET afterwards. The device
-watchdog and the loop timing are read from what was recorded. Every wait is bounded and
+for the line's fault code while the operator presses, and RESET afterwards. On a device with a
+watchdog of its own the drill comes last among the plays: a zero-torque table runs, the
+``drill`` command makes the target withhold its commands, the device's watchdog trips (its
+event gives the zeroing time on the device clock), and STOP and RESET re-arm it. The loop
+timing is read from what was recorded. Every wait is bounded and
 waits on telemetry, never on a fixed sleep.
 """
 
@@ -15,6 +18,7 @@ from __future__ import annotations
 
 import functools
 import math
+import re
 import select
 import sys
 import threading
@@ -36,6 +40,8 @@ Progress = Callable[[str], object]
 #: channels the analysis reads
 CHANNELS = ("seq", "t", "count", "position", "velocity", "tau_out", "tau_meas_raw", "safety_state", "fault")
 _KEEP = (*CHANNELS, "lateness", "revision")
+#: s added to the drill's own time (the watchdog and the periods withheld) for a loaded machine
+DRILL_SLACK = 10.0
 
 
 class Prompter:
@@ -231,6 +237,7 @@ class Check:
                     plays.append(plan.transducer(active))
                 for p in plays:
                     takes[p.step] = self._play(p, active, period, device)
+                drill = None if device.backend == "sim" else self._drill(active, device, period)
             except BaseException:
                 self._stop_now()
                 raise
@@ -262,7 +269,7 @@ class Check:
                     "release it",
                 )
             )
-            report.results.append(self._watchdog(device, period))
+            report.results.append(self._watchdog(device, period, drill))
             n_timing = math.ceil(self.timing_seconds / period)
             self.say(f"check: loop timing over at least {self.timing_seconds:g} s of ticks")
             self.tel.wait(
@@ -404,12 +411,96 @@ class Check:
             name, FAIL, f"seen at t = {t_seen:.3f} s", f"{expected}; still latched after {release!r}"
         )
 
-    def _watchdog(self, device: Device, period: float) -> Result:
-        """The device-watchdog row: a trip seen during the check (its event), else the device's
-        last one (see :func:`~hapticbox.host.check.analysis.watchdog`)."""
+    def _watchdog(self, device: Device, period: float, drill: analysis.Drill | None) -> Result:
+        """The device-watchdog row: the drill's trip, else a trip seen during the check (its
+        event), else the device's last one (see :func:`~hapticbox.host.check.analysis.watchdog`)."""
         seen = None
         for e in self.tel.events:
             ms = analysis.watchdog_event(e.detail)
             if ms is not None:
                 seen = ms
-        return analysis.watchdog(device, seen, period)
+        return analysis.watchdog(device, seen, period, drill)
+
+    def _drill(self, active: ParameterSet, device: Device, period: float) -> analysis.Drill:
+        """The device-watchdog drill: the drill's zero table running (hand off the knob), the
+        ``drill`` command makes the target withhold its commands; the trip's event gives the
+        zeroing time on the device clock. Then STOP, RESET until idle (which re-arms the
+        device) and the device's re-arm event; every wait bounded."""
+        c, tid, tel = self.client, self.target, self.tel
+        p = plan.drill(active)
+        wd = (device.watchdog_ms or 3e3 * period) / 1e3
+        self.say(
+            f"check: device watchdog: zero torque, then the target stops commanding the device; its "
+            f"watchdog ({wd * 1e3:g} ms) must zero the outputs (keep your hand off the knob)"
+        )
+        reply = c.deploy(tid, plan.step_set(active, p).to_toml())
+        rev = float(reply.revision or 0)
+        tel.wait(lambda: tel.last.get("revision") == rev, 10.0, f"revision {rev:g} in force")
+        mark = tel.last["seq"]
+        if tel.last["safety_state"] == SafetyState.FAULT:  # e.g. a loaded host tripped it idling
+            self._reset_until_idle()
+            mark = tel.last["seq"]
+        self._running = True
+        c.command(tid, CommandKind.START)
+        c.start_heartbeat(tid)
+        settled = (SafetyState.RUNNING, SafetyState.FAULT, SafetyState.ESTOP)
+        tel.wait(lambda: tel.since(mark, lambda s: s["safety_state"] in settled), 15.0, "the drill running")
+        if tel.last["safety_state"] != SafetyState.RUNNING:
+            self._end_drill()
+            return analysis.Drill(refused="the target faulted before the drill began")
+        n_events = len(tel.events)
+        answer = c.command(tid, CommandKind.DRILL, check=False)
+        if not answer.ok:
+            self._end_drill()
+            return analysis.Drill(refused=answer.message)
+        m = re.search(r"withheld for ([0-9]+) periods", answer.message)
+        periods = int(m.group(1)) if m else 0
+        bound = wd + periods * period + DRILL_SLACK
+
+        def tripped() -> bool:
+            return any(analysis.watchdog_event(e.detail) is not None for e in tel.events[n_events:])
+
+        seen: float | None = None
+        try:
+            tel.wait(tripped, bound, "the device watchdog's trip")
+            seen = next(
+                ms for e in tel.events[n_events:] if (ms := analysis.watchdog_event(e.detail)) is not None
+            )
+        except RequestTimeoutError:
+            pass
+        self._end_drill()
+        return analysis.Drill(periods=periods, seen_ms=seen, waited=bound)
+
+    def _reset_until_idle(self) -> None:
+        """RESET until the target is idle (at most :data:`DRILL_SLACK` s)."""
+        c, tid, tel = self.client, self.target, self.tel
+        deadline = time.monotonic() + DRILL_SLACK
+        while True:
+            c.command(tid, CommandKind.RESET, check=False)
+            reset_mark = tel.last["seq"]
+            try:
+                tel.wait(functools.partial(tel.idle_since, reset_mark), 1.0, "idle after a reset")
+                return
+            except RequestTimeoutError:
+                if time.monotonic() > deadline:
+                    raise
+
+    def _end_drill(self) -> None:
+        """STOP, wait until the loop left RUNNING, RESET until idle (a device fault's reset
+        re-arms the device), and wait for the re-arm's event when there was a fault."""
+        tel = self.tel
+        self._stop_now()
+        mark = tel.last["seq"]
+        moving = (SafetyState.RUNNING, SafetyState.STOPPING)
+        tel.wait(
+            lambda: tel.since(mark, lambda s: s["safety_state"] not in moving), 10.0, "the target stopped"
+        )
+        if tel.last["safety_state"] == SafetyState.IDLE:
+            return
+        n_events = len(tel.events)
+        self._reset_until_idle()
+        tel.wait(
+            lambda: any(e.kind == "device-rearmed" for e in tel.events[n_events:]),
+            DRILL_SLACK,
+            "the device re-armed after the drill",
+        )

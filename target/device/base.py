@@ -22,7 +22,9 @@ every tick, after the safety layer's writes: a serial backend sends its
 command frame here, which also kicks the device's watchdog),
 :meth:`Device.prepare` / :meth:`Device.reconfigure` (a deploy's device-side
 part, validated off the tick and swapped in on it) and
-:meth:`Device.ground_truth` (a simulator's truth, for telemetry only). A
+:meth:`Device.ground_truth` (a simulator's truth, for telemetry only),
+:meth:`Device.withhold_commands` (the device-watchdog drill: a backend whose device has a
+watchdog stops commanding it for a bounded number of periods). A
 device that paces the loop itself (it streams one sample per period from its
 own timer, and :meth:`read` blocks until the next one) sets :attr:`paced`. A
 backend that detects a fault of its own (a device watchdog trip, a lost link)
@@ -252,6 +254,16 @@ class Device(abc.ABC):
     def wait_sample(self) -> float:
         """A paced device: block until its next sample is in; the lateness on its clock, s."""
         return 0.0
+
+    def withhold_commands(self) -> int:
+        """The device-watchdog drill (``hbox check``), off the tick: stop sending the device its
+        commands for a bounded number of periods, so that the device's own watchdog zeroes its
+        outputs (the loop goes on reading; the outputs held meanwhile are the last ones the
+        safety layer wrote). The periods withheld; DeviceStateError saying why when there is
+        nothing to drill (by default: no device watchdog, as on the simulator)."""
+        raise DeviceStateError(
+            f"not applicable (no device watchdog): the {self.backend or type(self).__name__} backend has none"
+        )
 
     def ground_truth(self) -> GroundTruth | None:
         """The true motion now (simulators only; never on the control path), else None."""

@@ -42,6 +42,7 @@ from __future__ import annotations
 import collections
 import contextlib
 import dataclasses
+import math
 import os
 import select
 import time
@@ -51,7 +52,7 @@ from hapticbox.common.errors import DeviceError, DeviceProtocolError, DeviceStat
 from hapticbox.common.settings import Setting
 from hapticbox.target.device import events as ev
 from hapticbox.target.device import wire
-from hapticbox.target.device.base import Device, DeviceInfo, DeviceReading
+from hapticbox.target.device.base import Device, DeviceInfo, DeviceReading, Lifecycle
 from hapticbox.target.device.registry import Backend, DeviceConfig, register_builtin
 
 SETTINGS = (
@@ -118,6 +119,7 @@ SETTINGS = (
 
 WATCHDOG_TEXT = "the device watchdog tripped (no valid command in time): outputs zeroed in the device"
 LATCH_TEXT = "a fault or e-stop line latched the device: outputs zeroed in the device"
+ARM_TIMEOUT_TEXT = "re-arm not acknowledged: the device is still latched"
 # the status bits as plain ints (an IntFlag operation costs about 1.4 µs on the tick)
 _ESTOP = int(wire.Status.ESTOP)
 _AMP_FAULT = int(wire.Status.AMP_FAULT)
@@ -126,6 +128,36 @@ _FAULT_LATCHED = int(wire.Status.FAULT_LATCHED)
 _NO_EDGE = int(wire.Status.NO_EDGE)
 _EDGE_STALE = int(wire.Status.EDGE_STALE)
 _ARM_PERIODS = 50  # an ARM not acknowledged within this many samples is a fault
+#: the watchdog drill withholds commands for the device watchdog's periods plus this many
+DRILL_SLACK = 5
+
+
+def watchdog_reason(zeroed_ms: float, watchdog_ms: float, seq: int) -> str:
+    """A device watchdog trip's fault reason with the device's figures: the zeroing time
+    t_zero − t_last_cmd on the device clock (ms), the watchdog configured (ms), the sample."""
+    return (
+        f"{WATCHDOG_TEXT} {zeroed_ms:.3f} ms after the last valid command (device clock; "
+        f"watchdog {watchdog_ms:g} ms), at sample {seq}"
+    )
+
+
+def fault_reason(event: ev.DeviceEvent) -> str:
+    """The fault reason a device event in the ring stands for, in the words the backend's
+    fault gives (:meth:`SerialDevice.fault_detail`), "" when the event is not a fault's cause.
+    Lets the daemon word a device fault from the shared ring at once, without asking the loop
+    process (whose pipe a deploy may hold). Off the tick."""
+    code = event.code
+    if code == ev.WATCHDOG:
+        return watchdog_reason(event.a, event.c, int(event.b))
+    if code == ev.LINK_LOST:
+        if event.a == ev.LOST_STALL:
+            return f"the device stopped streaming: no sample for {int(event.b)} periods"
+        return f"the line was lost ({'read' if event.a == ev.LOST_READ else 'write'} failed)"
+    if code == ev.ARM_TIMEOUT:
+        return ARM_TIMEOUT_TEXT
+    if code == ev.DEVICE_ERROR and int(event.a) == wire.ErrorCode.FAULT_LINE:
+        return LATCH_TEXT
+    return ""
 
 
 class SerialDevice(Device):
@@ -170,11 +202,19 @@ class SerialDevice(Device):
         #: why the link is down ("" while samples arrive)
         self.link_down = ""
         self.lateness = 0.0  # s: samples already queued behind the one being served × period
-        self.counters: dict[str, int] = {"samples": 0, "stalls": 0, "watchdog_trips": 0, "commands": 0}
+        self.counters: dict[str, int] = {
+            "samples": 0,
+            "stalls": 0,
+            "watchdog_trips": 0,
+            "commands": 0,
+            "commands_withheld": 0,
+        }
         self.last_watchdog: wire.WatchdogEvent | None = None
         #: what the device told, as numbers (written on the tick, worded off it)
         self.device_events = ev.DeviceEvents()
         self._lost_code = 0  # why the link went down (events.LOST_*), for its event
+        #: commands still to withhold (the watchdog drill: set off the tick, counted down by it)
+        self._withhold = 0
 
     # --- connect ------------------------------------------------------------------
     def open(self) -> None:
@@ -247,13 +287,29 @@ class SerialDevice(Device):
         reason = self.fault_reason
         wd = self.last_watchdog
         if reason == WATCHDOG_TEXT and wd is not None and self.info_frame is not None:
-            ms = wd.elapsed_ticks / self.info_frame.timer_hz * 1e3
-            limit = wd.watchdog_ticks / self.info_frame.timer_hz * 1e3
-            return (
-                f"{reason} {ms:.3f} ms after the last valid command (device clock; "
-                f"watchdog {limit:g} ms), at sample {wd.seq}"
-            )
+            ms = 1e3 / self.info_frame.timer_hz  # per timer tick, as the event ring has it
+            return watchdog_reason(wd.elapsed_ticks * ms, wd.watchdog_ticks * ms, wd.seq)
         return reason
+
+    def withhold_commands(self) -> int:
+        """The device-watchdog drill (off the tick): the next n = ⌈t_wd/T⌉ + :data:`DRILL_SLACK`
+        ticks send no COMMAND (t_wd the device watchdog, T the period), so the device, which
+        holds the last command meanwhile, must zero its outputs by itself within t_wd + T
+        (docs/device-protocol.md §3.4). The tick goes on reading samples, and sends again
+        once the n ticks are over or the trip has faulted the device (so that a re-arm is not
+        tripped again). One int store, read by :meth:`commit`. Returns n; DeviceStateError
+        when the device is not streaming and active, or a drill is under way."""
+        if self._ser is None or not self._streaming or self.link_down:
+            raise DeviceStateError(f"drill refused: the device on {self.port} is not streaming")
+        if self.lifecycle is not Lifecycle.ACTIVE:
+            raise DeviceStateError(f"drill refused: the device is {self.lifecycle.value}, not active")
+        if self._withhold:
+            raise DeviceStateError(
+                f"drill refused: a drill is under way ({self._withhold} commands still withheld)"
+            )
+        n = math.ceil(self.watchdog_ms / (1e3 * self.period) - 1e-9) + DRILL_SLACK
+        self._withhold = n
+        return n
 
     @property
     def streaming(self) -> bool:
@@ -461,7 +517,7 @@ class SerialDevice(Device):
                 if self._arm_left <= 0:
                     self._arming = 0
                     self.device_events.push(ev.ARM_TIMEOUT, _ARM_PERIODS)
-                    self.fault("re-arm not acknowledged: the device is still latched")
+                    self.fault(ARM_TIMEOUT_TEXT)
         elif st & _WD_LATCHED:
             self.fault(WATCHDOG_TEXT)
         elif st & _FAULT_LATCHED:
@@ -492,6 +548,14 @@ class SerialDevice(Device):
         """Answer the sample just read: one COMMAND (DAC code of the reference written, enable)."""
         if self._sample_seq < 0 or self._ser is None or self.info_frame is None:
             return
+        w = self._withhold
+        if w:  # the watchdog drill: no COMMAND this tick, unless the trip has come
+            if self._lifecycle is Lifecycle.FAULT:
+                self._withhold = 0
+            else:
+                self._withhold = w - 1
+                self.counters["commands_withheld"] += 1
+                return
         wire.encode_command_into(
             self._cmd, self._sample_seq, self.info_frame.dac_code(self.output_reference), self.output_enable
         )

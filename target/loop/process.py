@@ -17,9 +17,11 @@ the tick, and :attr:`LoopProcess.device_info` adds the last device watchdog trip
 
 Commands (start, stop, reset, e-stop, heartbeat, exit) are counters the
 parent bumps and the loop reads at each tick; telemetry rows are written by
-the loop and drained by the parent. Only a deploy goes through a pipe, to a
+the loop and drained by the parent. A deploy goes through a pipe, to a
 thread in the child that validates and compiles the set off the tick and
-hands it to the loop's single-slot mailbox.
+hands it to the loop's single-slot mailbox; so do the questions asked off the
+tick (statistics, why the device faulted) and the device-watchdog drill (that
+thread stores a count the device's commit reads: :func:`drill_watchdog`).
 
 In the child, before the loop starts: the GIL switch interval drops from
 CPython's 5 ms to :data:`SWITCH_INTERVAL` (100 µs), so a deploy being
@@ -55,7 +57,13 @@ from multiprocessing import shared_memory
 from pathlib import Path
 from typing import Any, Final, cast
 
-from hapticbox.common.errors import FieldError, LoopProcessDiedError, LoopProcessError, ParameterError
+from hapticbox.common.errors import (
+    DeviceStateError,
+    FieldError,
+    LoopProcessDiedError,
+    LoopProcessError,
+    ParameterError,
+)
 from hapticbox.common.params import ParameterSet
 from hapticbox.target.device import registry
 from hapticbox.target.device.base import Device, DeviceInfo
@@ -117,6 +125,16 @@ def device_fault_detail(device: Device) -> str:
     ``fault_reason``; "" when it is not in fault. Off the tick."""
     detail = getattr(device, "fault_detail", None)
     return str(detail()) if callable(detail) else device.fault_reason
+
+
+def drill_watchdog(device: Device) -> tuple[int, str]:
+    """Start the device-watchdog drill on ``device`` (:meth:`Device.withhold_commands`):
+    ``(periods withheld, "")``, or ``(0, why not)``. Off the tick: it only stores a count the
+    device's commit reads."""
+    try:
+        return device.withhold_commands(), ""
+    except DeviceStateError as e:
+        return 0, str(e)
 
 
 def with_watchdog_figures(info: DeviceInfo, events: DeviceEvents | None) -> DeviceInfo:
@@ -222,6 +240,8 @@ def _child(
                     conn.send((token, ("error", rev, [("", f"{type(e).__name__}: {e}")])))
             elif msg[0] == "device":  # why the device is in fault (e.g. its watchdog), off the tick
                 conn.send((token, ("device", device_fault_detail(device))))
+            elif msg[0] == "drill":  # the device-watchdog drill: a count its commit reads
+                conn.send((token, ("drill", *drill_watchdog(device))))
             elif msg[0] == "stats":
                 conn.send((token, ("stats", loop.stats(), loop.safety.state.name, loop.safety.fault.name)))
 
@@ -414,6 +434,12 @@ class LoopProcess:
         """Why the device is in fault ("" when it is not), asked of the loop process."""
         _, reason = self._request(("device",), timeout)
         return str(reason)
+
+    def drill_watchdog(self, timeout: float = 2.0) -> tuple[int, str]:
+        """Start the device-watchdog drill in the loop process (:func:`drill_watchdog`):
+        ``(periods withheld, "")`` or ``(0, why not)``."""
+        _, periods, why = self._request(("drill",), timeout)
+        return int(periods), str(why)
 
     def close(self, timeout: float = 5.0) -> None:
         """Ask the loop to exit (outputs safe), wait, then release the shared memory. Idempotent."""

@@ -128,7 +128,9 @@ def test_counts_per_rev_compares_the_sets_figures_with_the_devices(
 
 def test_the_device_watchdog_row() -> None:
     sim = analysis.Device("sim", 14222.2)
-    assert analysis.watchdog(sim, None, T).result == "SKIP"
+    assert analysis.watchdog(sim, None, T) == analysis.Result(
+        "device watchdog", "SKIP", "—", "not applicable (no device watchdog)"
+    )
     serial = analysis.Device("serial", None, watchdog_ms=200.0)
     row = analysis.watchdog(serial, None, T)
     assert (row.result, row.measured) == ("SKIP", "configured: 200 ms")
@@ -145,3 +147,30 @@ def test_the_device_watchdog_row() -> None:
     default = analysis.watchdog(analysis.Device("serial", None), 3.0, T)
     assert default.result == "PASS"
     assert "3 periods" in default.expected
+
+
+def test_the_drill_decides_the_device_watchdog_row() -> None:
+    serial = analysis.Device("serial", None, watchdog_ms=200.0, last_watchdog_ms=150.0)
+    drilled = analysis.watchdog(serial, None, T, analysis.Drill(periods=205, seen_ms=200.4, waited=10.4))
+    assert drilled.result == "PASS"
+    assert drilled.measured == (
+        "outputs zeroed 200.4 ms after the last valid command (device clock; drill: 205 commands withheld)"
+    )
+    late = analysis.watchdog(serial, None, T, analysis.Drill(periods=205, seen_ms=201.2, waited=10.4))
+    assert late.result == "FAIL"
+    assert "the device zeroes late" in late.expected
+    # a drill that saw no trip fails, whatever an earlier trip said
+    none = analysis.watchdog(serial, 200.0, T, analysis.Drill(periods=205, seen_ms=None, waited=10.4))
+    assert none.result == "FAIL"
+    assert none.measured == "no trip: 205 commands withheld, nothing zeroed within 10.4 s"
+    assert "its watchdog does not work" in none.expected
+    # a refused drill: the reason, and an earlier trip still judged
+    refused = analysis.Drill(refused="drill refused: the target is idle")
+    assert analysis.watchdog(serial, None, T, refused).result == "PASS"  # the last trip, 150 ms
+    bare = analysis.Device("serial", None, watchdog_ms=200.0)
+    row = analysis.watchdog(bare, None, T, refused)
+    assert (row.result, row.expected) == ("SKIP", "not drilled: drill refused: the target is idle")
+    # a backend the target says has no device watchdog
+    plugin = analysis.Device("plugin", None)
+    no_wd = analysis.Drill(refused="not applicable (no device watchdog): the plugin backend has none")
+    assert analysis.watchdog(plugin, None, T, no_wd).expected == "not applicable (no device watchdog)"

@@ -2,20 +2,20 @@
 firmware's core on the simulated plant, hand off the knob) behind a real pty, a target driving
 it as ``serial:LINK`` (200 ms device watchdog, as tests/target/device/test_serial_device.py),
 the check over Zenoh. The same check as on the simulator; counts/rev is judged against what the
-device says of itself (``hbox/<id>/device``); the device watchdog row is SKIP until a trip has
-happened, and then reports the trip's zeroing time on the device clock (a trip made here by
-stopping the target's loop process, SIGSTOP: the check has no drill of its own yet)."""
+device says of itself (``hbox/<id>/device``); the device watchdog row comes from the check's
+drill: the target withholds its commands on purpose, the firmware's watchdog zeroes the outputs
+(the emulator prints the zeroing time on the device clock), and the check resets, re-arms and
+carries on."""
 
 from __future__ import annotations
 
-import os
-import signal
+import re
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from hapticbox.common.messages import CommandKind, DeviceMessage, Status
+from hapticbox.common.messages import DeviceMessage, Event
 from hapticbox.common.params import ParameterSet
 from hapticbox.host.check.session import Check, _device
 from hapticbox.host.rig import Rig
@@ -39,7 +39,7 @@ def emulate(tmp_path: Path) -> Iterator[Emulate]:
     emu.close()
 
 
-def test_check_over_the_serial_sil_device(emulate: Emulate, tmp_path: Path) -> None:
+def test_check_over_the_serial_sil_device_drills_its_watchdog(emulate: Emulate, tmp_path: Path) -> None:
     pset = ParameterSet.default().with_values(
         {
             "device.name": "serial",
@@ -52,35 +52,20 @@ def test_check_over_the_serial_sil_device(emulate: Emulate, tmp_path: Path) -> N
     )
     with Rig(pset, loop_in_process=False) as rig:
         emulate.wait_for(r"streaming: first sample")
+        events: list[Event] = []
+        sub = rig.client.subscribe_events(rig.device_id, events.append)
         report = Check(rig.client, rig.device_id, interactive=False, max_miss_fraction=MAX_MISSES).run()
         after = rig.params()
-        # a device watchdog trip: the loop process stops commanding, the device zeroes by itself
+        state = rig.state()
         loop = rig.daemon.loop
         assert isinstance(loop, LoopProcess)
-        assert loop.pid is not None
-        os.kill(loop.pid, signal.SIGSTOP)
-        try:
-            m = emulate.wait_for(r"watchdog tripped: outputs zeroed ([0-9.]+) ms", 1.2)
-        finally:
-            os.kill(loop.pid, signal.SIGCONT)
-        statuses: list[Status] = []
-        sub = rig.client.subscribe_status(rig.device_id, statuses.append)
-        deadline = time.monotonic() + 20
-        while not any("watchdog" in f for s in statuses for f in s.faults):  # the trip is seen
-            if time.monotonic() > deadline:
-                pytest.fail(f"no device watchdog fault in the status: {statuses[-1:]}")
-            time.sleep(0.05)
-        while statuses[-1].state != "idle":  # a reset re-arms the device
-            rig.client.command(rig.device_id, CommandKind.RESET, check=False)
-            if time.monotonic() > deadline:
-                pytest.fail(f"the target did not come back to idle: {statuses[-1]}")
-            time.sleep(0.2)
+        ring = [e.code for e in loop.device_events()[0]]
+        # the emulator's own words for the trip (the device clock's figure)
+        m = emulate.wait_for(r"watchdog tripped: outputs zeroed ([0-9.]+) ms", 5.0)
+        deadline = time.monotonic() + 10.0
+        while not any(e.kind == "drill" for e in events) and time.monotonic() < deadline:
+            time.sleep(0.05)  # the drill's event may trail the check's last reply
         sub.close()
-        while not any(e.code == ev.REARMED for e in loop.device_events()[0]):  # the device took ARM
-            if time.monotonic() > deadline:
-                pytest.fail(f"the device was not re-armed: {[e.text for e in loop.device_events()[0]]}")
-            time.sleep(0.05)
-        again = Check(rig.client, rig.device_id, interactive=False, max_miss_fraction=MAX_MISSES).run()
     got = rows(report)
     assert report.device == "serial"
     assert not report.failed, got
@@ -90,16 +75,25 @@ def test_check_over_the_serial_sil_device(emulate: Emulate, tmp_path: Path) -> N
     assert "the device's 14222.2 (hbox/<id>/device)" in got["counts/rev"][2]  # compared with it
     assert got["transducer"][0] == "SKIP"  # needs a hand on a real knob: not without --interactive
     assert got["loop timing"][0] == "PASS"
-    # the device watchdog: configured (as the device reports it), no trip yet: nothing measured
-    assert got["device watchdog"][0] == "SKIP"
-    assert got["device watchdog"][1] == f"configured: {WATCHDOG_MS:g} ms"
-    assert "no trip seen" in got["device watchdog"][2]
-    assert after.hash == pset.hash
-    # after a trip: its zeroing time on the device clock, the figure the emulator printed
-    wd = rows(again)["device watchdog"]
+    # the drill: the device zeroed by itself within the watchdog + one period, on its own clock
+    wd = got["device watchdog"]
     assert wd[0] == "PASS", wd
-    assert f"outputs zeroed {float(m.group(1)):g} ms after the last valid command (device clock" in wd[1]
-    assert "last trip, before the check" in wd[1]
+    drilled = re.search(
+        r"outputs zeroed ([0-9.]+) ms after the last valid command \(device clock; drill: "
+        r"([0-9]+) commands withheld\)",
+        wd[1],
+    )
+    assert drilled, wd
+    assert float(drilled.group(1)) == pytest.approx(float(m.group(1)), abs=1e-3)
+    assert WATCHDOG_MS <= float(drilled.group(1)) <= WATCHDOG_MS + 1.0
+    assert int(drilled.group(2)) == 200 + 5  # ⌈t_wd/T⌉ + DRILL_SLACK at 1 kHz
+    assert "≤ the watchdog 200 ms + one period (201 ms)" in wd[2]
+    # and carried on: re-armed, idle, the set back, the drill announced as an event
+    assert ev.WATCHDOG in ring
+    assert ev.REARMED in ring[ring.index(ev.WATCHDOG) :]
+    assert state == "idle"
+    assert after.hash == pset.hash
+    assert any(e.kind == "drill" and "commands withheld for 205 periods" in e.detail for e in events)
 
 
 def _described(**fields: object) -> DeviceMessage:

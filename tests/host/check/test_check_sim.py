@@ -32,7 +32,7 @@ def test_the_default_simulator_passes_every_step_it_can_check() -> None:
     assert got["transducer"][0] == "PASS"
     assert got["loop timing"][0] == "PASS"
     assert got["e-stop line"][0] == got["amp-fault line"][0] == "SKIP"
-    assert got["device watchdog"] == ("SKIP", "—", "no device-side watchdog (simulator)")
+    assert got["device watchdog"] == ("SKIP", "—", "not applicable (no device watchdog)")
     assert "14222.2 counts/rev" in got["counts/rev"][1]
     assert after.hash == pset.hash  # the set in force before the check is deployed back
 
