@@ -1,5 +1,5 @@
-"""Two real targets coupled over loopback Zenoh: tracking, the delay line, passivity under delay,
-a leader e-stop, rates that differ, peer loss (no samples, then liveliness).
+"""Two real targets coupled over loopback Zenoh: tracking, the delay line, passivity under 50 ms
+(both architectures), a leader e-stop, rates that differ, peer loss (no samples, then liveliness).
 
 The leader's simulated hand plays the ``demo`` script (turns, flicks, lets go in 5 s cycles);
 the follower's knob is free (``release``). Loops at 1 kHz in their own processes, realtime clock.
@@ -59,9 +59,38 @@ def test_the_delay_line_delays_by_what_it_says_on_the_device_clock(pair: Pair) -
     assert 0.045 < added < 0.060, f"round trip {medians}"
 
 
-# Not a test: "passivity keeps a 50 ms position-position coupling stable". The study
-# (BENCHMARKS.md "Teleoperation") found it stable in 8 of 8 cells, but a CI run of this very
-# case faulted the follower on its velocity limit (2026-12-16): the claim is not established.
+@pytest.mark.parametrize(
+    ("architecture", "gains"),
+    [
+        ("position-position", {}),
+        ("position-force", {"coupling_stiffness": 10.0, "coupling_damping": 0.05}),
+    ],
+)
+def test_passivity_keeps_a_50_ms_coupling_stable_and_the_leader_within_its_reserve(
+    pair: Pair, architecture: str, gains: dict[str, float]
+) -> None:
+    # 4 s of the demo script: the turns, the flick and 1.6 s of both knobs let go (where a 50 ms
+    # position-position coupling once grew into a velocity fault: the passivity controller sat
+    # on a 0.7 J reserve), ending before the script's re-grasp at 5 s
+    reserve = 0.02
+    pair.deploy(
+        controller={"mode": f"teleop-{architecture}"},
+        teleop={**gains, "delay": 0.05, "passivity": True, "energy_reserve": reserve},
+    )
+    lead, foll = pair.run(4.0, until_fault=True)
+    for side, rows in ((pair.lead, lead), (pair.foll, foll)):
+        # a fault latches (the run's rows are the running ones: the fault's own row is not there)
+        assert side.state() < SafetyState.FAULT, (
+            f"{architecture}: {side.id} faulted after {len(rows['t'])} ticks: "
+            f"{[e.detail for e in side.events[-3:]]}"
+        )
+    assert min(len(lead["t"]), len(foll["t"])) >= 4000
+    assert np.ptp(lead["position"]) > 0.3  # the hand did move the leader
+    if architecture == "position-position":  # the delay makes the spring active: the controller acts
+        assert np.nanmax(lead["pc_damping"]) > 0.0 or np.nanmax(foll["pc_damping"]) > 0.0
+    # what the leader took out beyond what the follower's side put in stays within the reserve
+    excess = float(lead["channel_energy_out"][-1] - foll["channel_energy_in"][-1])
+    assert excess <= reserve + 1e-3, f"{architecture}: the leader took {excess:.4f} J beyond the follower's"
 
 
 def test_a_leader_estop_stops_both(pair: Pair) -> None:
