@@ -29,12 +29,17 @@ knob coasted, an operator's act, not the coupling's), stops, and prints a Markdo
 * **leader's excess**: E_out,L − K_f·E_in,F at the end (J; K_f = 1 here): what the leader's
   knob took out of the channel beyond what the follower's side put in, the bound the
   passivity controller keeps (≤ ``teleop.energy_reserve``);
+* **follower's excess**: E_out,F − E_in,L/K_f at the end (J): what the follower's port took out
+  beyond what the leader's side put in (for position-force, what the wall took beyond what the
+  operator paid for); the follower's controller keeps it ≤ the reserve;
+* **load**: the machine's 1-min load average when the cell started (a loaded machine delays
+  the loops and the channel: the measured round trip says by how much);
 * **round trip measured**: the median of the leader's ``round_trip`` channel (ms, on its
   device clock: the delay line's plus zenoh's, the daemons' threads' and a tick each side).
 
 ``--repeats R`` runs every cell R times (the delay line's seed 1 … R): the verdict counts the
-stable runs ("stable 3/3"), the figures are the runs' medians, the channel energy their
-largest, the run the shortest.
+stable runs ("stable 3/3"), the figures are the runs' medians, the energies their largest,
+the run the shortest, the load the highest.
 
 ``nan`` in a column: no tick qualified (no free motion, or no contact).
 
@@ -44,6 +49,7 @@ A study tool for BENCHMARKS.md "Teleoperation", not part of the target's run tim
 from __future__ import annotations
 
 import argparse
+import os
 import socket
 import threading
 import time
@@ -247,9 +253,13 @@ def metrics(
     energy = sum(
         float(r["channel_energy_out"][-1] - r["channel_energy_in"][-1]) for r in (lead, foll) if len(r["t"])
     )
+    both = bool(len(lead["t"]) and len(foll["t"]))
     leader = (
-        float(lead["channel_energy_out"][-1] - kf * foll["channel_energy_in"][-1])
-        if len(lead["t"]) and len(foll["t"])
+        float(lead["channel_energy_out"][-1] - kf * foll["channel_energy_in"][-1]) if both else float("nan")
+    )
+    follower = (
+        float(foll["channel_energy_out"][-1] - lead["channel_energy_in"][-1] / kf)
+        if both and kf > 0
         else float("nan")
     )
     why = ", ".join(
@@ -264,6 +274,7 @@ def metrics(
         "contact": int(np.count_nonzero(contact)) / 1000.0,
         "energy": energy,
         "leader": leader,
+        "follower": follower,
         "rtt": float(np.nanmedian(lead["round_trip"])) if len(lead["t"]) else float("nan"),
         "seconds": len(lead["t"]) / 1000.0,
     }
@@ -294,6 +305,8 @@ def summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
         "contact": med("contact"),
         "energy": max(m["energy"] for m in runs),
         "leader": max(m["leader"] for m in runs),
+        "follower": max(m["follower"] for m in runs),
+        "load": max(m.get("load", float("nan")) for m in runs),
         "rtt": med("rtt"),
         "seconds": min(m["seconds"] for m in runs),
     }
@@ -329,9 +342,9 @@ def main(argv: list[str] | None = None) -> int:
         print(
             "| architecture | passivity | round trip | loss | stable | tracking RMS (rad) "
             "| contact force error (N·m) | contact (s) | channel energy (J) | leader's excess (J) "
-            "| round trip measured (ms) | run (s) |"
+            "| follower's excess (J) | round trip measured (ms) | run (s) | load |"
         )
-        print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+        print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         for arch in args.architectures.split(","):
             gains = (
                 base
@@ -351,13 +364,16 @@ def main(argv: list[str] | None = None) -> int:
                             lead.daemon.deploy(
                                 _set("study-foll", "leader", "demo", False, tp, arch).to_toml(), "study"
                             )
-                            runs.append(metrics(*_cell(lead, foll, args.seconds), limit, wall))
+                            load = os.getloadavg()[0]
+                            runs.append(
+                                {**metrics(*_cell(lead, foll, args.seconds), limit, wall), "load": load}
+                            )
                         m = summary(runs)
                         print(
                             f"| {arch} | {on} | {d * 1000:g} ms | {p * 100:g} % | {m['verdict']} "
                             f"| {m['tracking']:.4f} | {m['force']:.3f} | {m['contact']:.2f} "
-                            f"| {m['energy']:+.3f} | {m['leader']:+.3f} | {m['rtt'] * 1000:.0f} "
-                            f"| {m['seconds']:.1f} |",
+                            f"| {m['energy']:+.3f} | {m['leader']:+.3f} | {m['follower']:+.3f} "
+                            f"| {m['rtt'] * 1000:.0f} | {m['seconds']:.1f} | {m['load']:.1f} |",
                             flush=True,
                         )
     finally:
