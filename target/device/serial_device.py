@@ -194,6 +194,8 @@ class SerialDevice(Device):
         self._t = wire.Unwrapper(32)
         self._count = wire.Unwrapper(32, signed=True)
         self._mask = 0xFFFFFFFF
+        self._dac_volts_per_code = 10.0 / (1 << 15)  # until the device says (open())
+        self._dac_lo, self._dac_hi = -(1 << 15), (1 << 15) - 1
         self._arm_left = 0  # samples left for the ARM's acknowledgement
         self._tag = 0
         self._queued = 0  # SAMPLEs in _frames
@@ -352,6 +354,10 @@ class SerialDevice(Device):
         self.torque_per_volt = float(tpv)
         self.transducer_gain = float(kt)
         self.reference_limit = info.dac_full_scale_uv * 1e-6
+        # the DAC's scale and codes, once (commit() converts every tick: wire.Info.dac_code's
+        # properties would recompute the scale and build the range's tuple each time)
+        self._dac_volts_per_code = info.dac_volts_per_code
+        self._dac_lo, self._dac_hi = info.dac_code_range
         self._t = wire.Unwrapper(info.timer_bits)
         self._count = wire.Unwrapper(32, signed=True)
         self._mask = (1 << info.timer_bits) - 1
@@ -557,7 +563,7 @@ class SerialDevice(Device):
                 self.counters["commands_withheld"] += 1
                 return
         wire.encode_command_into(
-            self._cmd, self._sample_seq, self.info_frame.dac_code(self.output_reference), self.output_enable
+            self._cmd, self._sample_seq, self._dac_code(self.output_reference), self.output_enable
         )
         try:
             sent = os.write(self._fd, self._cmd)
@@ -569,6 +575,14 @@ class SerialDevice(Device):
         except Exception as e:  # a lost line: the device's watchdog zeroes it; here, a fault
             self._lost_code = ev.LOST_WRITE
             self._lose_link(f"{self.port}: write failed: {e}")
+
+    def _dac_code(self, volts: float) -> int:
+        """The DAC code nearest ``volts`` (V), clamped to the valid codes: wire.Info.dac_code
+        bit for bit, from the figures kept at connect (the safety layer never writes NaN)."""
+        code = round(volts / self._dac_volts_per_code)
+        lo = self._dac_lo
+        hi = self._dac_hi
+        return lo if code < lo else hi if code > hi else code
 
     def _finish(self, sent: int) -> None:
         """A full output buffer took part of a COMMAND: send the rest (rare), never blocking:

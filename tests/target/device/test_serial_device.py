@@ -361,3 +361,32 @@ def test_registry_apply_keeps_or_clears_the_arg() -> None:
     assert registry.apply(serial, "serial").device.arg == "/dev/ttyACM0"  # no ARG: the set's stays
     assert registry.apply(serial, "serial:/dev/ttyUSB1").device.arg == "/dev/ttyUSB1"
     assert registry.apply(serial, "sim").device == ParameterSet.default().device  # another backend: cleared
+
+
+@pytest.mark.parametrize(("bits", "full_scale_uv"), [(16, 10_000_000), (12, 5_000_000), (10, 2_500_000)])
+def test_the_ticks_dac_code_is_the_wire_info_s_bit_for_bit(bits: int, full_scale_uv: int) -> None:
+    """commit() converts with the figures kept at connect, not wire.Info.dac_code's properties
+    (a scale recomputed and a range tuple built every tick): the same code for every voltage."""
+    info = wire.Info(
+        timer_hz=80_000_000,
+        counts_num=128000,
+        counts_den=9,
+        dac_bits=bits,
+        dac_full_scale_uv=full_scale_uv,
+        adc_min_uv=-10_000_000,
+        adc_max_uv=10_000_000,
+        torque_per_volt_unm=-273789,
+        transducer_unm_per_v=1_000_000,
+    )
+    wire.check_info(info)
+    dev = SerialDevice("unused", 1e-3)
+    dev._describe(info)
+    fs = full_scale_uv * 1e-6
+    volts = np.concatenate([np.linspace(-1.5 * fs, 1.5 * fs, 20001), [0.0, -0.0, fs, -fs]])
+    rng = np.random.default_rng(7)
+    volts = np.concatenate([volts, rng.uniform(-fs, fs, 20000)])
+    got = [dev._dac_code(float(v)) for v in volts]
+    assert got == [info.dac_code(float(v)) for v in volts]
+    lo, hi = info.dac_code_range
+    assert min(got) == lo
+    assert max(got) == hi

@@ -42,6 +42,7 @@ TICK_PATH: list[Callable[..., object]] = [
     SerialDevice._read,
     SerialDevice._fill,
     SerialDevice.commit,
+    SerialDevice._dac_code,
     # not listed: SerialDevice._feed and wire's decoder, which build each frame's object and a
     # list of them per read (the serial backend's known cost: BENCHMARKS.md "Loop body")
     SerialDevice._other,
