@@ -111,7 +111,16 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="NAME=START:STOP:COUNT or NAME=VALUE, comma-separated, NAME in k (N·m/rad), b (N·m·s/rad), "
         "I (N·m·s²/rad); one or two swept, e.g. b=0:3:100,I=0:0.01:100",
     )
-    p.add_argument("--seconds", type=_seconds, default=2.0, help="simulated seconds per cell")
+    p.add_argument(
+        "--excitation",
+        default="all",
+        metavar="NAME",
+        help="the case's excitations to run: all (a cell is stable only if stable for every one) or one "
+        "by name (firm, light: flick, push, hard-push; released: flick, hard-flick, deflect)",
+    )
+    p.add_argument(
+        "--seconds", type=_seconds, default=2.0, help="simulated seconds per cell (per excitation)"
+    )
     p.add_argument("--passivity", action="store_true", help="enable the passivity controller")
     p.add_argument(
         "--kp", type=float, default=None, help="force-feedback gain K_p (default: the set's, -0.2)"
@@ -148,7 +157,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 def run(args: argparse.Namespace) -> int:
     batch_mode(args.mode)
     g = grid.parse(args.grid, "--grid")
-    cases.get(args.operator)
+    case = cases.get(args.operator)
+    if args.excitation != "all":
+        case.excitation(args.excitation)  # refused here, naming --excitation and the case's names
     settings = parse_assignments(args.estimator_setting)
     overrides = parse_assignments(args.set)
     if args.kp is not None and not -10.0 <= args.kp <= 10.0:
@@ -164,6 +175,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         overrides=overrides,
         rate=args.rate,
+        excitation=args.excitation,
     )
     cfg.pset()  # refuses a bad set here, naming the field
     out = Path(args.output)
@@ -184,6 +196,7 @@ def run(args: argparse.Namespace) -> int:
         f.write(f"# config={cfg.describe()}\n")
         f.write(f"# operator={cases.get(cfg.case).description}\n")
         f.write(f"# seconds={cfg.seconds}\n# criterion={criterion.CRITERION_TEXT}\n")
+        f.write("# excitations=" + "; ".join(f"{e.name}: {e.description}" for e in cfg.excitations()) + "\n")
         f.write(f"# wall_s={wall:.3f}\n# command={command}\n")
         w = csv.writer(f)
         w.writerow(
@@ -199,8 +212,12 @@ def run(args: argparse.Namespace) -> int:
                 "saturated_s",
                 "tripped",
                 "chatter_s",
+                "decay_rate",
+                "tail_peak",
+                "excitation",
             ]
         )
+        names = [e.name for e in cfg.excitations()]
         for i in range(res.cells["k"].size):
             w.writerow(
                 [
@@ -215,6 +232,9 @@ def run(args: argparse.Namespace) -> int:
                     f"{m.saturated[i]:.4g}",
                     int(m.tripped[i]),
                     f"{m.chatter[i]:.4g}",
+                    f"{m.decay_rate[i]:.4g}",
+                    f"{m.tail_peak[i]:.6g}",
+                    names[int(m.excitation[i])],
                 ]
             )
     overlay = theory.overlay(cfg, g, progress) if args.theory else None

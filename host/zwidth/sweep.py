@@ -1,8 +1,14 @@
 """Z-width sweeps: every cell of a grid on the batch loop, classified by the criterion.
 
 A sweep is one configuration (:class:`Config`: mode, estimator and its
-settings, force-feedback gain, passivity controller, operator case, run
-length, noise seed) over the cells of a :class:`~hapticbox.host.zwidth.grid.Grid`.
+settings, force-feedback gain, passivity controller, operator case and its
+excitations, run length, noise seed) over the cells of a
+:class:`~hapticbox.host.zwidth.grid.Grid`. Every cell runs once per excitation
+of the case (``Config.excitation`` = ``"all"``, the default, or one by name):
+the excitations that let go at the same time share one batch (a
+:class:`~hapticbox.target.batch.script.ScriptSet`: one script per point), and a
+cell's verdict and metrics are its worst excitation's
+(:func:`hapticbox.host.zwidth.criterion.worst`).
 The plant is the parameter set's ``sim.plant`` (the default rigid Haptic Box
 unless ``overrides`` change it); the safety layer runs with its defaults
 (torque limit 2.5 N·m, velocity limit 30 rad/s) and without the host
@@ -12,8 +18,9 @@ running one :class:`~hapticbox.target.batch.loop.BatchLoop`.
 :func:`run_sequential` runs one cell on the real-time
 :class:`~hapticbox.target.loop.loop.Loop` over a
 :class:`~hapticbox.target.device.sim.SimDevice` (virtual clock), with the
-same script (written as a ``csv`` operator file) and the same metrics: the
-reference the batch is tested against, and the timing baseline.
+same scripts (as ``csv`` operator rows in the set), one run per excitation, and
+the same metrics: the reference the batch is tested against, and the timing
+baseline.
 """
 
 from __future__ import annotations
@@ -31,9 +38,10 @@ import numpy.typing as npt
 from hapticbox.common.params import ParameterSet, Scalar
 from hapticbox.common.telemetry import SafetyState
 from hapticbox.host.zwidth import cases as casemod
+from hapticbox.host.zwidth import criterion
 from hapticbox.host.zwidth.criterion import Accumulator, Metrics
 from hapticbox.target.batch.loop import BatchLoop
-from hapticbox.target.batch.script import PiecewiseScript
+from hapticbox.target.batch.script import PiecewiseScript, ScriptSet
 
 Array = npt.NDArray[np.float64]
 Progress = Callable[[str], None]
@@ -58,6 +66,15 @@ class Config:
     hand: tuple[float, float, float] | None = None
     #: the loop rate, Hz (None: the set's, 1 kHz), with the estimator re-derived for it (:func:`at_rate`)
     rate: float | None = None
+    #: the case's excitations run, ``"all"`` (the worst decides) or one by name
+    excitation: str = "all"
+
+    def excitations(self) -> tuple[casemod.Excitation, ...]:
+        """The excitations this configuration runs (ParameterError naming ``--excitation``)."""
+        case = self.operator()
+        if self.excitation == "all":
+            return case.excitations()
+        return (case.excitation(self.excitation),)
 
     def operator(self) -> casemod.OperatorCase:
         case = casemod.get(self.case)
@@ -109,7 +126,8 @@ class Config:
         kp = f", K_p={self.kp_force:g}" if self.mode == "impedance-ff" and self.kp_force is not None else ""
         pc = f", passivity on ({self.passivity_port} port)" if self.passivity else ""
         rate = f", {self.rate:g} Hz" if self.rate is not None else ""
-        return f"{self.mode}{kp}, {est}{pc}, operator {self.case}{rate}"
+        exc = "" if self.excitation == "all" else f" ({self.excitation} only)"
+        return f"{self.mode}{kp}, {est}{pc}, operator {self.case}{exc}{rate}"
 
 
 #: the period the estimators' per-sample tunings were made for (the thesis' 1 kHz), s
@@ -162,45 +180,61 @@ class Result:
         return self.metrics.stable | ~self.valid
 
 
+def _groups(excitations: tuple[casemod.Excitation, ...]) -> list[list[int]]:
+    """Indices of the excitations that let go at the same time (or never): one batch each."""
+    out: dict[float | None, list[int]] = {}
+    for i, e in enumerate(excitations):
+        out.setdefault(e.release(), []).append(i)
+    return list(out.values())
+
+
 def _run_chunk(args: tuple[Config, dict[str, Array], int]) -> tuple[Metrics, npt.NDArray[np.bool_]]:
     cfg, cells, report_every = args
     n = cells["k"].size
     pset = cfg.pset()
     case = cfg.operator()
+    exc = cfg.excitations()
     period = 1.0 / pset.loop.rate
     ticks = round(cfg.seconds / period)
-    loop = BatchLoop(
-        pset,
-        n,
-        inertia=cells["I"],
-        damping=cells["b"],
-        stiffness=cells["k"],
-        hand_inertia=case.hand_inertia,
-        grasp_damping=case.grasp_damping,
-        grasp_stiffness=case.grasp_stiffness,
-        script=case.script(),
-    )
-    acc = Accumulator(n, cfg.seconds, period, loop.limit)
+    runs: list[Metrics | None] = [None] * len(exc)
+    valid = np.ones(n, dtype=bool)
+    for group in _groups(exc):
+        e_n = len(group)
+        index = np.repeat(np.arange(e_n), n)  # excitation of each point: group[0] × n cells, then …
+        script = ScriptSet([exc[i].script() for i in group], index) if e_n > 1 else exc[group[0]].script()
+        loop = BatchLoop(
+            pset,
+            n * e_n,
+            inertia=np.tile(cells["I"], e_n),
+            damping=np.tile(cells["b"], e_n),
+            stiffness=np.tile(cells["k"], e_n),
+            hand_inertia=case.hand_inertia,
+            grasp_damping=case.grasp_damping,
+            grasp_stiffness=case.grasp_stiffness,
+            script=script,
+        )
+        ends = np.array([exc[i].end for i in group])[index]
+        acc = Accumulator(
+            n * e_n, cfg.seconds, period, loop.limit, ends=ends, excitation=np.array(group)[index]
+        )
 
-    def observe(lp: BatchLoop) -> None:
-        acc.observe(lp.plant.t, lp.plant.omega_knob, lp.tau_cmd, lp.tripped)
-        if report_every and lp.ticks % report_every == 0:
-            print(f"  {lp.ticks}/{ticks} ticks", file=sys.stderr, flush=True)
+        def observe(lp: BatchLoop, acc: Accumulator = acc) -> None:
+            acc.observe(lp.plant.t, lp.plant.omega_knob, lp.tau_cmd, lp.tripped)
+            if report_every and lp.ticks % report_every == 0:
+                print(f"  {lp.ticks}/{ticks} ticks", file=sys.stderr, flush=True)
 
-    loop.run(ticks, observe)
-    valid = loop.admittance.valid.copy() if loop.admittance is not None else np.ones(n, dtype=bool)
-    return acc.metrics(), valid
+        loop.run(ticks, observe)
+        m = acc.metrics()
+        for j, i in enumerate(group):
+            runs[i] = m.take(np.arange(j * n, (j + 1) * n))
+        if loop.admittance is not None:
+            valid = loop.admittance.valid[:n].copy()
+    done = [r for r in runs if r is not None]
+    return criterion.worst(criterion.concat(done), n), valid
 
 
 def _concat(parts: list[Metrics]) -> Metrics:
-    return Metrics(
-        excitation_rms=np.concatenate([p.excitation_rms for p in parts]),
-        tail_rms=np.concatenate([p.tail_rms for p in parts]),
-        peak_velocity=np.concatenate([p.peak_velocity for p in parts]),
-        saturated=np.concatenate([p.saturated for p in parts]),
-        tripped=np.concatenate([p.tripped for p in parts]),
-        chatter=np.concatenate([p.chatter for p in parts]),
-    )
+    return criterion.concat(parts)
 
 
 def default_workers(n_cells: int) -> int:
@@ -244,25 +278,34 @@ def run(
 def run_sequential(
     cfg: Config, cell: Mapping[str, float], record: bool = False
 ) -> tuple[Metrics, Array | None]:
-    """One cell on the real-time Loop over SimDevice (virtual clock); optionally its telemetry rows."""
+    """One cell on the real-time Loop over SimDevice (virtual clock), once per excitation, and its
+    worst run's metrics; optionally the telemetry rows of the first excitation's run (``flick``
+    under ``"all"``: :meth:`~hapticbox.host.zwidth.cases.OperatorCase.script`)."""
     from hapticbox.target.device.sim import SimDevice
     from hapticbox.target.loop.loop import Loop
     from hapticbox.target.loop.telemetry import INDEX, TelemetryRing
 
-    pset = cfg.pset(cell, cfg.operator().script())
-    period = 1.0 / pset.loop.rate
-    ticks = round(cfg.seconds / period)
-    dev = SimDevice(pset.sim, period=period)
-    loop = Loop(dev, pset, ring=TelemetryRing(capacity=ticks + 1))
-    loop.start()
-    loop.run(ticks=ticks)
-    rows = loop.ring.latest(ticks)
-    acc = Accumulator(1, cfg.seconds, period, loop.safety.limit)
-    for r in rows:
-        acc.observe(
-            float(r[INDEX["t"]]),
-            np.array([r[INDEX["omega_true"]]]),
-            np.array([r[INDEX["tau_cmd"]]]),
-            np.array([r[INDEX["safety_state"]] == SafetyState.FAULT]),
-        )
-    return acc.metrics(), (rows if record else None)
+    exc = cfg.excitations()
+    runs = []
+    first_rows: Array | None = None
+    for e_i, e in enumerate(exc):
+        pset = cfg.pset(cell, e.script())
+        period = 1.0 / pset.loop.rate
+        ticks = round(cfg.seconds / period)
+        dev = SimDevice(pset.sim, period=period)
+        loop = Loop(dev, pset, ring=TelemetryRing(capacity=ticks + 1))
+        loop.start()
+        loop.run(ticks=ticks)
+        rows = loop.ring.latest(ticks)
+        acc = Accumulator(1, cfg.seconds, period, loop.safety.limit, ends=e.end, excitation=np.array([e_i]))
+        for r in rows:
+            acc.observe(
+                float(r[INDEX["t"]]),
+                np.array([r[INDEX["omega_true"]]]),
+                np.array([r[INDEX["tau_cmd"]]]),
+                np.array([r[INDEX["safety_state"]] == SafetyState.FAULT]),
+            )
+        runs.append(acc.metrics())
+        if e_i == 0:
+            first_rows = rows
+    return criterion.worst(criterion.concat(runs), 1), (first_rows if record else None)

@@ -3,8 +3,8 @@
 Every simulator row is :func:`hapticbox.host.zwidth.limits.limits` of one
 configuration: the default rigid plant (``sim.plant`` defaults: no chain or
 transducer compliance, transducer noise 0.02 V, seed 0), the ``firm``
-operator case (the calibrated hand; flick of 0.2 rad, then hold), 2 s per
-cell, safety torque limit 2.5 N·m, criterion of
+operator case (the calibrated hand; every excitation of the case, the worst
+deciding), 2 s per cell, safety torque limit 2.5 N·m, criterion of
 :mod:`hapticbox.host.zwidth.criterion`. b_max sweeps b alone (k = I = 0),
 I_max sweeps I alone, k_max sweeps k alone. Two estimator settings:
 
@@ -114,8 +114,9 @@ def render(rows: list[Row]) -> str:
 
 SETTINGS_TEXT = (
     "Simulator: default rigid plant (no chain/transducer compliance, transducer noise 0.02 V rms, seed 0), "
-    "operator case 'firm' (calibrated hand J_h=4e-4 kg·m², B_g=0.04 N·m·s/rad, K_g=0.5 N·m/rad; flick of "
-    "0.2 rad in 50 ms at 0.10 s, then hold), 2 s per cell, 1 kHz, safety torque limit 2.5 N·m, velocity "
+    "operator case 'firm' (calibrated hand J_h=4e-4 kg·m², B_g=0.04 N·m·s/rad, K_g=0.5 N·m/rad), every "
+    "excitation of the case (the worst decides: hbox zwidth --help lists them), 2 s per cell and "
+    "excitation, 1 kHz, safety torque limit 2.5 N·m, velocity "
     "limit 30 rad/s; b_max with k = I = 0 on b = 0:0.05:8, I_max with b = k = 0 on I = 0:0.00025:0.03, "
     "k_max with b = I = 0 on k = 0..500; limit = last value before the first unstable cell; "
     "admittance PD K_p = 20 N·m/rad, K_d = 0.2 N·m·s/rad; passivity max damping 2 N·m·s/rad."

@@ -12,7 +12,15 @@ bit-identical to :class:`~hapticbox.target.estimation.kalman.KinematicKalman`'s.
 * ``kf_ca``, ``kf_cv``: position-only, R = Δ²/12 (principled tuning);
 * ``kf_ca_thesis``, ``kf_cv_thesis``: the thesis' z = [θ, Δθ/T, α_d] with
   α_d the second difference n samples back (:class:`~hapticbox.target.estimation.kalman.ThesisMeasurement`);
-* ``lpp``: lines per period, (c_k − c_{k−1})·Δ/(t_k − t_{k−1}), no acceleration.
+* ``lpp``: lines per period, (c_k − c_{k−1})·Δ/(t_k − t_{k−1}), no acceleration;
+* ``kf_edge``, ``edge_fit``: the edge-timestamp estimators (:data:`EDGE_NAMES`). Their
+  state is data-dependent (kf_edge's covariance follows each point's edge intervals,
+  edge_fit's window and start fit its own edges), so no shared-P argument holds:
+  :class:`BatchPerPoint` runs one instance of the sequential estimator per point, fed a
+  :class:`~hapticbox.target.device.base.DeviceReading` per point built from the batch
+  plant's count and edge time stamps (``BatchPlant(edges=True)``). Bit-identical to the
+  sequential loop given the same readings, and as slow as G sequential estimators
+  (a Python call per point and tick).
 
 :class:`BatchTransducerFilter` is :class:`~hapticbox.target.estimation.transducer.TransducerFilter`
 (scalar random-walk KF, thesis Q = 0.0005, R = 0.1) itself, on arrays, by the same shared-P argument.
@@ -22,12 +30,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
 from hapticbox.common import constants as C
 from hapticbox.common.errors import ParameterError
+from hapticbox.target.device.base import DeviceReading
 from hapticbox.target.estimation import registry
 from hapticbox.target.estimation.base import EncoderSpec, SettingValue
 from hapticbox.target.estimation.kalman import KinematicKalman, ThesisMeasurement
@@ -36,8 +45,23 @@ from hapticbox.target.estimation.transducer import TransducerFilter
 
 Array = npt.NDArray[np.float64]
 
+#: the edge-timestamp estimators (one sequential instance per point, :class:`BatchPerPoint`)
+EDGE_NAMES = ("kf_edge", "edge_fit")
 #: estimators with a batch version
-NAMES = ("kf_ca", "kf_cv", "kf_ca_thesis", "kf_cv_thesis", "lpp")
+NAMES = ("kf_ca", "kf_cv", "kf_ca_thesis", "kf_cv_thesis", "lpp", *EDGE_NAMES)
+
+
+class EdgeSource(Protocol):
+    """What :class:`BatchPerPoint` reads besides the count: the batch plant's edge time stamps
+    (counter-clock ticks, −1 before the first edge) and the count just after each edge."""
+
+    edge_ticks: npt.NDArray[np.int64]
+    edge_count: npt.NDArray[np.int64]
+
+
+def needs_edges(name: str) -> bool:
+    """True for the estimators that read the plant's edge time stamps."""
+    return name in EDGE_NAMES
 
 
 class BatchEstimator:
@@ -129,10 +153,60 @@ class BatchLinesPerPeriod(BatchEstimator):
         self.position = count * self._step
 
 
+class BatchPerPoint(BatchEstimator):
+    """One sequential instance of the registry's estimator ``name`` per point (module doc).
+
+    Each :meth:`update` fills point p's :class:`~hapticbox.target.device.base.DeviceReading`
+    with t, its count, edge time stamp and edge count (``source``, the batch plant) and
+    calls that point's estimator on it, as :class:`~hapticbox.target.loop.loop.Loop` does."""
+
+    def __init__(
+        self, name: str, spec: EncoderSpec, n: int, settings: Mapping[str, SettingValue], source: EdgeSource
+    ) -> None:
+        super().__init__(spec, n)
+        self.name = name
+        self.gives_acceleration = registry.gives_acceleration(name, dict(settings))
+        self.instances = [registry.make(name, spec, dict(settings)) for _ in range(n)]
+        self.readings = [DeviceReading() for _ in range(n)]
+        self.source = source
+
+    def update(self, count: Array, t: float) -> None:
+        src = self.source
+        counts = count.astype(np.int64).tolist()
+        ticks = src.edge_ticks.tolist()
+        ecount = src.edge_count.tolist()
+        pos: list[float] = []
+        vel: list[float] = []
+        acc: list[float] = []
+        for p, (est, r) in enumerate(zip(self.instances, self.readings, strict=True)):
+            r.t = t
+            r.count = counts[p]
+            r.edge_ticks = ticks[p]
+            r.edge_count = ecount[p]
+            e = est.update(r)
+            pos.append(e.position)
+            vel.append(e.velocity)
+            acc.append(e.acceleration)
+        self.position = np.array(pos)
+        self.velocity = np.array(vel)
+        self.acceleration = np.array(acc)
+
+
 def make(
-    name: str, spec: EncoderSpec, n: int, settings: Mapping[str, SettingValue] | None = None
+    name: str,
+    spec: EncoderSpec,
+    n: int,
+    settings: Mapping[str, SettingValue] | None = None,
+    source: EdgeSource | None = None,
 ) -> BatchEstimator:
-    """The batch version of the registry's estimator ``name`` (one of :data:`NAMES`)."""
+    """The batch version of the registry's estimator ``name`` (one of :data:`NAMES`); an edge
+    estimator reads ``source``'s edge time stamps (a :class:`BatchPlant` made with ``edges=True``)."""
+    if name in EDGE_NAMES:
+        if source is None:
+            raise ParameterError(
+                [("estimator.name", f"{name!r} needs edge time stamps: the batch plant must make them")]
+            )
+        return BatchPerPoint(name, spec, n, dict(settings or {}), source)
     if name == "lpp":
         registry.make(name, spec, dict(settings or {}))  # the same checks
         return BatchLinesPerPeriod(spec, n)

@@ -216,10 +216,13 @@ class BatchLoop:
             hand_inertia=None if hand_inertia is None else _arr(hand_inertia, 0.0, n),
             grasp_damping=None if grasp_damping is None else _arr(grasp_damping, 0.0, n),
             grasp_stiffness=None if grasp_stiffness is None else _arr(grasp_stiffness, 0.0, n),
+            edges=best.needs_edges(pset.estimator.name),  # kf_edge, edge_fit read edge time stamps
         )
         m = self.plant.model
         spec = EncoderSpec(counts_per_rev=m.counts_per_rev, timebase_hz=m.timebase, period=period)
-        self.estimator = best.make(pset.estimator.name, spec, n, pset.estimator.settings)
+        self.estimator = best.make(
+            pset.estimator.name, spec, n, pset.estimator.settings, source=self.plant
+        )
         if uses_acceleration and (self.I > 0).any() and not self.estimator.gives_acceleration:
             raise ParameterError(
                 [

@@ -25,10 +25,22 @@ Documented equivalences (not bit-identical, equal up to rounding):
   (:mod:`hapticbox.target.device.noise`): one seed per batch, so every point
   sees the noise the sequential simulator with that seed sees.
 
-Not carried over (the Z-width sweeps need none of them): encoder edge time
-stamps and the monitor encoder (no batch estimator reads them), scheduled and
-injected faults (refused), and the hand's grasp script per point (one script
-per batch; the hand's inertia, damping and stiffness are per point).
+**Edge time stamps** (``edges=True``, for the edge-timestamp estimators
+``kf_edge`` and ``edge_fit``): as the sequential step does, after every sub-step
+whose drift moved a point's rotor count, the crossed boundary's time on that
+sub-step's quadratic, floored to the counter clock
+(:func:`hapticbox.target.device.plant.edge_tick`, called per point that crossed, so
+the arithmetic is the sequential step's own): ``edge_ticks`` (−1 before the first
+edge) and ``edge_count`` (the count just after it) per point. Off by default: it
+costs a comparison per sub-step and a Python call per edge.
+
+The intended angle may differ per point (a
+:class:`~hapticbox.target.batch.script.ScriptSet`: θ_i, ω_i arrays), with one grasp
+schedule for the batch.
+
+Not carried over (the Z-width sweeps need none of them): the monitor encoder,
+scheduled and injected faults (refused), and a grasp schedule per point (one per
+batch; the hand's inertia, damping and stiffness and its intended angle are per point).
 """
 
 from __future__ import annotations
@@ -42,10 +54,22 @@ import numpy.typing as npt
 from hapticbox.common.errors import ParameterError
 from hapticbox.common.params import SimParams
 from hapticbox.target.device import noise
-from hapticbox.target.device.plant import PlantModel, substeps_for
+from hapticbox.target.device.plant import PlantModel, edge_tick, substeps_for
 
 Array = npt.NDArray[np.float64]
-Script = Callable[[float], tuple[float, float, bool]]
+#: the hand's intent at t: θ_i (rad) and ω_i (rad/s), scalars or one per point, and the grasp
+Intent = tuple[float | Array, float | Array, bool]
+Script = Callable[[float], Intent]
+
+
+def _same(a: Intent, b: Intent) -> bool:
+    """The two intents are equal (identity first: a ScriptSet returns the same tuple again)."""
+    if a is b:
+        return True
+    if a[2] != b[2]:
+        return False
+    return bool(np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]))
+
 
 _NOISE_TRANSDUCER = 1  # as plant._NOISE_TRANSDUCER
 
@@ -80,12 +104,14 @@ class BatchPlant:
         hand_inertia: float | Array | None = None,
         grasp_damping: float | Array | None = None,
         grasp_stiffness: float | Array | None = None,
+        edges: bool = False,
     ) -> None:
         if sim.faults:
             raise ParameterError([("sim.faults", "must be empty: the batch plant runs no scheduled faults")])
         m = PlantModel(sim)
         self.model = m
         self.n = n
+        self.edges = edges
         self.dt = period
         self.n_sub = substeps_for(m, period)
         self.h = period / self.n_sub
@@ -144,6 +170,9 @@ class BatchPlant:
         _, _, g0 = self.script(0.0)
         self.grasped = g0
         self.count = np.full(n, float(math.floor(m.phase)))
+        self._raw = self.count.copy()  # the rotor count after the last sub-step
+        self.edge_ticks = np.full(n, -1, dtype=np.int64)
+        self.edge_count = self.count.astype(np.int64)
         self.transducer_v = np.zeros(n)
         self.alpha = np.zeros(n)
         self.tau_hand = np.zeros(n)
@@ -252,6 +281,8 @@ class BatchPlant:
             F0, _ = forces(x, v, ts, i)
             vh = kick_(v, F0)
             x_new = [x[g] + h * vh[g] for g in range(G)]
+            if self.edges:
+                self._edge(x[0], v[0], x_new[0], ts)
             F1, th = forces(x_new, vh, ts + h, i_new)
             if th is not None:
                 tau_h = th
@@ -271,8 +302,8 @@ class BatchPlant:
     def _step_rigid(
         self,
         i_ref: Array,
-        at_start: list[tuple[float, float, bool]],
-        at_end: list[tuple[float, float, bool]],
+        at_start: list[Intent],
+        at_end: list[Intent],
     ) -> None:
         """The sub-steps of a rigid plant with no grasp change and no binding current limit.
 
@@ -297,7 +328,7 @@ class BatchPlant:
         lo = -jmp
         Kg, Bg = (self.grasp_k, self.grasp_b) if self.grasped else (0.0, 0.0)
 
-        def scaled_force(x: Array, sc: tuple[float, float, bool], dec: float) -> Array:
+        def scaled_force(x: Array, sc: Intent, dec: float) -> Array:
             q: Array = aA + aDm * dec
             if self.grasped:
                 q += aK * sc[0] + aB * sc[1]
@@ -309,13 +340,18 @@ class BatchPlant:
         v_prev = v
         dec = self._dec
         n_sub = self.n_sub
+        edges = self.edges
+        t0 = self.t
         for j in range(n_sub):
-            if j > 0 and at_start[j] != at_end[j - 1]:
+            if j > 0 and not _same(at_start[j], at_end[j - 1]):
                 Q = scaled_force(x, at_start[j], dec[j - 1])
             vn = v * E
             vn += Q
             vh = vn - np.clip(vn, lo, jmp)
+            x_old = x
             x = x + h * vh
+            if edges:
+                self._edge(x_old, v, x, t0 + j * h)
             Q = scaled_force(x, at_end[j], dec[j])
             vn = vh * E
             vn += Q
@@ -330,6 +366,22 @@ class BatchPlant:
             self.tau_hand = Kg * (th_i - x) + Bg * (om_i - vh)
         else:
             self.tau_hand = np.zeros(self.n)
+
+    def _edge(self, x0: Array, v0: Array, x1: Array, ts: float) -> None:
+        """Edge time stamps of one sub-step from (x0, v0) to x1 at ``ts`` (module doc)."""
+        m = self.model
+        raw1 = np.floor(x1 * m.enc_scale + m.phase)
+        moved = np.flatnonzero(raw1 != self._raw)
+        if moved.size:
+            raw0 = self._raw
+            h = self.h
+            for p in moved.tolist():
+                r1 = int(raw1[p])
+                self.edge_ticks[p] = edge_tick(
+                    m, float(x0[p]), float(v0[p]), float(x1[p]), h, ts, r1, int(raw0[p])
+                )
+                self.edge_count[p] = r1
+            self._raw = raw1
 
     def _finish(self, k1: int, t1: float) -> None:
         m = self.model

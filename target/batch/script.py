@@ -15,16 +15,22 @@ angle as the batch; :meth:`PiecewiseScript.from_rows` builds one from a set's
 ``sim.operator.rows``. :meth:`PiecewiseScript.write_csv` still writes a CSV
 file for a user's own set (read beside the set file by
 :meth:`~hapticbox.common.params.ParameterSet.load`).
+
+:class:`ScriptSet` gives each point of a batch its own script (the Z-width
+excitations of :mod:`hapticbox.host.zwidth.cases`), sharing one grasp schedule.
 """
 
 from __future__ import annotations
 
 import bisect
+import itertools
 import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+import numpy.typing as npt
 from hapticbox.common.params import MAX_OPERATOR_ROWS, OperatorRows
 
 
@@ -84,3 +90,46 @@ class PiecewiseScript:
         lines += [f"{t!r},{th!r},{int(g)}" for t, th, g in zip(self.t, self.theta, self.grasped, strict=True)]
         p.write_text("\n".join(lines) + "\n")
         return p
+
+
+class ScriptSet:
+    """One script per point: ``scripts[index[p]]`` drives point p of a batch.
+
+    ``__call__(t)`` gives ``(θ_i, ω_i, grasped)`` with θ_i, ω_i arrays of shape (G,)
+    (rad, rad/s) and one grasp flag: the scripts must share their grasp schedule (the
+    batch plant runs one), which is checked on the union of their breakpoints. While no
+    script's value changes, the same tuple object is returned again (the plant compares
+    intents by identity first).
+    """
+
+    def __init__(self, scripts: Sequence[PiecewiseScript], index: Sequence[int]) -> None:
+        if not scripts:
+            raise ValueError("a script set needs at least one script")
+        self.scripts = list(scripts)
+        self.index = np.asarray(index, dtype=np.intp)
+        if self.index.size and (self.index.min() < 0 or self.index.max() >= len(self.scripts)):
+            raise ValueError(f"script indices must be in 0..{len(self.scripts) - 1}")
+        times = sorted({t for s in self.scripts for t in s.t})
+        probes = times + [0.5 * (a + b) for a, b in itertools.pairwise(times)] + [times[-1] + 1.0]
+        for t in probes:
+            flags = {s(t)[2] for s in self.scripts}
+            if len(flags) > 1:
+                raise ValueError(
+                    f"the scripts of a set must share their grasp schedule (they differ at t = {t:g} s)"
+                )
+        self._key: tuple[tuple[float, float], ...] | None = None
+        self._last: tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], bool] | None = None
+
+    def __call__(self, t: float) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], bool]:
+        vals = [s(t) for s in self.scripts]
+        key = tuple((v[0], v[1]) for v in vals)
+        grasped = vals[0][2]
+        last = self._last
+        if last is not None and key == self._key and last[2] == grasped:
+            return last
+        th = np.array([v[0] for v in vals])[self.index]
+        om = np.array([v[1] for v in vals])[self.index]
+        out = (th, om, grasped)
+        self._key = key
+        self._last = out
+        return out

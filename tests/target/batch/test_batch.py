@@ -147,9 +147,9 @@ def test_refusals() -> None:
     wall = pset.with_values({"environment.kind": "wall"})
     with pytest.raises(ParameterError, match=r"environment\.kind: 'wall'"):
         BatchLoop(wall, 2)
-    edge = pset.with_values({"estimator.name": "kf_edge"})
+    cet = pset.with_values({"estimator.name": "cet"})  # no batch version (kf_edge and edge_fit have one)
     with pytest.raises(ParameterError, match="batch"):
-        BatchLoop(edge, 2)
+        BatchLoop(cet, 2)
 
 
 class _Spring(modes.Controller):
