@@ -1,5 +1,6 @@
 """Teleoperation under mutual TLS: two coupled targets see each other's state through a TLS
-router whose access control is the generated one; a viewer cannot publish on a teleop key.
+router whose access control is the generated one; a viewer cannot publish on a teleop key, nor
+can a session holding another target's certificate (the follower's own, or a third target's).
 
 Real certificates made at test time (``hbox certs``' own function), a real zenoh router with
 ``secure_config("router", ...)``, two real TargetDaemons (loops in their own processes) on
@@ -30,7 +31,7 @@ from hapticbox.target.teleop.message import encode
 from hapticbox.target.teleop.slot import N_FIELDS
 
 BOUND = 20.0  # s, upper bound of every wait (a loaded 2-core machine boots two loops)
-LEAD, FOLL = "tlead", "tfoll"
+LEAD, FOLL, OTHER = "tlead", "tfoll", "tother"
 
 
 def _free_port() -> int:
@@ -65,7 +66,9 @@ def teleop_set(peer: str, role: str) -> ParameterSet:
 @pytest.fixture(scope="module")
 def certs_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     d = tmp_path_factory.mktemp("certs")
-    certs.make_certs(d, targets=[LEAD, FOLL], operators=["alice"], viewers=["vic"], routers=["r1"], days=2)
+    certs.make_certs(
+        d, targets=[LEAD, FOLL, OTHER], operators=["alice"], viewers=["vic"], routers=["r1"], days=2
+    )
     return d
 
 
@@ -160,3 +163,47 @@ def test_a_viewer_cannot_publish_on_a_teleop_key(routed: Routed, certs_dir: Path
     finally:
         owner.close()  # type: ignore[no-untyped-call]
         viewer.close()  # type: ignore[no-untyped-call]
+
+
+@pytest.mark.parametrize("holder", [FOLL, OTHER])
+def test_another_targets_certificate_cannot_publish_on_a_peers_teleop_key(
+    routed: Routed, certs_dir: Path, holder: str
+) -> None:
+    """A session with ``holder``'s target certificate (the follower's own, or a third listed
+    target's) puts well-formed states, at another loop rate, on the leader's
+    hbox/tlead/teleop/state: the generated rules let a target put on its own keys only, so none
+    reaches the follower (one that did would count in its ``refused``). The barrier: the same
+    session's later puts on its own key reach a viewer (so the router has taken the forged ones
+    off that link before), then the leader's certificate's garbage on the key reaches the follower
+    (``bad``; after anything the router forwarded to it before). Control: that garbage does."""
+    foll = routed.foll.link
+    key = DeviceKeys(LEAD).teleop_state
+    marker_key = f"{DeviceKeys(holder).prefix}/test/marker"
+    endpoint = f"tls/127.0.0.1:{routed.port}"
+    forged = encode([0.0] * N_FIELDS, 500.0)
+    forger = zenoh.open(
+        secure_config("target", certs_dir, holder, listen=[], connect=endpoint, mode="client")
+    )
+    viewer = zenoh.open(secure_config("viewer", certs_dir, "vic", connect=endpoint))
+    owner = zenoh.open(secure_config("target", certs_dir, LEAD, listen=[], connect=endpoint, mode="client"))
+    markers: list[str] = []
+    sub = viewer.declare_subscriber(marker_key, lambda s: markers.append(str(s.key_expr)))
+    try:
+        refused, received = foll.refused, foll.received
+        for _ in range(50):
+            forger.put(key, forged)
+        # the router took the forger's link up to here: its own-key marker reached the viewer
+        assert wait_until(lambda: bool(forger.put(marker_key, b"m")) or bool(markers)), (
+            f"{holder}'s marker on its own key never reached the viewer"
+        )
+        bad = foll.bad
+        assert wait_until(lambda: bool(owner.put(key, b"\xc1 garbage")) or foll.bad > bad), (
+            "the leader's certificate's put on its own teleop key never reached the follower"
+        )
+        assert foll.received > received  # the real leader's states still come through
+        assert foll.refused == refused, f"{foll.refused - refused} of {holder}'s forged states reached it"
+    finally:
+        sub.undeclare()  # type: ignore[no-untyped-call]
+        owner.close()  # type: ignore[no-untyped-call]
+        viewer.close()  # type: ignore[no-untyped-call]
+        forger.close()  # type: ignore[no-untyped-call]
