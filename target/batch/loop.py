@@ -108,8 +108,11 @@ class _Admittance:
     and each step from the same law functions as the sequential mode's; every order's
     step is computed for every point and the point's own is selected (``np.where``)."""
 
-    def __init__(self, I: Array, b: Array, k: Array, rest: float, T: float, kp: float, kd: float) -> None:
+    def __init__(
+        self, I: Array, b: Array, k: Array, rest: float, T: float, kp: float, kd: float, deadband: float = 0.0
+    ) -> None:
         n = I.shape[0]
+        self.deadband = deadband  # N·m (0: none)
         self.zoh = zoh = laws.discretise_admittance(I, b, k, T)
         self.valid = zoh.order >= 0  # False: I = b = k = 0, nothing to render
         self.o2 = zoh.order == 2
@@ -126,6 +129,8 @@ class _Admittance:
             self._fresh = False
             self.x = laws.where(pos == pos, pos - self.rest, self.x)
         tau = laws.nan_to_zero(tau_meas)
+        if self.deadband > 0.0:  # as the sequential mode: noise within the band is no torque
+            tau = laws.deadband(tau, self.deadband)
         z = self.zoh
         x, v = self.x, self.v
         x2 = laws.zoh2_position(x, v, tau, z.p00, z.p01, z.g0)
@@ -244,6 +249,7 @@ class BatchLoop:
                 period,
                 pset.controller.position_kp,
                 pset.controller.position_kd,
+                pset.controller.admittance_deadband,
             )
             if law == "_admittance"
             else None
