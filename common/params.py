@@ -254,6 +254,15 @@ class ControllerParams:
     position_kd: float = _f(
         0.2, "N·m·s/rad", "admittance mode: PD velocity gain", ge=0.0, le=100.0, source="[assumed]"
     )
+    admittance_deadband: float = _f(
+        0.0,
+        "N·m",
+        "admittance mode: the measured torque's dead band (τ − w·sign τ beyond ±w, else 0) before the "
+        "virtual dynamics, so transducer noise does not move a released knob (0: none)",
+        ge=0.0,
+        le=10.0,
+        source="[assumed]",
+    )
     switch_ramp: float = _f(
         0.05, "s", "torque rate-limit window across a parameter switch", ge=0.0, le=5.0, source="[assumed]"
     )

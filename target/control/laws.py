@@ -24,7 +24,8 @@ torque τ_knob is what the mode hands to the passivity and safety layers):
   discretisation ``x⁺ = Φ·x + Γ·τ`` of ``I·θ̈_r + b·θ̇_r + k·(θ_r − θ₀) = τ`` (at
   construction, never per tick); :func:`zoh2_position`, :func:`zoh2_velocity`,
   :func:`zoh1_position`, :func:`first_order_velocity`, :func:`static_position`
-  step it, and :func:`pd` makes the knob follow,
+  step it (its input through :func:`deadband` when the mode has one), and :func:`pd`
+  makes the knob follow,
   ``τ_knob = K_p·(θ_r − θ̂) + K_d·(θ̇_r − θ̂̇)``.
 
 No function here builds a container on a float (tests/target/loop/test_realtime_path.py
@@ -216,6 +217,16 @@ def first_order_velocity(x: V, tau: V, k: V, b: V) -> V:
 def static_position(tau: V, g0: V) -> V:
     """Order 0: x = τ/k (``g0`` = 1/k), rad."""
     return g0 * tau
+
+
+def deadband(x: V, width: float) -> V:
+    """The measured torque less a dead band of ±``width`` N·m: x − w where x > w, x + w where
+    x < −w, else 0 (continuous: no step at the band's edge). The admittance's input: torque
+    below the transducer's noise is no torque (a free knob is not pushed around by noise).
+    NaN stays NaN on arrays and becomes 0 on a float (callers pass a NaN-free x)."""
+    if type(x) is np.ndarray:
+        return cast("V", np.where(x > width, x - width, np.where(x < -width, x + width, 0.0)))
+    return x - width if x > width else x + width if x < -width else 0.0  # type: ignore[return-value]
 
 
 def pd(kp: float, kd: float, theta_ref: V, theta: V, omega_ref: V, omega: V) -> V:

@@ -151,12 +151,19 @@ class Admittance(Controller):
     differencing the (noisy) measured torque. In a steady state the PD leaves
     the error τ/K_p, so the knob feels k in series with K_p:
     1/k_felt = 1/k + 1/K_p.
+
+    ``controller.admittance_deadband`` = w (N·m, 0: none) feeds the model τ_meas less
+    a dead band, τ − w·sign(τ) for |τ| > w, else 0 (:func:`laws.deadband`). On a released
+    knob the transducer reads only its noise (0.02 N·m rms raw) and the knob's own inertial
+    torque, and a light environment renders that noise as motion (a damper b = 0.05 turns
+    5 mN·m into 0.1 rad/s): the band keeps a free knob still. The operator feels it as a
+    breakaway torque of w.
     """
 
     name = "admittance"
     description = "admittance: τ_meas drives the virtual dynamics, a PD makes the knob follow (thesis 6.4.3)"
     code = 2
-    gains = ("position_kp", "position_kd")
+    gains = ("position_kp", "position_kd", "admittance_deadband")
     batch = True
     uses_acceleration = False  # θ̈_r comes from the model, never from the estimator
 
@@ -164,10 +171,15 @@ class Admittance(Controller):
     def from_params(
         cls, p: ControllerParams, settings: Mapping[str, SettingValue], env: Environment, period: float
     ) -> Controller:
-        return cls(env, period, p.position_kp, p.position_kd)
+        return cls(env, period, p.position_kp, p.position_kd, p.admittance_deadband)
 
-    def __init__(self, env: Environment, period: float, kp: float, kd: float) -> None:
+    def __init__(self, env: Environment, period: float, kp: float, kd: float, deadband: float = 0.0) -> None:
         super().__init__(env, period)
+        if not (deadband >= 0.0 and math.isfinite(deadband)):
+            raise ParameterError(
+                [("controller.admittance_deadband", f"{deadband!r}: must be a finite torque ≥ 0 N·m")]
+            )
+        self.deadband = deadband  # N·m
         if not env.linear:
             raise ParameterError(
                 [("environment.kind", f"{env.kind!r} is not linear: admittance renders disk or rack")]
@@ -208,6 +220,8 @@ class Admittance(Controller):
             pos = est.position
             self._x = laws.where(pos == pos, pos - self.env.rest, self._x)
         tau = laws.nan_to_zero(tau_meas)
+        if self.deadband > 0.0:  # torque within the transducer's noise is no torque
+            tau = laws.deadband(tau, self.deadband)
         p00, p01, p10, p11 = self._phi
         g0, g1 = self._gam
         x, v = self._x, self._v

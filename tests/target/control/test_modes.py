@@ -115,3 +115,71 @@ def test_an_admittance_that_cannot_be_discretised_is_refused() -> None:
     )
     with pytest.raises(ParameterError, match="environment: .*cannot be discretised at T = 0.001 s"):
         modes.Admittance(env, 1e-3, 20.0, 0.2)
+
+
+# --- the admittance's dead band (controller.admittance_deadband) ---------------------------------
+def test_the_dead_band_removes_the_band_and_is_continuous() -> None:
+    from hapticbox.target.control import laws
+
+    xs = np.array([-0.5, -0.02, -0.01, 0.0, 0.005, 0.01, 0.0100001, 0.3])
+    got = laws.deadband(xs, 0.01)
+    np.testing.assert_allclose(got, [-0.49, -0.01, 0.0, 0.0, 0.0, 0.0, 1e-7, 0.29], atol=1e-12)
+    for x in xs:  # the float path computes the array path's bits
+        assert laws.deadband(float(x), 0.01) == got[list(xs).index(x)]
+
+
+def test_admittance_with_a_dead_band_ignores_torque_within_it() -> None:
+    env = environment.Environment("disk", 0.0, 0.0, 2.0, 0.0)
+    c = modes.Admittance(env, 1e-3, kp=20.0, kd=0.2, deadband=0.05)
+    est = Estimate()
+    est.position = est.velocity = 0.0
+    c.update(est, 0.04)
+    assert c.theta_ref == 0.0  # inside the band: no torque, the spring at rest
+    c.update(est, 0.25)
+    assert c.theta_ref == pytest.approx((0.25 - 0.05) / 2.0)  # beyond it: less the band
+    plain = modes.Admittance(env, 1e-3, kp=20.0, kd=0.2)
+    plain.update(est, 0.04)
+    assert plain.theta_ref == pytest.approx(0.02)  # the comparison can fail
+
+
+@pytest.mark.parametrize("bad", [-0.01, float("nan")])
+def test_a_negative_dead_band_is_refused(bad: float) -> None:
+    env = environment.Environment("disk", 0.0, 0.0, 2.0, 0.0)
+    with pytest.raises(ParameterError, match=r"controller\.admittance_deadband"):
+        modes.Admittance(env, 1e-3, 20.0, 0.2, deadband=bad)
+    with pytest.raises(ParameterError, match=r"controller\.admittance_deadband"):
+        ParameterSet.default().with_values({"controller.admittance_deadband": bad})
+
+
+def test_batch_admittance_with_a_dead_band_follows_the_sequential_loop() -> None:
+    """Released knob, spring k = 2: the dead band in the tick and in the batch, tick by tick."""
+    from hapticbox.host.zwidth import sweep
+    from hapticbox.target.batch.loop import BatchLoop
+
+    cfg = sweep.Config(
+        mode="admittance",
+        estimator="kf_ca_thesis",
+        case="released",
+        seconds=0.6,
+        overrides={"controller.admittance_deadband": 0.02},
+    )
+    cell = {"k": 2.0, "b": 0.0, "I": 0.0}
+    _, rows = sweep.run_sequential(cfg, cell, record=True)
+    assert rows is not None
+    case = cfg.operator()
+    loop = BatchLoop(
+        cfg.pset(),
+        1,
+        stiffness=cell["k"],
+        damping=cell["b"],
+        inertia=cell["I"],
+        hand_inertia=case.hand_inertia,
+        grasp_damping=case.grasp_damping,
+        grasp_stiffness=case.grasp_stiffness,
+        script=case.script(),
+        record=("tau_out", "theta_ref"),
+    )
+    loop.run(rows.shape[0])
+    tr = loop.traces()
+    np.testing.assert_allclose(tr["tau_out"][:, 0], rows[:, INDEX["tau_out"]], atol=1e-9)
+    np.testing.assert_allclose(tr["theta_ref"][:, 0], rows[:, INDEX["theta_ref"]], atol=1e-12)
