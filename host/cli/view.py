@@ -1,4 +1,11 @@
-"""``hbox view``: the case-study scene in a browser (meshcat), live or as a replay page."""
+"""``hbox view``: the case-study scene in a browser (meshcat), live or as a replay page;
+``hbox view LEADER FOLLOWER``: a teleoperation's two knobs side by side and the follower's wall.
+
+Ctrl-C (SIGINT) sets an event that the command's wait checks, rather than raising
+KeyboardInterrupt wherever the main thread happens to be (one that lands in a finalizer or a
+weakref callback is swallowed by Python, and ``hbox record`` once never ended that way): the
+scene, its server and (``--local``) the loop are closed, and the command exits 130.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +16,7 @@ import sys
 import threading
 from pathlib import Path
 from types import FrameType
+from typing import Any
 
 from hapticbox.common.errors import HapticBoxError, ParameterError
 from hapticbox.host.cli.connect import add_zenoh_options, check_positive, client, int_in
@@ -22,7 +30,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             "Draw the thesis' case-study scene (fig. 6.15) with meshcat. --local runs the simulated "
             "Haptic Box in this process (real-time loop, watchdog off, the set's operator script) and "
             "drives the live scene from its telemetry; the URL is printed. --replay writes a "
-            "self-contained HTML animation of a recording, which opens offline. The meshcat server "
+            "self-contained HTML animation of a recording, which opens offline. ID FOLLOWER (two "
+            "targets: a teleoperation's leader and follower) draws both knobs side by side, each "
+            "with its needle and torque bar, and the follower's simulated wall (sim.wall) at its "
+            "angle. The meshcat server "
             "listens on 127.0.0.1 only unless --listen says otherwise, and dies with this command."
         ),
     )
@@ -32,6 +43,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         nargs="?",
         metavar="ID",
         help="a target over Zenoh (may be omitted when exactly one is on the network)",
+    )
+    p.add_argument(
+        "follower",
+        nargs="?",
+        metavar="FOLLOWER",
+        help="a second target (a teleoperation's follower, ID its leader): both knobs side by side, "
+        "the follower's simulated wall drawn at its angle",
     )
     what.add_argument("--local", action="store_true", help="simulate the device in this process")
     what.add_argument("--replay", metavar="RUN.h5", help="write an HTML animation of a recording")
@@ -67,49 +85,66 @@ def _check_rate_and_seconds(args: argparse.Namespace) -> None:
     check_positive("--seconds", args.seconds)
 
 
+class _CtrlC:
+    """SIGINT sets :attr:`pressed` while this is entered (main thread only; restored on exit)."""
+
+    def __init__(self) -> None:
+        self.pressed = threading.Event()
+        self._previous: Any = None
+        self._main = False
+
+    def __enter__(self) -> _CtrlC:
+        self._main = threading.current_thread() is threading.main_thread()
+        if self._main:
+            self._previous = signal.signal(signal.SIGINT, lambda *_: self.pressed.set())
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._main:
+            signal.signal(signal.SIGINT, self._previous)
+
+
 def _remote(args: argparse.Namespace) -> int:
     import time
 
-    from hapticbox.host.scene.live import LiveView
+    from hapticbox.host.scene.live import LiveView, PairView
 
     _check_rate_and_seconds(args)
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _terminate)
-    with client(args) as c:
+    with _CtrlC() as ctrl_c, client(args) as c:
         if args.device is not None and args.target_flag not in (None, args.device):
             raise ParameterError(
                 [("--target", f"{args.target_flag!r} disagrees with the id {args.device!r}")]
             )
         target = c.resolve(args.device or args.target_flag, timeout=min(args.timeout, 2.0))
-        view = LiveView(c, target, listen=args.listen, port=args.port, rate=args.rate)
+        view: LiveView | PairView
+        if args.follower is not None:
+            if args.follower == target:
+                raise ParameterError([("FOLLOWER", f"{args.follower!r} is the leader too: name two targets")])
+            follower = c.resolve(args.follower, timeout=min(args.timeout, 2.0))
+            view = PairView(c, target, follower, listen=args.listen, port=args.port, rate=args.rate)
+        else:
+            view = LiveView(c, target, listen=args.listen, port=args.port, rate=args.rate)
         try:
             print(f"meshcat: {view.url}", flush=True)
-            print(
-                f"hbox view: {target}, set {view.pset.name or '(unnamed)'} revision {view.revision}; "
-                "Ctrl-C to stop",
-                file=sys.stderr,
-                flush=True,
-            )
+            print(f"hbox view: {view.describe()}; Ctrl-C to stop", file=sys.stderr, flush=True)
             end = None if args.seconds is None else time.monotonic() + args.seconds
             shown = 0
-            interrupted = False
-            try:
-                while end is None or time.monotonic() < end:
-                    time.sleep(0.1)
-                    if view.rebuilds != shown:
-                        shown = view.rebuilds
-                        print(
-                            f"hbox view: revision {view.revision} applied to the scene",
-                            file=sys.stderr,
-                            flush=True,
-                        )
-                    if view.driver.error is not None:
-                        raise HapticBoxError(f"scene update failed: {view.driver.error!r}")
-            except KeyboardInterrupt:
-                interrupted = True
+            while (end is None or time.monotonic() < end) and not ctrl_c.pressed.wait(0.1):
+                if view.rebuilds != shown:
+                    shown = view.rebuilds
+                    print(
+                        f"hbox view: revision {view.revision} applied to the scene",
+                        file=sys.stderr,
+                        flush=True,
+                    )
+                if view.error is not None:
+                    raise HapticBoxError(f"scene update failed: {view.error!r}")
         finally:
-            frames = view.driver.frames
+            frames = view.frames
             view.close()
+        interrupted = ctrl_c.pressed.is_set()
     print(f"hbox view: {frames} scene frames, {view.rebuilds} rebuilds after deploys", file=sys.stderr)
     return 130 if interrupted else 0  # Ctrl-C: 130, as every hbox command
 
@@ -164,6 +199,7 @@ def _local(args: argparse.Namespace) -> int:
             failure.append(e)
 
     thread = threading.Thread(target=body, name="loop", daemon=True)
+    ctrl_c = _CtrlC().__enter__()
     try:
         scene = Scene(server.visualizer(), pset)
         scene.build()
@@ -178,13 +214,13 @@ def _local(args: argparse.Namespace) -> int:
         feeder = RingFeeder(loop.ring, driver, rate=args.rate).start()
         loop.start()
         thread.start()
-        while thread.is_alive():
-            thread.join(0.2)
+        while thread.is_alive() and not ctrl_c.pressed.wait(0.2):
             if driver.error is not None:
                 raise HapticBoxError(f"scene update failed: {driver.error!r}")
         if failure:
             raise failure[0]
     finally:
+        ctrl_c.__exit__()
         loop.request_exit()
         if thread.is_alive():
             thread.join(2.0)
@@ -201,4 +237,4 @@ def _local(args: argparse.Namespace) -> int:
             f"max lateness {stats.get('lateness_max', 0.0) * 1e6:.0f} µs, {frames} scene frames",
             file=sys.stderr,
         )
-    return 0
+    return 130 if ctrl_c.pressed.is_set() else 0  # Ctrl-C: 130, as every hbox command

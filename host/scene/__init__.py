@@ -8,7 +8,10 @@ spring and damper to a wall, and a torque arrow.
   sample at ≥ 30 Hz from any source; :class:`~hapticbox.host.scene.driver.RingFeeder`;
 * :mod:`~hapticbox.host.scene.server`: :class:`~hapticbox.host.scene.server.MeshcatServer`, bound to
   loopback and dying with its parent;
-* :mod:`~hapticbox.host.scene.offline`: a server-less meshcat window for static pages.
+* :mod:`~hapticbox.host.scene.offline`: a server-less meshcat window for static pages;
+* :mod:`~hapticbox.host.scene.knobs_geometry`, :mod:`~hapticbox.host.scene.knobs`: a
+  teleoperation's two knobs side by side and the follower's wall (``hbox view LEADER FOLLOWER``,
+  :class:`~hapticbox.host.scene.live.PairView`).
 
 Nothing here imports meshcat at module import time.
 """

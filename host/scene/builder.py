@@ -98,6 +98,17 @@ def _pose(
     return Pose(position=position, quaternion=q or (1.0, 0.0, 0.0, 0.0)).matrix()
 
 
+def view_settings(vis: Any, camera: tuple[float, float, float]) -> None:
+    """meshcat's grid and axes hidden, the light-grey background, the camera at ``camera`` (m, in
+    meshcat's rotated Y-up camera frame)."""
+    vis["/Grid"].set_property("visible", False)
+    vis["/Axes"].set_property("visible", False)
+    top, bottom = g.BACKGROUND
+    vis["/Background"].set_property("top_color", list(top))
+    vis["/Background"].set_property("bottom_color", list(bottom))
+    vis["/Cameras/default/rotated/<object>"].set_property("position", list(camera))
+
+
 _ALONG_X = g.rot_z(-math.pi / 2)  # meshcat cylinders' axis is Y: this turns it to +X
 
 
@@ -120,13 +131,7 @@ class Scene:
     def build(self) -> None:
         """Draw everything from scratch (view settings, every part, the pose for θ = τ = 0)."""
         with self._lock:
-            v = self.vis
-            v["/Grid"].set_property("visible", False)
-            v["/Axes"].set_property("visible", False)
-            top, bottom = g.BACKGROUND
-            v["/Background"].set_property("top_color", list(top))
-            v["/Background"].set_property("bottom_color", list(bottom))
-            v["/Cameras/default/rotated/<object>"].set_property("position", list(CAMERA))
+            view_settings(self.vis, CAMERA)
             self.root.delete()
             self._built.clear()
             self._sent.clear()
