@@ -115,6 +115,16 @@ def test_a_running_simulated_target_is_identified(seed: int, chain: bool, plants
 # complete once on this 2-core VM (the emulator's device thread woke late under load; the loop
 # skipped 14-38 ms of samples or the device watchdog tripped, and every play was spoiled). A test
 # that skips whenever that happens could not fail in practice, so there is none; issue 12 says so.
+# Tried again (helper T, 2026-12-16, load average 17-27 from other work; /tmp script running
+# remote.TargetPlayer + session.identify_played with SHORT on random_plant(45, False) behind
+# `hbox emulate`, device watchdog 1000 ms, 4 retries): every attempt of the multisine table was
+# spoiled: the velocity limit faulted 0.85-2.0 s into it (with the default kf_ca, whose predict
+# assumes one period per tick while a lagging device-paced loop serves the newest of several
+# samples, and also with kf_edge), a 1000 ms device watchdog tripped while the target idled (a
+# loop process stalled over 1 s), and the device clock stepped 7 ms (fill_skips' 3-period bound).
+# Suspected beyond the load: the multisine is designed to 0.8 of the velocity limit on a plant
+# whose commands arrive every period; over a lagging link the device holds a command for up to
+# several periods, which the design's margin does not cover.
 
 
 # --------------------------------------------------------------------------- Ctrl-C
