@@ -25,6 +25,13 @@ trip, a lost line (read error), a device that reports a latch at connect.
 Clearing the fault re-arms the device (ARM). Corrupted, truncated and
 out-of-order frames are counted (``counters``) and dropped.
 
+The device-watchdog drill (``hbox check``; :meth:`SerialDevice.withhold_commands`, asked off
+the tick) makes the tick send no COMMAND for the watchdog's periods plus
+:data:`DRILL_SLACK` while the outputs are live: the device holds the last command and its own
+watchdog must zero it (a WATCHDOG frame with the zeroing time on the device clock, then the
+fault above); :func:`fault_reason` words a fault's cause from the event ring the same way
+:meth:`SerialDevice.fault_detail` does, so the daemon need not ask the loop process.
+
 What the device tells (connect, a device watchdog trip with its zeroing time on the device
 clock, re-arm, device errors, the stream lost and back) goes into ``device_events``, a fixed
 ring of codes and numbers (:mod:`~hapticbox.target.device.events`) that the tick writes
@@ -298,8 +305,9 @@ class SerialDevice(Device):
         ticks send no COMMAND (t_wd the device watchdog, T the period), so the device, which
         holds the last command meanwhile, must zero its outputs by itself within t_wd + T
         (docs/device-protocol.md §3.4). The tick goes on reading samples, and sends again
-        once the n ticks are over or the trip has faulted the device (so that a re-arm is not
-        tripped again). One int store, read by :meth:`commit`. Returns n; DeviceStateError
+        once the n ticks are over or the device left ACTIVE (the trip's fault, an e-stop, the
+        end of a stop: their zero goes out on that tick, and a re-arm is not tripped again).
+        One int store, read by :meth:`commit`. Returns n; DeviceStateError
         when the device is not streaming and active, or a drill is under way."""
         if self._ser is None or not self._streaming or self.link_down:
             raise DeviceStateError(f"drill refused: the device on {self.port} is not streaming")
@@ -555,8 +563,9 @@ class SerialDevice(Device):
         if self._sample_seq < 0 or self._ser is None or self.info_frame is None:
             return
         w = self._withhold
-        if w:  # the watchdog drill: no COMMAND this tick, unless the trip has come
-            if self._lifecycle is Lifecycle.FAULT:
+        if w:  # the watchdog drill: no COMMAND this tick while the outputs are live; a fault (the
+            # trip, an e-stop) or a stop ends it, so their zero reaches the device on this tick
+            if self._lifecycle is not Lifecycle.ACTIVE:
                 self._withhold = 0
             else:
                 self._withhold = w - 1
