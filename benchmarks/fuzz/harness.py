@@ -771,12 +771,43 @@ class FuzzRig:
         return (replies[0] if len(replies) == 1 else None), len(replies)
 
 
-def _serve_target(conn: Any, endpoint: str, stall_bound: float) -> None:
+def _traced_growth(previous: Any, top: int = 12) -> tuple[Any, dict[str, Any]]:
+    """This process's Python heap (tracemalloc) now, and what grew since ``previous`` (a
+    snapshot, or None: the first call sets the baseline): (the new snapshot, a summary)."""
+    import tracemalloc
+
+    snap = tracemalloc.take_snapshot().filter_traces(
+        [
+            tracemalloc.Filter(False, tracemalloc.__file__),
+            tracemalloc.Filter(False, "<frozen importlib._bootstrap*>"),
+        ]
+    )
+    current, peak = tracemalloc.get_traced_memory()
+    summary: dict[str, Any] = {"traced_kib": current // 1024, "peak_kib": peak // 1024, "top": []}
+    if previous is not None:
+        stats = snap.compare_to(previous, "traceback")
+        stats.sort(key=lambda st_: st_.size_diff, reverse=True)
+        summary["growth_kib"] = sum(st_.size_diff for st_ in stats) // 1024
+        summary["top"] = [
+            f"{st_.size_diff / 1024:+.1f} KiB in {st_.count_diff:+d} blocks at "
+            + " <- ".join(f"{f.filename.rsplit('/', 2)[-1]}:{f.lineno}" for f in st_.traceback)
+            for st_ in stats[:top]
+        ]
+    return snap, summary
+
+
+def _serve_target(conn: Any, endpoint: str, stall_bound: float, trace_frames: int = 0) -> None:
     """A SplitRig's child process: the target side of a FuzzRig (daemon, node, loop process,
     keeper, monitor, telemetry checks, log and fd-2 taps), answering the harness's questions
-    on ``conn`` until told to close."""
+    on ``conn`` until told to close. ``trace_frames`` > 0: tracemalloc runs in this process
+    (that many frames per allocation) and ``trace`` answers what the Python heap grew by."""
     rig = FuzzRig(stall_bound=stall_bound, endpoint=endpoint, host_session=False)
+    snapshot: Any = None
     with rig:
+        if trace_frames > 0:
+            import tracemalloc
+
+            tracemalloc.start(trace_frames)
         # the set in force as TOML (its [device] is the target's for its whole life)
         conn.send(("ready", rig.daemon._current[0].to_toml(), rig.data_dir))
         while True:
@@ -793,6 +824,11 @@ def _serve_target(conn: Any, endpoint: str, stall_bound: float) -> None:
                 answer = rig.ticks()
             elif what == "rss":  # (this daemon process, the loop process)
                 answer = rig.rss()
+            elif what == "trace":  # the Python heap's growth since the last "trace" (or None)
+                if trace_frames > 0:
+                    snapshot, answer = _traced_growth(snapshot)
+                else:
+                    answer = None
             elif what == "torque":  # the harness's accepted limits, then the check
                 with rig._lock:
                     rig.limits.update(arg)
@@ -818,8 +854,10 @@ class SplitRig:
     host session) and the daemon's are measured apart. Same interface as FuzzRig for
     :func:`fuzz_entry` and ``run.py``; :meth:`rss` is (harness, loop, daemon)."""
 
-    def __init__(self, *, stall_bound: float = STALL_BOUND) -> None:
+    def __init__(self, *, stall_bound: float = STALL_BOUND, trace_frames: int = 0) -> None:
         self.stall_bound = stall_bound
+        #: > 0: tracemalloc in the daemon's process, that many frames (see :meth:`traced`)
+        self.trace_frames = trace_frames
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         self.limits: dict[int, float] = {1: base_set().safety.torque_limit}
         self._lock = threading.Lock()  # the harness's limits (check_wire writes them under it)
@@ -833,7 +871,9 @@ class SplitRig:
         ctx = multiprocessing.get_context("spawn")
         self._conn, child = ctx.Pipe()
         self.proc = ctx.Process(
-            target=_serve_target, args=(child, self.endpoint, self.stall_bound), name="fuzz-target"
+            target=_serve_target,
+            args=(child, self.endpoint, self.stall_bound, self.trace_frames),
+            name="fuzz-target",
         )
         self.proc.start()
         try:
@@ -893,6 +933,12 @@ class SplitRig:
         """(this harness process, the loop process, the daemon process) RSS, KiB."""
         daemon, loop = self._ask("rss")
         return rss_kib(os.getpid()), loop, daemon
+
+    def traced(self) -> dict[str, Any] | None:
+        """The daemon process's Python heap (tracemalloc): KiB traced and peak, and what grew
+        since the last call (its top allocation sites); None unless ``trace_frames`` > 0."""
+        answer: dict[str, Any] | None = self._ask("trace")
+        return answer
 
     def ticks(self) -> int:
         return int(self._ask("ticks"))

@@ -17,6 +17,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 HERE = Path(__file__).resolve().parent
 
@@ -42,15 +43,28 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="run the target (daemon, node) in this process, as the CI slice does; by default it "
         "runs in a process of its own, so its RSS and the harness's are measured apart",
     )
+    p.add_argument(
+        "--tracemalloc",
+        type=int,
+        default=0,
+        metavar="FRAMES",
+        help="trace the daemon process's Python allocations (tracemalloc, FRAMES frames each; "
+        "slower) and print what its heap grew by over each entry, with the top allocation sites",
+    )
     args = p.parse_args(argv)
+    if args.tracemalloc and args.in_process:
+        p.error("--tracemalloc traces the daemon's own process: not with --in-process")
 
     started = time.strftime("%Y-%m-%d %H:%M:%S")
     results = []
     t0 = time.monotonic()
-    with H.FuzzRig() if args.in_process else H.SplitRig() as rig:
+    traced: dict[str, Any] = {}
+    with H.FuzzRig() if args.in_process else H.SplitRig(trace_frames=args.tracemalloc) as rig:
         rss0, ticks0 = rig.rss(), rig.ticks()
         for entry in args.entries:
             print(f"fuzz: {entry}: {args.count} inputs ...", flush=True)
+            if args.tracemalloc:
+                rig.traced()  # the baseline for this entry
             r = H.fuzz_entry(entry, args.count, rig=rig if entry in H.WIRE_ENTRIES else None, seed=args.seed)
             results.append(r)
             print(
@@ -58,6 +72,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                 + (f"; RSS KiB {r.rss_before} -> {r.rss_after}" if entry in H.WIRE_ENTRIES else ""),
                 flush=True,
             )
+            if args.tracemalloc:
+                traced[entry] = t = rig.traced()
+                print(
+                    f"fuzz: {entry}: daemon Python heap {t['growth_kib']:+d} KiB (traced {t['traced_kib']} "
+                    f"KiB, peak {t['peak_kib']} KiB); top growth:\n  " + "\n  ".join(t["top"]),
+                    flush=True,
+                )
         rss1, ticks1 = rig.rss(), rig.ticks()
         tracebacks = rig.tracebacks()
         known_logged = rig.known_logged()
@@ -171,6 +192,17 @@ def main(argv: Sequence[str] | None = None) -> int:
             lines.append(
                 f"- `{r.entry}`: " + " / ".join(f"{b} -> {a}" for b, a in zip(before, after, strict=True))
             )
+    if traced:
+        lines += ["", "## The daemon's Python heap (tracemalloc) per entry", ""]
+        for entry, t in traced.items():
+            lines += [
+                f"- `{entry}`: {t['growth_kib']:+d} KiB (traced at the end {t['traced_kib']} KiB, "
+                f"peak {t['peak_kib']} KiB); top growth sites:",
+                "",
+                "```",
+                *t["top"],
+                "```",
+            ]
     known = {k: v for r in results for k, v in r.known_bugs.items()}
     for k, v in known_logged.items():
         known[k + " (tracebacks logged)"] = v
