@@ -67,24 +67,17 @@ its local position controller (its motor's energy comes from its own supply, as 
 position-controlled robot's): the channel is the force path, with its port on the follower
 at the environment, P_F = −F_F·ω_F (the power the channel gives the environment; < 0: the
 environment gives energy back, E_in,F), and on the leader P_L = τ_L·ω_L with
-τ_L = K_f·F_F(n − d). Each side runs the passivity controller on its own port against
-what the other put in, in the K_f-scaled power (the two-port of Ryu and Artigas):
-
-* the leader on E_out,L ≤ K_f·E_in,F: it is damped when it would get back more than the
-  wall returned;
-* the follower on K_f·E_out,F ≤ E_in,L (E_out,F ≤ E_in,L/K_f): with the predicted port power
-  P_F = −F_F·ω_F (> 0: pushing into the wall), it damps its own PD, τ_F ← τ_F − β·ω_F with the
-  same β as above (β ≤ τ_F/ω_F: the PD's torque to zero at most; nothing when the PD is not
-  driving the motion), when the wall would take more than the operator has put in at the
-  leader (under delay, the follower reaches the wall before the operator feels it: without
-  this, the channel gave the wall +0.01 to +0.06 J that nobody put in). In free motion
-  F_F ≈ 0 (only the knob's own inertia beyond the transducer, which the leader's operator
-  feels and pays for in turn), so it stays idle there, unlike a controller on the PD's own
-  power τ_F·ω_F (with no E_in from a leader that only feels a force, that one limit-cycled the
-  follower in every cell). With ``teleop.force_source = "coupling"`` (F_F = −τ_F, no transducer)
-  the follower's port is its PD's power, which is that case again: the follower's controller is
-  off then, as it is for K_f = 0 (the leader feels nothing: nothing comes back through the
-  channel).
+τ_L = K_f·F_F(n − d). Only the leader runs the passivity
+controller, on E_out,L ≤ K_f·E_in,F (passive in the K_f-scaled power): in free motion
+F_F ≈ 0 and nothing is damped, so the follower is never starved (a controller on the
+follower's PD, with no E_in from a leader that only feels a force, limit-cycled it in every
+cell); in contact the leader is damped when it would get back more than the wall returned.
+The follower's port is not bounded: its PD pushes the wall with its own motor's energy (and a
+coasting knob's), so the wall can take more than the operator put in at the leader. A second
+controller there (damping the PD when K_f·E_out,F > E_in,L, commit b1659b4) was tried and taken
+out: damping that never reverses the PD's torque cannot stop a knob already moving into the
+wall, it still gave the wall up to 0.9 J beyond the leader's input, and more of its cells
+faulted (BENCHMARKS.md "Teleoperation").
 
 The observers run either way: with passivity off, E_out − E_in summed over both sides is
 the energy the channel generated (telemetry ``channel_energy_in``/``_out``). Nothing here
@@ -203,10 +196,7 @@ class Coupling(Controller):
         self.ref_step = tp.reference_rate * self.period
         self.force_port = self.follower and self.architecture == "position-force"
         self.budget_gain = tp.force_gain if (self.architecture == "position-force") else 1.0
-        self.pc = self.passive
-        if self.force_port:  # K_f·E_out,F ≤ E_in,L; no environment port without a transducer
-            self.budget_gain = 1.0 / tp.force_gain if tp.force_gain > 0.0 else 0.0
-            self.pc = self.passive and not self.coupling_force and tp.force_gain > 0.0
+        self.pc = self.passive and not self.force_port
         self.n_loss = tp.peer_loss_periods
         self.ramp_step = self.period / tp.loss_ramp if tp.loss_ramp > 0.0 else 1.0
 
@@ -259,9 +249,7 @@ class Coupling(Controller):
         if g > 0.0:
             tau = laws.nan_to_zero(g * self.coupling(theta, omega, tau_meas))
         T = self.period
-        # the port's predicted power: the coupling's τ·ω, or a position-force follower's
-        # environment port, −F_F·ω (the power the channel gives the wall), while coupled
-        power = (-laws.nan_to_zero(tau_meas) * omega if g > 0.0 else 0.0) if self.force_port else tau * omega
+        power = tau * omega
         beta = 0.0
         budget = self.budget_gain * laws.nan_to_zero(peer[ENERGY_IN])
         if budget < self._budget:  # the peer's observers restarted (a deploy): it owes nothing
@@ -271,9 +259,8 @@ class Coupling(Controller):
             self.e_spent = budget - self.reserve
         if self.pc and power > 0.0:
             excess = self.e_spent + T * power - budget
-            reach = tau / omega  # β that takes the coupling's torque to zero (> 0: it drives ω)
-            if excess > 0.0 and reach > 0.0:
-                beta = min(excess / (T * omega * omega), self.beta_max, reach)
+            if excess > 0.0:
+                beta = min(excess / (T * omega * omega), self.beta_max, tau / omega)
                 tau -= beta * omega
         self.beta = beta
         self.force = -tau if (self.follower and self.coupling_force) else tau_meas

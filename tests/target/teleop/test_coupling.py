@@ -201,9 +201,9 @@ def test_a_peer_whose_energy_went_back_restarted_and_is_owed_nothing() -> None:
     assert c.e_out == 0.0
 
 
-def test_position_force_passivity_is_on_the_force_channel() -> None:
-    # the follower's PD is its local position controller: its port is the environment's, −F_F·ω_F
-    # (< 0: the wall gives energy back, E_in), and the wall giving back is never damped
+def test_position_force_passivity_is_on_the_force_channel_at_the_leader() -> None:
+    # the follower's PD is its local position controller: no passivity controller starves it, and
+    # its port is the environment's, F_F·ω_F (> 0: the wall gives energy back, E_in)
     f, fport = _coupling(
         "teleop-position-force",
         role="follower",
@@ -255,51 +255,3 @@ def test_the_followers_reference_ramps_after_a_jump_in_the_leaders_angle() -> No
     assert max(steps) == pytest.approx(5.0 * T)  # ω_r·T a tick
     assert refs[-1] == 0.25  # and it gets there: 0.25 rad at 5 rad/s is 50 ticks
     assert refs[48] < 0.25
-
-
-@pytest.mark.parametrize(
-    ("income", "force", "source", "damped"),
-    [
-        (0.0, -0.3, "transducer", True),  # into the wall, nothing more put in at the leader: damped
-        (3.0, -0.3, "transducer", False),  # the operator pays for it as it goes (3 × over)
-        (0.0, 0.0, "transducer", False),  # free motion: the PD is never starved
-        (0.0, -0.3, "coupling", False),  # no transducer, no environment port: off
-    ],
-)
-def test_the_follower_is_damped_once_the_wall_took_more_than_the_leader_put_in(
-    income: float, force: float, source: str, damped: bool
-) -> None:
-    # the follower's PD drives its knob into the wall (F_F < 0 along ω_F > 0: the channel gives
-    # the environment 0.3 N·m × 0.5 rad/s × T a tick, E_out,F); the leader put in 8 mJ before and
-    # ``income`` × K_f·that a tick since; K_f = 2. The follower's controller acts once
-    # K_f·E_out,F would pass E_in,L. The knob's motion is imposed here, so only the controller's
-    # action is checked (that it then bounds the wall's energy is the closed loop's, measured in
-    # BENCHMARKS.md "Teleoperation")
-    kf, step = 2.0, 0.3 * 0.5 * T
-    f, fport = _coupling(
-        "teleop-position-force",
-        role="follower",
-        passivity=True,
-        coupling_stiffness=4.0,
-        force_gain=kf,
-        force_source=source,
-        loss_ramp=0.0,
-        reference_rate=1e6,
-    )
-    k0 = _engage(f, fport, energy_in=8e-3)
-    first = None  # E_out,F at the first damped tick
-    for j, k in enumerate(range(k0, k0 + 200)):
-        _peer(fport, k, theta=1.0, energy_in=8e-3 + income * kf * step * j)
-        theta = 0.5 * T * j
-        pd = 4.0 * (1.0 - theta) - 0.02 * 0.5
-        tau = _tick(f, _est(theta, 0.5), force)
-        assert 0.0 <= tau <= pd + 1e-12  # the PD's torque, to zero at most, never through it
-        if tau < pd - 1e-12 and first is None:
-            first = f.e_out
-    if damped:
-        assert first is not None
-        assert 4e-3 - 2 * step <= first <= 4e-3 + 1e-12  # from the tick it would pass E_in,L/K_f
-        assert f.beta > 0.0
-    else:
-        assert first is None
-        assert f.beta == 0.0
