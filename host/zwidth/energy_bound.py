@@ -122,6 +122,48 @@ CANDIDATES: dict[str, tuple[str, str, dict[str, Scalar], float | None, str | Non
         "motor",
         {"passivity.energy_bound": 0.01},
     ),
+    "ff q=0.01 motor E_b=20mJ": (
+        "impedance-ff",
+        "kf_ca_thesis",
+        {"q": 0.01},
+        -0.2,
+        "motor",
+        {"passivity.energy_bound": 0.02},
+    ),
+    "ff q=0.01 transducer E_b=10mJ": (
+        "impedance-ff",
+        "kf_ca_thesis",
+        {"q": 0.01},
+        -0.2,
+        "transducer",
+        {"passivity.energy_bound": 0.01},
+    ),
+    "ff q=0.03 motor E_b=10mJ": (
+        "impedance-ff",
+        "kf_ca_thesis",
+        {"q": 0.03},
+        -0.2,
+        "motor",
+        {"passivity.energy_bound": 0.01},
+    ),
+    "ff q=0.01 off": ("impedance-ff", "kf_ca_thesis", {"q": 0.01}, -0.2, None, {}),
+    "ff thesis motor E_b=10mJ": (
+        "impedance-ff",
+        "kf_ca_thesis",
+        {},
+        -0.2,
+        "motor",
+        {"passivity.energy_bound": 0.01},
+    ),
+    "ff q=0.1 off": ("impedance-ff", "kf_ca_thesis", {"q": 0.1}, -0.2, None, {}),
+    "ff q=0.01 motor E_b=10mJ alpha_max=1": (
+        "impedance-ff",
+        "kf_ca_thesis",
+        {"q": 0.01},
+        -0.2,
+        "motor",
+        {"passivity.energy_bound": 0.01, "passivity.max_damping": 1.0},
+    ),
 }
 
 

@@ -183,3 +183,21 @@ def test_batch_admittance_with_a_dead_band_follows_the_sequential_loop() -> None
     tr = loop.traces()
     np.testing.assert_allclose(tr["tau_out"][:, 0], rows[:, INDEX["tau_out"]], atol=1e-9)
     np.testing.assert_allclose(tr["theta_ref"][:, 0], rows[:, INDEX["theta_ref"]], atol=1e-12)
+
+
+def test_a_dead_band_keeps_a_released_admittance_knob_still() -> None:
+    """Released knob, admittance spring k = 1 N·m/rad (thesis filter): without the band the
+    transducer's noise moves the free knob and the Z-width criterion calls the cell unstable; with a
+    0.01 N·m band (five times the filtered noise) it is stable; without the noise it is stable too
+    (the noise, not the loop, is what fails: BENCHMARKS.md, "Every operator case")."""
+    from hapticbox.host.zwidth import sweep
+
+    cell = {"k": np.array([1.0]), "b": np.zeros(1), "I": np.zeros(1)}
+
+    def stable(over: dict[str, float]) -> bool:
+        cfg = sweep.Config(mode="admittance", estimator="kf_ca_thesis", case="released", overrides=over)
+        return bool(sweep.run(cfg, cell, workers=1).stable[0])
+
+    assert not stable({})
+    assert stable({"controller.admittance_deadband": 0.01})
+    assert stable({"sim.plant.transducer_noise": 0.0})
