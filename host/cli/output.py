@@ -9,6 +9,7 @@ exist``). ``-o -`` means standard output wherever a command writes one text file
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 from hapticbox.common.errors import ParameterError
@@ -28,6 +29,14 @@ def _writable_folder(flag: str, path: str | Path, folder: Path) -> None:
         raise _refuse(flag, path, f"'{folder}' is not a folder")
     if not os.access(folder, os.W_OK | os.X_OK):
         raise _refuse(flag, path, f"the folder '{folder}' is not writable")
+    # access() says yes to root everywhere (/proc, a read-only mount): making a file is the truth
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".hbox-probe-", dir=folder)
+    except OSError as e:
+        why = f"no file can be made in the folder '{folder}' ({e.strerror or e})"
+        raise _refuse(flag, path, why) from None
+    os.close(fd)
+    os.unlink(probe)
 
 
 def check_file(path: str | Path, flag: str = "-o", *, stdout: bool = False) -> None:

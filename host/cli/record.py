@@ -35,6 +35,7 @@ from hapticbox.common.messages import CommandKind, TelemetryBatch
 from hapticbox.common.netconfig import config_source, host_config
 from hapticbox.common.params import ParameterSet
 from hapticbox.common.telemetry import NAMES
+from hapticbox.host.cli import output
 from hapticbox.host.cli.connect import add_network_options, check_positive, client, target_of
 from hapticbox.host.client import HostClient, Subscription
 from hapticbox.host.mcap_export import McapRecorder
@@ -115,6 +116,7 @@ def _recorder(args: argparse.Namespace, infos: dict[str, RunInfo]) -> Recorder |
 
 def _check_args(args: argparse.Namespace) -> None:
     check_positive("--seconds", args.seconds)
+    output.check_file(args.output)  # before connecting; '-' is refused: a recording is binary
     if args.follower is None:
         return
     if args.start:

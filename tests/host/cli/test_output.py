@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import pytest
 from hapticbox.common.errors import ParameterError
@@ -59,8 +60,11 @@ def _work_must_not_start(monkeypatch: pytest.MonkeyPatch) -> None:
         ["plot", "{tmp}/run.h5", "-o", "{file}/figs"],
         ["demo", "--no-browser", "-o", "{file}/demo"],
         ["bench", "estimators", "-o", "{file}/bench"],
+        # nothing listens on port 1: a record that got as far as connecting fails otherwise
+        ["record", "--connect", "tcp/127.0.0.1:1", "--seconds", "1", "-o", "{bad}/r.h5"],
+        ["record", "--connect", "tcp/127.0.0.1:1", "--seconds", "1", "-o", "-"],  # binary
     ],
-    ids=lambda a: a[0],
+    ids=lambda a: f"{a[0]} {a[-1].rsplit('/', 1)[-1]}",
 )
 def test_a_bad_output_is_refused_before_the_work(
     argv: list[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
@@ -117,3 +121,12 @@ def test_an_output_that_is_the_input_is_refused(tmp_path: Path, capsys: pytest.C
     assert main(["estimate", str(trace), "-e", "kf_ca", "-o", str(trace)]) == 2
     assert "is the input" in capsys.readouterr().err
     assert trace.read_text() == text
+
+
+@pytest.mark.parametrize("check", [output.check_file, output.check_folder])
+def test_a_folder_where_no_file_can_be_made_is_refused_even_for_root(check: Any) -> None:
+    # /proc: access() says "writable" to root, yet nothing can be made there (hbox bench
+    # estimators -o /proc/x ran its simulations, hbox demo and zwidth then raised a traceback)
+    refused = "the folder '/proc' is not writable|no file can be made in the folder '/proc'"
+    with pytest.raises(ParameterError, match=refused):
+        check("/proc/hbox-output-check")
