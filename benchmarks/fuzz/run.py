@@ -209,10 +209,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     if known:
         lines += ["", "## Known bugs met (counted apart)", ""]
         lines += [f"- {k}: {v} inputs" for k, v in known.items()]
-    problems = [v for r in results for v in r.violations] + tracebacks + stalls + torque
-    if problems:
-        lines += ["", "## Violations (first ones)", ""]
-        lines += ["```", *[p[:2000] for p in problems[:40]], "```"]
+    # the first ones of each kind: a run with many request violations still shows its torque ones
+    kinds = {
+        "requests": [v for r in results for v in r.violations],
+        "tracebacks": tracebacks,
+        "loop stalls": stalls,
+        "torque": torque,
+    }
+    if any(kinds.values()):
+        lines += ["", "## Violations (the first ones of each kind)", ""]
+        for kind, problems in kinds.items():
+            if problems:
+                first = [p[:2000] for p in problems[:20]]
+                lines += [f"{kind} ({len(problems)}):", "", "```", *first, "```", ""]
     args.out.write_text("\n".join(lines) + "\n", encoding="utf-8")
     print(f"fuzz: wrote {args.out}: {'PASS' if failures == 0 else 'FAIL'} ({failures} failures)", flush=True)
     return 0 if failures == 0 else 1
