@@ -141,7 +141,8 @@ def test_the_drill_trips_the_serial_devices_watchdog_and_a_reset_re_arms_it(
     emulate: EmulateProcess, tmp_path: Path
 ) -> None:
     pset = _serial(tmp_path)
-    daemon = TargetDaemon("drill", pset, realtime=False)
+    # a loaded machine may hold the loop process off for over 1.5 s: not a stall to kill here
+    daemon = TargetDaemon("drill", pset, realtime=False, stall_timeout=600.0)
     events: list[Event] = []
     faulted = threading.Event()
 
