@@ -34,7 +34,9 @@ from __future__ import annotations
 import contextlib
 import math
 import queue
+import signal
 import sys
+import threading
 import time
 import webbrowser
 from collections.abc import Mapping
@@ -141,6 +143,8 @@ class DemoResult:
     faults: list[str]
     #: one report per operator phase (module doc); empty if nothing was recorded
     stability: list[chatter.PhaseReport]
+    #: Ctrl-C ended the recording early (what was recorded is still summarised and plotted)
+    interrupted: bool = False
 
     @property
     def stable(self) -> bool:
@@ -353,6 +357,7 @@ def run_demo(
     )
     client: HostClient | None = None
     view = None
+    ctrl_c = threading.Event()
     path = out / "demo.h5"
     half_period = 0.5 / pset.loop.rate
     try:
@@ -386,8 +391,12 @@ def run_demo(
             t0 = time.monotonic()
             next_report = t0 + 1.0
             misses = 0  # recorded ticks late by > T/2: the summary's count, as it grows
+            # Ctrl-C while recording sets an event the loop checks (as hbox record does): the run
+            # ends, the target is stopped, and what was recorded is still summarised and plotted
+            main_thread = threading.current_thread() is threading.main_thread()
+            previous = signal.signal(signal.SIGINT, lambda *_: ctrl_c.set()) if main_thread else None
             try:
-                while (left := t0 + seconds - time.monotonic()) > 0:
+                while (left := t0 + seconds - time.monotonic()) > 0 and not ctrl_c.is_set():
                     with contextlib.suppress(queue.Empty):
                         batch = batches.get(timeout=min(left, 0.1))
                         rec.append_batch(batch)
@@ -403,6 +412,8 @@ def run_demo(
                         )
                         next_report += 1.0
             finally:
+                if main_thread:
+                    signal.signal(signal.SIGINT, previous)
                 client.stop_heartbeat()
                 with contextlib.suppress(HapticBoxError):
                     client.command(DEVICE_ID, CommandKind.STOP, check=False)
@@ -421,6 +432,22 @@ def run_demo(
     recording = load(path)
     plots = plot_recording(recording, out, fmt)
     text, faults, reports = summary(recording, mode, pset)
+    if ctrl_c.is_set():
+        text += f"\ninterrupted: Ctrl-C ended the run after {time_covered(recording):.2f} s of {seconds:g} s"
     return DemoResult(
-        path, list(plots), text, recording.n, recording.lost, deadline_misses(recording), faults, reports
+        path,
+        list(plots),
+        text,
+        recording.n,
+        recording.lost,
+        deadline_misses(recording),
+        faults,
+        reports,
+        interrupted=ctrl_c.is_set(),
     )
+
+
+def time_covered(recording: Recording) -> float:
+    """Device time from the first recorded sample to the last, s (0 for none)."""
+    t, _label = time_axis(recording)
+    return float(t[-1]) if len(t) else 0.0

@@ -80,4 +80,6 @@ def run(args: argparse.Namespace) -> int:
     )
     print(result.summary)
     print("plots: " + ", ".join(str(p) for p in result.plots))
+    if result.interrupted:
+        return 130  # Ctrl-C, as every hbox command: after the summary and the plots
     return 0 if result.samples and not result.faults and result.stable else 1

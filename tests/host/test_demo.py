@@ -257,3 +257,35 @@ def test_demo_plots_in_another_format(tmp_path: Path) -> None:
     assert all(b"<svg" in p.read_bytes()[:400] for p in result.plots)
     assert result.misses == deadline_misses(load(result.recording))
     assert f"loop: {result.misses} deadline misses" in result.summary
+
+
+def test_ctrl_c_ends_the_demo_with_130_after_its_summary_and_plots(tmp_path: Path) -> None:
+    """SIGINT to the real ``hbox demo`` while it records: exit 130, and the summary and the plots
+    of what was recorded are still written (the run used to end in KeyboardInterrupt: no summary,
+    no plots)."""
+    import signal
+    import subprocess
+    import sys
+
+    from hbox_test_io import read_line_with
+
+    out = tmp_path / "out"
+    argv = [sys.executable, "-m", "hapticbox.host.cli.main", "demo", "--no-browser", "--seconds", "600"]
+    argv += ["-o", str(out), "--set", "loop.overrun_storm=10000", "--set", "safety.heartbeat_timeout=2.0"]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    assert proc.stdout is not None
+    try:
+        read_line_with(proc.stdout, " deadline misses", 240.0)  # the recording loop is running
+        proc.send_signal(signal.SIGINT)
+        rest, _ = proc.communicate(timeout=240)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 130, rest
+    assert "interrupted: Ctrl-C ended the run after " in rest
+    assert "plots: " in rest
+    assert "s recorded" in rest  # the summary of what was recorded
+    figures = sorted(p.name for p in out.iterdir() if p.suffix == ".png")
+    assert figures == sorted(f"demo-{name}.png" for name, _ in FIGURES), figures
+    assert load(out / "demo.h5").n > 0
