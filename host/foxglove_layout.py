@@ -59,7 +59,7 @@ def _plot(title: str, paths: tuple[tuple[str, str], ...]) -> dict[str, Any]:
         ],
         "foxglovePanelTitle": title,
         "showLegend": True,
-        "legendDisplay": "floating",
+        "legendDisplay": "top",  # a floating legend covers the first seconds of the curves
         "showPlotValuesInLegend": True,
         "showXAxisLabels": True,
         "showYAxisLabels": True,

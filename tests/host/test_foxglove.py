@@ -394,6 +394,8 @@ def test_the_layout_file_is_current_and_shows_what_the_bridge_serves() -> None:
     plotted = set()
     for pid, panel in config.items():
         if pid.startswith("Plot!"):
+            # seen in Foxglove Studio: a floating legend sits on the curves' first seconds
+            assert panel["legendDisplay"] in ("top", "left"), pid
             for series in panel["paths"]:
                 topic, _, field = series["value"].partition(".")
                 assert topic == "/telemetry"
