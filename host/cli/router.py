@@ -1,15 +1,29 @@
-"""``hbox router``: a Zenoh router session, for setups across machines."""
+"""``hbox router``: a Zenoh router session, for setups across machines.
+
+SIGINT (Ctrl-C: exit code 130) and SIGTERM (a clean stop: 0) end it once the session is
+closed. Their handler only notes the signal (a list append: no lock, nothing raised) and the
+main thread looks at the note every :data:`POLL` s. The handler used to set a
+``threading.Event`` the main thread waited on, and could deadlock: ``Event.wait`` holds the
+event's (non-reentrant) lock for a moment, and a signal handled in that moment waited for it
+forever.
+"""
 
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import threading
+import time
+from types import FrameType
 
 import zenoh
 from hapticbox.common.errors import NetworkError
 from hapticbox.common.netconfig import _reason, endpoints_of, router_config
 from hapticbox.host.cli.connect import check_positive
+
+#: how often the main thread looks for a stop signal, s (the clean-up starts within this)
+POLL = 0.1
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -37,19 +51,21 @@ def run(args: argparse.Namespace) -> int:
         session = zenoh.open(config)
     except zenoh.ZError as e:
         raise NetworkError(f"cannot start the router on {', '.join(args.listen)}: {_reason(e)}") from None
-    stop = threading.Event()
-    interrupted: list[int] = []
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signals: list[int] = []  # the stop signals seen: the handler appends, the main thread reads
 
-    def on_sigint(*_: object) -> None:
-        interrupted.append(signal.SIGINT)
-        stop.set()
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        signals.append(signum)  # no lock, nothing raised: see the module's docstring
 
-    signal.signal(signal.SIGINT, on_sigint)
-    listen, _ = endpoints_of(config)
-    print(f"hbox router: listening on {', '.join(listen)}; Ctrl-C to stop", flush=True)
+    main_thread = threading.current_thread() is threading.main_thread()
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)} if main_thread else {}
     try:
-        stop.wait(args.seconds)
+        listen, _ = endpoints_of(config)
+        print(f"hbox router: listening on {', '.join(listen)}; Ctrl-C to stop", flush=True)
+        end = math.inf if args.seconds is None else time.monotonic() + args.seconds
+        while not signals and (left := end - time.monotonic()) > 0:
+            time.sleep(min(POLL, left))  # a signal's handler runs in here
     finally:
         session.close()  # type: ignore[no-untyped-call]
-    return 130 if interrupted else 0  # Ctrl-C: 130, as every hbox command; SIGTERM: a clean stop
+        for s_, h in old.items():
+            signal.signal(s_, h)
+    return 130 if signal.SIGINT in signals else 0  # Ctrl-C: 130, as every hbox command; SIGTERM: a clean stop
