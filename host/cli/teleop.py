@@ -16,6 +16,11 @@ docs/protocol.md "Teleoperation"); this command only prepares and supervises it:
    side stops the other (an e-stop of either side e-stops the other: the targets do it
    themselves, and this command too), and it exits 1; Ctrl-C (or SIGTERM, SIGHUP) stops
    both and exits 130; ``--seconds`` stops both after that long and exits 0.
+
+The signals' handler only notes the signal (a list append: no lock, nothing raised) and the
+watch loop looks at the note every 0.1 s. A KeyboardInterrupt raised wherever the main thread
+happens to be is lost when it lands in a garbage-collector or weakref callback (Python prints
+"Exception ignored" and goes on): the coupling then ran on after Ctrl-C.
 """
 
 from __future__ import annotations
@@ -23,9 +28,12 @@ from __future__ import annotations
 import argparse
 import math
 import queue
+import signal
 import sys
+import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from types import FrameType
 
 import zenoh
 from hapticbox.common.errors import HapticBoxError, NetworkError, ParameterError
@@ -33,7 +41,6 @@ from hapticbox.common.messages import CommandKind, DeviceMessage, Event, Status
 from hapticbox.common.netconfig import _reason
 from hapticbox.common.params import TELEOP_MODE_PREFIX, ParameterSet, parse_assignments
 from hapticbox.host.cli.connect import add_network_options, check_positive, network_config
-from hapticbox.host.cli.targets import _stop_on_signals
 from hapticbox.host.client import HostClient
 
 ARCHITECTURES = ("position-position", "position-force")
@@ -41,6 +48,9 @@ ARCHITECTURES = ("position-position", "position-force")
 STATUS_SILENCE = 2.0
 #: how long both sides may take to show "running", s
 START_TIMEOUT = 3.0
+#: the signals that stop both sides: Ctrl-C (exit 130), and a supervisor's or a closed
+#: terminal's SIGTERM and SIGHUP (exit 0)
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -286,20 +296,24 @@ def _run(args: argparse.Namespace, lc: HostClient, fc: HostClient, leader: str, 
     for c, t in ((lc, leader), (fc, follower)):
         _notify(c, t, notices)
     started: list[tuple[HostClient, str]] = []
-    signalled: list[int] = []
-    restore = _stop_on_signals(signalled)
+    signals: list[int] = []  # the stop signals seen: the handler appends, the main thread reads
+    restore = _note_signals(signals)
     rc = 1
-    ctrl_c = False
     try:
         for c, t in ((fc, follower), (lc, leader)):
+            if signals:
+                break  # stopped while starting: stop what started
             c.command(t, CommandKind.START, force=args.force)
             started.append((c, t))
             c.start_heartbeat(t)
-        print(f"{leader}, {follower}: started; heartbeats every 0.1 s; Ctrl-C to stop both", flush=True)
-        rc = _watch(lc, fc, leader, follower, notices, args.seconds)
-    except KeyboardInterrupt:
+        if signals:
+            rc = 0 if started else 1
+        else:
+            print(f"{leader}, {follower}: started; heartbeats every 0.1 s; Ctrl-C to stop both", flush=True)
+            rc = _watch(lc, fc, leader, follower, notices, args.seconds, signals)
+    except KeyboardInterrupt:  # Ctrl-C before the handler was set, or where another left it
         rc = 0 if started else 1
-        ctrl_c = not signalled
+        signals.append(signal.SIGINT)
     finally:
         restore()
         for c, _ in started:
@@ -313,7 +327,26 @@ def _run(args: argparse.Namespace, lc: HostClient, fc: HostClient, leader: str, 
             except HapticBoxError as e:
                 print(f"{t}: error: could not stop: {e}", file=sys.stderr)
                 rc = 1
-    return 130 if ctrl_c and rc == 0 else rc
+    return 130 if signals and signals[0] == signal.SIGINT and rc == 0 else rc
+
+
+def _note_signals(signals: list[int]) -> Callable[[], None]:
+    """:data:`STOP_SIGNALS` appended to ``signals`` (and nothing else: no lock taken, nothing
+    raised); the function returned puts the old handlers back. Main thread only (elsewhere
+    nothing is set)."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        signals.append(signum)  # see the module's docstring
+
+    old = {sig: signal.signal(sig, on_signal) for sig in STOP_SIGNALS}
+
+    def restore() -> None:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+
+    return restore
 
 
 def _notify(c: HostClient, target: str, notices: queue.SimpleQueue[tuple[str, str, object]]) -> None:
@@ -340,8 +373,10 @@ def _watch(
     follower: str,
     notices: queue.SimpleQueue[tuple[str, str, object]],
     seconds: float | None,
+    signals: list[int],
 ) -> int:
-    """Until ``seconds`` pass (0), or either side leaves the running state (1, both stopped)."""
+    """Until ``seconds`` pass or a stop signal is noted in ``signals`` (0), or either side
+    leaves the running state (1, both stopped)."""
     t0 = time.monotonic()
     end = None if seconds is None else t0 + seconds
     last = {leader: t0, follower: t0}
@@ -349,6 +384,8 @@ def _watch(
     running = {leader: False, follower: False}
     clients = {leader: lc, follower: fc}
     while True:
+        if signals:
+            return 0  # the caller stops both
         now = time.monotonic()
         if end is not None and now >= end and notices.empty():
             return 0

@@ -5,11 +5,14 @@ garbage-collector or weakref callback (Python prints "Exception ignored" and goe
 record`` once never ended), and a handler that sets a ``threading.Event`` deadlocks when it
 runs while the main thread holds that event's lock inside ``Event.wait``. Both windows are
 short, so each test widens one on purpose: the command runs under a small wrapper
-(:data:`STALL`) that, once armed, holds the main thread for :data:`STALL_S` s at the point in
-question and says ``stalled`` on stderr; the test then sends SIGINT to the real command
-process and waits, with a bound, for it to exit 130. On the code before the fix the scope
-never ended (the interrupt was lost in the gc callback) and the emulator deadlocked in its
-own handler; both tests then fail at the bound.
+(:data:`STALL`) that, once armed, holds the main thread at the point in question, says
+``stalled`` on stderr and goes on holding it until the SIGINT has been handled there (at most
+:data:`STALL_BOUND` s; a loaded machine cannot make the signal miss the window); the test then
+sends SIGINT to the real command process and waits, with a bound, for it to exit 130. On the
+code before the fix the scope and the teleop supervisor never ended (the interrupt was lost in
+the gc callback) and the emulator and the router deadlocked in their own handlers; the tests
+then fail at the bound. Every process a test starts is killed on the way out if it is still
+running.
 """
 
 from __future__ import annotations
@@ -20,50 +23,78 @@ import socket
 import subprocess
 import sys
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import IO
 
 import pytest
+import zenoh
+from hapticbox.common.netconfig import router_config
 from hbox_test_io import boot_target, read_line_with
 
-#: how long the wrapper holds the main thread once armed, s
-STALL_S = 3.0
 #: how long a command may take to exit after the SIGINT, s (a loaded 2-core machine)
 EXIT_BOUND = 60.0
+#: the most the wrapper holds the main thread waiting for the SIGINT, s
+STALL_BOUND = 2 * EXIT_BOUND
+#: every target here boots with room for a loaded 2-core machine (not a timing test)
+ROOMY = ("--set", "loop.overrun_storm=10000", "--set", "safety.heartbeat_timeout=2.0")
 
-#: ``python -c STALL hbox ARGS...``: runs ``hbox ARGS`` with one stall of the main thread.
+#: ``python -c STALL hbox ARGS...``: runs ``hbox ARGS`` with one stall of the main thread, which
+#: lasts until a SIGINT has been handled in it (or :data:`STALL_BOUND` s). The SIGINT goes
+#: through the wrapper's ``relay``, which notes it and runs the handler the command set (Python's
+#: own, raising KeyboardInterrupt, when the command set none), in the stall.
 #: HBOX_TEST_STALL=gc: armed by SIGUSR1; the main thread's next garbage collection runs a gc
-#: callback that sleeps (a KeyboardInterrupt raised in there is ignored by Python).
-#: HBOX_TEST_STALL=lock: armed when Emulator.start returns; the main thread's next call of
-#: ``_thread.allocate_lock`` or ``time.sleep`` sleeps first (Condition.wait allocates its
-#: waiter while it holds the condition's lock: Event.wait's, when the main thread waits on one).
+#: callback that stalls (a KeyboardInterrupt raised in there is ignored by Python).
+#: HBOX_TEST_STALL=lock: armed when the function HBOX_TEST_STALL_AFTER (``module:name``)
+#: returns; the main thread's next call of ``_thread.allocate_lock`` or ``time.sleep`` stalls
+#: first (Condition.wait allocates its waiter while it holds the condition's lock: Event.wait's,
+#: when the main thread waits on one).
 STALL = f"""
-import _thread, gc, os, sys, threading, time
-STALL_S = {STALL_S!r}
-armed, done = [], []
+import _thread, gc, importlib, os, signal, sys, threading, time
+STALL_BOUND = {STALL_BOUND!r}
+armed, done, arrived = [], [], []
+handler = [signal.getsignal(signal.SIGINT)]
+real_signal = signal.signal
+
+def relay(signum, frame):
+    arrived.append(signum)
+    h = handler[0]
+    if h == signal.SIG_DFL:
+        real_signal(signum, h)
+        os.kill(os.getpid(), signum)
+    elif callable(h):
+        h(signum, frame)
+
+def set_signal(signum, h):
+    if signum != signal.SIGINT:
+        return real_signal(signum, h)
+    old, handler[0] = handler[0], h
+    return old
+
+real_signal(signal.SIGINT, relay)
+signal.signal = set_signal
 
 def stall():
     done.append(1)
     sys.stderr.write("stalled\\n")
     sys.stderr.flush()
-    end = time.monotonic() + STALL_S
-    while (left := end - time.monotonic()) > 0:
-        time.sleep(left)
+    end = time.monotonic() + STALL_BOUND
+    while not arrived and (left := end - time.monotonic()) > 0:
+        time.sleep(min(0.01, left))  # the SIGINT's handler runs in here
 
 if os.environ["HBOX_TEST_STALL"] == "gc":
     def on_gc(phase, info):
         if armed and not done and phase == "start" and threading.current_thread() is threading.main_thread():
+            gc.set_threshold(*thresholds)
             stall()
-            gc.set_threshold(700)
     gc.callbacks.append(on_gc)
+    thresholds = gc.get_threshold()
 
     def arm(signum, frame):
         armed.append(1)
-        gc.set_threshold(1)
-    import signal
-    signal.signal(signal.SIGUSR1, arm)
+        gc.set_threshold(1, 10**6, 10**6)  # a young collection at each allocation, no full ones
+    real_signal(signal.SIGUSR1, arm)
 else:
-    from hapticbox.target.device.emulator import Emulator
     blocking = (_thread.allocate_lock, time.sleep)
 
     def profile(frame, event, arg):
@@ -71,13 +102,19 @@ else:
             sys.setprofile(None)
             stall()
 
-    real_start = Emulator.start
+    module, name = os.environ["HBOX_TEST_STALL_AFTER"].split(":")
+    owner = importlib.import_module(module)
+    *path, name = name.split(".")
+    for part in path:
+        owner = getattr(owner, part)
+    real = getattr(owner, name)
 
-    def start(self):
-        real_start(self)
+    def after(*args, **kwargs):
+        result = real(*args, **kwargs)
         sys.setprofile(profile)
+        return result
 
-    Emulator.start = start
+    setattr(owner, name, after)
 
 from hapticbox.host.cli.main import main
 sys.exit(main(sys.argv[1:]))
@@ -90,24 +127,51 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _hbox_stalled(mode: str, *args: str) -> subprocess.Popen[str]:
+def _hbox_stalled(mode: str, *args: str, after: str = "") -> subprocess.Popen[str]:
+    env = dict(os.environ, HBOX_TEST_STALL=mode, HBOX_TEST_STALL_AFTER=after, PYTHONUNBUFFERED="1")
     return subprocess.Popen(
         [sys.executable, "-c", STALL, *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        env=dict(os.environ, HBOX_TEST_STALL=mode, PYTHONUNBUFFERED="1"),
+        env=env,
     )
 
 
-def _drain(stream: object) -> None:
-    """Read (and drop) the rest of a child's output on a thread, so it never blocks on a pipe."""
+def _collect(stream: IO[str]) -> Callable[[], str]:
+    """The rest of a child's output, read on a thread (so the child never blocks on a full pipe);
+    the function returned waits (bounded) for the end of the stream and gives what was read."""
+    lines: list[str] = []
 
     def read() -> None:
-        for _ in stream:  # type: ignore[attr-defined]
+        try:
+            for line in stream:
+                lines.append(line)
+        except (OSError, ValueError):  # closed under us
             pass
 
-    threading.Thread(target=read, daemon=True).start()
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+
+    def rest() -> str:
+        reader.join(timeout=30)
+        return "".join(lines)
+
+    return rest
+
+
+def _end(proc: subprocess.Popen[str], sig: int | None = None) -> None:
+    """``sig`` (if any) and a bounded wait; a process still running then is killed."""
+    try:
+        if sig is not None and proc.poll() is None:
+            proc.send_signal(sig)
+            proc.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        pass
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=30)
 
 
 def _exit_code_after(proc: subprocess.Popen[str]) -> int:
@@ -119,53 +183,115 @@ def _exit_code_after(proc: subprocess.Popen[str]) -> int:
         pytest.fail(f"still running {EXIT_BOUND:g} s after SIGINT (the interrupt was lost or deadlocked)")
 
 
+def _streams(proc: subprocess.Popen[str]) -> tuple[IO[str], IO[str]]:
+    assert proc.stdout is not None
+    assert proc.stderr is not None
+    return proc.stdout, proc.stderr
+
+
 @pytest.fixture(scope="module")
 def target() -> Iterator[str]:
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     exe = Path(sys.executable).parent / "hbox-target"
-    shared = ["--set", "loop.overrun_storm=10000", "--set", "safety.heartbeat_timeout=2.0"]
-    proc = boot_target([str(exe), "--id", "sigint", "--listen", endpoint, *shared])
+    proc = boot_target([str(exe), "--id", "sigint", "--listen", endpoint, *ROOMY])
     try:
         yield endpoint
     finally:
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=30)
+        _end(proc, signal.SIGTERM)
 
 
 def test_scope_ends_on_ctrl_c_that_lands_in_a_gc_callback(target: str) -> None:
     proc = _hbox_stalled("gc", "scope", "--connect", target, "--channels", "t", "--rate", "5")
     try:
-        assert proc.stdout is not None
-        assert proc.stderr is not None
-        read_line_with(proc.stdout, "samples]", 60.0)
-        _drain(proc.stdout)
+        out, err = _streams(proc)
+        read_line_with(out, "samples]", 60.0)
+        _collect(out)
         proc.send_signal(signal.SIGUSR1)  # arm: the next collection on the main thread stalls
-        read_line_with(proc.stderr, "stalled", 60.0)
+        read_line_with(err, "stalled", 60.0)
         code = _exit_code_after(proc)
-        err = proc.stderr.read()
+        errors = err.read()
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=30)
-    assert code == 130, err
-    assert "Traceback" not in err, err
+        _end(proc)
+    assert code == 130, errors
+    assert "Traceback" not in errors, errors
 
 
 def test_emulate_ends_on_ctrl_c_while_its_main_thread_waits(tmp_path: Path) -> None:
     link = tmp_path / "dev"
-    proc = _hbox_stalled("lock", "emulate", "--link", str(link))
+    proc = _hbox_stalled(
+        "lock", "emulate", "--link", str(link), after="hapticbox.target.device.emulator:Emulator.start"
+    )
     try:
-        assert proc.stdout is not None
-        assert proc.stderr is not None
-        read_line_with(proc.stdout, "->", 60.0)
-        read_line_with(proc.stderr, "stalled", 60.0)  # armed by the emulator's start
+        out, err = _streams(proc)
+        read_line_with(out, "->", 60.0)
+        read_line_with(err, "stalled", 60.0)  # armed by the emulator's start
         code = _exit_code_after(proc)
-        out, err = proc.stdout.read(), proc.stderr.read()
+        printed, errors = out.read(), err.read()
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=30)
-    assert code == 130, err
-    assert "removed" in out  # the clean-up ran: emulator closed, counters printed
+        _end(proc)
+    assert code == 130, errors
+    assert "removed" in printed  # the clean-up ran: emulator closed, counters printed
     assert not os.path.lexists(link)
-    assert "Traceback" not in err, err
+    assert "Traceback" not in errors, errors
+
+
+def test_router_ends_on_ctrl_c_while_its_main_thread_waits() -> None:
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    # armed once the router has its endpoints, just before it waits for the signal
+    proc = _hbox_stalled(
+        "lock", "router", "--listen", endpoint, after="hapticbox.common.netconfig:endpoints_of"
+    )
+    try:
+        out, err = _streams(proc)
+        read_line_with(err, "stalled", 60.0)
+        code = _exit_code_after(proc)
+        printed, errors = out.read(), err.read()
+    finally:
+        _end(proc)
+    assert code == 130, errors
+    assert "listening on" in printed
+    assert "Traceback" not in errors, errors
+
+
+# --- hbox teleop: two targets behind a router on loopback (multicast scouting off) -----------
+LEAD, FOLL = "sigint-lead", "sigint-foll"
+
+
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    session = zenoh.open(router_config([endpoint]))
+    conf = tmp_path_factory.mktemp("zenoh") / "client.json5"
+    conf.write_text(
+        f'{{mode: "client", connect: {{endpoints: ["{endpoint}"]}}, listen: {{endpoints: []}},'
+        " scouting: {multicast: {enabled: false}}}"
+    )
+    exe = Path(sys.executable).parent / "hbox-target"
+    procs: list[subprocess.Popen[str]] = []
+    try:
+        for device_id in (LEAD, FOLL):
+            procs.append(boot_target([str(exe), "--id", device_id, "--zenoh", str(conf), *ROOMY]))
+        yield endpoint
+    finally:
+        for proc in procs:
+            _end(proc, signal.SIGTERM)
+        session.close()  # type: ignore[no-untyped-call]
+
+
+def test_teleop_stops_both_on_ctrl_c_that_lands_in_a_gc_callback(pair: str) -> None:
+    proc = _hbox_stalled("gc", "teleop", LEAD, FOLL, "--connect", pair)
+    try:
+        out, err = _streams(proc)
+        seen = [read_line_with(out, "started", 60.0), read_line_with(out, f"{LEAD}: running", 60.0)]
+        rest = _collect(out)
+        proc.send_signal(signal.SIGUSR1)  # arm: the next collection on the main thread stalls
+        read_line_with(err, "stalled", 60.0)
+        code = _exit_code_after(proc)
+        errors = err.read()
+        printed = "".join(seen) + rest()
+    finally:
+        _end(proc)
+    assert code == 130, printed + errors
+    assert f"{LEAD}: stopped" in printed, printed  # the clean-up ran: both stopped and released
+    assert f"{FOLL}: stopped" in printed, printed
+    assert "Traceback" not in errors, errors
