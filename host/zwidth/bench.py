@@ -2,11 +2,12 @@
 
 Measures, in one run: the wall time of ``repeats`` sweeps of the
 100 × 100 (b, I) grid (b = 0:3, I = 0:0.01, k = 0) for 2 s each
-(open-loop impedance, kf_ca_thesis, operator ``firm``) on the batch loop
+(open-loop impedance, kf_ca_thesis, operator ``firm``, every excitation of the
+case: three 2 s runs per cell since issue 15's criterion) on the batch loop
 with the default workers, and the sequential
 :class:`~hapticbox.target.loop.loop.Loop` on SimDevice on ``sample`` cells
-spread over the same grid; the sequential time for the whole grid is the
-median per cell × 10 000 (extrapolated). Run
+spread over the same grid (each cell its three runs too); the sequential time
+for the whole grid is the median per cell × 10 000 (extrapolated). Run
 ``python -m hapticbox.host.zwidth.bench``.
 """
 
