@@ -69,23 +69,23 @@ def configurations(
                     rate=rate,
                 )
                 out.append((label, cfg))
-    # issue 15's best in every case (BENCHMARKS.md "Every operator case"): force feedback, the
-    # thesis filter, the motor-port PC with passivity.energy_bound = 10 mJ
+    # issue 15's best in every case (BENCHMARKS.md "Every operator case"): force feedback,
+    # kf_ca_thesis q = 0.03, the motor-port PC with passivity.energy_bound = 30 mJ
     # (deploy/params/issue15-ff-energy-bound.toml)
     out.append(
         (
-            "issue 15 (PC E_b = 10 mJ)",
+            "issue 15 (PC E_b = 30 mJ)",
             sweep.Config(
                 mode="impedance-ff",
-                estimator=THESIS_ESTIMATOR[0],
-                settings=dict(THESIS_ESTIMATOR[1]),
+                estimator="kf_ca_thesis",
+                settings={"q": 0.03},
                 kp_force=THESIS_KP,
                 passivity=True,
                 passivity_port="motor",
                 case=case,
                 seconds=seconds,
                 rate=rate,
-                overrides={"passivity.energy_bound": 0.01},
+                overrides={"passivity.energy_bound": 0.03},
             ),
         )
     )
