@@ -260,7 +260,7 @@ class Accumulator:
         env = self.envelope[:used]
         span = self.per_window * self.period
         starts = np.arange(used) * span
-        mids = starts + 0.5 * span
+        mids: Array = (starts + 0.5 * span).astype(np.float64)
         after = self.ends + SETTLE - 1e-9
         first = np.searchsorted(starts, after, side="left").astype(np.intp)
         return Metrics(

@@ -225,9 +225,7 @@ class BatchLoop:
         )
         m = self.plant.model
         spec = EncoderSpec(counts_per_rev=m.counts_per_rev, timebase_hz=m.timebase, period=period)
-        self.estimator = best.make(
-            pset.estimator.name, spec, n, pset.estimator.settings, source=self.plant
-        )
+        self.estimator = best.make(pset.estimator.name, spec, n, pset.estimator.settings, source=self.plant)
         if uses_acceleration and (self.I > 0).any() and not self.estimator.gives_acceleration:
             raise ParameterError(
                 [

@@ -102,7 +102,9 @@ class ScriptSet:
     intents by identity first).
     """
 
-    def __init__(self, scripts: Sequence[PiecewiseScript], index: Sequence[int]) -> None:
+    def __init__(
+        self, scripts: Sequence[PiecewiseScript], index: Sequence[int] | npt.NDArray[np.intp]
+    ) -> None:
         if not scripts:
             raise ValueError("a script set needs at least one script")
         self.scripts = list(scripts)
