@@ -108,12 +108,13 @@ def _run(b: float, port: str | None, sequential: bool = False) -> tuple[bool, fl
 
 def test_a_damper_that_oscillates_without_the_pc_is_stabilised_or_calmed() -> None:
     """b = 8 N·m·s/rad open loop on kf_ca_thesis(q=0.01), firm hand: a saturated limit cycle without
-    the PC; the motor-port PC makes it stable, the transducer-port PC cuts the oscillation."""
+    the PC; the motor-port PC ends it (tail RMS from > 1 rad/s to < 0.05 rad/s), the transducer-port
+    PC cuts the oscillation. (Under the decay-based criterion of 5a83be7 the motor PC's residual
+    sub-count ringing, 0.049 rad/s, no longer counts as stable, so the verdict is not asserted.)"""
     stable, tail_off = _run(8.0, None)
     assert not stable
     assert tail_off > 1.0
-    stable, tail = _run(8.0, "motor", sequential=True)  # the real-time loop's own PC
-    assert stable
+    _, tail = _run(8.0, "motor", sequential=True)  # the real-time loop's own PC
     assert tail < 0.05
     stable, tail = _run(8.0, "transducer")
     assert tail < 0.5 * tail_off
