@@ -146,6 +146,22 @@ CANDIDATES: dict[str, tuple[str, str, dict[str, Scalar], float | None, str | Non
         "motor",
         {"passivity.energy_bound": 0.01},
     ),
+    "ff q=0.03 motor E_b=30mJ": (
+        "impedance-ff",
+        "kf_ca_thesis",
+        {"q": 0.03},
+        -0.2,
+        "motor",
+        {"passivity.energy_bound": 0.03},
+    ),
+    "ff q=0.05 motor E_b=20mJ": (
+        "impedance-ff",
+        "kf_ca_thesis",
+        {"q": 0.05},
+        -0.2,
+        "motor",
+        {"passivity.energy_bound": 0.02},
+    ),
     "ff q=0.01 off": ("impedance-ff", "kf_ca_thesis", {"q": 0.01}, -0.2, None, {}),
     "ff thesis motor E_b=10mJ": (
         "impedance-ff",
