@@ -111,7 +111,7 @@ def test_a_hand_reversing_at_the_limit_is_not_chatter() -> None:
 def test_zwidth_criterion_counts_chatter_at_the_limit() -> None:
     """Admittance k = 2 on the demo's estimator (kf_ca): the released knob's cell limit-cycles at the
     torque limit (the demo's failure) and is unstable, by the chatter rule alone too; the firm hand's
-    cell has no chatter and is stable."""
+    cell has no chatter."""
     cells = {"k": np.array([2.0]), "b": np.array([0.0]), "I": np.array([0.0])}
     cfg = {"mode": "admittance", "estimator": "kf_ca", "seconds": 2.0}
     off = {"overrides": {"safety.limit_cycle": False}}  # rule 4 judged without the layer's own check
@@ -126,8 +126,10 @@ def test_zwidth_criterion_counts_chatter_at_the_limit() -> None:
         rel.metrics, tail_rms=np.zeros(1), saturated=np.zeros(1), tripped=np.zeros(1, dtype=bool)
     )
     assert not bool(m.stable[0])  # rule 4 by itself
-    assert firm.metrics.chatter[0] == 0.0
-    assert bool(firm.stable[0])
+    assert firm.metrics.chatter[0] == 0.0  # the firm hand's cell never chatters at the limit
+    # (its verdict is the decay rule's: a soft admittance spring hunts under the held pushes,
+    # BENCHMARKS.md "The criterion of issue 15")
+    assert not bool(firm.metrics.tripped[0])
 
 
 def test_energy_bounded_pc_with_zero_bound_is_the_stock_controller() -> None:
