@@ -507,23 +507,33 @@ class TargetDaemon:
         host = command.host_id
         with self._control_lock:
             refusal = self._refusal(host, command.force, "drill", time.monotonic())
-        refusal = refusal or self._drill_refusal()
         if refusal:
             return Reply.failure(refusal, revision=self._revision)
-        with self._control_lock:
-            refusal, taken = self._claim(host, command.force, "drill")
-        if refusal:
-            return Reply.failure(refusal, revision=self._revision)
-        self._lease_event(taken)
-        loop = self.loop
+        # no deploy may land between the check of the set in force and the drill's start (the
+        # device holds the last command until its watchdog trips): the drill holds the deploy
+        # lock, and never waits for it (a deploy under way refuses the drill instead)
+        if not self._deploy_lock.acquire(blocking=False):
+            return Reply.failure("drill refused: a deploy is under way", revision=self._revision)
         try:
-            periods, why = (
-                loop.drill_watchdog(DRILL_TIMEOUT)
-                if isinstance(loop, LoopProcess)
-                else drill_watchdog(loop.device)
-            )
-        except HapticBoxError as e:  # the pipe is busy (a deploy) or the loop is gone
-            return Reply.failure(f"drill refused: {e}", revision=self._revision)
+            refusal = self._drill_refusal()
+            if refusal:
+                return Reply.failure(refusal, revision=self._revision)
+            with self._control_lock:
+                refusal, taken = self._claim(host, command.force, "drill")
+            if refusal:
+                return Reply.failure(refusal, revision=self._revision)
+            self._lease_event(taken)
+            loop = self.loop
+            try:
+                periods, why = (
+                    loop.drill_watchdog(DRILL_TIMEOUT)
+                    if isinstance(loop, LoopProcess)
+                    else drill_watchdog(loop.device)
+                )
+            except HapticBoxError as e:  # the pipe is busy or the loop is gone
+                return Reply.failure(f"drill refused: {e}", revision=self._revision)
+        finally:
+            self._deploy_lock.release()
         if why:
             return Reply.failure(why, revision=self._revision)
         detail = f"from {host}: commands withheld for {periods} periods"
@@ -546,7 +556,16 @@ class TargetDaemon:
                 f"drill refused: the target is {state.name.lower()}: the device-watchdog drill runs only "
                 "while RUNNING a small table (hbox check plays one)"
             )
+        with self._ask_lock:
+            unknown = sorted(self._unknown)
+        if unknown:  # a timed-out deploy may still be applied: the set in force is not known
+            return f"drill refused: deploy revision {unknown[-1]} is unknown (`hbox status`)"
         pset = self._current[0]
+        if pset.controller.lag_compensation > 0:  # the lead raises what is written above the table
+            return (
+                "drill refused: controller.lag_compensation is on (the lead writes more than the "
+                "table's torque): deploy the check's table without it"
+            )
         bound = DRILL_TORQUE_FRACTION * pset.safety.torque_limit
         peak = max((abs(x) for x in pset.controller.excitation.torque), default=0.0)
         if pset.controller.mode != "excitation" or peak > bound:

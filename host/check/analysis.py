@@ -399,8 +399,10 @@ def watchdog(device: Device, seen_ms: float | None, period: float, drill: Drill 
     purpose, see ``hbox check``) and the trip's zeroing time on the device clock t_z (ms)
     passes when t_z ≤ t_wd + T (docs/device-protocol.md §3.4: the trip is found at the first
     device tick at or past t_wd); a drill without a trip fails (the device kept its outputs
-    without commands). Without a drill, a trip seen during the check (``seen_ms``), else the
-    device's last one before it, is judged the same way; none at all is SKIP."""
+    without commands). A drill that was refused is SKIP with its reason (an earlier trip's
+    figure is shown, not judged: a PASS says the drill ran). Without a drill, a trip seen
+    during the check (``seen_ms``), else the device's last one before it, is judged the same
+    way; none at all is SKIP."""
     name = "device watchdog"
     if device.backend == "sim" or (drill is not None and drill.refused.startswith(NO_DEVICE_WATCHDOG)):
         return Result(name, SKIP, "—", NO_DEVICE_WATCHDOG)
@@ -417,13 +419,21 @@ def watchdog(device: Device, seen_ms: float | None, period: float, drill: Drill 
                 f"no trip: {drill.periods} commands withheld, nothing zeroed within {drill.waited:g} s",
                 f"{expected}; the device kept its outputs without commands: its watchdog does not work",
             )
+    elif drill is not None:  # refused: say why, and what an earlier trip showed, unjudged
+        earlier = seen_ms if seen_ms is not None else device.last_watchdog_ms
+        shown = (
+            f"configured: {configured}"
+            if earlier is None
+            else f"not drilled; an earlier trip zeroed the outputs {earlier:g} ms after the last "
+            "valid command"
+        )
+        return Result(name, SKIP, shown, f"not drilled: {drill.refused}")
     elif seen_ms is not None:
         t_z, when = seen_ms, "during the check"
     elif device.last_watchdog_ms is not None:
         t_z, when = device.last_watchdog_ms, "last trip, before the check"
     else:
-        why = f"not drilled: {drill.refused}" if drill is not None else "not drilled, and no trip seen"
-        return Result(name, SKIP, f"configured: {configured}", why)
+        return Result(name, SKIP, f"configured: {configured}", "not drilled, and no trip seen")
     measured = f"outputs zeroed {t_z:g} ms after the last valid command (device clock; {when})"
     if t_z > limit + 1e-6:
         return Result(name, FAIL, measured, f"{expected}; the device zeroes late")

@@ -448,6 +448,9 @@ class Check:
         if tel.last["safety_state"] != SafetyState.RUNNING:
             self._end_drill()
             return analysis.Drill(refused="the target faulted before the drill began")
+        # the trip counted is one reported after the drill was sent: a trip before it had faulted
+        # the loop (the drill is refused outside RUNNING); the count is taken before sending,
+        # since a short watchdog (3 periods) can trip, and its event arrive, before the reply
         n_events = len(tel.events)
         answer = c.command(tid, CommandKind.DRILL, check=False)
         if not answer.ok:

@@ -109,6 +109,19 @@ def test_a_drill_is_refused_unless_a_small_table_runs_on_a_device_with_a_watchdo
         lease = daemon.command(_cmd("drill", "bob"))
         assert not lease.ok
         assert "drill refused: alice holds the control lease" in lease.message, lease.message
+        # a deploy under way: no set may land between the drill's check and its start
+        with daemon._deploy_lock:
+            busy = daemon.command(_cmd("drill"))
+        assert (busy.ok, busy.message) == (False, "drill refused: a deploy is under way"), busy
+        # the small table with the current-lag lead on: the lead writes more than the table
+        led = daemon.deploy(
+            pset.with_values({**_table(0.0), "controller.lag_compensation": 0.0003}).to_toml(), "alice"
+        )
+        assert led.ok, led
+        _wait(lambda: daemon.status().revision == led.revision, 10.0, "the led table in force")
+        lead = daemon.command(_cmd("drill"))
+        assert not lead.ok
+        assert "drill refused: controller.lag_compensation is on" in lead.message, lead.message
         assert not [e for e in events if e.kind == "drill"]  # nothing was drilled
         assert _state(daemon) is SafetyState.RUNNING  # and the run went on
     finally:

@@ -164,9 +164,11 @@ def test_the_drill_decides_the_device_watchdog_row() -> None:
     assert none.result == "FAIL"
     assert none.measured == "no trip: 205 commands withheld, nothing zeroed within 10.4 s"
     assert "its watchdog does not work" in none.expected
-    # a refused drill: the reason, and an earlier trip still judged
+    # a refused drill: SKIP with the reason; an earlier trip is shown, never passed as a drill
     refused = analysis.Drill(refused="drill refused: the target is idle")
-    assert analysis.watchdog(serial, None, T, refused).result == "PASS"  # the last trip, 150 ms
+    shown = analysis.watchdog(serial, None, T, refused)
+    assert (shown.result, shown.expected) == ("SKIP", "not drilled: drill refused: the target is idle")
+    assert "an earlier trip zeroed the outputs 150 ms" in shown.measured
     bare = analysis.Device("serial", None, watchdog_ms=200.0)
     row = analysis.watchdog(bare, None, T, refused)
     assert (row.result, row.expected) == ("SKIP", "not drilled: drill refused: the target is idle")
