@@ -1,7 +1,7 @@
 """``hbox view``: the case-study scene in a browser (meshcat), live or as a replay page;
 ``hbox view LEADER FOLLOWER``: a teleoperation's two knobs side by side and the follower's wall.
 
-Ctrl-C (SIGINT) sets an event that the command's wait checks, rather than raising
+Ctrl-C (SIGINT) is noted by a handler and the command's wait polls the note, rather than raising
 KeyboardInterrupt wherever the main thread happens to be (one that lands in a finalizer or a
 weakref callback is swallowed by Python, and ``hbox record`` once never ended that way): the
 scene, its server and (``--local``) the loop are closed, and the command exits 130.
@@ -86,17 +86,24 @@ def _check_rate_and_seconds(args: argparse.Namespace) -> None:
 
 
 class _CtrlC:
-    """SIGINT sets :attr:`pressed` while this is entered (main thread only; restored on exit)."""
+    """SIGINT is noted (a list append) while this is entered (main thread only; restored on
+    exit); the command's wait polls :attr:`pressed`. The handler sets no threading.Event: one
+    that lands while the main thread is inside that event's wait deadlocks on its lock (seen in
+    ``hbox router``)."""
 
     def __init__(self) -> None:
-        self.pressed = threading.Event()
+        self._notes: list[int] = []
         self._previous: Any = None
         self._main = False
+
+    @property
+    def pressed(self) -> bool:
+        return bool(self._notes)
 
     def __enter__(self) -> _CtrlC:
         self._main = threading.current_thread() is threading.main_thread()
         if self._main:
-            self._previous = signal.signal(signal.SIGINT, lambda *_: self.pressed.set())
+            self._previous = signal.signal(signal.SIGINT, lambda signum, _: self._notes.append(signum))
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -131,7 +138,8 @@ def _remote(args: argparse.Namespace) -> int:
             print(f"hbox view: {view.describe()}; Ctrl-C to stop", file=sys.stderr, flush=True)
             end = None if args.seconds is None else time.monotonic() + args.seconds
             shown = 0
-            while (end is None or time.monotonic() < end) and not ctrl_c.pressed.wait(0.1):
+            while (end is None or time.monotonic() < end) and not ctrl_c.pressed:
+                time.sleep(0.1)
                 if view.rebuilds != shown:
                     shown = view.rebuilds
                     print(
@@ -144,7 +152,7 @@ def _remote(args: argparse.Namespace) -> int:
         finally:
             frames = view.frames
             view.close()
-        interrupted = ctrl_c.pressed.is_set()
+        interrupted = ctrl_c.pressed
     print(f"hbox view: {frames} scene frames, {view.rebuilds} rebuilds after deploys", file=sys.stderr)
     return 130 if interrupted else 0  # Ctrl-C: 130, as every hbox command
 
@@ -214,7 +222,8 @@ def _local(args: argparse.Namespace) -> int:
         feeder = RingFeeder(loop.ring, driver, rate=args.rate).start()
         loop.start()
         thread.start()
-        while thread.is_alive() and not ctrl_c.pressed.wait(0.2):
+        while thread.is_alive() and not ctrl_c.pressed:
+            thread.join(0.2)
             if driver.error is not None:
                 raise HapticBoxError(f"scene update failed: {driver.error!r}")
         if failure:
@@ -237,4 +246,4 @@ def _local(args: argparse.Namespace) -> int:
             f"max lateness {stats.get('lateness_max', 0.0) * 1e6:.0f} µs, {frames} scene frames",
             file=sys.stderr,
         )
-    return 130 if ctrl_c.pressed.is_set() else 0  # Ctrl-C: 130, as every hbox command
+    return 130 if ctrl_c.pressed else 0  # Ctrl-C: 130, as every hbox command
