@@ -52,14 +52,16 @@ def test_the_friction_free_simulator_is_within_10_percent_of_the_linear_model(
 
 
 def test_the_model_sees_friction_the_simulator_does_not() -> None:
-    """With the default Coulomb friction the simulator's 2 s criterion calls far stiffer springs stable
-    than the linear loop allows (a knob held by friction looks stable): the model is not friction's."""
+    """With the default Coulomb friction the simulator renders stiffer springs than the linear loop
+    allows (friction damps and holds the knob: the model is not friction's), but with issue 15's
+    criterion (pushes up to ~1 N·m, decay) by less than 2× (60 vs 40.1 firm; the old single-flick
+    criterion gave 130, 3.2×)."""
     cfg = sweep.Config(mode="impedance", estimator="kf_ca_thesis", case="firm")
     k_model = theory.model_limits(cfg).k_max
     from hapticbox.host.zwidth import limits
 
     k_sim = limits.limits(cfg, b_values=np.array([0.0]), I_values=np.array([0.0])).k_max
-    assert k_sim > 2.0 * k_model
+    assert k_model < k_sim < 2.0 * k_model
 
 
 def test_colgate_schenkel_bound() -> None:
