@@ -82,6 +82,7 @@ def test_cli_writes_csv_and_png(tmp_path: Path, capsys: pytest.CaptureFixture[st
     [
         (["--grid", "q=0:1:3"], "--grid"),
         (["--grid", "b=0:1:3", "--operator", "nobody"], "--operator"),
+        (["--grid", "b=0:1:3", "--excitation", "deflect"], "--excitation: 'deflect' is not an excitation"),
         (["--grid", "b=0:1:3", "--estimator-setting", "bogus=1"], "bogus"),
         # refused inside the worker processes: the field survives the trip back
         (
