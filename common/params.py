@@ -394,9 +394,10 @@ class PassivityParams:
         0.0,
         "J",
         "energy deficit E_b the controller tolerates before it damps: it keeps the port's energy ≥ −E_b "
-        "(0: ≥ 0, the plain controller)",
+        "(0: ≥ 0, the plain controller; 0.05 J kicks the bare knob to ≈ 11 rad/s, under the "
+        "velocity limit)",
         ge=0.0,
-        le=1.0,
+        le=0.05,
         source="[assumed]",
     )
 
@@ -921,6 +922,7 @@ def _cross_checks(body: _Body, errors: list[tuple[str, str]]) -> None:
         if getattr(plant, sign) == 0:
             errors.append((f"sim.plant.{sign}", "0 is not allowed: must be 1 or -1"))
     errors.extend(_excitation_errors(body.controller.excitation, body.safety.torque_limit))
+    errors.extend(_lead_errors(body))
     op = body.sim.operator
     errors.extend(_rows_errors(op.rows))
     if op.script == "csv" and not op.rows.t and not any(f == _CSV for f, _ in errors):
@@ -931,6 +933,43 @@ def _cross_checks(body: _Body, errors: list[tuple[str, str]]) -> None:
                 "(or sim.operator.csv naming a file, in a set file loaded from disk)",
             )
         )
+
+
+#: the largest low-frequency gain 1/(1 − a) the current-lag lead may have (a = e^(−T/τ_c)): its
+#: gain at the Nyquist frequency is then (1 + a)/(1 − a) ≤ 7, so one encoder count under a stiff
+#: spring is not turned into a torque step many times larger (τ_c ≤ T/ln(4/3) ≈ 3.5 T)
+LEAD_GAIN_MAX: Final = 4.0
+
+
+def _lead_errors(body: _Body) -> list[tuple[str, str]]:
+    """controller.lag_compensation: the lead's gain bounded for the loop period, and no passivity
+    controller with it (the observer would see the led torque, not the delivered one, and
+    overstate the port's dissipation: that combination carries no passivity claim)."""
+    tau_c = body.controller.lag_compensation
+    if tau_c <= 0.0:
+        return []
+    period = 1.0 / body.loop.rate
+    a = math.exp(-period / tau_c)
+    out: list[tuple[str, str]] = []
+    if 1.0 / (1.0 - a) > LEAD_GAIN_MAX:
+        most = period / math.log(LEAD_GAIN_MAX / (LEAD_GAIN_MAX - 1.0))
+        out.append(
+            (
+                "controller.lag_compensation",
+                f"{tau_c:g} s at {body.loop.rate:g} Hz gives the lead a gain of {1.0 / (1.0 - a):.3g} "
+                f"(high frequencies ×{(1.0 + a) / (1.0 - a):.3g}): must be ≤ {most:.3g} s "
+                f"(gain ≤ {LEAD_GAIN_MAX:g})",
+            )
+        )
+    if body.passivity.enabled:
+        out.append(
+            (
+                "controller.lag_compensation",
+                "cannot be used with passivity.enabled: the observer would count the led torque, not "
+                "the torque the amplifier delivers (switch one off)",
+            )
+        )
+    return out
 
 
 #: the prefix of the teleoperation modes' names (their registry is hapticbox.target.teleop)

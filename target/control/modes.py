@@ -157,7 +157,11 @@ class Admittance(Controller):
     knob the transducer reads only its noise (0.02 N·m rms raw) and the knob's own inertial
     torque, and a light environment renders that noise as motion (a damper b = 0.05 turns
     5 mN·m into 0.1 rad/s): the band keeps a free knob still. The operator feels it as a
-    breakaway torque of w.
+    breakaway torque of w. It is not friction: the band acts on the torque, not the velocity,
+    so it is not passive at the operator's port (a push past w sets the virtual mass moving,
+    and a light push back within the band no longer brakes it: the device returns energy it
+    was not given). With the band on, use the passivity controller (``passivity.enabled``) for a
+    passivity claim; without it the band makes none.
     """
 
     name = "admittance"

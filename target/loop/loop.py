@@ -158,6 +158,10 @@ def _refuse_relaxing(old: ParameterSet, new: ParameterSet) -> None:
         if n.limit_cycle_gap < o.limit_cycle_gap:
             gap = f"{o.limit_cycle_gap:g} → {n.limit_cycle_gap:g} s"
             errors.append(("safety.limit_cycle_gap", f"{why} ({gap})"))
+    op, np_ = old.passivity, new.passivity
+    if op.enabled and np_.enabled and np_.energy_bound > op.energy_bound:  # a bigger deficit allowed
+        bound = f"{op.energy_bound:g} → {np_.energy_bound:g} J"
+        errors.append(("passivity.energy_bound", f"{why} ({bound})"))
     if o.saturation_time > 0 and not 0 < n.saturation_time <= o.saturation_time:
         sat = f"{o.saturation_time:g} → {n.saturation_time:g} s"
         errors.append(("safety.saturation_time", f"{why} ({sat})"))

@@ -531,3 +531,23 @@ def test_a_scalar_written_by_toml_scalar_is_read_back_the_same(value: object) ->
     back = parse_value(toml_scalar(value))  # type: ignore[arg-type]
     assert back == value
     assert type(back) is type(value)
+
+
+def test_the_current_lag_lead_is_bounded_for_the_period_and_not_mixed_with_passivity() -> None:
+    """controller.lag_compensation: the lead u = (τ − a·m̂)/(1 − a), a = e^(−T/τ_c), has a gain
+    of 1/(1 − a) (×(1 + a)/(1 − a) at high frequencies): at most 4 (review finding 1); and the
+    passivity observer would count the led torque, so the two are refused together (finding 2)."""
+    ok = ParameterSet.default().with_values({"loop.rate": 10000.0, "sim.plant.substeps": 1})
+    assert ok.with_values({"controller.lag_compensation": 0.0003}).controller.lag_compensation == 0.0003
+    with pytest.raises(
+        ParameterError, match=r"controller\.lag_compensation: 0\.003 s at 10000 Hz gives"
+    ) as e:
+        ok.with_values({"controller.lag_compensation": 0.003})
+    assert "must be ≤ 0.000348 s" in str(e.value)
+    # at 1 kHz the same 3 ms is within the bound (T/τ_c = 1/3: gain 3.5)
+    slow = ParameterSet.default().with_values({"controller.lag_compensation": 0.003})
+    assert slow.controller.lag_compensation == 0.003
+    with pytest.raises(ParameterError, match=r"controller\.lag_compensation: cannot be used with passivity"):
+        ParameterSet.default().with_values({"controller.lag_compensation": 0.0003, "passivity.enabled": True})
+    with pytest.raises(ParameterError, match=r"passivity\.energy_bound: .*0\.05"):
+        ParameterSet.default().with_values({"passivity.energy_bound": 0.1})

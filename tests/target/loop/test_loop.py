@@ -232,6 +232,20 @@ def test_the_transducer_filter_carries_over_a_deploy() -> None:
     assert abs(rows[-1, INDEX["tau_meas"]] - rows[-2, INDEX["tau_meas"]]) < 0.01
 
 
+def test_a_running_loop_refuses_a_bigger_passivity_energy_deficit() -> None:
+    """passivity.energy_bound lets the PC tolerate a deficit of E_b J: raising it while running
+    relaxes a safeguard (review finding 9); lowering it is fine."""
+    loop = make_loop({"passivity.enabled": True, "passivity.energy_bound": 0.01})
+    loop.start()
+    loop.run(ticks=10)
+    running = loop.bundle
+    with pytest.raises(ParameterError, match=r"passivity\.energy_bound: cannot be relaxed while the loop"):
+        loop.deploy(running.pset.with_values({"passivity.energy_bound": 0.03}), revision=2)
+    loop.run(ticks=1)
+    assert loop.bundle is running  # untouched
+    assert loop.deploy(running.pset.with_values({"passivity.energy_bound": 0.005}), revision=3)
+
+
 @pytest.mark.parametrize(
     ("change", "field"),
     [

@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import pytest
-from hapticbox.target.control import excitation, laws, modes, passivity
+from hapticbox.target.control import excitation, lag, laws, modes, passivity
 from hapticbox.target.device.base import Device
 from hapticbox.target.device.events import DeviceEvents
 from hapticbox.target.device.serial_device import SerialDevice
@@ -105,6 +105,11 @@ TICK_PATH: list[Callable[..., object]] = [
     laws.first_order_velocity,
     laws.static_position,
     laws.pd,
+    laws.deadband,
+    lag.LagCompensator.apply,
+    lag.LagCompensator.written,
+    lag.LagCompensator.reset,
+    lag.LagCompensator.carry_over,
     kalman.KinematicKalman.update,
     kalman.ThesisMeasurement.update,
     kalman.EdgeKalman.update,
