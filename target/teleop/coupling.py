@@ -76,8 +76,9 @@ The follower's port is not bounded: its PD pushes the wall with its own motor's 
 coasting knob's), so the wall can take more than the operator put in at the leader. A second
 controller there (damping the PD when K_f·E_out,F > E_in,L, commit b1659b4) was tried and taken
 out: damping that never reverses the PD's torque cannot stop a knob already moving into the
-wall, it still gave the wall up to 0.9 J beyond the leader's input, and more of its cells
-faulted (BENCHMARKS.md "Teleoperation").
+wall: in one run of the study with it (`python -m hapticbox.target.teleop.study --repeats 2`
+at b1659b4, load 22-27, not kept) it still gave the wall up to 0.9 J beyond the leader's
+input, and 3 of 8 passivity-on cells faulted.
 
 The observers run either way: with passivity off, E_out − E_in summed over both sides is
 the energy the channel generated (telemetry ``channel_energy_in``/``_out``). Nothing here

@@ -31,7 +31,8 @@ knob coasted, an operator's act, not the coupling's), stops, and prints a Markdo
   passivity controller keeps (≤ ``teleop.energy_reserve``);
 * **follower's excess**: E_out,F − E_in,L/K_f at the end (J): what the follower's port took out
   beyond what the leader's side put in (for position-force, what the wall took beyond what the
-  operator paid for); the follower's controller keeps it ≤ the reserve;
+  operator paid for); nothing bounds it (only the leader runs a passivity controller, see
+  :mod:`~hapticbox.target.teleop.coupling`);
 * **load**: the machine's 1-min load average when the cell started (a loaded machine delays
   the loops and the channel: the measured round trip says by how much);
 * **round trip measured**: the median of the leader's ``round_trip`` channel (ms, on its
@@ -280,6 +281,12 @@ def metrics(
     }
 
 
+def _worst(values: Any) -> float:
+    """The largest finite value, NaN when there is none (order-independent, unlike max())."""
+    finite = [float(v) for v in values if np.isfinite(v)]
+    return max(finite) if finite else float("nan")
+
+
 def summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
     """R runs of one cell as one row: the stable count, the medians, the largest energy."""
     n_ok = sum(int(m["stable"]) for m in runs)
@@ -303,10 +310,12 @@ def summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
         "tracking": med("tracking"),
         "force": med("force"),
         "contact": med("contact"),
-        "energy": max(m["energy"] for m in runs),
-        "leader": max(m["leader"] for m in runs),
-        "follower": max(m["follower"] for m in runs),
-        "load": max(m.get("load", float("nan")) for m in runs),
+        # the worst over the runs, NaN only when every run has none (a bare max() of floats
+        # with a NaN among them depends on their order)
+        "energy": _worst(m["energy"] for m in runs),
+        "leader": _worst(m["leader"] for m in runs),
+        "follower": _worst(m["follower"] for m in runs),
+        "load": _worst(m.get("load", float("nan")) for m in runs),
         "rtt": med("rtt"),
         "seconds": min(m["seconds"] for m in runs),
     }

@@ -57,6 +57,14 @@ def _gone(pid: int, timeout: float) -> bool:
     return False
 
 
+def _kill(proc: subprocess.Popen[str]) -> None:
+    """A view the test left running (it failed before its Ctrl-C) is killed, so the test ends
+    (its meshcat server child may outlive a SIGKILL: the view's clean-up cannot run then)."""
+    if proc.poll() is None:
+        proc.kill()
+        proc.communicate(timeout=30.0)
+
+
 def _interrupt(proc: subprocess.Popen[str]) -> tuple[str, str]:
     proc.send_signal(signal.SIGINT)
     try:
@@ -69,12 +77,15 @@ def _interrupt(proc: subprocess.Popen[str]) -> tuple[str, str]:
 
 def test_ctrl_c_ends_a_local_view_with_130_after_its_clean_up() -> None:
     proc = _view("--local", "--port", str(_free_port()))
-    assert proc.stdout is not None
-    assert proc.stderr is not None
-    read_line_with(proc.stdout, "meshcat:", 90.0)
-    started = read_line_with(proc.stderr, "server pid", 30.0)
-    server = int(re.findall(r"server pid (\d+)", started)[0])
-    _, err = _interrupt(proc)
+    try:
+        assert proc.stdout is not None
+        assert proc.stderr is not None
+        read_line_with(proc.stdout, "meshcat:", 90.0)
+        started = read_line_with(proc.stderr, "server pid", 30.0)
+        server = int(re.findall(r"server pid (\d+)", started)[0])
+        _, err = _interrupt(proc)
+    finally:
+        _kill(proc)
     assert proc.returncode == 130, err
     assert "Traceback" not in err
     assert re.search(r"hbox view: \d+ ticks", err), err  # the loop's summary: the clean-up ran
@@ -98,28 +109,36 @@ def router(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
             procs.append(boot_target([str(exe), "--id", device_id, "--zenoh", str(conf), *SHARED, *extra]))
         yield endpoint
     finally:
-        for proc in procs:
-            proc.send_signal(signal.SIGTERM)
-        for proc in procs:
-            proc.communicate(timeout=30)
-        session.close()  # type: ignore[no-untyped-call]
+        try:
+            for proc in procs:
+                proc.send_signal(signal.SIGTERM)
+            for proc in procs:
+                try:
+                    proc.communicate(timeout=30)
+                except subprocess.TimeoutExpired:
+                    _kill(proc)
+        finally:
+            session.close()  # type: ignore[no-untyped-call]
 
 
 def test_a_two_target_view_draws_both_and_ends_on_ctrl_c(router: str) -> None:
     proc = _view(LEAD, FOLL, "--connect", router, "--port", str(_free_port()))
-    assert proc.stdout is not None
-    assert proc.stderr is not None
-    read_line_with(proc.stdout, "meshcat:", 90.0)
-    line = read_line_with(proc.stderr, "Ctrl-C to stop", 60.0)
-    assert f"leader {LEAD} (set" in line, line
-    assert f"follower {FOLL} (set" in line, line
-    assert "the follower's wall at 0.3 rad" in line, line
-    # a live change of the follower's wall reaches the scene (its deploy event, then its set)
-    from hapticbox.host.cli.main import main
+    try:
+        assert proc.stdout is not None
+        assert proc.stderr is not None
+        read_line_with(proc.stdout, "meshcat:", 90.0)
+        line = read_line_with(proc.stderr, "Ctrl-C to stop", 60.0)
+        assert f"leader {LEAD} (set" in line, line
+        assert f"follower {FOLL} (set" in line, line
+        assert "the follower's wall at 0.3 rad" in line, line
+        # a live change of the follower's wall reaches the scene (its deploy event, then its set)
+        from hapticbox.host.cli.main import main
 
-    assert main(["set", "--target", FOLL, "sim.wall.angle=0.5", "--connect", router]) == 0
-    read_line_with(proc.stderr, "applied to the scene", 60.0)
-    _, err = _interrupt(proc)
+        assert main(["set", "--target", FOLL, "sim.wall.angle=0.5", "--connect", router]) == 0
+        read_line_with(proc.stderr, "applied to the scene", 60.0)
+        _, err = _interrupt(proc)
+    finally:
+        _kill(proc)
     assert proc.returncode == 130, err
     assert "Traceback" not in err
     frames = re.findall(r"hbox view: (\d+) scene frames", err)
