@@ -20,6 +20,7 @@ from typing import Any
 
 from hapticbox.common.errors import IdentificationError
 from hapticbox.common.params import ParameterSet, parse_assignments
+from hapticbox.host.cli import output
 from hapticbox.host.cli.connect import (
     add_network_options,
     add_set_option,
@@ -138,6 +139,7 @@ def _prompter(timeout: float) -> Any:
 def run(args: argparse.Namespace) -> int:
     from hapticbox.host.identify import session
 
+    output.check_file(args.output)  # before the excitation, not after it
     if args.sim:
         if args.target or args.target_flag:
             raise IdentificationError("--sim identifies the set's simulated plant: give no ID with it")

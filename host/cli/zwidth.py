@@ -16,6 +16,7 @@ from pathlib import Path
 
 from hapticbox.common.errors import ParameterError
 from hapticbox.common.params import parse_assignments
+from hapticbox.host.cli import output
 from hapticbox.host.cli.connect import int_in
 from hapticbox.host.zwidth import cases, criterion, grid, plot, sweep, theory
 from hapticbox.target.batch.estimators import NAMES as BATCH_ESTIMATORS
@@ -178,6 +179,7 @@ def run(args: argparse.Namespace) -> int:
         excitation=args.excitation,
     )
     cfg.pset()  # refuses a bad set here, naming the field
+    output.check_folder(args.output)  # before the sweep, not after it
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
     cells = g.cells()

@@ -50,6 +50,8 @@ def _work_must_not_start(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr("hapticbox.common.trace.read", refuse)
     monkeypatch.setattr("hapticbox.host.recording.load", refuse)
     monkeypatch.setattr("hapticbox.host.demo.run_demo", refuse)
+    monkeypatch.setattr("hapticbox.host.zwidth.sweep.run", refuse)
+    monkeypatch.setattr("hapticbox.host.identify.session.identify_sim", refuse)
 
 
 @pytest.mark.parametrize(
@@ -60,6 +62,8 @@ def _work_must_not_start(monkeypatch: pytest.MonkeyPatch) -> None:
         ["plot", "{tmp}/run.h5", "-o", "{file}/figs"],
         ["demo", "--no-browser", "-o", "{file}/demo"],
         ["bench", "estimators", "-o", "{file}/bench"],
+        ["zwidth", "--grid", "k=0:10:2", "-o", "{file}/zw"],
+        ["identify", "--sim", "-o", "{bad}/plant.toml"],
         # nothing listens on port 1: a record that got as far as connecting fails otherwise
         ["record", "--connect", "tcp/127.0.0.1:1", "--seconds", "1", "-o", "{bad}/r.h5"],
         ["record", "--connect", "tcp/127.0.0.1:1", "--seconds", "1", "-o", "-"],  # binary
