@@ -307,25 +307,46 @@ def run_start(args: argparse.Namespace) -> int:
         started = False
         ctrl_c = False
         signalled: list[int] = []
-        restore = _stop_on_signals(signalled)  # SIGTERM and SIGHUP end it like Ctrl-C: stop, release
+        restore = _note_signals(signalled)  # SIGINT, SIGTERM, SIGHUP: stop, release
         try:
-            rc = _ready_to_start(target, notices)
-            if rc == 0:
+            rc = _ready_to_start(target, notices, signalled)
+            if rc == 0 and not signalled:
                 c.command(target, CommandKind.START, force=args.force)  # refused: raises, rc stays 1
                 started = True
                 c.start_heartbeat(target)
                 print(f"{target}: start sent; heartbeats every 0.1 s; Ctrl-C to stop", flush=True)
                 rc = 1
-                rc = _watch(c, target, notices, args.seconds)
-        except KeyboardInterrupt:
-            rc = 0 if started else 1
-            ctrl_c = not signalled  # Ctrl-C itself, not SIGTERM/SIGHUP (a supervisor's clean stop)
+                rc = _watch(c, target, notices, args.seconds, signalled)
+            if signalled:
+                rc = 0 if started else 1
+                # Ctrl-C itself, not SIGTERM/SIGHUP (a supervisor's clean stop)
+                ctrl_c = signalled[0] == signal.SIGINT
         finally:
             restore()
             c.stop_heartbeat()
             if started:
                 rc = _stop_and_release(c, target, rc)
     return 130 if ctrl_c and rc == 0 else rc  # Ctrl-C: 130 once stopped, as every hbox command
+
+
+def _note_signals(signalled: list[int]) -> Callable[[], None]:
+    """SIGINT, SIGTERM and SIGHUP are noted in ``signalled`` (a list append: no lock taken and
+    nothing raised, so a signal cannot deadlock on a lock its own thread holds or be lost in a
+    gc callback as a KeyboardInterrupt can); the waits of ``hbox start`` poll the list at least
+    every 0.1 s. The function returned puts the old handlers back. Main thread only."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def note(signum: int, _frame: object) -> None:
+        signalled.append(signum)
+
+    old = {sig: signal.signal(sig, note) for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+
+    def restore() -> None:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+
+    return restore
 
 
 def _stop_on_signals(signalled: list[int] | None = None) -> Callable[[], None]:
@@ -369,17 +390,24 @@ def _fail(target: str, why: str) -> int:
     return 1
 
 
-def _ready_to_start(target: str, notices: queue.SimpleQueue[tuple[str, object]]) -> int:
+def _ready_to_start(
+    target: str, notices: queue.SimpleQueue[tuple[str, object]], signalled: list[int] | None = None
+) -> int:
     """Wait for the target's status: 0 once a start can take (idle or running; a stop still
-    ramping down is waited for), 1 (said why) if it is in fault or e-stop, or silent."""
+    ramping down is waited for), 1 (said why) if it is in fault or e-stop, or silent; 1 at once
+    when a signal was noted in ``signalled``."""
     deadline = time.monotonic() + STATUS_SILENCE
     said = ""
     while True:
+        if signalled:
+            return 1
         left = deadline - time.monotonic()
-        try:
-            kind, item = notices.get(timeout=max(0.0, left))
-        except queue.Empty:
+        if left <= 0.0:
             return _fail(target, f"no status for {STATUS_SILENCE:g} s: the target is gone")
+        try:
+            kind, item = notices.get(timeout=min(0.1, left))
+        except queue.Empty:
+            continue
         if kind == "gone":
             print(
                 f"{target}: error: the target is gone (its liveliness token was withdrawn)", file=sys.stderr
@@ -403,9 +431,14 @@ def _ready_to_start(target: str, notices: queue.SimpleQueue[tuple[str, object]])
 
 
 def _watch(
-    c: HostClient, target: str, notices: queue.SimpleQueue[tuple[str, object]], seconds: float | None
+    c: HostClient,
+    target: str,
+    notices: queue.SimpleQueue[tuple[str, object]],
+    seconds: float | None,
+    signalled: list[int] | None = None,
 ) -> int:
-    """Until ``seconds`` pass (0) or the target leaves the running state (1), printing changes."""
+    """Until ``seconds`` pass or a signal is noted in ``signalled`` (0), or the target leaves the
+    running state (1), printing changes."""
     t0 = time.monotonic()
     end = None if seconds is None else t0 + seconds
     last_status = t0
@@ -413,6 +446,8 @@ def _watch(
     running = False
     own = f"from {c.host_id}"
     while True:
+        if signalled:
+            return 0
         now = time.monotonic()
         if end is not None and now >= end and notices.empty():  # what came last is read first
             return 0

@@ -216,6 +216,26 @@ def test_scope_ends_on_ctrl_c_that_lands_in_a_gc_callback(target: str) -> None:
     assert "Traceback" not in errors, errors
 
 
+def test_start_stops_the_motor_on_ctrl_c_that_lands_in_a_gc_callback(target: str) -> None:
+    """`hbox start` commands torque: its Ctrl-C must stop the target and end 130 even when the
+    signal lands in a gc callback (a KeyboardInterrupt raised there is lost)."""
+    proc = _hbox_stalled("gc", "start", "--connect", target)
+    try:
+        out, err = _streams(proc)
+        read_line_with(out, "Ctrl-C to stop", 60.0)
+        rest = _collect(out)
+        proc.send_signal(signal.SIGUSR1)  # arm: the next collection on the main thread stalls
+        read_line_with(err, "stalled", 60.0)
+        code = _exit_code_after(proc)
+        printed = rest()
+        errors = err.read()
+    finally:
+        _end(proc)
+    assert code == 130, errors
+    assert "Traceback" not in errors, errors
+    assert "stopped (" in printed, printed  # the STOP went out before the exit
+
+
 def test_emulate_ends_on_ctrl_c_while_its_main_thread_waits(tmp_path: Path) -> None:
     link = tmp_path / "dev"
     proc = _hbox_stalled(
