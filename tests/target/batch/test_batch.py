@@ -13,6 +13,7 @@ from hapticbox.target.control import modes, registry
 from hapticbox.target.device.operator import OperatorScript
 from hapticbox.target.estimation.base import Estimate
 from hapticbox.target.loop.telemetry import INDEX
+from hbox_batch import batch_loop, sequential_rows
 
 SECONDS = 1.0
 
@@ -52,21 +53,8 @@ def test_batch_trajectory_follows_the_sequential_loop(mode: str, rest: float) ->
         mode=mode, estimator="kf_ca_thesis", seconds=0.5, overrides={"environment.rest_angle": rest}
     )
     cell = {"k": 2.0, "b": 0.3, "I": 0.001}
-    _, rows = sweep.run_sequential(cfg, cell, record=True)
-    assert rows is not None
-    case = cfg.operator()
-    loop = BatchLoop(
-        cfg.pset(),
-        1,
-        stiffness=cell["k"],
-        damping=cell["b"],
-        inertia=cell["I"],
-        hand_inertia=case.hand_inertia,
-        grasp_damping=case.grasp_damping,
-        grasp_stiffness=case.grasp_stiffness,
-        script=case.script(),
-        record=("omega_true", "tau_out", "count"),
-    )
+    rows = sequential_rows(cfg, cell)
+    loop = batch_loop(cfg, cell, ("omega_true", "tau_out", "count"))
     loop.run(500)
     tr = loop.traces()
     np.testing.assert_array_equal(tr["count"][:, 0], rows[:, INDEX["count"]])
@@ -108,21 +96,8 @@ def test_batch_passivity_controller_follows_the_sequential_one(mode: str, port: 
     """A damper the PC acts on: torque, observed energy and added damping tick by tick."""
     cfg = sweep.Config(mode=mode, estimator="kf_ca_thesis", passivity=True, passivity_port=port, seconds=0.5)
     cell = {"k": 1.0, "b": 2.0, "I": 0.001}
-    _, rows = sweep.run_sequential(cfg, cell, record=True)
-    assert rows is not None
-    case = cfg.operator()
-    loop = BatchLoop(
-        cfg.pset(),
-        1,
-        stiffness=cell["k"],
-        damping=cell["b"],
-        inertia=cell["I"],
-        hand_inertia=case.hand_inertia,
-        grasp_damping=case.grasp_damping,
-        grasp_stiffness=case.grasp_stiffness,
-        script=case.script(),
-        record=("tau_out", "pc_energy", "pc_damping"),
-    )
+    rows = sequential_rows(cfg, cell)
+    loop = batch_loop(cfg, cell, ("tau_out", "pc_energy", "pc_damping"))
     loop.run(500)
     tr = loop.traces()
     np.testing.assert_allclose(tr["tau_out"][:, 0], rows[:, INDEX["tau_out"]], atol=1e-9)

@@ -6,29 +6,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from hapticbox.host.zwidth import sweep
-from hapticbox.target.batch.loop import BatchLoop
 from hapticbox.target.loop.telemetry import INDEX
+from hbox_batch import batch_loop, sequential_rows
 
 TICKS = 600
 
 
 def _both(estimator: str, case: str, cell: dict[str, float]) -> tuple[dict[str, np.ndarray], np.ndarray]:
     cfg = sweep.Config(mode="impedance", estimator=estimator, case=case, seconds=TICKS / 1000.0)
-    _, rows = sweep.run_sequential(cfg, cell, record=True)
-    assert rows is not None
-    c = cfg.operator()
-    loop = BatchLoop(
-        cfg.pset(),
-        1,
-        stiffness=cell["k"],
-        damping=cell["b"],
-        inertia=cell["I"],
-        hand_inertia=c.hand_inertia,
-        grasp_damping=c.grasp_damping,
-        grasp_stiffness=c.grasp_stiffness,
-        script=c.script(),
-        record=("count", "position", "velocity", "acceleration", "tau_out", "omega_true"),
-    )
+    rows = sequential_rows(cfg, cell)
+    loop = batch_loop(cfg, cell, ("count", "position", "velocity", "acceleration", "tau_out", "omega_true"))
     edges: list[int] = []
     loop.run(TICKS, lambda lp: edges.append(int(lp.plant.edge_ticks[0])))
     out = loop.traces()

@@ -12,6 +12,7 @@ from hapticbox.common.params import ParameterSet
 from hapticbox.target.control import environment, modes
 from hapticbox.target.estimation.base import Estimate
 from hapticbox.target.loop.telemetry import INDEX
+from hbox_batch import batch_loop, sequential_rows
 
 from .conftest import make_loop
 
@@ -154,7 +155,6 @@ def test_a_negative_dead_band_is_refused(bad: float) -> None:
 def test_batch_admittance_with_a_dead_band_follows_the_sequential_loop() -> None:
     """Released knob, spring k = 2: the dead band in the tick and in the batch, tick by tick."""
     from hapticbox.host.zwidth import sweep
-    from hapticbox.target.batch.loop import BatchLoop
 
     cfg = sweep.Config(
         mode="admittance",
@@ -164,21 +164,8 @@ def test_batch_admittance_with_a_dead_band_follows_the_sequential_loop() -> None
         overrides={"controller.admittance_deadband": 0.02},
     )
     cell = {"k": 2.0, "b": 0.0, "I": 0.0}
-    _, rows = sweep.run_sequential(cfg, cell, record=True)
-    assert rows is not None
-    case = cfg.operator()
-    loop = BatchLoop(
-        cfg.pset(),
-        1,
-        stiffness=cell["k"],
-        damping=cell["b"],
-        inertia=cell["I"],
-        hand_inertia=case.hand_inertia,
-        grasp_damping=case.grasp_damping,
-        grasp_stiffness=case.grasp_stiffness,
-        script=case.script(),
-        record=("tau_out", "theta_ref"),
-    )
+    rows = sequential_rows(cfg, cell)
+    loop = batch_loop(cfg, cell, ("tau_out", "theta_ref"))
     loop.run(rows.shape[0])
     tr = loop.traces()
     np.testing.assert_allclose(tr["tau_out"][:, 0], rows[:, INDEX["tau_out"]], atol=1e-9)

@@ -9,6 +9,7 @@ import pytest
 from hapticbox.common.errors import ParameterError
 from hapticbox.host.zwidth import sweep
 from hapticbox.target.control.passivity import PassivityController
+from hbox_batch import batch_loop, sequential_rows
 
 T = 1e-3
 STEP = 2 * math.pi / 14336  # any Δ, rad/count
@@ -212,7 +213,6 @@ def test_the_targets_bound_is_the_experiment_it_started_as() -> None:
 
 def test_the_sequential_loop_runs_the_bound_as_the_batch_does() -> None:
     """The tick's PC with the bound: torque, energy and damping as the batch's, tick by tick."""
-    from hapticbox.target.batch.loop import BatchLoop
     from hapticbox.target.loop.telemetry import INDEX
 
     cfg = sweep.Config(
@@ -223,21 +223,8 @@ def test_the_sequential_loop_runs_the_bound_as_the_batch_does() -> None:
         overrides={"passivity.energy_bound": 3e-5},
     )
     cell = {"k": 200.0, "b": 0.0, "I": 0.0}
-    _, rows = sweep.run_sequential(cfg, cell, record=True)
-    assert rows is not None
-    case = cfg.operator()
-    loop = BatchLoop(
-        cfg.pset(),
-        1,
-        stiffness=cell["k"],
-        damping=cell["b"],
-        inertia=cell["I"],
-        hand_inertia=case.hand_inertia,
-        grasp_damping=case.grasp_damping,
-        grasp_stiffness=case.grasp_stiffness,
-        script=case.script(),
-        record=("tau_out", "pc_energy", "pc_damping"),
-    )
+    rows = sequential_rows(cfg, cell)
+    loop = batch_loop(cfg, cell, ("tau_out", "pc_energy", "pc_damping"))
     loop.run(rows.shape[0])
     tr = loop.traces()
     np.testing.assert_allclose(tr["tau_out"][:, 0], rows[:, INDEX["tau_out"]], atol=1e-9)

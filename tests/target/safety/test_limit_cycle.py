@@ -16,7 +16,6 @@ from hapticbox.common.errors import ParameterError
 from hapticbox.common.params import ParameterSet
 from hapticbox.common.telemetry import Fault, SafetyState
 from hapticbox.host.zwidth import sweep
-from hapticbox.target.batch.loop import BatchLoop
 from hapticbox.target.batch.script import PiecewiseScript
 from hapticbox.target.device.base import Lifecycle
 from hapticbox.target.device.sim import SimDevice
@@ -24,6 +23,7 @@ from hapticbox.target.loop.loop import Loop
 from hapticbox.target.loop.telemetry import INDEX, TelemetryRing
 from hapticbox.target.safety.layer import SafetyLayer
 from hapticbox.target.safety.limits import LimitCycle
+from hbox_batch import batch_loop, sequential_rows
 
 T = 1e-3
 LIMIT = 2.5
@@ -195,21 +195,8 @@ def test_a_released_admittance_faults_on_its_limit_cycle_with_zero_torque_from_t
 
 
 def test_the_batch_loop_trips_on_the_same_tick_as_the_layer() -> None:
-    _, rows = sweep.run_sequential(RELEASED_ADMITTANCE, SPRING, record=True)
-    assert rows is not None
-    case = RELEASED_ADMITTANCE.operator()
-    loop = BatchLoop(
-        RELEASED_ADMITTANCE.pset(),
-        1,
-        stiffness=SPRING["k"],
-        damping=SPRING["b"],
-        inertia=SPRING["I"],
-        hand_inertia=case.hand_inertia,
-        grasp_damping=case.grasp_damping,
-        grasp_stiffness=case.grasp_stiffness,
-        script=case.script(),
-        record=("tau_out",),
-    )
+    rows = sequential_rows(RELEASED_ADMITTANCE, SPRING)
+    loop = batch_loop(RELEASED_ADMITTANCE, SPRING, ("tau_out",))
     loop.run(rows.shape[0])
     i = int(np.flatnonzero(rows[:, INDEX["fault"]])[0])
     assert loop.trip_tick[0] == i + 1  # 1-based ticks
