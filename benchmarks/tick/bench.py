@@ -218,6 +218,17 @@ def time_calls(fn: Callable[[], object], n: int) -> array[int]:
     return out
 
 
+def wait_until(deadline: int, spin: int) -> None:
+    """Pace as the real-time clock does: sleep to ``spin`` ns before ``deadline`` (ns on
+    ``perf_counter_ns``), then spin to it. Called before the timer starts, so not timed."""
+    clock = time.perf_counter_ns
+    left = deadline - clock() - spin
+    if left > 0:
+        time.sleep(left * 1e-9)
+    while clock() < deadline:
+        pass
+
+
 def time_calls_paced(fn: Callable[[], object], n: int, period: int, spin: int) -> array[int]:
     """As :func:`time_calls`, each call started one ``period`` (ns) apart the way
     :func:`time_loop` paces the tick (sleep to ``spin`` ns before the deadline, then spin): the
@@ -226,11 +237,7 @@ def time_calls_paced(fn: Callable[[], object], n: int, period: int, spin: int) -
     clock = time.perf_counter_ns
     deadline = clock() + period
     for i in range(n):
-        left = deadline - clock() - spin
-        if left > 0:
-            time.sleep(left * 1e-9)
-        while clock() < deadline:
-            pass
+        wait_until(deadline, spin)
         deadline += period
         t0 = clock()
         fn()
@@ -272,11 +279,7 @@ def time_loop(
         if i % 50 == 0:
             loop.heartbeat()
         if period:
-            left = deadline - clock() - spin
-            if left > 0:
-                time.sleep(left * 1e-9)
-            while clock() < deadline:
-                pass
+            wait_until(deadline, spin)
             deadline += period
         t0 = clock()
         tick()
@@ -309,11 +312,7 @@ def time_steps(pset: ParameterSet, trace: Trace, warmup: int, ticks: int, pace: 
         if i % 50 == 0:
             loop.heartbeat()
         if period:
-            left = deadline - c() - spin
-            if left > 0:
-                time.sleep(left * 1e-9)
-            while c() < deadline:
-                pass
+            wait_until(deadline, spin)
             deadline += period
         late = loop.clock.wait()
         t_start = time.perf_counter()

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench import _ref_work, machine_line
+from bench import _ref_work, machine_line, wait_until
 
 VARIANTS = (
     ("back to back", 0, 0),
@@ -35,11 +35,7 @@ def run(period: int, spin: int, n: int = 3000) -> tuple[float, float]:
     deadline = c() + period
     for _ in range(n):
         if period:
-            left = deadline - c() - spin
-            if left > 0:
-                time.sleep(left * 1e-9)
-            while c() < deadline:
-                pass
+            wait_until(deadline, spin)
             deadline += period
         t0 = c()
         _ref_work()
