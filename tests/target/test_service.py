@@ -352,8 +352,9 @@ def test_a_start_is_judged_on_the_loops_own_state_not_on_the_pumps_lagging_view(
         os.kill(pid, signal.SIGSTOP)  # no tick from here until SIGCONT: the reset stays in flight
         try:
             assert daemon.command(_cmd("reset", "alice")).ok
-            ring = daemon.loop.ring
-            assert ring.latest(1)[0, INDEX["safety_state"]] == SafetyState.ESTOP  # not taken yet
+            # not taken yet (no local name for the ring: a view of its shared memory kept alive
+            # past daemon.close() makes the segment's close fail in its __del__)
+            assert daemon.loop.ring.latest(1)[0, INDEX["safety_state"]] == SafetyState.ESTOP
             started = daemon.command(_cmd("start", "alice"))
         finally:
             os.kill(pid, signal.SIGCONT)
